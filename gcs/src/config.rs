@@ -1,0 +1,825 @@
+//! Scenario configuration: the TOML files in `configs/` deserialize into [`ScenarioFile`]
+//! (every field documented with its unit and default, unknown keys refused), which
+//! [`ScenarioFile::validate`] turns once into the checked [`Scenario`] that everything else
+//! uses. Errors name the file, the field and what would be valid.
+
+use crate::formation::{FormationSchedule, OffsetChange};
+use crate::predictor::PredictorKind;
+use nalgebra::{Vector2, Vector4};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+use vehicle_sim::{
+    Disturbance, NominalParams, PlantParams, Sinusoid, StaGains, State, VehicleConfig,
+};
+
+/// The paper scenario, as shipped in `configs/paper.toml`; compiled in so that the main job
+/// runs without any file.
+pub const PAPER_TOML: &str = include_str!("../../configs/paper.toml");
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: cannot read: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or does not match the schema (unknown key, wrong type).
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message, which names the key and the line.
+        message: String,
+    },
+    /// A field holds a value outside what is allowed.
+    #[error("{path}: field `{field}`: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// Dotted path of the field, e.g. `followers[1].formation[0].at`.
+        field: String,
+        /// What is wrong and what would be valid.
+        message: String,
+    },
+}
+
+/// Time stepping.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimeConfig {
+    /// Fixed integration and control step dt [s] (default 0.001).
+    #[serde(default = "default_step")]
+    pub step: f64,
+    /// Length of the run T [s] (default 30).
+    #[serde(default = "default_duration")]
+    pub duration: f64,
+}
+
+fn default_step() -> f64 {
+    0.001
+}
+fn default_duration() -> f64 {
+    30.0
+}
+
+impl Default for TimeConfig {
+    fn default() -> Self {
+        Self {
+            step: default_step(),
+            duration: default_duration(),
+        }
+    }
+}
+
+/// The link between the ground station and the followers.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkConfig {
+    /// Constant delay r on the leader-prediction path to every follower [s] (default 0.4);
+    /// must be a whole number of steps.
+    #[serde(default = "default_delay")]
+    pub delay: f64,
+}
+
+fn default_delay() -> f64 {
+    0.4
+}
+
+impl Default for LinkConfig {
+    fn default() -> Self {
+        Self {
+            delay: default_delay(),
+        }
+    }
+}
+
+/// The controller every robot runs (paper Table II).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Nominal mass m_hat [kg] (default 0.16).
+    #[serde(default = "default_nominal_mass")]
+    pub mass: f64,
+    /// Nominal inertia I_hat [kg m^2] (default 1.2e-4).
+    #[serde(default = "default_nominal_inertia")]
+    pub inertia: f64,
+    /// Sliding gain lambda per axis [1/s] (default [1, 1]).
+    #[serde(default = "default_lambda")]
+    pub lambda: [f64; 2],
+    /// Super-twisting gain k1 per axis (default [100, 100]).
+    #[serde(default = "default_gain")]
+    pub k1: [f64; 2],
+    /// Super-twisting gain k2 per axis (default [100, 100]).
+    #[serde(default = "default_gain")]
+    pub k2: [f64; 2],
+}
+
+fn default_nominal_mass() -> f64 {
+    0.16
+}
+fn default_nominal_inertia() -> f64 {
+    1.2e-4
+}
+fn default_lambda() -> [f64; 2] {
+    [1.0, 1.0]
+}
+fn default_gain() -> [f64; 2] {
+    [100.0, 100.0]
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            mass: default_nominal_mass(),
+            inertia: default_nominal_inertia(),
+            lambda: default_lambda(),
+            k1: default_gain(),
+            k2: default_gain(),
+        }
+    }
+}
+
+/// A disturbance profile added to a robot's input.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum DisturbanceConfig {
+    /// No disturbance.
+    #[default]
+    Zero,
+    /// Constant force [N] and torque [N m].
+    Constant {
+        /// d_F [N].
+        force: f64,
+        /// d_tau [N m].
+        torque: f64,
+    },
+    /// The paper scenario's sinusoids for robot `index` (SCENARIO.md).
+    Paper {
+        /// Robot index i in the phase 0.7 i (0 = leader).
+        index: usize,
+    },
+    /// Sums of sinusoids.
+    Sinusoids {
+        /// Terms of d_F [N].
+        #[serde(default)]
+        force: Vec<Sinusoid>,
+        /// Terms of d_tau [N m].
+        #[serde(default)]
+        torque: Vec<Sinusoid>,
+    },
+}
+
+/// The leader's reference trajectory.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ReferenceConfig {
+    /// `p*(t) = (R sin(w t), R (1 - cos(w t)))`, starting at the origin heading along x.
+    Circle {
+        /// Radius R [m].
+        radius: f64,
+        /// Angular rate w [rad/s].
+        rate: f64,
+    },
+    /// A fixed point.
+    Hold {
+        /// Position [m].
+        position: [f64; 2],
+    },
+}
+
+/// The leader robot.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LeaderConfig {
+    /// MAVLink system id (default 1).
+    #[serde(default = "default_leader_id")]
+    pub system_id: u8,
+    /// Initial state [x, y, v, w, th] in [m, m, m/s, rad/s, rad] (default all zero).
+    #[serde(default)]
+    pub initial: [f64; 5],
+    /// Input disturbance (default none).
+    #[serde(default)]
+    pub disturbance: DisturbanceConfig,
+    /// Reference trajectory.
+    pub reference: ReferenceConfig,
+}
+
+fn default_leader_id() -> u8 {
+    1
+}
+
+/// One entry of a follower's formation schedule.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OffsetConfig {
+    /// Time this offset starts to apply [s]; the first entry must be at 0.
+    pub at: f64,
+    /// Offset (x, y) from the leader [m].
+    pub offset: [f64; 2],
+    /// Duration of a smooth blend from the previous offset [s] (default 0: a step).
+    #[serde(default)]
+    pub transition: f64,
+}
+
+/// One follower robot.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FollowerConfig {
+    /// MAVLink system id (default 2 + the follower's index).
+    pub system_id: Option<u8>,
+    /// Initial state [x, y, v, w, th] in [m, m, m/s, rad/s, rad].
+    pub initial: [f64; 5],
+    /// Input disturbance (default none).
+    #[serde(default)]
+    pub disturbance: DisturbanceConfig,
+    /// Offsets from the leader over time.
+    pub formation: Vec<OffsetConfig>,
+}
+
+/// Windows over which the summary metrics are taken (SCENARIO.md, Metrics).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MetricsConfig {
+    /// Samples before this time are ignored by every metric [s] (default 2).
+    #[serde(default = "default_settle")]
+    pub from: f64,
+    /// The formation switch; `formation_rms_before_switch` ends here [s] (default 15).
+    #[serde(default = "default_switch")]
+    pub switch: f64,
+    /// `formation_rms_after_switch` starts here [s] (default 17).
+    #[serde(default = "default_after")]
+    pub after_switch_from: f64,
+}
+
+fn default_settle() -> f64 {
+    2.0
+}
+fn default_switch() -> f64 {
+    15.0
+}
+fn default_after() -> f64 {
+    17.0
+}
+
+impl Default for MetricsConfig {
+    fn default() -> Self {
+        Self {
+            from: default_settle(),
+            switch: default_switch(),
+            after_switch_from: default_after(),
+        }
+    }
+}
+
+/// A scenario file as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioFile {
+    /// Name shown in outputs.
+    pub name: String,
+    /// Predictor the networked run uses (default `robust`).
+    #[serde(default = "default_predictor")]
+    pub predictor: PredictorKind,
+    /// Time stepping.
+    #[serde(default)]
+    pub time: TimeConfig,
+    /// The delayed link.
+    #[serde(default)]
+    pub link: LinkConfig,
+    /// True plant parameters shared by every robot.
+    #[serde(default)]
+    pub plant: PlantParams,
+    /// Controller parameters shared by every robot.
+    #[serde(default)]
+    pub controller: ControllerConfig,
+    /// Summary metric windows.
+    #[serde(default)]
+    pub metrics: MetricsConfig,
+    /// The leader.
+    pub leader: LeaderConfig,
+    /// The followers (at least one).
+    pub followers: Vec<FollowerConfig>,
+}
+
+fn default_predictor() -> PredictorKind {
+    PredictorKind::Robust
+}
+
+/// The leader's reference, checked.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Reference {
+    /// Circle of radius [m] at rate [rad/s].
+    Circle {
+        /// R [m].
+        radius: f64,
+        /// w [rad/s].
+        rate: f64,
+    },
+    /// A fixed point [m].
+    Hold(Vector2<f64>),
+}
+
+impl Reference {
+    /// `[p*(t), v*(t)]`.
+    pub fn at(&self, t: f64) -> Vector4<f64> {
+        match *self {
+            Reference::Circle { radius, rate } => {
+                let (s, c) = (rate * t).sin_cos();
+                Vector4::new(
+                    radius * s,
+                    radius * (1.0 - c),
+                    radius * rate * c,
+                    radius * rate * s,
+                )
+            }
+            Reference::Hold(p) => Vector4::new(p.x, p.y, 0.0, 0.0),
+        }
+    }
+}
+
+/// A robot, checked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotSpec {
+    /// MAVLink system id.
+    pub system_id: u8,
+    /// Plant, controller, disturbance and initial state.
+    pub vehicle: VehicleConfig,
+}
+
+/// A follower, checked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FollowerSpec {
+    /// The robot.
+    pub robot: RobotSpec,
+    /// Its offsets over time.
+    pub schedule: FormationSchedule,
+}
+
+/// Metric windows, checked.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MetricWindows {
+    /// Start of every metric [s].
+    pub from: f64,
+    /// Formation switch [s].
+    pub switch: f64,
+    /// Start of the after-switch metric [s].
+    pub after_switch_from: f64,
+}
+
+/// A validated scenario: everything a run needs, all values checked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    /// Name shown in outputs.
+    pub name: String,
+    /// Predictor for networked runs.
+    pub predictor: PredictorKind,
+    /// Step dt [s].
+    pub dt: f64,
+    /// Number of steps, `T / dt`.
+    pub steps: usize,
+    /// Delay r [s].
+    pub delay: f64,
+    /// Delay in steps, N = r / dt.
+    pub delay_steps: usize,
+    /// The leader.
+    pub leader: RobotSpec,
+    /// The leader's reference.
+    pub reference: Reference,
+    /// The followers.
+    pub followers: Vec<FollowerSpec>,
+    /// Metric windows.
+    pub metrics: MetricWindows,
+}
+
+impl Scenario {
+    /// The paper scenario compiled into the binary.
+    pub fn paper() -> Self {
+        Scenario::from_toml_str(PAPER_TOML, Path::new("configs/paper.toml"))
+            .expect("the embedded paper scenario is valid")
+    }
+
+    /// Reads and validates a scenario file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parses and validates TOML text; `path` is only used in error messages.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let file: ScenarioFile = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        file.validate(path)
+    }
+
+    /// The leader's zeta at t = 0.
+    pub fn leader_zeta0(&self) -> Vector4<f64> {
+        self.leader
+            .vehicle
+            .initial
+            .zeta(self.leader.vehicle.plant.hand)
+    }
+}
+
+struct Checker<'a> {
+    path: &'a Path,
+}
+
+impl Checker<'_> {
+    fn err(&self, field: impl Into<String>, message: impl Into<String>) -> ConfigError {
+        ConfigError::Invalid {
+            path: self.path.to_path_buf(),
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    fn finite(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must be a finite number, got {v}")))
+        }
+    }
+
+    fn positive(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must be a finite number > 0, got {v}")))
+        }
+    }
+
+    fn non_negative(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must be a finite number >= 0, got {v}")))
+        }
+    }
+
+    fn all_finite(&self, field: &str, vs: &[f64]) -> Result<(), ConfigError> {
+        for (i, v) in vs.iter().enumerate() {
+            self.finite(&format!("{field}[{i}]"), *v)?;
+        }
+        Ok(())
+    }
+
+    fn all_positive(&self, field: &str, vs: &[f64]) -> Result<(), ConfigError> {
+        for (i, v) in vs.iter().enumerate() {
+            self.positive(&format!("{field}[{i}]"), *v)?;
+        }
+        Ok(())
+    }
+
+    /// `value / step` as a whole number of steps, or an error.
+    fn whole_steps(&self, field: &str, value: f64, step: f64) -> Result<usize, ConfigError> {
+        let n = value / step;
+        let rounded = n.round();
+        if (n - rounded).abs() > 1e-6 * rounded.max(1.0) {
+            return Err(self.err(
+                field,
+                format!("must be a whole number of steps of {step} s, got {value} s = {n} steps"),
+            ));
+        }
+        Ok(rounded as usize)
+    }
+
+    fn disturbance(&self, field: &str, d: &DisturbanceConfig) -> Result<Disturbance, ConfigError> {
+        let out = match d {
+            DisturbanceConfig::Zero => Disturbance::Zero,
+            DisturbanceConfig::Constant { force, torque } => {
+                self.finite(&format!("{field}.force"), *force)?;
+                self.finite(&format!("{field}.torque"), *torque)?;
+                Disturbance::Constant {
+                    force: *force,
+                    torque: *torque,
+                }
+            }
+            DisturbanceConfig::Paper { index } => Disturbance::paper(*index),
+            DisturbanceConfig::Sinusoids { force, torque } => {
+                for (name, terms) in [("force", force), ("torque", torque)] {
+                    for (i, s) in terms.iter().enumerate() {
+                        let f = format!("{field}.{name}[{i}]");
+                        self.finite(&format!("{f}.amplitude"), s.amplitude)?;
+                        self.finite(&format!("{f}.rate"), s.rate)?;
+                        self.finite(&format!("{f}.phase"), s.phase)?;
+                    }
+                }
+                Disturbance::Sinusoids {
+                    force: force.clone(),
+                    torque: torque.clone(),
+                }
+            }
+        };
+        Ok(out)
+    }
+
+    fn schedule(
+        &self,
+        field: &str,
+        entries: &[OffsetConfig],
+    ) -> Result<FormationSchedule, ConfigError> {
+        if entries.is_empty() {
+            return Err(self.err(
+                field,
+                "needs at least one offset, e.g. [{ at = 0.0, offset = [-0.5, 0.5] }]",
+            ));
+        }
+        let mut changes = Vec::with_capacity(entries.len());
+        let mut busy_until = f64::NEG_INFINITY;
+        for (i, e) in entries.iter().enumerate() {
+            let f = format!("{field}[{i}]");
+            let at = self.non_negative(&format!("{f}.at"), e.at)?;
+            if i == 0 && at != 0.0 {
+                return Err(self.err(
+                    format!("{f}.at"),
+                    format!("the first offset must start at 0, got {at}"),
+                ));
+            }
+            if i > 0 && at < busy_until {
+                return Err(self.err(
+                    format!("{f}.at"),
+                    format!("must be >= {busy_until} (after the previous offset and its transition), got {at}"),
+                ));
+            }
+            self.all_finite(&format!("{f}.offset"), &e.offset)?;
+            let transition = self.non_negative(&format!("{f}.transition"), e.transition)?;
+            busy_until = at + transition;
+            changes.push(OffsetChange {
+                at,
+                offset: Vector2::new(e.offset[0], e.offset[1]),
+                transition,
+            });
+        }
+        Ok(FormationSchedule::new(changes))
+    }
+}
+
+impl ScenarioFile {
+    /// Checks every field once and builds the [`Scenario`]; `path` names the file in errors.
+    pub fn validate(&self, path: &Path) -> Result<Scenario, ConfigError> {
+        let c = Checker { path };
+        let dt = c.positive("time.step", self.time.step)?;
+        let duration = c.positive("time.duration", self.time.duration)?;
+        let steps = c.whole_steps("time.duration", duration, dt)?;
+        let delay = c.non_negative("link.delay", self.link.delay)?;
+        let delay_steps = c.whole_steps("link.delay", delay, dt)?;
+
+        let plant = PlantParams {
+            mass: c.positive("plant.mass", self.plant.mass)?,
+            inertia: c.positive("plant.inertia", self.plant.inertia)?,
+            hand: c.positive("plant.hand", self.plant.hand)?,
+        };
+        let ctl = &self.controller;
+        let nominal = NominalParams {
+            mass: c.positive("controller.mass", ctl.mass)?,
+            inertia: c.positive("controller.inertia", ctl.inertia)?,
+            hand: plant.hand,
+        };
+        c.all_positive("controller.lambda", &ctl.lambda)?;
+        c.all_positive("controller.k1", &ctl.k1)?;
+        c.all_positive("controller.k2", &ctl.k2)?;
+        let gains = StaGains {
+            k1: ctl.k1,
+            k2: ctl.k2,
+        };
+        let vehicle = |field: &str,
+                       initial: &[f64; 5],
+                       d: &DisturbanceConfig|
+         -> Result<VehicleConfig, ConfigError> {
+            c.all_finite(&format!("{field}.initial"), initial)?;
+            Ok(VehicleConfig {
+                plant,
+                nominal,
+                lambda: ctl.lambda,
+                gains,
+                disturbance: c.disturbance(&format!("{field}.disturbance"), d)?,
+                initial: State::from_array(*initial),
+            })
+        };
+
+        let reference = match &self.leader.reference {
+            ReferenceConfig::Circle { radius, rate } => Reference::Circle {
+                radius: c.positive("leader.reference.radius", *radius)?,
+                rate: c.finite("leader.reference.rate", *rate)?,
+            },
+            ReferenceConfig::Hold { position } => {
+                c.all_finite("leader.reference.position", position)?;
+                Reference::Hold(Vector2::new(position[0], position[1]))
+            }
+        };
+        let leader = RobotSpec {
+            system_id: self.leader.system_id,
+            vehicle: vehicle("leader", &self.leader.initial, &self.leader.disturbance)?,
+        };
+        if leader.system_id == 0 {
+            return Err(c.err(
+                "leader.system_id",
+                "must be 1..=255 (0 is the broadcast id)",
+            ));
+        }
+        if self.followers.is_empty() {
+            return Err(c.err("followers", "needs at least one [[followers]] entry"));
+        }
+        let mut ids = vec![leader.system_id];
+        let mut followers = Vec::with_capacity(self.followers.len());
+        for (i, f) in self.followers.iter().enumerate() {
+            let field = format!("followers[{i}]");
+            let default_id = 2 + i;
+            let system_id = match f.system_id {
+                Some(id) => id,
+                None if default_id <= 255 => default_id as u8,
+                None => {
+                    return Err(c.err(
+                        format!("{field}.system_id"),
+                        "must be set: the default 2 + index is over 255",
+                    ))
+                }
+            };
+            if system_id == 0 || ids.contains(&system_id) {
+                return Err(c.err(
+                    format!("{field}.system_id"),
+                    format!("must be 1..=255 and unique across robots, got {system_id} (taken: {ids:?})"),
+                ));
+            }
+            ids.push(system_id);
+            followers.push(FollowerSpec {
+                robot: RobotSpec {
+                    system_id,
+                    vehicle: vehicle(&field, &f.initial, &f.disturbance)?,
+                },
+                schedule: c.schedule(&format!("{field}.formation"), &f.formation)?,
+            });
+        }
+        let m = &self.metrics;
+        let metrics = MetricWindows {
+            from: c.non_negative("metrics.from", m.from)?,
+            switch: c.non_negative("metrics.switch", m.switch)?,
+            after_switch_from: c.non_negative("metrics.after_switch_from", m.after_switch_from)?,
+        };
+        if !(metrics.from <= metrics.switch && metrics.switch <= metrics.after_switch_from) {
+            return Err(c.err(
+                "metrics",
+                "must satisfy from <= switch <= after_switch_from",
+            ));
+        }
+        Ok(Scenario {
+            name: self.name.clone(),
+            predictor: self.predictor,
+            dt,
+            steps,
+            delay,
+            delay_steps,
+            leader,
+            reference,
+            followers,
+            metrics,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with(replace: &str, by: &str) -> Result<Scenario, ConfigError> {
+        assert!(
+            PAPER_TOML.contains(replace),
+            "test fixture: `{replace}` not in paper.toml"
+        );
+        let text = PAPER_TOML.replacen(replace, by, 1);
+        Scenario::from_toml_str(&text, Path::new("test.toml"))
+    }
+
+    fn message(r: Result<Scenario, ConfigError>) -> String {
+        format!("{}", r.expect_err("config should be refused"))
+    }
+
+    #[test]
+    fn paper_config_encodes_the_scenario() {
+        let s = Scenario::paper();
+        assert_eq!((s.dt, s.steps, s.delay_steps), (0.001, 30000, 400));
+        assert_eq!(
+            s.leader.vehicle.plant,
+            PlantParams {
+                mass: 0.2,
+                inertia: 6.89e-5,
+                hand: 0.045
+            }
+        );
+        assert_eq!(
+            s.leader.vehicle.nominal,
+            NominalParams {
+                mass: 0.16,
+                inertia: 1.2e-4,
+                hand: 0.045
+            }
+        );
+        assert_eq!(
+            s.leader.vehicle.gains,
+            StaGains {
+                k1: [100.0; 2],
+                k2: [100.0; 2]
+            }
+        );
+        assert_eq!(s.leader.vehicle.lambda, [1.0, 1.0]);
+        assert_eq!(
+            s.reference,
+            Reference::Circle {
+                radius: 1.0,
+                rate: 0.2
+            }
+        );
+        assert_eq!(s.leader.vehicle.disturbance, Disturbance::paper(0));
+        assert_eq!(s.leader.vehicle.initial, State::default());
+        assert_eq!(s.followers.len(), 2);
+        let f1 = &s.followers[0];
+        assert_eq!(
+            f1.robot.vehicle.initial,
+            State::from_array([-1.0, 1.0, 0.0, 0.0, 0.3])
+        );
+        assert_eq!(f1.robot.vehicle.disturbance, Disturbance::paper(1));
+        assert_eq!(f1.schedule.offset(14.9), Vector4::new(-0.5, 0.5, 0.0, 0.0));
+        assert_eq!(f1.schedule.offset(15.0), Vector4::new(0.0, 0.6, 0.0, 0.0));
+        let f2 = &s.followers[1];
+        assert_eq!(
+            f2.robot.vehicle.initial,
+            State::from_array([-1.0, -1.0, 0.0, 0.0, -0.3])
+        );
+        assert_eq!(f2.robot.vehicle.disturbance, Disturbance::paper(2));
+        assert_eq!(f2.schedule.offset(0.0), Vector4::new(-0.5, -0.5, 0.0, 0.0));
+        assert_eq!(f2.schedule.offset(29.0), Vector4::new(0.0, -0.6, 0.0, 0.0));
+        assert_eq!(
+            s.metrics,
+            MetricWindows {
+                from: 2.0,
+                switch: 15.0,
+                after_switch_from: 17.0
+            }
+        );
+        assert_eq!(s.predictor, PredictorKind::Robust);
+    }
+
+    #[test]
+    fn unknown_key_is_refused_with_its_name() {
+        let m = message(with("[plant]", "[plant]\nmas = 0.3"));
+        assert!(m.contains("test.toml") && m.contains("mas"), "{m}");
+    }
+
+    #[test]
+    fn bad_values_name_their_field() {
+        let cases = [
+            ("step = 0.001", "step = 0.0", "time.step"),
+            ("step = 0.001", "step = -0.001", "time.step"),
+            ("delay = 0.4", "delay = 0.4005", "link.delay"),
+            (
+                "k1 = [100.0, 100.0]",
+                "k1 = [100.0, 0.0]",
+                "controller.k1[1]",
+            ),
+            (
+                "k2 = [100.0, 100.0]",
+                "k2 = [-1.0, 100.0]",
+                "controller.k2[0]",
+            ),
+            ("mass = 0.2", "mass = nan", "plant.mass"),
+            ("radius = 1.0", "radius = inf", "leader.reference.radius"),
+            (
+                "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]",
+                "initial = [-1.0, nan, 0.0, 0.0, 0.3]",
+                "followers[0].initial[1]",
+            ),
+        ];
+        for (from, to, field) in cases {
+            let m = message(with(from, to));
+            assert!(
+                m.starts_with("test.toml: field `") && m.contains(&format!("`{field}`")),
+                "{to}: {m}"
+            );
+        }
+    }
+
+    #[test]
+    fn bad_schedule_is_refused() {
+        let m = message(with("at = 15.0", "at = -1.0"));
+        assert!(m.contains("followers[0].formation[1].at"), "{m}");
+    }
+
+    #[test]
+    fn missing_file_names_it() {
+        let m = format!(
+            "{}",
+            Scenario::load(Path::new("/nonexistent/x.toml")).unwrap_err()
+        );
+        assert!(m.contains("/nonexistent/x.toml"), "{m}");
+    }
+}

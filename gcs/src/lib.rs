@@ -1,0 +1,23 @@
+//! Ground station of the formation manager, as a pure core plus the outputs it writes.
+//!
+//! - [`predictor`]: the leader-state predictors (eq. 17-19) with sliding-sum windows.
+//! - [`formation`]: the followers' offsets over time.
+//! - [`station`]: the formation logic the ground station runs, shared by simulation and network.
+//! - [`config`]: the scenario files and their validation.
+//! - [`world`]: the closed loop on virtual time (ground station, vehicles, delay line).
+//! - [`metrics`], [`report`], [`plot`]: the summary, its CSV/JSON/table forms and the figures.
+
+pub mod config;
+pub mod formation;
+pub mod metrics;
+pub mod plot;
+pub mod predictor;
+pub mod report;
+mod ring;
+pub mod simulate;
+pub mod station;
+pub mod world;
+
+pub use config::{ConfigError, Scenario};
+pub use predictor::{Predictor, PredictorKind};
+pub use world::World;

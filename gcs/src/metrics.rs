@@ -1,0 +1,148 @@
+//! The summary metrics of SCENARIO.md: prediction error `|zeta_o(t_k) - zeta_bar_o(t_k - r)|`
+//! and formation error `|p_i - p_o - L_i|`, reduced to RMS and maximum over the configured
+//! windows. Both the simulation and the networked runtime feed the same accumulator.
+
+use crate::config::MetricWindows;
+use serde::Serialize;
+
+/// The reduced metrics of one run, with the keys SCENARIO.md defines.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Summary {
+    /// RMS prediction error over `t >= from` [m, m/s mixed, as in Fig. 5 top].
+    pub prediction_rms: f64,
+    /// Maximum prediction error over `t >= from`.
+    pub prediction_max: f64,
+    /// RMS formation error over `t >= from`, followers pooled [m].
+    pub formation_rms: f64,
+    /// Maximum formation error over `t >= from` [m].
+    pub formation_max: f64,
+    /// RMS formation error over `from <= t < switch` [m].
+    pub formation_rms_before_switch: f64,
+    /// RMS formation error over `t >= after_switch_from` [m].
+    pub formation_rms_after_switch: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Rms {
+    sum_sq: f64,
+    count: u64,
+    max: f64,
+}
+
+impl Rms {
+    fn add(&mut self, e: f64) {
+        self.sum_sq += e * e;
+        self.count += 1;
+        self.max = self.max.max(e);
+    }
+
+    /// NaN when no sample fell in the window, so an empty window is never mistaken for zero.
+    fn rms(&self) -> f64 {
+        if self.count == 0 {
+            f64::NAN
+        } else {
+            (self.sum_sq / self.count as f64).sqrt()
+        }
+    }
+
+    fn max(&self) -> f64 {
+        if self.count == 0 {
+            f64::NAN
+        } else {
+            self.max
+        }
+    }
+}
+
+/// Accumulates samples into a [`Summary`].
+#[derive(Debug, Clone)]
+pub struct MetricsAccumulator {
+    windows: MetricWindows,
+    prediction: Rms,
+    formation: Rms,
+    before: Rms,
+    after: Rms,
+}
+
+impl MetricsAccumulator {
+    /// An empty accumulator.
+    pub fn new(windows: MetricWindows) -> Self {
+        Self {
+            windows,
+            prediction: Rms::default(),
+            formation: Rms::default(),
+            before: Rms::default(),
+            after: Rms::default(),
+        }
+    }
+
+    /// A prediction-error sample at `t`.
+    pub fn add_prediction(&mut self, t: f64, error: f64) {
+        if t >= self.windows.from {
+            self.prediction.add(error);
+        }
+    }
+
+    /// A formation-error sample of one follower at `t`.
+    pub fn add_formation(&mut self, t: f64, error: f64) {
+        let w = &self.windows;
+        if t < w.from {
+            return;
+        }
+        self.formation.add(error);
+        if t < w.switch {
+            self.before.add(error);
+        }
+        if t >= w.after_switch_from {
+            self.after.add(error);
+        }
+    }
+
+    /// The reduced metrics.
+    pub fn summary(&self) -> Summary {
+        Summary {
+            prediction_rms: self.prediction.rms(),
+            prediction_max: self.prediction.max(),
+            formation_rms: self.formation.rms(),
+            formation_max: self.formation.max(),
+            formation_rms_before_switch: self.before.rms(),
+            formation_rms_after_switch: self.after.rms(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn windows_select_the_right_samples() {
+        let mut m = MetricsAccumulator::new(MetricWindows {
+            from: 2.0,
+            switch: 15.0,
+            after_switch_from: 17.0,
+        });
+        m.add_formation(1.0, 100.0); // ignored
+        m.add_formation(3.0, 3.0); // before
+        m.add_formation(16.0, 4.0); // neither window but overall
+        m.add_formation(20.0, 0.0); // after
+        m.add_prediction(0.5, 9.0);
+        m.add_prediction(2.0, 2.0);
+        let s = m.summary();
+        assert_eq!(s.formation_max, 4.0);
+        assert!((s.formation_rms - (25.0f64 / 3.0).sqrt()).abs() < 1e-15);
+        assert_eq!(s.formation_rms_before_switch, 3.0);
+        assert_eq!(s.formation_rms_after_switch, 0.0);
+        assert_eq!((s.prediction_rms, s.prediction_max), (2.0, 2.0));
+    }
+
+    #[test]
+    fn empty_window_is_nan_not_zero() {
+        let m = MetricsAccumulator::new(MetricWindows {
+            from: 2.0,
+            switch: 15.0,
+            after_switch_from: 17.0,
+        });
+        assert!(m.summary().formation_rms.is_nan());
+    }
+}

@@ -1,0 +1,269 @@
+//! What a run leaves behind: the per-step trace as CSV, the summary as JSON and as a table, and
+//! the paper's figures as PNG (Fig. 5 top and bottom, Figs. 6-7). Used by `gcs simulate` and, from
+//! received telemetry, by the networked runtime.
+
+use crate::metrics::Summary;
+use crate::plot::{render_png, Figure, Marker, PlotError, Series};
+use crate::predictor::PredictorKind;
+use nalgebra::Vector4;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::io::{self, Write};
+use std::path::{Path, PathBuf};
+
+/// One follower at one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FollowerRow {
+    /// Its zeta `[x, y, vx, vy]`.
+    pub zeta: Vector4<f64>,
+    /// The target it tracks.
+    pub target: Vector4<f64>,
+    /// `|p_i - p_o - L_i|` [m].
+    pub formation_error: f64,
+}
+
+/// One sample of a run.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TraceRow {
+    /// Time [s].
+    pub t: f64,
+    /// The leader's zeta.
+    pub leader: Vector4<f64>,
+    /// The leader prediction that lands at t, `zeta_bar_o(t - r)`.
+    pub prediction: Vector4<f64>,
+    /// `|zeta_o(t) - zeta_bar_o(t - r)|`.
+    pub prediction_error: f64,
+    /// Followers in config order.
+    pub followers: Vec<FollowerRow>,
+}
+
+/// The time series of one run with one predictor.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Trace {
+    /// Samples in time order.
+    pub rows: Vec<TraceRow>,
+}
+
+impl Trace {
+    /// Writes the trace as CSV: one row per sample, `t` then the leader, the arrived
+    /// prediction, the prediction error, then per follower i (1-based) its position, velocity,
+    /// target position and formation error. Floats use the shortest text that reads back to the
+    /// same value, so equal traces give equal bytes.
+    pub fn write_csv(&self, out: &mut impl Write) -> io::Result<()> {
+        let n = self.rows.first().map_or(0, |r| r.followers.len());
+        let mut header = String::from(
+            "t,leader_x,leader_y,leader_vx,leader_vy,pred_x,pred_y,pred_vx,pred_vy,prediction_error",
+        );
+        for i in 1..=n {
+            for col in [
+                "x",
+                "y",
+                "vx",
+                "vy",
+                "target_x",
+                "target_y",
+                "formation_error",
+            ] {
+                header.push_str(&format!(",f{i}_{col}"));
+            }
+        }
+        writeln!(out, "{header}")?;
+        for r in &self.rows {
+            let (l, p) = (&r.leader, &r.prediction);
+            write!(
+                out,
+                "{},{},{},{},{},{},{},{},{},{}",
+                r.t, l[0], l[1], l[2], l[3], p[0], p[1], p[2], p[3], r.prediction_error
+            )?;
+            for f in &r.followers {
+                let (z, g) = (&f.zeta, &f.target);
+                write!(
+                    out,
+                    ",{},{},{},{},{},{},{}",
+                    z[0], z[1], z[2], z[3], g[0], g[1], f.formation_error
+                )?;
+            }
+            writeln!(out)?;
+        }
+        Ok(())
+    }
+
+    /// Writes the CSV to `path`.
+    pub fn save_csv(&self, path: &Path) -> io::Result<()> {
+        let mut w = io::BufWriter::new(std::fs::File::create(path)?);
+        self.write_csv(&mut w)?;
+        w.flush()
+    }
+
+    /// `|eps(t)|` of the global formation error vector (eq. 20 stacked over followers), per
+    /// sample, as Fig. 5 bottom plots it.
+    fn global_formation_error(&self) -> Vec<(f64, f64)> {
+        self.rows
+            .iter()
+            .map(|r| {
+                (
+                    r.t,
+                    r.followers
+                        .iter()
+                        .map(|f| f.formation_error.powi(2))
+                        .sum::<f64>()
+                        .sqrt(),
+                )
+            })
+            .collect()
+    }
+}
+
+/// The JSON document `gcs simulate --json` prints and every run writes as `summary.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SummaryDoc {
+    /// Scenario name.
+    pub scenario: String,
+    /// Metrics per predictor name.
+    pub predictors: BTreeMap<String, Summary>,
+}
+
+impl SummaryDoc {
+    /// A document from per-predictor results.
+    pub fn new(scenario: &str, results: &[(PredictorKind, Summary)]) -> Self {
+        Self {
+            scenario: scenario.to_string(),
+            predictors: results
+                .iter()
+                .map(|(k, s)| (k.name().to_string(), *s))
+                .collect(),
+        }
+    }
+
+    /// Pretty JSON text.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("summary serializes")
+    }
+}
+
+/// A readable table of the summary, one row per predictor.
+pub fn summary_table(scenario: &str, results: &[(PredictorKind, Summary)]) -> String {
+    let mut s = format!(
+        "scenario {scenario}: prediction error |zeta_o(t) - zeta_bar_o(t - r)|, formation error |p_i - p_o - L_i| [m]\n"
+    );
+    s.push_str(&format!(
+        "{:<17} {:>10} {:>10} {:>10} {:>10} {:>12} {:>12}\n",
+        "predictor", "pred rms", "pred max", "form rms", "form max", "form before", "form after"
+    ));
+    for (k, m) in results {
+        s.push_str(&format!(
+            "{:<17} {:>10.6} {:>10.6} {:>10.6} {:>10.6} {:>12.6} {:>12.6}\n",
+            k.name(),
+            m.prediction_rms,
+            m.prediction_max,
+            m.formation_rms,
+            m.formation_max,
+            m.formation_rms_before_switch,
+            m.formation_rms_after_switch
+        ));
+    }
+    s
+}
+
+/// Lowest value drawn on the log-scale error plots.
+const LOG_FLOOR: f64 = 1e-5;
+
+/// Renders the figures for `traces` into `dir` and returns the files written:
+/// `prediction_error.png` and `formation_error.png` comparing every predictor (Fig. 5), and
+/// `trajectories_<predictor>.png` for each (Figs. 6-7), the robots' positions at `switch` marked.
+pub fn render_figures(
+    dir: &Path,
+    traces: &[(PredictorKind, &Trace)],
+    switch: f64,
+) -> Result<Vec<PathBuf>, PlotError> {
+    let mut written = Vec::new();
+    let switch_line = vec![(switch, "formation switch".to_string())];
+    let comparison = |title: &str, y: &str, f: &dyn Fn(&Trace) -> Vec<(f64, f64)>| Figure {
+        title: title.to_string(),
+        x_label: "time [s]".to_string(),
+        y_label: y.to_string(),
+        // Errors touch zero where curves cross; on a log axis those dips would dwarf the rest,
+        // so values are drawn no lower than LOG_FLOOR (the CSV keeps the exact numbers).
+        series: traces
+            .iter()
+            .map(|(k, t)| Series {
+                label: k.name().to_string(),
+                points: f(t)
+                    .into_iter()
+                    .map(|(x, y)| (x, y.max(LOG_FLOOR)))
+                    .collect(),
+            })
+            .collect(),
+        vertical_lines: switch_line.clone(),
+        markers: vec![],
+        log_y: true,
+        equal_aspect: false,
+    };
+    let fig = comparison(
+        "Leader prediction error (Fig. 5 top)",
+        "|zeta_o(t) - zeta_bar_o(t-r)|",
+        &|t: &Trace| t.rows.iter().map(|r| (r.t, r.prediction_error)).collect(),
+    );
+    let path = dir.join("prediction_error.png");
+    render_png(&path, &fig, 1200, 700)?;
+    written.push(path);
+    let fig = comparison(
+        "Formation error (Fig. 5 bottom)",
+        "|eps(t)| [m], followers stacked",
+        &|t: &Trace| t.global_formation_error(),
+    );
+    let path = dir.join("formation_error.png");
+    render_png(&path, &fig, 1200, 700)?;
+    written.push(path);
+
+    for (kind, trace) in traces {
+        let n = trace.rows.first().map_or(0, |r| r.followers.len());
+        let mut series = vec![Series {
+            label: "leader".to_string(),
+            points: trace
+                .rows
+                .iter()
+                .map(|r| (r.leader[0], r.leader[1]))
+                .collect(),
+        }];
+        for i in 0..n {
+            series.push(Series {
+                label: format!("follower {}", i + 1),
+                points: trace
+                    .rows
+                    .iter()
+                    .map(|r| (r.followers[i].zeta[0], r.followers[i].zeta[1]))
+                    .collect(),
+            });
+        }
+        let mut markers = Vec::new();
+        if let Some(r) = trace.rows.iter().find(|r| r.t >= switch) {
+            markers.push(Marker {
+                label: format!("leader @ {switch} s"),
+                x: r.leader[0],
+                y: r.leader[1],
+            });
+            for (i, f) in r.followers.iter().enumerate() {
+                markers.push(Marker {
+                    label: format!("f{} @ {switch} s", i + 1),
+                    x: f.zeta[0],
+                    y: f.zeta[1],
+                });
+            }
+        }
+        let fig = Figure {
+            title: format!("Trajectories, {} predictor (Figs. 6-7)", kind.name()),
+            x_label: "x [m]".to_string(),
+            y_label: "y [m]".to_string(),
+            series,
+            vertical_lines: vec![],
+            markers,
+            log_y: false,
+            equal_aspect: true,
+        };
+        let path = dir.join(format!("trajectories_{}.png", kind.name()));
+        render_png(&path, &fig, 1000, 900)?;
+        written.push(path);
+    }
+    Ok(written)
+}

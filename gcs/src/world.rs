@@ -1,0 +1,225 @@
+//! The simulation world: the ground station's formation manager, the leader and follower
+//! vehicles and a constant delay line, all on virtual time and stepped exactly as SCENARIO.md
+//! says. Deterministic: no clock, no randomness, no threads.
+//!
+//! Step k, at t_k = k dt: every robot computes Omega from its state at t_k (the leader tracks
+//! its reference, each follower the target that was sent N steps ago); the ground station
+//! updates its predictor with the leader's zeta and the input held over the previous step and
+//! sends each follower's new target into the delay line; every plant advances one RK4 step.
+
+use crate::config::Scenario;
+use crate::metrics::{MetricsAccumulator, Summary};
+use crate::predictor::PredictorKind;
+use crate::ring::Ring;
+use crate::station::FormationManager;
+use nalgebra::{Vector2, Vector4};
+use vehicle_sim::Vehicle;
+
+/// One follower at one step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FollowerSample {
+    /// Its zeta.
+    pub zeta: Vector4<f64>,
+    /// The target it tracks (arrived from the ground station).
+    pub target: Vector4<f64>,
+    /// Its sliding variable s.
+    pub sliding: Vector2<f64>,
+    /// `|p_i - p_o - L_i(t)|` [m].
+    pub formation_error: f64,
+}
+
+/// What happened at one step; borrowed from the world, valid until the next step.
+#[derive(Debug, Clone, Copy)]
+pub struct StepView<'a> {
+    /// Step index k.
+    pub k: usize,
+    /// t_k [s].
+    pub t: f64,
+    /// `zeta_o(t_k)`.
+    pub leader_zeta: Vector4<f64>,
+    /// The leader's target at t_k.
+    pub leader_target: Vector4<f64>,
+    /// The leader's Omega at t_k.
+    pub leader_omega: Vector2<f64>,
+    /// The prediction sent at t_k.
+    pub prediction_sent: Vector4<f64>,
+    /// `zeta_bar_o(t_k - r)`, the prediction that lands at t_k.
+    pub prediction_arrived: Vector4<f64>,
+    /// `|zeta_o(t_k) - zeta_bar_o(t_k - r)|`.
+    pub prediction_error: f64,
+    /// The followers, in config order.
+    pub followers: &'a [FollowerSample],
+}
+
+/// The whole closed loop on virtual time.
+#[derive(Debug, Clone)]
+pub struct World {
+    dt: f64,
+    steps: usize,
+    k: usize,
+    station: FormationManager,
+    leader: Vehicle,
+    followers: Vec<Vehicle>,
+    /// Targets in flight to each follower.
+    links: Vec<Ring<Vector4<f64>>>,
+    /// Predictions in flight, kept to measure the prediction error on arrival.
+    predictions: Ring<Vector4<f64>>,
+    leader_omega_prev: Vector2<f64>,
+    samples: Vec<FollowerSample>,
+    metrics: MetricsAccumulator,
+}
+
+impl World {
+    /// The world at t = 0 for `scenario` with the ground station running `kind`.
+    pub fn new(scenario: &Scenario, kind: PredictorKind) -> Self {
+        let n = scenario.delay_steps;
+        let dt = scenario.dt;
+        let zeta0 = scenario.leader_zeta0();
+        let station = FormationManager::new(scenario, kind, dt);
+        // Before t = 0 the leader was at rest at zeta0: every target in flight is zeta0 plus
+        // the offset that applies when it lands at t_m = m dt, m = 0 .. N-1.
+        let links = (0..scenario.followers.len())
+            .map(|i| Ring::from_fn(n, |m| zeta0 + station.offset(i, m as f64 * dt)))
+            .collect();
+        Self {
+            dt,
+            steps: scenario.steps,
+            k: 0,
+            leader: Vehicle::new(&scenario.leader.vehicle),
+            followers: scenario
+                .followers
+                .iter()
+                .map(|f| Vehicle::new(&f.robot.vehicle))
+                .collect(),
+            links,
+            predictions: Ring::filled(n, zeta0),
+            leader_omega_prev: Vector2::zeros(),
+            samples: vec![FollowerSample::default(); scenario.followers.len()],
+            metrics: MetricsAccumulator::new(scenario.metrics),
+            station,
+        }
+    }
+
+    /// True once every step of the scenario has run.
+    pub fn done(&self) -> bool {
+        self.k >= self.steps
+    }
+
+    /// Runs step k and returns what happened at t_k.
+    pub fn step(&mut self) -> StepView<'_> {
+        let (k, dt) = (self.k, self.dt);
+        let t = k as f64 * dt;
+
+        let leader_target = self.station.leader_target(t);
+        let leader_zeta = self.leader.zeta();
+        let leader_omega = self.leader.control(&leader_target, dt).omega;
+        let p_o = Vector2::new(leader_zeta[0], leader_zeta[1]);
+
+        let prediction_sent = self
+            .station
+            .on_leader_state(leader_zeta, self.leader_omega_prev);
+        self.leader_omega_prev = leader_omega;
+        let prediction_arrived = self.predictions.shift(prediction_sent);
+        let prediction_error = (leader_zeta - prediction_arrived).norm();
+        self.metrics.add_prediction(t, prediction_error);
+
+        for (i, follower) in self.followers.iter_mut().enumerate() {
+            let sent = self.station.follower_target(i, t);
+            let target = self.links[i].shift(sent);
+            let zeta = follower.zeta();
+            let out = follower.control(&target, dt);
+            let offset = self.station.offset(i, t);
+            let formation_error =
+                (Vector2::new(zeta[0], zeta[1]) - p_o - Vector2::new(offset[0], offset[1])).norm();
+            self.metrics.add_formation(t, formation_error);
+            self.samples[i] = FollowerSample {
+                zeta,
+                target,
+                sliding: out.sliding,
+                formation_error,
+            };
+        }
+
+        self.leader.advance(t, dt);
+        for f in &mut self.followers {
+            f.advance(t, dt);
+        }
+        self.k += 1;
+        StepView {
+            k,
+            t,
+            leader_zeta,
+            leader_target,
+            leader_omega,
+            prediction_sent,
+            prediction_arrived,
+            prediction_error,
+            followers: &self.samples,
+        }
+    }
+
+    /// Runs to the end, calling `observe` on every step.
+    pub fn run(&mut self, mut observe: impl FnMut(&StepView<'_>)) -> Summary {
+        while !self.done() {
+            let view = self.step();
+            observe(&view);
+        }
+        self.metrics.summary()
+    }
+
+    /// The metrics so far.
+    pub fn summary(&self) -> Summary {
+        self.metrics.summary()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(kind: PredictorKind) -> Summary {
+        World::new(&Scenario::paper(), kind).run(|_| {})
+    }
+
+    #[test]
+    fn paper_scenario_reaches_and_holds_the_formation() {
+        let mut world = World::new(&Scenario::paper(), PredictorKind::Robust);
+        let (mut initial, mut held_before, mut held_after) = (0.0_f64, 0.0_f64, 0.0_f64);
+        let summary = world.run(|v| {
+            let worst = v
+                .followers
+                .iter()
+                .map(|f| f.formation_error)
+                .fold(0.0, f64::max);
+            if v.k == 0 {
+                initial = worst;
+            } else if (5.0..15.0).contains(&v.t) {
+                held_before = held_before.max(worst);
+            } else if v.t >= 20.0 {
+                held_after = held_after.max(worst);
+            }
+        });
+        // Followers start sqrt(0.5^2 + 0.5^2) = 0.71 m from their slots.
+        assert!(initial > 0.7, "initial formation error {initial}");
+        // Reached within 5 s, held until the switch, reached again within 5 s of the switch.
+        assert!(held_before < 0.06, "before the switch: {held_before}");
+        assert!(held_after < 0.06, "after the switch: {held_after}");
+        assert!(summary.formation_rms_after_switch < 0.03, "{summary:?}");
+        // The worst moment is the 0.51 m jump of the offsets at the switch itself.
+        assert!(summary.formation_max < 0.55, "{summary:?}");
+    }
+
+    #[test]
+    fn robust_beats_standard_as_in_fig_5() {
+        let standard = run(PredictorKind::Standard);
+        let robust = run(PredictorKind::Robust);
+        assert!(
+            robust.prediction_rms < standard.prediction_rms,
+            "{robust:?} vs {standard:?}"
+        );
+        assert!(
+            robust.formation_rms_after_switch < standard.formation_rms_after_switch,
+            "{robust:?} vs {standard:?}"
+        );
+    }
+}

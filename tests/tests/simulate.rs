@@ -1,0 +1,162 @@
+//! `gcs simulate` as a user runs it: the real binary, real files.
+
+mod common;
+
+use common::{bin, root, run_with_timeout, scratch};
+use std::process::Command;
+use std::time::Duration;
+
+const LIMIT: Duration = Duration::from_secs(120);
+
+fn simulate(args: &[&str]) -> std::process::Output {
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.arg("simulate").args(args);
+    run_with_timeout(cmd, LIMIT)
+}
+
+#[test]
+fn json_summary_has_every_predictor_and_metric() {
+    let out_dir = scratch("json");
+    let config = root().join("configs/paper.toml");
+    let out = simulate(&[
+        config.to_str().unwrap(),
+        "--json",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let doc: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
+    assert_eq!(doc["scenario"], "paper");
+    let preds = doc["predictors"].as_object().unwrap();
+    let names: Vec<_> = preds.keys().cloned().collect();
+    assert_eq!(
+        names,
+        [
+            "kinematic",
+            "none",
+            "robust",
+            "robust-kinematic",
+            "standard"
+        ]
+    );
+    for (name, m) in preds {
+        for key in [
+            "prediction_rms",
+            "prediction_max",
+            "formation_rms",
+            "formation_max",
+            "formation_rms_before_switch",
+            "formation_rms_after_switch",
+        ] {
+            let v = m[key]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{name}.{key} missing"));
+            assert!(v.is_finite() && v >= 0.0, "{name}.{key} = {v}");
+        }
+    }
+    // The paper's Fig. 5: robust beats standard in prediction and in formation after the switch.
+    let m = |p: &str, k: &str| preds[p][k].as_f64().unwrap();
+    assert!(m("robust", "prediction_rms") < m("standard", "prediction_rms"));
+    assert!(
+        m("robust", "formation_rms_after_switch") < m("standard", "formation_rms_after_switch")
+    );
+    for f in [
+        "summary.json",
+        "trace_robust.csv",
+        "prediction_error.png",
+        "formation_error.png",
+        "trajectories_robust.png",
+        "trajectories_standard.png",
+    ] {
+        let bytes = std::fs::read(out_dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        assert!(bytes.len() > 100, "{f} is too small");
+        if f.ends_with(".png") {
+            assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{f} is not a PNG");
+        }
+    }
+    let csv = std::fs::read_to_string(out_dir.join("trace_robust.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 30_001, "header plus one row per step");
+    let _ = std::fs::remove_dir_all(out_dir);
+}
+
+#[test]
+fn two_runs_give_identical_csv_bytes() {
+    let (a, b) = (scratch("det-a"), scratch("det-b"));
+    for dir in [&a, &b] {
+        let out = simulate(&["--predictor", "robust", "--out", dir.to_str().unwrap()]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let read = |d: &std::path::Path| std::fs::read(d.join("trace_robust.csv")).unwrap();
+    assert!(read(&a) == read(&b), "traces differ between identical runs");
+    assert!(
+        !a.join("trace_standard.csv").exists(),
+        "--predictor must run only that predictor"
+    );
+    let _ = (std::fs::remove_dir_all(a), std::fs::remove_dir_all(b));
+}
+
+#[test]
+fn table_lists_every_predictor() {
+    let dir = scratch("table");
+    let out = simulate(&["--out", dir.to_str().unwrap()]);
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    for name in [
+        "none",
+        "kinematic",
+        "standard",
+        "robust",
+        "robust-kinematic",
+    ] {
+        assert!(
+            text.lines().any(|l| l.starts_with(name)),
+            "no row for {name}:\n{text}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn invalid_config_is_refused_naming_file_and_field() {
+    let dir = scratch("badcfg");
+    let paper = std::fs::read_to_string(root().join("configs/paper.toml")).unwrap();
+    let cases = [
+        ("step = 0.001", "step = -0.001", "time.step"),
+        ("delay = 0.4", "delay = 0.4003", "link.delay"),
+        (
+            "k2 = [100.0, 100.0]",
+            "k2 = [100.0, 0.0]",
+            "controller.k2[1]",
+        ),
+        ("hand = 0.045", "hand = nan", "plant.hand"),
+        ("[link]", "[link]\nlatency = 3", "latency"),
+    ];
+    for (i, (from, to, field)) in cases.iter().enumerate() {
+        let path = dir.join(format!("bad{i}.toml"));
+        std::fs::write(&path, paper.replacen(from, to, 1)).unwrap();
+        let out = simulate(&[
+            path.to_str().unwrap(),
+            "--out",
+            dir.join("o").to_str().unwrap(),
+        ]);
+        assert!(!out.status.success(), "{to} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(path.to_str().unwrap()) && err.contains(field),
+            "{to}: {err}"
+        );
+    }
+    let out = simulate(&["--predictor", "smith"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("robust-kinematic"));
+    let _ = std::fs::remove_dir_all(dir);
+}

@@ -1,0 +1,301 @@
+//! The vehicle's controller: the sliding variable (eq. 21), the super-twisting algorithm
+//! (eq. 23) and the nominal-parameter input map `u = beta_hat^-1 Omega` (eq. 10).
+//!
+//! The controller knows only nominal parameters (`m_hat`, `I_hat`, exact `l`); the difference
+//! to the true plant, the drift term alpha (eq. 8) and the disturbance all end up in the
+//! perturbation p (eq. 12) that the super-twisting loop rejects.
+
+use crate::plant::{Input, State};
+use nalgebra::{Vector2, Vector4};
+use serde::{Deserialize, Serialize};
+
+/// Parameters the controller believes the plant has.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NominalParams {
+    /// Nominal mass m_hat [kg] (paper Table II: 0.16).
+    pub mass: f64,
+    /// Nominal inertia I_hat [kg m^2] (paper Table II: 1.2e-4).
+    pub inertia: f64,
+    /// Hand distance l [m], known exactly (0.045).
+    pub hand: f64,
+}
+
+impl Default for NominalParams {
+    fn default() -> Self {
+        Self {
+            mass: 0.16,
+            inertia: 1.2e-4,
+            hand: 0.045,
+        }
+    }
+}
+
+/// `u = beta_hat(th)^-1 Omega`, eq. (10), with
+/// `beta_hat = [[cos th / m_hat, -l sin th / I_hat], [sin th / m_hat, l cos th / I_hat]]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NominalFeedback {
+    /// The nominal parameters.
+    pub params: NominalParams,
+}
+
+impl NominalFeedback {
+    /// Maps the auxiliary input Omega [m/s^2] to forces at heading `th`.
+    pub fn input(&self, th: f64, omega: Vector2<f64>) -> Input {
+        // det(beta_hat) = l / (m_hat I_hat) for every th, so the closed-form inverse is
+        // [[m c, m s], [-I s / l, I c / l]].
+        let (s, c) = th.sin_cos();
+        let p = &self.params;
+        Input {
+            force: p.mass * (c * omega.x + s * omega.y),
+            torque: p.inertia / p.hand * (-s * omega.x + c * omega.y),
+        }
+    }
+}
+
+/// `s = lambda * e_p + e_v`, eq. (21), per axis, for the error `e = zeta - target`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlidingVariable {
+    /// lambda per axis [1/s] (paper: 1).
+    pub lambda: Vector2<f64>,
+}
+
+impl SlidingVariable {
+    /// The sliding variable for the tracking error `e = zeta - target`.
+    pub fn eval(&self, e: &Vector4<f64>) -> Vector2<f64> {
+        Vector2::new(self.lambda.x * e[0] + e[2], self.lambda.y * e[1] + e[3])
+    }
+}
+
+/// Super-twisting gains per axis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StaGains {
+    /// k1 per axis (paper: 100).
+    pub k1: [f64; 2],
+    /// k2 per axis (paper: 100).
+    pub k2: [f64; 2],
+}
+
+impl Default for StaGains {
+    fn default() -> Self {
+        Self {
+            k1: [100.0; 2],
+            k2: [100.0; 2],
+        }
+    }
+}
+
+/// The super-twisting algorithm of eq. (23), discretised with forward Euler on nu:
+/// `Omega_k = -k1 sqrt(|s_k|) sign(s_k) + nu_k`, `nu_{k+1} = nu_k - k2/2 sign(s_k) dt`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SuperTwisting {
+    /// The gains.
+    pub gains: StaGains,
+    /// The integral state nu.
+    pub nu: Vector2<f64>,
+}
+
+/// `sign(0) = 0`, as SCENARIO.md requires (`f64::signum(0.0)` is 1).
+fn sign(v: f64) -> f64 {
+    if v > 0.0 {
+        1.0
+    } else if v < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+impl SuperTwisting {
+    /// A controller with `nu = 0`.
+    pub fn new(gains: StaGains) -> Self {
+        Self {
+            gains,
+            nu: Vector2::zeros(),
+        }
+    }
+
+    /// Returns Omega for the sliding variable `s`, then advances nu over `dt`.
+    pub fn update(&mut self, s: Vector2<f64>, dt: f64) -> Vector2<f64> {
+        let mut omega = Vector2::zeros();
+        for a in 0..2 {
+            let sg = sign(s[a]);
+            omega[a] = -self.gains.k1[a] * s[a].abs().sqrt() * sg + self.nu[a];
+            self.nu[a] -= 0.5 * self.gains.k2[a] * sg * dt;
+        }
+        omega
+    }
+}
+
+/// What a robot tracks: a 4-vector `[p*, v*]` (position [m], velocity [m/s]).
+pub type Target = Vector4<f64>;
+
+/// One control step's outputs, kept for telemetry and logs.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ControlOutput {
+    /// The tracking error `zeta - target`.
+    pub error: Vector4<f64>,
+    /// The sliding variable s.
+    pub sliding: Vector2<f64>,
+    /// The auxiliary input Omega [m/s^2].
+    pub omega: Vector2<f64>,
+    /// The actuator input u.
+    pub input: Input,
+}
+
+/// Sliding variable, super-twisting loop and nominal feedback together.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Controller {
+    /// eq. (21).
+    pub sliding: SlidingVariable,
+    /// eq. (23).
+    pub sta: SuperTwisting,
+    /// eq. (10).
+    pub feedback: NominalFeedback,
+}
+
+impl Controller {
+    /// A controller with the given nominal parameters, lambda and gains.
+    pub fn new(nominal: NominalParams, lambda: [f64; 2], gains: StaGains) -> Self {
+        Self {
+            sliding: SlidingVariable {
+                lambda: Vector2::new(lambda[0], lambda[1]),
+            },
+            sta: SuperTwisting::new(gains),
+            feedback: NominalFeedback { params: nominal },
+        }
+    }
+
+    /// One control step: the input for state `x` tracking `target`, integral state advanced by
+    /// `dt`.
+    pub fn step(&mut self, x: &State, target: &Target, dt: f64) -> ControlOutput {
+        let error = x.zeta(self.feedback.params.hand) - target;
+        let sliding = self.sliding.eval(&error);
+        let omega = self.sta.update(sliding, dt);
+        let input = self.feedback.input(x.th, omega);
+        ControlOutput {
+            error,
+            sliding,
+            omega,
+            input,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::{PlantParams, Unicycle};
+    use proptest::prelude::*;
+
+    #[test]
+    fn nominal_feedback_inverts_beta_hat() {
+        let p = NominalParams::default();
+        let fb = NominalFeedback { params: p };
+        for th in [-2.0, 0.0, 0.4, 3.0] {
+            let omega = Vector2::new(0.3, -0.8);
+            let u = fb.input(th, omega);
+            let (s, c): (f64, f64) = f64::sin_cos(th);
+            let back_x = c / p.mass * u.force - p.hand * s / p.inertia * u.torque;
+            let back_y = s / p.mass * u.force + p.hand * c / p.inertia * u.torque;
+            assert!((back_x - omega.x).abs() < 1e-12 && (back_y - omega.y).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn feedback_with_true_parameters_gives_double_integrator_plus_alpha() {
+        // With m_hat = m and I_hat = I, the hand acceleration is Omega + alpha (eq. 11-12).
+        let true_p = PlantParams::default();
+        let fb = NominalFeedback {
+            params: NominalParams {
+                mass: true_p.mass,
+                inertia: true_p.inertia,
+                hand: true_p.hand,
+            },
+        };
+        let plant = Unicycle::new(true_p);
+        let x = State {
+            x: 0.0,
+            y: 0.0,
+            v: 0.3,
+            w: 0.7,
+            th: 0.5,
+        };
+        let omega = Vector2::new(0.2, -0.1);
+        let u = fb.input(x.th, omega);
+        let dt = 1e-6;
+        let x2 = plant.rk4_step(&x, u, &crate::Disturbance::Zero, 0.0, dt);
+        let acc = (x2.hand_velocity(true_p.hand) - x.hand_velocity(true_p.hand)) / dt;
+        let (s, c) = x.th.sin_cos();
+        let l = true_p.hand;
+        let alpha = Vector2::new(
+            -x.v * x.w * s - l * x.w * x.w * c,
+            x.v * x.w * c - l * x.w * x.w * s,
+        );
+        assert!((acc - (omega + alpha)).norm() < 1e-4, "acc {acc:?}");
+    }
+
+    #[test]
+    fn sign_of_zero_is_zero() {
+        let mut sta = SuperTwisting::new(StaGains::default());
+        let omega = sta.update(Vector2::zeros(), 1e-3);
+        assert_eq!(omega, Vector2::zeros());
+        assert_eq!(sta.nu, Vector2::zeros());
+    }
+
+    #[test]
+    fn sta_reaches_and_holds_second_order_sliding_on_perturbed_double_integrator() {
+        // s' = a(t) + Omega with |a'| <= delta = 3 < k2 / 2 = 50 (Theorem 1's condition
+        // lambda(K2) > 2 delta), a deliberately large bias in a and a far initial s.
+        let dt = 1e-4;
+        let mut sta = SuperTwisting::new(StaGains::default());
+        let mut s = Vector2::new(2.0, -1.5);
+        let a = |t: f64| Vector2::new(5.0 + 1.0 * (3.0 * t).sin(), -4.0 + 0.5 * (2.0 * t).cos());
+        let mut reached = None;
+        let mut worst_after = (0.0_f64, 0.0_f64);
+        let steps = (6.0 / dt) as usize;
+        for k in 0..steps {
+            let t = k as f64 * dt;
+            let omega = sta.update(s, dt);
+            let ds = a(t) + omega;
+            s += ds * dt;
+            let small = s.amax() < 1e-3 && ds.amax() < 0.5;
+            if reached.is_none() && small {
+                reached = Some(t);
+            }
+            if let Some(t0) = reached {
+                if t > t0 + 0.1 {
+                    worst_after = (worst_after.0.max(s.amax()), worst_after.1.max(ds.amax()));
+                }
+            }
+        }
+        let t0 = reached.expect("sliding neighbourhood never reached");
+        assert!(t0 < 3.0, "reached only at {t0}");
+        // The discrete STA keeps |s| = O(dt^2) and |ds| = O(dt) once sliding.
+        assert!(
+            worst_after.0 < 1e-3,
+            "s left the neighbourhood: {}",
+            worst_after.0
+        );
+        assert!(
+            worst_after.1 < 0.5,
+            "ds/dt left the neighbourhood: {}",
+            worst_after.1
+        );
+    }
+
+    proptest! {
+        #[test]
+        fn controller_output_is_finite_for_finite_input(
+            x in -1e3f64..1e3, y in -1e3f64..1e3, v in -1e2f64..1e2, w in -1e2f64..1e2,
+            th in -1e3f64..1e3, tx in -1e3f64..1e3, tvy in -1e2f64..1e2,
+        ) {
+            let mut c = Controller::new(NominalParams::default(), [1.0, 1.0], StaGains::default());
+            let state = State { x, y, v, w, th };
+            let out = c.step(&state, &Target::new(tx, 0.0, 0.0, tvy), 1e-3);
+            prop_assert!(out.omega.iter().all(|v| v.is_finite()));
+            prop_assert!(out.input.force.is_finite() && out.input.torque.is_finite());
+        }
+    }
+}

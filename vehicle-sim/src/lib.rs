@@ -1,0 +1,14 @@
+//! Vehicle side of the formation manager, as a pure core: the unicycle plant (eq. 1-3), the
+//! disturbance profiles, and the super-twisting controller with nominal-parameter feedback
+//! (eq. 10, 21, 23). No I/O and no clock: time comes in through method arguments. The
+//! `vehicle-sim` binary and the ground station's simulation world drive it.
+
+pub mod controller;
+pub mod disturbance;
+pub mod plant;
+pub mod vehicle;
+
+pub use controller::{ControlOutput, Controller, NominalParams, StaGains, SuperTwisting, Target};
+pub use disturbance::{Disturbance, Sinusoid};
+pub use plant::{Input, PlantParams, State, Unicycle};
+pub use vehicle::{Vehicle, VehicleConfig};

@@ -1,0 +1,86 @@
+//! One robot: its true plant, its disturbance and its controller, advanced in time that the
+//! caller passes in. The vehicle-sim process and the simulation world both drive this.
+
+use crate::controller::{ControlOutput, Controller, NominalParams, StaGains, Target};
+use crate::disturbance::Disturbance;
+use crate::plant::{Input, PlantParams, State, Unicycle};
+use nalgebra::Vector4;
+
+/// Everything needed to build a [`Vehicle`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleConfig {
+    /// True plant parameters.
+    pub plant: PlantParams,
+    /// Parameters the controller assumes.
+    pub nominal: NominalParams,
+    /// Sliding gain lambda per axis.
+    pub lambda: [f64; 2],
+    /// Super-twisting gains.
+    pub gains: StaGains,
+    /// Input disturbance.
+    pub disturbance: Disturbance,
+    /// State at t = 0.
+    pub initial: State,
+}
+
+/// A robot that computes its control from a target and advances its plant.
+#[derive(Debug, Clone)]
+pub struct Vehicle {
+    plant: Unicycle,
+    controller: Controller,
+    disturbance: Disturbance,
+    state: State,
+    input: Input,
+    last: ControlOutput,
+}
+
+impl Vehicle {
+    /// A vehicle at its initial state with the controller's integral state at zero.
+    pub fn new(cfg: &VehicleConfig) -> Self {
+        Self {
+            plant: Unicycle::new(cfg.plant),
+            controller: Controller::new(cfg.nominal, cfg.lambda, cfg.gains),
+            disturbance: cfg.disturbance.clone(),
+            state: cfg.initial,
+            input: Input::default(),
+            last: ControlOutput::default(),
+        }
+    }
+
+    /// Computes the control for `target` from the current state; the input is then held until
+    /// the next call. `dt` is the control period (the step of nu's integration).
+    pub fn control(&mut self, target: &Target, dt: f64) -> ControlOutput {
+        self.last = self.controller.step(&self.state, target, dt);
+        self.input = self.last.input;
+        self.last
+    }
+
+    /// Advances the plant from `t` to `t + dt` with the held input (one RK4 step).
+    pub fn advance(&mut self, t: f64, dt: f64) {
+        self.state = self
+            .plant
+            .rk4_step(&self.state, self.input, &self.disturbance, t, dt);
+    }
+
+    /// `control` then `advance`: one full step at time `t`.
+    pub fn step(&mut self, t: f64, dt: f64, target: &Target) -> ControlOutput {
+        let out = self.control(target, dt);
+        self.advance(t, dt);
+        out
+    }
+
+    /// The true plant state.
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+
+    /// `zeta = [x, y, dx/dt, dy/dt]` of the current state (eq. 3).
+    pub fn zeta(&self) -> Vector4<f64> {
+        self.state.zeta(self.plant.params.hand)
+    }
+
+    /// The outputs of the last control step.
+    pub fn last_control(&self) -> &ControlOutput {
+        &self.last
+    }
+}
