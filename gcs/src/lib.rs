@@ -8,8 +8,11 @@
 //! - [`metrics`], [`report`], [`plot`]: the summary, its CSV/JSON/table forms and the figures.
 
 pub mod config;
+pub mod fleet;
 pub mod formation;
+pub mod ground;
 pub mod metrics;
+pub mod net;
 pub mod plot;
 pub mod predictor;
 pub mod report;

@@ -1,11 +1,22 @@
 //! The `gcs` command: parses arguments, sets up logging and hands over to the library.
+//!
+//! - `gcs simulate [CONFIG]`: the scenario on virtual time, every predictor side by side.
+//! - `gcs up [CONFIG]`: the main job: spawns the link emulator and one vehicle-sim per robot on
+//!   loopback and runs the formation over real MAVLink in real time.
+//! - `gcs run --vehicle SYSID=ADDRESS ...`: manages vehicles that already run elsewhere.
 
-use anyhow::Context;
-use clap::{Parser, Subcommand};
+use anyhow::{bail, Context};
+use clap::{Args, Parser, Subcommand};
+use gcs::fleet::{ready_field, sibling_binary, spawn_ready, Fleet};
+use gcs::ground::StationConfig;
+use gcs::net::{self, Attachment, NetConfig, NetOutcome};
 use gcs::report::{summary_table, SummaryDoc};
 use gcs::{PredictorKind, Scenario};
+use proto::address::Endpoint;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 #[derive(Parser)]
 #[command(
@@ -16,6 +27,29 @@ use std::process::ExitCode;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+}
+
+/// Options shared by the networked commands.
+#[derive(Args)]
+struct NetArgs {
+    /// Predictor to run (default: the config's `predictor`).
+    #[arg(long)]
+    predictor: Option<PredictorKind>,
+    /// Print the summary as one JSON object instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Copy every frame to this endpoint too, e.g. udpout:127.0.0.1:14550 (repeatable).
+    #[arg(long)]
+    forward: Vec<Endpoint>,
+    /// The ground station's MAVLink system id.
+    #[arg(long, default_value_t = 255)]
+    system_id: u8,
+    /// Setpoint rate [Hz].
+    #[arg(long, default_value_t = 50.0)]
+    rate: f64,
+    /// Do not print the status table once a second.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Subcommand)]
@@ -34,6 +68,48 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Spawn the link emulator and every vehicle on loopback and run the formation in real time.
+    Up {
+        /// Scenario file (default: the paper scenario compiled into the binary).
+        config: Option<PathBuf>,
+        /// Output folder (tlog, CSV, summary, figures, child logs).
+        #[arg(long, default_value = "out/up")]
+        out: PathBuf,
+        #[command(flatten)]
+        net: NetArgs,
+    },
+    /// Manage vehicles that already run elsewhere (other machines, serial radios).
+    Run {
+        /// Scenario file (default: the paper scenario compiled into the binary).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// A vehicle and where to reach it, SYSID=ADDRESS (repeatable). Vehicles sharing one
+        /// address share one transport, routed by system id.
+        #[arg(long = "vehicle", value_parser = parse_vehicle, required = true)]
+        vehicles: Vec<(u8, Endpoint)>,
+        /// Output folder.
+        #[arg(long, default_value = "out/run")]
+        out: PathBuf,
+        /// Start after this many seconds even if not every vehicle is up.
+        #[arg(long, default_value_t = 10.0)]
+        wait: f64,
+        #[command(flatten)]
+        net: NetArgs,
+    },
+}
+
+fn parse_vehicle(s: &str) -> Result<(u8, Endpoint), String> {
+    let (id, addr) = s
+        .split_once('=')
+        .ok_or_else(|| format!("expected SYSID=ADDRESS, got {s:?}"))?;
+    let id: u8 = id
+        .parse()
+        .map_err(|_| format!("system id must be 1..=255, got {id:?}"))?;
+    if id == 0 {
+        return Err("system id 0 is the broadcast id; use 1..=255".into());
+    }
+    let ep = addr.parse::<Endpoint>().map_err(|e| e.to_string())?;
+    Ok((id, ep))
 }
 
 fn load(config: Option<&Path>) -> anyhow::Result<Scenario> {
@@ -41,6 +117,215 @@ fn load(config: Option<&Path>) -> anyhow::Result<Scenario> {
         Some(p) => Ok(Scenario::load(p)?),
         None => Ok(Scenario::paper()),
     }
+}
+
+/// Completes on Ctrl-C or SIGTERM.
+async fn shutdown_signal() {
+    let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+        Ok(t) => t,
+        Err(e) => {
+            tracing::warn!("cannot listen for SIGTERM: {e}");
+            let _ = tokio::signal::ctrl_c().await;
+            return;
+        }
+    };
+    tokio::select! {
+        _ = term.recv() => tracing::info!("SIGTERM: stopping"),
+        _ = tokio::signal::ctrl_c() => tracing::info!("SIGINT: stopping"),
+    }
+}
+
+fn net_config(
+    scenario: Scenario,
+    net: &NetArgs,
+    out: PathBuf,
+    wait: Duration,
+) -> anyhow::Result<NetConfig> {
+    if !(net.rate.is_finite() && net.rate > 0.0) {
+        bail!("--rate must be a finite number > 0, got {}", net.rate);
+    }
+    let period = 1.0 / net.rate;
+    let steps = scenario.delay / period;
+    if (steps - steps.round()).abs() > 1e-6 {
+        bail!(
+            "the delay {} s must be a whole number of setpoint periods (1 / --rate = {period} s)",
+            scenario.delay
+        );
+    }
+    Ok(NetConfig {
+        predictor: net.predictor.unwrap_or(scenario.predictor),
+        scenario,
+        station: StationConfig {
+            system_id: net.system_id,
+            setpoint_period: period,
+            ..StationConfig::default()
+        },
+        out,
+        forward: net.forward.clone(),
+        wait,
+        status: !net.quiet,
+    })
+}
+
+fn report(outcome: &NetOutcome, cfg_name: &str, predictor: PredictorKind, json: bool) {
+    if outcome.interrupted {
+        eprintln!("gcs: stopped before the end of the scenario; outputs cover the run so far");
+    }
+    let results = [(predictor, outcome.summary)];
+    if json {
+        println!("{}", SummaryDoc::new(cfg_name, &results).to_json());
+    } else {
+        print!("{}", summary_table(cfg_name, &results));
+        for (id, v) in &outcome.vehicles {
+            let rtt = v
+                .rtt_mean
+                .map_or("-".to_string(), |r| format!("{:.1} ms", r * 1e3));
+            println!(
+                "sysid {id:>3} {:<10} link {:<7} received {:>7}  mean rtt {rtt}",
+                v.role, v.link, v.received
+            );
+        }
+    }
+}
+
+async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow::Result<()> {
+    let scenario = load(config.as_deref())?;
+    let cfg = net_config(
+        scenario.clone(),
+        &net_args,
+        out.clone(),
+        Duration::from_secs(10),
+    )?;
+    std::fs::create_dir_all(out.join("logs"))
+        .with_context(|| format!("creating {}", out.display()))?;
+    let gcs_transport = net::open(&"udpin:127.0.0.1:0".parse()?).await?;
+    let gcs_port = gcs_transport
+        .local_addr()
+        .context("gcs socket has no address")?
+        .port();
+    let files = net::write_vehicle_files(&scenario, &out.join("vehicles"))?;
+    let vehicle_bin = sibling_binary("vehicle-sim")?;
+    let link_bin = sibling_binary("link-emu")?;
+    let timeout = Duration::from_secs(10);
+    let mut fleet = Fleet {
+        children: Vec::new(),
+    };
+    let link = spawn_ready(
+        "link-emu",
+        &link_bin,
+        &[
+            "--a".into(),
+            format!("udpout:127.0.0.1:{gcs_port}"),
+            "--b".into(),
+            "udpin:127.0.0.1:0".into(),
+            "--delay-down".into(),
+            scenario.delay.to_string(),
+            "--delay-up".into(),
+            "0".into(),
+        ],
+        &out.join("logs/link-emu.log"),
+        timeout,
+    )?;
+    let link_b = ready_field(&link.ready, "b")
+        .context("link-emu READY line has no b=")?
+        .to_string();
+    let link_port = link_b
+        .parse::<Endpoint>()?
+        .host_port()
+        .map(|(_, p)| p)
+        .context("link-emu b side has no port")?;
+    fleet.children.push(link);
+    for (sysid, file) in &files {
+        // The leader's own target is not delayed in this setting; followers get theirs through
+        // the link emulator.
+        let port = if *sysid == scenario.leader.system_id {
+            gcs_port
+        } else {
+            link_port
+        };
+        let child = spawn_ready(
+            &format!("vehicle-{sysid}"),
+            &vehicle_bin,
+            &[
+                "--system-id".into(),
+                sysid.to_string(),
+                "--vehicle".into(),
+                file.display().to_string(),
+                "--connect".into(),
+                format!("udpout:127.0.0.1:{port}"),
+                "--gcs-system-id".into(),
+                net_args.system_id.to_string(),
+            ],
+            &out.join(format!("logs/vehicle-{sysid}.log")),
+            timeout,
+        )?;
+        fleet.children.push(child);
+    }
+    tracing::info!(gcs = %gcs_transport.endpoint(), link = %link_b, "fleet started");
+    let ids: Vec<u8> = files.iter().map(|(id, _)| *id).collect();
+    let predictor = cfg.predictor;
+    let outcome = net::run(
+        cfg,
+        vec![Attachment {
+            transport: gcs_transport,
+            vehicles: ids,
+        }],
+        shutdown_signal(),
+    )
+    .await;
+    drop(fleet);
+    let outcome = outcome?;
+    report(&outcome, &scenario.name, predictor, net_args.json);
+    Ok(())
+}
+
+async fn attach(
+    config: Option<PathBuf>,
+    vehicles: Vec<(u8, Endpoint)>,
+    out: PathBuf,
+    wait: f64,
+    net_args: NetArgs,
+) -> anyhow::Result<()> {
+    let scenario = load(config.as_deref())?;
+    if !(wait.is_finite() && wait >= 0.0) {
+        bail!("--wait must be a number of seconds >= 0, got {wait}");
+    }
+    let known: Vec<u8> = std::iter::once(scenario.leader.system_id)
+        .chain(scenario.followers.iter().map(|f| f.robot.system_id))
+        .collect();
+    let mut by_address: BTreeMap<String, (Endpoint, Vec<u8>)> = BTreeMap::new();
+    for (id, ep) in vehicles {
+        if !known.contains(&id) {
+            bail!("--vehicle {id}=...: system id {id} is not in the scenario (its robots are {known:?})");
+        }
+        by_address
+            .entry(ep.to_string())
+            .or_insert_with(|| (ep.clone(), Vec::new()))
+            .1
+            .push(id);
+    }
+    let mut attachments = Vec::new();
+    for (_, (ep, ids)) in by_address {
+        attachments.push(Attachment {
+            transport: net::open(&ep).await?,
+            vehicles: ids,
+        });
+    }
+    let ready: Vec<String> = attachments
+        .iter()
+        .map(|a| a.transport.endpoint().to_string())
+        .collect();
+    eprintln!("READY endpoints={}", ready.join(","));
+    let cfg = net_config(
+        scenario.clone(),
+        &net_args,
+        out,
+        Duration::from_secs_f64(wait),
+    )?;
+    let predictor = cfg.predictor;
+    let outcome = net::run(cfg, attachments, shutdown_signal()).await?;
+    report(&outcome, &scenario.name, predictor, net_args.json);
+    Ok(())
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -67,9 +352,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 print!("{}", summary_table(&scenario.name, &output.results));
                 println!("wrote {} files to {}", output.files.len(), out.display());
             }
+            Ok(())
         }
+        Command::Up { config, out, net } => tokio_runtime()?.block_on(up(config, out, net)),
+        Command::Run {
+            config,
+            vehicles,
+            out,
+            wait,
+            net,
+        } => tokio_runtime()?.block_on(attach(config, vehicles, out, wait, net)),
     }
-    Ok(())
+}
+
+fn tokio_runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting tokio")
 }
 
 fn main() -> ExitCode {

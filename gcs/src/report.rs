@@ -37,6 +37,48 @@ pub struct TraceRow {
     pub followers: Vec<FollowerRow>,
 }
 
+/// Writes the CSV header for `followers` followers (see [`Trace::write_csv`]).
+pub fn write_csv_header(out: &mut impl Write, followers: usize) -> io::Result<()> {
+    let mut header = String::from(
+        "t,leader_x,leader_y,leader_vx,leader_vy,pred_x,pred_y,pred_vx,pred_vy,prediction_error",
+    );
+    for i in 1..=followers {
+        for col in [
+            "x",
+            "y",
+            "vx",
+            "vy",
+            "target_x",
+            "target_y",
+            "formation_error",
+        ] {
+            header.push_str(&format!(",f{i}_{col}"));
+        }
+    }
+    writeln!(out, "{header}")
+}
+
+impl TraceRow {
+    /// Writes this sample as one CSV line (see [`Trace::write_csv`]).
+    pub fn write_csv(&self, out: &mut impl Write) -> io::Result<()> {
+        let (l, p) = (&self.leader, &self.prediction);
+        write!(
+            out,
+            "{},{},{},{},{},{},{},{},{},{}",
+            self.t, l[0], l[1], l[2], l[3], p[0], p[1], p[2], p[3], self.prediction_error
+        )?;
+        for f in &self.followers {
+            let (z, g) = (&f.zeta, &f.target);
+            write!(
+                out,
+                ",{},{},{},{},{},{},{}",
+                z[0], z[1], z[2], z[3], g[0], g[1], f.formation_error
+            )?;
+        }
+        writeln!(out)
+    }
+}
+
 /// The time series of one run with one predictor.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Trace {
@@ -51,39 +93,9 @@ impl Trace {
     /// same value, so equal traces give equal bytes.
     pub fn write_csv(&self, out: &mut impl Write) -> io::Result<()> {
         let n = self.rows.first().map_or(0, |r| r.followers.len());
-        let mut header = String::from(
-            "t,leader_x,leader_y,leader_vx,leader_vy,pred_x,pred_y,pred_vx,pred_vy,prediction_error",
-        );
-        for i in 1..=n {
-            for col in [
-                "x",
-                "y",
-                "vx",
-                "vy",
-                "target_x",
-                "target_y",
-                "formation_error",
-            ] {
-                header.push_str(&format!(",f{i}_{col}"));
-            }
-        }
-        writeln!(out, "{header}")?;
+        write_csv_header(out, n)?;
         for r in &self.rows {
-            let (l, p) = (&r.leader, &r.prediction);
-            write!(
-                out,
-                "{},{},{},{},{},{},{},{},{},{}",
-                r.t, l[0], l[1], l[2], l[3], p[0], p[1], p[2], p[3], r.prediction_error
-            )?;
-            for f in &r.followers {
-                let (z, g) = (&f.zeta, &f.target);
-                write!(
-                    out,
-                    ",{},{},{},{},{},{},{}",
-                    z[0], z[1], z[2], z[3], g[0], g[1], f.formation_error
-                )?;
-            }
-            writeln!(out)?;
+            r.write_csv(out)?;
         }
         Ok(())
     }

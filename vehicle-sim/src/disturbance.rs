@@ -27,8 +27,10 @@ impl Sinusoid {
     }
 }
 
-/// A disturbance profile.
-#[derive(Debug, Clone, PartialEq, Default)]
+/// A disturbance profile. In files: `{ kind = "zero" }`, `{ kind = "constant", force, torque }`
+/// or `{ kind = "sinusoids", force = [..], torque = [..] }`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Disturbance {
     /// No disturbance.
     #[default]
@@ -43,8 +45,10 @@ pub enum Disturbance {
     /// Sums of sinusoids on each channel.
     Sinusoids {
         /// Terms of d_F [N].
+        #[serde(default)]
         force: Vec<Sinusoid>,
         /// Terms of d_tau [N m].
+        #[serde(default)]
         torque: Vec<Sinusoid>,
     },
 }

@@ -5,10 +5,14 @@
 
 pub mod controller;
 pub mod disturbance;
+pub mod file;
 pub mod plant;
+pub mod runtime;
 pub mod vehicle;
 
 pub use controller::{ControlOutput, Controller, NominalParams, StaGains, SuperTwisting, Target};
 pub use disturbance::{Disturbance, Sinusoid};
+pub use file::{paper_robot, VehicleFile, VehicleFileError};
 pub use plant::{Input, PlantParams, State, Unicycle};
+pub use runtime::{RuntimeConfig, SetpointOutcome, VehicleRuntime};
 pub use vehicle::{Vehicle, VehicleConfig};

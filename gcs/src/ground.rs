@@ -1,0 +1,506 @@
+//! The networked ground station as a pure core: fleet bookkeeping (heartbeats, link state,
+//! message rates, measured round-trip delay, latest telemetry per system id), the formation
+//! loop at the setpoint rate (leader estimate, prediction, one setpoint per vehicle), and the
+//! metrics and trace of the run, computed from telemetry as it arrives. Messages come in with
+//! the time they arrived (`handle_message(now, ..)`), outgoing messages come back from
+//! `poll(now)`; the runtime in [`crate::net`] only moves bytes.
+//!
+//! Time: `now` is seconds on the ground station's own clock (from its start). The scenario
+//! clock `t = now - start` begins at `t = -r` once [`GroundStation::begin`] is called, so that
+//! the first follower setpoints, sent during `[-r, 0)`, land at `t = 0` just as the
+//! simulation world's predictions in flight do.
+
+use crate::config::Scenario;
+use crate::metrics::{MetricsAccumulator, Summary};
+use crate::predictor::PredictorKind;
+use crate::report::{FollowerRow, Trace, TraceRow};
+use crate::ring::Ring;
+use crate::station::FormationManager;
+use nalgebra::{Vector2, Vector4};
+use proto::contract::{
+    timesync_request, timesync_rtt, Heartbeat, TargetSetpoint, TelemetryAssembler, VehicleMode,
+    VehicleTelemetry,
+};
+use proto::MavMessage;
+use std::collections::BTreeMap;
+
+/// Timing and identity of the ground station.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StationConfig {
+    /// Its own system id (default 255).
+    pub system_id: u8,
+    /// Setpoint period [s] (default 0.02, 50 Hz); the predictor runs at this step.
+    pub setpoint_period: f64,
+    /// Heartbeat and TIMESYNC period [s] (default 1).
+    pub heartbeat_period: f64,
+    /// A vehicle whose heartbeats stop for this long is marked lost [s] (default 3).
+    pub lost_after: f64,
+}
+
+impl Default for StationConfig {
+    fn default() -> Self {
+        Self {
+            system_id: 255,
+            setpoint_period: 0.02,
+            heartbeat_period: 1.0,
+            lost_after: 3.0,
+        }
+    }
+}
+
+/// What a vehicle is in the formation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The leader.
+    Leader,
+    /// Follower with this index in the scenario.
+    Follower(usize),
+}
+
+/// Link state of one vehicle, as the status table shows it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkState {
+    /// Nothing heard yet.
+    Waiting,
+    /// Heartbeats arriving.
+    Up,
+    /// Heartbeats stopped for longer than `lost_after`.
+    Lost,
+}
+
+impl LinkState {
+    /// Short name for tables and logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            LinkState::Waiting => "waiting",
+            LinkState::Up => "up",
+            LinkState::Lost => "lost",
+        }
+    }
+}
+
+/// Everything the ground station knows about one vehicle.
+#[derive(Debug, Clone)]
+pub struct VehicleEntry {
+    /// Its role.
+    pub role: Role,
+    /// When its last heartbeat arrived [s, station clock].
+    pub last_heartbeat: Option<f64>,
+    /// The mode its last heartbeat reported.
+    pub mode: Option<VehicleMode>,
+    /// Newest complete telemetry and when it arrived.
+    pub telemetry: Option<(f64, VehicleTelemetry)>,
+    /// Latest measured round-trip delay [s] (TIMESYNC).
+    pub rtt: Option<f64>,
+    /// Messages received from it in total.
+    pub received: u64,
+    /// Messages received in the last whole second (the rate).
+    pub rate: f64,
+    window_count: u64,
+    window_start: f64,
+    /// Times it came back after being lost.
+    pub reconnects: u64,
+    state: LinkState,
+}
+
+impl VehicleEntry {
+    fn new(role: Role) -> Self {
+        Self {
+            role,
+            last_heartbeat: None,
+            mode: None,
+            telemetry: None,
+            rtt: None,
+            received: 0,
+            rate: 0.0,
+            window_count: 0,
+            window_start: 0.0,
+            reconnects: 0,
+            state: LinkState::Waiting,
+        }
+    }
+
+    /// Its link state.
+    pub fn state(&self) -> LinkState {
+        self.state
+    }
+
+    /// Its zeta estimated at `now`: the last sample moved along its velocity for its age.
+    fn zeta_at(&self, now: f64) -> Option<Vector4<f64>> {
+        let (rx, tel) = self.telemetry?;
+        let age = (now - rx).max(0.0);
+        Some(Vector4::new(
+            tel.position[0] + tel.velocity[0] * age,
+            tel.position[1] + tel.velocity[1] * age,
+            tel.velocity[0],
+            tel.velocity[1],
+        ))
+    }
+}
+
+/// Something the ground station wants logged, with the station time it happened.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StationEvent {
+    /// A vehicle was heard for the first time.
+    Joined(u8),
+    /// A vehicle's heartbeats stopped.
+    Lost(u8),
+    /// A lost vehicle is back.
+    Returned(u8),
+    /// A vehicle's clock went backwards: it restarted.
+    Restarted(u8),
+}
+
+/// A message to send and who it is for (0 = everyone).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outgoing {
+    /// Target system id, 0 for broadcast.
+    pub target_system: u8,
+    /// The message.
+    pub message: MavMessage,
+}
+
+/// The ground station core.
+#[derive(Debug)]
+pub struct GroundStation {
+    cfg: StationConfig,
+    scenario: Scenario,
+    formation: FormationManager,
+    leader_id: u8,
+    follower_ids: Vec<u8>,
+    vehicles: BTreeMap<u8, VehicleEntry>,
+    assembler: TelemetryAssembler,
+    /// Station time of scenario t = 0, once begun.
+    start: Option<f64>,
+    next_tick: Option<f64>,
+    tick_index: u64,
+    next_heartbeat: f64,
+    leader_omega_sum: Vector2<f64>,
+    leader_omega_count: u32,
+    leader_omega_last: Vector2<f64>,
+    /// Predictions in flight, one per tick, to measure the prediction error on arrival.
+    predictions: Ring<Vector4<f64>>,
+    metrics: MetricsAccumulator,
+    trace: Trace,
+    events: Vec<(f64, StationEvent)>,
+    /// Messages from system ids that are not in the scenario.
+    pub unknown_sender: u64,
+}
+
+impl GroundStation {
+    /// A ground station for `scenario` running predictor `kind`.
+    pub fn new(scenario: &Scenario, kind: PredictorKind, cfg: StationConfig) -> Self {
+        let formation = FormationManager::new(scenario, kind, cfg.setpoint_period);
+        let mut vehicles = BTreeMap::new();
+        vehicles.insert(scenario.leader.system_id, VehicleEntry::new(Role::Leader));
+        for (i, f) in scenario.followers.iter().enumerate() {
+            vehicles.insert(f.robot.system_id, VehicleEntry::new(Role::Follower(i)));
+        }
+        let n = (scenario.delay / cfg.setpoint_period).round() as usize;
+        Self {
+            cfg,
+            formation,
+            leader_id: scenario.leader.system_id,
+            follower_ids: scenario
+                .followers
+                .iter()
+                .map(|f| f.robot.system_id)
+                .collect(),
+            vehicles,
+            assembler: TelemetryAssembler::new(),
+            start: None,
+            next_tick: None,
+            tick_index: 0,
+            next_heartbeat: 0.0,
+            leader_omega_sum: Vector2::zeros(),
+            leader_omega_count: 0,
+            leader_omega_last: Vector2::zeros(),
+            predictions: Ring::filled(n, scenario.leader_zeta0()),
+            metrics: MetricsAccumulator::new(scenario.metrics),
+            trace: Trace::default(),
+            events: Vec::new(),
+            unknown_sender: 0,
+            scenario: scenario.clone(),
+        }
+    }
+
+    /// The predictor in use.
+    pub fn predictor(&self) -> PredictorKind {
+        self.formation.predictor_kind()
+    }
+
+    /// The vehicles by system id.
+    pub fn vehicles(&self) -> &BTreeMap<u8, VehicleEntry> {
+        &self.vehicles
+    }
+
+    /// True when every vehicle of the scenario has sent a heartbeat and is not lost.
+    pub fn all_up(&self) -> bool {
+        self.vehicles.values().all(|v| v.state == LinkState::Up)
+    }
+
+    /// Starts the scenario clock: `t = -r` now, `t = 0` after the delay.
+    pub fn begin(&mut self, now: f64) {
+        let start = now + self.formation.delay();
+        self.start = Some(start);
+        self.next_tick = Some(now);
+    }
+
+    /// Scenario time at station time `now`, once begun.
+    pub fn scenario_time(&self, now: f64) -> Option<f64> {
+        self.start.map(|s| now - s)
+    }
+
+    /// True once the scenario's duration has elapsed.
+    pub fn finished(&self, now: f64) -> bool {
+        self.scenario_time(now)
+            .is_some_and(|t| t >= self.scenario.steps as f64 * self.scenario.dt)
+    }
+
+    /// Takes in a message from `sysid` that arrived at `now`.
+    pub fn handle_message(&mut self, now: f64, sysid: u8, msg: &MavMessage) {
+        let Some(entry) = self.vehicles.get_mut(&sysid) else {
+            // Another ground station's traffic is not ours to count as an error.
+            if !matches!(Heartbeat::decode(msg), Ok(Heartbeat::Gcs)) {
+                self.unknown_sender += 1;
+            }
+            return;
+        };
+        entry.received += 1;
+        entry.window_count += 1;
+        match msg {
+            MavMessage::HEARTBEAT(_) => {
+                if let Ok(Heartbeat::Vehicle(mode)) = Heartbeat::decode(msg) {
+                    entry.mode = Some(mode);
+                }
+                match entry.state {
+                    LinkState::Waiting => self.events.push((now, StationEvent::Joined(sysid))),
+                    LinkState::Lost => {
+                        entry.reconnects += 1;
+                        self.events.push((now, StationEvent::Returned(sysid)));
+                    }
+                    LinkState::Up => {}
+                }
+                entry.state = LinkState::Up;
+                entry.last_heartbeat = Some(now);
+            }
+            MavMessage::TIMESYNC(_) => {
+                if let Some(rtt) = timesync_rtt(msg, nanos(now)) {
+                    entry.rtt = Some(rtt.as_secs_f64());
+                }
+            }
+            _ => {
+                // A clock that went back by more than a second means the vehicle restarted;
+                // its new samples must not be taken for stragglers of the old run.
+                if let Some(t_new) = message_time_ms(msg) {
+                    if let Some((_, old)) = entry.telemetry {
+                        if t_new + 1000 < old.time_boot_ms {
+                            self.assembler.forget(sysid);
+                            entry.telemetry = None;
+                            self.events.push((now, StationEvent::Restarted(sysid)));
+                        }
+                    }
+                }
+                if let Some(tel) = self.assembler.push(sysid, msg) {
+                    entry.telemetry = Some((now, tel));
+                    if sysid == self.leader_id {
+                        self.leader_omega_sum += Vector2::new(tel.omega[0], tel.omega[1]);
+                        self.leader_omega_count += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Events since the last call.
+    pub fn take_events(&mut self) -> Vec<(f64, StationEvent)> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Everything due at `now`: heartbeat and TIMESYNC once a period, and once the scenario
+    /// has begun, one formation tick per setpoint period (several if the caller was late).
+    pub fn poll(&mut self, now: f64) -> Vec<Outgoing> {
+        let mut out = Vec::new();
+        if now >= self.next_heartbeat {
+            self.next_heartbeat = now + self.cfg.heartbeat_period;
+            out.push(Outgoing {
+                target_system: 0,
+                message: Heartbeat::Gcs.encode(),
+            });
+            out.push(Outgoing {
+                target_system: 0,
+                message: timesync_request(nanos(now)),
+            });
+            self.update_link_states(now);
+        }
+        while let Some(tick) = self.next_tick.filter(|t| *t <= now) {
+            self.tick_index += 1;
+            self.next_tick = Some(
+                self.start.unwrap() - self.formation.delay()
+                    + self.tick_index as f64 * self.cfg.setpoint_period,
+            );
+            self.tick(tick, &mut out);
+        }
+        out
+    }
+
+    fn update_link_states(&mut self, now: f64) {
+        for (id, v) in &mut self.vehicles {
+            let span = now - v.window_start;
+            if span > 0.0 {
+                v.rate = v.window_count as f64 / span;
+            }
+            v.window_count = 0;
+            v.window_start = now;
+            if v.state == LinkState::Up
+                && v.last_heartbeat
+                    .is_some_and(|h| now - h > self.cfg.lost_after)
+            {
+                v.state = LinkState::Lost;
+                self.events.push((now, StationEvent::Lost(*id)));
+            }
+        }
+    }
+
+    /// One formation tick at station time `now`.
+    fn tick(&mut self, now: f64, out: &mut Vec<Outgoing>) {
+        let t = self.scenario_time(now).expect("ticks run only once begun");
+        let zeta0 = self.scenario.leader_zeta0();
+        let leader = &self.vehicles[&self.leader_id];
+        let leader_zeta = leader.zeta_at(now).unwrap_or(zeta0);
+        let leader_ok = leader.state == LinkState::Up;
+        let omega_prev = if self.leader_omega_count > 0 {
+            self.leader_omega_sum / self.leader_omega_count as f64
+        } else {
+            self.leader_omega_last
+        };
+        self.leader_omega_last = omega_prev;
+        self.leader_omega_sum = Vector2::zeros();
+        self.leader_omega_count = 0;
+        // Before t = 0 the leader is at rest by definition (SCENARIO.md), so the predictor
+        // starts exactly as the simulation world's does.
+        let prediction = if t < 0.0 {
+            zeta0
+        } else {
+            self.formation.on_leader_state(leader_zeta, omega_prev)
+        };
+        let arrived = self.predictions.shift(prediction);
+        let valid_ms = |s: f64| (s * 1000.0).round().max(0.0) as u32;
+
+        if t >= 0.0 {
+            let target = self.formation.leader_target(t);
+            out.push(Outgoing {
+                target_system: self.leader_id,
+                message: TargetSetpoint {
+                    time_of_validity_ms: valid_ms(now),
+                    target_system: self.leader_id,
+                    position: [target[0], target[1]],
+                    velocity: [target[2], target[3]],
+                }
+                .encode(),
+            });
+        }
+        // A lost leader's last state is stale: followers are left without setpoints, so they
+        // coast and then hold rather than chase it.
+        if leader_ok {
+            for (i, &id) in self.follower_ids.iter().enumerate() {
+                let target = if t < 0.0 {
+                    zeta0 + self.formation.offset(i, t + self.formation.delay())
+                } else {
+                    self.formation.follower_target(i, t)
+                };
+                out.push(Outgoing {
+                    target_system: id,
+                    message: TargetSetpoint {
+                        time_of_validity_ms: valid_ms(now + self.formation.delay()),
+                        target_system: id,
+                        position: [target[0], target[1]],
+                        velocity: [target[2], target[3]],
+                    }
+                    .encode(),
+                });
+            }
+        }
+
+        if t < 0.0 || t >= self.scenario.steps as f64 * self.scenario.dt {
+            return;
+        }
+        let prediction_error = (leader_zeta - arrived).norm();
+        self.metrics.add_prediction(t, prediction_error);
+        let p_o = Vector2::new(leader_zeta[0], leader_zeta[1]);
+        let mut followers = Vec::with_capacity(self.follower_ids.len());
+        for (i, id) in self.follower_ids.iter().enumerate() {
+            let v = &self.vehicles[id];
+            let zeta = v.zeta_at(now).unwrap_or_else(|| {
+                self.scenario.followers[i]
+                    .robot
+                    .vehicle
+                    .initial
+                    .zeta(self.scenario.followers[i].robot.vehicle.plant.hand)
+            });
+            let target = v.telemetry.map_or(zeta, |(_, tel)| {
+                Vector4::new(
+                    tel.target_position[0],
+                    tel.target_position[1],
+                    tel.target_velocity[0],
+                    tel.target_velocity[1],
+                )
+            });
+            let offset = self.formation.offset(i, t);
+            let formation_error =
+                (Vector2::new(zeta[0], zeta[1]) - p_o - Vector2::new(offset[0], offset[1])).norm();
+            self.metrics.add_formation(t, formation_error);
+            followers.push(FollowerRow {
+                zeta,
+                target,
+                formation_error,
+            });
+        }
+        self.trace.rows.push(TraceRow {
+            t,
+            leader: leader_zeta,
+            prediction: arrived,
+            prediction_error,
+            followers,
+        });
+    }
+
+    /// The metrics so far.
+    pub fn summary(&self) -> Summary {
+        self.metrics.summary()
+    }
+
+    /// The trace so far.
+    pub fn trace(&self) -> &Trace {
+        &self.trace
+    }
+
+    /// Latest formation error of follower `i` in the trace [m].
+    pub fn latest_formation_error(&self, i: usize) -> Option<f64> {
+        self.trace
+            .rows
+            .last()
+            .map(|r| r.followers[i].formation_error)
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+}
+
+/// Station seconds as TIMESYNC nanoseconds.
+fn nanos(now: f64) -> i64 {
+    (now * 1e9).round() as i64
+}
+
+/// The time_boot_ms of a telemetry message, if it is one.
+fn message_time_ms(msg: &MavMessage) -> Option<u32> {
+    match msg {
+        MavMessage::LOCAL_POSITION_NED(d) => Some(d.time_boot_ms),
+        MavMessage::ATTITUDE(d) => Some(d.time_boot_ms),
+        MavMessage::POSITION_TARGET_LOCAL_NED(d) => Some(d.time_boot_ms),
+        MavMessage::DEBUG_VECT(d) => Some((d.time_usec / 1000) as u32),
+        _ => None,
+    }
+}

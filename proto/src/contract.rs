@@ -1,0 +1,634 @@
+//! The wire contract between the ground station and the vehicles, written
+//! once and used by both: plain structs in SI units and their mapping to and
+//! from common-dialect MAVLink messages.
+//!
+//! Geometry is planar: x maps to NED x (north), y to NED y (east), z is 0.
+//! A heading measured from x toward y is therefore the NED yaw. Values travel
+//! as f32, so they come back with f32 precision.
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use mavlink::dialects::common::{
+    MavAutopilot, MavFrame, MavMessage, MavModeFlag, MavState, MavType, PositionTargetTypemask,
+    ATTITUDE_DATA, DEBUG_VECT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+    POSITION_TARGET_LOCAL_NED_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, TIMESYNC_DATA,
+};
+
+/// System id the ground station uses unless configured otherwise.
+pub const GCS_SYSTEM_ID: u8 = 255;
+/// Component id the ground station sends from (MAV_COMP_ID_MISSIONPLANNER).
+pub const GCS_COMPONENT_ID: u8 = 190;
+/// Component id of a vehicle's controller (MAV_COMP_ID_AUTOPILOT1).
+pub const VEHICLE_COMPONENT_ID: u8 = 1;
+/// Rate at which the ground station sends target setpoints.
+pub const TARGET_RATE_HZ: f64 = 50.0;
+/// Rate at which vehicles send telemetry.
+pub const TELEMETRY_RATE_HZ: f64 = 50.0;
+/// Rate of heartbeats, both ways.
+pub const HEARTBEAT_RATE_HZ: f64 = 1.0;
+/// MAVLink protocol version carried in heartbeats.
+pub const MAVLINK_VERSION: u8 = 3;
+/// Name of the DEBUG_VECT that carries the sliding variable.
+pub const SLIDING_DEBUG_NAME: &str = "sta_s";
+
+/// Why a message does not fit the contract.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ContractError {
+    /// The message is of another type than the decoder handles.
+    #[error("expected {expected}, got {got}")]
+    WrongMessage {
+        /// The message the decoder handles.
+        expected: &'static str,
+        /// The message it was given.
+        got: &'static str,
+    },
+    /// The message uses another coordinate frame than MAV_FRAME_LOCAL_NED.
+    #[error("coordinate frame {0} is not MAV_FRAME_LOCAL_NED")]
+    WrongFrame(String),
+    /// A value is NaN or infinite.
+    #[error("non-finite value in {0}")]
+    NonFinite(&'static str),
+    /// A heartbeat's custom_mode is not one of the vehicle modes.
+    #[error("custom_mode {0} is not a vehicle mode (0 tracking, 1 coasting, 2 holding)")]
+    UnknownMode(u32),
+    /// A heartbeat from something that is neither a ground station nor a
+    /// formation vehicle.
+    #[error("heartbeat from MAV_TYPE {0}, neither GCS nor GROUND_ROVER")]
+    UnknownSender(String),
+}
+
+fn wrong(expected: &'static str, got: &MavMessage) -> ContractError {
+    use mavlink::Message;
+    ContractError::WrongMessage {
+        expected,
+        got: got.message_name(),
+    }
+}
+
+fn finite(what: &'static str, vals: &[f32]) -> Result<(), ContractError> {
+    if vals.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(ContractError::NonFinite(what))
+    }
+}
+
+fn check_frame(frame: MavFrame) -> Result<(), ContractError> {
+    if frame == MavFrame::MAV_FRAME_LOCAL_NED {
+        Ok(())
+    } else {
+        Err(ContractError::WrongFrame(format!("{frame:?}")))
+    }
+}
+
+/// Setpoint type mask: position and velocity used; acceleration, yaw and
+/// yaw rate ignored (0x0DC0 = 3520).
+pub fn setpoint_type_mask() -> PositionTargetTypemask {
+    PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+}
+
+/// Reported-target type mask: position, velocity and acceleration (Omega)
+/// meaningful; yaw and yaw rate ignored (0x0C00 = 3072).
+pub fn reported_target_type_mask() -> PositionTargetTypemask {
+    PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+}
+
+/// Where the ground station wants a vehicle's hand point: ground station to
+/// vehicle as SET_POSITION_TARGET_LOCAL_NED.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TargetSetpoint {
+    /// Ground-station time (ms) at which position and velocity hold.
+    pub time_of_validity_ms: u32,
+    /// The vehicle addressed.
+    pub target_system: u8,
+    /// Target position [m], (x north, y east).
+    pub position: [f64; 2],
+    /// Target velocity [m/s].
+    pub velocity: [f64; 2],
+}
+
+impl TargetSetpoint {
+    /// As SET_POSITION_TARGET_LOCAL_NED (time_boot_ms = time of validity,
+    /// target_component 1).
+    pub fn encode(&self) -> MavMessage {
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: self.time_of_validity_ms,
+            x: self.position[0] as f32,
+            y: self.position[1] as f32,
+            z: 0.0,
+            vx: self.velocity[0] as f32,
+            vy: self.velocity[1] as f32,
+            vz: 0.0,
+            afx: 0.0,
+            afy: 0.0,
+            afz: 0.0,
+            yaw: 0.0,
+            yaw_rate: 0.0,
+            type_mask: setpoint_type_mask(),
+            target_system: self.target_system,
+            target_component: VEHICLE_COMPONENT_ID,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        })
+    }
+
+    /// From SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED.
+    pub fn decode(msg: &MavMessage) -> Result<Self, ContractError> {
+        let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = msg else {
+            return Err(wrong("SET_POSITION_TARGET_LOCAL_NED", msg));
+        };
+        check_frame(d.coordinate_frame)?;
+        finite("SET_POSITION_TARGET_LOCAL_NED", &[d.x, d.y, d.vx, d.vy])?;
+        Ok(TargetSetpoint {
+            time_of_validity_ms: d.time_boot_ms,
+            target_system: d.target_system,
+            position: [d.x as f64, d.y as f64],
+            velocity: [d.vx as f64, d.vy as f64],
+        })
+    }
+}
+
+/// What a vehicle is doing, carried in its HEARTBEAT's custom_mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum VehicleMode {
+    /// custom_mode 0: following fresh setpoints.
+    Tracking = 0,
+    /// custom_mode 1: setpoints are late; extrapolating the last one.
+    Coasting = 1,
+    /// custom_mode 2: no usable setpoint; holding position.
+    Holding = 2,
+}
+
+impl VehicleMode {
+    /// The custom_mode value.
+    pub fn custom_mode(self) -> u32 {
+        self as u32
+    }
+
+    /// From a custom_mode value.
+    pub fn from_custom_mode(v: u32) -> Result<Self, ContractError> {
+        match v {
+            0 => Ok(VehicleMode::Tracking),
+            1 => Ok(VehicleMode::Coasting),
+            2 => Ok(VehicleMode::Holding),
+            other => Err(ContractError::UnknownMode(other)),
+        }
+    }
+}
+
+/// Who a heartbeat comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Heartbeat {
+    /// A ground station (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID).
+    Gcs,
+    /// A formation vehicle (MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_GENERIC) in
+    /// the given mode.
+    Vehicle(VehicleMode),
+}
+
+impl Heartbeat {
+    /// As HEARTBEAT, system_status MAV_STATE_ACTIVE.
+    pub fn encode(&self) -> MavMessage {
+        let (mavtype, autopilot, base_mode, custom_mode) = match self {
+            Heartbeat::Gcs => (
+                MavType::MAV_TYPE_GCS,
+                MavAutopilot::MAV_AUTOPILOT_INVALID,
+                MavModeFlag::empty(),
+                0,
+            ),
+            Heartbeat::Vehicle(mode) => (
+                MavType::MAV_TYPE_GROUND_ROVER,
+                MavAutopilot::MAV_AUTOPILOT_GENERIC,
+                MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                mode.custom_mode(),
+            ),
+        };
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode,
+            mavtype,
+            autopilot,
+            base_mode,
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: MAVLINK_VERSION,
+        })
+    }
+
+    /// From HEARTBEAT; the sender kind comes from its MAV_TYPE.
+    pub fn decode(msg: &MavMessage) -> Result<Self, ContractError> {
+        let MavMessage::HEARTBEAT(d) = msg else {
+            return Err(wrong("HEARTBEAT", msg));
+        };
+        match d.mavtype {
+            MavType::MAV_TYPE_GCS => Ok(Heartbeat::Gcs),
+            MavType::MAV_TYPE_GROUND_ROVER => Ok(Heartbeat::Vehicle(
+                VehicleMode::from_custom_mode(d.custom_mode)?,
+            )),
+            other => Err(ContractError::UnknownSender(format!("{other:?}"))),
+        }
+    }
+}
+
+/// A vehicle's state as reported to the ground station.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct VehicleTelemetry {
+    /// Vehicle time (ms since boot) at which the sample was taken.
+    pub time_boot_ms: u32,
+    /// Hand-point position [m].
+    pub position: [f64; 2],
+    /// Hand-point velocity [m/s].
+    pub velocity: [f64; 2],
+    /// Heading [rad] from x toward y (NED yaw).
+    pub heading: f64,
+    /// Turn rate [rad/s].
+    pub turn_rate: f64,
+    /// The target being tracked [m].
+    pub target_position: [f64; 2],
+    /// Its velocity [m/s].
+    pub target_velocity: [f64; 2],
+    /// Auxiliary input Omega [m/s^2].
+    pub omega: [f64; 2],
+    /// Sliding variable (s1, s2) [m/s].
+    pub sliding: [f64; 2],
+}
+
+/// The four telemetry messages, in the order they are sent.
+pub const TELEMETRY_MESSAGES: [&str; 4] = [
+    "LOCAL_POSITION_NED",
+    "ATTITUDE",
+    "POSITION_TARGET_LOCAL_NED",
+    "DEBUG_VECT",
+];
+
+impl VehicleTelemetry {
+    /// As LOCAL_POSITION_NED, ATTITUDE, POSITION_TARGET_LOCAL_NED and
+    /// DEBUG_VECT "sta_s", all stamped with `time_boot_ms`.
+    pub fn encode(&self) -> Vec<MavMessage> {
+        let t = self.time_boot_ms;
+        vec![
+            MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: t,
+                x: self.position[0] as f32,
+                y: self.position[1] as f32,
+                z: 0.0,
+                vx: self.velocity[0] as f32,
+                vy: self.velocity[1] as f32,
+                vz: 0.0,
+            }),
+            MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: t,
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: self.heading as f32,
+                rollspeed: 0.0,
+                pitchspeed: 0.0,
+                yawspeed: self.turn_rate as f32,
+            }),
+            MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
+                time_boot_ms: t,
+                x: self.target_position[0] as f32,
+                y: self.target_position[1] as f32,
+                z: 0.0,
+                vx: self.target_velocity[0] as f32,
+                vy: self.target_velocity[1] as f32,
+                vz: 0.0,
+                afx: self.omega[0] as f32,
+                afy: self.omega[1] as f32,
+                afz: 0.0,
+                yaw: 0.0,
+                yaw_rate: 0.0,
+                type_mask: reported_target_type_mask(),
+                coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            }),
+            MavMessage::DEBUG_VECT(DEBUG_VECT_DATA {
+                // DEBUG_VECT has only a microsecond stamp; it is the same instant.
+                time_usec: t as u64 * 1000,
+                x: self.sliding[0] as f32,
+                y: self.sliding[1] as f32,
+                z: 0.0,
+                name: SLIDING_DEBUG_NAME.into(),
+            }),
+        ]
+    }
+}
+
+/// Which telemetry message a MavMessage is, with its time and content.
+enum Part {
+    Position(u32, [f64; 2], [f64; 2]),
+    Attitude(u32, f64, f64),
+    Target(u32, [f64; 2], [f64; 2], [f64; 2]),
+    Sliding(u32, [f64; 2]),
+}
+
+const ALL_PARTS: u8 = 0b1111;
+
+fn part_of(msg: &MavMessage) -> Option<Part> {
+    let f = |v: f32| v as f64;
+    match msg {
+        MavMessage::LOCAL_POSITION_NED(d) => {
+            finite("", &[d.x, d.y, d.vx, d.vy]).ok()?;
+            Some(Part::Position(
+                d.time_boot_ms,
+                [f(d.x), f(d.y)],
+                [f(d.vx), f(d.vy)],
+            ))
+        }
+        MavMessage::ATTITUDE(d) => {
+            finite("", &[d.yaw, d.yawspeed]).ok()?;
+            Some(Part::Attitude(d.time_boot_ms, f(d.yaw), f(d.yawspeed)))
+        }
+        MavMessage::POSITION_TARGET_LOCAL_NED(d) => {
+            check_frame(d.coordinate_frame).ok()?;
+            finite("", &[d.x, d.y, d.vx, d.vy, d.afx, d.afy]).ok()?;
+            Some(Part::Target(
+                d.time_boot_ms,
+                [f(d.x), f(d.y)],
+                [f(d.vx), f(d.vy)],
+                [f(d.afx), f(d.afy)],
+            ))
+        }
+        MavMessage::DEBUG_VECT(d) => {
+            if d.name.to_str().ok()? != SLIDING_DEBUG_NAME {
+                return None;
+            }
+            finite("", &[d.x, d.y]).ok()?;
+            // Back from the microsecond stamp written by `encode`.
+            let ms = u32::try_from(d.time_usec / 1000).ok()?;
+            Some(Part::Sliding(ms, [f(d.x), f(d.y)]))
+        }
+        _ => None,
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Partial {
+    telemetry: VehicleTelemetry,
+    have: u8,
+}
+
+/// Merges the telemetry messages of each vehicle (by system id) into whole
+/// `VehicleTelemetry` samples, keyed by time_boot_ms.
+///
+/// A sample is complete when all four messages with the same time_boot_ms
+/// have arrived. A message with a newer time starts a new sample and drops an
+/// incomplete older one; messages older than the sample being built are
+/// ignored, so a late straggler never overwrites fresher data.
+#[derive(Debug, Default)]
+pub struct TelemetryAssembler {
+    partial: HashMap<u8, Partial>,
+    latest: HashMap<u8, VehicleTelemetry>,
+}
+
+impl TelemetryAssembler {
+    /// An empty assembler.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Take in a message from `sysid`; returns the sample it completes, if any.
+    /// Messages outside the telemetry contract are ignored.
+    pub fn push(&mut self, sysid: u8, msg: &MavMessage) -> Option<VehicleTelemetry> {
+        let part = part_of(msg)?;
+        let t = match part {
+            Part::Position(t, ..)
+            | Part::Attitude(t, ..)
+            | Part::Target(t, ..)
+            | Part::Sliding(t, ..) => t,
+        };
+        if let Some(done) = self.latest.get(&sysid) {
+            if t <= done.time_boot_ms {
+                return None;
+            }
+        }
+        let entry = self.partial.entry(sysid).or_insert(Partial {
+            telemetry: VehicleTelemetry {
+                time_boot_ms: t,
+                ..Default::default()
+            },
+            have: 0,
+        });
+        if t < entry.telemetry.time_boot_ms {
+            return None;
+        }
+        if t > entry.telemetry.time_boot_ms {
+            *entry = Partial {
+                telemetry: VehicleTelemetry {
+                    time_boot_ms: t,
+                    ..Default::default()
+                },
+                have: 0,
+            };
+        }
+        let tel = &mut entry.telemetry;
+        let bit = match part {
+            Part::Position(_, p, v) => {
+                tel.position = p;
+                tel.velocity = v;
+                1
+            }
+            Part::Attitude(_, h, r) => {
+                tel.heading = h;
+                tel.turn_rate = r;
+                2
+            }
+            Part::Target(_, p, v, o) => {
+                tel.target_position = p;
+                tel.target_velocity = v;
+                tel.omega = o;
+                4
+            }
+            Part::Sliding(_, s) => {
+                tel.sliding = s;
+                8
+            }
+        };
+        entry.have |= bit;
+        if entry.have == ALL_PARTS {
+            let done = entry.telemetry;
+            self.partial.remove(&sysid);
+            self.latest.insert(sysid, done);
+            Some(done)
+        } else {
+            None
+        }
+    }
+
+    /// Drops everything known of `sysid`, for a vehicle that restarted (its clock starts
+    /// again, so its new samples would look older than the old ones).
+    pub fn forget(&mut self, sysid: u8) {
+        self.partial.remove(&sysid);
+        self.latest.remove(&sysid);
+    }
+
+    /// The newest complete sample of `sysid`.
+    pub fn latest(&self, sysid: u8) -> Option<&VehicleTelemetry> {
+        self.latest.get(&sysid)
+    }
+
+    /// Every vehicle's newest complete sample.
+    pub fn all_latest(&self) -> impl Iterator<Item = (u8, &VehicleTelemetry)> {
+        self.latest.iter().map(|(s, t)| (*s, t))
+    }
+}
+
+/// TIMESYNC request from the ground station: tc1 = 0, ts1 = its time [ns].
+pub fn timesync_request(now_ns: i64) -> MavMessage {
+    MavMessage::TIMESYNC(TIMESYNC_DATA {
+        tc1: 0,
+        ts1: now_ns,
+    })
+}
+
+/// The vehicle's answer to a TIMESYNC request: tc1 = its own time [ns], ts1
+/// echoed. `None` when `msg` is not a request (tc1 != 0), so the vehicle never
+/// answers an answer.
+pub fn timesync_reply(msg: &MavMessage, now_ns: i64) -> Option<MavMessage> {
+    match msg {
+        MavMessage::TIMESYNC(d) if d.tc1 == 0 => Some(MavMessage::TIMESYNC(TIMESYNC_DATA {
+            tc1: now_ns,
+            ts1: d.ts1,
+        })),
+        _ => None,
+    }
+}
+
+/// Round-trip delay from a TIMESYNC answer received at `now_ns` on the clock
+/// that stamped the request. `None` for requests, and for answers from the
+/// future (a clock reset or an answer to another station's request).
+pub fn timesync_rtt(msg: &MavMessage, now_ns: i64) -> Option<Duration> {
+    match msg {
+        MavMessage::TIMESYNC(d) if d.tc1 != 0 => {
+            let rtt = now_ns.checked_sub(d.ts1)?;
+            u64::try_from(rtt).ok().map(Duration::from_nanos)
+        }
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(t: u32) -> VehicleTelemetry {
+        VehicleTelemetry {
+            time_boot_ms: t,
+            position: [1.5, -2.25],
+            velocity: [0.5, 0.125],
+            heading: 0.75,
+            turn_rate: -0.25,
+            target_position: [3.0, 4.0],
+            target_velocity: [-1.0, 2.0],
+            omega: [0.0625, -0.5],
+            sliding: [0.01171875, -0.0234375],
+        }
+    }
+
+    #[test]
+    fn setpoint_round_trip_and_fields() {
+        let sp = TargetSetpoint {
+            time_of_validity_ms: 123_456,
+            target_system: 7,
+            position: [10.5, -3.25],
+            velocity: [1.0, 0.5],
+        };
+        let msg = sp.encode();
+        let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &msg else {
+            panic!()
+        };
+        assert_eq!(d.type_mask.bits(), 0x0DC0);
+        assert_eq!(d.target_component, 1);
+        assert_eq!(d.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
+        assert_eq!(TargetSetpoint::decode(&msg), Ok(sp));
+        // Also through the bytes, as the vehicle sees it.
+        let bytes = crate::frame::encode_v2(&msg, GCS_SYSTEM_ID, GCS_COMPONENT_ID, 0);
+        let back = crate::frame::RawFrame::parse(&bytes)
+            .unwrap()
+            .decode()
+            .unwrap();
+        assert_eq!(TargetSetpoint::decode(&back), Ok(sp));
+        assert!(TargetSetpoint::decode(&timesync_request(1)).is_err());
+    }
+
+    #[test]
+    fn heartbeats_round_trip() {
+        for hb in [
+            Heartbeat::Gcs,
+            Heartbeat::Vehicle(VehicleMode::Tracking),
+            Heartbeat::Vehicle(VehicleMode::Coasting),
+            Heartbeat::Vehicle(VehicleMode::Holding),
+        ] {
+            assert_eq!(Heartbeat::decode(&hb.encode()), Ok(hb));
+        }
+        let MavMessage::HEARTBEAT(d) = Heartbeat::Vehicle(VehicleMode::Holding).encode() else {
+            panic!()
+        };
+        assert_eq!(d.custom_mode, 2);
+        assert_eq!(d.system_status, MavState::MAV_STATE_ACTIVE);
+        assert_eq!(
+            VehicleMode::from_custom_mode(3),
+            Err(ContractError::UnknownMode(3))
+        );
+    }
+
+    #[test]
+    fn telemetry_assembles_in_any_order() {
+        let mut a = TelemetryAssembler::new();
+        let mut msgs = sample(20).encode();
+        msgs.reverse();
+        let mut out = None;
+        for m in &msgs {
+            assert!(out.is_none());
+            out = a.push(4, m);
+        }
+        assert_eq!(out, Some(sample(20)));
+        assert_eq!(a.latest(4), Some(&sample(20)));
+        assert_eq!(a.latest(5), None);
+    }
+
+    #[test]
+    fn telemetry_keeps_vehicles_apart_and_ignores_stale() {
+        let mut a = TelemetryAssembler::new();
+        let s1 = sample(40);
+        let s2 = VehicleTelemetry {
+            position: [9.0, 9.0],
+            ..sample(40)
+        };
+        let m1 = s1.encode();
+        let m2 = s2.encode();
+        for i in 0..4 {
+            a.push(1, &m1[i]);
+            a.push(2, &m2[i]);
+        }
+        assert_eq!(a.latest(1), Some(&s1));
+        assert_eq!(a.latest(2), Some(&s2));
+        // A straggler from an older sample does not start a sample.
+        for m in sample(20).encode() {
+            assert_eq!(a.push(1, &m), None);
+        }
+        assert_eq!(a.latest(1), Some(&s1));
+        // A newer sample replaces an incomplete one.
+        let m60 = sample(60).encode();
+        a.push(1, &m60[0]);
+        let m80 = sample(80).encode();
+        let done: Vec<_> = m80.iter().filter_map(|m| a.push(1, m)).collect();
+        assert_eq!(done, vec![sample(80)]);
+        assert_eq!(a.push(1, &m60[1]), None);
+    }
+
+    #[test]
+    fn timesync_measures_round_trip() {
+        let req = timesync_request(1_000_000);
+        assert_eq!(timesync_rtt(&req, 5_000_000), None);
+        let reply = timesync_reply(&req, 42).unwrap();
+        assert_eq!(timesync_reply(&reply, 43), None);
+        assert_eq!(
+            timesync_rtt(&reply, 201_000_000),
+            Some(Duration::from_millis(200))
+        );
+        assert_eq!(timesync_rtt(&reply, 0), None);
+    }
+}

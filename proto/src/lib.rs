@@ -1,0 +1,20 @@
+//! The formation manager's wire layer: MAVLink framing, the message contract
+//! shared by the ground station and the vehicles, transports, telemetry logs
+//! and the link emulator used to put a delay between them.
+//!
+//! Pure cores (`address`, `frame`, `contract`, `route`, `link`, `tlog`) hold
+//! all the logic and never touch a clock or a socket; `transport` and `relay`
+//! are the thin I/O shells around them.
+
+pub mod address;
+pub mod contract;
+pub mod frame;
+pub mod link;
+pub mod relay;
+pub mod route;
+pub mod tlog;
+pub mod transport;
+
+/// The MAVLink dialect every part of the system speaks.
+pub use mavlink::dialects::common as dialect;
+pub use mavlink::dialects::common::MavMessage;

@@ -1,0 +1,385 @@
+//! The link emulator's I/O shell: relays whole MAVLink frames between side
+//! `a` (the ground station) and side `b` (the vehicles) through one
+//! [`DelayLine`] per direction.
+//!
+//! Frames are received on the tokio runtime, stamped on arrival, and handed
+//! to a dedicated thread per direction that releases them. tokio timers have
+//! about 1 ms granularity, so each thread sleeps until about 1 ms before the
+//! next deadline and then yields in a loop until it. Deadlines come from the
+//! arrival stamps, never from the previous release, so timing does not drift.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc as std_mpsc;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crate::address::Endpoint;
+use crate::link::{DelayLine, DirectionConfig, Packet};
+use crate::transport::{Transport, TransportError, TransportSender};
+
+/// How long before a deadline the release thread stops sleeping and starts
+/// yielding, to absorb the OS's sleep overshoot.
+const SPIN_WINDOW: Duration = Duration::from_millis(1);
+/// How often an idle release thread checks for shutdown.
+const IDLE_POLL: Duration = Duration::from_millis(50);
+
+/// What to relay and how.
+#[derive(Debug, Clone)]
+pub struct RelayConfig {
+    /// Ground-station side.
+    pub a: Endpoint,
+    /// Vehicle side.
+    pub b: Endpoint,
+    /// Delay a → b.
+    pub delay_down: Duration,
+    /// Delay b → a.
+    pub delay_up: Duration,
+}
+
+/// Counters and release timing of one direction.
+#[derive(Debug, Clone, Default)]
+pub struct DirectionStats {
+    /// Frames released to the far side.
+    pub released: u64,
+    /// Frames released but not delivered (no known peer for the target, or
+    /// the write failed).
+    pub undelivered: u64,
+    /// How late each release was against its due time, in nanoseconds (the
+    /// first `MAX_LATENESS_SAMPLES` releases).
+    pub lateness_ns: Vec<u64>,
+}
+
+/// Releases whose lateness is kept for statistics.
+pub const MAX_LATENESS_SAMPLES: usize = 1_000_000;
+
+/// A running relay.
+#[derive(Debug)]
+pub struct Relay {
+    a: Endpoint,
+    b: Endpoint,
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+    down: Arc<Mutex<DirectionStats>>,
+    up: Arc<Mutex<DirectionStats>>,
+}
+
+impl Relay {
+    /// Open both sides and start relaying. Must run inside a tokio runtime.
+    pub async fn start(cfg: RelayConfig) -> Result<Relay, TransportError> {
+        let ta = Transport::open(&cfg.a).await?;
+        let tb = Transport::open(&cfg.b).await?;
+        // Pseudo-terminals ignore the baud rate, so a serial side paces both
+        // directions to it as a real line would.
+        let baud = cfg.b.baud().or(cfg.a.baud());
+        let origin = Instant::now();
+        let stop = Arc::new(AtomicBool::new(false));
+        let down = Arc::new(Mutex::new(DirectionStats::default()));
+        let up = Arc::new(Mutex::new(DirectionStats::default()));
+        let (a, b) = (ta.endpoint(), tb.endpoint());
+        let (down_tx, down_rx) = std_mpsc::channel();
+        let (up_tx, up_rx) = std_mpsc::channel();
+        let threads = vec![
+            spawn_release(
+                "emu-down",
+                down_rx,
+                DelayLine::new(DirectionConfig {
+                    delay: cfg.delay_down,
+                    baud,
+                }),
+                tb.sender(),
+                origin,
+                stop.clone(),
+                down.clone(),
+            ),
+            spawn_release(
+                "emu-up",
+                up_rx,
+                DelayLine::new(DirectionConfig {
+                    delay: cfg.delay_up,
+                    baud,
+                }),
+                ta.sender(),
+                origin,
+                stop.clone(),
+                up.clone(),
+            ),
+        ];
+        let tasks = vec![
+            tokio::spawn(receive("a", ta, down_tx, origin)),
+            tokio::spawn(receive("b", tb, up_tx, origin)),
+        ];
+        Ok(Relay {
+            a,
+            b,
+            stop,
+            threads,
+            tasks,
+            down,
+            up,
+        })
+    }
+
+    /// Side a as opened (real port where 0 was asked for).
+    pub fn a(&self) -> &Endpoint {
+        &self.a
+    }
+
+    /// Side b as opened (real port where 0 was asked for).
+    pub fn b(&self) -> &Endpoint {
+        &self.b
+    }
+
+    /// The line `link-emu` prints on startup: `READY a=<endpoint> b=<endpoint>`.
+    pub fn ready_line(&self) -> String {
+        format!("READY a={} b={}", self.a, self.b)
+    }
+
+    /// Counters of a → b.
+    pub fn down_stats(&self) -> DirectionStats {
+        self.down.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    /// Counters of b → a.
+    pub fn up_stats(&self) -> DirectionStats {
+        self.up.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    /// Stop relaying and wait for the release threads. Frames still in
+    /// flight are dropped, as on a link that is switched off.
+    pub fn shutdown(mut self) {
+        self.stop_all();
+    }
+
+    fn stop_all(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.tasks.drain(..) {
+            t.abort();
+        }
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Relay {
+    fn drop(&mut self) {
+        self.stop_all();
+    }
+}
+
+async fn receive(
+    side: &'static str,
+    mut t: Transport,
+    out: std_mpsc::Sender<(Duration, Packet)>,
+    origin: Instant,
+) {
+    loop {
+        match t.recv().await {
+            Ok((frame, from)) => {
+                // Stamp first: the delay counts from arrival.
+                let now = origin.elapsed();
+                tracing::trace!(
+                    side,
+                    sysid = frame.sysid(),
+                    msgid = frame.msgid(),
+                    ?from,
+                    "frame in"
+                );
+                let packet = Packet {
+                    target_system: frame.target_system(),
+                    bytes: frame.into_bytes(),
+                };
+                if out.send((now, packet)).is_err() {
+                    return;
+                }
+            }
+            Err(TransportError::Closed) => {
+                tracing::warn!(side, "transport closed");
+                return;
+            }
+            Err(e) => {
+                // A transient socket error must not end the link.
+                tracing::warn!(side, "receive failed: {e}");
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        }
+    }
+}
+
+fn spawn_release(
+    name: &str,
+    rx: std_mpsc::Receiver<(Duration, Packet)>,
+    line: DelayLine,
+    out: TransportSender,
+    origin: Instant,
+    stop: Arc<AtomicBool>,
+    stats: Arc<Mutex<DirectionStats>>,
+) -> JoinHandle<()> {
+    std::thread::Builder::new()
+        .name(name.to_string())
+        .spawn(move || release_loop(rx, line, out, origin, stop, stats))
+        .expect("spawning a release thread")
+}
+
+fn release_loop(
+    rx: std_mpsc::Receiver<(Duration, Packet)>,
+    mut line: DelayLine,
+    out: TransportSender,
+    origin: Instant,
+    stop: Arc<AtomicBool>,
+    stats: Arc<Mutex<DirectionStats>>,
+) {
+    let mut inputs_open = true;
+    while !stop.load(Ordering::Relaxed) {
+        // Release everything due.
+        while let Some(r) = line.pop_due(origin.elapsed()) {
+            let delivered =
+                matches!(out.send(&r.packet.bytes, r.packet.target_system), Ok(n) if n > 0);
+            let late = origin.elapsed().saturating_sub(r.due).as_nanos() as u64;
+            let mut s = stats.lock().unwrap_or_else(|e| e.into_inner());
+            s.released += 1;
+            if !delivered {
+                s.undelivered += 1;
+            }
+            if s.lateness_ns.len() < MAX_LATENESS_SAMPLES {
+                s.lateness_ns.push(late);
+            }
+        }
+        // Take in arrivals until the next deadline is close.
+        let wait = match line.next_due() {
+            Some(due) => due.saturating_sub(origin.elapsed()),
+            None if inputs_open => IDLE_POLL,
+            None => return,
+        };
+        if wait > SPIN_WINDOW {
+            let sleep = wait - SPIN_WINDOW;
+            if inputs_open {
+                match rx.recv_timeout(sleep) {
+                    Ok((t, p)) => {
+                        line.push(t, p);
+                    }
+                    Err(std_mpsc::RecvTimeoutError::Timeout) => {}
+                    Err(std_mpsc::RecvTimeoutError::Disconnected) => inputs_open = false,
+                }
+            } else {
+                std::thread::sleep(sleep);
+            }
+        } else {
+            while let Ok((t, p)) = rx.try_recv() {
+                line.push(t, p);
+            }
+            // Close to the deadline: yield until it rather than sleep, since
+            // a sleep may overshoot by the timer slack.
+            if let Some(due) = line.next_due() {
+                while origin.elapsed() < due {
+                    std::thread::yield_now();
+                }
+            }
+        }
+    }
+}
+
+/// Percentile (0..=100) of `samples` by nearest rank; 0 for no samples.
+pub fn percentile(samples: &[u64], pct: f64) -> u64 {
+    if samples.is_empty() {
+        return 0;
+    }
+    let mut v = samples.to_vec();
+    v.sort_unstable();
+    let rank = ((pct / 100.0) * (v.len() as f64 - 1.0)).round() as usize;
+    v[rank.min(v.len() - 1)]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::encode_v2;
+    use mavlink::dialects::common::{MavMessage, TIMESYNC_DATA};
+    use tokio::time::timeout;
+
+    #[test]
+    fn percentile_by_nearest_rank() {
+        let v: Vec<u64> = (1..=100).collect();
+        assert_eq!(percentile(&v, 50.0), 51);
+        assert_eq!(percentile(&v, 99.0), 99);
+        assert_eq!(percentile(&v, 100.0), 100);
+        assert_eq!(percentile(&[], 50.0), 0);
+    }
+
+    #[tokio::test]
+    async fn relays_both_ways_with_delay_and_routing() {
+        let relay = Relay::start(RelayConfig {
+            a: "udpin:127.0.0.1:0".parse().unwrap(),
+            b: "udpin:127.0.0.1:0".parse().unwrap(),
+            delay_down: Duration::from_millis(30),
+            delay_up: Duration::from_millis(20),
+        })
+        .await
+        .unwrap();
+        let to = |e: &Endpoint| {
+            let (_, port) = e.host_port().unwrap();
+            format!("udpout:127.0.0.1:{port}")
+                .parse::<Endpoint>()
+                .unwrap()
+        };
+        let mut gcs = Transport::open(&to(relay.a())).await.unwrap();
+        let mut v1 = Transport::open(&to(relay.b())).await.unwrap();
+        let mut v2 = Transport::open(&to(relay.b())).await.unwrap();
+        let msg = |tc1| MavMessage::TIMESYNC(TIMESYNC_DATA { tc1, ts1: 1 });
+        // Everyone speaks first so the relay learns where they are. The
+        // heartbeat is routed at release time, by when the vehicles are known.
+        let hb = crate::contract::Heartbeat::Gcs.encode();
+        gcs.send(&encode_v2(&hb, 255, 190, 0), 0).await.unwrap();
+        v1.send(&encode_v2(&msg(1), 1, 1, 0), 0).await.unwrap();
+        v2.send(&encode_v2(&msg(2), 2, 1, 0), 0).await.unwrap();
+        let t0 = Instant::now();
+        for _ in 0..2 {
+            timeout(Duration::from_secs(5), gcs.recv())
+                .await
+                .unwrap()
+                .unwrap();
+        }
+        assert!(t0.elapsed() >= Duration::from_millis(19));
+        for v in [&mut v1, &mut v2] {
+            let (f, _) = timeout(Duration::from_secs(5), v.recv())
+                .await
+                .unwrap()
+                .unwrap();
+            assert_eq!(f.decode().unwrap(), hb);
+        }
+
+        // A setpoint for vehicle 2 reaches only vehicle 2.
+        let sp = crate::contract::TargetSetpoint {
+            time_of_validity_ms: 5,
+            target_system: 2,
+            position: [1.0, 2.0],
+            velocity: [0.0, 0.0],
+        }
+        .encode();
+        let t1 = Instant::now();
+        gcs.send(&encode_v2(&sp, 255, 190, 0), 0).await.unwrap();
+        let (f, _) = timeout(Duration::from_secs(5), v2.recv())
+            .await
+            .unwrap()
+            .unwrap();
+        assert!(t1.elapsed() >= Duration::from_millis(30));
+        assert_eq!(f.decode().unwrap(), sp);
+        // A heartbeat (broadcast) reaches both; vehicle 1 never saw the setpoint.
+        gcs.send(&encode_v2(&hb, 255, 190, 1), 0).await.unwrap();
+        let (f1, _) = timeout(Duration::from_secs(5), v1.recv())
+            .await
+            .unwrap()
+            .unwrap();
+        let (f2, _) = timeout(Duration::from_secs(5), v2.recv())
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(f1.decode().unwrap(), hb);
+        assert_eq!(f2.decode().unwrap(), hb);
+        assert_eq!(relay.down_stats().released, 3);
+        assert_eq!(relay.down_stats().undelivered, 0);
+        relay.shutdown();
+    }
+}

@@ -1,0 +1,663 @@
+//! Async transport over an [`Endpoint`] that moves whole, validated MAVLink
+//! frames: UDP (in and out), TCP (in and out) and serial lines.
+//!
+//! Receiving goes through [`FrameParser`], so garbage and bad checksums are
+//! counted and skipped. Sending is synchronous and never blocks on the peer
+//! (UDP writes the datagram; TCP and serial hand the bytes to a writer), so a
+//! [`TransportSender`] can be used from a timing thread outside the runtime.
+//! On `udpin` and `tcpin` frames are routed by system id with a
+//! [`PeerTable`] learnt from what each peer sends.
+
+use std::collections::{HashMap, VecDeque};
+use std::io::{self, Read, Write};
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream, UdpSocket};
+use tokio::sync::mpsc;
+
+use crate::address::Endpoint;
+use crate::frame::{FrameParser, ParserStats, RawFrame};
+use crate::route::PeerTable;
+
+/// Why a transport failed.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// The host name did not resolve to any address.
+    #[error("cannot resolve {0}")]
+    Resolve(String),
+    /// Binding, connecting or opening the device failed.
+    #[error("cannot open {endpoint}: {source}")]
+    Open {
+        /// The endpoint being opened.
+        endpoint: String,
+        /// The operating system's reason.
+        source: io::Error,
+    },
+    /// Opening the serial device failed.
+    #[error("cannot open serial {endpoint}: {source}")]
+    Serial {
+        /// The endpoint being opened.
+        endpoint: String,
+        /// The serial library's reason.
+        source: serialport::Error,
+    },
+    /// A read or write failed.
+    #[error("transport I/O: {0}")]
+    Io(#[from] io::Error),
+    /// The reading side has gone (peer closed the stream, device vanished).
+    #[error("transport closed")]
+    Closed,
+}
+
+/// Shorthand for transport results.
+pub type Result<T, E = TransportError> = std::result::Result<T, E>;
+
+/// Counters of a transport.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TransportStats {
+    /// What the frame parser saw on the receive side.
+    pub parser: ParserStats,
+    /// Frames handed to the operating system or the writer (once per peer).
+    pub frames_sent: u64,
+    /// Frames not sent because no peer is known for their target.
+    pub no_route: u64,
+    /// Frames whose write failed.
+    pub send_errors: u64,
+}
+
+#[derive(Debug, Default)]
+struct SendCounters {
+    sent: AtomicU64,
+    no_route: AtomicU64,
+    errors: AtomicU64,
+}
+
+/// Where sent bytes go.
+#[derive(Debug)]
+enum Tx {
+    /// A UDP socket (std, so sends work outside the runtime), with the fixed
+    /// peer for `udpout`, or `None` to route through the peer table.
+    Udp {
+        sock: std::net::UdpSocket,
+        fixed: Option<SocketAddr>,
+    },
+    /// One byte stream (serial, tcpout) fed through its writer.
+    Single(mpsc::UnboundedSender<Vec<u8>>),
+    /// TCP clients of a `tcpin`, each with its writer.
+    Clients(Arc<Mutex<HashMap<SocketAddr, mpsc::UnboundedSender<Vec<u8>>>>>),
+}
+
+/// The sending half of a transport; cheap to clone, usable from any thread.
+#[derive(Debug, Clone)]
+pub struct TransportSender {
+    tx: Arc<Tx>,
+    peers: Arc<Mutex<PeerTable>>,
+    counters: Arc<SendCounters>,
+}
+
+impl TransportSender {
+    /// Send one frame to `target_system` (0 = every known peer). On `udpout`,
+    /// `tcpout` and serial there is one peer and the target is ignored.
+    /// Returns how many peers the frame went to; a frame with no route is
+    /// counted and dropped, not an error, since a vehicle that has not spoken
+    /// yet simply cannot be reached.
+    pub fn send(&self, frame: &[u8], target_system: u8) -> Result<usize> {
+        let r = self.send_inner(frame, target_system);
+        match &r {
+            Ok(0) => self.counters.no_route.fetch_add(1, Ordering::Relaxed),
+            Ok(n) => self.counters.sent.fetch_add(*n as u64, Ordering::Relaxed),
+            Err(_) => self.counters.errors.fetch_add(1, Ordering::Relaxed),
+        };
+        r
+    }
+
+    fn send_inner(&self, frame: &[u8], target_system: u8) -> Result<usize> {
+        match &*self.tx {
+            Tx::Udp { sock, fixed } => {
+                let dests = match fixed {
+                    Some(a) => vec![*a],
+                    None => self.route(target_system),
+                };
+                for d in &dests {
+                    udp_send(sock, frame, *d)?;
+                }
+                Ok(dests.len())
+            }
+            Tx::Single(w) => {
+                w.send(frame.to_vec()).map_err(|_| TransportError::Closed)?;
+                Ok(1)
+            }
+            Tx::Clients(clients) => {
+                let dests = self.route(target_system);
+                let clients = clients.lock().unwrap_or_else(|e| e.into_inner());
+                let mut n = 0;
+                for d in &dests {
+                    if let Some(w) = clients.get(d) {
+                        if w.send(frame.to_vec()).is_ok() {
+                            n += 1;
+                        }
+                    }
+                }
+                Ok(n)
+            }
+        }
+    }
+
+    fn route(&self, target_system: u8) -> Vec<SocketAddr> {
+        self.peers
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .route(target_system)
+    }
+
+    /// A snapshot of the learnt peers.
+    pub fn peers(&self) -> PeerTable {
+        self.peers.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+}
+
+/// Send a datagram on a non-blocking socket. A full socket buffer is rare on
+/// a real link and brief; retrying for a moment beats dropping the frame.
+fn udp_send(sock: &std::net::UdpSocket, frame: &[u8], to: SocketAddr) -> io::Result<()> {
+    for _ in 0..1000 {
+        match sock.send_to(frame, to) {
+            Ok(_) => return Ok(()),
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => std::thread::yield_now(),
+            Err(e) => return Err(e),
+        }
+    }
+    Err(io::ErrorKind::WouldBlock.into())
+}
+
+/// Where received bytes come from.
+enum Rx {
+    Udp(UdpSocket),
+    /// Chunks from reader tasks or threads, tagged with the source address
+    /// (`None` for serial).
+    Chunks(mpsc::UnboundedReceiver<(Vec<u8>, Option<SocketAddr>)>),
+}
+
+/// An open transport.
+pub struct Transport {
+    endpoint: Endpoint,
+    local_addr: Option<SocketAddr>,
+    rx: Rx,
+    /// One parser per source so interleaved streams never mix.
+    parsers: HashMap<Option<SocketAddr>, FrameParser>,
+    /// Counters of parsers whose source has gone.
+    retired: ParserStats,
+    ready: VecDeque<(RawFrame, Option<SocketAddr>)>,
+    sender: TransportSender,
+    /// Tells the serial reader thread to stop.
+    stop: Arc<AtomicBool>,
+    buf: Vec<u8>,
+}
+
+impl std::fmt::Debug for Transport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Transport")
+            .field("endpoint", &self.endpoint)
+            .field("local_addr", &self.local_addr)
+            .finish_non_exhaustive()
+    }
+}
+
+async fn resolve(host: &str, port: u16) -> Result<SocketAddr> {
+    // Brackets are how IPv6 literals are written in addresses; the resolver
+    // wants them for "host:port" too.
+    let name = format!("{host}:{port}");
+    let first = match tokio::net::lookup_host(name.as_str()).await {
+        Ok(mut addrs) => addrs.next(),
+        Err(_) => None,
+    };
+    first.ok_or(TransportError::Resolve(name))
+}
+
+impl Transport {
+    /// Bind, connect or open `endpoint`. Must run inside a tokio runtime.
+    pub async fn open(endpoint: &Endpoint) -> Result<Transport> {
+        let open_err = |source| TransportError::Open {
+            endpoint: endpoint.to_string(),
+            source,
+        };
+        let peers = Arc::new(Mutex::new(PeerTable::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (tx, rx, local_addr) = match endpoint {
+            Endpoint::UdpIn { host, port } | Endpoint::UdpOut { host, port } => {
+                let addr = resolve(host, *port).await?;
+                let (bind, fixed) = if matches!(endpoint, Endpoint::UdpIn { .. }) {
+                    (addr, None)
+                } else {
+                    let any: SocketAddr = if addr.is_ipv4() {
+                        ([0, 0, 0, 0], 0).into()
+                    } else {
+                        (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+                    };
+                    (any, Some(addr))
+                };
+                let sock = std::net::UdpSocket::bind(bind).map_err(open_err)?;
+                sock.set_nonblocking(true).map_err(open_err)?;
+                let recv =
+                    UdpSocket::from_std(sock.try_clone().map_err(open_err)?).map_err(open_err)?;
+                let local = sock.local_addr().map_err(open_err)?;
+                (Tx::Udp { sock, fixed }, Rx::Udp(recv), Some(local))
+            }
+            Endpoint::TcpOut { host, port } => {
+                let addr = resolve(host, *port).await?;
+                let stream = TcpStream::connect(addr).await.map_err(open_err)?;
+                stream.set_nodelay(true).map_err(open_err)?;
+                let local = stream.local_addr().map_err(open_err)?;
+                let (chunk_tx, chunk_rx) = mpsc::unbounded_channel();
+                let w = spawn_tcp(stream, addr, chunk_tx, None);
+                (Tx::Single(w), Rx::Chunks(chunk_rx), Some(local))
+            }
+            Endpoint::TcpIn { host, port } => {
+                let addr = resolve(host, *port).await?;
+                let listener = TcpListener::bind(addr).await.map_err(open_err)?;
+                let local = listener.local_addr().map_err(open_err)?;
+                let (chunk_tx, chunk_rx) = mpsc::unbounded_channel();
+                let clients = Arc::new(Mutex::new(HashMap::new()));
+                tokio::spawn(accept_loop(
+                    listener,
+                    chunk_tx,
+                    clients.clone(),
+                    peers.clone(),
+                ));
+                (Tx::Clients(clients), Rx::Chunks(chunk_rx), Some(local))
+            }
+            Endpoint::Serial { path, baud } => {
+                let (w, chunk_rx) = open_serial(path, *baud, stop.clone()).map_err(|source| {
+                    TransportError::Serial {
+                        endpoint: endpoint.to_string(),
+                        source,
+                    }
+                })?;
+                (Tx::Single(w), Rx::Chunks(chunk_rx), None)
+            }
+        };
+        Ok(Transport {
+            endpoint: endpoint.clone(),
+            local_addr,
+            rx,
+            parsers: HashMap::new(),
+            retired: ParserStats::default(),
+            ready: VecDeque::new(),
+            sender: TransportSender {
+                tx: Arc::new(tx),
+                peers,
+                counters: Arc::default(),
+            },
+            stop,
+            buf: vec![0u8; 65536],
+        })
+    }
+
+    /// The endpoint as opened, with the real port where 0 was asked for on
+    /// `udpin` or `tcpin`.
+    pub fn endpoint(&self) -> Endpoint {
+        match (&self.endpoint, self.local_addr) {
+            (Endpoint::UdpIn { .. } | Endpoint::TcpIn { .. }, Some(a)) => {
+                self.endpoint.with_port(a.port())
+            }
+            _ => self.endpoint.clone(),
+        }
+    }
+
+    /// The local socket address (the bound port for `udpin`/`tcpin`, the
+    /// ephemeral port for `udpout`/`tcpout`); `None` for serial.
+    pub fn local_addr(&self) -> Option<SocketAddr> {
+        self.local_addr
+    }
+
+    /// A sending handle usable from any thread.
+    pub fn sender(&self) -> TransportSender {
+        self.sender.clone()
+    }
+
+    /// Send one frame; see [`TransportSender::send`].
+    pub async fn send(&self, frame: &[u8], target_system: u8) -> Result<usize> {
+        self.sender.send(frame, target_system)
+    }
+
+    /// The next valid frame and, for network transports, where it came from.
+    /// Cancel-safe: a frame is either returned or kept for the next call.
+    pub async fn recv(&mut self) -> Result<(RawFrame, Option<SocketAddr>)> {
+        loop {
+            if let Some(item) = self.ready.pop_front() {
+                if let Some(addr) = item.1 {
+                    self.sender
+                        .peers
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .learn(item.0.sysid(), addr);
+                }
+                return Ok(item);
+            }
+            match &mut self.rx {
+                Rx::Udp(sock) => {
+                    let (n, from) = sock.recv_from(&mut self.buf).await?;
+                    let p = self.parsers.entry(Some(from)).or_default();
+                    p.push(&self.buf[..n]);
+                    // A frame never spans datagrams.
+                    for f in p.finish() {
+                        self.ready.push_back((f, Some(from)));
+                    }
+                }
+                Rx::Chunks(rx) => {
+                    let (chunk, from) = rx.recv().await.ok_or(TransportError::Closed)?;
+                    if chunk.is_empty() {
+                        // A stream closed: retire its parser.
+                        if let Some(p) = self.parsers.remove(&from) {
+                            self.retired.add(&p.stats());
+                        }
+                        continue;
+                    }
+                    let p = self.parsers.entry(from).or_default();
+                    p.push(&chunk);
+                    while let Some(f) = p.next_frame() {
+                        self.ready.push_back((f, from));
+                    }
+                }
+            }
+        }
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> TransportStats {
+        let mut parser = self.retired;
+        for p in self.parsers.values() {
+            parser.add(&p.stats());
+        }
+        let c = &self.sender.counters;
+        TransportStats {
+            parser,
+            frames_sent: c.sent.load(Ordering::Relaxed),
+            no_route: c.no_route.load(Ordering::Relaxed),
+            send_errors: c.errors.load(Ordering::Relaxed),
+        }
+    }
+
+    /// A snapshot of the learnt peers.
+    pub fn peers(&self) -> PeerTable {
+        self.sender.peers()
+    }
+}
+
+impl Drop for Transport {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Run one TCP connection: a reader task feeding `chunks` and a writer task
+/// draining the returned channel. An empty chunk marks the end of the stream.
+fn spawn_tcp(
+    stream: TcpStream,
+    peer: SocketAddr,
+    chunks: mpsc::UnboundedSender<(Vec<u8>, Option<SocketAddr>)>,
+    on_close: Option<Box<dyn FnOnce() + Send>>,
+) -> mpsc::UnboundedSender<Vec<u8>> {
+    let (mut rd, mut wr) = stream.into_split();
+    let (w_tx, mut w_rx) = mpsc::unbounded_channel::<Vec<u8>>();
+    tokio::spawn(async move {
+        while let Some(bytes) = w_rx.recv().await {
+            if wr.write_all(&bytes).await.is_err() {
+                break;
+            }
+        }
+    });
+    tokio::spawn(async move {
+        let mut buf = vec![0u8; 4096];
+        loop {
+            match rd.read(&mut buf).await {
+                Ok(0) | Err(_) => break,
+                Ok(n) => {
+                    if chunks.send((buf[..n].to_vec(), Some(peer))).is_err() {
+                        break;
+                    }
+                }
+            }
+        }
+        if let Some(f) = on_close {
+            f();
+        }
+        let _ = chunks.send((Vec::new(), Some(peer)));
+    });
+    w_tx
+}
+
+async fn accept_loop(
+    listener: TcpListener,
+    chunks: mpsc::UnboundedSender<(Vec<u8>, Option<SocketAddr>)>,
+    clients: Arc<Mutex<HashMap<SocketAddr, mpsc::UnboundedSender<Vec<u8>>>>>,
+    peers: Arc<Mutex<PeerTable>>,
+) {
+    loop {
+        let Ok((stream, addr)) = listener.accept().await else {
+            continue;
+        };
+        if chunks.is_closed() {
+            return;
+        }
+        let _ = stream.set_nodelay(true);
+        let (c, p) = (clients.clone(), peers.clone());
+        let on_close = Box::new(move || {
+            c.lock().unwrap_or_else(|e| e.into_inner()).remove(&addr);
+            p.lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .forget_addr(addr);
+        });
+        let w = spawn_tcp(stream, addr, chunks.clone(), Some(on_close));
+        clients
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(addr, w);
+    }
+}
+
+type SerialChannels = (
+    mpsc::UnboundedSender<Vec<u8>>,
+    mpsc::UnboundedReceiver<(Vec<u8>, Option<SocketAddr>)>,
+);
+
+/// Open a serial device in raw mode with a reader and a writer thread, since
+/// the serial library is blocking. The reader wakes every 50 ms to notice
+/// `stop`; the writer ends when its channel closes.
+fn open_serial(path: &str, baud: u32, stop: Arc<AtomicBool>) -> serialport::Result<SerialChannels> {
+    // open_native puts the line in raw mode (cfmakeraw), so 0x0A, 0x0D,
+    // 0x11 and 0x13 pass unchanged, which a pseudo-terminal needs too.
+    let mut reader = serialport::new(path, baud)
+        .timeout(Duration::from_millis(50))
+        .open_native()?;
+    let mut writer = reader.try_clone_native()?;
+    let (chunk_tx, chunk_rx) = mpsc::unbounded_channel();
+    let (w_tx, mut w_rx) = mpsc::unbounded_channel::<Vec<u8>>();
+    std::thread::Builder::new()
+        .name(format!("serial-rd {path}"))
+        .spawn(move || {
+            let mut buf = [0u8; 4096];
+            while !stop.load(Ordering::Relaxed) && !chunk_tx.is_closed() {
+                match reader.read(&mut buf) {
+                    Ok(0) => continue,
+                    Ok(n) => {
+                        if chunk_tx.send((buf[..n].to_vec(), None)).is_err() {
+                            break;
+                        }
+                    }
+                    Err(e) if e.kind() == io::ErrorKind::TimedOut => continue,
+                    Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                    Err(e) => {
+                        tracing::warn!("serial read failed: {e}");
+                        break;
+                    }
+                }
+            }
+        })
+        .map_err(|e| serialport::Error::new(serialport::ErrorKind::Io(e.kind()), e.to_string()))?;
+    std::thread::Builder::new()
+        .name(format!("serial-wr {path}"))
+        .spawn(move || {
+            while let Some(bytes) = w_rx.blocking_recv() {
+                if let Err(e) = writer.write_all(&bytes).and_then(|_| writer.flush()) {
+                    tracing::warn!("serial write failed: {e}");
+                    break;
+                }
+            }
+        })
+        .map_err(|e| serialport::Error::new(serialport::ErrorKind::Io(e.kind()), e.to_string()))?;
+    Ok((w_tx, chunk_rx))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::encode_v2;
+    use mavlink::dialects::common::{MavMessage, TIMESYNC_DATA};
+    use tokio::time::timeout;
+
+    const T: Duration = Duration::from_secs(5);
+
+    fn frame(sysid: u8, tc1: i64) -> Vec<u8> {
+        encode_v2(
+            &MavMessage::TIMESYNC(TIMESYNC_DATA { tc1, ts1: 7 }),
+            sysid,
+            1,
+            0,
+        )
+    }
+
+    async fn udpin() -> Transport {
+        Transport::open(&"udpin:127.0.0.1:0".parse().unwrap())
+            .await
+            .unwrap()
+    }
+
+    async fn udpout_to(t: &Transport) -> Transport {
+        let port = t.local_addr().unwrap().port();
+        Transport::open(&format!("udpout:127.0.0.1:{port}").parse().unwrap())
+            .await
+            .unwrap()
+    }
+
+    #[tokio::test]
+    async fn udp_pair_exchanges_frames_and_counts_garbage() {
+        let mut server = udpin().await;
+        assert_ne!(server.endpoint().host_port().unwrap().1, 0);
+        let mut client = udpout_to(&server).await;
+        // Garbage and a broken frame around a good one in one datagram.
+        let mut dgram = vec![0x00, 0x11, 0x13];
+        let mut broken = frame(1, 5);
+        broken[11] ^= 1;
+        dgram.extend_from_slice(&broken);
+        dgram.extend_from_slice(&frame(1, 6));
+        client.send(&dgram, 0).await.unwrap();
+        let (f, from) = timeout(T, server.recv()).await.unwrap().unwrap();
+        assert_eq!(f.bytes(), &frame(1, 6)[..]);
+        // udpout binds the wildcard address; the server sees loopback.
+        let port = client.local_addr().unwrap().port();
+        assert_eq!(from, Some(SocketAddr::from(([127, 0, 0, 1], port))));
+        let s = server.stats();
+        assert_eq!((s.parser.frames_ok, s.parser.bad_crc), (1, 1));
+        // And back, routed to the system that spoke.
+        assert_eq!(server.send(&frame(255, 8), 1).await.unwrap(), 1);
+        let (f, _) = timeout(T, client.recv()).await.unwrap().unwrap();
+        assert_eq!(f.bytes(), &frame(255, 8)[..]);
+        // Unknown target: dropped and counted.
+        assert_eq!(server.send(&frame(255, 9), 42).await.unwrap(), 0);
+        assert_eq!(server.stats().no_route, 1);
+    }
+
+    #[tokio::test]
+    async fn udpin_routes_two_peers_by_sysid() {
+        let mut server = udpin().await;
+        let mut v1 = udpout_to(&server).await;
+        let mut v2 = udpout_to(&server).await;
+        v1.send(&frame(1, 1), 0).await.unwrap();
+        v2.send(&frame(2, 1), 0).await.unwrap();
+        for _ in 0..2 {
+            timeout(T, server.recv()).await.unwrap().unwrap();
+        }
+        assert_eq!(server.peers().len(), 2);
+        server.send(&frame(255, 10), 1).await.unwrap();
+        server.send(&frame(255, 20), 2).await.unwrap();
+        server.send(&frame(255, 30), 0).await.unwrap();
+        let got = |f: RawFrame| match f.decode().unwrap() {
+            MavMessage::TIMESYNC(d) => d.tc1,
+            _ => -1,
+        };
+        let a: Vec<i64> = [
+            timeout(T, v1.recv()).await.unwrap().unwrap().0,
+            timeout(T, v1.recv()).await.unwrap().unwrap().0,
+        ]
+        .into_iter()
+        .map(got)
+        .collect();
+        let b: Vec<i64> = [
+            timeout(T, v2.recv()).await.unwrap().unwrap().0,
+            timeout(T, v2.recv()).await.unwrap().unwrap().0,
+        ]
+        .into_iter()
+        .map(got)
+        .collect();
+        assert_eq!(a, vec![10, 30]);
+        assert_eq!(b, vec![20, 30]);
+
+        // Vehicle 1 restarts from a new port: replies follow it.
+        let mut v1b = udpout_to(&server).await;
+        v1b.send(&frame(1, 2), 0).await.unwrap();
+        timeout(T, server.recv()).await.unwrap().unwrap();
+        server.send(&frame(255, 40), 1).await.unwrap();
+        let (f, _) = timeout(T, v1b.recv()).await.unwrap().unwrap();
+        assert_eq!(got(f), 40);
+    }
+
+    #[tokio::test]
+    async fn tcp_pair_exchanges_frames() {
+        let mut server = Transport::open(&"tcpin:127.0.0.1:0".parse().unwrap())
+            .await
+            .unwrap();
+        let port = server.endpoint().host_port().unwrap().1;
+        let mut client = Transport::open(&format!("tcpout:127.0.0.1:{port}").parse().unwrap())
+            .await
+            .unwrap();
+        let f = frame(3, 1);
+        // Split across writes: the stream parser reassembles.
+        client.send(&f[..5], 0).await.unwrap();
+        client.send(&f[5..], 0).await.unwrap();
+        let (got, _) = timeout(T, server.recv()).await.unwrap().unwrap();
+        assert_eq!(got.bytes(), &f[..]);
+        server.send(&frame(255, 2), 3).await.unwrap();
+        let (got, _) = timeout(T, client.recv()).await.unwrap().unwrap();
+        assert_eq!(got.bytes(), &frame(255, 2)[..]);
+    }
+
+    #[tokio::test]
+    async fn frame_over_a_pty_pair() {
+        let (mut master, slave) = serialport::TTYPort::pair().unwrap();
+        // The transport opens the slave by path and locks it exclusively, so
+        // the pair's own handle on it must go first; the master keeps the
+        // pseudo-terminal alive.
+        let path = serialport::SerialPort::name(&slave).unwrap();
+        drop(slave);
+        let mut t = Transport::open(&format!("serial:{path}:57600").parse().unwrap())
+            .await
+            .unwrap();
+        // Bytes that a cooked terminal would eat or translate.
+        let f = frame(9, 0x0A0D_1113);
+        assert!(f.contains(&0x0A) && f.contains(&0x11));
+        master.write_all(&f).unwrap();
+        let (got, from) = timeout(T, t.recv()).await.unwrap().unwrap();
+        assert_eq!((got.bytes(), from), (&f[..], None));
+
+        t.send(&frame(255, 0x1311_0D0A), 0).await.unwrap();
+        let want = frame(255, 0x1311_0D0A);
+        let mut back = vec![0u8; want.len()];
+        serialport::SerialPort::set_timeout(&mut master, T).unwrap();
+        master.read_exact(&mut back).unwrap();
+        assert_eq!(back, want);
+    }
+}

@@ -1,0 +1,193 @@
+//! The vehicle file: one robot's true parameters, controller, disturbance and initial state,
+//! as the `vehicle-sim` process reads it (`--vehicle FILE`). `gcs up` writes one per robot
+//! from the scenario; without a file a vehicle is the paper scenario's robot for its system id.
+
+use crate::controller::{NominalParams, StaGains};
+use crate::disturbance::Disturbance;
+use crate::plant::{PlantParams, State};
+use crate::vehicle::VehicleConfig;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Why a vehicle file was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum VehicleFileError {
+    /// The file could not be read.
+    #[error("{path}: cannot read: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// Not valid TOML or not this schema (the message names the key).
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// A value out of range.
+    #[error("{path}: field `{field}`: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The field.
+        field: String,
+        /// What is allowed.
+        message: String,
+    },
+}
+
+/// One robot as written in a vehicle file. Units SI.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleFile {
+    /// True plant parameters.
+    pub plant: PlantParams,
+    /// What the controller assumes (`hand` must equal the plant's: l is known exactly).
+    pub nominal: NominalParams,
+    /// Sliding gain lambda per axis [1/s].
+    pub lambda: [f64; 2],
+    /// Super-twisting gains.
+    pub gains: StaGains,
+    /// Input disturbance.
+    pub disturbance: Disturbance,
+    /// Initial state [x, y, v, w, th].
+    pub initial: [f64; 5],
+}
+
+impl From<&VehicleConfig> for VehicleFile {
+    fn from(c: &VehicleConfig) -> Self {
+        Self {
+            plant: c.plant,
+            nominal: c.nominal,
+            lambda: c.lambda,
+            gains: c.gains,
+            disturbance: c.disturbance.clone(),
+            initial: c.initial.to_array(),
+        }
+    }
+}
+
+impl VehicleFile {
+    /// TOML text of this file.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("vehicle file serializes")
+    }
+
+    /// Reads and checks a vehicle file.
+    pub fn load(path: &Path) -> Result<VehicleConfig, VehicleFileError> {
+        let text = std::fs::read_to_string(path).map_err(|source| VehicleFileError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let file: VehicleFile = toml::from_str(&text).map_err(|e| VehicleFileError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        file.check(path)
+    }
+
+    /// Checks every value and builds the [`VehicleConfig`].
+    pub fn check(&self, path: &Path) -> Result<VehicleConfig, VehicleFileError> {
+        let invalid = |field: &str, message: String| VehicleFileError::Invalid {
+            path: path.to_path_buf(),
+            field: field.to_string(),
+            message,
+        };
+        let positive = [
+            ("plant.mass", self.plant.mass),
+            ("plant.inertia", self.plant.inertia),
+            ("plant.hand", self.plant.hand),
+            ("nominal.mass", self.nominal.mass),
+            ("nominal.inertia", self.nominal.inertia),
+            ("nominal.hand", self.nominal.hand),
+            ("lambda[0]", self.lambda[0]),
+            ("lambda[1]", self.lambda[1]),
+            ("gains.k1[0]", self.gains.k1[0]),
+            ("gains.k1[1]", self.gains.k1[1]),
+            ("gains.k2[0]", self.gains.k2[0]),
+            ("gains.k2[1]", self.gains.k2[1]),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(
+                    field,
+                    format!("must be a finite number > 0, got {v}"),
+                ));
+            }
+        }
+        for (i, v) in self.initial.iter().enumerate() {
+            if !v.is_finite() {
+                return Err(invalid(
+                    &format!("initial[{i}]"),
+                    format!("must be finite, got {v}"),
+                ));
+            }
+        }
+        if !self.disturbance.is_finite() {
+            return Err(invalid(
+                "disturbance",
+                "every parameter must be finite".to_string(),
+            ));
+        }
+        Ok(VehicleConfig {
+            plant: self.plant,
+            nominal: self.nominal,
+            lambda: self.lambda,
+            gains: self.gains,
+            disturbance: self.disturbance.clone(),
+            initial: State::from_array(self.initial),
+        })
+    }
+}
+
+/// The paper scenario's robot `index` (0 = leader, 1 and 2 the followers; SCENARIO.md), for a
+/// vehicle started without a file. `configs/paper.toml` says the same (checked by a test in
+/// the ground station).
+pub fn paper_robot(index: usize) -> Option<VehicleConfig> {
+    let initial = match index {
+        0 => [0.0, 0.0, 0.0, 0.0, 0.0],
+        1 => [-1.0, 1.0, 0.0, 0.0, 0.3],
+        2 => [-1.0, -1.0, 0.0, 0.0, -0.3],
+        _ => return None,
+    };
+    Some(VehicleConfig {
+        plant: PlantParams::default(),
+        nominal: NominalParams::default(),
+        lambda: [1.0, 1.0],
+        gains: StaGains::default(),
+        disturbance: Disturbance::paper(index),
+        initial: State::from_array(initial),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn file_round_trips_through_toml() {
+        let cfg = paper_robot(2).unwrap();
+        let text = VehicleFile::from(&cfg).to_toml();
+        let back: VehicleFile = toml::from_str(&text).unwrap();
+        assert_eq!(back.check(Path::new("x.toml")).unwrap(), cfg);
+    }
+
+    #[test]
+    fn bad_values_name_the_field() {
+        let mut f = VehicleFile::from(&paper_robot(1).unwrap());
+        f.gains.k2[1] = 0.0;
+        let e = f.check(Path::new("v.toml")).unwrap_err().to_string();
+        assert!(e.contains("v.toml") && e.contains("gains.k2[1]"), "{e}");
+        let text = VehicleFile::from(&paper_robot(1).unwrap())
+            .to_toml()
+            .replace("[plant]", "[plant]\nmas = 1.0");
+        let e = toml::from_str::<VehicleFile>(&text)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("mas"), "{e}");
+    }
+}

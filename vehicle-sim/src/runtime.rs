@@ -1,0 +1,315 @@
+//! The vehicle-side runtime core: what the `vehicle-sim` process does between bytes, with the
+//! time passed in. It accepts setpoints from the ground station, picks the target the
+//! controller tracks at each step (fresh, coasted forward along its velocity, or a hold point),
+//! steps the [`Vehicle`] on a fixed internal step, and produces telemetry at its own rate with
+//! Omega averaged over each telemetry period (so the ground station's integral of Omega stays
+//! exact at that resolution).
+
+use crate::controller::Target;
+use crate::vehicle::{Vehicle, VehicleConfig};
+use nalgebra::{Vector2, Vector4};
+use proto::contract::{TargetSetpoint, VehicleMode, VehicleTelemetry};
+
+/// Timing parameters of the runtime.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RuntimeConfig {
+    /// Internal control and integration step [s] (default 0.001).
+    pub step: f64,
+    /// Telemetry period [s] (default 0.02, i.e. 50 Hz).
+    pub telemetry_period: f64,
+    /// A setpoint older than this makes the vehicle coast [s] (default 0.1: five missed
+    /// 50 Hz setpoints).
+    pub coast_after: f64,
+    /// A setpoint older than this makes the vehicle brake and hold [s] (default 1, as PX4's
+    /// offboard loss timeout).
+    pub hold_after: f64,
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        Self {
+            step: 0.001,
+            telemetry_period: 0.02,
+            coast_after: 0.1,
+            hold_after: 1.0,
+        }
+    }
+}
+
+/// Whether a setpoint was taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SetpointOutcome {
+    /// It is now the target.
+    Accepted,
+    /// Its time of validity is older than the newest already used.
+    Stale,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Active {
+    setpoint: TargetSetpoint,
+    received: f64,
+}
+
+/// One robot with its setpoint handling, stepped in its own time (seconds since start).
+#[derive(Debug, Clone)]
+pub struct VehicleRuntime {
+    cfg: RuntimeConfig,
+    vehicle: Vehicle,
+    /// Local time of the next step.
+    t: f64,
+    steps: u64,
+    active: Option<Active>,
+    hold_point: Vector2<f64>,
+    mode: VehicleMode,
+    target: Target,
+    omega_sum: Vector2<f64>,
+    omega_count: u32,
+    next_telemetry: f64,
+}
+
+impl VehicleRuntime {
+    /// A vehicle at its initial state, holding that position until a setpoint arrives.
+    pub fn new(vehicle: &VehicleConfig, cfg: RuntimeConfig) -> Self {
+        let v = Vehicle::new(vehicle);
+        let z = v.zeta();
+        Self {
+            cfg,
+            vehicle: v,
+            t: 0.0,
+            steps: 0,
+            active: None,
+            hold_point: Vector2::new(z[0], z[1]),
+            mode: VehicleMode::Holding,
+            target: Vector4::new(z[0], z[1], 0.0, 0.0),
+            omega_sum: Vector2::zeros(),
+            omega_count: 0,
+            next_telemetry: 0.0,
+        }
+    }
+
+    /// Local time of the next step [s].
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
+    /// The current mode.
+    pub fn mode(&self) -> VehicleMode {
+        self.mode
+    }
+
+    /// The robot.
+    pub fn vehicle(&self) -> &Vehicle {
+        &self.vehicle
+    }
+
+    /// Takes a setpoint received at local time `now`, unless it is older than the newest one
+    /// already used (by time of validity).
+    pub fn on_setpoint(&mut self, now: f64, setpoint: TargetSetpoint) -> SetpointOutcome {
+        if let Some(a) = &self.active {
+            if setpoint.time_of_validity_ms < a.setpoint.time_of_validity_ms {
+                return SetpointOutcome::Stale;
+            }
+        }
+        self.active = Some(Active {
+            setpoint,
+            received: now,
+        });
+        SetpointOutcome::Accepted
+    }
+
+    /// The target at local time `t` and the mode it implies.
+    fn choose_target(&mut self, t: f64) -> (VehicleMode, Target) {
+        let Some(a) = self.active else {
+            return (VehicleMode::Holding, self.hold());
+        };
+        let age = t - a.received;
+        if age > self.cfg.hold_after {
+            return (VehicleMode::Holding, self.hold());
+        }
+        // Between setpoints (and while they are late) the last one is carried forward along
+        // its own velocity, so 50 Hz setpoints do not turn into a 50 Hz staircase.
+        let sp = a.setpoint;
+        let dt = age.max(0.0);
+        let p = Vector2::new(
+            sp.position[0] + sp.velocity[0] * dt,
+            sp.position[1] + sp.velocity[1] * dt,
+        );
+        let mode = if age > self.cfg.coast_after {
+            VehicleMode::Coasting
+        } else {
+            VehicleMode::Tracking
+        };
+        (mode, Vector4::new(p.x, p.y, sp.velocity[0], sp.velocity[1]))
+    }
+
+    /// Brake and hold: the hold point is where the vehicle was when it started holding.
+    fn hold(&mut self) -> Target {
+        if self.mode != VehicleMode::Holding {
+            let z = self.vehicle.zeta();
+            self.hold_point = Vector2::new(z[0], z[1]);
+        }
+        Vector4::new(self.hold_point.x, self.hold_point.y, 0.0, 0.0)
+    }
+
+    /// Runs one internal step from `time()`.
+    pub fn step(&mut self) {
+        let t = self.t;
+        let (mode, target) = self.choose_target(t);
+        self.mode = mode;
+        self.target = target;
+        let out = self.vehicle.control(&target, self.cfg.step);
+        self.omega_sum += out.omega;
+        self.omega_count += 1;
+        self.vehicle.advance(t, self.cfg.step);
+        self.steps += 1;
+        // Time from the step count, so it never accumulates rounding drift.
+        self.t = self.steps as f64 * self.cfg.step;
+    }
+
+    /// Telemetry, when a telemetry period has elapsed: the state at `time()`, the target
+    /// tracked in the last step and Omega averaged over the steps since the previous report.
+    pub fn telemetry(&mut self) -> Option<VehicleTelemetry> {
+        if self.t + 1e-9 < self.next_telemetry {
+            return None;
+        }
+        self.next_telemetry += self.cfg.telemetry_period;
+        let z = self.vehicle.zeta();
+        let s = self.vehicle.state();
+        let omega = if self.omega_count > 0 {
+            self.omega_sum / self.omega_count as f64
+        } else {
+            Vector2::zeros()
+        };
+        self.omega_sum = Vector2::zeros();
+        self.omega_count = 0;
+        let sliding = self.vehicle.last_control().sliding;
+        Some(VehicleTelemetry {
+            time_boot_ms: (self.t * 1000.0).round() as u32,
+            position: [z[0], z[1]],
+            velocity: [z[2], z[3]],
+            heading: s.th,
+            turn_rate: s.w,
+            target_position: [self.target[0], self.target[1]],
+            target_velocity: [self.target[2], self.target[3]],
+            omega: [omega.x, omega.y],
+            sliding: [sliding.x, sliding.y],
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Disturbance, NominalParams, PlantParams, StaGains, State};
+
+    fn vehicle() -> VehicleConfig {
+        VehicleConfig {
+            plant: PlantParams::default(),
+            nominal: NominalParams::default(),
+            lambda: [1.0, 1.0],
+            gains: StaGains::default(),
+            disturbance: Disturbance::paper(1),
+            initial: State::from_array([-1.0, 1.0, 0.0, 0.0, 0.3]),
+        }
+    }
+
+    fn setpoint(ms: u32, p: [f64; 2], v: [f64; 2]) -> TargetSetpoint {
+        TargetSetpoint {
+            time_of_validity_ms: ms,
+            target_system: 2,
+            position: p,
+            velocity: v,
+        }
+    }
+
+    fn run_until(rt: &mut VehicleRuntime, t: f64) {
+        while rt.time() < t - 1e-9 {
+            rt.step();
+        }
+    }
+
+    #[test]
+    fn holds_its_start_until_a_setpoint_arrives() {
+        let mut rt = VehicleRuntime::new(&vehicle(), RuntimeConfig::default());
+        run_until(&mut rt, 2.0);
+        assert_eq!(rt.mode(), VehicleMode::Holding);
+        let z = rt.vehicle().zeta();
+        assert!(
+            (z[0] + 1.0).abs() < 0.01 && (z[1] - 1.0).abs() < 0.01,
+            "drifted to {z:?}"
+        );
+    }
+
+    #[test]
+    fn tracks_then_coasts_then_holds_then_resumes() {
+        let cfg = RuntimeConfig::default();
+        let mut rt = VehicleRuntime::new(&vehicle(), cfg);
+        rt.on_setpoint(0.0, setpoint(100, [-1.0, 1.0], [0.1, 0.0]));
+        for k in 1..=150 {
+            run_until(&mut rt, k as f64 * 0.02);
+            let t = rt.time();
+            rt.on_setpoint(t, setpoint(100 + 20 * k, [-1.0 + 0.1 * t, 1.0], [0.1, 0.0]));
+        }
+        assert_eq!(rt.mode(), VehicleMode::Tracking);
+        let x_at_loss = rt.vehicle().zeta()[0];
+        run_until(&mut rt, 3.0 + 0.5);
+        assert_eq!(rt.mode(), VehicleMode::Coasting);
+        // Coasting follows the last setpoint's velocity.
+        assert!(rt.vehicle().zeta()[0] > x_at_loss + 0.03);
+        run_until(&mut rt, 3.0 + 1.05);
+        assert_eq!(rt.mode(), VehicleMode::Holding);
+        run_until(&mut rt, 6.0);
+        let z = rt.vehicle().zeta();
+        assert!(z[2].abs() < 0.01 && z[3].abs() < 0.01, "not stopped: {z:?}");
+        let t = rt.time();
+        assert_eq!(
+            rt.on_setpoint(t, setpoint(10_000, [0.0, 1.0], [0.0, 0.0])),
+            SetpointOutcome::Accepted
+        );
+        rt.step();
+        assert_eq!(rt.mode(), VehicleMode::Tracking);
+    }
+
+    #[test]
+    fn older_setpoints_are_refused() {
+        let mut rt = VehicleRuntime::new(&vehicle(), RuntimeConfig::default());
+        assert_eq!(
+            rt.on_setpoint(0.0, setpoint(500, [0.0, 0.0], [0.0, 0.0])),
+            SetpointOutcome::Accepted
+        );
+        assert_eq!(
+            rt.on_setpoint(0.1, setpoint(499, [5.0, 5.0], [0.0, 0.0])),
+            SetpointOutcome::Stale
+        );
+        assert_eq!(
+            rt.on_setpoint(0.1, setpoint(500, [0.0, 0.0], [0.0, 0.0])),
+            SetpointOutcome::Accepted
+        );
+    }
+
+    #[test]
+    fn telemetry_comes_at_its_rate_with_omega_averaged() {
+        let mut rt = VehicleRuntime::new(&vehicle(), RuntimeConfig::default());
+        rt.on_setpoint(0.0, setpoint(0, [0.0, 0.0], [0.0, 0.0]));
+        let mut reports = Vec::new();
+        let mut omegas = Vec::new();
+        if let Some(t) = rt.telemetry() {
+            reports.push(t);
+        }
+        for _ in 0..1000 {
+            rt.step();
+            omegas.push(rt.vehicle().last_control().omega);
+            if let Some(t) = rt.telemetry() {
+                reports.push(t);
+            }
+        }
+        assert_eq!(reports.len(), 51, "one at t = 0 and one every 20 ms");
+        assert_eq!(reports[1].time_boot_ms, 20);
+        let mean: Vector2<f64> = omegas[..20].iter().sum::<Vector2<f64>>() / 20.0;
+        assert!(
+            (reports[1].omega[0] - mean.x).abs() < 1e-12
+                && (reports[1].omega[1] - mean.y).abs() < 1e-12
+        );
+    }
+}
