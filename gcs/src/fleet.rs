@@ -23,20 +23,43 @@ pub struct ChildProcess {
 }
 
 /// Finds a sibling binary of the running executable (cargo puts all of a workspace's binaries
-/// in one folder), or the name as given when it contains a path separator.
+/// in one folder). Under `cargo run -p gcs` the other packages' binaries may not be built yet;
+/// then they are built once with the same profile, so `cargo run -p gcs -- up` is all it takes.
 pub fn sibling_binary(name: &str) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe().context("locating the gcs executable")?;
     let dir = exe.parent().context("gcs executable has no folder")?;
     let path = dir.join(name);
     if path.exists() {
-        Ok(path)
-    } else {
-        bail!(
-            "{} not found next to {} (build the workspace: cargo build --release)",
-            name,
-            exe.display()
-        )
+        return Ok(path);
     }
+    if let (Ok(cargo), Ok(manifest)) = (std::env::var("CARGO"), std::env::var("CARGO_MANIFEST_DIR"))
+    {
+        let workspace = Path::new(&manifest).join("../Cargo.toml");
+        let mut cmd = Command::new(cargo);
+        cmd.args([
+            "build",
+            "--bins",
+            "-p",
+            "vehicle-sim",
+            "-p",
+            "formation-proto",
+            "--manifest-path",
+        ])
+        .arg(&workspace);
+        if dir.file_name().is_some_and(|d| d == "release") {
+            cmd.arg("--release");
+        }
+        tracing::info!("building the vehicle and link emulator binaries");
+        let status = cmd.status().context("running cargo build")?;
+        if status.success() && path.exists() {
+            return Ok(path);
+        }
+    }
+    bail!(
+        "{} not found next to {} (build the workspace: cargo build --release --workspace)",
+        name,
+        exe.display()
+    )
 }
 
 /// Starts `program` with `args`, stderr to `log`, and waits (at most `timeout`) for its READY line.

@@ -88,3 +88,229 @@ pub fn root() -> PathBuf {
         .expect("root")
         .to_path_buf()
 }
+
+/// A Python interpreter that has pymavlink: the system's `python3` when it has it, otherwise
+/// a virtual environment under `target/` where pymavlink is installed once from PyPI, so the
+/// test command works on a fresh machine.
+pub fn python_with_pymavlink() -> PathBuf {
+    static PYTHON: OnceLock<PathBuf> = OnceLock::new();
+    PYTHON
+        .get_or_init(|| {
+            let has = |py: &Path| {
+                Command::new(py)
+                    .args(["-c", "import pymavlink"])
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::null())
+                    .status()
+                    .is_ok_and(|s| s.success())
+            };
+            let system = PathBuf::from("python3");
+            if has(&system) {
+                return system;
+            }
+            let venv = root().join("target/pymavlink-venv");
+            let python = venv.join("bin/python3");
+            if !has(&python) {
+                let step = |cmd: &mut Command, what: &str| {
+                    let out = run_with_timeout(
+                        std::mem::replace(cmd, Command::new("true")),
+                        Duration::from_secs(300),
+                    );
+                    assert!(
+                        out.status.success(),
+                        "{what} failed: {}",
+                        String::from_utf8_lossy(&out.stderr)
+                    );
+                };
+                step(
+                    Command::new("python3").args(["-m", "venv"]).arg(&venv),
+                    "creating a venv for pymavlink",
+                );
+                step(
+                    Command::new(&python).args([
+                        "-m",
+                        "pip",
+                        "install",
+                        "--quiet",
+                        "--disable-pip-version-check",
+                        "pymavlink",
+                    ]),
+                    "installing pymavlink",
+                );
+            }
+            python
+        })
+        .clone()
+}
+
+/// Parses a `.tlog` with pymavlink (tests/tools/check_tlog.py) and returns its JSON report.
+pub fn pymavlink_tlog(path: &Path) -> serde_json::Value {
+    let script = root().join("tests/tools/check_tlog.py");
+    let mut cmd = Command::new(python_with_pymavlink());
+    cmd.arg(script).arg(path);
+    let out = run_with_timeout(cmd, Duration::from_secs(120));
+    assert!(
+        out.status.success(),
+        "pymavlink could not read {}: {}",
+        path.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("check_tlog.py prints JSON")
+}
+
+/// A child process that is killed and reaped when dropped, so a failing test leaves nothing.
+pub struct Proc {
+    /// The process.
+    pub child: std::process::Child,
+    /// What it is, for messages.
+    pub name: String,
+}
+
+impl Proc {
+    /// Starts `cmd` with stdout piped and stderr to `log`.
+    pub fn spawn(name: &str, mut cmd: Command, log: &Path) -> Proc {
+        let log = std::fs::File::create(log).expect("log file");
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(log)
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        Proc {
+            child,
+            name: name.to_string(),
+        }
+    }
+
+    /// Reads stdout lines until one starts with `READY` (at most `timeout`).
+    pub fn ready_line(&mut self, timeout: Duration) -> String {
+        let stdout = self.child.stdout.take().expect("piped stdout");
+        first_line_with(stdout, "READY", timeout)
+            .unwrap_or_else(|| panic!("{} did not print READY", self.name))
+    }
+
+    /// Sends `signal` to the process.
+    pub fn signal(&self, signal: i32) {
+        // SAFETY: signalling our own, not yet reaped child.
+        unsafe {
+            libc::kill(self.child.id() as i32, signal);
+        }
+    }
+
+    /// Waits for exit, at most `timeout`.
+    pub fn wait(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            if let Some(s) = self.child.try_wait().expect("try_wait") {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+        }
+        let _ = self.child.wait();
+    }
+}
+
+/// Reads lines from `r` on a thread until one starts with `prefix`, at most `timeout`; keeps
+/// draining afterwards so the writer never blocks.
+pub fn first_line_with(
+    r: impl std::io::Read + Send + 'static,
+    prefix: &str,
+    timeout: Duration,
+) -> Option<String> {
+    use std::io::BufRead;
+    let (tx, rx) = std::sync::mpsc::channel();
+    let prefix = prefix.to_string();
+    std::thread::spawn(move || {
+        let mut sent = false;
+        for line in std::io::BufReader::new(r).lines() {
+            let Ok(line) = line else { break };
+            if !sent && line.starts_with(&prefix) {
+                let _ = tx.send(line);
+                sent = true;
+            }
+        }
+    });
+    rx.recv_timeout(timeout).ok()
+}
+
+/// The value of `key=` in a READY line.
+pub fn field(line: &str, key: &str) -> String {
+    line.split_whitespace()
+        .find_map(|w| w.strip_prefix(key).and_then(|r| r.strip_prefix('=')))
+        .unwrap_or_else(|| panic!("no {key}= in {line:?}"))
+        .to_string()
+}
+
+/// The port of an address string such as `udpin:127.0.0.1:40000`.
+pub fn port_of(endpoint: &str) -> u16 {
+    endpoint
+        .rsplit(':')
+        .next()
+        .and_then(|p| p.parse().ok())
+        .unwrap_or_else(|| panic!("no port in {endpoint}"))
+}
+
+/// Reads a JSON file.
+pub fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Waits until a line starting with `prefix` appears in the file at `path` (at most `timeout`).
+pub fn wait_for_line_in_file(path: &Path, prefix: &str, timeout: Duration) -> String {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if let Ok(text) = std::fs::read_to_string(path) {
+            if let Some(l) = text.lines().find(|l| l.starts_with(prefix)) {
+                return l.to_string();
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!(
+        "no line starting with {prefix:?} in {} after {timeout:?}",
+        path.display()
+    );
+}
+
+/// The paper scenario with the duration cut to `duration` seconds, written into `dir`.
+pub fn paper_with_duration(dir: &Path, duration: f64) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("configs/paper.toml")).expect("paper.toml");
+    assert!(text.contains("duration = 30.0"));
+    let path = dir.join("scenario.toml");
+    std::fs::write(
+        &path,
+        text.replacen("duration = 30.0", &format!("duration = {duration:.1}"), 1),
+    )
+    .unwrap();
+    path
+}
+
+/// Rows of a formation CSV as (t, per-follower formation errors).
+pub fn formation_rows(path: &Path) -> Vec<(f64, Vec<f64>)> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let err_cols: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| h.ends_with("_formation_error"))
+        .map(|(i, _)| i)
+        .collect();
+    lines
+        .filter(|l| !l.is_empty())
+        .map(|l| {
+            let f: Vec<f64> = l.split(',').map(|v| v.parse().expect("number")).collect();
+            (f[0], err_cols.iter().map(|&i| f[i]).collect())
+        })
+        .collect()
+}
