@@ -21,7 +21,10 @@ use proto::contract::{
     timesync_request, timesync_rtt, Heartbeat, TargetSetpoint, TelemetryAssembler, VehicleMode,
     VehicleTelemetry,
 };
+use proto::frame::RawFrame;
+use proto::signing::{Reject, Verifier};
 use proto::MavMessage;
+use serde::Serialize;
 use std::collections::BTreeMap;
 
 /// Timing and identity of the ground station.
@@ -35,6 +38,9 @@ pub struct StationConfig {
     pub heartbeat_period: f64,
     /// A vehicle whose heartbeats stop for this long is marked lost [s] (default 3).
     pub lost_after: f64,
+    /// Leader telemetry older than this is stale: followers then get no setpoints, so they
+    /// coast and hold instead of chasing an old prediction [s] (default 0.5).
+    pub leader_stale_after: f64,
 }
 
 impl Default for StationConfig {
@@ -44,6 +50,7 @@ impl Default for StationConfig {
             setpoint_period: 0.02,
             heartbeat_period: 1.0,
             lost_after: 3.0,
+            leader_stale_after: 0.5,
         }
     }
 }
@@ -79,6 +86,98 @@ impl LinkState {
     }
 }
 
+/// Frames dropped on receipt, by reason. Kept per vehicle (by the system id the frame claims)
+/// and once more for frames that name no vehicle of the scenario.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Drops {
+    /// Bad checksum (counted per transport by the parser; see the transport figures).
+    pub bad_crc: u64,
+    /// From a system id that is not in the scenario.
+    pub unknown_id: u64,
+    /// Unsigned MAVLink 2 while signing is on.
+    pub unsigned: u64,
+    /// MAVLink 1 while signing is on.
+    pub mavlink1: u64,
+    /// Signed with another key or altered.
+    pub bad_signature: u64,
+    /// Signed, but not newer than the last accepted from that stream.
+    pub replay: u64,
+    /// Signed first frame more than a minute old.
+    pub too_old: u64,
+    /// A vehicle's id arriving over a transport that vehicle was not configured on.
+    pub wrong_sender: u64,
+    /// Telemetry older than the newest sample already taken.
+    pub stale: u64,
+    /// Payload does not decode.
+    pub undecodable: u64,
+}
+
+impl Drops {
+    /// Sum over every reason.
+    pub fn total(&self) -> u64 {
+        self.bad_crc
+            + self.unknown_id
+            + self.unsigned
+            + self.mavlink1
+            + self.bad_signature
+            + self.replay
+            + self.too_old
+            + self.wrong_sender
+            + self.stale
+            + self.undecodable
+    }
+
+    /// Adds `other` into `self`.
+    pub fn add(&mut self, o: &Drops) {
+        self.bad_crc += o.bad_crc;
+        self.unknown_id += o.unknown_id;
+        self.unsigned += o.unsigned;
+        self.mavlink1 += o.mavlink1;
+        self.bad_signature += o.bad_signature;
+        self.replay += o.replay;
+        self.too_old += o.too_old;
+        self.wrong_sender += o.wrong_sender;
+        self.stale += o.stale;
+        self.undecodable += o.undecodable;
+    }
+
+    fn count(&mut self, reason: Reject) {
+        *match reason {
+            Reject::Unsigned => &mut self.unsigned,
+            Reject::Mavlink1 => &mut self.mavlink1,
+            Reject::BadSignature => &mut self.bad_signature,
+            Reject::Replay => &mut self.replay,
+            Reject::TooOld => &mut self.too_old,
+        } += 1;
+    }
+
+    /// `reason=count` for every non-zero reason, for tables and logs.
+    pub fn describe(&self) -> String {
+        let all = [
+            ("bad_crc", self.bad_crc),
+            ("unknown_id", self.unknown_id),
+            ("unsigned", self.unsigned),
+            ("mavlink1", self.mavlink1),
+            ("bad_signature", self.bad_signature),
+            ("replay", self.replay),
+            ("too_old", self.too_old),
+            ("wrong_sender", self.wrong_sender),
+            ("stale", self.stale),
+            ("undecodable", self.undecodable),
+        ];
+        let parts: Vec<String> = all
+            .iter()
+            .filter(|(_, n)| *n > 0)
+            .map(|(k, n)| format!("{k}={n}"))
+            .collect();
+        if parts.is_empty() {
+            "none".to_string()
+        } else {
+            parts.join(" ")
+        }
+    }
+}
+
 /// Everything the ground station knows about one vehicle.
 #[derive(Debug, Clone)]
 pub struct VehicleEntry {
@@ -92,6 +191,10 @@ pub struct VehicleEntry {
     pub telemetry: Option<(f64, VehicleTelemetry)>,
     /// Latest measured round-trip delay [s] (TIMESYNC).
     pub rtt: Option<f64>,
+    /// Sum of every round-trip measurement [s].
+    pub rtt_sum: f64,
+    /// Number of round-trip measurements.
+    pub rtt_count: u64,
     /// Messages received from it in total.
     pub received: u64,
     /// Messages received in the last whole second (the rate).
@@ -100,6 +203,8 @@ pub struct VehicleEntry {
     window_start: f64,
     /// Times it came back after being lost.
     pub reconnects: u64,
+    /// Frames claiming its id that were dropped, by reason.
+    pub drops: Drops,
     state: LinkState,
 }
 
@@ -111,11 +216,14 @@ impl VehicleEntry {
             mode: None,
             telemetry: None,
             rtt: None,
+            rtt_sum: 0.0,
+            rtt_count: 0,
             received: 0,
             rate: 0.0,
             window_count: 0,
             window_start: 0.0,
             reconnects: 0,
+            drops: Drops::default(),
             state: LinkState::Waiting,
         }
     }
@@ -149,6 +257,12 @@ pub enum StationEvent {
     Returned(u8),
     /// A vehicle's clock went backwards: it restarted.
     Restarted(u8),
+    /// A vehicle reported a new mode.
+    Mode(u8, VehicleMode),
+    /// The leader's telemetry went stale: followers get no setpoints until it is fresh again.
+    LeaderStale,
+    /// The leader's telemetry is fresh again.
+    LeaderFresh,
 }
 
 /// A message to send and who it is for (0 = everyone).
@@ -183,8 +297,10 @@ pub struct GroundStation {
     metrics: MetricsAccumulator,
     trace: Trace,
     events: Vec<(f64, StationEvent)>,
-    /// Messages from system ids that are not in the scenario.
-    pub unknown_sender: u64,
+    /// Frames dropped that name no vehicle of the scenario.
+    pub unattributed: Drops,
+    verifier: Option<Verifier>,
+    leader_fresh: bool,
 }
 
 impl GroundStation {
@@ -219,7 +335,9 @@ impl GroundStation {
             metrics: MetricsAccumulator::new(scenario.metrics),
             trace: Trace::default(),
             events: Vec::new(),
-            unknown_sender: 0,
+            unattributed: Drops::default(),
+            verifier: None,
+            leader_fresh: true,
             scenario: scenario.clone(),
         }
     }
@@ -257,12 +375,55 @@ impl GroundStation {
             .is_some_and(|t| t >= self.scenario.steps as f64 * self.scenario.dt)
     }
 
+    /// Checks signatures from now on: only frames signed with the verifier's key get in.
+    pub fn set_verifier(&mut self, verifier: Verifier) {
+        self.verifier = Some(verifier);
+    }
+
+    /// Where a drop for `sysid` is counted.
+    fn drops_for(&mut self, sysid: u8) -> &mut Drops {
+        match self.vehicles.get_mut(&sysid) {
+            Some(v) => &mut v.drops,
+            None => &mut self.unattributed,
+        }
+    }
+
+    /// Counts a frame dropped before it reached the core (e.g. by the shell's routing checks).
+    pub fn count_wrong_sender(&mut self, sysid: u8) {
+        self.drops_for(sysid).wrong_sender += 1;
+    }
+
+    /// The whole receive path for one frame that arrived at `now` (station clock) and
+    /// `unix_micros` (wall clock, for signature timestamps): signature check, decoding, then
+    /// [`GroundStation::handle_message`]. Never panics, whatever the bytes.
+    /// Returns true when the frame was authentic (or signing is off) and came from a vehicle
+    /// of the scenario: only then may the shell route replies to where it came from.
+    pub fn handle_frame(&mut self, now: f64, frame: &RawFrame, unix_micros: u64) -> bool {
+        let sysid = frame.sysid();
+        if let Some(v) = &mut self.verifier {
+            if let Err(reason) = v.check(frame, unix_micros) {
+                self.drops_for(sysid).count(reason);
+                return false;
+            }
+        }
+        match frame.decode() {
+            Ok(msg) => {
+                self.handle_message(now, sysid, &msg);
+                self.vehicles.contains_key(&sysid)
+            }
+            Err(_) => {
+                self.drops_for(sysid).undecodable += 1;
+                false
+            }
+        }
+    }
+
     /// Takes in a message from `sysid` that arrived at `now`.
     pub fn handle_message(&mut self, now: f64, sysid: u8, msg: &MavMessage) {
         let Some(entry) = self.vehicles.get_mut(&sysid) else {
             // Another ground station's traffic is not ours to count as an error.
             if !matches!(Heartbeat::decode(msg), Ok(Heartbeat::Gcs)) {
-                self.unknown_sender += 1;
+                self.unattributed.unknown_id += 1;
             }
             return;
         };
@@ -271,6 +432,9 @@ impl GroundStation {
         match msg {
             MavMessage::HEARTBEAT(_) => {
                 if let Ok(Heartbeat::Vehicle(mode)) = Heartbeat::decode(msg) {
+                    if entry.mode != Some(mode) {
+                        self.events.push((now, StationEvent::Mode(sysid, mode)));
+                    }
                     entry.mode = Some(mode);
                 }
                 match entry.state {
@@ -286,7 +450,10 @@ impl GroundStation {
             }
             MavMessage::TIMESYNC(_) => {
                 if let Some(rtt) = timesync_rtt(msg, nanos(now)) {
-                    entry.rtt = Some(rtt.as_secs_f64());
+                    let rtt = rtt.as_secs_f64();
+                    entry.rtt = Some(rtt);
+                    entry.rtt_sum += rtt;
+                    entry.rtt_count += 1;
                 }
             }
             _ => {
@@ -299,6 +466,11 @@ impl GroundStation {
                             entry.telemetry = None;
                             self.events.push((now, StationEvent::Restarted(sysid)));
                         }
+                    }
+                }
+                if let (Some(t_new), Some((_, old))) = (message_time_ms(msg), entry.telemetry) {
+                    if t_new < old.time_boot_ms {
+                        entry.drops.stale += 1;
                     }
                 }
                 if let Some(tel) = self.assembler.push(sysid, msg) {
@@ -368,7 +540,21 @@ impl GroundStation {
         let zeta0 = self.scenario.leader_zeta0();
         let leader = &self.vehicles[&self.leader_id];
         let leader_zeta = leader.zeta_at(now).unwrap_or(zeta0);
-        let leader_ok = leader.state == LinkState::Up;
+        let fresh = leader
+            .telemetry
+            .is_some_and(|(rx, _)| now - rx <= self.cfg.leader_stale_after);
+        let leader_ok = leader.state == LinkState::Up && fresh;
+        if leader_ok != self.leader_fresh && t >= 0.0 {
+            self.leader_fresh = leader_ok;
+            self.events.push((
+                now,
+                if leader_ok {
+                    StationEvent::LeaderFresh
+                } else {
+                    StationEvent::LeaderStale
+                },
+            ));
+        }
         let omega_prev = if self.leader_omega_count > 0 {
             self.leader_omega_sum / self.leader_omega_count as f64
         } else {

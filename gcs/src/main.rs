@@ -13,6 +13,7 @@ use gcs::net::{self, Attachment, NetConfig, NetOutcome};
 use gcs::report::{summary_table, SummaryDoc};
 use gcs::{PredictorKind, Scenario};
 use proto::address::Endpoint;
+use proto::signing::SigningKey;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -50,6 +51,11 @@ struct NetArgs {
     /// Do not print the status table once a second.
     #[arg(long)]
     quiet: bool,
+    /// MAVLink 2 signing key file: 64 hex digits, or a passphrase hashed with SHA-256 as
+    /// MAVProxy does. Everything sent is signed; unsigned, wrongly signed, replayed and
+    /// MAVLink 1 frames are dropped and counted. `gcs up` hands the same file to its vehicles.
+    #[arg(long)]
+    signing_key: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -164,6 +170,10 @@ fn net_config(
         forward: net.forward.clone(),
         wait,
         status: !net.quiet,
+        signing_key: match &net.signing_key {
+            Some(p) => Some(SigningKey::load(p).context("loading the signing key")?),
+            None => None,
+        },
     })
 }
 
@@ -243,19 +253,24 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
         } else {
             link_port
         };
+        let mut args: Vec<String> = vec![
+            "--system-id".into(),
+            sysid.to_string(),
+            "--vehicle".into(),
+            file.display().to_string(),
+            "--connect".into(),
+            format!("udpout:127.0.0.1:{port}"),
+            "--gcs-system-id".into(),
+            net_args.system_id.to_string(),
+        ];
+        // The key travels as the path of its file, never as text on a command line.
+        if let Some(key) = &net_args.signing_key {
+            args.extend(["--signing-key".into(), key.display().to_string()]);
+        }
         let child = spawn_ready(
             &format!("vehicle-{sysid}"),
             &vehicle_bin,
-            &[
-                "--system-id".into(),
-                sysid.to_string(),
-                "--vehicle".into(),
-                file.display().to_string(),
-                "--connect".into(),
-                format!("udpout:127.0.0.1:{port}"),
-                "--gcs-system-id".into(),
-                net_args.system_id.to_string(),
-            ],
+            &args,
             &out.join(format!("logs/vehicle-{sysid}.log")),
             timeout,
         )?;

@@ -5,14 +5,15 @@
 //! the core; it only moves bytes, keeps time and writes files.
 
 use crate::config::Scenario;
-use crate::ground::{GroundStation, LinkState, Outgoing, Role, StationConfig, StationEvent};
+use crate::ground::{Drops, GroundStation, LinkState, Outgoing, Role, StationConfig, StationEvent};
 use crate::metrics::Summary;
 use crate::predictor::PredictorKind;
 use crate::report::{render_figures, write_csv_header, SummaryDoc, Trace};
 use anyhow::Context;
 use proto::address::Endpoint;
 use proto::contract::GCS_COMPONENT_ID;
-use proto::frame::{FrameEncoder, RawFrame};
+use proto::frame::RawFrame;
+use proto::signing::{Framer, Signer, SigningKey, Verifier};
 use proto::tlog::{unix_micros_now, TlogWriter};
 use proto::transport::{Transport, TransportSender, TransportStats};
 use serde::Serialize;
@@ -42,6 +43,8 @@ pub struct NetConfig {
     pub wait: Duration,
     /// Print the status table to stderr once a second.
     pub status: bool,
+    /// MAVLink 2 signing key: sign everything sent, accept only correctly signed frames.
+    pub signing_key: Option<SigningKey>,
 }
 
 /// A transport with the vehicles it is known to serve.
@@ -71,6 +74,8 @@ pub struct VehicleReport {
     pub rtt_samples: u64,
     /// Times it came back after being lost.
     pub reconnects: u64,
+    /// Frames claiming its id that were dropped, by reason.
+    pub drops: Drops,
 }
 
 /// What a networked run produced.
@@ -114,12 +119,21 @@ impl Logs {
     }
 }
 
-/// Running sum of round-trip measurements per vehicle.
-#[derive(Default, Clone, Copy)]
-struct RttStats {
-    sum: f64,
-    count: u64,
-    last: Option<f64>,
+/// One line of every drop counter: per vehicle, unattributed, and per transport.
+fn drops_line(station: &GroundStation, links: &[(String, TransportStats)]) -> String {
+    let mut parts: Vec<String> = station
+        .vehicles()
+        .iter()
+        .map(|(id, v)| format!("sysid={id}[{}]", v.drops.describe()))
+        .collect();
+    parts.push(format!("unattributed[{}]", station.unattributed.describe()));
+    for (ep, st) in links {
+        parts.push(format!(
+            "{ep}[bad_crc={} discarded_bytes={} unknown_msgid={}]",
+            st.parser.bad_crc, st.parser.bytes_discarded, st.parser.unknown_msgid
+        ));
+    }
+    parts.join(" ")
 }
 
 fn role_name(role: Role) -> String {
@@ -129,17 +143,22 @@ fn role_name(role: Role) -> String {
     }
 }
 
-/// The status table, as printed once a second.
-pub fn status_table(station: &GroundStation, now: f64) -> String {
+/// The status table, as printed once a second: per vehicle its link, mode, message rate,
+/// measured round trip, formation error and dropped frames; then the per-transport parser
+/// counters and the drops that name no vehicle.
+pub fn status_table(
+    station: &GroundStation,
+    now: f64,
+    transports: &[(String, TransportStats)],
+) -> String {
     let t = station
         .scenario_time(now)
         .map_or("waiting for vehicles".to_string(), |t| {
             format!("t = {t:6.2} s")
         });
     let mut s = format!(
-        "{t}  predictor {}  unknown senders {}\n{:<6} {:<10} {:<8} {:<9} {:>8} {:>9} {:>12}\n",
+        "{t}  predictor {}\n{:<6} {:<10} {:<8} {:<9} {:>8} {:>9} {:>12}  drops\n",
         station.predictor(),
-        station.unknown_sender,
         "sysid",
         "role",
         "link",
@@ -160,16 +179,27 @@ pub fn status_table(station: &GroundStation, now: f64) -> String {
             Role::Leader => "-".to_string(),
         };
         s.push_str(&format!(
-            "{:<6} {:<10} {:<8} {:<9} {:>8.1} {:>9} {:>12}\n",
+            "{:<6} {:<10} {:<8} {:<9} {:>8.1} {:>9} {:>12}  {}\n",
             id,
             role_name(v.role),
             v.state().name(),
             mode,
             v.rate,
             rtt,
-            err
+            err,
+            v.drops.describe()
         ));
     }
+    for (ep, st) in transports {
+        s.push_str(&format!(
+            "link {ep}: frames {} bad_crc {} discarded bytes {} no_route {}\n",
+            st.parser.frames_ok, st.parser.bad_crc, st.parser.bytes_discarded, st.no_route
+        ));
+    }
+    s.push_str(&format!(
+        "unattributed drops: {}\n",
+        station.unattributed.describe()
+    ));
     s
 }
 
@@ -209,7 +239,25 @@ pub async fn run(
     write_csv_header(&mut logs.csv, cfg.scenario.followers.len())?;
 
     let mut station = GroundStation::new(&cfg.scenario, cfg.predictor, cfg.station);
-    let mut encoder = FrameEncoder::new(cfg.station.system_id, GCS_COMPONENT_ID);
+    let signer = cfg.signing_key.clone().map(|k| Signer::new(k, 0));
+    let mut framer = Framer::new(cfg.station.system_id, GCS_COMPONENT_ID, signer);
+    if let Some(k) = &cfg.signing_key {
+        station.set_verifier(Verifier::new(k.clone(), false));
+    }
+    let mut attachments = attachments;
+    for a in &mut attachments {
+        // Routes are learnt only from frames that passed the signature check.
+        a.transport.set_auto_learn(cfg.signing_key.is_none());
+    }
+    let endpoints: Vec<String> = attachments
+        .iter()
+        .map(|a| a.transport.endpoint().to_string())
+        .collect();
+    let configured: HashMap<u8, usize> = attachments
+        .iter()
+        .enumerate()
+        .flat_map(|(i, a)| a.vehicles.iter().map(move |v| (*v, i)))
+        .collect();
     let senders: Vec<TransportSender> = attachments.iter().map(|a| a.transport.sender()).collect();
     let route: Arc<Mutex<HashMap<u8, usize>>> = Arc::new(Mutex::new(
         attachments
@@ -224,7 +272,8 @@ pub async fn run(
         .collect();
 
     // One receive task per transport; frames arrive here stamped with their arrival instant.
-    let (tx, mut rx) = mpsc::unbounded_channel::<(usize, Instant, RawFrame)>();
+    type Received = (usize, Instant, RawFrame, Option<std::net::SocketAddr>);
+    let (tx, mut rx) = mpsc::unbounded_channel::<Received>();
     let mut tasks = Vec::new();
     for (i, a) in attachments.into_iter().enumerate() {
         let tx = tx.clone();
@@ -235,8 +284,8 @@ pub async fn run(
                 let r = transport.recv().await;
                 *st.lock().unwrap_or_else(|e| e.into_inner()) = transport.stats();
                 match r {
-                    Ok((frame, _)) => {
-                        if tx.send((i, Instant::now(), frame)).is_err() {
+                    Ok((frame, from)) => {
+                        if tx.send((i, Instant::now(), frame, from)).is_err() {
                             break;
                         }
                     }
@@ -252,17 +301,16 @@ pub async fn run(
 
     let clock = Instant::now();
     let secs = |at: Instant| at.saturating_duration_since(clock).as_secs_f64();
-    let mut rtts: BTreeMap<u8, RttStats> = BTreeMap::new();
     let mut next_second = 1.0;
     let mut written_rows = 0usize;
-    let mut decode_errors = 0u64;
+    let mut logged_drops = String::new();
     tokio::pin!(shutdown);
     let mut interrupted = false;
 
     let send_all =
-        |outs: Vec<Outgoing>, encoder: &mut FrameEncoder, logs: &mut Logs| -> anyhow::Result<()> {
+        |outs: Vec<Outgoing>, framer: &mut Framer, logs: &mut Logs| -> anyhow::Result<()> {
             for o in outs {
-                let bytes = encoder.encode(&o.message);
+                let bytes = framer.frame(&o.message, unix_micros_now());
                 logs.frame(&bytes)?;
                 if o.target_system == 0 {
                     for s in &senders {
@@ -293,24 +341,43 @@ pub async fn run(
     let result: anyhow::Result<()> = async {
         loop {
             let now = secs(Instant::now());
-            if station.scenario_time(now).is_none() && (station.all_up() || now >= cfg.wait.as_secs_f64()) {
+            if station.scenario_time(now).is_none()
+                && (station.all_up() || now >= cfg.wait.as_secs_f64())
+            {
                 if !station.all_up() {
-                    tracing::warn!("starting without every vehicle up after waiting {:?}", cfg.wait);
+                    tracing::warn!(
+                        "starting without every vehicle up after waiting {:?}",
+                        cfg.wait
+                    );
                 }
                 station.begin(now);
-                writeln!(logs.events, "{now:.3} begin predictor={}", station.predictor())?;
+                writeln!(
+                    logs.events,
+                    "{now:.3} begin predictor={}",
+                    station.predictor()
+                )?;
             }
             if station.finished(now) {
                 break;
             }
             let outs = station.poll(now);
-            send_all(outs, &mut encoder, &mut logs)?;
+            send_all(outs, &mut framer, &mut logs)?;
             for (at, ev) in station.take_events() {
                 let line = match ev {
                     StationEvent::Joined(id) => format!("{at:.3} joined sysid={id}"),
                     StationEvent::Lost(id) => format!("{at:.3} lost sysid={id}"),
                     StationEvent::Returned(id) => format!("{at:.3} returned sysid={id}"),
                     StationEvent::Restarted(id) => format!("{at:.3} restarted sysid={id}"),
+                    StationEvent::Mode(id, m) => {
+                        format!(
+                            "{at:.3} mode sysid={id} {}",
+                            format!("{m:?}").to_lowercase()
+                        )
+                    }
+                    StationEvent::LeaderStale => {
+                        format!("{at:.3} leader stale: followers get no setpoints")
+                    }
+                    StationEvent::LeaderFresh => format!("{at:.3} leader fresh again"),
                 };
                 tracing::info!("{line}");
                 writeln!(logs.events, "{line}")?;
@@ -323,8 +390,24 @@ pub async fn run(
             if now >= next_second {
                 next_second += 1.0;
                 logs.flush()?;
+                let link_stats: Vec<(String, TransportStats)> = endpoints
+                    .iter()
+                    .cloned()
+                    .zip(
+                        stats
+                            .iter()
+                            .map(|s| *s.lock().unwrap_or_else(|e| e.into_inner())),
+                    )
+                    .collect();
+                // Drop counters go to the log whenever they change, so a crash loses at most
+                // the last second of them too.
+                let drops = drops_line(&station, &link_stats);
+                if drops != logged_drops {
+                    writeln!(logs.events, "{now:.3} drops {drops}")?;
+                    logged_drops = drops;
+                }
                 if cfg.status {
-                    eprint!("{}", status_table(&station, now));
+                    eprint!("{}", status_table(&station, now, &link_stats));
                 }
             }
             // Sleep until the next tick is due or a frame arrives (tokio's timer is ~1 ms,
@@ -334,30 +417,24 @@ pub async fn run(
                 _ = &mut shutdown => { interrupted = true; break; }
                 _ = wake => {}
                 got = rx.recv() => {
-                    let Some((i, at, frame)) = got else { anyhow::bail!("every transport closed") };
-                    let mut batch = vec![(i, at, frame)];
+                    let Some(first) = got else { anyhow::bail!("every transport closed") };
+                    let mut batch = vec![first];
                     while let Ok(more) = rx.try_recv() {
                         batch.push(more);
                     }
-                    for (i, at, frame) in batch {
+                    for (i, at, frame, from) in batch {
+                        // Logged as received, signature and all, whatever happens next.
                         logs.frame(frame.bytes())?;
                         let sysid = frame.sysid();
-                        route.lock().unwrap_or_else(|e| e.into_inner()).insert(sysid, i);
-                        match frame.decode() {
-                            Ok(msg) => {
-                                let before = station.vehicles().get(&sysid).and_then(|v| v.rtt);
-                                station.handle_message(secs(at), sysid, &msg);
-                                let after = station.vehicles().get(&sysid).and_then(|v| v.rtt);
-                                if let (Some(r), true) = (after, matches!(msg, proto::MavMessage::TIMESYNC(_))) {
-                                    if after != before || before.is_none() {
-                                        let e = rtts.entry(sysid).or_default();
-                                        e.sum += r;
-                                        e.count += 1;
-                                        e.last = Some(r);
-                                    }
-                                }
+                        if configured.get(&sysid).is_some_and(|&c| c != i) {
+                            station.count_wrong_sender(sysid);
+                            continue;
+                        }
+                        if station.handle_frame(secs(at), &frame, unix_micros_now()) {
+                            route.lock().unwrap_or_else(|e| e.into_inner()).insert(sysid, i);
+                            if let Some(addr) = from {
+                                senders[i].learn(sysid, addr);
                             }
-                            Err(_) => decode_errors += 1,
                         }
                     }
                 }
@@ -382,7 +459,6 @@ pub async fn run(
         .vehicles()
         .iter()
         .map(|(id, v)| {
-            let r = rtts.get(id).copied().unwrap_or_default();
             let state = if v.state() == LinkState::Up
                 && v.last_heartbeat
                     .is_some_and(|h| now - h > cfg.station.lost_after)
@@ -398,10 +474,11 @@ pub async fn run(
                     link: state.name().to_string(),
                     received: v.received,
                     rate: v.rate,
-                    rtt: r.last,
-                    rtt_mean: (r.count > 0).then(|| r.sum / r.count as f64),
-                    rtt_samples: r.count,
+                    rtt: v.rtt,
+                    rtt_mean: (v.rtt_count > 0).then(|| v.rtt_sum / v.rtt_count as f64),
+                    rtt_samples: v.rtt_count,
                     reconnects: v.reconnects,
+                    drops: v.drops,
                 },
             )
         })
@@ -419,10 +496,18 @@ pub async fn run(
         .collect();
     let doc = serde_json::json!({
         "vehicles": vehicles,
-        "unknown_sender": station.unknown_sender,
-        "decode_errors": decode_errors,
+        "unattributed_drops": station.unattributed,
         "bad_crc": link_stats.iter().map(|s| s.parser.bad_crc).sum::<u64>(),
         "frames_received": link_stats.iter().map(|s| s.parser.frames_ok).sum::<u64>(),
+        "transports": endpoints.iter().zip(&link_stats).map(|(ep, s)| serde_json::json!({
+            "endpoint": ep,
+            "frames_ok": s.parser.frames_ok,
+            "bad_crc": s.parser.bad_crc,
+            "unknown_msgid": s.parser.unknown_msgid,
+            "bytes_discarded": s.parser.bytes_discarded,
+            "mavlink1": s.parser.mavlink1,
+            "no_route": s.no_route,
+        })).collect::<Vec<_>>(),
     });
     std::fs::write(&path, serde_json::to_string_pretty(&doc)? + "\n")
         .with_context(|| format!("writing {}", path.display()))?;

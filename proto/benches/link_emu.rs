@@ -1,6 +1,7 @@
 //! Benchmark of the link emulator's relay on loopback UDP: how far actual
 //! release times fall from the configured delay (p50, p99) over 10^4
-//! messages, and how many messages per second it relays.
+//! messages, the same for jittered releases, how many messages per second it
+//! relays, and what the fault decisions of the pure core cost per frame.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::mpsc;
@@ -8,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use proto::contract::{Heartbeat, TargetSetpoint};
 use proto::frame::{encode_v2, FrameParser};
+use proto::link::{DirectionConfig, FaultConfig, FaultyLine, GilbertElliott, Outage};
 use proto::relay::{percentile, Relay, RelayConfig};
 
 const N: usize = 10_000;
@@ -34,13 +36,16 @@ fn pass(
     rt: &tokio::runtime::Runtime,
     delay: Duration,
     gap: Duration,
+    faults_down: FaultConfig,
 ) -> (Vec<i64>, Vec<u64>, Duration, usize) {
     let relay = rt
         .block_on(Relay::start(RelayConfig {
-            a: "udpin:127.0.0.1:0".parse().unwrap(),
-            b: "udpin:127.0.0.1:0".parse().unwrap(),
             delay_down: delay,
-            delay_up: Duration::ZERO,
+            faults_down,
+            ..RelayConfig::new(
+                "udpin:127.0.0.1:0".parse().unwrap(),
+                "udpin:127.0.0.1:0".parse().unwrap(),
+            )
         }))
         .unwrap();
     let gcs = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -149,7 +154,7 @@ fn main() {
         .unwrap();
 
     let delay = Duration::from_millis(50);
-    let (err, late, _, got) = pass(&rt, delay, Duration::from_millis(1));
+    let (err, late, _, got) = pass(&rt, delay, Duration::from_millis(1), FaultConfig::default());
     println!("link-emu release timing: {N} messages at 1 kHz, delay {delay:?}, {got} received");
     println!(
         "  end-to-end error (arrival - send - delay): p50 {:.1} us, p99 {:.1} us, max {:.1} us",
@@ -164,10 +169,79 @@ fn main() {
         late.iter().max().copied().unwrap_or(0) as f64 / 1e3
     );
 
-    let (_, _, wall, got) = pass(&rt, Duration::ZERO, Duration::from_micros(10));
+    // Jittered releases go through the same deadline thread, so they should
+    // be as punctual against their own (jittered) due times.
+    let jitter = FaultConfig {
+        jitter: Duration::from_millis(10),
+        ..FaultConfig::default()
+    };
+    let (_, late, _, got) = pass(&rt, delay, Duration::from_millis(1), jitter);
+    println!("link-emu jittered release timing: {N} messages at 1 kHz, delay {delay:?} +- 10 ms, {got} received");
+    println!(
+        "  relay release lateness (release - due):     p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+        percentile(&late, 50.0) as f64 / 1e3,
+        percentile(&late, 99.0) as f64 / 1e3,
+        late.iter().max().copied().unwrap_or(0) as f64 / 1e3
+    );
+
+    let (_, _, wall, got) = pass(
+        &rt,
+        Duration::ZERO,
+        Duration::from_micros(10),
+        FaultConfig::default(),
+    );
     println!(
         "link-emu throughput: {got}/{N} messages offered at 100 kHz in {:.3} s = {:.0} messages/s",
         wall.as_secs_f64(),
         got as f64 / wall.as_secs_f64()
+    );
+
+    core_cost();
+}
+
+/// Push and release 10^6 frames through a line with every fault enabled,
+/// on virtual time: the cost of the decisions alone, without sockets.
+fn core_cost() {
+    const M: u32 = 1_000_000;
+    let faults = FaultConfig {
+        loss: 5.0,
+        gilbert_elliott: Some(GilbertElliott {
+            p: 1.0,
+            r: 25.0,
+            loss_bad: 100.0,
+            loss_good: 0.0,
+        }),
+        jitter: Duration::from_millis(5),
+        jitter_reorder: false,
+        duplicate: 2.0,
+        reorder: 2.0,
+        corrupt: 1.0,
+        outages: vec![Outage {
+            start: Duration::from_secs(100),
+            end: Duration::from_secs(101),
+        }],
+    };
+    let cfg = DirectionConfig {
+        delay: Duration::from_millis(50),
+        baud: None,
+    };
+    let mut line = FaultyLine::new(cfg, faults, 1).unwrap();
+    let bytes = frame(0);
+    let start = Instant::now();
+    let step = Duration::from_micros(100);
+    for i in 0..M {
+        let now = step * i;
+        line.push(now, bytes.clone());
+        while line.pop_due(now).is_some() {}
+    }
+    while line.pop_due(Duration::MAX).is_some() {}
+    let wall = start.elapsed();
+    let s = line.stats();
+    println!(
+        "fault core: {M} frames with every fault on in {:.3} s = {:.0} ns/frame ({} released, {} dropped)",
+        wall.as_secs_f64(),
+        wall.as_nanos() as f64 / M as f64,
+        s.released,
+        s.dropped_random + s.dropped_burst + s.dropped_outage
     );
 }

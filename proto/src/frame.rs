@@ -473,6 +473,19 @@ impl FrameEncoder {
         self.seq = self.seq.wrapping_add(1);
         bytes
     }
+
+    /// Serialize `msg` as the next MAVLink 2 frame, signed by `signer`
+    /// (see [`crate::signing`]).
+    pub fn encode_signed(
+        &mut self,
+        msg: &MavMessage,
+        signer: &mut crate::signing::Signer,
+        now_unix_micros: u64,
+    ) -> Vec<u8> {
+        let bytes = signer.encode_signed(msg, self.sysid, self.compid, self.seq, now_unix_micros);
+        self.seq = self.seq.wrapping_add(1);
+        bytes
+    }
 }
 
 #[cfg(test)]

@@ -2,9 +2,9 @@
 //! shared by the ground station and the vehicles, transports, telemetry logs
 //! and the link emulator used to put a delay between them.
 //!
-//! Pure cores (`address`, `frame`, `contract`, `route`, `link`, `tlog`) hold
-//! all the logic and never touch a clock or a socket; `transport` and `relay`
-//! are the thin I/O shells around them.
+//! Pure cores (`address`, `frame`, `contract`, `route`, `link`, `tlog`,
+//! `signing`) hold all the logic and never touch a clock or a socket;
+//! `transport` and `relay` are the thin I/O shells around them.
 
 pub mod address;
 pub mod contract;
@@ -12,6 +12,7 @@ pub mod frame;
 pub mod link;
 pub mod relay;
 pub mod route;
+pub mod signing;
 pub mod tlog;
 pub mod transport;
 

@@ -1,14 +1,20 @@
 //! The link emulator's core: what leaves a link direction and when. Pure:
-//! time is passed in as a `Duration` since an origin the caller picks.
+//! time is passed in as a `Duration` since an origin the caller picks, and
+//! every random decision comes from a seeded generator held here.
 //!
-//! Each pushed packet gets a release time and sits in a heap ordered by
-//! (release time, arrival number). Today the release time is arrival plus a
-//! constant delay (then, on a serial link, no earlier than the baud rate
-//! allows), so order is kept. Faults slot in at `push` without touching the
-//! rest: loss drops the packet, duplication pushes it twice, corruption
-//! edits the bytes, jitter and reordering change the release time, outages
-//! drop by time window, each driven by a per-direction seed in
-//! [`DirectionConfig`].
+//! [`DelayLine`] gives each pushed packet a release time and keeps it in a
+//! heap ordered by (release time, arrival number): arrival plus a constant
+//! delay, then, on a serial link, no earlier than the baud rate allows.
+//!
+//! [`FaultyLine`] wraps a `DelayLine` with the faults of [`FaultConfig`]:
+//! scheduled outages, random and Gilbert-Elliott (bursty) loss, duplication,
+//! single-bit corruption, jitter and reordering, each drawn from a
+//! per-direction xoshiro256** generator (see [`Direction::seed`]). Every
+//! arrival draws the same fixed number of variates whatever is configured,
+//! so the same seed and arrivals give the same decisions, and switching one
+//! fault on or off leaves the decisions of the others unchanged. With no
+//! fault configured it behaves exactly as the bare `DelayLine`.
+//! `docs/faults.md` is the user-facing description.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -134,8 +140,15 @@ impl DelayLine {
 
     /// A packet arrived at `now`; returns its release time.
     pub fn push(&mut self, now: Duration, packet: impl Into<Packet>) -> Duration {
+        self.push_ready(now + self.config.delay, packet)
+    }
+
+    /// A packet that is ready to go at `ready` (its delay already applied,
+    /// e.g. by a [`FaultyLine`] that jittered it); returns its release time,
+    /// which a serial pacer may push later still.
+    pub fn push_ready(&mut self, ready: Duration, packet: impl Into<Packet>) -> Duration {
         let packet = packet.into();
-        let mut due = now + self.config.delay;
+        let mut due = ready;
         if let Some(p) = &mut self.pacer {
             due = p.schedule(due, packet.bytes.len());
         }
@@ -168,6 +181,502 @@ impl DelayLine {
     /// True when nothing is waiting.
     pub fn is_empty(&self) -> bool {
         self.heap.is_empty()
+    }
+}
+
+/// Which way a frame travels; each direction has its own generator, so the
+/// faults of one never depend on the traffic of the other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Direction {
+    /// Side a (ground station) to side b (vehicles).
+    Down,
+    /// Side b (vehicles) to side a (ground station).
+    Up,
+}
+
+impl Direction {
+    /// The generator seed of this direction for the emulator seed `seed`:
+    /// `seed` XOR a constant per direction (SplitMix64 then spreads it).
+    pub fn seed(self, seed: u64) -> u64 {
+        seed ^ match self {
+            Direction::Down => 0x646f_776e_646f_776e, // "down"
+            Direction::Up => 0x7570_7570_7570_7570,   // "upup"
+        }
+    }
+
+    /// `"down"` or `"up"`, as in the CLI flag suffixes and the STATS line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Direction::Down => "down",
+            Direction::Up => "up",
+        }
+    }
+}
+
+/// Gilbert-Elliott bursty loss, as netem's `loss gemodel p r 1-h 1-k`. All
+/// values are percentages per packet.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GilbertElliott {
+    /// Probability of moving from the good to the bad state (`p`).
+    pub p: f64,
+    /// Probability of moving from the bad to the good state (`r`); bursts
+    /// last `100 / r` packets on average.
+    pub r: f64,
+    /// Loss probability in the bad state (`1-h`).
+    pub loss_bad: f64,
+    /// Loss probability in the good state (`1-k`).
+    pub loss_good: f64,
+}
+
+/// A window `[start, end)` of time since the origin during which every
+/// arriving frame is dropped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Outage {
+    /// First instant of the outage.
+    pub start: Duration,
+    /// First instant after it.
+    pub end: Duration,
+}
+
+impl Outage {
+    /// True when `t` falls in the window.
+    pub fn contains(&self, t: Duration) -> bool {
+        self.start <= t && t < self.end
+    }
+}
+
+/// The faults of one direction. Percentages are in 0..=100; the default is
+/// no fault at all.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FaultConfig {
+    /// Independent loss probability per frame, percent (netem `loss`).
+    pub loss: f64,
+    /// Bursty loss on top of `loss`, if any (netem `loss gemodel`).
+    pub gilbert_elliott: Option<GilbertElliott>,
+    /// Extra delay drawn uniformly in `[-jitter, +jitter]` around the
+    /// constant delay (netem `delay D J distribution uniform`; netem's
+    /// default is normal, but uniform bounds the delay, which tests rely
+    /// on); a release never comes before the arrival.
+    pub jitter: Duration,
+    /// Let jitter reorder frames as netem does; when false a frame is never
+    /// released before the one that arrived before it.
+    pub jitter_reorder: bool,
+    /// Probability that a frame is released twice, percent (netem `duplicate`).
+    pub duplicate: f64,
+    /// Probability that a frame skips the delay and jitter and is released
+    /// at its arrival, overtaking every frame still waiting, percent (netem
+    /// `reorder P% gap 1`).
+    pub reorder: f64,
+    /// Probability that one random bit of one random byte is flipped,
+    /// percent (netem `corrupt`).
+    pub corrupt: f64,
+    /// Windows during which every arriving frame is dropped.
+    pub outages: Vec<Outage>,
+}
+
+/// Why a [`FaultConfig`] is unusable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FaultError {
+    /// A probability is not a percentage in 0..=100 (or is not a number).
+    #[error("{field} must be a percentage in 0..=100, got {value}")]
+    Percent {
+        /// The offending field, e.g. `loss` or `gilbert_elliott.r`.
+        field: &'static str,
+        /// The value given.
+        value: f64,
+    },
+    /// An outage window does not start before it ends.
+    #[error("outage must start before it ends, got {start:?}..{end:?}")]
+    EmptyOutage {
+        /// Start of the window.
+        start: Duration,
+        /// End of the window.
+        end: Duration,
+    },
+}
+
+impl FaultConfig {
+    /// Check every percentage and outage window.
+    pub fn validate(&self) -> Result<(), FaultError> {
+        let mut pcts = vec![
+            ("loss", self.loss),
+            ("duplicate", self.duplicate),
+            ("reorder", self.reorder),
+            ("corrupt", self.corrupt),
+        ];
+        if let Some(ge) = &self.gilbert_elliott {
+            pcts.extend([
+                ("gilbert_elliott.p", ge.p),
+                ("gilbert_elliott.r", ge.r),
+                ("gilbert_elliott.loss_bad", ge.loss_bad),
+                ("gilbert_elliott.loss_good", ge.loss_good),
+            ]);
+        }
+        for (field, value) in pcts {
+            // Written so that NaN fails too.
+            if !(0.0..=100.0).contains(&value) {
+                return Err(FaultError::Percent { field, value });
+            }
+        }
+        for o in &self.outages {
+            if o.start >= o.end {
+                return Err(FaultError::EmptyOutage {
+                    start: o.start,
+                    end: o.end,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// True when nothing is configured, i.e. the line is a plain delay.
+    pub fn is_none(&self) -> bool {
+        *self == FaultConfig::default()
+    }
+}
+
+/// Exact counts of what a [`FaultyLine`] did. Once nothing is pending,
+/// `received + duplicated == released + dropped_random + dropped_burst +
+/// dropped_outage + pending`, and `corrupted` of the released frames carry
+/// a flipped bit.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FaultStats {
+    /// Frames pushed in.
+    pub received: u64,
+    /// Frames (copies included) that left the line.
+    pub released: u64,
+    /// Frames dropped by independent loss.
+    pub dropped_random: u64,
+    /// Frames dropped by Gilbert-Elliott loss.
+    pub dropped_burst: u64,
+    /// Frames dropped because they arrived during an outage.
+    pub dropped_outage: u64,
+    /// Extra copies queued by duplication.
+    pub duplicated: u64,
+    /// Frames that skipped the delay to overtake those waiting.
+    pub reordered: u64,
+    /// Copies queued with a flipped bit (a duplicated corrupted frame
+    /// counts twice, so this matches what the receivers reject).
+    pub corrupted: u64,
+    /// Frames whose release time got a non-zero jitter offset.
+    pub jittered: u64,
+}
+
+impl FaultStats {
+    /// The counters by name, in a fixed order (the keys of the STATS line).
+    pub fn fields(&self) -> [(&'static str, u64); 9] {
+        [
+            ("received", self.received),
+            ("released", self.released),
+            ("dropped_random", self.dropped_random),
+            ("dropped_burst", self.dropped_burst),
+            ("dropped_outage", self.dropped_outage),
+            ("duplicated", self.duplicated),
+            ("reordered", self.reordered),
+            ("corrupted", self.corrupted),
+            ("jittered", self.jittered),
+        ]
+    }
+}
+
+/// Why a frame was dropped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DropCause {
+    /// It arrived during an outage window.
+    Outage,
+    /// Independent loss.
+    Random,
+    /// Gilbert-Elliott loss.
+    Burst,
+}
+
+/// The bit a corruption flipped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BitFlip {
+    /// Index of the byte in the frame.
+    pub byte: usize,
+    /// Bit in that byte, 0 = least significant.
+    pub bit: u8,
+}
+
+/// What a [`FaultyLine`] decided for one arrival.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Decision {
+    /// Set when the frame was dropped; then nothing else applies.
+    pub dropped: Option<DropCause>,
+    /// Released twice.
+    pub duplicated: bool,
+    /// Skipped the delay.
+    pub reordered: bool,
+    /// The bit flipped, if corrupted.
+    pub corrupted: Option<BitFlip>,
+    /// The jitter offset applied, in nanoseconds (0 if none).
+    pub jitter_ns: i64,
+    /// Release time of the (first copy of the) frame, `None` if dropped.
+    pub due: Option<Duration>,
+}
+
+/// xoshiro256** (Blackman and Vigna), seeded through SplitMix64 as its
+/// authors recommend: small, fast, and good enough for fault decisions.
+#[derive(Debug, Clone)]
+struct Xoshiro256 {
+    s: [u64; 4],
+}
+
+impl Xoshiro256 {
+    fn new(seed: u64) -> Self {
+        let mut x = seed;
+        let mut splitmix = || {
+            x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let mut z = x;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            z ^ (z >> 31)
+        };
+        Xoshiro256 {
+            s: [splitmix(), splitmix(), splitmix(), splitmix()],
+        }
+    }
+
+    fn next_u64(&mut self) -> u64 {
+        let s = &mut self.s;
+        let out = s[1].wrapping_mul(5).rotate_left(7).wrapping_mul(9);
+        let t = s[1] << 17;
+        s[2] ^= s[0];
+        s[3] ^= s[1];
+        s[1] ^= s[2];
+        s[0] ^= s[3];
+        s[2] ^= t;
+        s[3] = s[3].rotate_left(45);
+        out
+    }
+}
+
+/// True with probability `pct` percent for a uniform `x`: the top 53 bits
+/// as a fraction in [0, 1), so 0 % never and 100 % always hits.
+fn hit(x: u64, pct: f64) -> bool {
+    ((x >> 11) as f64 / (1u64 << 53) as f64) < pct / 100.0
+}
+
+/// A uniform integer in `0..n` from a uniform `x` (multiply-shift, whose
+/// bias is below 2^-50 for the sizes used here).
+fn below(x: u64, n: u64) -> u64 {
+    ((x as u128 * n as u128) >> 64) as u64
+}
+
+/// The variates one arrival consumes, always all of them, in this order.
+struct Draws {
+    ge_loss: u64,
+    ge_step: u64,
+    loss: u64,
+    duplicate: u64,
+    reorder: u64,
+    corrupt: u64,
+    corrupt_where: u64,
+    jitter: u64,
+}
+
+/// One direction of the link with faults: a [`DelayLine`] behind the
+/// decisions of a [`FaultConfig`].
+///
+/// For each arrival, in order: all variates are drawn; the Gilbert-Elliott
+/// chain decides loss in its current state and then steps; the frame is
+/// dropped if it arrived in an outage, else if independent loss hits, else
+/// if the chain lost it; a surviving frame may get one bit flipped, is
+/// released at arrival if selected for reordering, else after the delay
+/// plus jitter (no earlier than the previous frame's release unless
+/// `jitter_reorder`), and is queued once more, identical and at the same
+/// time, if duplicated.
+#[derive(Debug)]
+pub struct FaultyLine {
+    line: DelayLine,
+    faults: FaultConfig,
+    rng: Xoshiro256,
+    /// Gilbert-Elliott state: true in the bad state. Starts good, as netem.
+    ge_bad: bool,
+    /// Latest release time given to a frame not selected for reordering,
+    /// for keeping order under jitter.
+    last_ready: Duration,
+    stats: FaultStats,
+}
+
+impl FaultyLine {
+    /// A line with `config`'s delay and pacing and `faults`, drawing from a
+    /// generator seeded with `seed` (use [`Direction::seed`]).
+    pub fn new(
+        config: DirectionConfig,
+        faults: FaultConfig,
+        seed: u64,
+    ) -> Result<Self, FaultError> {
+        faults.validate()?;
+        Ok(FaultyLine {
+            line: DelayLine::new(config),
+            faults,
+            rng: Xoshiro256::new(seed),
+            ge_bad: false,
+            last_ready: Duration::ZERO,
+            stats: FaultStats::default(),
+        })
+    }
+
+    /// The delay and pacing.
+    pub fn config(&self) -> DirectionConfig {
+        self.line.config()
+    }
+
+    /// The faults.
+    pub fn faults(&self) -> &FaultConfig {
+        &self.faults
+    }
+
+    /// What the line has done so far.
+    pub fn stats(&self) -> FaultStats {
+        self.stats
+    }
+
+    fn draw(&mut self) -> Draws {
+        let mut n = || self.rng.next_u64();
+        Draws {
+            ge_loss: n(),
+            ge_step: n(),
+            loss: n(),
+            duplicate: n(),
+            reorder: n(),
+            corrupt: n(),
+            corrupt_where: n(),
+            jitter: n(),
+        }
+    }
+
+    /// A frame arrived at `now`: decide its fate, queue what survives, and
+    /// say what was decided.
+    pub fn push(&mut self, now: Duration, packet: impl Into<Packet>) -> Decision {
+        let mut packet = packet.into();
+        let d = self.draw();
+        self.stats.received += 1;
+        let f = &self.faults;
+
+        // The chain steps on every arrival, outages included, so its state
+        // depends only on the arrival count.
+        let ge_lost = match &f.gilbert_elliott {
+            Some(ge) => {
+                let (loss, leave) = if self.ge_bad {
+                    (ge.loss_bad, ge.r)
+                } else {
+                    (ge.loss_good, ge.p)
+                };
+                if hit(d.ge_step, leave) {
+                    self.ge_bad = !self.ge_bad;
+                }
+                hit(d.ge_loss, loss)
+            }
+            None => false,
+        };
+        let dropped = if f.outages.iter().any(|o| o.contains(now)) {
+            Some(DropCause::Outage)
+        } else if hit(d.loss, f.loss) {
+            Some(DropCause::Random)
+        } else if ge_lost {
+            Some(DropCause::Burst)
+        } else {
+            None
+        };
+        if let Some(cause) = dropped {
+            match cause {
+                DropCause::Outage => self.stats.dropped_outage += 1,
+                DropCause::Random => self.stats.dropped_random += 1,
+                DropCause::Burst => self.stats.dropped_burst += 1,
+            }
+            return Decision {
+                dropped,
+                ..Decision::default()
+            };
+        }
+
+        let mut decision = Decision::default();
+        if hit(d.corrupt, f.corrupt) && !packet.bytes.is_empty() {
+            // The byte comes from the high bits (multiply-shift), the bit
+            // from the low three, so the two are independent.
+            let flip = BitFlip {
+                byte: below(d.corrupt_where, packet.bytes.len() as u64) as usize,
+                bit: (d.corrupt_where & 7) as u8,
+            };
+            packet.bytes[flip.byte] ^= 1 << flip.bit;
+            decision.corrupted = Some(flip);
+        }
+        decision.duplicated = hit(d.duplicate, f.duplicate);
+        decision.reordered = hit(d.reorder, f.reorder);
+
+        let delay = self.line.config().delay;
+        let ready = if decision.reordered {
+            now
+        } else if f.jitter.is_zero() {
+            // Exactly the plain delay line.
+            now + delay
+        } else {
+            let j = f.jitter.as_nanos().min(i64::MAX as u128 / 4) as i64;
+            let off = below(d.jitter, 2 * j as u64 + 1) as i64 - j;
+            decision.jitter_ns = off;
+            let base = now + delay;
+            let t = if off >= 0 {
+                base + Duration::from_nanos(off as u64)
+            } else {
+                base.saturating_sub(Duration::from_nanos(off.unsigned_abs()))
+            };
+            // Never before the arrival, and in order unless asked otherwise.
+            let mut t = t.max(now);
+            if !f.jitter_reorder {
+                t = t.max(self.last_ready);
+            }
+            t
+        };
+        if !decision.reordered {
+            self.last_ready = self.last_ready.max(ready);
+        }
+        if decision.jitter_ns != 0 {
+            self.stats.jittered += 1;
+        }
+        if decision.reordered {
+            self.stats.reordered += 1;
+        }
+        let copies = if decision.duplicated { 2 } else { 1 };
+        if decision.duplicated {
+            self.stats.duplicated += 1;
+        }
+        if decision.corrupted.is_some() {
+            self.stats.corrupted += copies;
+        }
+        let due = if decision.duplicated {
+            let first = self.line.push_ready(ready, packet.clone());
+            self.line.push_ready(ready, packet);
+            first
+        } else {
+            self.line.push_ready(ready, packet)
+        };
+        decision.due = Some(due);
+        decision
+    }
+
+    /// When the next frame is due, if any is waiting.
+    pub fn next_due(&self) -> Option<Duration> {
+        self.line.next_due()
+    }
+
+    /// The next frame whose release time is at or before `now`.
+    pub fn pop_due(&mut self, now: Duration) -> Option<Released> {
+        let r = self.line.pop_due(now)?;
+        self.stats.released += 1;
+        Some(r)
+    }
+
+    /// Frames waiting.
+    pub fn len(&self) -> usize {
+        self.line.len()
+    }
+
+    /// True when nothing is waiting.
+    pub fn is_empty(&self) -> bool {
+        self.line.is_empty()
     }
 }
 
@@ -226,5 +735,557 @@ mod tests {
         let p = BytePacer::new(57600);
         // 280 bytes * 10 bits / 57600 = 48.61 ms
         assert_eq!(p.airtime(280).as_micros(), 48611);
+    }
+
+    // ---- faults ----
+
+    fn faulty(delay_ms: u64, faults: FaultConfig, seed: u64) -> FaultyLine {
+        FaultyLine::new(
+            DirectionConfig {
+                delay: Duration::from_millis(delay_ms),
+                baud: None,
+            },
+            faults,
+            seed,
+        )
+        .unwrap()
+    }
+
+    /// A small frame whose bytes tell its arrival number.
+    fn frame(i: u32) -> Vec<u8> {
+        let mut v = vec![0xfd, 9, 0, 0, 0, 255, 190, 0, 0, 0];
+        v.extend_from_slice(&i.to_le_bytes());
+        v
+    }
+
+    /// Push `n` frames 1 ms apart and return the decisions.
+    fn run(l: &mut FaultyLine, n: u32) -> Vec<Decision> {
+        (0..n).map(|i| l.push(MS * i, frame(i))).collect()
+    }
+
+    fn drain(l: &mut FaultyLine) -> Vec<Released> {
+        std::iter::from_fn(|| l.pop_due(Duration::MAX)).collect()
+    }
+
+    /// |count - n p| within 4 standard deviations of a binomial(n, p): a
+    /// correct generator fails this about once in 16000 runs, and the seeds
+    /// are fixed, so a pass is permanent.
+    fn assert_binomial(count: u64, n: u64, pct: f64) {
+        let p = pct / 100.0;
+        let sigma = (n as f64 * p * (1.0 - p)).sqrt();
+        let dev = (count as f64 - n as f64 * p).abs();
+        assert!(
+            dev <= 4.0 * sigma,
+            "{count} of {n} at {pct}%: off by {dev:.1}, 4 sigma = {:.1}",
+            4.0 * sigma
+        );
+    }
+
+    const N: u32 = 10_000;
+
+    #[test]
+    fn random_loss_rate_within_4_sigma() {
+        for seed in 1..=5 {
+            let mut l = faulty(
+                10,
+                FaultConfig {
+                    loss: 10.0,
+                    ..Default::default()
+                },
+                seed,
+            );
+            let d = run(&mut l, N);
+            let lost = d
+                .iter()
+                .filter(|d| d.dropped == Some(DropCause::Random))
+                .count() as u64;
+            assert_eq!(lost, l.stats().dropped_random);
+            assert_binomial(lost, N as u64, 10.0);
+            assert_eq!(drain(&mut l).len() as u64, N as u64 - lost);
+        }
+    }
+
+    /// Lengths of the runs of consecutive losses.
+    fn bursts(d: &[Decision]) -> Vec<usize> {
+        let mut out = Vec::new();
+        let mut run = 0;
+        for x in d {
+            if x.dropped.is_some() {
+                run += 1;
+            } else if run > 0 {
+                out.push(run);
+                run = 0;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn gilbert_elliott_loss_comes_in_bursts() {
+        // Bad state loses everything, good state nothing: bursts are the bad
+        // state's sojourns, geometric with mean 1/r = 4 packets, and the
+        // loss rate is p / (p + r) = 1/6.
+        let ge = GilbertElliott {
+            p: 5.0,
+            r: 25.0,
+            loss_bad: 100.0,
+            loss_good: 0.0,
+        };
+        let mut l = faulty(
+            0,
+            FaultConfig {
+                gilbert_elliott: Some(ge),
+                ..Default::default()
+            },
+            7,
+        );
+        let d = run(&mut l, N);
+        let b = bursts(&d);
+        let lost: usize = b.iter().sum();
+        assert_eq!(lost as u64, l.stats().dropped_burst);
+        let mean = lost as f64 / b.len() as f64;
+        // Geometric sd sqrt(1-r)/r = 3.46 over ~400 bursts: se 0.17, so 4
+        // sigma is 0.7.
+        assert!(
+            (mean - 4.0).abs() < 0.7,
+            "mean burst {mean:.2} over {}",
+            b.len()
+        );
+        let rate = lost as f64 / N as f64;
+        assert!((rate - 1.0 / 6.0).abs() < 0.04, "loss rate {rate:.3}");
+
+        // Independent loss at the same rate gives bursts of ~1/(1-1/6) = 1.2.
+        let mut l = faulty(
+            0,
+            FaultConfig {
+                loss: 100.0 / 6.0,
+                ..Default::default()
+            },
+            7,
+        );
+        let b = bursts(&run(&mut l, N));
+        let mean = b.iter().sum::<usize>() as f64 / b.len() as f64;
+        assert!(mean < 1.5, "independent loss is not bursty: {mean:.2}");
+    }
+
+    fn everything() -> FaultConfig {
+        FaultConfig {
+            loss: 5.0,
+            gilbert_elliott: Some(GilbertElliott {
+                p: 2.0,
+                r: 30.0,
+                loss_bad: 80.0,
+                loss_good: 1.0,
+            }),
+            jitter: 20 * MS,
+            jitter_reorder: true,
+            duplicate: 5.0,
+            reorder: 10.0,
+            corrupt: 5.0,
+            outages: vec![Outage {
+                start: 300 * MS,
+                end: 400 * MS,
+            }],
+        }
+    }
+
+    #[test]
+    fn same_seed_same_decisions_different_seed_different() {
+        let go = |seed| {
+            let mut l = faulty(100, everything(), seed);
+            let d = run(&mut l, 2000);
+            let out: Vec<_> = drain(&mut l)
+                .into_iter()
+                .map(|r| (r.due, r.packet.bytes))
+                .collect();
+            (d, out, l.stats())
+        };
+        assert_eq!(go(42), go(42));
+        assert_ne!(go(42).0, go(43).0);
+        // The directions of one emulator seed draw differently.
+        assert_ne!(go(Direction::Down.seed(1)).0, go(Direction::Up.seed(1)).0);
+    }
+
+    #[test]
+    fn switching_one_fault_leaves_the_others_decisions_alone() {
+        let loss_only = FaultConfig {
+            loss: 20.0,
+            ..Default::default()
+        };
+        let with_corruption = FaultConfig {
+            corrupt: 50.0,
+            duplicate: 50.0,
+            ..loss_only.clone()
+        };
+        let a = run(&mut faulty(10, loss_only, 9), 1000);
+        let b = run(&mut faulty(10, with_corruption, 9), 1000);
+        let lost = |d: &[Decision]| d.iter().map(|d| d.dropped).collect::<Vec<_>>();
+        assert_eq!(lost(&a), lost(&b));
+    }
+
+    #[test]
+    fn duplication_releases_two_identical_copies() {
+        let mut l = faulty(
+            10,
+            FaultConfig {
+                duplicate: 5.0,
+                ..Default::default()
+            },
+            3,
+        );
+        let d = run(&mut l, N);
+        let dups = d.iter().filter(|d| d.duplicated).count() as u64;
+        assert_eq!(dups, l.stats().duplicated);
+        assert_binomial(dups, N as u64, 5.0);
+        let out = drain(&mut l);
+        assert_eq!(out.len() as u64, N as u64 + dups);
+        assert_eq!(l.stats().released, N as u64 + dups);
+        // Each duplicate sits right after its original, same time, same bytes.
+        let mut i = 0;
+        for (n, dec) in d.iter().enumerate() {
+            assert_eq!(out[i].packet.bytes, frame(n as u32));
+            assert_eq!(Some(out[i].due), dec.due);
+            if dec.duplicated {
+                assert_eq!(out[i + 1], out[i]);
+                i += 1;
+            }
+            i += 1;
+        }
+    }
+
+    #[test]
+    fn corruption_flips_exactly_one_bit() {
+        let mut l = faulty(
+            0,
+            FaultConfig {
+                corrupt: 10.0,
+                ..Default::default()
+            },
+            5,
+        );
+        let d = run(&mut l, N);
+        let out = drain(&mut l);
+        let mut flipped = 0;
+        for (n, (dec, r)) in d.iter().zip(&out).enumerate() {
+            let orig = frame(n as u32);
+            let bits: u32 = orig
+                .iter()
+                .zip(&r.packet.bytes)
+                .map(|(a, b)| (a ^ b).count_ones())
+                .sum();
+            match dec.corrupted {
+                Some(f) => {
+                    assert_eq!(bits, 1);
+                    assert_eq!(orig[f.byte] ^ r.packet.bytes[f.byte], 1 << f.bit);
+                    flipped += 1;
+                }
+                None => assert_eq!(bits, 0),
+            }
+        }
+        assert_eq!(flipped, l.stats().corrupted);
+        assert_binomial(flipped, N as u64, 10.0);
+        // Every byte and every bit gets hit at some point.
+        let mut bytes = [false; 14];
+        let mut bits = [false; 8];
+        for f in d.iter().filter_map(|d| d.corrupted) {
+            bytes[f.byte] = true;
+            bits[f.bit as usize] = true;
+        }
+        assert!(bytes.iter().all(|&b| b) && bits.iter().all(|&b| b));
+    }
+
+    #[test]
+    fn a_corrupted_duplicate_counts_twice() {
+        let mut l = faulty(
+            0,
+            FaultConfig {
+                corrupt: 100.0,
+                duplicate: 100.0,
+                ..Default::default()
+            },
+            5,
+        );
+        run(&mut l, 10);
+        let s = l.stats();
+        assert_eq!((s.duplicated, s.corrupted), (10, 20));
+        let out = drain(&mut l);
+        for (k, pair) in out.chunks(2).enumerate() {
+            assert_eq!(pair[0], pair[1]);
+            assert_ne!(pair[0].packet.bytes, frame(k as u32));
+        }
+        assert_eq!(l.stats().released, 20);
+    }
+
+    #[test]
+    fn outages_drop_exactly_the_frames_in_the_window() {
+        let outages = vec![
+            Outage {
+                start: 2 * SEC,
+                end: 3 * SEC,
+            },
+            Outage {
+                start: 5 * SEC,
+                end: 5 * SEC + 500 * MS,
+            },
+        ];
+        let mut l = faulty(
+            50,
+            FaultConfig {
+                outages: outages.clone(),
+                ..Default::default()
+            },
+            1,
+        );
+        let d = run(&mut l, N);
+        for (i, dec) in d.iter().enumerate() {
+            let t = MS * i as u32;
+            let inside = outages.iter().any(|o| o.contains(t));
+            assert_eq!(dec.dropped == Some(DropCause::Outage), inside, "at {t:?}");
+            assert_eq!(dec.dropped.is_some(), inside);
+        }
+        // [2 s, 3 s) and [5 s, 5.5 s) at 1 ms spacing: ends excluded.
+        assert_eq!(l.stats().dropped_outage, 1000 + 500);
+        assert!(d[1999].dropped.is_none() && d[2000].dropped.is_some());
+        assert!(d[2999].dropped.is_some() && d[3000].dropped.is_none());
+    }
+
+    const SEC: Duration = Duration::from_secs(1);
+
+    fn jittered(reorder: bool) -> (Vec<Decision>, Vec<Released>, FaultStats) {
+        let mut l = faulty(
+            100,
+            FaultConfig {
+                jitter: 50 * MS,
+                jitter_reorder: reorder,
+                ..Default::default()
+            },
+            11,
+        );
+        let d = run(&mut l, 2000);
+        let out = drain(&mut l);
+        (d, out, l.stats())
+    }
+
+    fn arrival_no(r: &Released) -> u32 {
+        u32::from_le_bytes(r.packet.bytes[10..14].try_into().unwrap())
+    }
+
+    #[test]
+    fn jitter_keeps_order_when_asked() {
+        let (d, out, s) = jittered(false);
+        let order: Vec<u32> = out.iter().map(arrival_no).collect();
+        assert_eq!(order, (0..2000).collect::<Vec<_>>());
+        assert_eq!(
+            s.jittered,
+            d.iter().filter(|d| d.jitter_ns != 0).count() as u64
+        );
+        assert!(s.jittered > 1900);
+        for (i, dec) in d.iter().enumerate() {
+            let at = MS * i as u32;
+            let own = (at + 100 * MS).as_nanos() as i64 + dec.jitter_ns;
+            let due = dec.due.unwrap().as_nanos() as i64;
+            // Never earlier than its own draw; later only to keep order.
+            assert!(due >= own);
+            assert!(dec.jitter_ns.abs() <= 50_000_000);
+        }
+    }
+
+    #[test]
+    fn jitter_reorders_when_allowed() {
+        let (d, out, _) = jittered(true);
+        let order: Vec<u32> = out.iter().map(arrival_no).collect();
+        let inversions = order.windows(2).filter(|w| w[0] > w[1]).count();
+        assert!(inversions > 100, "{inversions} inversions");
+        let mut sum = 0i64;
+        for (i, dec) in d.iter().enumerate() {
+            let at = MS * i as u32;
+            // Exactly its own draw: uniform in [50, 150] ms after arrival.
+            let own = (at + 100 * MS).as_nanos() as i64 + dec.jitter_ns;
+            assert_eq!(dec.due.unwrap().as_nanos() as i64, own);
+            sum += dec.jitter_ns;
+        }
+        // Uniform on [-50, 50] ms: sd 28.9 ms, mean over 2000 within 4 se.
+        let mean_ms = sum as f64 / 2000.0 / 1e6;
+        assert!(mean_ms.abs() < 4.0 * 28.9 / 2000f64.sqrt(), "{mean_ms}");
+    }
+
+    #[test]
+    fn jitter_never_releases_before_arrival() {
+        let mut l = faulty(
+            5,
+            FaultConfig {
+                jitter: 50 * MS,
+                jitter_reorder: true,
+                ..Default::default()
+            },
+            2,
+        );
+        for (i, dec) in run(&mut l, 1000).iter().enumerate() {
+            assert!(dec.due.unwrap() >= MS * i as u32);
+        }
+    }
+
+    #[test]
+    fn reordered_frames_skip_the_delay_and_overtake() {
+        let mut l = faulty(
+            100,
+            FaultConfig {
+                reorder: 25.0,
+                ..Default::default()
+            },
+            13,
+        );
+        let d = run(&mut l, N);
+        let picked = d.iter().filter(|d| d.reordered).count() as u64;
+        assert_eq!(picked, l.stats().reordered);
+        assert_binomial(picked, N as u64, 25.0);
+        for (i, dec) in d.iter().enumerate() {
+            let at = MS * i as u32;
+            let want = if dec.reordered { at } else { at + 100 * MS };
+            assert_eq!(dec.due, Some(want));
+        }
+        let out = drain(&mut l);
+        let order: Vec<u32> = out.iter().map(arrival_no).collect();
+        // Frame 150 of the run, if picked, leaves before frames 51..150.
+        let first_picked = d
+            .iter()
+            .enumerate()
+            .position(|(i, d)| i >= 100 && d.reordered)
+            .unwrap() as u32;
+        let pos = order.iter().position(|&n| n == first_picked).unwrap();
+        assert!(order[pos + 1..].contains(&(first_picked - 1)));
+    }
+
+    #[test]
+    fn no_fault_is_exactly_the_plain_delay_line() {
+        for baud in [None, Some(57_600)] {
+            let cfg = DirectionConfig {
+                delay: 30 * MS,
+                baud,
+            };
+            let mut plain = DelayLine::new(cfg);
+            let mut f = FaultyLine::new(cfg, FaultConfig::default(), 99).unwrap();
+            let mut rng = Xoshiro256::new(4);
+            let mut now = Duration::ZERO;
+            for i in 0..5000u32 {
+                now += Duration::from_micros(below(rng.next_u64(), 3000));
+                let len = 10 + below(rng.next_u64(), 270) as usize;
+                let p = vec![i as u8; len];
+                let due = plain.push(now, p.clone());
+                assert_eq!(f.push(now, p).due, Some(due));
+                // Poll at odd times so partial releases are compared too.
+                if i % 7 == 0 {
+                    loop {
+                        let a = plain.pop_due(now);
+                        assert_eq!(a, f.pop_due(now));
+                        if a.is_none() {
+                            break;
+                        }
+                    }
+                }
+            }
+            loop {
+                let a = plain.pop_due(Duration::MAX);
+                assert_eq!(a, f.pop_due(Duration::MAX));
+                if a.is_none() {
+                    break;
+                }
+            }
+            let s = f.stats();
+            assert_eq!((s.received, s.released), (5000, 5000));
+            assert_eq!(
+                FaultStats {
+                    received: 0,
+                    released: 0,
+                    ..s
+                },
+                FaultStats::default()
+            );
+        }
+    }
+
+    #[test]
+    fn counters_account_for_every_frame() {
+        let mut l = faulty(100, everything(), 21);
+        run(&mut l, N);
+        let mid = l.stats();
+        let pending = l.len() as u64;
+        let lost = mid.dropped_random + mid.dropped_burst + mid.dropped_outage;
+        assert_eq!(mid.received + mid.duplicated, mid.released + lost + pending);
+        drain(&mut l);
+        let s = l.stats();
+        assert_eq!(s.received + s.duplicated, s.released + lost);
+        assert!(s.dropped_random > 0 && s.dropped_burst > 0 && s.dropped_outage == 100);
+        assert!(s.duplicated > 0 && s.reordered > 0 && s.corrupted > 0 && s.jittered > 0);
+    }
+
+    #[test]
+    fn bad_configs_are_refused() {
+        let cfg = DirectionConfig::default();
+        let bad = |faults| FaultyLine::new(cfg, faults, 1).unwrap_err();
+        assert_eq!(
+            bad(FaultConfig {
+                loss: 100.5,
+                ..Default::default()
+            }),
+            FaultError::Percent {
+                field: "loss",
+                value: 100.5
+            }
+        );
+        assert!(matches!(
+            bad(FaultConfig {
+                corrupt: f64::NAN,
+                ..Default::default()
+            }),
+            FaultError::Percent {
+                field: "corrupt",
+                ..
+            }
+        ));
+        assert!(matches!(
+            bad(FaultConfig {
+                gilbert_elliott: Some(GilbertElliott {
+                    p: 1.0,
+                    r: -1.0,
+                    loss_bad: 100.0,
+                    loss_good: 0.0
+                }),
+                ..Default::default()
+            }),
+            FaultError::Percent {
+                field: "gilbert_elliott.r",
+                ..
+            }
+        ));
+        assert_eq!(
+            bad(FaultConfig {
+                outages: vec![Outage {
+                    start: SEC,
+                    end: SEC
+                }],
+                ..Default::default()
+            }),
+            FaultError::EmptyOutage {
+                start: SEC,
+                end: SEC
+            }
+        );
+        assert!(FaultConfig::default().is_none());
+        assert!(!everything().is_none());
+    }
+
+    #[test]
+    fn extreme_percentages_are_never_and_always() {
+        let mut l = faulty(
+            0,
+            FaultConfig {
+                loss: 100.0,
+                ..Default::default()
+            },
+            1,
+        );
+        assert!(run(&mut l, 1000).iter().all(|d| d.dropped.is_some()));
+        assert!(!hit(u64::MAX, 0.0) && hit(u64::MAX, 100.0) && hit(0, 1e-9));
     }
 }

@@ -1,6 +1,8 @@
 //! The link emulator's I/O shell: relays whole MAVLink frames between side
 //! `a` (the ground station) and side `b` (the vehicles) through one
-//! [`DelayLine`] per direction.
+//! [`FaultyLine`] per direction, so loss, duplication, corruption, jitter,
+//! reordering and outages act on whole frames and routing still sees each
+//! frame's original target.
 //!
 //! Frames are received on the tokio runtime, stamped on arrival, and handed
 //! to a dedicated thread per direction that releases them. tokio timers have
@@ -15,7 +17,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crate::address::Endpoint;
-use crate::link::{DelayLine, DirectionConfig, Packet};
+use crate::link::{
+    Direction, DirectionConfig, FaultConfig, FaultError, FaultStats, FaultyLine, Packet,
+};
 use crate::transport::{Transport, TransportError, TransportSender};
 
 /// How long before a deadline the release thread stops sleeping and starts
@@ -35,16 +39,58 @@ pub struct RelayConfig {
     pub delay_down: Duration,
     /// Delay b → a.
     pub delay_up: Duration,
+    /// Faults a → b.
+    pub faults_down: FaultConfig,
+    /// Faults b → a.
+    pub faults_up: FaultConfig,
+    /// Seed of every fault decision; each direction derives its own
+    /// generator from it with [`Direction::seed`].
+    pub seed: u64,
+}
+
+impl RelayConfig {
+    /// A fault-free relay between `a` and `b` with no delay, seed 1.
+    pub fn new(a: Endpoint, b: Endpoint) -> Self {
+        RelayConfig {
+            a,
+            b,
+            delay_down: Duration::ZERO,
+            delay_up: Duration::ZERO,
+            faults_down: FaultConfig::default(),
+            faults_up: FaultConfig::default(),
+            seed: 1,
+        }
+    }
+}
+
+/// Why a relay did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum RelayError {
+    /// A side could not be opened.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// The faults of a direction are invalid.
+    #[error("faults {direction}: {source}")]
+    Faults {
+        /// `down` or `up`.
+        direction: &'static str,
+        /// What is wrong.
+        source: FaultError,
+    },
 }
 
 /// Counters and release timing of one direction.
 #[derive(Debug, Clone, Default)]
 pub struct DirectionStats {
-    /// Frames released to the far side.
+    /// Frames released to the far side (copies included).
     pub released: u64,
     /// Frames released but not delivered (no known peer for the target, or
     /// the write failed).
     pub undelivered: u64,
+    /// Frames in the line, not yet released (at shutdown: dropped with it).
+    pub pending: u64,
+    /// What the faults did; `faults.released == released`.
+    pub faults: FaultStats,
     /// How late each release was against its due time, in nanoseconds (the
     /// first `MAX_LATENESS_SAMPLES` releases).
     pub lateness_ns: Vec<u64>,
@@ -52,6 +98,42 @@ pub struct DirectionStats {
 
 /// Releases whose lateness is kept for statistics.
 pub const MAX_LATENESS_SAMPLES: usize = 1_000_000;
+
+/// The counters of both directions.
+#[derive(Debug, Clone, Default)]
+pub struct RelayStats {
+    /// a → b.
+    pub down: DirectionStats,
+    /// b → a.
+    pub up: DirectionStats,
+}
+
+impl RelayStats {
+    /// The line `link-emu` prints on stopping: `STATS ` and one JSON object,
+    /// `{"down":{..},"up":{..}}`, each with the keys `received`,
+    /// `released`, `undelivered`, `pending`, `dropped_random`,
+    /// `dropped_burst`, `dropped_outage`, `duplicated`, `reordered`,
+    /// `corrupted`, `jittered` (integers). Written by hand because the
+    /// shape is fixed and small.
+    pub fn stats_line(&self) -> String {
+        let dir = |d: &DirectionStats| {
+            let mut f = vec![
+                ("received", d.faults.received),
+                ("released", d.released),
+                ("undelivered", d.undelivered),
+                ("pending", d.pending),
+            ];
+            f.extend(d.faults.fields().into_iter().skip(2));
+            let body: Vec<String> = f.iter().map(|(k, v)| format!("\"{k}\":{v}")).collect();
+            format!("{{{}}}", body.join(","))
+        };
+        format!(
+            "STATS {{\"down\":{},\"up\":{}}}",
+            dir(&self.down),
+            dir(&self.up)
+        )
+    }
+}
 
 /// A running relay.
 #[derive(Debug)]
@@ -67,12 +149,27 @@ pub struct Relay {
 
 impl Relay {
     /// Open both sides and start relaying. Must run inside a tokio runtime.
-    pub async fn start(cfg: RelayConfig) -> Result<Relay, TransportError> {
-        let ta = Transport::open(&cfg.a).await?;
-        let tb = Transport::open(&cfg.b).await?;
+    pub async fn start(cfg: RelayConfig) -> Result<Relay, RelayError> {
         // Pseudo-terminals ignore the baud rate, so a serial side paces both
         // directions to it as a real line would.
         let baud = cfg.b.baud().or(cfg.a.baud());
+        // Check the faults before opening anything, so a bad configuration
+        // leaves no socket behind.
+        let line = |dir: Direction, delay, faults: &FaultConfig| {
+            FaultyLine::new(
+                DirectionConfig { delay, baud },
+                faults.clone(),
+                dir.seed(cfg.seed),
+            )
+            .map_err(|source| RelayError::Faults {
+                direction: dir.name(),
+                source,
+            })
+        };
+        let down_line = line(Direction::Down, cfg.delay_down, &cfg.faults_down)?;
+        let up_line = line(Direction::Up, cfg.delay_up, &cfg.faults_up)?;
+        let ta = Transport::open(&cfg.a).await?;
+        let tb = Transport::open(&cfg.b).await?;
         let origin = Instant::now();
         let stop = Arc::new(AtomicBool::new(false));
         let down = Arc::new(Mutex::new(DirectionStats::default()));
@@ -84,10 +181,7 @@ impl Relay {
             spawn_release(
                 "emu-down",
                 down_rx,
-                DelayLine::new(DirectionConfig {
-                    delay: cfg.delay_down,
-                    baud,
-                }),
+                down_line,
                 tb.sender(),
                 origin,
                 stop.clone(),
@@ -96,10 +190,7 @@ impl Relay {
             spawn_release(
                 "emu-up",
                 up_rx,
-                DelayLine::new(DirectionConfig {
-                    delay: cfg.delay_up,
-                    baud,
-                }),
+                up_line,
                 ta.sender(),
                 origin,
                 stop.clone(),
@@ -146,10 +237,20 @@ impl Relay {
         self.up.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
 
+    /// Counters of both directions.
+    pub fn stats(&self) -> RelayStats {
+        RelayStats {
+            down: self.down_stats(),
+            up: self.up_stats(),
+        }
+    }
+
     /// Stop relaying and wait for the release threads. Frames still in
-    /// flight are dropped, as on a link that is switched off.
-    pub fn shutdown(mut self) {
+    /// flight are dropped, as on a link that is switched off; the returned
+    /// counters are final and count them as `pending`.
+    pub fn shutdown(mut self) -> RelayStats {
         self.stop_all();
+        self.stats()
     }
 
     fn stop_all(&mut self) {
@@ -211,7 +312,7 @@ async fn receive(
 fn spawn_release(
     name: &str,
     rx: std_mpsc::Receiver<(Duration, Packet)>,
-    line: DelayLine,
+    line: FaultyLine,
     out: TransportSender,
     origin: Instant,
     stop: Arc<AtomicBool>,
@@ -225,13 +326,20 @@ fn spawn_release(
 
 fn release_loop(
     rx: std_mpsc::Receiver<(Duration, Packet)>,
-    mut line: DelayLine,
+    mut line: FaultyLine,
     out: TransportSender,
     origin: Instant,
     stop: Arc<AtomicBool>,
     stats: Arc<Mutex<DirectionStats>>,
 ) {
     let mut inputs_open = true;
+    // Publishing the fault counters after every change keeps them exact for
+    // a reader at any moment, at the cost of an uncontended lock.
+    let publish = |line: &FaultyLine| {
+        let mut s = stats.lock().unwrap_or_else(|e| e.into_inner());
+        s.faults = line.stats();
+        s.pending = line.len() as u64;
+    };
     while !stop.load(Ordering::Relaxed) {
         // Release everything due.
         while let Some(r) = line.pop_due(origin.elapsed()) {
@@ -246,12 +354,14 @@ fn release_loop(
             if s.lateness_ns.len() < MAX_LATENESS_SAMPLES {
                 s.lateness_ns.push(late);
             }
+            s.faults = line.stats();
+            s.pending = line.len() as u64;
         }
         // Take in arrivals until the next deadline is close.
         let wait = match line.next_due() {
             Some(due) => due.saturating_sub(origin.elapsed()),
             None if inputs_open => IDLE_POLL,
-            None => return,
+            None => break,
         };
         if wait > SPIN_WINDOW {
             let sleep = wait - SPIN_WINDOW;
@@ -259,6 +369,7 @@ fn release_loop(
                 match rx.recv_timeout(sleep) {
                     Ok((t, p)) => {
                         line.push(t, p);
+                        publish(&line);
                     }
                     Err(std_mpsc::RecvTimeoutError::Timeout) => {}
                     Err(std_mpsc::RecvTimeoutError::Disconnected) => inputs_open = false,
@@ -269,6 +380,7 @@ fn release_loop(
         } else {
             while let Ok((t, p)) = rx.try_recv() {
                 line.push(t, p);
+                publish(&line);
             }
             // Close to the deadline: yield until it rather than sleep, since
             // a sleep may overshoot by the timer slack.
@@ -279,6 +391,12 @@ fn release_loop(
             }
         }
     }
+    // Frames the receivers had already handed over count as received (and
+    // pending), so the final counters cover everything the relay took in.
+    while let Ok((t, p)) = rx.try_recv() {
+        line.push(t, p);
+    }
+    publish(&line);
 }
 
 /// Percentile (0..=100) of `samples` by nearest rank; 0 for no samples.
@@ -308,13 +426,58 @@ mod tests {
         assert_eq!(percentile(&[], 50.0), 0);
     }
 
+    #[test]
+    fn stats_line_is_one_json_object_with_fixed_keys() {
+        let mut st = RelayStats::default();
+        st.down.released = 7;
+        st.down.faults.received = 9;
+        st.down.faults.dropped_random = 2;
+        st.up.pending = 1;
+        st.up.faults.corrupted = 3;
+        assert_eq!(
+            st.stats_line(),
+            "STATS {\"down\":{\"received\":9,\"released\":7,\"undelivered\":0,\"pending\":0,\
+             \"dropped_random\":2,\"dropped_burst\":0,\"dropped_outage\":0,\"duplicated\":0,\
+             \"reordered\":0,\"corrupted\":0,\"jittered\":0},\
+             \"up\":{\"received\":0,\"released\":0,\"undelivered\":0,\"pending\":1,\
+             \"dropped_random\":0,\"dropped_burst\":0,\"dropped_outage\":0,\"duplicated\":0,\
+             \"reordered\":0,\"corrupted\":3,\"jittered\":0}}"
+        );
+    }
+
+    #[tokio::test]
+    async fn bad_faults_are_refused_before_opening_anything() {
+        let mut cfg = RelayConfig::new(
+            "udpin:127.0.0.1:0".parse().unwrap(),
+            "udpin:127.0.0.1:0".parse().unwrap(),
+        );
+        cfg.faults_up.duplicate = 150.0;
+        let e = Relay::start(cfg).await.unwrap_err();
+        assert!(
+            matches!(
+                e,
+                RelayError::Faults {
+                    direction: "up",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert_eq!(
+            e.to_string(),
+            "faults up: duplicate must be a percentage in 0..=100, got 150"
+        );
+    }
+
     #[tokio::test]
     async fn relays_both_ways_with_delay_and_routing() {
         let relay = Relay::start(RelayConfig {
-            a: "udpin:127.0.0.1:0".parse().unwrap(),
-            b: "udpin:127.0.0.1:0".parse().unwrap(),
             delay_down: Duration::from_millis(30),
             delay_up: Duration::from_millis(20),
+            ..RelayConfig::new(
+                "udpin:127.0.0.1:0".parse().unwrap(),
+                "udpin:127.0.0.1:0".parse().unwrap(),
+            )
         })
         .await
         .unwrap();
@@ -380,6 +543,9 @@ mod tests {
         assert_eq!(f2.decode().unwrap(), hb);
         assert_eq!(relay.down_stats().released, 3);
         assert_eq!(relay.down_stats().undelivered, 0);
-        relay.shutdown();
+        let st = relay.shutdown();
+        assert_eq!(st.down.faults.received, 3);
+        assert_eq!(st.down.faults.released, 3);
+        assert_eq!((st.up.faults.received, st.up.released), (2, 2));
     }
 }

@@ -158,6 +158,14 @@ impl TransportSender {
     pub fn peers(&self) -> PeerTable {
         self.peers.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
+
+    /// Routes `sysid` to `addr` from now on (see [`Transport::set_auto_learn`]).
+    pub fn learn(&self, sysid: u8, addr: SocketAddr) {
+        self.peers
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .learn(sysid, addr);
+    }
 }
 
 /// Send a datagram on a non-blocking socket. A full socket buffer is rare on
@@ -195,6 +203,10 @@ pub struct Transport {
     /// Tells the serial reader thread to stop.
     stop: Arc<AtomicBool>,
     buf: Vec<u8>,
+    /// Learn routes from every received frame (the default). Off when the caller
+    /// authenticates frames first and calls [`TransportSender::learn`] itself, so that a
+    /// forged frame cannot redirect a vehicle's traffic.
+    auto_learn: bool,
 }
 
 impl std::fmt::Debug for Transport {
@@ -293,6 +305,7 @@ impl Transport {
             },
             stop,
             buf: vec![0u8; 65536],
+            auto_learn: true,
         })
     }
 
@@ -313,6 +326,12 @@ impl Transport {
         self.local_addr
     }
 
+    /// Whether every received frame teaches the routing table where its system id lives
+    /// (default true). Turn it off to learn only from frames the caller has authenticated.
+    pub fn set_auto_learn(&mut self, on: bool) {
+        self.auto_learn = on;
+    }
+
     /// A sending handle usable from any thread.
     pub fn sender(&self) -> TransportSender {
         self.sender.clone()
@@ -328,7 +347,7 @@ impl Transport {
     pub async fn recv(&mut self) -> Result<(RawFrame, Option<SocketAddr>)> {
         loop {
             if let Some(item) = self.ready.pop_front() {
-                if let Some(addr) = item.1 {
+                if let (Some(addr), true) = (item.1, self.auto_learn) {
                     self.sender
                         .peers
                         .lock()

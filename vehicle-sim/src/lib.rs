@@ -6,6 +6,7 @@
 pub mod controller;
 pub mod disturbance;
 pub mod file;
+pub mod inbox;
 pub mod plant;
 pub mod runtime;
 pub mod vehicle;

@@ -14,7 +14,8 @@ use proto::address::Endpoint;
 use proto::contract::{
     timesync_reply, Heartbeat, TargetSetpoint, GCS_SYSTEM_ID, VEHICLE_COMPONENT_ID,
 };
-use proto::frame::FrameEncoder;
+use proto::signing::{Framer, Signer, SigningKey, Verifier};
+use proto::tlog::unix_micros_now;
 use proto::transport::{Transport, TransportSender};
 use proto::MavMessage;
 use std::io::Write;
@@ -22,6 +23,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
+use vehicle_sim::inbox::{Command, VehicleInbox};
 use vehicle_sim::{
     paper_robot, RuntimeConfig, SetpointOutcome, VehicleConfig, VehicleFile, VehicleRuntime,
 };
@@ -56,15 +58,14 @@ struct Args {
     /// Brake and hold once the last setpoint is older than this [s].
     #[arg(long, default_value_t = 1.0)]
     hold_after: f64,
-}
-
-/// Frames dropped on receipt, by reason.
-#[derive(Debug, Default)]
-struct Drops {
-    wrong_sender: AtomicU64,
-    not_for_us: AtomicU64,
-    stale: AtomicU64,
-    bad_setpoint: AtomicU64,
+    /// MAVLink 2 signing key file (64 hex digits, or a passphrase hashed with SHA-256 as
+    /// MAVProxy does). With it, outgoing frames are signed and only correctly signed frames
+    /// are obeyed.
+    #[arg(long)]
+    signing_key: Option<PathBuf>,
+    /// Signing link id of this vehicle's outgoing frames.
+    #[arg(long, default_value_t = 0)]
+    link_id: u8,
 }
 
 fn vehicle_config(args: &Args) -> anyhow::Result<VehicleConfig> {
@@ -85,20 +86,20 @@ fn check_positive(name: &str, v: f64) -> anyhow::Result<f64> {
     }
 }
 
-/// Sends messages with one sequence counter shared by both threads.
+/// Sends messages with one sequence counter and signing stream shared by both threads.
 #[derive(Clone)]
 struct Outbox {
     sender: TransportSender,
-    encoder: Arc<Mutex<FrameEncoder>>,
+    framer: Arc<Mutex<Framer>>,
 }
 
 impl Outbox {
     fn send(&self, msg: &MavMessage) {
         let frame = self
-            .encoder
+            .framer
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .encode(msg);
+            .frame(msg, unix_micros_now());
         if let Err(e) = self.sender.send(&frame, 0) {
             tracing::debug!("send failed: {e}");
         }
@@ -111,9 +112,10 @@ fn control_loop(
     setpoints: mpsc::Receiver<(Instant, TargetSetpoint)>,
     stop: Arc<AtomicBool>,
     start: Instant,
-    drops: Arc<Drops>,
+    stale: Arc<AtomicU64>,
 ) {
     let mut next_heartbeat = 0.0;
+    let mut reported_mode = rt.mode();
     while !stop.load(Ordering::Relaxed) {
         let deadline = start + Duration::from_secs_f64(rt.time());
         let now = Instant::now();
@@ -123,7 +125,7 @@ fn control_loop(
         while let Ok((at, sp)) = setpoints.try_recv() {
             let local = at.saturating_duration_since(start).as_secs_f64();
             if rt.on_setpoint(local, sp) == SetpointOutcome::Stale {
-                drops.stale.fetch_add(1, Ordering::Relaxed);
+                stale.fetch_add(1, Ordering::Relaxed);
             }
         }
         // Telemetry of the state at the step's start, so time_boot_ms matches the state.
@@ -132,9 +134,14 @@ fn control_loop(
                 outbox.send(&msg);
             }
         }
-        if rt.time() >= next_heartbeat {
-            next_heartbeat += 1.0;
-            outbox.send(&Heartbeat::Vehicle(rt.mode()).encode());
+        // A heartbeat once a second, and at once when the mode changes, so the ground station
+        // sees coasting and holding as they start.
+        if rt.time() >= next_heartbeat || rt.mode() != reported_mode {
+            if rt.time() >= next_heartbeat {
+                next_heartbeat += 1.0;
+            }
+            reported_mode = rt.mode();
+            outbox.send(&Heartbeat::Vehicle(reported_mode).encode());
         }
         rt.step();
     }
@@ -147,6 +154,12 @@ async fn run(args: Args) -> anyhow::Result<()> {
         telemetry_period: 1.0 / check_positive("telemetry-rate", args.telemetry_rate)?,
         coast_after: check_positive("coast-after", args.coast_after)?,
         hold_after: check_positive("hold-after", args.hold_after)?,
+    };
+    let key = match &args.signing_key {
+        Some(path) => {
+            Some(SigningKey::load(path).with_context(|| "loading the signing key".to_string())?)
+        }
+        None => None,
     };
     let mut transport = Transport::open(&args.connect)
         .await
@@ -162,27 +175,33 @@ async fn run(args: Args) -> anyhow::Result<()> {
         out.flush()?;
     }
     let start = Instant::now();
+    let signer = key.clone().map(|k| Signer::new(k, args.link_id));
     let outbox = Outbox {
         sender: transport.sender(),
-        encoder: Arc::new(Mutex::new(FrameEncoder::new(
+        framer: Arc::new(Mutex::new(Framer::new(
             args.system_id,
             VEHICLE_COMPONENT_ID,
+            signer,
         ))),
     };
+    let mut inbox = VehicleInbox::new(
+        args.system_id,
+        args.gcs_system_id,
+        key.map(|k| Verifier::new(k, false)),
+    );
     let stop = Arc::new(AtomicBool::new(false));
-    let drops = Arc::new(Drops::default());
+    let stale = Arc::new(AtomicU64::new(0));
     let (tx, rx) = mpsc::channel();
     let control = {
-        let (outbox, stop, drops) = (outbox.clone(), stop.clone(), drops.clone());
+        let (outbox, stop, stale) = (outbox.clone(), stop.clone(), stale.clone());
         let rt = VehicleRuntime::new(&vehicle, cfg);
         std::thread::Builder::new()
             .name("control".into())
-            .spawn(move || control_loop(rt, outbox, rx, stop, start, drops))?
+            .spawn(move || control_loop(rt, outbox, rx, stop, start, stale))?
     };
-    tracing::info!(sysid = args.system_id, endpoint = %args.connect, "vehicle running");
+    tracing::info!(sysid = args.system_id, endpoint = %args.connect, signing = args.signing_key.is_some(), "vehicle running");
 
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
-    let own = args.system_id;
     let result: anyhow::Result<()> = loop {
         tokio::select! {
             _ = term.recv() => break Ok(()),
@@ -192,42 +211,40 @@ async fn run(args: Args) -> anyhow::Result<()> {
                     Ok(f) => f,
                     Err(e) => break Err(e).context("receiving"),
                 };
-                let Ok(msg) = frame.decode() else { continue };
-                if frame.sysid() != args.gcs_system_id {
-                    drops.wrong_sender.fetch_add(1, Ordering::Relaxed);
-                    continue;
-                }
-                match &msg {
-                    MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => match TargetSetpoint::decode(&msg) {
-                        Ok(sp) if sp.target_system == own => {
-                            let _ = tx.send((Instant::now(), sp));
-                        }
-                        Ok(_) => { drops.not_for_us.fetch_add(1, Ordering::Relaxed); }
-                        Err(_) => { drops.bad_setpoint.fetch_add(1, Ordering::Relaxed); }
-                    },
-                    MavMessage::TIMESYNC(_) => {
+                match inbox.accept(&frame, unix_micros_now()) {
+                    Some(Command::Setpoint(sp)) => {
+                        let _ = tx.send((Instant::now(), sp));
+                    }
+                    Some(Command::Timesync(msg)) => {
                         let now_ns = start.elapsed().as_nanos() as i64 + 1;
                         if let Some(reply) = timesync_reply(&msg, now_ns) {
                             outbox.send(&reply);
                         }
                     }
-                    _ => {}
+                    None => {}
                 }
             }
         }
     };
     stop.store(true, Ordering::Relaxed);
     let _ = control.join();
-    let stats = transport.stats();
-    tracing::info!(
-        frames_ok = stats.parser.frames_ok,
-        bad_crc = stats.parser.bad_crc,
-        wrong_sender = drops.wrong_sender.load(Ordering::Relaxed),
-        not_for_us = drops.not_for_us.load(Ordering::Relaxed),
-        stale = drops.stale.load(Ordering::Relaxed),
-        bad_setpoint = drops.bad_setpoint.load(Ordering::Relaxed),
-        "vehicle stopped"
-    );
+    let parser = transport.stats().parser;
+    let mut drops = inbox.drops;
+    drops.stale = stale.load(Ordering::Relaxed);
+    // One machine-readable line, so whoever started the vehicle can account for every frame.
+    let stats = serde_json::json!({
+        "sysid": args.system_id,
+        "frames_ok": parser.frames_ok,
+        "bad_crc": parser.bad_crc,
+        "unknown_msgid": parser.unknown_msgid,
+        "bytes_discarded": parser.bytes_discarded,
+        "setpoints": inbox.setpoints,
+        "drops": drops,
+    });
+    tracing::info!("vehicle stopped: {stats}");
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "STATS {stats}");
+    let _ = out.flush();
     result
 }
 

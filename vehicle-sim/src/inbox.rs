@@ -1,0 +1,198 @@
+//! What a vehicle lets in: every received frame passes here before it can move the robot.
+//! A frame is obeyed only if it is authentic (signed with the shared key, when signing is on),
+//! comes from the configured ground-station system id, is addressed to this vehicle and
+//! decodes to a valid setpoint. Everything else is dropped and counted by reason, since the
+//! MAVLink library would drop much of it silently.
+
+use proto::contract::TargetSetpoint;
+use proto::frame::RawFrame;
+use proto::signing::{Reject, Verifier};
+use proto::MavMessage;
+use serde::Serialize;
+
+/// Frames dropped on receipt, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct DropCounters {
+    /// Unsigned MAVLink 2 frames while signing is on.
+    pub unsigned: u64,
+    /// MAVLink 1 frames while signing is on (they cannot be signed).
+    pub mavlink1: u64,
+    /// Signed with another key, or altered after signing.
+    pub bad_signature: u64,
+    /// Signed frames whose timestamp is not newer than the last accepted (replays).
+    pub replay: u64,
+    /// Signed first frames more than a minute old.
+    pub too_old: u64,
+    /// From a system id other than the ground station's.
+    pub wrong_sender: u64,
+    /// Setpoints addressed to another vehicle.
+    pub not_for_us: u64,
+    /// Setpoints with a wrong frame or non-finite values.
+    pub bad_setpoint: u64,
+    /// Setpoints older (time of validity) than the newest already used.
+    pub stale: u64,
+    /// Frames whose payload does not decode.
+    pub undecodable: u64,
+}
+
+/// What an accepted frame asks of the vehicle.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Command {
+    /// Track this setpoint.
+    Setpoint(TargetSetpoint),
+    /// Answer this TIMESYNC request (boxed: a message is large next to a setpoint).
+    Timesync(Box<MavMessage>),
+}
+
+/// The vehicle's receive filter.
+#[derive(Debug, Clone)]
+pub struct VehicleInbox {
+    own_id: u8,
+    gcs_id: u8,
+    verifier: Option<Verifier>,
+    /// Drops so far.
+    pub drops: DropCounters,
+    /// Setpoints let through.
+    pub setpoints: u64,
+}
+
+impl VehicleInbox {
+    /// An inbox for vehicle `own_id` obeying ground station `gcs_id`; with a verifier, only
+    /// correctly signed frames get past.
+    pub fn new(own_id: u8, gcs_id: u8, verifier: Option<Verifier>) -> Self {
+        Self {
+            own_id,
+            gcs_id,
+            verifier,
+            drops: DropCounters::default(),
+            setpoints: 0,
+        }
+    }
+
+    /// Filters one frame received at `now_unix_micros`.
+    pub fn accept(&mut self, frame: &RawFrame, now_unix_micros: u64) -> Option<Command> {
+        if let Some(v) = &mut self.verifier {
+            if let Err(reason) = v.check(frame, now_unix_micros) {
+                let d = &mut self.drops;
+                *match reason {
+                    Reject::Unsigned => &mut d.unsigned,
+                    Reject::Mavlink1 => &mut d.mavlink1,
+                    Reject::BadSignature => &mut d.bad_signature,
+                    Reject::Replay => &mut d.replay,
+                    Reject::TooOld => &mut d.too_old,
+                } += 1;
+                return None;
+            }
+        }
+        if frame.sysid() != self.gcs_id {
+            self.drops.wrong_sender += 1;
+            return None;
+        }
+        let Ok(msg) = frame.decode() else {
+            self.drops.undecodable += 1;
+            return None;
+        };
+        match &msg {
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => match TargetSetpoint::decode(&msg) {
+                Ok(sp) if sp.target_system == self.own_id => {
+                    self.setpoints += 1;
+                    Some(Command::Setpoint(sp))
+                }
+                Ok(_) => {
+                    self.drops.not_for_us += 1;
+                    None
+                }
+                Err(_) => {
+                    self.drops.bad_setpoint += 1;
+                    None
+                }
+            },
+            MavMessage::TIMESYNC(_) => Some(Command::Timesync(Box::new(msg))),
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use proto::frame::{encode_v2, FrameParser};
+    use proto::signing::{Signer, SigningKey};
+
+    fn setpoint(target: u8) -> MavMessage {
+        TargetSetpoint {
+            time_of_validity_ms: 5,
+            target_system: target,
+            position: [1.0, 2.0],
+            velocity: [0.0, 0.0],
+        }
+        .encode()
+    }
+
+    fn frame(bytes: &[u8]) -> RawFrame {
+        RawFrame::parse(bytes).expect("valid frame")
+    }
+
+    const NOW: u64 = 1_800_000_000_000_000;
+
+    #[test]
+    fn obeys_only_its_ground_station_and_only_setpoints_for_itself() {
+        let mut inbox = VehicleInbox::new(2, 255, None);
+        assert!(matches!(
+            inbox.accept(&frame(&encode_v2(&setpoint(2), 255, 190, 0)), NOW),
+            Some(Command::Setpoint(_))
+        ));
+        assert!(inbox
+            .accept(&frame(&encode_v2(&setpoint(2), 254, 190, 0)), NOW)
+            .is_none());
+        assert!(inbox
+            .accept(&frame(&encode_v2(&setpoint(3), 255, 190, 0)), NOW)
+            .is_none());
+        assert_eq!(
+            (
+                inbox.drops.wrong_sender,
+                inbox.drops.not_for_us,
+                inbox.setpoints
+            ),
+            (1, 1, 1)
+        );
+    }
+
+    #[test]
+    fn with_signing_only_correctly_signed_fresh_frames_pass() {
+        let key = SigningKey::from_passphrase("formation");
+        let mut inbox = VehicleInbox::new(2, 255, Some(Verifier::new(key.clone(), false)));
+        let mut signer = Signer::new(key, 0);
+        let mut wrong = Signer::new(SigningKey::from_passphrase("attacker"), 0);
+        let good = signer.encode_signed(&setpoint(2), 255, 190, 0, NOW);
+        assert!(inbox.accept(&frame(&good), NOW).is_some());
+        assert!(inbox.accept(&frame(&good), NOW).is_none(), "replay");
+        assert!(
+            inbox
+                .accept(&frame(&encode_v2(&setpoint(2), 255, 190, 1)), NOW)
+                .is_none(),
+            "unsigned"
+        );
+        let forged = wrong.encode_signed(&setpoint(2), 255, 190, 2, NOW + 10);
+        assert!(inbox.accept(&frame(&forged), NOW).is_none(), "wrong key");
+        let d = inbox.drops;
+        assert_eq!(
+            (d.replay, d.unsigned, d.bad_signature, inbox.setpoints),
+            (1, 1, 1, 1)
+        );
+    }
+
+    proptest! {
+        #[test]
+        fn arbitrary_bytes_never_panic_and_never_obey_without_the_key(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
+            let key = SigningKey::from_passphrase("formation");
+            let mut inbox = VehicleInbox::new(2, 255, Some(Verifier::new(key, false)));
+            let mut parser = FrameParser::new();
+            parser.push(&bytes);
+            while let Some(f) = parser.next_frame() {
+                prop_assert!(inbox.accept(&f, NOW).is_none());
+            }
+        }
+    }
+}
