@@ -272,6 +272,12 @@ pub struct FaultConfig {
     pub corrupt: f64,
     /// Windows during which every arriving frame is dropped.
     pub outages: Vec<Outage>,
+    /// When set, the random faults (loss, bursts, jitter, duplication, reordering,
+    /// corruption) hit only frames arriving in this window; outside it the line is a plain
+    /// delay. Lets a run show the formation before, during and after a bad spell. The
+    /// generator draws for every frame either way, so decisions inside the window do not
+    /// depend on it.
+    pub active: Option<Outage>,
 }
 
 /// Why a [`FaultConfig`] is unusable.
@@ -555,6 +561,8 @@ impl FaultyLine {
         let d = self.draw();
         self.stats.received += 1;
         let f = &self.faults;
+        // Outside the active window every random fault is off (the draws are still made).
+        let inactive = f.active.as_ref().is_some_and(|w| !w.contains(now));
 
         // The chain steps on every arrival, outages included, so its state
         // depends only on the arrival count.
@@ -568,13 +576,13 @@ impl FaultyLine {
                 if hit(d.ge_step, leave) {
                     self.ge_bad = !self.ge_bad;
                 }
-                hit(d.ge_loss, loss)
+                !inactive && hit(d.ge_loss, loss)
             }
             None => false,
         };
         let dropped = if f.outages.iter().any(|o| o.contains(now)) {
             Some(DropCause::Outage)
-        } else if hit(d.loss, f.loss) {
+        } else if !inactive && hit(d.loss, f.loss) {
             Some(DropCause::Random)
         } else if ge_lost {
             Some(DropCause::Burst)
@@ -594,7 +602,7 @@ impl FaultyLine {
         }
 
         let mut decision = Decision::default();
-        if hit(d.corrupt, f.corrupt) && !packet.bytes.is_empty() {
+        if !inactive && hit(d.corrupt, f.corrupt) && !packet.bytes.is_empty() {
             // The byte comes from the high bits (multiply-shift), the bit
             // from the low three, so the two are independent.
             let flip = BitFlip {
@@ -604,15 +612,20 @@ impl FaultyLine {
             packet.bytes[flip.byte] ^= 1 << flip.bit;
             decision.corrupted = Some(flip);
         }
-        decision.duplicated = hit(d.duplicate, f.duplicate);
-        decision.reordered = hit(d.reorder, f.reorder);
+        decision.duplicated = !inactive && hit(d.duplicate, f.duplicate);
+        decision.reordered = !inactive && hit(d.reorder, f.reorder);
 
         let delay = self.line.config().delay;
         let ready = if decision.reordered {
             now
-        } else if f.jitter.is_zero() {
-            // Exactly the plain delay line.
-            now + delay
+        } else if f.jitter.is_zero() || inactive {
+            // Exactly the plain delay line (still behind any jittered frame before it, so
+            // leaving the active window never reorders).
+            if f.jitter_reorder {
+                now + delay
+            } else {
+                (now + delay).max(self.last_ready)
+            }
         } else {
             let j = f.jitter.as_nanos().min(i64::MAX as u128 / 4) as i64;
             let off = below(d.jitter, 2 * j as u64 + 1) as i64 - j;
@@ -886,6 +899,7 @@ mod tests {
                 start: 300 * MS,
                 end: 400 * MS,
             }],
+            active: None,
         }
     }
 
@@ -1154,6 +1168,31 @@ mod tests {
             .unwrap() as u32;
         let pos = order.iter().position(|&n| n == first_picked).unwrap();
         assert!(order[pos + 1..].contains(&(first_picked - 1)));
+    }
+
+    #[test]
+    fn faults_hit_only_inside_the_active_window() {
+        let window = Outage {
+            start: Duration::from_secs(1),
+            end: Duration::from_secs(2),
+        };
+        let faults = FaultConfig {
+            loss: 100.0,
+            corrupt: 100.0,
+            active: Some(window),
+            ..FaultConfig::default()
+        };
+        let mut f = faulty(10, faults, 3);
+        for (i, at_ms) in [500u64, 999, 1000, 1500, 1999, 2000, 2500]
+            .into_iter()
+            .enumerate()
+        {
+            let d = f.push(Duration::from_millis(at_ms), frame(i as u32));
+            let inside = (1000..2000).contains(&at_ms);
+            assert_eq!(d.dropped.is_some(), inside, "frame at {at_ms} ms");
+            assert!(d.corrupted.is_none());
+        }
+        assert_eq!(f.stats().dropped_random, 3);
     }
 
     #[test]

@@ -541,6 +541,11 @@ mod tests {
             .unwrap();
         assert_eq!(f1.decode().unwrap(), hb);
         assert_eq!(f2.decode().unwrap(), hb);
+        // The release thread counts a frame just after sending it: give it a moment.
+        let counted = Instant::now();
+        while relay.down_stats().released < 3 && counted.elapsed() < Duration::from_secs(5) {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
         assert_eq!(relay.down_stats().released, 3);
         assert_eq!(relay.down_stats().undelivered, 0);
         let st = relay.shutdown();

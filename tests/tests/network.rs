@@ -14,6 +14,9 @@ use std::time::{Duration, Instant};
 /// A whole 30 s scenario plus start-up and output writing.
 const RUN_LIMIT: Duration = Duration::from_secs(90);
 
+/// The paper's link: 0.4 s down, nothing up.
+const DELAY: &[&str] = &["--delay-down", "0.4", "--delay-up", "0"];
+
 fn gcs_up(out: &Path, predictor: &str) -> std::process::Output {
     let mut cmd = Command::new(bin("gcs"));
     cmd.args(["up", "--quiet", "--json", "--predictor", predictor, "--out"])
@@ -235,65 +238,20 @@ impl Drop for SerialCable {
     }
 }
 
-fn vehicle(sysid: u8, connect: &str, dir: &Path, extra: &[&str]) -> Proc {
-    let mut cmd = Command::new(bin("vehicle-sim"));
-    cmd.args(["--system-id", &sysid.to_string(), "--connect", connect])
-        .args(extra);
-    let mut p = Proc::spawn(
-        &format!("vehicle {sysid}"),
-        cmd,
-        &dir.join(format!("vehicle-{sysid}.log")),
-    );
-    p.ready_line(Duration::from_secs(10));
-    p
-}
-
-fn link_emu(a: &str, b: &str, dir: &Path, name: &str) -> (Proc, String) {
-    let mut cmd = Command::new(bin("link-emu"));
-    cmd.args(["--a", a, "--b", b, "--delay-down", "0.4", "--delay-up", "0"]);
-    let mut p = Proc::spawn(name, cmd, &dir.join(format!("{name}.log")));
-    let ready = p.ready_line(Duration::from_secs(10));
-    (p, field(&ready, "b"))
-}
-
-/// `gcs run` on one udpin socket for every vehicle; returns it and its port.
-fn gcs_run(dir: &Path, config: &Path, wait: f64) -> (Proc, u16) {
-    let mut cmd = Command::new(bin("gcs"));
-    cmd.args([
-        "run",
-        "--quiet",
-        "--json",
-        "--wait",
-        &wait.to_string(),
-        "--config",
-    ])
-    .arg(config)
-    .arg("--out")
-    .arg(dir.join("out"));
-    for id in 1..=3 {
-        cmd.args(["--vehicle", &format!("{id}=udpin:127.0.0.1:0")]);
-    }
-    let log = dir.join("gcs.log");
-    let p = Proc::spawn("gcs run", cmd, &log);
-    let ready = wait_for_line_in_file(&log, "READY", Duration::from_secs(20));
-    let port = port_of(&field(&ready, "endpoints"));
-    (p, port)
-}
-
 #[test]
 fn one_follower_on_a_serial_link_holds_the_formation() {
     let dir = scratch("serial");
     let config = paper_with_duration(&dir, 22.0);
     let cable = SerialCable::new();
-    let (mut gcs, port) = gcs_run(&dir, &config, 10.0);
+    let (mut gcs, port) = gcs_run(&dir, &config, 10.0, &[]);
     let gcs_addr = format!("udpout:127.0.0.1:{port}");
     let _leader = vehicle(1, &gcs_addr, &dir, &[]);
-    let (_emu_udp, b) = link_emu(&gcs_addr, "udpin:127.0.0.1:0", &dir, "link-udp");
+    let (_emu_udp, b) = link_emu(&gcs_addr, "udpin:127.0.0.1:0", &dir, "link-udp", DELAY);
     let _f2 = vehicle(2, &format!("udpout:127.0.0.1:{}", port_of(&b)), &dir, &[]);
     // 115200 baud carries 25 Hz telemetry (about 5 kB/s) and 50 Hz setpoints with room to spare.
     let serial_a = format!("serial:{}:115200", cable.paths[0]);
     let serial_b = format!("serial:{}:115200", cable.paths[1]);
-    let (_emu_serial, _) = link_emu(&gcs_addr, &serial_a, &dir, "link-serial");
+    let (_emu_serial, _) = link_emu(&gcs_addr, &serial_a, &dir, "link-serial", DELAY);
     let _f3 = vehicle(3, &serial_b, &dir, &["--telemetry-rate", "25"]);
 
     let status = gcs.wait(RUN_LIMIT).expect("gcs run did not finish");
@@ -333,10 +291,10 @@ fn late_and_restarted_followers_are_picked_up() {
     let dir = scratch("restart");
     let config = paper_with_duration(&dir, 24.0);
     // Start after 1 s whoever is there: follower 3 joins late.
-    let (mut gcs, port) = gcs_run(&dir, &config, 1.0);
+    let (mut gcs, port) = gcs_run(&dir, &config, 1.0, &[]);
     let gcs_addr = format!("udpout:127.0.0.1:{port}");
     let _leader = vehicle(1, &gcs_addr, &dir, &[]);
-    let (_emu, b) = link_emu(&gcs_addr, "udpin:127.0.0.1:0", &dir, "link");
+    let (_emu, b) = link_emu(&gcs_addr, "udpin:127.0.0.1:0", &dir, "link", DELAY);
     let follower_addr = format!("udpout:127.0.0.1:{}", port_of(&b));
     let mut f2 = vehicle(2, &follower_addr, &dir, &[]);
     std::thread::sleep(Duration::from_secs(4));

@@ -51,7 +51,7 @@ struct Args {
 /// comments, which clap reads before `concat!` expands.)
 macro_rules! fault_args {
     ($name:ident, $dir:literal, $loss:ident, $ge:ident, $jitter:ident, $jitter_reorder:ident,
-     $duplicate:ident, $reorder:ident, $corrupt:ident, $outage:ident) => {
+     $duplicate:ident, $reorder:ident, $corrupt:ident, $outage:ident, $during:ident) => {
         #[derive(Debug, clap::Args)]
         struct $name {
             #[arg(long, help = concat!("Independent loss ", $dir, ", percent (netem `loss`)."), default_value = "0", value_parser = percent, value_name = "PERCENT")]
@@ -70,6 +70,8 @@ macro_rules! fault_args {
             $corrupt: f64,
             #[arg(long, help = concat!("Outage ", $dir, ": T1-T2 in seconds since start; frames arriving in [T1, T2) are dropped. Repeatable."), value_parser = outage, value_name = "T1-T2")]
             $outage: Vec<Outage>,
+            #[arg(long, help = concat!("Apply the random faults ", $dir, " only to frames arriving in [T1, T2) seconds since start; outside, only the delay (and outages) apply."), value_parser = outage, value_name = "T1-T2")]
+            $during: Option<Outage>,
         }
 
         impl $name {
@@ -83,6 +85,7 @@ macro_rules! fault_args {
                     reorder: self.$reorder,
                     corrupt: self.$corrupt,
                     outages: self.$outage.clone(),
+                    active: self.$during.clone(),
                 }
             }
         }
@@ -99,7 +102,8 @@ fault_args!(
     duplicate_down,
     reorder_down,
     corrupt_down,
-    outage_down
+    outage_down,
+    faults_during_down
 );
 fault_args!(
     UpFaults,
@@ -111,7 +115,8 @@ fault_args!(
     duplicate_up,
     reorder_up,
     corrupt_up,
-    outage_up
+    outage_up,
+    faults_during_up
 );
 
 // The parsers below return a message that clap prints after

@@ -159,34 +159,75 @@ pub fn pymavlink_tlog(path: &Path) -> serde_json::Value {
 }
 
 /// A child process that is killed and reaped when dropped, so a failing test leaves nothing.
+/// Its stdout is read on a thread; lines are kept so READY and STATS can be waited for.
 pub struct Proc {
     /// The process.
     pub child: std::process::Child,
     /// What it is, for messages.
     pub name: String,
+    lines: std::sync::mpsc::Receiver<String>,
 }
 
 impl Proc {
     /// Starts `cmd` with stdout piped and stderr to `log`.
     pub fn spawn(name: &str, mut cmd: Command, log: &Path) -> Proc {
+        use std::io::BufRead;
         let log = std::fs::File::create(log).expect("log file");
-        let child = cmd
+        let mut child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(log)
             .spawn()
             .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        let stdout = child.stdout.take().expect("piped stdout");
+        let (tx, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stdout).lines() {
+                let Ok(line) = line else { break };
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
         Proc {
             child,
             name: name.to_string(),
+            lines,
         }
     }
 
-    /// Reads stdout lines until one starts with `READY` (at most `timeout`).
+    /// The next stdout line starting with `prefix` (at most `timeout`).
+    pub fn line_with(&mut self, prefix: &str, timeout: Duration) -> String {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(l) if l.starts_with(prefix) => return l,
+                Ok(_) => {}
+                Err(_) => panic!("{} printed no {prefix} line within {timeout:?}", self.name),
+            }
+        }
+    }
+
+    /// The READY line (at most `timeout`).
     pub fn ready_line(&mut self, timeout: Duration) -> String {
-        let stdout = self.child.stdout.take().expect("piped stdout");
-        first_line_with(stdout, "READY", timeout)
-            .unwrap_or_else(|| panic!("{} did not print READY", self.name))
+        self.line_with("READY", timeout)
+    }
+
+    /// Stops the process with SIGTERM and returns the JSON of its `STATS` line.
+    pub fn stop_for_stats(&mut self) -> serde_json::Value {
+        assert!(
+            self.child.try_wait().expect("try_wait").is_none(),
+            "{} died before the end",
+            self.name
+        );
+        self.signal(libc::SIGTERM);
+        let line = self.line_with("STATS", Duration::from_secs(10));
+        let status = self
+            .wait(Duration::from_secs(10))
+            .unwrap_or_else(|| panic!("{} did not exit", self.name));
+        assert!(status.success(), "{} exited with {status}", self.name);
+        serde_json::from_str(line.trim_start_matches("STATS").trim()).expect("STATS is JSON")
     }
 
     /// Sends `signal` to the process.
@@ -313,4 +354,54 @@ pub fn formation_rows(path: &Path) -> Vec<(f64, Vec<f64>)> {
             (f[0], err_cols.iter().map(|&i| f[i]).collect())
         })
         .collect()
+}
+
+/// Starts a `vehicle-sim` and waits for its READY line.
+pub fn vehicle(sysid: u8, connect: &str, dir: &Path, extra: &[&str]) -> Proc {
+    let mut cmd = Command::new(bin("vehicle-sim"));
+    cmd.args(["--system-id", &sysid.to_string(), "--connect", connect])
+        .args(extra);
+    let mut p = Proc::spawn(
+        &format!("vehicle {sysid}"),
+        cmd,
+        &dir.join(format!("vehicle-{sysid}.log")),
+    );
+    p.ready_line(Duration::from_secs(10));
+    p
+}
+
+/// Starts a `link-emu` between `a` and `b` with `args` (delays, faults); returns it and its
+/// actual b endpoint.
+pub fn link_emu(a: &str, b: &str, dir: &Path, name: &str, args: &[&str]) -> (Proc, String) {
+    let mut cmd = Command::new(bin("link-emu"));
+    cmd.args(["--a", a, "--b", b]).args(args);
+    let mut p = Proc::spawn(name, cmd, &dir.join(format!("{name}.log")));
+    let ready = p.ready_line(Duration::from_secs(10));
+    (p, field(&ready, "b"))
+}
+
+/// `gcs run` on one udpin socket for every vehicle, outputs in `dir/out`; returns it and its
+/// port.
+pub fn gcs_run(dir: &Path, config: &Path, wait: f64, extra: &[&str]) -> (Proc, u16) {
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args([
+        "run",
+        "--quiet",
+        "--json",
+        "--wait",
+        &wait.to_string(),
+        "--config",
+    ])
+    .arg(config)
+    .arg("--out")
+    .arg(dir.join("out"));
+    for id in 1..=3 {
+        cmd.args(["--vehicle", &format!("{id}=udpin:127.0.0.1:0")]);
+    }
+    cmd.args(extra);
+    let log = dir.join("gcs.log");
+    let p = Proc::spawn("gcs run", cmd, &log);
+    let ready = wait_for_line_in_file(&log, "READY", Duration::from_secs(20));
+    let port = port_of(&field(&ready, "endpoints"));
+    (p, port)
 }
