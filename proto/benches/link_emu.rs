@@ -220,6 +220,7 @@ fn core_cost() {
             start: Duration::from_secs(100),
             end: Duration::from_secs(101),
         }],
+        active: None,
     };
     let cfg = DirectionConfig {
         delay: Duration::from_millis(50),
