@@ -690,3 +690,153 @@ fn message_time_ms(msg: &MavMessage) -> Option<u32> {
         _ => None,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use proto::contract::VehicleMode;
+    use proto::frame::{encode_v2, FrameParser};
+    use proto::signing::{Signer, SigningKey};
+
+    fn station() -> GroundStation {
+        GroundStation::new(
+            &Scenario::paper(),
+            PredictorKind::Robust,
+            StationConfig::default(),
+        )
+    }
+
+    fn telemetry(ms: u32, x: f64) -> Vec<MavMessage> {
+        VehicleTelemetry {
+            time_boot_ms: ms,
+            position: [x, 0.0],
+            ..VehicleTelemetry::default()
+        }
+        .encode()
+    }
+
+    fn heartbeat() -> MavMessage {
+        Heartbeat::Vehicle(VehicleMode::Tracking).encode()
+    }
+
+    #[test]
+    fn vehicles_join_get_lost_and_return() {
+        let mut g = station();
+        g.poll(0.0);
+        for id in [1, 2, 3] {
+            g.handle_message(0.1, id, &heartbeat());
+        }
+        assert!(g.all_up());
+        g.handle_message(1.5, 1, &heartbeat());
+        g.handle_message(1.5, 3, &heartbeat());
+        for t in [1.0, 2.0, 3.0, 4.0] {
+            g.poll(t);
+        }
+        assert_eq!(g.vehicles()[&2].state(), LinkState::Lost);
+        g.handle_message(4.2, 2, &heartbeat());
+        assert_eq!(g.vehicles()[&2].state(), LinkState::Up);
+        assert_eq!(g.vehicles()[&2].reconnects, 1);
+        let events: Vec<_> = g.take_events().into_iter().map(|(_, e)| e).collect();
+        assert!(
+            events.contains(&StationEvent::Lost(2)) && events.contains(&StationEvent::Returned(2))
+        );
+    }
+
+    #[test]
+    fn a_restarted_vehicle_is_taken_again_and_stale_samples_counted() {
+        let mut g = station();
+        for m in telemetry(5000, 1.0) {
+            g.handle_message(5.0, 2, &m);
+        }
+        for m in telemetry(4980, 9.0) {
+            g.handle_message(5.01, 2, &m);
+        }
+        assert_eq!(g.vehicles()[&2].drops.stale, 4);
+        assert_eq!(g.vehicles()[&2].telemetry.unwrap().1.position[0], 1.0);
+        // Its clock starts again from zero: a restart, not a straggler.
+        for m in telemetry(20, 3.0) {
+            g.handle_message(6.0, 2, &m);
+        }
+        assert_eq!(g.vehicles()[&2].telemetry.unwrap().1.position[0], 3.0);
+        assert!(g
+            .take_events()
+            .iter()
+            .any(|(_, e)| *e == StationEvent::Restarted(2)));
+    }
+
+    #[test]
+    fn no_follower_setpoints_while_the_leader_is_stale() {
+        let mut g = station();
+        for id in [1, 2, 3] {
+            g.handle_message(0.0, id, &heartbeat());
+        }
+        g.begin(0.0);
+        let count = |outs: &[Outgoing]| {
+            outs.iter()
+                .filter(|o| {
+                    matches!(o.message, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_))
+                        && o.target_system != 1
+                })
+                .count()
+        };
+        for m in telemetry(100, 0.0) {
+            g.handle_message(1.0, 1, &m);
+        }
+        assert!(
+            count(&g.poll(1.0)) > 0,
+            "fresh leader: followers get setpoints"
+        );
+        assert!(count(&g.poll(1.5)) > 0, "0.5 s old is still fresh");
+        assert_eq!(
+            count(&g.poll(1.6)),
+            0,
+            "leader silent for more than 0.5 s: followers get none"
+        );
+        assert!(g
+            .take_events()
+            .iter()
+            .any(|(_, e)| *e == StationEvent::LeaderStale));
+    }
+
+    #[test]
+    fn with_signing_only_signed_frames_count_and_rejects_are_counted_by_reason() {
+        let key = SigningKey::from_passphrase("k");
+        let mut g = station();
+        g.set_verifier(Verifier::new(key.clone(), false));
+        let mut signer = Signer::new(key, 0);
+        let now = 1_800_000_000_000_000;
+        let good = RawFrame::parse(&signer.encode_signed(&heartbeat(), 2, 1, 0, now)).unwrap();
+        assert!(g.handle_frame(0.0, &good, now));
+        assert!(!g.handle_frame(0.0, &good, now), "replay");
+        let unsigned = RawFrame::parse(&encode_v2(&heartbeat(), 2, 1, 1)).unwrap();
+        assert!(!g.handle_frame(0.0, &unsigned, now));
+        let d = g.vehicles()[&2].drops;
+        assert_eq!((d.replay, d.unsigned, d.total()), (1, 1, 2));
+        assert_eq!(g.vehicles()[&2].received, 1);
+    }
+
+    proptest! {
+        #[test]
+        fn arbitrary_bytes_never_panic_the_receive_path(
+            chunks in proptest::collection::vec(proptest::collection::vec(any::<u8>(), 0..300), 0..8),
+            signing in any::<bool>(),
+        ) {
+            let mut g = station();
+            if signing {
+                g.set_verifier(Verifier::new(SigningKey::from_passphrase("k"), false));
+            }
+            g.begin(0.0);
+            let mut parser = FrameParser::new();
+            let mut now = 0.0;
+            for c in &chunks {
+                parser.push(c);
+                while let Some(f) = parser.next_frame() {
+                    now += 0.005;
+                    g.handle_frame(now, &f, 1_800_000_000_000_000);
+                }
+                g.poll(now);
+            }
+        }
+    }
+}

@@ -42,6 +42,9 @@ pub enum Command {
     Setpoint(TargetSetpoint),
     /// Answer this TIMESYNC request (boxed: a message is large next to a setpoint).
     Timesync(Box<MavMessage>),
+    /// Nothing to do, but the frame is authentic and from the ground station (a heartbeat,
+    /// say): its source may be answered.
+    Nothing,
 }
 
 /// The vehicle's receive filter.
@@ -69,7 +72,8 @@ impl VehicleInbox {
         }
     }
 
-    /// Filters one frame received at `now_unix_micros`.
+    /// Filters one frame received at `now_unix_micros`: `Some` for an authentic frame from the
+    /// ground station, `None` (and a count) for everything dropped.
     pub fn accept(&mut self, frame: &RawFrame, now_unix_micros: u64) -> Option<Command> {
         if let Some(v) = &mut self.verifier {
             if let Err(reason) = v.check(frame, now_unix_micros) {
@@ -108,7 +112,7 @@ impl VehicleInbox {
                 }
             },
             MavMessage::TIMESYNC(_) => Some(Command::Timesync(Box::new(msg))),
-            _ => None,
+            _ => Some(Command::Nothing),
         }
     }
 }

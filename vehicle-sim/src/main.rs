@@ -164,13 +164,18 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let mut transport = Transport::open(&args.connect)
         .await
         .with_context(|| format!("opening {}", args.connect))?;
+    // Routes are learnt below, from frames the inbox let through.
+    transport.set_auto_learn(false);
     {
         let mut out = std::io::stdout().lock();
         writeln!(
             out,
-            "READY sysid={} endpoint={}",
+            "READY sysid={} endpoint={} local={}",
             args.system_id,
-            transport.endpoint()
+            transport.endpoint(),
+            transport
+                .local_addr()
+                .map_or("-".to_string(), |a| a.to_string())
         )?;
         out.flush()?;
     }
@@ -207,11 +212,17 @@ async fn run(args: Args) -> anyhow::Result<()> {
             _ = term.recv() => break Ok(()),
             r = tokio::signal::ctrl_c() => break r.map_err(Into::into),
             r = transport.recv() => {
-                let (frame, _) = match r {
+                let (frame, from) = match r {
                     Ok(f) => f,
                     Err(e) => break Err(e).context("receiving"),
                 };
-                match inbox.accept(&frame, unix_micros_now()) {
+                let command = inbox.accept(&frame, unix_micros_now());
+                // Answer only where authentic ground-station frames come from, so a forged
+                // frame cannot redirect this vehicle's telemetry.
+                if let (Some(_), Some(addr)) = (&command, from) {
+                    outbox.sender.learn(frame.sysid(), addr);
+                }
+                match command {
                     Some(Command::Setpoint(sp)) => {
                         let _ = tx.send((Instant::now(), sp));
                     }
@@ -221,7 +232,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
                             outbox.send(&reply);
                         }
                     }
-                    None => {}
+                    Some(Command::Nothing) | None => {}
                 }
             }
         }

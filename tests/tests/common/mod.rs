@@ -405,3 +405,23 @@ pub fn gcs_run(dir: &Path, config: &Path, wait: f64, extra: &[&str]) -> (Proc, u
     let port = port_of(&field(&ready, "endpoints"));
     (p, port)
 }
+
+/// Like [`formation_rows`], but empty while the file does not exist or has no rows yet.
+pub fn formation_rows_if_any(path: &Path) -> Vec<(f64, Vec<f64>)> {
+    match std::fs::read_to_string(path) {
+        Ok(text) if text.lines().count() > 1 => {
+            // A row may be half written: keep whole lines only.
+            let whole = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+            let tmp = std::env::temp_dir().join(format!(
+                "rows-{}-{:?}",
+                std::process::id(),
+                std::thread::current().id()
+            ));
+            std::fs::write(&tmp, whole).unwrap();
+            let rows = formation_rows(&tmp);
+            let _ = std::fs::remove_file(tmp);
+            rows
+        }
+        _ => Vec::new(),
+    }
+}

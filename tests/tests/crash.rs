@@ -1,0 +1,178 @@
+//! Crashes: the ground station killed with SIGKILL loses at most about a second of log and
+//! leaves a log that parses up to the cut; its children go with it. A leader that dies makes
+//! the followers hold instead of chasing a stale prediction.
+
+mod common;
+
+use common::*;
+use proto::tlog::TlogReader;
+use std::process::Command;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+fn unix_micros() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_micros() as u64
+}
+
+#[test]
+fn sigkill_of_the_ground_station_loses_at_most_the_last_second() {
+    let dir = scratch("kill9");
+    let out = dir.join("out");
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet", "--out"]).arg(&out);
+    let mut gcs = Proc::spawn("gcs up", cmd, &dir.join("gcs.log"));
+    let csv = out.join("formation.csv");
+    let start = Instant::now();
+    while formation_rows_if_any(&csv)
+        .last()
+        .is_none_or(|(t, _)| *t < 6.0)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(40),
+            "the formation never started"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let killed_at = unix_micros();
+    gcs.signal(libc::SIGKILL);
+    gcs.wait(Duration::from_secs(5)).expect("killed gcs exits");
+    // The children get SIGTERM from the kernel when their parent dies.
+    let needle = out.to_str().unwrap().to_string();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let left = std::fs::read_dir("/proc")
+            .unwrap()
+            .flatten()
+            .filter(|e| {
+                e.file_name()
+                    .to_string_lossy()
+                    .chars()
+                    .all(|c| c.is_ascii_digit())
+            })
+            .filter_map(|e| std::fs::read(e.path().join("cmdline")).ok())
+            .filter(|c| String::from_utf8_lossy(c).contains(&needle))
+            .count();
+        if left == 0 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{left} children outlived the killed ground station"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+
+    // The tlog parses up to where it stops, and is at most about a second behind the kill
+    // (flushed once a second; 0.5 s margin for scheduling).
+    let tlog = out.join("telemetry.tlog");
+    let mut last = 0;
+    let mut frames = 0;
+    let mut reader = TlogReader::open(&tlog).unwrap();
+    for rec in reader.by_ref() {
+        let rec = rec.expect("every record before the cut is whole");
+        assert!(rec.unix_micros >= last, "timestamps go back");
+        last = rec.unix_micros;
+        frames += 1;
+    }
+    assert!(frames > 1000, "only {frames} frames");
+    let behind = killed_at.saturating_sub(last) as f64 / 1e6;
+    assert!(behind < 1.5, "the log stops {behind} s before the kill");
+    let report = pymavlink_tlog(&tlog);
+    assert!(
+        report["messages"].as_u64().unwrap() >= frames - 1,
+        "{report}"
+    );
+    // The CSV too: every whole row parses, and it reaches at least what was seen flushed
+    // before the kill.
+    let rows = formation_rows_if_any(&csv);
+    assert!(
+        rows.last().unwrap().0 >= 6.0,
+        "CSV ends at {} s",
+        rows.last().unwrap().0
+    );
+
+    // A copy cut in the middle of a frame still parses up to the cut.
+    let bytes = std::fs::read(&tlog).unwrap();
+    let cut = dir.join("cut.tlog");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2 + 7]).unwrap();
+    let mut reader = TlogReader::open(&cut).unwrap();
+    let whole = reader.by_ref().map_while(Result::ok).count();
+    assert!(
+        whole as u64 > frames / 3,
+        "only {whole} records before the cut"
+    );
+    let report = pymavlink_tlog(&cut);
+    assert!(
+        report["messages"].as_u64().unwrap() as usize >= whole - 1,
+        "{report}"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn followers_hold_when_the_leader_dies() {
+    let dir = scratch("leader-dies");
+    let config = paper_with_duration(&dir, 16.0);
+    let (mut gcs, port) = gcs_run(&dir, &config, 10.0, &[]);
+    let gcs_addr = format!("udpout:127.0.0.1:{port}");
+    let leader = vehicle(1, &gcs_addr, &dir, &[]);
+    let (_emu, b) = link_emu(
+        &gcs_addr,
+        "udpin:127.0.0.1:0",
+        &dir,
+        "link",
+        &["--delay-down", "0.4"],
+    );
+    let f_addr = format!("udpout:127.0.0.1:{}", port_of(&b));
+    let _f2 = vehicle(2, &f_addr, &dir, &[]);
+    let _f3 = vehicle(3, &f_addr, &dir, &[]);
+    let csv = dir.join("out/formation.csv");
+    let start = Instant::now();
+    while formation_rows_if_any(&csv)
+        .last()
+        .is_none_or(|(t, _)| *t < 6.0)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the formation never started"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    leader.signal(libc::SIGKILL);
+    let status = gcs
+        .wait(Duration::from_secs(60))
+        .expect("gcs run did not finish");
+    assert!(status.success());
+    let events = std::fs::read_to_string(dir.join("out/events.log")).unwrap();
+    let time_of = |what: &str| -> Option<f64> {
+        events
+            .lines()
+            .find(|l| l.contains(what))
+            .and_then(|l| l.split_whitespace().next()?.parse().ok())
+    };
+    let stale = time_of("leader stale").unwrap_or_else(|| panic!("no staleness event: {events}"));
+    let lost =
+        time_of("lost sysid=1").unwrap_or_else(|| panic!("leader never marked lost: {events}"));
+    // Telemetry is stale 0.5 s after the kill; the leader counts as lost 3 s after its last
+    // heartbeat (sent up to 1 s before the kill, checked once a second): 1.5 to 3.5 s later.
+    assert!(
+        (1.0..4.5).contains(&(lost - stale)),
+        "stale at {stale}, lost at {lost}"
+    );
+    for id in [2, 3] {
+        let hold = events
+            .lines()
+            .filter(|l| l.ends_with(&format!("mode sysid={id} holding")))
+            .filter_map(|l| l.split_whitespace().next()?.parse::<f64>().ok())
+            .find(|t| *t > stale)
+            .unwrap_or_else(|| panic!("follower {id} never held: {events}"));
+        assert!(
+            hold - stale < 2.0,
+            "follower {id} held only {} s after the leader went stale",
+            hold - stale
+        );
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
