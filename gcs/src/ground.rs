@@ -22,7 +22,7 @@ use proto::contract::{
     VehicleTelemetry,
 };
 use proto::frame::RawFrame;
-use proto::signing::{Reject, Verifier};
+use proto::signing::{Rejections, Verifier};
 use proto::MavMessage;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -94,16 +94,9 @@ pub struct Drops {
     pub bad_crc: u64,
     /// From a system id that is not in the scenario.
     pub unknown_id: u64,
-    /// Unsigned MAVLink 2 while signing is on.
-    pub unsigned: u64,
-    /// MAVLink 1 while signing is on.
-    pub mavlink1: u64,
-    /// Signed with another key or altered.
-    pub bad_signature: u64,
-    /// Signed, but not newer than the last accepted from that stream.
-    pub replay: u64,
-    /// Signed first frame more than a minute old.
-    pub too_old: u64,
+    /// Refused by the signature check (unsigned, MAVLink 1, bad signature, replay, too old).
+    #[serde(flatten)]
+    pub signature: Rejections,
     /// A vehicle's id arriving over a transport that vehicle was not configured on.
     pub wrong_sender: u64,
     /// Telemetry older than the newest sample already taken.
@@ -117,38 +110,10 @@ impl Drops {
     pub fn total(&self) -> u64 {
         self.bad_crc
             + self.unknown_id
-            + self.unsigned
-            + self.mavlink1
-            + self.bad_signature
-            + self.replay
-            + self.too_old
+            + self.signature.total()
             + self.wrong_sender
             + self.stale
             + self.undecodable
-    }
-
-    /// Adds `other` into `self`.
-    pub fn add(&mut self, o: &Drops) {
-        self.bad_crc += o.bad_crc;
-        self.unknown_id += o.unknown_id;
-        self.unsigned += o.unsigned;
-        self.mavlink1 += o.mavlink1;
-        self.bad_signature += o.bad_signature;
-        self.replay += o.replay;
-        self.too_old += o.too_old;
-        self.wrong_sender += o.wrong_sender;
-        self.stale += o.stale;
-        self.undecodable += o.undecodable;
-    }
-
-    fn count(&mut self, reason: Reject) {
-        *match reason {
-            Reject::Unsigned => &mut self.unsigned,
-            Reject::Mavlink1 => &mut self.mavlink1,
-            Reject::BadSignature => &mut self.bad_signature,
-            Reject::Replay => &mut self.replay,
-            Reject::TooOld => &mut self.too_old,
-        } += 1;
     }
 
     /// `reason=count` for every non-zero reason, for tables and logs.
@@ -156,11 +121,11 @@ impl Drops {
         let all = [
             ("bad_crc", self.bad_crc),
             ("unknown_id", self.unknown_id),
-            ("unsigned", self.unsigned),
-            ("mavlink1", self.mavlink1),
-            ("bad_signature", self.bad_signature),
-            ("replay", self.replay),
-            ("too_old", self.too_old),
+            ("unsigned", self.signature.unsigned),
+            ("mavlink1", self.signature.mavlink1),
+            ("bad_signature", self.signature.bad_signature),
+            ("replay", self.signature.replay),
+            ("too_old", self.signature.too_old),
             ("wrong_sender", self.wrong_sender),
             ("stale", self.stale),
             ("undecodable", self.undecodable),
@@ -402,7 +367,7 @@ impl GroundStation {
         let sysid = frame.sysid();
         if let Some(v) = &mut self.verifier {
             if let Err(reason) = v.check(frame, unix_micros) {
-                self.drops_for(sysid).count(reason);
+                self.drops_for(sysid).signature.record(reason);
                 return false;
             }
         }
@@ -812,7 +777,10 @@ mod tests {
         let unsigned = RawFrame::parse(&encode_v2(&heartbeat(), 2, 1, 1)).unwrap();
         assert!(!g.handle_frame(0.0, &unsigned, now));
         let d = g.vehicles()[&2].drops;
-        assert_eq!((d.replay, d.unsigned, d.total()), (1, 1, 2));
+        assert_eq!(
+            (d.signature.replay, d.signature.unsigned, d.total()),
+            (1, 1, 2)
+        );
         assert_eq!(g.vehicles()[&2].received, 1);
     }
 

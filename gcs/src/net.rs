@@ -259,13 +259,8 @@ pub async fn run(
         .flat_map(|(i, a)| a.vehicles.iter().map(move |v| (*v, i)))
         .collect();
     let senders: Vec<TransportSender> = attachments.iter().map(|a| a.transport.sender()).collect();
-    let route: Arc<Mutex<HashMap<u8, usize>>> = Arc::new(Mutex::new(
-        attachments
-            .iter()
-            .enumerate()
-            .flat_map(|(i, a)| a.vehicles.iter().map(move |v| (*v, i)))
-            .collect(),
-    ));
+    // Which transport reaches each vehicle: as configured, then as last heard from.
+    let mut route = configured.clone();
     let stats: Vec<Arc<Mutex<TransportStats>>> = attachments
         .iter()
         .map(|_| Arc::new(Mutex::new(TransportStats::default())))
@@ -307,37 +302,6 @@ pub async fn run(
     tokio::pin!(shutdown);
     let mut interrupted = false;
 
-    let send_all =
-        |outs: Vec<Outgoing>, framer: &mut Framer, logs: &mut Logs| -> anyhow::Result<()> {
-            for o in outs {
-                let bytes = framer.frame(&o.message, unix_micros_now());
-                logs.frame(&bytes)?;
-                if o.target_system == 0 {
-                    for s in &senders {
-                        let _ = s.send(&bytes, 0);
-                    }
-                } else {
-                    let idx = route
-                        .lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .get(&o.target_system)
-                        .copied();
-                    match idx {
-                        Some(i) => {
-                            let _ = senders[i].send(&bytes, o.target_system);
-                        }
-                        // Not heard from yet on any transport: try every one that routes by id.
-                        None => {
-                            for s in &senders {
-                                let _ = s.send(&bytes, o.target_system);
-                            }
-                        }
-                    }
-                }
-            }
-            Ok(())
-        };
-
     let result: anyhow::Result<()> = async {
         loop {
             let now = secs(Instant::now());
@@ -361,7 +325,7 @@ pub async fn run(
                 break;
             }
             let outs = station.poll(now);
-            send_all(outs, &mut framer, &mut logs)?;
+            send_all(outs, &mut framer, &mut logs, &senders, &route)?;
             for (at, ev) in station.take_events() {
                 let line = match ev {
                     StationEvent::Joined(id) => format!("{at:.3} joined sysid={id}"),
@@ -431,7 +395,7 @@ pub async fn run(
                             continue;
                         }
                         if station.handle_frame(secs(at), &frame, unix_micros_now()) {
-                            route.lock().unwrap_or_else(|e| e.into_inner()).insert(sysid, i);
+                            route.insert(sysid, i);
                             if let Some(addr) = from {
                                 senders[i].learn(sysid, addr);
                             }
@@ -525,6 +489,31 @@ pub async fn run(
         interrupted,
         files,
     })
+}
+
+/// Frames, logs and sends `outs`: broadcasts to every transport, the rest to the transport
+/// that reaches their target (or, for a vehicle not heard from yet, to every transport, whose
+/// own routing by system id decides).
+fn send_all(
+    outs: Vec<Outgoing>,
+    framer: &mut Framer,
+    logs: &mut Logs,
+    senders: &[TransportSender],
+    route: &HashMap<u8, usize>,
+) -> anyhow::Result<()> {
+    for o in outs {
+        let bytes = framer.frame(&o.message, unix_micros_now());
+        logs.frame(&bytes)?;
+        let targets: Vec<&TransportSender> = match route.get(&o.target_system) {
+            Some(&i) if o.target_system != 0 => vec![&senders[i]],
+            _ => senders.iter().collect(),
+        };
+        for s in targets {
+            // A send error is counted by the transport; the formation goes on.
+            let _ = s.send(&bytes, o.target_system);
+        }
+    }
+    Ok(())
 }
 
 /// Opens `endpoint` for the ground station.

@@ -350,13 +350,10 @@ pub enum Reject {
     TooOld,
 }
 
-/// Counters kept by a [`Verifier`].
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct VerifierStats {
-    /// Signed frames accepted.
-    pub signed_ok: u64,
-    /// Unsigned frames (MAVLink 1 or 2) let through by `accept_unsigned`.
-    pub unsigned_accepted: u64,
+/// Frames rejected, per [`Reject`] reason. Every receiver that checks signatures counts with
+/// this, so the reasons are spelt once.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Rejections {
     /// Rejected as [`Reject::Unsigned`].
     pub unsigned: u64,
     /// Rejected as [`Reject::Mavlink1`].
@@ -369,32 +366,57 @@ pub struct VerifierStats {
     pub too_old: u64,
 }
 
-impl VerifierStats {
-    /// How many frames were rejected for `reason`.
-    pub fn count(&self, reason: Reject) -> u64 {
+impl Rejections {
+    fn slot(&mut self, reason: Reject) -> &mut u64 {
         match reason {
-            Reject::Unsigned => self.unsigned,
-            Reject::Mavlink1 => self.mavlink1,
-            Reject::BadSignature => self.bad_signature,
-            Reject::Replay => self.replay,
-            Reject::TooOld => self.too_old,
-        }
-    }
-
-    /// Frames rejected for any reason.
-    pub fn rejected(&self) -> u64 {
-        self.unsigned + self.mavlink1 + self.bad_signature + self.replay + self.too_old
-    }
-
-    fn record(&mut self, reason: Reject) {
-        let c = match reason {
             Reject::Unsigned => &mut self.unsigned,
             Reject::Mavlink1 => &mut self.mavlink1,
             Reject::BadSignature => &mut self.bad_signature,
             Reject::Replay => &mut self.replay,
             Reject::TooOld => &mut self.too_old,
-        };
-        *c += 1;
+        }
+    }
+
+    /// Counts one rejection.
+    pub fn record(&mut self, reason: Reject) {
+        *self.slot(reason) += 1;
+    }
+
+    /// How many frames were rejected for `reason`.
+    pub fn count(&self, reason: Reject) -> u64 {
+        *self.clone().slot(reason)
+    }
+
+    /// Frames rejected for any reason.
+    pub fn total(&self) -> u64 {
+        self.unsigned + self.mavlink1 + self.bad_signature + self.replay + self.too_old
+    }
+}
+
+/// Counters kept by a [`Verifier`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct VerifierStats {
+    /// Signed frames accepted.
+    pub signed_ok: u64,
+    /// Unsigned frames (MAVLink 1 or 2) let through by `accept_unsigned`.
+    pub unsigned_accepted: u64,
+    /// Frames rejected, by reason.
+    pub rejected: Rejections,
+}
+
+impl VerifierStats {
+    /// How many frames were rejected for `reason`.
+    pub fn count(&self, reason: Reject) -> u64 {
+        self.rejected.count(reason)
+    }
+
+    /// Frames rejected for any reason.
+    pub fn rejected(&self) -> u64 {
+        self.rejected.total()
+    }
+
+    fn record(&mut self, reason: Reject) {
+        self.rejected.record(reason);
     }
 }
 
@@ -753,10 +775,10 @@ mod tests {
         assert_eq!(
             (
                 st.signed_ok,
-                st.unsigned,
-                st.mavlink1,
-                st.bad_signature,
-                st.replay
+                st.rejected.unsigned,
+                st.rejected.mavlink1,
+                st.rejected.bad_signature,
+                st.rejected.replay
             ),
             (1, 1, 1, 2, 1)
         );
@@ -776,7 +798,10 @@ mod tests {
         let forged = other.encode_signed(&heartbeat(), 1, 1, 0, now);
         assert_eq!(v.check(&parsed(&forged), now), Err(Reject::BadSignature));
         assert_eq!(
-            (v.stats().unsigned_accepted, v.stats().bad_signature),
+            (
+                v.stats().unsigned_accepted,
+                v.stats().rejected.bad_signature
+            ),
             (1, 1)
         );
     }
@@ -821,7 +846,7 @@ mod tests {
             v.check(&mk(1, ts_now - minute + 10), ts_now + minute),
             Ok(())
         );
-        assert_eq!(v.stats().too_old, 1);
+        assert_eq!(v.stats().rejected.too_old, 1);
     }
 
     #[test]

@@ -354,8 +354,34 @@ fn processes_mentioning(needle: &str) -> Vec<String> {
 fn sigterm_stops_every_child_and_leaves_complete_logs() {
     let dir = scratch("sigterm");
     let out = dir.join("out");
+    // A watcher, as QGroundControl or MAVProxy would listen, fed by --forward.
+    let watcher = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    watcher
+        .set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    let forward = format!("udpout:{}", watcher.local_addr().unwrap());
+    // Read as the frames come, so the socket buffer never overflows; stops once the stream
+    // has been quiet for half a second after the run.
+    let watching = std::thread::spawn(move || {
+        let mut parser = proto::frame::FrameParser::new();
+        let mut buf = [0u8; 2048];
+        let mut started = false;
+        let begun = Instant::now();
+        loop {
+            match watcher.recv(&mut buf) {
+                Ok(len) => {
+                    started = true;
+                    parser.push(&buf[..len]);
+                }
+                Err(_) if started || begun.elapsed() > Duration::from_secs(60) => break,
+                Err(_) => {}
+            }
+        }
+        parser
+    });
     let mut cmd = Command::new(bin("gcs"));
-    cmd.args(["up", "--quiet", "--out"]).arg(&out);
+    cmd.args(["up", "--quiet", "--forward", &forward, "--out"])
+        .arg(&out);
     let mut gcs = Proc::spawn("gcs up", cmd, &dir.join("gcs.log"));
     // Wait until the formation is running (rows in the CSV), then stop it.
     let start = Instant::now();
@@ -400,5 +426,30 @@ fn sigterm_stops_every_child_and_leaves_complete_logs() {
     let report = pymavlink_tlog(&tlog);
     assert_eq!(report["messages"].as_u64().unwrap(), n as u64, "{report}");
     assert!(out.join("summary.json").exists() && out.join("formation_error.png").exists());
+
+    // The watcher saw the whole stream: both directions, every vehicle.
+    let mut parser = watching.join().unwrap();
+    let mut seen: HashMap<(u8, u32), u64> = HashMap::new();
+    let mut forwarded = 0;
+    while let Some(f) = parser.next_frame() {
+        *seen.entry((f.sysid(), f.msgid())).or_default() += 1;
+        forwarded += 1;
+    }
+    for (sysid, msgid, what) in [
+        (255, 84, "setpoints"),
+        (255, 0, "gcs heartbeat"),
+        (1, 32, "leader position"),
+        (3, 32, "follower position"),
+    ] {
+        assert!(
+            seen.get(&(sysid, msgid)).copied().unwrap_or(0) > 0,
+            "no {what} forwarded: {seen:?}"
+        );
+    }
+    // Everything logged went to the watcher too (loopback UDP may drop a few under load).
+    assert!(
+        forwarded as f64 >= 0.95 * n as f64,
+        "forwarded {forwarded} of {n} frames"
+    );
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -6,23 +6,17 @@
 
 use proto::contract::TargetSetpoint;
 use proto::frame::RawFrame;
-use proto::signing::{Reject, Verifier};
+use proto::signing::{Rejections, Verifier};
 use proto::MavMessage;
 use serde::Serialize;
 
 /// Frames dropped on receipt, by reason.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct DropCounters {
-    /// Unsigned MAVLink 2 frames while signing is on.
-    pub unsigned: u64,
-    /// MAVLink 1 frames while signing is on (they cannot be signed).
-    pub mavlink1: u64,
-    /// Signed with another key, or altered after signing.
-    pub bad_signature: u64,
-    /// Signed frames whose timestamp is not newer than the last accepted (replays).
-    pub replay: u64,
-    /// Signed first frames more than a minute old.
-    pub too_old: u64,
+    /// Refused by the signature check while signing is on: unsigned, MAVLink 1 (which cannot
+    /// be signed), another key or altered, replayed, more than a minute old.
+    #[serde(flatten)]
+    pub signature: Rejections,
     /// From a system id other than the ground station's.
     pub wrong_sender: u64,
     /// Setpoints addressed to another vehicle.
@@ -77,14 +71,7 @@ impl VehicleInbox {
     pub fn accept(&mut self, frame: &RawFrame, now_unix_micros: u64) -> Option<Command> {
         if let Some(v) = &mut self.verifier {
             if let Err(reason) = v.check(frame, now_unix_micros) {
-                let d = &mut self.drops;
-                *match reason {
-                    Reject::Unsigned => &mut d.unsigned,
-                    Reject::Mavlink1 => &mut d.mavlink1,
-                    Reject::BadSignature => &mut d.bad_signature,
-                    Reject::Replay => &mut d.replay,
-                    Reject::TooOld => &mut d.too_old,
-                } += 1;
+                self.drops.signature.record(reason);
                 return None;
             }
         }
@@ -182,7 +169,12 @@ mod tests {
         assert!(inbox.accept(&frame(&forged), NOW).is_none(), "wrong key");
         let d = inbox.drops;
         assert_eq!(
-            (d.replay, d.unsigned, d.bad_signature, inbox.setpoints),
+            (
+                d.signature.replay,
+                d.signature.unsigned,
+                d.signature.bad_signature,
+                inbox.setpoints
+            ),
             (1, 1, 1, 1)
         );
     }
