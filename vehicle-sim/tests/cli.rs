@@ -1,0 +1,77 @@
+//! `vehicle-sim` refuses bad input with a message that says what is wrong and what is allowed.
+
+use std::process::{Command, Stdio};
+
+fn run(args: &[&str]) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_vehicle-sim"))
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("vehicle-sim runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn a_bad_address_names_the_grammar() {
+    let (ok, err) = run(&["--connect", "udp:127.0.0.1:5"]);
+    assert!(!ok);
+    assert!(
+        err.contains("udpin:HOST:PORT") && err.contains("serial:PATH:BAUD"),
+        "{err}"
+    );
+}
+
+#[test]
+fn without_a_file_only_the_paper_robots_exist() {
+    let (ok, err) = run(&["--system-id", "9", "--connect", "udpout:127.0.0.1:9"]);
+    assert!(!ok);
+    assert!(
+        err.contains("system id 9") && err.contains("--vehicle"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_bad_vehicle_file_names_file_and_field() {
+    let dir = std::env::temp_dir().join(format!("vehicle-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let good = vehicle_sim::VehicleFile::from(&vehicle_sim::paper_robot(1).unwrap()).to_toml();
+    for (name, text, needle) in [
+        (
+            "neg.toml",
+            good.replacen("mass = 0.2", "mass = -0.2", 1),
+            "plant.mass",
+        ),
+        (
+            "unknown.toml",
+            good.replacen("[plant]", "[plant]\nweight = 1.0", 1),
+            "weight",
+        ),
+    ] {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        let (ok, err) = run(&[
+            "--vehicle",
+            path.to_str().unwrap(),
+            "--connect",
+            "udpout:127.0.0.1:9",
+        ]);
+        assert!(!ok);
+        assert!(
+            err.contains(path.to_str().unwrap()) && err.contains(needle),
+            "{name}: {err}"
+        );
+    }
+    let missing = dir.join("missing.key");
+    let (ok, err) = run(&[
+        "--signing-key",
+        missing.to_str().unwrap(),
+        "--connect",
+        "udpout:127.0.0.1:9",
+    ]);
+    assert!(!ok && err.contains("missing.key"), "{err}");
+    let _ = std::fs::remove_dir_all(dir);
+}
