@@ -87,11 +87,11 @@ impl LinkState {
 }
 
 /// Frames dropped on receipt, by reason. Kept per vehicle (by the system id the frame claims)
-/// and once more for frames that name no vehicle of the scenario.
+/// and once more for frames that name no vehicle of the scenario. Frames with a bad checksum
+/// never get this far: the parser counts them per transport, since their system id byte
+/// cannot be trusted.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct Drops {
-    /// Bad checksum (counted per transport by the parser; see the transport figures).
-    pub bad_crc: u64,
     /// From a system id that is not in the scenario.
     pub unknown_id: u64,
     /// Refused by the signature check (unsigned, MAVLink 1, bad signature, replay, too old).
@@ -108,18 +108,12 @@ pub struct Drops {
 impl Drops {
     /// Sum over every reason.
     pub fn total(&self) -> u64 {
-        self.bad_crc
-            + self.unknown_id
-            + self.signature.total()
-            + self.wrong_sender
-            + self.stale
-            + self.undecodable
+        self.unknown_id + self.signature.total() + self.wrong_sender + self.stale + self.undecodable
     }
 
     /// `reason=count` for every non-zero reason, for tables and logs.
     pub fn describe(&self) -> String {
         let all = [
-            ("bad_crc", self.bad_crc),
             ("unknown_id", self.unknown_id),
             ("unsigned", self.signature.unsigned),
             ("mavlink1", self.signature.mavlink1),

@@ -8,7 +8,7 @@ mod common;
 use common::*;
 use std::path::Path;
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const DURATION: f64 = 20.0;
 const COUNT: usize = 1000;
@@ -74,17 +74,7 @@ fn run(name: &str, signing: bool, modes: &[&str]) -> (serde_json::Value, f64) {
 
     // Attack once the formation has formed (t > 4 s) and the log holds signed setpoints.
     let csv = dir.join("out/formation.csv");
-    let start = Instant::now();
-    while formation_rows_if_any(&csv)
-        .last()
-        .is_none_or(|(t, _)| *t < 4.0)
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "the formation never started"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_for_scenario_time(&csv, 4.0, Duration::from_secs(30));
     for mode in modes {
         attack(victim_port, mode, &dir.join("out/telemetry.tlog"));
     }

@@ -24,17 +24,7 @@ fn sigkill_of_the_ground_station_loses_at_most_the_last_second() {
     cmd.args(["up", "--quiet", "--out"]).arg(&out);
     let mut gcs = Proc::spawn("gcs up", cmd, &dir.join("gcs.log"));
     let csv = out.join("formation.csv");
-    let start = Instant::now();
-    while formation_rows_if_any(&csv)
-        .last()
-        .is_none_or(|(t, _)| *t < 6.0)
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(40),
-            "the formation never started"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_for_scenario_time(&csv, 6.0, Duration::from_secs(40));
     let killed_at = unix_micros();
     gcs.signal(libc::SIGKILL);
     gcs.wait(Duration::from_secs(5)).expect("killed gcs exits");
@@ -129,17 +119,7 @@ fn followers_hold_when_the_leader_dies() {
     let _f2 = vehicle(2, &f_addr, &dir, &[]);
     let _f3 = vehicle(3, &f_addr, &dir, &[]);
     let csv = dir.join("out/formation.csv");
-    let start = Instant::now();
-    while formation_rows_if_any(&csv)
-        .last()
-        .is_none_or(|(t, _)| *t < 6.0)
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "the formation never started"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_for_scenario_time(&csv, 6.0, Duration::from_secs(30));
     leader.signal(libc::SIGKILL);
     let status = gcs
         .wait(Duration::from_secs(60))

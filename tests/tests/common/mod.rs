@@ -339,6 +339,11 @@ pub fn paper_with_duration(dir: &Path, duration: f64) -> PathBuf {
 /// Rows of a formation CSV as (t, per-follower formation errors).
 pub fn formation_rows(path: &Path) -> Vec<(f64, Vec<f64>)> {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    parse_formation_rows(&text)
+}
+
+/// [`formation_rows`] of CSV text.
+fn parse_formation_rows(text: &str) -> Vec<(f64, Vec<f64>)> {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().expect("header").split(',').collect();
     let err_cols: Vec<usize> = header
@@ -406,22 +411,29 @@ pub fn gcs_run(dir: &Path, config: &Path, wait: f64, extra: &[&str]) -> (Proc, u
     (p, port)
 }
 
-/// Like [`formation_rows`], but empty while the file does not exist or has no rows yet.
+/// Like [`formation_rows`], but empty while the file does not exist or has no rows yet, and
+/// ignoring a last row that is still being written.
 pub fn formation_rows_if_any(path: &Path) -> Vec<(f64, Vec<f64>)> {
     match std::fs::read_to_string(path) {
         Ok(text) if text.lines().count() > 1 => {
-            // A row may be half written: keep whole lines only.
-            let whole = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
-            let tmp = std::env::temp_dir().join(format!(
-                "rows-{}-{:?}",
-                std::process::id(),
-                std::thread::current().id()
-            ));
-            std::fs::write(&tmp, whole).unwrap();
-            let rows = formation_rows(&tmp);
-            let _ = std::fs::remove_file(tmp);
-            rows
+            parse_formation_rows(&text[..text.rfind('\n').map_or(0, |i| i + 1)])
         }
         _ => Vec::new(),
+    }
+}
+
+/// Waits until the formation CSV at `path` has a row at scenario time `t` or later.
+pub fn wait_for_scenario_time(path: &Path, t: f64, timeout: Duration) {
+    let start = Instant::now();
+    while formation_rows_if_any(path)
+        .last()
+        .is_none_or(|(row_t, _)| *row_t < t)
+    {
+        assert!(
+            start.elapsed() < timeout,
+            "{} never reached t = {t} s within {timeout:?}",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
     }
 }
