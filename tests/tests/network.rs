@@ -317,6 +317,22 @@ fn late_and_restarted_followers_are_picked_up() {
     let events = std::fs::read_to_string(dir.join("out/events.log")).unwrap();
     assert!(events.contains("joined sysid=3"), "{events}");
     assert!(events.contains("restarted sysid=2"), "{events}");
+    // The ground station's log is whole through the crash and the restart.
+    let tlog = dir.join("out/telemetry.tlog");
+    let mut reader = TlogReader::open(&tlog).unwrap();
+    let frames = reader.by_ref().map_while(Result::ok).count();
+    assert!(
+        !reader.truncated() && frames > 10_000,
+        "{frames} frames, truncated {}",
+        reader.truncated()
+    );
+    let report = pymavlink_tlog(&tlog);
+    assert_eq!(report["bad"], 0, "{report}");
+    assert_eq!(
+        report["messages"].as_u64().unwrap(),
+        frames as u64,
+        "{report}"
+    );
     // Both rejoin: over the last 3 s both sit in their slots.
     let rows = formation_rows(&dir.join("out/formation.csv"));
     let end: Vec<&(f64, Vec<f64>)> = rows.iter().filter(|(t, _)| *t >= 21.0).collect();
