@@ -18,8 +18,8 @@ use crate::ring::Ring;
 use crate::station::FormationManager;
 use nalgebra::{Vector2, Vector4};
 use proto::contract::{
-    timesync_request, timesync_rtt, Heartbeat, TargetSetpoint, TelemetryAssembler, VehicleMode,
-    VehicleTelemetry,
+    telemetry_time_ms, timesync_request, timesync_rtt, Heartbeat, TargetSetpoint,
+    TelemetryAssembler, VehicleMode, VehicleTelemetry,
 };
 use proto::frame::RawFrame;
 use proto::signing::{Rejections, Verifier};
@@ -416,19 +416,14 @@ impl GroundStation {
                 }
             }
             _ => {
-                // A clock that went back by more than a second means the vehicle restarted;
-                // its new samples must not be taken for stragglers of the old run.
-                if let Some(t_new) = message_time_ms(msg) {
-                    if let Some((_, old)) = entry.telemetry {
-                        if t_new + 1000 < old.time_boot_ms {
-                            self.assembler.forget(sysid);
-                            entry.telemetry = None;
-                            self.events.push((now, StationEvent::Restarted(sysid)));
-                        }
-                    }
-                }
-                if let (Some(t_new), Some((_, old))) = (message_time_ms(msg), entry.telemetry) {
-                    if t_new < old.time_boot_ms {
+                if let (Some(t_new), Some((_, old))) = (telemetry_time_ms(msg), entry.telemetry) {
+                    if t_new + 1000 < old.time_boot_ms {
+                        // A clock that went back by more than a second means the vehicle
+                        // restarted; its new samples must not be taken for stragglers.
+                        self.assembler.forget(sysid);
+                        entry.telemetry = None;
+                        self.events.push((now, StationEvent::Restarted(sysid)));
+                    } else if t_new < old.time_boot_ms {
                         entry.drops.stale += 1;
                     }
                 }
@@ -637,17 +632,6 @@ impl GroundStation {
 /// Station seconds as TIMESYNC nanoseconds.
 fn nanos(now: f64) -> i64 {
     (now * 1e9).round() as i64
-}
-
-/// The time_boot_ms of a telemetry message, if it is one.
-fn message_time_ms(msg: &MavMessage) -> Option<u32> {
-    match msg {
-        MavMessage::LOCAL_POSITION_NED(d) => Some(d.time_boot_ms),
-        MavMessage::ATTITUDE(d) => Some(d.time_boot_ms),
-        MavMessage::POSITION_TARGET_LOCAL_NED(d) => Some(d.time_boot_ms),
-        MavMessage::DEBUG_VECT(d) => Some((d.time_usec / 1000) as u32),
-        _ => None,
-    }
 }
 
 #[cfg(test)]

@@ -326,6 +326,23 @@ enum Part {
 
 const ALL_PARTS: u8 = 0b1111;
 
+impl Part {
+    fn time_ms(&self) -> u32 {
+        match self {
+            Part::Position(t, ..)
+            | Part::Attitude(t, ..)
+            | Part::Target(t, ..)
+            | Part::Sliding(t, ..) => *t,
+        }
+    }
+}
+
+/// The vehicle time (`time_boot_ms`) of `msg` if it is one of the four telemetry messages of
+/// the contract (as [`TelemetryAssembler`] takes them), else `None`.
+pub fn telemetry_time_ms(msg: &MavMessage) -> Option<u32> {
+    part_of(msg).map(|p| p.time_ms())
+}
+
 fn part_of(msg: &MavMessage) -> Option<Part> {
     let f = |v: f32| v as f64;
     match msg {
@@ -393,12 +410,7 @@ impl TelemetryAssembler {
     /// Messages outside the telemetry contract are ignored.
     pub fn push(&mut self, sysid: u8, msg: &MavMessage) -> Option<VehicleTelemetry> {
         let part = part_of(msg)?;
-        let t = match part {
-            Part::Position(t, ..)
-            | Part::Attitude(t, ..)
-            | Part::Target(t, ..)
-            | Part::Sliding(t, ..) => t,
-        };
+        let t = part.time_ms();
         if let Some(done) = self.latest.get(&sysid) {
             if t <= done.time_boot_ms {
                 return None;
