@@ -11,9 +11,8 @@
 //! simulation world's predictions in flight do.
 
 use crate::config::Scenario;
-use crate::metrics::{MetricsAccumulator, Summary};
+use crate::metrics::{FollowerRow, Measure, Summary, Trace, TraceRow};
 use crate::predictor::PredictorKind;
-use crate::report::{FollowerRow, Trace, TraceRow};
 use crate::ring::Ring;
 use crate::station::FormationManager;
 use nalgebra::{Vector2, Vector4};
@@ -253,7 +252,7 @@ pub struct GroundStation {
     leader_omega_last: Vector2<f64>,
     /// Predictions in flight, one per tick, to measure the prediction error on arrival.
     predictions: Ring<Vector4<f64>>,
-    metrics: MetricsAccumulator,
+    measure: Measure,
     trace: Trace,
     events: Vec<(f64, StationEvent)>,
     /// Frames dropped that name no vehicle of the scenario.
@@ -291,7 +290,7 @@ impl GroundStation {
             leader_omega_count: 0,
             leader_omega_last: Vector2::zeros(),
             predictions: Ring::filled(n, scenario.leader_zeta0()),
-            metrics: MetricsAccumulator::new(scenario.metrics),
+            measure: Measure::new(scenario.metrics),
             trace: Trace::default(),
             events: Vec::new(),
             unattributed: Drops::default(),
@@ -321,6 +320,18 @@ impl GroundStation {
         let start = now + self.formation.delay();
         self.start = Some(start);
         self.next_tick = Some(now);
+    }
+
+    /// True once [`GroundStation::begin`] was called.
+    pub fn begun(&self) -> bool {
+        self.start.is_some()
+    }
+
+    /// Station time of the next thing [`GroundStation::poll`] has to do: a heartbeat or a
+    /// formation tick. Nothing changes before it unless a message arrives.
+    pub fn next_deadline(&self) -> f64 {
+        self.next_tick
+            .map_or(self.next_heartbeat, |t| t.min(self.next_heartbeat))
     }
 
     /// Scenario time at station time `now`, once begun.
@@ -565,9 +576,7 @@ impl GroundStation {
         if t < 0.0 || t >= self.scenario.steps as f64 * self.scenario.dt {
             return;
         }
-        let prediction_error = (leader_zeta - arrived).norm();
-        self.metrics.add_prediction(t, prediction_error);
-        let p_o = Vector2::new(leader_zeta[0], leader_zeta[1]);
+        let prediction_error = self.measure.prediction(t, &leader_zeta, &arrived);
         let mut followers = Vec::with_capacity(self.follower_ids.len());
         for (i, id) in self.follower_ids.iter().enumerate() {
             let v = &self.vehicles[id];
@@ -587,9 +596,7 @@ impl GroundStation {
                 )
             });
             let offset = self.formation.offset(i, t);
-            let formation_error =
-                (Vector2::new(zeta[0], zeta[1]) - p_o - Vector2::new(offset[0], offset[1])).norm();
-            self.metrics.add_formation(t, formation_error);
+            let formation_error = self.measure.formation(t, &zeta, &leader_zeta, &offset);
             followers.push(FollowerRow {
                 zeta,
                 target,
@@ -607,7 +614,7 @@ impl GroundStation {
 
     /// The metrics so far.
     pub fn summary(&self) -> Summary {
-        self.metrics.summary()
+        self.measure.summary()
     }
 
     /// The trace so far.

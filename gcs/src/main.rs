@@ -8,7 +8,10 @@
 use anyhow::{bail, Context};
 use clap::{Args, Parser, Subcommand};
 use gcs::fleet::{ready_field, sibling_binary, spawn_ready, Fleet};
+use gcs::driver::DriverConfig;
 use gcs::ground::StationConfig;
+use gcs::netsim::{NetWorld, NetWorldConfig};
+use vehicle_sim::RuntimeConfig;
 use gcs::net::{self, Attachment, NetConfig, NetOutcome};
 use gcs::report::{summary_table, SummaryDoc};
 use gcs::{PredictorKind, Scenario};
@@ -18,6 +21,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
+
+const DEFAULT_SIMULATE_OUT: &str = "out/simulate";
 
 #[derive(Parser)]
 #[command(
@@ -68,11 +73,16 @@ enum Command {
         #[arg(long)]
         predictor: Option<PredictorKind>,
         /// Output folder.
-        #[arg(long, default_value = "out/simulate")]
+        #[arg(long, default_value = DEFAULT_SIMULATE_OUT)]
         out: PathBuf,
         /// Print one JSON object instead of the table.
         #[arg(long)]
         json: bool,
+        /// Run the whole message path on virtual time: the ground station, the vehicles and
+        /// the link emulator's delay and faults, exchanging real MAVLink frames, with the
+        /// outputs of `gcs up` (default output folder `out/simulate-network`).
+        #[arg(long)]
+        network: bool,
     },
     /// Spawn the link emulator and every vehicle on loopback and run the formation in real time.
     Up {
@@ -350,6 +360,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             predictor,
             out,
             json,
+            network: true,
+        } => simulate_network(config, predictor, out, json),
+        Command::Simulate {
+            config,
+            predictor,
+            out,
+            json,
+            network: false,
         } => {
             let scenario = load(config.as_deref())?;
             let kinds: Vec<_> = match predictor {
@@ -378,6 +396,39 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             net,
         } => tokio_runtime()?.block_on(attach(config, vehicles, out, wait, net)),
     }
+}
+
+fn simulate_network(
+    config: Option<PathBuf>,
+    predictor: Option<PredictorKind>,
+    out: PathBuf,
+    json: bool,
+) -> anyhow::Result<()> {
+    let scenario = load(config.as_deref())?;
+    let predictor = predictor.unwrap_or(scenario.predictor);
+    let out = if out == Path::new(DEFAULT_SIMULATE_OUT) {
+        PathBuf::from("out/simulate-network")
+    } else {
+        out
+    };
+    let station = StationConfig::default();
+    let cfg = NetWorldConfig {
+        driver: DriverConfig {
+            predictor,
+            station,
+            signing_key: None,
+            wait: 10.0,
+            status: false,
+            scenario: scenario.clone(),
+        },
+        runtime: RuntimeConfig::default(),
+        follower_links: Vec::new(),
+        out,
+    };
+    let outcome = NetWorld::simulate(&cfg)
+        .with_context(|| format!("simulating scenario {} on the network world", scenario.name))?;
+    report(&outcome.net, &scenario.name, predictor, json);
+    Ok(())
 }
 
 fn tokio_runtime() -> anyhow::Result<tokio::runtime::Runtime> {

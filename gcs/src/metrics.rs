@@ -1,9 +1,97 @@
 //! The summary metrics of SCENARIO.md: prediction error `|zeta_o(t_k) - zeta_bar_o(t_k - r)|`
 //! and formation error `|p_i - p_o - L_i|`, reduced to RMS and maximum over the configured
-//! windows. Both the simulation and the networked runtime feed the same accumulator.
+//! windows, and the per-sample trace of a run. The simulation world and the ground-station core
+//! measure through the same [`Measure`], so both compute each error by one formula.
 
 use crate::config::MetricWindows;
+use nalgebra::{Vector2, Vector4};
 use serde::Serialize;
+
+/// One follower at one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FollowerRow {
+    /// Its zeta `[x, y, vx, vy]`.
+    pub zeta: Vector4<f64>,
+    /// The target it tracks.
+    pub target: Vector4<f64>,
+    /// `|p_i - p_o - L_i|` [m].
+    pub formation_error: f64,
+}
+
+/// One sample of a run.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TraceRow {
+    /// Time [s].
+    pub t: f64,
+    /// The leader's zeta.
+    pub leader: Vector4<f64>,
+    /// The leader prediction that lands at t, `zeta_bar_o(t - r)`.
+    pub prediction: Vector4<f64>,
+    /// `|zeta_o(t) - zeta_bar_o(t - r)|`.
+    pub prediction_error: f64,
+    /// Followers in config order.
+    pub followers: Vec<FollowerRow>,
+}
+
+/// The time series of one run with one predictor.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Trace {
+    /// Samples in time order.
+    pub rows: Vec<TraceRow>,
+}
+
+/// The prediction error `|zeta_o(t) - zeta_bar_o(t - r)|`, all four components.
+pub fn prediction_error(leader: &Vector4<f64>, arrived: &Vector4<f64>) -> f64 {
+    (leader - arrived).norm()
+}
+
+/// The formation error `|p_i - p_o - L_i|` of a follower at `zeta` against the leader at
+/// `leader` and its offset `offset` (positions only) [m].
+pub fn formation_error(zeta: &Vector4<f64>, leader: &Vector4<f64>, offset: &Vector4<f64>) -> f64 {
+    let p_o = Vector2::new(leader[0], leader[1]);
+    (Vector2::new(zeta[0], zeta[1]) - p_o - Vector2::new(offset[0], offset[1])).norm()
+}
+
+/// Measures a run sample by sample: computes each error and feeds the summary windows.
+#[derive(Debug, Clone)]
+pub struct Measure {
+    metrics: MetricsAccumulator,
+}
+
+impl Measure {
+    /// Nothing measured yet.
+    pub fn new(windows: MetricWindows) -> Self {
+        Self {
+            metrics: MetricsAccumulator::new(windows),
+        }
+    }
+
+    /// The prediction error at `t` of the prediction `arrived` that lands then.
+    pub fn prediction(&mut self, t: f64, leader: &Vector4<f64>, arrived: &Vector4<f64>) -> f64 {
+        let e = prediction_error(leader, arrived);
+        self.metrics.add_prediction(t, e);
+        e
+    }
+
+    /// One follower's formation error at `t` (see [`formation_error`]).
+    pub fn formation(
+        &mut self,
+        t: f64,
+        zeta: &Vector4<f64>,
+        leader: &Vector4<f64>,
+        offset: &Vector4<f64>,
+    ) -> f64 {
+        let e = formation_error(zeta, leader, offset);
+        self.metrics.add_formation(t, e);
+        e
+    }
+
+    /// The reduced metrics so far.
+    pub fn summary(&self) -> Summary {
+        self.metrics.summary()
+    }
+}
+
 
 /// The reduced metrics of one run, with the keys SCENARIO.md defines.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -6,9 +6,10 @@
 
 use crate::config::Scenario;
 use crate::ground::{Drops, GroundStation, LinkState, Outgoing, Role, StationConfig, StationEvent};
-use crate::metrics::Summary;
+pub use crate::outputs::{NetOutcome, VehicleReport};
 use crate::predictor::PredictorKind;
-use crate::report::{render_figures, write_csv_header, SummaryDoc, Trace};
+use crate::metrics::Trace;
+use crate::report::{render_figures, write_csv_header, SummaryDoc};
 use anyhow::Context;
 use proto::address::Endpoint;
 use proto::contract::GCS_COMPONENT_ID;
@@ -53,42 +54,6 @@ pub struct Attachment {
     pub transport: Transport,
     /// System ids reached through it from the start (more are learnt from traffic).
     pub vehicles: Vec<u8>,
-}
-
-/// Per-vehicle figures at the end of a run.
-#[derive(Debug, Clone, Serialize)]
-pub struct VehicleReport {
-    /// Role in the formation.
-    pub role: String,
-    /// Link state at the end.
-    pub link: String,
-    /// Messages received.
-    pub received: u64,
-    /// Receive rate over the last second [msg/s].
-    pub rate: f64,
-    /// Last measured round-trip delay [s] (TIMESYNC), null if never measured.
-    pub rtt: Option<f64>,
-    /// Mean of all round-trip measurements [s].
-    pub rtt_mean: Option<f64>,
-    /// Number of round-trip measurements.
-    pub rtt_samples: u64,
-    /// Times it came back after being lost.
-    pub reconnects: u64,
-    /// Frames claiming its id that were dropped, by reason.
-    pub drops: Drops,
-}
-
-/// What a networked run produced.
-#[derive(Debug)]
-pub struct NetOutcome {
-    /// Metrics computed from telemetry.
-    pub summary: Summary,
-    /// Per-vehicle figures by system id.
-    pub vehicles: BTreeMap<u8, VehicleReport>,
-    /// True when the run was stopped before the scenario's end.
-    pub interrupted: bool,
-    /// Files written.
-    pub files: Vec<PathBuf>,
 }
 
 /// Frames and bytes written to the telemetry log and forwarded.

@@ -1,41 +1,14 @@
-//! What a run leaves behind: the per-step trace as CSV, the summary as JSON and as a table, and
-//! the paper's figures as PNG (Fig. 5 top and bottom, Figs. 6-7). Used by `gcs simulate` and, from
+//! What a run leaves behind: the per-step trace ([`crate::metrics::Trace`]) as CSV, the
+//! summary as JSON and as a table, and the paper's figures as PNG (Fig. 5 top and bottom, Figs. 6-7). Used by `gcs simulate` and, from
 //! received telemetry, by the networked runtime.
 
-use crate::metrics::Summary;
+use crate::metrics::{Summary, Trace, TraceRow};
 use crate::plot::{render_png, Figure, Marker, PlotError, Series};
 use crate::predictor::PredictorKind;
-use nalgebra::Vector4;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
-
-/// One follower at one sample.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct FollowerRow {
-    /// Its zeta `[x, y, vx, vy]`.
-    pub zeta: Vector4<f64>,
-    /// The target it tracks.
-    pub target: Vector4<f64>,
-    /// `|p_i - p_o - L_i|` [m].
-    pub formation_error: f64,
-}
-
-/// One sample of a run.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct TraceRow {
-    /// Time [s].
-    pub t: f64,
-    /// The leader's zeta.
-    pub leader: Vector4<f64>,
-    /// The leader prediction that lands at t, `zeta_bar_o(t - r)`.
-    pub prediction: Vector4<f64>,
-    /// `|zeta_o(t) - zeta_bar_o(t - r)|`.
-    pub prediction_error: f64,
-    /// Followers in config order.
-    pub followers: Vec<FollowerRow>,
-}
 
 /// Writes the CSV header for `followers` followers (see [`Trace::write_csv`]).
 pub fn write_csv_header(out: &mut impl Write, followers: usize) -> io::Result<()> {
@@ -77,13 +50,6 @@ impl TraceRow {
         }
         writeln!(out)
     }
-}
-
-/// The time series of one run with one predictor.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct Trace {
-    /// Samples in time order.
-    pub rows: Vec<TraceRow>,
 }
 
 impl Trace {

@@ -2,9 +2,9 @@
 //! trace CSVs, the summary and the figures into an output folder.
 
 use crate::config::Scenario;
-use crate::metrics::Summary;
+use crate::metrics::{FollowerRow, Summary, Trace, TraceRow};
 use crate::predictor::PredictorKind;
-use crate::report::{render_figures, FollowerRow, SummaryDoc, Trace, TraceRow};
+use crate::report::{render_figures, SummaryDoc};
 use crate::world::World;
 use anyhow::Context;
 use std::path::{Path, PathBuf};

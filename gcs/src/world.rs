@@ -8,7 +8,7 @@
 //! sends each follower's new target into the delay line; every plant advances one RK4 step.
 
 use crate::config::Scenario;
-use crate::metrics::{MetricsAccumulator, Summary};
+use crate::metrics::{Measure, Summary};
 use crate::predictor::PredictorKind;
 use crate::ring::Ring;
 use crate::station::FormationManager;
@@ -66,7 +66,7 @@ pub struct World {
     predictions: Ring<Vector4<f64>>,
     leader_omega_prev: Vector2<f64>,
     samples: Vec<FollowerSample>,
-    metrics: MetricsAccumulator,
+    measure: Measure,
 }
 
 impl World {
@@ -95,7 +95,7 @@ impl World {
             predictions: Ring::filled(n, zeta0),
             leader_omega_prev: Vector2::zeros(),
             samples: vec![FollowerSample::default(); scenario.followers.len()],
-            metrics: MetricsAccumulator::new(scenario.metrics),
+            measure: Measure::new(scenario.metrics),
             station,
         }
     }
@@ -113,15 +113,15 @@ impl World {
         let leader_target = self.station.leader_target(t);
         let leader_zeta = self.leader.zeta();
         let leader_omega = self.leader.control(&leader_target, dt).omega;
-        let p_o = Vector2::new(leader_zeta[0], leader_zeta[1]);
 
         let prediction_sent = self
             .station
             .on_leader_state(leader_zeta, self.leader_omega_prev);
         self.leader_omega_prev = leader_omega;
         let prediction_arrived = self.predictions.shift(prediction_sent);
-        let prediction_error = (leader_zeta - prediction_arrived).norm();
-        self.metrics.add_prediction(t, prediction_error);
+        let prediction_error = self
+            .measure
+            .prediction(t, &leader_zeta, &prediction_arrived);
 
         for (i, follower) in self.followers.iter_mut().enumerate() {
             let sent = self.station.follower_target(i, t);
@@ -129,9 +129,7 @@ impl World {
             let zeta = follower.zeta();
             let out = follower.control(&target, dt);
             let offset = self.station.offset(i, t);
-            let formation_error =
-                (Vector2::new(zeta[0], zeta[1]) - p_o - Vector2::new(offset[0], offset[1])).norm();
-            self.metrics.add_formation(t, formation_error);
+            let formation_error = self.measure.formation(t, &zeta, &leader_zeta, &offset);
             self.samples[i] = FollowerSample {
                 zeta,
                 target,
@@ -164,12 +162,12 @@ impl World {
             let view = self.step();
             observe(&view);
         }
-        self.metrics.summary()
+        self.measure.summary()
     }
 
     /// The metrics so far.
     pub fn summary(&self) -> Summary {
-        self.metrics.summary()
+        self.measure.summary()
     }
 }
 

@@ -7,6 +7,7 @@ pub mod controller;
 pub mod disturbance;
 pub mod file;
 pub mod inbox;
+pub mod node;
 pub mod plant;
 pub mod runtime;
 pub mod vehicle;

@@ -3,30 +3,26 @@
 //! ground station and reports telemetry, over any transport address (`udpout:`, `udpin:`,
 //! `serial:` ...).
 //!
-//! Threads: the tokio runtime receives and answers (TIMESYNC) frames; a dedicated control thread
-//! runs the 1 kHz loop against deadlines on the monotonic clock (std's sleep is precise to tens
-//! of microseconds, tokio's timers only to a millisecond), catching up step by step when late
-//! so simulated time never drifts from wall time.
+//! Everything the vehicle decides is in [`VehicleNode`]; this shell only moves bytes and keeps
+//! time. Threads: the tokio runtime receives frames and hands them to the node; a dedicated
+//! control thread runs the 1 kHz loop against deadlines on the monotonic clock (std's sleep is
+//! precise to tens of microseconds, tokio's timers only to a millisecond), catching up step by
+//! step when late so simulated time never drifts from wall time.
 
 use anyhow::{bail, Context};
 use clap::Parser;
 use proto::address::Endpoint;
-use proto::contract::{
-    timesync_reply, Heartbeat, TargetSetpoint, GCS_SYSTEM_ID, VEHICLE_COMPONENT_ID,
-};
-use proto::signing::{Framer, Signer, SigningKey, Verifier};
+use proto::contract::GCS_SYSTEM_ID;
+use proto::signing::SigningKey;
 use proto::tlog::unix_micros_now;
 use proto::transport::{Transport, TransportSender};
-use proto::MavMessage;
 use std::io::Write;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{mpsc, Arc, Mutex};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use vehicle_sim::inbox::{Command, VehicleInbox};
-use vehicle_sim::{
-    paper_robot, RuntimeConfig, SetpointOutcome, VehicleConfig, VehicleFile, VehicleRuntime,
-};
+use vehicle_sim::node::{NodeConfig, VehicleNode};
+use vehicle_sim::{paper_robot, RuntimeConfig, VehicleConfig, VehicleFile};
 
 /// Run one simulated robot.
 #[derive(Debug, Parser)]
@@ -86,123 +82,108 @@ fn check_positive(name: &str, v: f64) -> anyhow::Result<f64> {
     }
 }
 
-/// Sends messages with one sequence counter and signing stream shared by both threads.
-#[derive(Clone)]
-struct Outbox {
-    sender: TransportSender,
-    framer: Arc<Mutex<Framer>>,
+/// The node, shared by the control thread (steps) and the receive loop (frames).
+type SharedNode = Arc<Mutex<VehicleNode>>;
+
+fn lock(node: &SharedNode) -> std::sync::MutexGuard<'_, VehicleNode> {
+    node.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-impl Outbox {
-    fn send(&self, msg: &MavMessage) {
-        let frame = self
-            .framer
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .frame(msg, unix_micros_now());
-        if let Err(e) = self.sender.send(&frame, 0) {
+fn send_all(sender: &TransportSender, frames: &[Vec<u8>]) {
+    for f in frames {
+        if let Err(e) = sender.send(f, 0) {
             tracing::debug!("send failed: {e}");
         }
     }
 }
 
-fn control_loop(
-    mut rt: VehicleRuntime,
-    outbox: Outbox,
-    setpoints: mpsc::Receiver<(Instant, TargetSetpoint)>,
-    stop: Arc<AtomicBool>,
-    start: Instant,
-    stale: Arc<AtomicU64>,
-) {
-    let mut next_heartbeat = 0.0;
-    let mut reported_mode = rt.mode();
+/// The 1 kHz loop: each step runs at its deadline on the monotonic clock, catching up step by
+/// step when late, so simulated time never drifts from wall time.
+fn control_loop(node: SharedNode, sender: TransportSender, stop: Arc<AtomicBool>, start: Instant) {
+    let mut out = Vec::new();
     while !stop.load(Ordering::Relaxed) {
-        let deadline = start + Duration::from_secs_f64(rt.time());
+        let deadline = start + Duration::from_secs_f64(lock(&node).time());
         let now = Instant::now();
         if deadline > now {
             std::thread::sleep(deadline - now);
         }
-        while let Ok((at, sp)) = setpoints.try_recv() {
-            let local = at.saturating_duration_since(start).as_secs_f64();
-            if rt.on_setpoint(local, sp) == SetpointOutcome::Stale {
-                stale.fetch_add(1, Ordering::Relaxed);
-            }
-        }
-        // Telemetry of the state at the step's start, so time_boot_ms matches the state.
-        if let Some(tel) = rt.telemetry() {
-            for msg in tel.encode() {
-                outbox.send(&msg);
-            }
-        }
-        // A heartbeat once a second, and at once when the mode changes, so the ground station
-        // sees coasting and holding as they start.
-        if rt.time() >= next_heartbeat || rt.mode() != reported_mode {
-            if rt.time() >= next_heartbeat {
-                next_heartbeat += 1.0;
-            }
-            reported_mode = rt.mode();
-            outbox.send(&Heartbeat::Vehicle(reported_mode).encode());
-        }
-        rt.step();
+        lock(&node).step(unix_micros_now(), &mut out);
+        send_all(&sender, &out);
+        out.clear();
     }
 }
 
-async fn run(args: Args) -> anyhow::Result<()> {
-    let vehicle = vehicle_config(&args)?;
-    let cfg = RuntimeConfig {
+fn runtime_config(args: &Args) -> anyhow::Result<RuntimeConfig> {
+    Ok(RuntimeConfig {
         step: check_positive("step", args.step)?,
         telemetry_period: 1.0 / check_positive("telemetry-rate", args.telemetry_rate)?,
         coast_after: check_positive("coast-after", args.coast_after)?,
         hold_after: check_positive("hold-after", args.hold_after)?,
-    };
-    let key = match &args.signing_key {
-        Some(path) => {
-            Some(SigningKey::load(path).with_context(|| "loading the signing key".to_string())?)
-        }
+    })
+}
+
+fn print_ready(args: &Args, transport: &Transport) -> anyhow::Result<()> {
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "READY sysid={} endpoint={} local={}",
+        args.system_id,
+        transport.endpoint(),
+        transport
+            .local_addr()
+            .map_or("-".to_string(), |a| a.to_string())
+    )?;
+    out.flush()?;
+    Ok(())
+}
+
+/// One machine-readable line at exit, so whoever started the vehicle can account for every
+/// frame.
+fn print_stats(system_id: u8, transport: &Transport, node: &VehicleNode) {
+    let parser = transport.stats().parser;
+    let stats = serde_json::json!({
+        "sysid": system_id,
+        "frames_ok": parser.frames_ok,
+        "bad_crc": parser.bad_crc,
+        "unknown_msgid": parser.unknown_msgid,
+        "bytes_discarded": parser.bytes_discarded,
+        "setpoints": node.setpoints(),
+        "drops": node.drops(),
+    });
+    tracing::info!("vehicle stopped: {stats}");
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "STATS {stats}");
+    let _ = out.flush();
+}
+
+async fn run(args: Args) -> anyhow::Result<()> {
+    let vehicle = vehicle_config(&args)?;
+    let signing_key = match &args.signing_key {
+        Some(path) => Some(SigningKey::load(path).context("loading the signing key")?),
         None => None,
+    };
+    let cfg = NodeConfig {
+        system_id: args.system_id,
+        gcs_system_id: args.gcs_system_id,
+        signing_key,
+        link_id: args.link_id,
+        runtime: runtime_config(&args)?,
     };
     let mut transport = Transport::open(&args.connect)
         .await
         .with_context(|| format!("opening {}", args.connect))?;
-    // Routes are learnt below, from frames the inbox let through.
+    // Routes are learnt below, from frames the node found authentic.
     transport.set_auto_learn(false);
-    {
-        let mut out = std::io::stdout().lock();
-        writeln!(
-            out,
-            "READY sysid={} endpoint={} local={}",
-            args.system_id,
-            transport.endpoint(),
-            transport
-                .local_addr()
-                .map_or("-".to_string(), |a| a.to_string())
-        )?;
-        out.flush()?;
-    }
+    print_ready(&args, &transport)?;
     let start = Instant::now();
-    let signer = key.clone().map(|k| Signer::new(k, args.link_id));
-    let outbox = Outbox {
-        sender: transport.sender(),
-        framer: Arc::new(Mutex::new(Framer::new(
-            args.system_id,
-            VEHICLE_COMPONENT_ID,
-            signer,
-        ))),
-    };
-    let mut inbox = VehicleInbox::new(
-        args.system_id,
-        args.gcs_system_id,
-        key.map(|k| Verifier::new(k, false)),
-    );
+    let node: SharedNode = Arc::new(Mutex::new(VehicleNode::new(&vehicle, &cfg)));
+    let sender = transport.sender();
     let stop = Arc::new(AtomicBool::new(false));
-    let stale = Arc::new(AtomicU64::new(0));
-    let (tx, rx) = mpsc::channel();
     let control = {
-        let (outbox, stop, stale) = (outbox.clone(), stop.clone(), stale.clone());
-        let rt = VehicleRuntime::new(&vehicle, cfg);
+        let (node, sender, stop) = (node.clone(), sender.clone(), stop.clone());
         std::thread::Builder::new()
             .name("control".into())
-            .spawn(move || control_loop(rt, outbox, rx, stop, start, stale))?
+            .spawn(move || control_loop(node, sender, stop, start))?
     };
     tracing::info!(sysid = args.system_id, endpoint = %args.connect, signing = args.signing_key.is_some(), "vehicle running");
 
@@ -216,46 +197,19 @@ async fn run(args: Args) -> anyhow::Result<()> {
                     Ok(f) => f,
                     Err(e) => break Err(e).context("receiving"),
                 };
-                let command = inbox.accept(&frame, unix_micros_now());
-                // Answer only where authentic ground-station frames come from, so a forged
-                // frame cannot redirect this vehicle's telemetry.
-                if let (Some(_), Some(addr)) = (&command, from) {
-                    outbox.sender.learn(frame.sysid(), addr);
+                let now = start.elapsed().as_secs_f64();
+                let received = lock(&node).on_frame(now, &frame, unix_micros_now());
+                // Answer only where authentic ground-station frames come from.
+                if let (true, Some(addr)) = (received.authentic, from) {
+                    sender.learn(frame.sysid(), addr);
                 }
-                match command {
-                    Some(Command::Setpoint(sp)) => {
-                        let _ = tx.send((Instant::now(), sp));
-                    }
-                    Some(Command::Timesync(msg)) => {
-                        let now_ns = start.elapsed().as_nanos() as i64 + 1;
-                        if let Some(reply) = timesync_reply(&msg, now_ns) {
-                            outbox.send(&reply);
-                        }
-                    }
-                    Some(Command::Nothing) | None => {}
-                }
+                send_all(&sender, &received.replies);
             }
         }
     };
     stop.store(true, Ordering::Relaxed);
     let _ = control.join();
-    let parser = transport.stats().parser;
-    let mut drops = inbox.drops;
-    drops.stale = stale.load(Ordering::Relaxed);
-    // One machine-readable line, so whoever started the vehicle can account for every frame.
-    let stats = serde_json::json!({
-        "sysid": args.system_id,
-        "frames_ok": parser.frames_ok,
-        "bad_crc": parser.bad_crc,
-        "unknown_msgid": parser.unknown_msgid,
-        "bytes_discarded": parser.bytes_discarded,
-        "setpoints": inbox.setpoints,
-        "drops": drops,
-    });
-    tracing::info!("vehicle stopped: {stats}");
-    let mut out = std::io::stdout().lock();
-    let _ = writeln!(out, "STATS {stats}");
-    let _ = out.flush();
+    print_stats(args.system_id, &transport, &lock(&node));
     result
 }
 

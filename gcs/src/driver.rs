@@ -1,0 +1,202 @@
+//! Drives the ground-station core for any shell: the real-time one over sockets and serial
+//! lines ([`crate::net`]) and the network world on virtual time ([`crate::netsim`]). It owns
+//! the core ([`GroundStation`]), the framer (one sequence counter and signing stream), the
+//! [`Router`] and the run's files ([`RunOutputs`]); the shell owns the clock and the links,
+//! hands in each received frame with its arrival time, and sends the frames that come back.
+//! Both shells therefore run one and the same message path.
+//!
+//! Time: `now` is seconds on the ground station's clock (from the run's start), `unix_micros`
+//! the wall clock that stamps the tlog and signatures; in the network world both are virtual.
+
+use crate::config::Scenario;
+use crate::ground::{GroundStation, StationConfig};
+use crate::outputs::{status_table, LinkStats, NetOutcome, RunOutputs};
+use crate::predictor::PredictorKind;
+use crate::router::{Dest, Router};
+use proto::contract::GCS_COMPONENT_ID;
+use proto::frame::RawFrame;
+use proto::signing::{Framer, Signer, SigningKey, Verifier};
+use std::net::SocketAddr;
+
+/// How the ground station of a run is set up.
+#[derive(Debug, Clone)]
+pub struct DriverConfig {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// Predictor to run.
+    pub predictor: PredictorKind,
+    /// Identity and timing.
+    pub station: StationConfig,
+    /// MAVLink 2 signing key: sign everything sent, accept only correctly signed frames.
+    pub signing_key: Option<SigningKey>,
+    /// Start the scenario after this long [s] even if not every vehicle is up.
+    pub wait: f64,
+    /// Print the status table to stderr once a second.
+    pub status: bool,
+}
+
+/// A frame to send.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Outbound {
+    /// Index of the link to send it on.
+    pub link: usize,
+    /// Where on that link.
+    pub dest: Dest,
+    /// The frame's bytes.
+    pub bytes: Vec<u8>,
+}
+
+/// The ground station between a shell's clock and links.
+#[derive(Debug)]
+pub struct StationDriver {
+    station: GroundStation,
+    framer: Framer,
+    router: Router,
+    outputs: RunOutputs,
+    wait: f64,
+    status: bool,
+    lost_after: f64,
+    next_second: f64,
+}
+
+impl StationDriver {
+    /// A ground station for `cfg` whose link `i` serves the system ids `links[i]`, writing
+    /// into `outputs`.
+    pub fn new(cfg: &DriverConfig, links: &[Vec<u8>], outputs: RunOutputs) -> Self {
+        let mut station = GroundStation::new(&cfg.scenario, cfg.predictor, cfg.station);
+        let signer = cfg.signing_key.clone().map(|k| Signer::new(k, 0));
+        if let Some(k) = &cfg.signing_key {
+            station.set_verifier(Verifier::new(k.clone(), false));
+        }
+        Self {
+            station,
+            framer: Framer::new(cfg.station.system_id, GCS_COMPONENT_ID, signer),
+            router: Router::new(links),
+            outputs,
+            wait: cfg.wait,
+            status: cfg.status,
+            lost_after: cfg.station.lost_after,
+            next_second: 1.0,
+        }
+    }
+
+    /// The core.
+    pub fn station(&self) -> &GroundStation {
+        &self.station
+    }
+
+    /// One frame that arrived at `now` on `link` from `from`. It is logged as received,
+    /// signature and all, whatever happens next; routes are learnt only if the core accepts
+    /// it.
+    pub fn receive(
+        &mut self,
+        now: f64,
+        unix_micros: u64,
+        link: usize,
+        frame: &RawFrame,
+        from: Option<SocketAddr>,
+    ) -> anyhow::Result<()> {
+        self.outputs.frame(unix_micros, frame.bytes())?;
+        let sysid = frame.sysid();
+        if !self.router.admits(sysid, link) {
+            self.station.count_wrong_sender(sysid);
+            return Ok(());
+        }
+        if self.station.handle_frame(now, frame, unix_micros) {
+            self.router.learn(sysid, link, from);
+        }
+        Ok(())
+    }
+
+    /// True once the scenario has run to its end.
+    pub fn finished(&self, now: f64) -> bool {
+        self.station.finished(now)
+    }
+
+    /// Station time by which [`StationDriver::poll`] must be called again: the core's next
+    /// heartbeat or tick, the next once-a-second flush, the end of the wait for vehicles.
+    pub fn next_deadline(&self) -> f64 {
+        let mut t = self.station.next_deadline().min(self.next_second);
+        if !self.station.begun() {
+            t = t.min(self.wait);
+        }
+        t
+    }
+
+    /// Everything due at `now`: starts the scenario once every vehicle is up (or the wait is
+    /// over), runs the core, frames and logs what it sends, writes events and trace rows, and
+    /// once a second flushes the files, logs changed drop counters and prints the status
+    /// table (`links` gives the links' counters for those). Returns the frames to send.
+    pub fn poll(
+        &mut self,
+        now: f64,
+        unix_micros: u64,
+        links: impl FnOnce() -> Vec<LinkStats>,
+    ) -> anyhow::Result<Vec<Outbound>> {
+        self.begin_if_ready(now)?;
+        let mut out = Vec::new();
+        for o in self.station.poll(now) {
+            let bytes = self.framer.frame(&o.message, unix_micros);
+            self.outputs.frame(unix_micros, &bytes)?;
+            for r in self.router.routes(o.target_system) {
+                out.push(Outbound {
+                    link: r.link,
+                    dest: r.dest,
+                    bytes: bytes.clone(),
+                });
+            }
+        }
+        self.outputs.record(&mut self.station)?;
+        if now >= self.next_second {
+            self.next_second += 1.0;
+            self.outputs.flush()?;
+            let stats = links();
+            self.outputs.drops(now, &self.station, &stats)?;
+            if self.status {
+                eprint!("{}", status_table(&self.station, now, &stats));
+            }
+        }
+        Ok(out)
+    }
+
+    fn begin_if_ready(&mut self, now: f64) -> anyhow::Result<()> {
+        if self.station.begun() || !(self.station.all_up() || now >= self.wait)
+        {
+            return Ok(());
+        }
+        if !self.station.all_up() {
+            tracing::warn!(
+                "starting without every vehicle up after waiting {} s",
+                self.wait
+            );
+        }
+        self.station.begin(now);
+        self.outputs.event(&format!(
+            "{now:.3} begin predictor={}",
+            self.station.predictor()
+        ))
+    }
+
+    /// Pushes the files written so far to disk.
+    pub fn flush(&mut self) -> anyhow::Result<()> {
+        self.outputs.flush()
+    }
+
+    /// Ends the run at `now`: flushes and writes the reports (see [`RunOutputs::finish`]).
+    pub fn finish(
+        self,
+        now: f64,
+        links: &[LinkStats],
+        extra: serde_json::Map<String, serde_json::Value>,
+        interrupted: bool,
+    ) -> anyhow::Result<NetOutcome> {
+        self.outputs.finish(
+            &self.station,
+            now,
+            self.lost_after,
+            links,
+            extra,
+            interrupted,
+        )
+    }
+}

@@ -1,0 +1,381 @@
+//! The files a networked run writes, whether in real time (`gcs up`, `gcs run`) or in the
+//! network world on virtual time (`gcs simulate --network`): the telemetry log (`.tlog`, every
+//! frame sent and received), the formation CSV, the event log while the run goes, and at the
+//! end `summary.json`, `vehicles.json` and the figures. Also the once-a-second status table.
+//! Times come in from the caller: the tlog's timestamps are whatever clock the shell runs on.
+
+use crate::config::Scenario;
+use crate::ground::{Drops, GroundStation, LinkState, Role, StationEvent};
+use crate::metrics::Summary;
+use crate::predictor::PredictorKind;
+use crate::report::{render_figures, write_csv_header, SummaryDoc};
+use anyhow::Context;
+use proto::tlog::TlogWriter;
+use proto::transport::TransportStats;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// Per-vehicle figures at the end of a run.
+#[derive(Debug, Clone, Serialize)]
+pub struct VehicleReport {
+    /// Role in the formation.
+    pub role: String,
+    /// Link state at the end.
+    pub link: String,
+    /// Messages received.
+    pub received: u64,
+    /// Receive rate over the last second [msg/s].
+    pub rate: f64,
+    /// Last measured round-trip delay [s] (TIMESYNC), null if never measured.
+    pub rtt: Option<f64>,
+    /// Mean of all round-trip measurements [s].
+    pub rtt_mean: Option<f64>,
+    /// Number of round-trip measurements.
+    pub rtt_samples: u64,
+    /// Times it came back after being lost.
+    pub reconnects: u64,
+    /// Frames claiming its id that were dropped, by reason.
+    pub drops: Drops,
+}
+
+/// What a networked run produced.
+#[derive(Debug)]
+pub struct NetOutcome {
+    /// Metrics computed from telemetry.
+    pub summary: Summary,
+    /// Per-vehicle figures by system id.
+    pub vehicles: BTreeMap<u8, VehicleReport>,
+    /// True when the run was stopped before the scenario's end.
+    pub interrupted: bool,
+    /// Files written.
+    pub files: Vec<PathBuf>,
+}
+
+/// A link's counters as the reports show them: its name (the endpoint) and its stats.
+pub type LinkStats = (String, TransportStats);
+
+/// Called with every frame logged (e.g. to forward the whole stream to another tool).
+pub type FrameTap = Box<dyn FnMut(&[u8]) + Send>;
+
+/// The files written while a run goes.
+pub struct RunOutputs {
+    dir: PathBuf,
+    tlog: TlogWriter<File>,
+    csv: BufWriter<File>,
+    events: BufWriter<File>,
+    tap: Option<FrameTap>,
+    written_rows: usize,
+    logged_drops: String,
+}
+
+impl std::fmt::Debug for RunOutputs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunOutputs")
+            .field("dir", &self.dir)
+            .finish_non_exhaustive()
+    }
+}
+
+impl RunOutputs {
+    /// Creates `dir` and the files of a run of `followers` followers in it.
+    pub fn create(dir: &Path, followers: usize) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating output folder {}", dir.display()))?;
+        let create = |name: &str| -> anyhow::Result<BufWriter<File>> {
+            let p = dir.join(name);
+            Ok(BufWriter::new(
+                File::create(&p).with_context(|| format!("creating {}", p.display()))?,
+            ))
+        };
+        let tlog_path = dir.join("telemetry.tlog");
+        let mut out = Self {
+            dir: dir.to_path_buf(),
+            tlog: TlogWriter::create(&tlog_path)
+                .with_context(|| format!("creating {}", tlog_path.display()))?,
+            csv: create("formation.csv")?,
+            events: create("events.log")?,
+            tap: None,
+            written_rows: 0,
+            logged_drops: String::new(),
+        };
+        write_csv_header(&mut out.csv, followers)?;
+        Ok(out)
+    }
+
+    /// Hands every logged frame to `tap` too.
+    pub fn set_tap(&mut self, tap: FrameTap) {
+        self.tap = Some(tap);
+    }
+
+    /// Logs one frame, sent or received, at `unix_micros`.
+    pub fn frame(&mut self, unix_micros: u64, bytes: &[u8]) -> anyhow::Result<()> {
+        self.tlog
+            .write(unix_micros, bytes)
+            .context("writing the tlog")?;
+        if let Some(tap) = &mut self.tap {
+            tap(bytes);
+        }
+        Ok(())
+    }
+
+    /// One line of the event log.
+    pub fn event(&mut self, line: &str) -> anyhow::Result<()> {
+        writeln!(self.events, "{line}").context("writing the event log")
+    }
+
+    /// Logs the station's new events and appends its new trace rows to the CSV.
+    pub fn record(&mut self, station: &mut GroundStation) -> anyhow::Result<()> {
+        for (at, ev) in station.take_events() {
+            let line = event_line(at, &ev);
+            tracing::info!("{line}");
+            self.event(&line)?;
+        }
+        let rows = &station.trace().rows;
+        for r in &rows[self.written_rows..] {
+            r.write_csv(&mut self.csv)
+                .context("writing the formation CSV")?;
+        }
+        self.written_rows = rows.len();
+        Ok(())
+    }
+
+    /// Writes the drop counters to the event log when they changed, so a crash loses at most
+    /// the last second of them too.
+    pub fn drops(
+        &mut self,
+        now: f64,
+        station: &GroundStation,
+        links: &[LinkStats],
+    ) -> anyhow::Result<()> {
+        let drops = drops_line(station, links);
+        if drops != self.logged_drops {
+            self.event(&format!("{now:.3} drops {drops}"))?;
+            self.logged_drops = drops;
+        }
+        Ok(())
+    }
+
+    /// Pushes everything written so far to the files.
+    pub fn flush(&mut self) -> anyhow::Result<()> {
+        self.tlog.flush().context("flushing the tlog")?;
+        self.csv.flush().context("flushing the formation CSV")?;
+        self.events.flush().context("flushing the event log")?;
+        Ok(())
+    }
+
+    /// Flushes and writes the end-of-run reports: `summary.json`, `vehicles.json` (with
+    /// `extra` merged in at the top level, e.g. the network world's vehicle-side counters)
+    /// and the figures.
+    pub fn finish(
+        mut self,
+        station: &GroundStation,
+        now: f64,
+        lost_after: f64,
+        links: &[LinkStats],
+        extra: serde_json::Map<String, serde_json::Value>,
+        interrupted: bool,
+    ) -> anyhow::Result<NetOutcome> {
+        self.flush()?;
+        let dir = self.dir.clone();
+        let scenario: &Scenario = station.scenario();
+        let predictor: PredictorKind = station.predictor();
+        let summary = station.summary();
+        let vehicles = vehicle_reports(station, now, lost_after);
+        let mut files = vec![
+            dir.join("telemetry.tlog"),
+            dir.join("formation.csv"),
+            dir.join("events.log"),
+        ];
+        let doc = SummaryDoc::new(&scenario.name, &[(predictor, summary)]);
+        let path = dir.join("summary.json");
+        std::fs::write(&path, doc.to_json() + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+        files.push(path);
+        let mut doc = vehicles_doc(station, &vehicles, links);
+        doc.extend(extra);
+        let path = dir.join("vehicles.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&doc)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+        files.push(path);
+        let trace = station.trace();
+        if !trace.rows.is_empty() {
+            files.extend(
+                render_figures(&dir, &[(predictor, trace)], scenario.metrics.switch)
+                    .context("rendering figures")?,
+            );
+        }
+        Ok(NetOutcome {
+            summary,
+            vehicles,
+            interrupted,
+            files,
+        })
+    }
+}
+
+/// The event log's line for `ev` at station time `at`.
+fn event_line(at: f64, ev: &StationEvent) -> String {
+    match ev {
+        StationEvent::Joined(id) => format!("{at:.3} joined sysid={id}"),
+        StationEvent::Lost(id) => format!("{at:.3} lost sysid={id}"),
+        StationEvent::Returned(id) => format!("{at:.3} returned sysid={id}"),
+        StationEvent::Restarted(id) => format!("{at:.3} restarted sysid={id}"),
+        StationEvent::Mode(id, m) => {
+            format!(
+                "{at:.3} mode sysid={id} {}",
+                format!("{m:?}").to_lowercase()
+            )
+        }
+        StationEvent::LeaderStale => {
+            format!("{at:.3} leader stale: followers get no setpoints")
+        }
+        StationEvent::LeaderFresh => format!("{at:.3} leader fresh again"),
+    }
+}
+
+/// Per-vehicle figures at station time `now`; a vehicle silent for longer than `lost_after`
+/// counts as lost even if no check has run since.
+fn vehicle_reports(
+    station: &GroundStation,
+    now: f64,
+    lost_after: f64,
+) -> BTreeMap<u8, VehicleReport> {
+    station
+        .vehicles()
+        .iter()
+        .map(|(id, v)| {
+            let state = if v.state() == LinkState::Up
+                && v.last_heartbeat.is_some_and(|h| now - h > lost_after)
+            {
+                LinkState::Lost
+            } else {
+                v.state()
+            };
+            (
+                *id,
+                VehicleReport {
+                    role: role_name(v.role),
+                    link: state.name().to_string(),
+                    received: v.received,
+                    rate: v.rate,
+                    rtt: v.rtt,
+                    rtt_mean: (v.rtt_count > 0).then(|| v.rtt_sum / v.rtt_count as f64),
+                    rtt_samples: v.rtt_count,
+                    reconnects: v.reconnects,
+                    drops: v.drops,
+                },
+            )
+        })
+        .collect()
+}
+
+/// The `vehicles.json` document.
+fn vehicles_doc(
+    station: &GroundStation,
+    vehicles: &BTreeMap<u8, VehicleReport>,
+    links: &[LinkStats],
+) -> serde_json::Map<String, serde_json::Value> {
+    let doc = serde_json::json!({
+        "vehicles": vehicles,
+        "unattributed_drops": station.unattributed,
+        "bad_crc": links.iter().map(|(_, s)| s.parser.bad_crc).sum::<u64>(),
+        "frames_received": links.iter().map(|(_, s)| s.parser.frames_ok).sum::<u64>(),
+        "transports": links.iter().map(|(ep, s)| serde_json::json!({
+            "endpoint": ep,
+            "frames_ok": s.parser.frames_ok,
+            "bad_crc": s.parser.bad_crc,
+            "unknown_msgid": s.parser.unknown_msgid,
+            "bytes_discarded": s.parser.bytes_discarded,
+            "mavlink1": s.parser.mavlink1,
+            "no_route": s.no_route,
+        })).collect::<Vec<_>>(),
+    });
+    match doc {
+        serde_json::Value::Object(m) => m,
+        _ => unreachable!("a JSON object literal"),
+    }
+}
+
+/// One line of every drop counter: per vehicle, unattributed, and per link.
+fn drops_line(station: &GroundStation, links: &[LinkStats]) -> String {
+    let mut parts: Vec<String> = station
+        .vehicles()
+        .iter()
+        .map(|(id, v)| format!("sysid={id}[{}]", v.drops.describe()))
+        .collect();
+    parts.push(format!("unattributed[{}]", station.unattributed.describe()));
+    for (ep, st) in links {
+        parts.push(format!(
+            "{ep}[bad_crc={} discarded_bytes={} unknown_msgid={}]",
+            st.parser.bad_crc, st.parser.bytes_discarded, st.parser.unknown_msgid
+        ));
+    }
+    parts.join(" ")
+}
+
+/// A role as the reports spell it.
+pub fn role_name(role: Role) -> String {
+    match role {
+        Role::Leader => "leader".to_string(),
+        Role::Follower(i) => format!("follower{}", i + 1),
+    }
+}
+
+/// The status table, as printed once a second: per vehicle its link, mode, message rate,
+/// measured round trip, formation error and dropped frames; then the per-link parser
+/// counters and the drops that name no vehicle.
+pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> String {
+    let t = station
+        .scenario_time(now)
+        .map_or("waiting for vehicles".to_string(), |t| {
+            format!("t = {t:6.2} s")
+        });
+    let mut s = format!(
+        "{t}  predictor {}\n{:<6} {:<10} {:<8} {:<9} {:>8} {:>9} {:>12}  drops\n",
+        station.predictor(),
+        "sysid",
+        "role",
+        "link",
+        "mode",
+        "msg/s",
+        "rtt [ms]",
+        "form err [m]"
+    );
+    for (id, v) in station.vehicles() {
+        let mode = v
+            .mode
+            .map_or("-".to_string(), |m| format!("{m:?}").to_lowercase());
+        let rtt = v.rtt.map_or("-".to_string(), |r| format!("{:.1}", r * 1e3));
+        let err = match v.role {
+            Role::Follower(i) => station
+                .latest_formation_error(i)
+                .map_or("-".to_string(), |e| format!("{e:.4}")),
+            Role::Leader => "-".to_string(),
+        };
+        s.push_str(&format!(
+            "{:<6} {:<10} {:<8} {:<9} {:>8.1} {:>9} {:>12}  {}\n",
+            id,
+            role_name(v.role),
+            v.state().name(),
+            mode,
+            v.rate,
+            rtt,
+            err,
+            v.drops.describe()
+        ));
+    }
+    for (ep, st) in links {
+        s.push_str(&format!(
+            "link {ep}: frames {} bad_crc {} discarded bytes {} no_route {}\n",
+            st.parser.frames_ok, st.parser.bad_crc, st.parser.bytes_discarded, st.no_route
+        ));
+    }
+    s.push_str(&format!(
+        "unattributed drops: {}\n",
+        station.unattributed.describe()
+    ));
+    s
+}

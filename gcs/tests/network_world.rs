@@ -1,0 +1,566 @@
+//! The logic of the networked system, tested in the network world on virtual time: the real
+//! ground-station driver, the real vehicle nodes and the link emulator's fault core,
+//! exchanging real MAVLink 2 frames, deterministically and without sleeping. Links that
+//! lose, burst, jitter, duplicate, reorder, corrupt and cut; a leader that dies; followers
+//! that join late and restart; forged, replayed and foreign frames aimed at a follower.
+
+use gcs::driver::DriverConfig;
+use gcs::ground::StationConfig;
+use gcs::netsim::{LinkFaults, NetWorld, NetWorldConfig, NetWorldOutcome, EPOCH_UNIX_MICROS};
+use gcs::{PredictorKind, Scenario};
+use proto::contract::TargetSetpoint;
+use proto::frame::encode_v2;
+use proto::link::{FaultConfig, GilbertElliott, Outage};
+use proto::signing::{Signer, SigningKey};
+use proto::tlog::TlogReader;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use vehicle_sim::RuntimeConfig;
+
+fn secs(s: f64) -> Duration {
+    Duration::from_secs_f64(s)
+}
+
+/// A fresh output folder for one test.
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("formation-world-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// The paper scenario cut to `duration` seconds.
+fn paper(duration: f64) -> Scenario {
+    let mut s = Scenario::paper();
+    s.steps = (duration / s.dt).round() as usize;
+    s
+}
+
+fn config(name: &str, scenario: Scenario, follower_links: Vec<LinkFaults>) -> NetWorldConfig {
+    NetWorldConfig {
+        driver: DriverConfig {
+            predictor: PredictorKind::Robust,
+            scenario,
+            station: StationConfig::default(),
+            signing_key: None,
+            wait: 10.0,
+            status: false,
+        },
+        runtime: RuntimeConfig::default(),
+        follower_links,
+        out: scratch(name),
+    }
+}
+
+/// `(t, [e_f1, e_f2])` for every row of the formation CSV.
+fn formation_rows(dir: &Path) -> Vec<(f64, Vec<f64>)> {
+    let text = std::fs::read_to_string(dir.join("formation.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let cols: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| h.ends_with("_formation_error"))
+        .map(|(i, _)| i)
+        .collect();
+    lines
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            (v[0], cols.iter().map(|&c| v[c]).collect())
+        })
+        .collect()
+}
+
+/// Station times of the event-log lines that end with `what`.
+fn event_times(dir: &Path, what: &str) -> Vec<f64> {
+    std::fs::read_to_string(dir.join("events.log"))
+        .unwrap()
+        .lines()
+        .filter(|l| l.ends_with(what))
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect()
+}
+
+/// The scenario time of station time `now` (the run begins at station time 0, t = -r).
+fn scenario_t(now: f64) -> f64 {
+    now - 0.4
+}
+
+struct Case {
+    name: &'static str,
+    faults: FaultConfig,
+    follower3_outage: bool,
+    /// Bound on the formation error once formed, outside the switch transient [m].
+    bound: f64,
+}
+
+/// The faults hit from 5 s to 19 s of the link's clock; the outage cuts follower 3 at 19-21 s.
+fn cases() -> Vec<Case> {
+    let window = Some(Outage {
+        start: secs(5.0),
+        end: secs(19.0),
+    });
+    let f = |faults: FaultConfig| FaultConfig {
+        active: window.clone(),
+        ..faults
+    };
+    let case = |name, faults, bound| Case {
+        name,
+        faults,
+        follower3_outage: false,
+        bound,
+    };
+    vec![
+        case("no fault (baseline)", FaultConfig::default(), 0.06),
+        case(
+            "loss 10%",
+            f(FaultConfig {
+                loss: 10.0,
+                ..Default::default()
+            }),
+            0.06,
+        ),
+        case(
+            "loss 30%",
+            f(FaultConfig {
+                loss: 30.0,
+                ..Default::default()
+            }),
+            0.06,
+        ),
+        case(
+            "bursty loss (GE p=5% r=30%)",
+            f(FaultConfig {
+                gilbert_elliott: Some(GilbertElliott {
+                    p: 5.0,
+                    r: 30.0,
+                    loss_bad: 100.0,
+                    loss_good: 0.0,
+                }),
+                ..Default::default()
+            }),
+            0.06,
+        ),
+        case(
+            "jitter 50 ms, order kept",
+            f(FaultConfig {
+                jitter: secs(0.05),
+                ..Default::default()
+            }),
+            0.06,
+        ),
+        case(
+            "duplicates 20%",
+            f(FaultConfig {
+                duplicate: 20.0,
+                ..Default::default()
+            }),
+            0.06,
+        ),
+        case(
+            "reordering 10%",
+            f(FaultConfig {
+                reorder: 10.0,
+                ..Default::default()
+            }),
+            0.15,
+        ),
+        case(
+            "corruption 5%",
+            f(FaultConfig {
+                corrupt: 5.0,
+                ..Default::default()
+            }),
+            0.06,
+        ),
+        Case {
+            name: "2 s outage of follower 3",
+            faults: FaultConfig::default(),
+            follower3_outage: true,
+            bound: 0.3,
+        },
+    ]
+}
+
+const MATRIX_DURATION: f64 = 26.0;
+
+fn run_case(i: usize, case: &Case) -> (NetWorldOutcome, PathBuf) {
+    let links = (0..2)
+        .map(|f| {
+            let mut down = case.faults.clone();
+            if case.follower3_outage && f == 1 {
+                down.outages.push(Outage {
+                    start: secs(19.0),
+                    end: secs(21.0),
+                });
+            }
+            LinkFaults {
+                down,
+                seed: i as u64 + 1,
+                ..LinkFaults::default()
+            }
+        })
+        .collect();
+    let cfg = config(&format!("fault{i}"), paper(MATRIX_DURATION), links);
+    let outcome = NetWorld::simulate(&cfg).unwrap();
+    (outcome, cfg.out)
+}
+
+#[test]
+fn fault_matrix() {
+    let cases = cases();
+    let mut table = Vec::new();
+    for (i, case) in cases.iter().enumerate() {
+        let (o, dir) = run_case(i, case);
+        let rows = formation_rows(&dir);
+        assert!(rows.len() > 1000, "{}: only {} rows", case.name, rows.len());
+        let outside_switch = |t: f64| t >= 4.0 && !(15.0..17.5).contains(&t);
+        let (mut worst, mut end) = ([0.0_f64; 2], [0.0_f64; 2]);
+        for (t, e) in &rows {
+            for f in 0..2 {
+                if outside_switch(*t) {
+                    worst[f] = worst[f].max(e[f]);
+                }
+                if *t >= MATRIX_DURATION - 3.0 {
+                    end[f] = end[f].max(e[f]);
+                }
+            }
+        }
+        for (f, id) in [2u8, 3].iter().enumerate() {
+            assert!(
+                worst[f] < case.bound,
+                "{}: follower {id} error {} >= {}",
+                case.name,
+                worst[f],
+                case.bound
+            );
+            assert!(
+                end[f] < 0.06,
+                "{}: follower {id} did not recover: {} m at the end",
+                case.name,
+                end[f]
+            );
+            // The link's books balance exactly, and the follower saw every frame the link
+            // released, of which exactly the corrupted ones fail its parser.
+            let l = &o.links[id];
+            let d = l.down;
+            assert_eq!(
+                d.received + d.duplicated,
+                d.released + d.dropped_random + d.dropped_burst + d.dropped_outage + l.down_pending,
+                "{}: link books do not balance: {d:?}",
+                case.name
+            );
+            let side = &o.vehicles[id];
+            assert_eq!(
+                side.parser.frames_ok + d.corrupted,
+                d.released,
+                "{}: follower {id} parsed {:?} of {d:?}",
+                case.name,
+                side.parser
+            );
+        }
+        // The uplink is clean: the ground station dropped nothing.
+        let gcs_drops: u64 = o.net.vehicles.values().map(|v| v.drops.total()).sum();
+        assert_eq!(gcs_drops, 0, "{}: ground station dropped frames", case.name);
+        table.push((case, o, worst, end, dir));
+    }
+
+    println!("| case | worst formation error f1 / f2 [m] | last 3 s f1 / f2 [m] | rms after switch [m] | link down (f1): released / dropped / duplicated / reordered / corrupted | valid frames f1 / f2 | stale f1 / f2 |");
+    println!("| --- | --- | --- | --- | --- | --- | --- |");
+    for (case, o, worst, end, _) in &table {
+        let d = o.links[&2].down;
+        println!(
+            "| {} | {:.3} / {:.3} | {:.3} / {:.3} | {:.4} | {} / {} / {} / {} / {} | {} / {} | {} / {} |",
+            case.name,
+            worst[0],
+            worst[1],
+            end[0],
+            end[1],
+            o.net.summary.formation_rms_after_switch,
+            d.released,
+            d.dropped_random + d.dropped_burst + d.dropped_outage,
+            d.duplicated,
+            d.reordered,
+            d.corrupted,
+            o.vehicles[&2].parser.frames_ok,
+            o.vehicles[&3].parser.frames_ok,
+            o.vehicles[&2].drops.stale,
+            o.vehicles[&3].drops.stale,
+        );
+    }
+
+    // Each fault happened, as configured.
+    let down = |i: usize| table[i].1.links[&2].down;
+    let faults = |i: usize| {
+        let d = down(i);
+        d.dropped_random
+            + d.dropped_burst
+            + d.dropped_outage
+            + d.duplicated
+            + d.reordered
+            + d.corrupted
+            + d.jittered
+    };
+    assert_eq!(faults(0), 0, "the baseline must be clean");
+    assert!(down(1).dropped_random > 0 && down(2).dropped_random > down(1).dropped_random);
+    assert!(down(3).dropped_burst > 0);
+    assert!(down(4).jittered > 0);
+    assert!(down(5).duplicated > 0);
+    assert!(down(6).reordered > 0);
+    assert!(
+        table[6].1.vehicles[&2].drops.stale > 0,
+        "overtaken setpoints must be counted stale"
+    );
+    assert!(down(7).corrupted > 0);
+    assert!(table[8].1.links[&3].down.dropped_outage > 50);
+
+    // The outage: follower 3 coasts, holds still after 1 s without setpoints, then rejoins.
+    let dir = &table[8].4;
+    let at = |what: &str| -> Vec<f64> {
+        event_times(dir, what)
+            .into_iter()
+            .map(scenario_t)
+            .collect()
+    };
+    let coast = at("mode sysid=3 coasting");
+    let c = *coast.first().expect("no coasting");
+    let h = at("mode sysid=3 holding")
+        .into_iter()
+        .find(|t| *t > c)
+        .expect("no holding after coasting");
+    assert!(
+        (0.8..1.1).contains(&(h - c)),
+        "holding {h} should follow coasting {c} by 0.9 s"
+    );
+    let resumed = at("mode sysid=3 tracking")
+        .into_iter()
+        .find(|t| *t > h)
+        .expect("follower 3 never resumed tracking");
+    assert!(
+        (1.0..3.0).contains(&(resumed - h)),
+        "outage hold lasted {} s",
+        resumed - h
+    );
+    let text = std::fs::read_to_string(dir.join("formation.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (vx, vy) = (col("f2_vx"), col("f2_vy"));
+    let still = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse::<f64>().unwrap()).collect::<Vec<_>>())
+        .filter(|v| v[0] > h + 0.5 && v[0] < resumed - 0.1)
+        .map(|v| v[vx].hypot(v[vy]))
+        .fold(0.0, f64::max);
+    assert!(still < 0.03, "follower 3 not holding still: {still} m/s");
+    for (.., dir) in table {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
+#[test]
+fn same_seed_same_bytes_other_seed_other_faults() {
+    let run = |name: &str, seed: u64| {
+        let links = vec![
+            LinkFaults {
+                down: FaultConfig {
+                    loss: 20.0,
+                    jitter: secs(0.02),
+                    ..Default::default()
+                },
+                seed,
+                ..Default::default()
+            };
+            2
+        ];
+        let cfg = config(name, paper(6.0), links);
+        NetWorld::simulate(&cfg).unwrap();
+        let read = |f: &str| std::fs::read(cfg.out.join(f)).unwrap();
+        let files = (read("telemetry.tlog"), read("summary.json"), read("formation.csv"));
+        let _ = std::fs::remove_dir_all(&cfg.out);
+        files
+    };
+    let a = run("seed-a", 7);
+    let b = run("seed-b", 7);
+    let c = run("seed-c", 8);
+    assert!(a == b, "same config and seed must give the same bytes");
+    assert!(a.0 != c.0, "another seed must lose other frames");
+}
+
+#[test]
+fn followers_hold_when_the_leader_dies() {
+    let cfg = config("leader-dies", paper(16.0), Vec::new());
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run_until(secs(6.4)).unwrap();
+    world.kill(1);
+    world.run().unwrap();
+    world.finish().unwrap();
+    let dir = &cfg.out;
+    let stale = *event_times(dir, "leader stale: followers get no setpoints")
+        .first()
+        .expect("no staleness event");
+    let lost = *event_times(dir, "lost sysid=1")
+        .first()
+        .expect("leader never marked lost");
+    // Stale 0.5 s after the kill; lost 3 s after the last heartbeat (sent up to 1 s before
+    // the kill, checked once a second).
+    assert!(
+        (6.4 + 0.5..6.4 + 0.6).contains(&stale),
+        "stale at {stale}, killed at 6.4"
+    );
+    assert!(
+        (1.0..4.5).contains(&(lost - stale)),
+        "stale at {stale}, lost at {lost}"
+    );
+    for id in [2, 3] {
+        let hold = event_times(dir, &format!("mode sysid={id} holding"))
+            .into_iter()
+            .find(|t| *t > stale)
+            .unwrap_or_else(|| panic!("follower {id} never held"));
+        // Its last setpoint was sent at the staleness and lands r later; it holds 1 s after.
+        assert!(
+            hold - stale < 2.0,
+            "follower {id} held only {} s after the leader went stale",
+            hold - stale
+        );
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn late_and_restarted_followers_are_picked_up() {
+    let mut cfg = config("restart", paper(24.0), Vec::new());
+    // Start after 1 s whoever is there: follower 3 joins late.
+    cfg.driver.wait = 1.0;
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.kill(3);
+    world.run_until(secs(4.0)).unwrap();
+    world.restart(3);
+    world.run_until(secs(9.0)).unwrap();
+    // Follower 2 crashes and comes back as a new process (clock from zero).
+    world.kill(2);
+    world.run_until(secs(9.5)).unwrap();
+    world.restart(2);
+    world.run().unwrap();
+    world.finish().unwrap();
+    let dir = &cfg.out;
+    let begin = event_times(dir, "begin predictor=robust");
+    assert_eq!(begin.len(), 1);
+    assert!((1.0..1.01).contains(&begin[0]), "began at {}", begin[0]);
+    assert!(!event_times(dir, "joined sysid=3").is_empty());
+    assert!(!event_times(dir, "restarted sysid=2").is_empty());
+    // The log is whole through the crash and the restart.
+    let mut reader = TlogReader::open(dir.join("telemetry.tlog")).unwrap();
+    let frames = reader.by_ref().map_while(Result::ok).count();
+    assert!(!reader.truncated() && frames > 10_000, "{frames} frames");
+    // Both rejoin: over the last 3 s both sit in their slots.
+    let rows = formation_rows(dir);
+    let end: Vec<_> = rows.iter().filter(|(t, _)| *t >= 21.0).collect();
+    assert!(end.len() > 100);
+    for i in 0..2 {
+        let worst = end.iter().map(|(_, e)| e[i]).fold(0.0, f64::max);
+        assert!(worst < 0.08, "follower {} not back: {worst} m", i + 1);
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+const ATTACK: usize = 1000;
+
+/// A setpoint for follower 2 that would pull it 5 m away.
+fn lure() -> proto::MavMessage {
+    TargetSetpoint {
+        time_of_validity_ms: 4_000_000_000,
+        target_system: 2,
+        position: [5.0, -5.0],
+        velocity: [0.0, 0.0],
+    }
+    .encode()
+}
+
+/// Worst formation error of follower 2 once formed, outside the switch transient.
+fn worst_f2(dir: &Path) -> f64 {
+    formation_rows(dir)
+        .iter()
+        .filter(|(t, _)| *t >= 4.0 && !(15.0..17.5).contains(t))
+        .map(|(_, e)| e[0])
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn signed_follower_refuses_and_counts_every_forged_setpoint() {
+    let key = SigningKey::from_passphrase("formation attack test");
+    let mut cfg = config("attack-signed", paper(20.0), Vec::new());
+    cfg.driver.signing_key = Some(key.clone());
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run_until(secs(4.5)).unwrap();
+    let t0 = EPOCH_UNIX_MICROS + world.now().as_micros() as u64;
+    let mut wrong = Signer::new(SigningKey::from_passphrase("attacker"), 0);
+    for i in 0..ATTACK {
+        world.deliver_to_vehicle(2, &encode_v2(&lure(), 255, 190, i as u8));
+        world.deliver_to_vehicle(2, &wrong.encode_signed(&lure(), 255, 190, 0, t0));
+        world.run_until(world.now() + Duration::from_micros(500)).unwrap();
+    }
+    // Replays of genuine frames already delivered, captured from the ground station's own
+    // log (written up to its last once-a-second flush).
+    let genuine: Vec<Vec<u8>> = TlogReader::open(cfg.out.join("telemetry.tlog"))
+        .unwrap()
+        .map_while(Result::ok)
+        .map(|rec| rec.frame)
+        .filter(|f| f.sysid() == 255 && f.target_system() == 2 && f.is_signed())
+        .map(|f| f.into_bytes())
+        .collect();
+    assert!(genuine.len() >= ATTACK, "only {} genuine frames", genuine.len());
+    for g in &genuine[..ATTACK] {
+        world.deliver_to_vehicle(2, g);
+    }
+    // MAVLink 1 cannot be signed.
+    for i in 0..ATTACK {
+        world.deliver_to_vehicle(2, &mavlink_v1(&lure(), i as u8));
+    }
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    let d = o.vehicles[&2].drops;
+    let n = ATTACK as u64;
+    assert_eq!(
+        (
+            d.signature.unsigned,
+            d.signature.bad_signature,
+            d.signature.replay,
+            d.signature.mavlink1,
+            d.wrong_sender
+        ),
+        (n, n, n, n, 0),
+        "{d:?}"
+    );
+    let worst = worst_f2(&cfg.out);
+    assert!(worst < 0.06, "the formation moved: follower 2 off by {worst} m");
+    let _ = std::fs::remove_dir_all(&cfg.out);
+}
+
+/// `msg` as a MAVLink 1 frame from the ground station's ids.
+fn mavlink_v1(msg: &proto::MavMessage, seq: u8) -> Vec<u8> {
+    let mut buf = Vec::new();
+    let header = mavlink::MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence: seq,
+    };
+    mavlink::write_v1_msg(&mut buf, header, msg).unwrap();
+    buf
+}
+
+#[test]
+fn unsigned_follower_refuses_setpoints_from_another_system_id() {
+    let cfg = config("attack-wrongid", paper(20.0), Vec::new());
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run_until(secs(4.5)).unwrap();
+    for i in 0..ATTACK {
+        world.deliver_to_vehicle(2, &encode_v2(&lure(), 254, 190, i as u8));
+        world.run_until(world.now() + Duration::from_micros(500)).unwrap();
+    }
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    assert_eq!(o.vehicles[&2].drops.wrong_sender, ATTACK as u64);
+    let worst = worst_f2(&cfg.out);
+    assert!(worst < 0.06, "the formation moved: follower 2 off by {worst} m");
+    let _ = std::fs::remove_dir_all(&cfg.out);
+}

@@ -1,0 +1,234 @@
+//! One vehicle as it appears on the wire: the [`VehicleRuntime`] (plant, controller, setpoint
+//! handling), its receive filter ([`VehicleInbox`]), its framer (one sequence counter and one
+//! signing stream for everything it sends) and its heartbeat schedule. Pure: frames come in as
+//! bytes already parsed, with the vehicle's local time and the wall-clock time passed in; the
+//! frames to send come back as bytes. The `vehicle-sim` process and the ground station's
+//! network world (`gcs::netsim`) drive the same node, so both run one vehicle code path.
+//!
+//! Time: `now` is seconds on the vehicle's own clock (0 at its start), the clock of
+//! `time_boot_ms` and of its TIMESYNC answers; `unix_micros` only stamps signatures.
+
+use crate::inbox::{Command, DropCounters, VehicleInbox};
+use crate::runtime::{RuntimeConfig, SetpointOutcome, VehicleRuntime};
+use crate::vehicle::{Vehicle, VehicleConfig};
+use proto::contract::{timesync_reply, Heartbeat, VehicleMode, VEHICLE_COMPONENT_ID};
+use proto::frame::RawFrame;
+use proto::signing::{Framer, Signer, SigningKey, Verifier};
+
+/// Who a vehicle is and whom it obeys.
+#[derive(Debug, Clone)]
+pub struct NodeConfig {
+    /// Its MAVLink system id.
+    pub system_id: u8,
+    /// The only system id whose setpoints it obeys (the ground station's, default 255).
+    pub gcs_system_id: u8,
+    /// Signing key: when given, everything sent is signed and only correctly signed frames
+    /// are obeyed.
+    pub signing_key: Option<SigningKey>,
+    /// Signing link id of its outgoing frames.
+    pub link_id: u8,
+    /// Timing of the runtime.
+    pub runtime: RuntimeConfig,
+}
+
+/// What one received frame did.
+#[derive(Debug, Default)]
+pub struct Received {
+    /// True when the frame was authentic and from the ground station: only then may the
+    /// caller answer where it came from, so a forged frame cannot redirect telemetry.
+    pub authentic: bool,
+    /// Frames to send back at once (a TIMESYNC answer).
+    pub replies: Vec<Vec<u8>>,
+}
+
+/// The vehicle's wire-level core.
+#[derive(Debug)]
+pub struct VehicleNode {
+    system_id: u8,
+    runtime: VehicleRuntime,
+    inbox: VehicleInbox,
+    framer: Framer,
+    next_heartbeat: f64,
+    reported_mode: VehicleMode,
+}
+
+impl VehicleNode {
+    /// A vehicle at its initial state, holding there until a setpoint arrives.
+    pub fn new(vehicle: &VehicleConfig, cfg: &NodeConfig) -> Self {
+        let signer = cfg
+            .signing_key
+            .clone()
+            .map(|k| Signer::new(k, cfg.link_id));
+        let verifier = cfg.signing_key.clone().map(|k| Verifier::new(k, false));
+        let runtime = VehicleRuntime::new(vehicle, cfg.runtime);
+        Self {
+            system_id: cfg.system_id,
+            reported_mode: runtime.mode(),
+            runtime,
+            inbox: VehicleInbox::new(cfg.system_id, cfg.gcs_system_id, verifier),
+            framer: Framer::new(cfg.system_id, VEHICLE_COMPONENT_ID, signer),
+            next_heartbeat: 0.0,
+        }
+    }
+
+    /// Its system id.
+    pub fn system_id(&self) -> u8 {
+        self.system_id
+    }
+
+    /// Local time of its next step [s].
+    pub fn time(&self) -> f64 {
+        self.runtime.time()
+    }
+
+    /// Its current mode.
+    pub fn mode(&self) -> VehicleMode {
+        self.runtime.mode()
+    }
+
+    /// The robot.
+    pub fn vehicle(&self) -> &Vehicle {
+        self.runtime.vehicle()
+    }
+
+    /// Frames dropped on receipt so far, by reason (stale setpoints included).
+    pub fn drops(&self) -> DropCounters {
+        self.inbox.drops
+    }
+
+    /// Setpoints that passed the receive filter.
+    pub fn setpoints(&self) -> u64 {
+        self.inbox.setpoints
+    }
+
+    /// Takes one frame received at local time `now`: a setpoint becomes the target from the
+    /// next step on, a TIMESYNC request is answered at once, everything not authentic from
+    /// the ground station is dropped and counted.
+    pub fn on_frame(&mut self, now: f64, frame: &RawFrame, unix_micros: u64) -> Received {
+        let Some(command) = self.inbox.accept(frame, unix_micros) else {
+            return Received::default();
+        };
+        let mut replies = Vec::new();
+        match command {
+            Command::Setpoint(sp) => {
+                if self.runtime.on_setpoint(now, sp) == SetpointOutcome::Stale {
+                    self.inbox.drops.stale += 1;
+                }
+            }
+            Command::Timesync(msg) => {
+                // One nanosecond past the boot instant, so an answer is never mistaken for a
+                // request (tc1 = 0).
+                let now_ns = (now * 1e9).round() as i64 + 1;
+                if let Some(reply) = timesync_reply(&msg, now_ns) {
+                    replies.push(self.framer.frame(&reply, unix_micros));
+                }
+            }
+            Command::Nothing => {}
+        }
+        Received {
+            authentic: true,
+            replies,
+        }
+    }
+
+    /// Runs one internal step from [`VehicleNode::time`]: first what is due at its start
+    /// (telemetry of the state there, so `time_boot_ms` matches the state; a heartbeat once a
+    /// second and at once when the mode changes, so the ground station sees coasting and
+    /// holding as they start), then the step. Appends the frames to send to `out`.
+    pub fn step(&mut self, unix_micros: u64, out: &mut Vec<Vec<u8>>) {
+        if let Some(tel) = self.runtime.telemetry() {
+            for msg in tel.encode() {
+                out.push(self.framer.frame(&msg, unix_micros));
+            }
+        }
+        let t = self.runtime.time();
+        if t >= self.next_heartbeat || self.runtime.mode() != self.reported_mode {
+            if t >= self.next_heartbeat {
+                self.next_heartbeat += 1.0;
+            }
+            self.reported_mode = self.runtime.mode();
+            out.push(
+                self.framer
+                    .frame(&Heartbeat::Vehicle(self.reported_mode).encode(), unix_micros),
+            );
+        }
+        self.runtime.step();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::paper_robot;
+    use proto::contract::TargetSetpoint;
+    use proto::frame::{encode_v2, FrameParser};
+    use proto::MavMessage;
+
+    fn node() -> VehicleNode {
+        VehicleNode::new(
+            &paper_robot(1).unwrap(),
+            &NodeConfig {
+                system_id: 2,
+                gcs_system_id: 255,
+                signing_key: None,
+                link_id: 0,
+                runtime: RuntimeConfig::default(),
+            },
+        )
+    }
+
+    fn decode(frames: &[Vec<u8>]) -> Vec<MavMessage> {
+        frames
+            .iter()
+            .map(|b| RawFrame::parse(b).unwrap().decode().unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn first_step_sends_telemetry_and_a_heartbeat_then_telemetry_every_20_ms() {
+        let mut n = node();
+        let mut out = Vec::new();
+        n.step(0, &mut out);
+        let msgs = decode(&out);
+        assert_eq!(msgs.len(), 5, "four telemetry messages and a heartbeat");
+        assert!(matches!(msgs[4], MavMessage::HEARTBEAT(_)));
+        out.clear();
+        for _ in 0..19 {
+            n.step(0, &mut out);
+        }
+        assert!(out.is_empty());
+        n.step(0, &mut out);
+        assert_eq!(out.len(), 4);
+        // One sequence counter for everything sent.
+        let seqs: Vec<u8> = out
+            .iter()
+            .map(|b| RawFrame::parse(b).unwrap().seq())
+            .collect();
+        assert_eq!(seqs, vec![5, 6, 7, 8]);
+    }
+
+    #[test]
+    fn setpoints_and_timesync_from_the_ground_station_only() {
+        let mut n = node();
+        let sp = TargetSetpoint {
+            time_of_validity_ms: 10,
+            target_system: 2,
+            position: [0.0, 1.0],
+            velocity: [0.0, 0.0],
+        }
+        .encode();
+        let frame = |m: &MavMessage, sysid: u8| {
+            let mut p = FrameParser::new();
+            p.push(&encode_v2(m, sysid, 190, 0));
+            p.next_frame().unwrap()
+        };
+        assert!(n.on_frame(0.0, &frame(&sp, 255), 0).authentic);
+        assert!(!n.on_frame(0.0, &frame(&sp, 254), 0).authentic);
+        assert_eq!((n.setpoints(), n.drops().wrong_sender), (1, 1));
+        let reply = n.on_frame(0.5, &frame(&proto::contract::timesync_request(7), 255), 0);
+        match &decode(&reply.replies)[..] {
+            [MavMessage::TIMESYNC(d)] => assert_eq!((d.tc1, d.ts1), (500_000_001, 7)),
+            other => panic!("expected one TIMESYNC answer, got {other:?}"),
+        }
+    }
+}
