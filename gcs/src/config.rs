@@ -564,16 +564,78 @@ impl Checker<'_> {
     }
 }
 
+/// What every robot of a scenario shares: the true plant and the controller, checked.
+struct SharedRobot {
+    plant: PlantParams,
+    nominal: NominalParams,
+    lambda: [f64; 2],
+    gains: StaGains,
+}
+
+impl SharedRobot {
+    /// One robot's vehicle from the shared parameters and its own initial state and
+    /// disturbance; `field` is the robot's section (`leader`, `followers[1]`).
+    fn vehicle(
+        &self,
+        c: &Checker<'_>,
+        field: &str,
+        initial: &[f64; 5],
+        d: &DisturbanceConfig,
+    ) -> Result<VehicleConfig, ConfigError> {
+        c.all_finite(&format!("{field}.initial"), initial)?;
+        Ok(VehicleConfig {
+            plant: self.plant,
+            nominal: self.nominal,
+            lambda: self.lambda,
+            gains: self.gains,
+            disturbance: c.disturbance(&format!("{field}.disturbance"), d)?,
+            initial: State::from_array(*initial),
+        })
+    }
+}
+
 impl ScenarioFile {
     /// Checks every field once and builds the [`Scenario`]; `path` names the file in errors.
     pub fn validate(&self, path: &Path) -> Result<Scenario, ConfigError> {
         let c = Checker { path };
+        let (dt, steps) = self.check_time(&c)?;
+        let (delay, delay_steps) = self.check_link(&c, dt)?;
+        let shared = self.check_shared_robot(&c)?;
+        let reference = self.check_reference(&c)?;
+        let leader = self.check_leader(&c, &shared)?;
+        let followers = self.check_followers(&c, &shared, leader.system_id)?;
+        let metrics = self.check_metrics(&c)?;
+        Ok(Scenario {
+            name: self.name.clone(),
+            predictor: self.predictor,
+            dt,
+            steps,
+            delay,
+            delay_steps,
+            leader,
+            reference,
+            followers,
+            metrics,
+        })
+    }
+
+    /// `[time]`: the step dt [s] and the run's length in steps.
+    fn check_time(&self, c: &Checker<'_>) -> Result<(f64, usize), ConfigError> {
         let dt = c.positive("time.step", self.time.step)?;
         let duration = c.positive("time.duration", self.time.duration)?;
         let steps = c.whole_steps("time.duration", duration, dt)?;
+        Ok((dt, steps))
+    }
+
+    /// `[link]`: the delay r [s] and in steps of `dt`.
+    fn check_link(&self, c: &Checker<'_>, dt: f64) -> Result<(f64, usize), ConfigError> {
         let delay = c.non_negative("link.delay", self.link.delay)?;
         let delay_steps = c.whole_steps("link.delay", delay, dt)?;
+        Ok((delay, delay_steps))
+    }
 
+    /// `[plant]` and `[controller]`, which every robot shares.
+    fn check_shared_robot(&self, c: &Checker<'_>) -> Result<SharedRobot, ConfigError> {
         let plant = PlantParams {
             mass: c.positive("plant.mass", self.plant.mass)?,
             inertia: c.positive("plant.inertia", self.plant.inertia)?,
@@ -592,21 +654,16 @@ impl ScenarioFile {
             k1: ctl.k1,
             k2: ctl.k2,
         };
-        let vehicle = |field: &str,
-                       initial: &[f64; 5],
-                       d: &DisturbanceConfig|
-         -> Result<VehicleConfig, ConfigError> {
-            c.all_finite(&format!("{field}.initial"), initial)?;
-            Ok(VehicleConfig {
-                plant,
-                nominal,
-                lambda: ctl.lambda,
-                gains,
-                disturbance: c.disturbance(&format!("{field}.disturbance"), d)?,
-                initial: State::from_array(*initial),
-            })
-        };
+        Ok(SharedRobot {
+            plant,
+            nominal,
+            lambda: ctl.lambda,
+            gains,
+        })
+    }
 
+    /// `[leader.reference]`.
+    fn check_reference(&self, c: &Checker<'_>) -> Result<Reference, ConfigError> {
         let reference = match &self.leader.reference {
             ReferenceConfig::Circle { radius, rate } => Reference::Circle {
                 radius: c.positive("leader.reference.radius", *radius)?,
@@ -617,9 +674,18 @@ impl ScenarioFile {
                 Reference::Hold(Vector2::new(position[0], position[1]))
             }
         };
+        Ok(reference)
+    }
+
+    /// `[leader]`: its vehicle and system id.
+    fn check_leader(
+        &self,
+        c: &Checker<'_>,
+        shared: &SharedRobot,
+    ) -> Result<RobotSpec, ConfigError> {
         let leader = RobotSpec {
             system_id: self.leader.system_id,
-            vehicle: vehicle("leader", &self.leader.initial, &self.leader.disturbance)?,
+            vehicle: shared.vehicle(c, "leader", &self.leader.initial, &self.leader.disturbance)?,
         };
         if leader.system_id == 0 {
             return Err(c.err(
@@ -627,39 +693,69 @@ impl ScenarioFile {
                 "must be 1..=255 (0 is the broadcast id)",
             ));
         }
+        Ok(leader)
+    }
+
+    /// `[[followers]]`: each one's system id (unique, the leader's included), vehicle and
+    /// formation schedule.
+    fn check_followers(
+        &self,
+        c: &Checker<'_>,
+        shared: &SharedRobot,
+        leader_id: u8,
+    ) -> Result<Vec<FollowerSpec>, ConfigError> {
         if self.followers.is_empty() {
             return Err(c.err("followers", "needs at least one [[followers]] entry"));
         }
-        let mut ids = vec![leader.system_id];
+        let mut ids = vec![leader_id];
         let mut followers = Vec::with_capacity(self.followers.len());
         for (i, f) in self.followers.iter().enumerate() {
             let field = format!("followers[{i}]");
-            let default_id = 2 + i;
-            let system_id = match f.system_id {
-                Some(id) => id,
-                None if default_id <= 255 => default_id as u8,
-                None => {
-                    return Err(c.err(
-                        format!("{field}.system_id"),
-                        "must be set: the default 2 + index is over 255",
-                    ))
-                }
-            };
-            if system_id == 0 || ids.contains(&system_id) {
-                return Err(c.err(
-                    format!("{field}.system_id"),
-                    format!("must be 1..=255 and unique across robots, got {system_id} (taken: {ids:?})"),
-                ));
-            }
+            let system_id = Self::follower_id(c, &field, i, f.system_id, &ids)?;
             ids.push(system_id);
             followers.push(FollowerSpec {
                 robot: RobotSpec {
                     system_id,
-                    vehicle: vehicle(&field, &f.initial, &f.disturbance)?,
+                    vehicle: shared.vehicle(c, &field, &f.initial, &f.disturbance)?,
                 },
                 schedule: c.schedule(&format!("{field}.formation"), &f.formation)?,
             });
         }
+        Ok(followers)
+    }
+
+    /// Follower `index`'s system id: as given or 2 + index, never 0 nor one in `taken`.
+    fn follower_id(
+        c: &Checker<'_>,
+        field: &str,
+        index: usize,
+        given: Option<u8>,
+        taken: &[u8],
+    ) -> Result<u8, ConfigError> {
+        let default_id = 2 + index;
+        let system_id = match given {
+            Some(id) => id,
+            None if default_id <= 255 => default_id as u8,
+            None => {
+                return Err(c.err(
+                    format!("{field}.system_id"),
+                    "must be set: the default 2 + index is over 255",
+                ))
+            }
+        };
+        if system_id == 0 || taken.contains(&system_id) {
+            return Err(c.err(
+                format!("{field}.system_id"),
+                format!(
+                    "must be 1..=255 and unique across robots, got {system_id} (taken: {taken:?})"
+                ),
+            ));
+        }
+        Ok(system_id)
+    }
+
+    /// `[metrics]`: the windows, in order.
+    fn check_metrics(&self, c: &Checker<'_>) -> Result<MetricWindows, ConfigError> {
         let m = &self.metrics;
         let metrics = MetricWindows {
             from: c.non_negative("metrics.from", m.from)?,
@@ -672,18 +768,7 @@ impl ScenarioFile {
                 "must satisfy from <= switch <= after_switch_from",
             ));
         }
-        Ok(Scenario {
-            name: self.name.clone(),
-            predictor: self.predictor,
-            dt,
-            steps,
-            delay,
-            delay_steps,
-            leader,
-            reference,
-            followers,
-            metrics,
-        })
+        Ok(metrics)
     }
 }
 
