@@ -7,7 +7,7 @@ use crate::formation::{FormationSchedule, OffsetChange};
 use crate::predictor::PredictorKind;
 use nalgebra::{Vector2, Vector4};
 use serde::Deserialize;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use vehicle_sim::{
     Disturbance, NominalParams, PlantParams, Sinusoid, StaGains, State, VehicleConfig,
 };
@@ -16,36 +16,9 @@ use vehicle_sim::{
 /// runs without any file.
 pub const PAPER_TOML: &str = include_str!("../../configs/paper.toml");
 
-/// Why a configuration was refused.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// The file could not be read.
-    #[error("{path}: cannot read: {source}")]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// The file is not valid TOML or does not match the schema (unknown key, wrong type).
-    #[error("{path}: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// The parser's message, which names the key and the line.
-        message: String,
-    },
-    /// A field holds a value outside what is allowed.
-    #[error("{path}: field `{field}`: {message}")]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// Dotted path of the field, e.g. `followers[1].formation[0].at`.
-        field: String,
-        /// What is wrong and what would be valid.
-        message: String,
-    },
-}
+/// Why a configuration was refused: the same error as a vehicle file's, with the scenario
+/// file's path and the dotted field, e.g. `followers[1].formation[0].at`.
+pub type ConfigError = vehicle_sim::FileError;
 
 /// Time stepping.
 #[derive(Debug, Clone, Deserialize)]

@@ -9,9 +9,10 @@ use crate::vehicle::VehicleConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Why a vehicle file was refused.
+/// Why a TOML file was refused: a vehicle file here, a scenario file in the ground station
+/// (`gcs::config::ConfigError` is this type). Every message starts with the file's path.
 #[derive(Debug, thiserror::Error)]
-pub enum VehicleFileError {
+pub enum FileError {
     /// The file could not be read.
     #[error("{path}: cannot read: {source}")]
     Read {
@@ -20,22 +21,22 @@ pub enum VehicleFileError {
         /// The I/O error.
         source: std::io::Error,
     },
-    /// Not valid TOML or not this schema (the message names the key).
+    /// The file is not valid TOML or does not match the schema (unknown key, wrong type).
     #[error("{path}: {message}")]
     Parse {
         /// The file.
         path: PathBuf,
-        /// The parser's message.
+        /// The parser's message, which names the key and the line.
         message: String,
     },
-    /// A value out of range.
+    /// A field holds a value outside what is allowed.
     #[error("{path}: field `{field}`: {message}")]
     Invalid {
         /// The file.
         path: PathBuf,
-        /// The field.
+        /// Dotted path of the field, e.g. `gains.k2[1]` or `followers[1].formation[0].at`.
         field: String,
-        /// What is allowed.
+        /// What is wrong and what would be valid.
         message: String,
     },
 }
@@ -78,12 +79,12 @@ impl VehicleFile {
     }
 
     /// Reads and checks a vehicle file.
-    pub fn load(path: &Path) -> Result<VehicleConfig, VehicleFileError> {
-        let text = std::fs::read_to_string(path).map_err(|source| VehicleFileError::Read {
+    pub fn load(path: &Path) -> Result<VehicleConfig, FileError> {
+        let text = std::fs::read_to_string(path).map_err(|source| FileError::Read {
             path: path.to_path_buf(),
             source,
         })?;
-        let file: VehicleFile = toml::from_str(&text).map_err(|e| VehicleFileError::Parse {
+        let file: VehicleFile = toml::from_str(&text).map_err(|e| FileError::Parse {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
@@ -91,8 +92,8 @@ impl VehicleFile {
     }
 
     /// Checks every value and builds the [`VehicleConfig`].
-    pub fn check(&self, path: &Path) -> Result<VehicleConfig, VehicleFileError> {
-        let invalid = |field: &str, message: String| VehicleFileError::Invalid {
+    pub fn check(&self, path: &Path) -> Result<VehicleConfig, FileError> {
+        let invalid = |field: &str, message: String| FileError::Invalid {
             path: path.to_path_buf(),
             field: field.to_string(),
             message,

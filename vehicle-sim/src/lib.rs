@@ -13,7 +13,7 @@ pub mod vehicle;
 
 pub use controller::{ControlOutput, Controller, NominalParams, StaGains, SuperTwisting, Target};
 pub use disturbance::{Disturbance, Sinusoid};
-pub use file::{paper_robot, VehicleFile, VehicleFileError};
+pub use file::{paper_robot, FileError, VehicleFile};
 pub use plant::{Input, PlantParams, State, Unicycle};
 pub use runtime::{RuntimeConfig, SetpointOutcome, VehicleRuntime};
 pub use vehicle::{Vehicle, VehicleConfig};
