@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -393,8 +394,17 @@ fn superscript(n: i32) -> String {
     s
 }
 
-/// Draws mesh, series, vertical lines, markers and legend into `area`. It is
-/// generic over the y axis so the linear and log charts share one body.
+/// The chart every drawing step works on: a linear x axis and a linear or log y axis
+/// (`YC`, the y coordinate's type).
+type Chart<'a, 'b, YC> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, YC>>;
+
+/// What a drawing step returns: plotters' error when the backend fails.
+type DrawResult<T = ()> =
+    Result<T, DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>>;
+
+/// Draws mesh, series, vertical lines, markers and legend into `area`, in that order, so
+/// later layers sit on top. It is generic over the y axis so the linear and log charts
+/// share one body.
 fn draw_chart<Y>(
     area: &DrawingArea<BitMapBackend<'_>, Shift>,
     figure: &Figure,
@@ -402,16 +412,35 @@ fn draw_chart<Y>(
     x_range: Range<f64>,
     y_spec: Y,
     y_formatter: Option<&dyn Fn(&f64) -> String>,
-) -> Result<(), DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>>
+) -> DrawResult
 where
     Y: AsRangedCoord<Value = f64>,
     Y::CoordDescType: ValueFormatter<f64>,
 {
     let mut chart = layout.builder(area).build_cartesian_2d(x_range, y_spec)?;
+    draw_mesh(&mut chart, figure, layout, y_formatter)?;
+    let any_label = draw_series(&mut chart, figure, layout)?;
+    let notes = NotePlacer::new(area, &chart, layout);
+    draw_vertical_lines(&mut chart, figure, layout, &notes)?;
+    draw_markers(&mut chart, figure, layout, &notes)?;
+    if any_label {
+        draw_legend(&mut chart, layout)?;
+    }
+    Ok(())
+}
+
+/// Grid, tick labels (through `y_formatter` when given) and axis descriptions.
+fn draw_mesh<YC>(
+    chart: &mut Chart<'_, '_, YC>,
+    figure: &Figure,
+    layout: &Layout,
+    y_formatter: Option<&dyn Fn(&f64) -> String>,
+) -> DrawResult
+where
+    YC: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
     let tick_font = (FONT_FAMILY, layout.tick_px).into_font();
     let desc_font = (FONT_FAMILY, layout.desc_px).into_font();
-    let note_font = (FONT_FAMILY, layout.note_px).into_font();
-
     let mut mesh = chart.configure_mesh();
     mesh.x_desc(&figure.x_label)
         .y_desc(&figure.y_label)
@@ -422,8 +451,19 @@ where
     if let Some(f) = y_formatter {
         mesh.y_label_formatter(f);
     }
-    mesh.draw()?;
+    mesh.draw()
+}
 
+/// Every series as lines in its palette colour, with a dot for each point isolated between
+/// gaps, registering labelled ones for the legend; says whether any series has a label.
+fn draw_series<YC>(
+    chart: &mut Chart<'_, '_, YC>,
+    figure: &Figure,
+    layout: &Layout,
+) -> DrawResult<bool>
+where
+    YC: Ranged<ValueType = f64>,
+{
     let log_y = figure.log_y;
     let mut any_label = false;
     for (i, series) in figure.series.iter().enumerate() {
@@ -450,23 +490,64 @@ where
             .map(|p| Circle::new(p[0], layout.line_width.max(2), colour.filled()));
         chart.draw_series(dots)?;
     }
+    Ok(any_label)
+}
 
-    let x_now = chart.x_range();
-    let y_now = chart.y_range();
-    let plot_right = chart.backend_coord(&(x_now.end, y_now.start)).0;
-    // A label goes right of its anchor unless it would run past the plot's
-    // right edge, then left of it, so it is never cut off by the frame.
-    let place = |anchor_px: i32, gap: i32, text: &str| {
-        let width = area
-            .estimate_text_size(text, &TextStyle::from(note_font.clone()))
+/// Places the text notes of vertical lines and markers inside the plot.
+struct NotePlacer<'a, 'b> {
+    area: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+    font: FontDesc<'static>,
+    /// Pixel x of the plot's right edge.
+    plot_right: i32,
+}
+
+impl<'a, 'b> NotePlacer<'a, 'b> {
+    fn new<YC: Ranged<ValueType = f64>>(
+        area: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+        chart: &Chart<'_, '_, YC>,
+        layout: &Layout,
+    ) -> Self {
+        let x_now = chart.x_range();
+        let y_now = chart.y_range();
+        Self {
+            area,
+            font: (FONT_FAMILY, layout.note_px).into_font(),
+            plot_right: chart.backend_coord(&(x_now.end, y_now.start)).0,
+        }
+    }
+
+    /// Side and pixel offset for `text` beside `anchor_px`. A label goes right of its
+    /// anchor unless it would run past the plot's right edge, then left of it, so it is
+    /// never cut off by the frame.
+    fn place(&self, anchor_px: i32, gap: i32, text: &str) -> (HPos, i32) {
+        let width = self
+            .area
+            .estimate_text_size(text, &TextStyle::from(self.font.clone()))
             .map_or(0, |(w, _)| w as i32);
-        if anchor_px + gap + width <= plot_right {
+        if anchor_px + gap + width <= self.plot_right {
             (HPos::Left, gap)
         } else {
             (HPos::Right, -gap)
         }
-    };
+    }
 
+    /// The notes' text style, anchored at `h` horizontally and `v` vertically.
+    fn style(&self, h: HPos, v: VPos) -> TextStyle<'static> {
+        TextStyle::from(self.font.clone()).pos(Pos::new(h, v))
+    }
+}
+
+/// Dashed vertical lines across the whole plot, each labelled at its top.
+fn draw_vertical_lines<YC>(
+    chart: &mut Chart<'_, '_, YC>,
+    figure: &Figure,
+    layout: &Layout,
+    notes: &NotePlacer<'_, '_>,
+) -> DrawResult
+where
+    YC: Ranged<ValueType = f64>,
+{
+    let y_now = chart.y_range();
     let line_style = BLACK.mix(0.7).stroke_width(layout.line_width.max(1));
     for (x, label) in &figure.vertical_lines {
         if !usable(*x) {
@@ -480,21 +561,33 @@ where
             line_style,
         ))?;
         if !label.is_empty() {
-            let (h, dx) = place(chart.backend_coord(&(x, y_now.end)).0, 4, label);
-            let style = TextStyle::from(note_font.clone()).pos(Pos::new(h, VPos::Top));
+            let (h, dx) = notes.place(chart.backend_coord(&(x, y_now.end)).0, 4, label);
+            let style = notes.style(h, VPos::Top);
             chart.draw_series(std::iter::once(
                 EmptyElement::at((x, y_now.end)) + Text::new(label.to_string(), (dx, 4), style),
             ))?;
         }
     }
+    Ok(())
+}
 
+/// Labelled black dots, e.g. robot positions at the formation switch.
+fn draw_markers<YC>(
+    chart: &mut Chart<'_, '_, YC>,
+    figure: &Figure,
+    layout: &Layout,
+    notes: &NotePlacer<'_, '_>,
+) -> DrawResult
+where
+    YC: Ranged<ValueType = f64>,
+{
     for m in &figure.markers {
-        if !drawable(m.x, m.y, log_y) {
+        if !drawable(m.x, m.y, figure.log_y) {
             continue;
         }
         let gap = layout.marker_radius + 3;
-        let (h, dx) = place(chart.backend_coord(&(m.x, m.y)).0, gap, &m.label);
-        let style = TextStyle::from(note_font.clone()).pos(Pos::new(h, VPos::Bottom));
+        let (h, dx) = notes.place(chart.backend_coord(&(m.x, m.y)).0, gap, &m.label);
+        let style = notes.style(h, VPos::Bottom);
         chart.draw_series(std::iter::once(
             EmptyElement::at((m.x, m.y))
                 // A white rim keeps the dot visible on top of a line of any colour.
@@ -503,17 +596,21 @@ where
                 + Text::new(m.label.clone(), (dx, -2), style),
         ))?;
     }
-
-    if any_label {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .label_font((FONT_FAMILY, layout.tick_px).into_font())
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.5))
-            .draw()?;
-    }
     Ok(())
+}
+
+/// The legend of the labelled series, top right.
+fn draw_legend<'a, 'b: 'a, YC>(chart: &mut Chart<'a, 'b, YC>, layout: &Layout) -> DrawResult
+where
+    YC: Ranged<ValueType = f64>,
+{
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font((FONT_FAMILY, layout.tick_px).into_font())
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.5))
+        .draw()
 }
 
 /// Splits `points` into runs of drawable points (a skipped point breaks the
