@@ -13,6 +13,7 @@ use gcs::net::{self, Attachment, NetConfig, NetOutcome};
 use gcs::report::{summary_table, SummaryDoc};
 use gcs::{PredictorKind, Scenario};
 use proto::address::Endpoint;
+use proto::contract::{GCS_SYSTEM_ID, TARGET_RATE_HZ};
 use proto::signing::SigningKey;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -43,10 +44,10 @@ struct NetArgs {
     #[arg(long)]
     forward: Vec<Endpoint>,
     /// The ground station's MAVLink system id.
-    #[arg(long, default_value_t = 255)]
+    #[arg(long, default_value_t = GCS_SYSTEM_ID)]
     system_id: u8,
     /// Setpoint rate [Hz].
-    #[arg(long, default_value_t = 50.0)]
+    #[arg(long, default_value_t = TARGET_RATE_HZ)]
     rate: f64,
     /// Do not print the status table once a second.
     #[arg(long)]

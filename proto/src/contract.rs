@@ -480,11 +480,6 @@ impl TelemetryAssembler {
     pub fn latest(&self, sysid: u8) -> Option<&VehicleTelemetry> {
         self.latest.get(&sysid)
     }
-
-    /// Every vehicle's newest complete sample.
-    pub fn all_latest(&self) -> impl Iterator<Item = (u8, &VehicleTelemetry)> {
-        self.latest.iter().map(|(s, t)| (*s, t))
-    }
 }
 
 /// TIMESYNC request from the ground station: tc1 = 0, ts1 = its time [ns].
@@ -584,6 +579,17 @@ mod tests {
             VehicleMode::from_custom_mode(3),
             Err(ContractError::UnknownMode(3))
         );
+    }
+
+    #[test]
+    fn telemetry_is_sent_as_the_contract_lists_it() {
+        use mavlink::Message;
+        let names: Vec<_> = sample(20)
+            .encode()
+            .iter()
+            .map(|m| m.message_name())
+            .collect();
+        assert_eq!(names, TELEMETRY_MESSAGES);
     }
 
     #[test]

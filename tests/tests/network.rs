@@ -5,6 +5,7 @@
 mod common;
 
 use common::*;
+use proto::contract::TELEMETRY_MESSAGES;
 use proto::tlog::TlogReader;
 use std::collections::HashMap;
 use std::path::Path;
@@ -108,15 +109,11 @@ fn paper_scenario_over_udp_holds_the_formation_and_robust_beats_none() {
     let report = pymavlink_tlog(&tlog);
     assert_eq!(report["monotonic"], true, "{report}");
     assert_eq!(report["bad"], 0, "{report}");
-    for kind in [
-        "HEARTBEAT",
-        "SET_POSITION_TARGET_LOCAL_NED",
-        "LOCAL_POSITION_NED",
-        "ATTITUDE",
-        "POSITION_TARGET_LOCAL_NED",
-        "DEBUG_VECT",
-        "TIMESYNC",
-    ] {
+    let kinds = ["HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED"]
+        .into_iter()
+        .chain(TELEMETRY_MESSAGES)
+        .chain(["TIMESYNC"]);
+    for kind in kinds {
         let n = report["types"][kind].as_u64().unwrap_or(0);
         assert!(n > 20, "{kind}: {n} in {report}");
     }
