@@ -4,9 +4,11 @@
 //!
 //! Pure cores (`address`, `frame`, `contract`, `route`, `link`, `tlog`,
 //! `signing`) hold all the logic and never touch a clock or a socket;
-//! `transport` and `relay` are the thin I/O shells around them.
+//! `transport` and `relay` are the thin I/O shells around them, and `clock`
+//! is the one place that reads the wall clock, for those shells.
 
 pub mod address;
+pub mod clock;
 pub mod contract;
 pub mod frame;
 pub mod link;

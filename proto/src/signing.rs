@@ -682,10 +682,7 @@ mod tests {
         let sender =
             SigningData::from_config(SigningConfig::new(*test_key().as_bytes(), 9, true, false));
         sender.sign_message(&mut raw);
-        let now = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap()
-            .as_micros() as u64;
+        let now = crate::clock::unix_micros_now();
         let mut v = Verifier::new(test_key(), false);
         let f = RawFrame::parse(raw.raw_bytes()).unwrap();
         assert_eq!(f.signature().unwrap().link_id, 9);

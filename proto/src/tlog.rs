@@ -4,12 +4,12 @@
 //!
 //! The writer buffers; the caller chooses when to flush (the runtime flushes
 //! at least once a second so a crash loses at most a second of log), and it
-//! flushes on drop.
+//! flushes on drop. It never reads the clock: the caller passes each record's
+//! time (from [`crate::clock::unix_micros_now`] in the I/O shells).
 
 use std::fs::File;
 use std::io::{self, BufReader, BufWriter, Read, Write};
 use std::path::Path;
-use std::time::{SystemTime, UNIX_EPOCH};
 
 use crate::frame::{FrameError, RawFrame, SIGNATURE_LEN, STX_V1, STX_V2};
 
@@ -27,14 +27,6 @@ pub enum TlogError {
         /// What was wrong with the frame.
         source: FrameError,
     },
-}
-
-/// Microseconds since the UNIX epoch, now.
-pub fn unix_micros_now() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_micros() as u64)
-        .unwrap_or(0)
 }
 
 /// Appends frames to a `.tlog`. Dropping it flushes (through the inner
@@ -63,11 +55,6 @@ impl<W: Write> TlogWriter<W> {
     pub fn write(&mut self, unix_micros: u64, frame: &[u8]) -> io::Result<()> {
         self.out.write_all(&unix_micros.to_be_bytes())?;
         self.out.write_all(frame)
-    }
-
-    /// Log `frame` stamped with the current wall-clock time.
-    pub fn write_now(&mut self, frame: &RawFrame) -> io::Result<()> {
-        self.write(unix_micros_now(), frame.bytes())
     }
 
     /// Push buffered records to the sink.
@@ -289,14 +276,13 @@ mod tests {
         let path = dir.join("t.tlog");
         {
             let mut w = TlogWriter::create(&path).unwrap();
-            let f = RawFrame::parse(&frames()[1]).unwrap();
-            w.write_now(&f).unwrap();
+            w.write(1_700_000_000_000_001, &frames()[1]).unwrap();
         }
         let recs: Vec<_> = TlogReader::open(&path).unwrap().collect();
         assert_eq!(recs.len(), 1);
         let rec = recs[0].as_ref().unwrap();
         assert_eq!(rec.frame.bytes(), &frames()[1][..]);
-        assert!(rec.unix_micros > 1_600_000_000_000_000);
+        assert_eq!(rec.unix_micros, 1_700_000_000_000_001);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -11,11 +11,11 @@
 use anyhow::{bail, Context};
 use clap::Parser;
 use proto::address::Endpoint;
+use proto::clock::unix_micros_now;
 use proto::contract::{
     timesync_reply, Heartbeat, TargetSetpoint, GCS_SYSTEM_ID, VEHICLE_COMPONENT_ID,
 };
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
-use proto::tlog::unix_micros_now;
 use proto::transport::{Transport, TransportSender};
 use proto::MavMessage;
 use std::io::Write;
