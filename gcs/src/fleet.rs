@@ -5,6 +5,9 @@
 //! dies (PR_SET_PDEATHSIG), so none is ever orphaned.
 
 use anyhow::{bail, Context};
+use nix::sys::prctl::set_pdeathsig;
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
 use std::io::{BufRead, BufReader};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -77,15 +80,10 @@ pub fn spawn_ready(
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(log_file);
-    // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
-    unsafe {
-        cmd.pre_exec(|| {
-            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            Ok(())
-        });
-    }
+    let die_with_parent = || set_pdeathsig(Signal::SIGTERM).map_err(std::io::Error::from);
+    // SAFETY: the hook runs in the child between fork and exec, where only async-signal-safe
+    // calls are allowed; it makes one prctl(2) system call and allocates nothing.
+    unsafe { cmd.pre_exec(die_with_parent) };
     let mut child = cmd
         .spawn()
         .with_context(|| format!("starting {}", program.display()))?;
@@ -125,9 +123,10 @@ pub fn ready_field<'a>(line: &'a str, key: &str) -> Option<&'a str> {
 /// Stops every child: SIGTERM, then up to `grace` to exit, then SIGKILL. Always reaps.
 pub fn stop_all(children: &mut [ChildProcess], grace: Duration) {
     for c in children.iter() {
-        // SAFETY: sending a signal to a child we own and have not reaped.
-        unsafe {
-            libc::kill(c.child.id() as libc::pid_t, libc::SIGTERM);
+        // The pid still names our child: it is not reaped yet, so it cannot have been reused.
+        // Should the signal fail, the loop below still kills and reaps the child.
+        if let Ok(pid) = i32::try_from(c.child.id()) {
+            let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
         }
     }
     let deadline = Instant::now() + grace;
@@ -158,5 +157,35 @@ pub struct Fleet {
 impl Drop for Fleet {
     fn drop(&mut self) {
         stop_all(&mut self.children, Duration::from_secs(3));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::process::ExitStatusExt;
+
+    #[test]
+    fn child_reports_ready_and_stops_on_sigterm() {
+        let dir = std::env::temp_dir().join(format!("gcs-fleet-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let args = [
+            "-c".to_string(),
+            "echo READY x=1; exec sleep 30".to_string(),
+        ];
+        let child = spawn_ready(
+            "sleeper",
+            Path::new("/bin/sh"),
+            &args,
+            &dir.join("sleeper.log"),
+            Duration::from_secs(10),
+        )
+        .unwrap();
+        assert_eq!(ready_field(&child.ready, "x"), Some("1"));
+        let mut children = vec![child];
+        stop_all(&mut children, Duration::from_secs(5));
+        let status = children[0].child.try_wait().unwrap().expect("reaped");
+        assert_eq!(status.signal(), Some(Signal::SIGTERM as i32), "{status:?}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 }
