@@ -469,22 +469,16 @@ impl FrameEncoder {
 
     /// Serialize `msg` as the next MAVLink 2 frame.
     pub fn encode(&mut self, msg: &MavMessage) -> Vec<u8> {
-        let bytes = encode_v2(msg, self.sysid, self.compid, self.seq);
-        self.seq = self.seq.wrapping_add(1);
-        bytes
+        let seq = self.next_seq();
+        encode_v2(msg, self.sysid, self.compid, seq)
     }
 
-    /// Serialize `msg` as the next MAVLink 2 frame, signed by `signer`
-    /// (see [`crate::signing`]).
-    pub fn encode_signed(
-        &mut self,
-        msg: &MavMessage,
-        signer: &mut crate::signing::Signer,
-        now_unix_micros: u64,
-    ) -> Vec<u8> {
-        let bytes = signer.encode_signed(msg, self.sysid, self.compid, self.seq, now_unix_micros);
+    /// Takes the sequence number of the next frame, for a layer above that builds the
+    /// frame bytes itself (a signed frame is encoded and signed in one go).
+    pub fn next_seq(&mut self) -> u8 {
+        let seq = self.seq;
         self.seq = self.seq.wrapping_add(1);
-        bytes
+        seq
     }
 }
 

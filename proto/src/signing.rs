@@ -12,6 +12,9 @@
 //!
 //! Pure core: nothing here reads a clock; callers pass UNIX time in
 //! microseconds. Only [`SigningKey::load`] touches the file system.
+//!
+//! It builds on [`crate::frame`], which parses the signature block but knows
+//! nothing of keys; the dependency goes one way, signing to frame.
 
 use std::collections::HashMap;
 use std::fmt;
@@ -313,7 +316,11 @@ impl Framer {
     /// The next frame carrying `msg`, stamped (when signing) with `now_unix_micros`.
     pub fn frame(&mut self, msg: &MavMessage, now_unix_micros: u64) -> Vec<u8> {
         match &mut self.signer {
-            Some(s) => self.encoder.encode_signed(msg, s, now_unix_micros),
+            Some(s) => {
+                let (sysid, compid) = (self.encoder.sysid, self.encoder.compid);
+                let seq = self.encoder.next_seq();
+                s.encode_signed(msg, sysid, compid, seq, now_unix_micros)
+            }
             None => self.encoder.encode(msg),
         }
     }
@@ -687,6 +694,26 @@ mod tests {
         let f = RawFrame::parse(raw.raw_bytes()).unwrap();
         assert_eq!(f.signature().unwrap().link_id, 9);
         assert_eq!(v.check(&f, now), Ok(()));
+    }
+
+    #[test]
+    fn framer_numbers_frames_and_signs_them() {
+        let mut plain = Framer::new(1, 1, None);
+        let mut enc = crate::frame::FrameEncoder::new(1, 1);
+        for _ in 0..2 {
+            assert_eq!(
+                plain.frame(&heartbeat(), JAN_2025_US),
+                enc.encode(&heartbeat())
+            );
+        }
+        let mut signed = Framer::new(3, 7, Some(Signer::new(test_key(), 0)));
+        assert!(signed.signs() && !plain.signs());
+        let mut v = Verifier::new(test_key(), false);
+        for seq in 0..3u8 {
+            let f = RawFrame::parse(&signed.frame(&heartbeat(), JAN_2025_US)).unwrap();
+            assert_eq!((f.seq(), f.sysid(), f.compid()), (seq, 3, 7));
+            assert_eq!(v.check(&f, JAN_2025_US), Ok(()));
+        }
     }
 
     #[test]
