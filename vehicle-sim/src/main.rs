@@ -14,7 +14,7 @@ use clap::Parser;
 use proto::address::Endpoint;
 use proto::contract::GCS_SYSTEM_ID;
 use proto::signing::SigningKey;
-use proto::tlog::unix_micros_now;
+use proto::clock::unix_micros_now;
 use proto::transport::{Transport, TransportSender};
 use std::io::Write;
 use std::path::PathBuf;
