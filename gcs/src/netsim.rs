@@ -144,8 +144,10 @@ impl std::fmt::Debug for NetWorld {
     }
 }
 
+/// `d` in whole microseconds, rounded up: the world's clock ticks in microseconds, and a
+/// frame due within a microsecond is released at its end, never before it is due.
 fn micros(d: Duration) -> u64 {
-    u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
+    u64::try_from(d.as_nanos().div_ceil(1000)).unwrap_or(u64::MAX)
 }
 
 impl NetWorld {

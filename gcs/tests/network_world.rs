@@ -499,17 +499,19 @@ fn signed_follower_refuses_and_counts_every_forged_setpoint() {
         world.deliver_to_vehicle(2, &wrong.encode_signed(&lure(), 255, 190, 0, t0));
         world.run_until(world.now() + Duration::from_micros(500)).unwrap();
     }
-    // Replays of genuine frames already delivered, captured from the ground station's own
-    // log (written up to its last once-a-second flush).
+    // Replays of genuine frames it has already received (sent more than r ago), captured
+    // from the ground station's own log (written up to its last once-a-second flush).
+    let now_unix = EPOCH_UNIX_MICROS + world.now().as_micros() as u64;
     let genuine: Vec<Vec<u8>> = TlogReader::open(cfg.out.join("telemetry.tlog"))
         .unwrap()
         .map_while(Result::ok)
+        .filter(|rec| rec.unix_micros + 500_000 <= now_unix)
         .map(|rec| rec.frame)
         .filter(|f| f.sysid() == 255 && f.target_system() == 2 && f.is_signed())
         .map(|f| f.into_bytes())
         .collect();
-    assert!(genuine.len() >= ATTACK, "only {} genuine frames", genuine.len());
-    for g in &genuine[..ATTACK] {
+    assert!(genuine.len() > 100, "only {} genuine frames", genuine.len());
+    for g in genuine.iter().cycle().take(ATTACK) {
         world.deliver_to_vehicle(2, g);
     }
     // MAVLink 1 cannot be signed.
