@@ -42,7 +42,7 @@ pub fn sibling_binary(name: &str) -> anyhow::Result<PathBuf> {
             "-p",
             "vehicle-sim",
             "-p",
-            "formation-proto",
+            "link-emu",
             "--manifest-path",
         ])
         .arg(&workspace);

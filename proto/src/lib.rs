@@ -1,16 +1,15 @@
 //! The formation manager's wire layer: MAVLink framing, the message contract
-//! shared by the ground station and the vehicles, transports, telemetry logs
-//! and the link emulator used to put a delay between them.
+//! shared by the ground station and the vehicles, transports and telemetry
+//! logs. The link emulator that puts a delay between them builds on this
+//! crate and lives in its own (`link-emu`).
 //!
-//! Pure cores (`address`, `frame`, `contract`, `route`, `link`, `tlog`,
-//! `signing`) hold all the logic and never touch a clock or a socket;
-//! `transport` and `relay` are the thin I/O shells around them.
+//! Pure cores (`address`, `frame`, `contract`, `route`, `tlog`, `signing`)
+//! hold all the logic and never touch a clock or a socket; `transport` is the
+//! thin I/O shell around them.
 
 pub mod address;
 pub mod contract;
 pub mod frame;
-pub mod link;
-pub mod relay;
 pub mod route;
 pub mod signing;
 pub mod tlog;

@@ -35,7 +35,7 @@ pub fn bin(name: &str) -> PathBuf {
                 "-p",
                 "vehicle-sim",
                 "-p",
-                "formation-proto",
+                "link-emu",
             ]);
             if !cfg!(debug_assertions) {
                 cmd.arg("--release");

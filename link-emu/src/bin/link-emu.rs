@@ -14,9 +14,9 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
+use link_emu::link::{FaultConfig, GilbertElliott, Outage};
+use link_emu::relay::{Relay, RelayConfig, RelayStats};
 use proto::address::Endpoint;
-use proto::link::{FaultConfig, GilbertElliott, Outage};
-use proto::relay::{Relay, RelayConfig, RelayStats};
 
 /// Relay MAVLink between two endpoints with an emulated delay and faults.
 /// Percentages are 0..=100, times are seconds >= 0; every `-down` option

@@ -7,10 +7,10 @@ use std::net::{SocketAddr, UdpSocket};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use link_emu::link::{DirectionConfig, FaultConfig, FaultyLine, GilbertElliott, Outage};
+use link_emu::relay::{percentile, Relay, RelayConfig};
 use proto::contract::{Heartbeat, TargetSetpoint};
 use proto::frame::{encode_v2, FrameParser};
-use proto::link::{DirectionConfig, FaultConfig, FaultyLine, GilbertElliott, Outage};
-use proto::relay::{percentile, Relay, RelayConfig};
 
 const N: usize = 10_000;
 

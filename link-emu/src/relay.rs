@@ -16,11 +16,11 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crate::address::Endpoint;
 use crate::link::{
     Direction, DirectionConfig, FaultConfig, FaultError, FaultStats, FaultyLine, Packet,
 };
-use crate::transport::{Transport, TransportError, TransportSender};
+use proto::address::Endpoint;
+use proto::transport::{Transport, TransportError, TransportSender};
 
 /// How long before a deadline the release thread stops sleeping and starts
 /// yielding, to absorb the OS's sleep overshoot.
@@ -413,8 +413,9 @@ pub fn percentile(samples: &[u64], pct: f64) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frame::encode_v2;
-    use mavlink::dialects::common::{MavMessage, TIMESYNC_DATA};
+    use proto::dialect::TIMESYNC_DATA;
+    use proto::frame::encode_v2;
+    use proto::MavMessage;
     use tokio::time::timeout;
 
     #[test]
@@ -493,7 +494,7 @@ mod tests {
         let msg = |tc1| MavMessage::TIMESYNC(TIMESYNC_DATA { tc1, ts1: 1 });
         // Everyone speaks first so the relay learns where they are. The
         // heartbeat is routed at release time, by when the vehicles are known.
-        let hb = crate::contract::Heartbeat::Gcs.encode();
+        let hb = proto::contract::Heartbeat::Gcs.encode();
         gcs.send(&encode_v2(&hb, 255, 190, 0), 0).await.unwrap();
         v1.send(&encode_v2(&msg(1), 1, 1, 0), 0).await.unwrap();
         v2.send(&encode_v2(&msg(2), 2, 1, 0), 0).await.unwrap();
@@ -514,7 +515,7 @@ mod tests {
         }
 
         // A setpoint for vehicle 2 reaches only vehicle 2.
-        let sp = crate::contract::TargetSetpoint {
+        let sp = proto::contract::TargetSetpoint {
             time_of_validity_ms: 5,
             target_system: 2,
             position: [1.0, 2.0],

@@ -1,0 +1,13 @@
+//! The link emulator of the formation manager: a constant delay and seeded
+//! faults (loss, bursts, jitter, duplication, reordering, corruption,
+//! outages) between a ground-station side and a vehicle side, on whole
+//! MAVLink frames.
+//!
+//! `link` is the pure core (what leaves a link direction and when; no clock,
+//! no socket); `relay` is the thin I/O shell that feeds it frames from two
+//! `proto` transports and sends what it releases. The `link-emu` binary
+//! (feature `cli`, on by default) parses the command line and runs a relay.
+//! `docs/faults.md` describes the faults for users.
+
+pub mod link;
+pub mod relay;
