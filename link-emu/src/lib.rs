@@ -4,10 +4,13 @@
 //! MAVLink frames.
 //!
 //! `link` is the pure core (what leaves a link direction and when; no clock,
-//! no socket); `relay` is the thin I/O shell that feeds it frames from two
-//! `proto` transports and sends what it releases. The `link-emu` binary
-//! (feature `cli`, on by default) parses the command line and runs a relay.
+//! no socket); `spec` is the one vocabulary of the options, read from the
+//! command line or a file and checked into `link`'s configs; `relay` is the
+//! thin I/O shell that feeds the core frames from two `proto` transports and
+//! sends what it releases. The `link-emu` binary (feature `cli`, on by
+//! default) parses the command line and runs a relay.
 //! `docs/faults.md` describes the faults for users.
 
 pub mod link;
 pub mod relay;
+pub mod spec;

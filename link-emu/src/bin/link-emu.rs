@@ -10,12 +10,11 @@
 //! both directions ([`RelayStats::stats_line`]) and exits with status 0.
 
 use std::io::Write;
-use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use link_emu::link::{FaultConfig, GilbertElliott, Outage};
-use link_emu::relay::{Relay, RelayConfig, RelayStats};
+use link_emu::relay::{Relay, RelayStats};
+use link_emu::spec::{self, LinkSpec, ValueError};
 use proto::address::Endpoint;
 
 /// Relay MAVLink between two endpoints with an emulated delay and faults.
@@ -32,10 +31,10 @@ struct Args {
     b: Endpoint,
     /// One-way delay a -> b in seconds.
     #[arg(long, default_value = "0", value_parser = seconds, value_name = "SECONDS")]
-    delay_down: Duration,
+    delay_down: f64,
     /// One-way delay b -> a in seconds.
     #[arg(long, default_value = "0", value_parser = seconds, value_name = "SECONDS")]
-    delay_up: Duration,
+    delay_up: f64,
     /// Seed of every fault decision; the same seed and traffic give the
     /// same faults.
     #[arg(long, default_value_t = 1)]
@@ -46,47 +45,61 @@ struct Args {
     up: UpFaults,
 }
 
+impl Args {
+    /// The options in the vocabulary a scenario file uses, so both are
+    /// checked and turned into fault configs by the same code.
+    fn spec(&self) -> LinkSpec {
+        let mut spec = LinkSpec {
+            delay_down: Some(self.delay_down),
+            delay_up: Some(self.delay_up),
+            seed: Some(self.seed),
+            ..LinkSpec::default()
+        };
+        self.down.fill(&mut spec);
+        self.up.fill(&mut spec);
+        spec
+    }
+}
+
 /// Declares the fault options of one direction, so both sides are spelt
-/// once and cannot drift apart. (`help = concat!(..)` rather than doc
+/// once and cannot drift apart. The field names are the [`LinkSpec`] keys. (`help = concat!(..)` rather than doc
 /// comments, which clap reads before `concat!` expands.)
 macro_rules! fault_args {
     ($name:ident, $dir:literal, $loss:ident, $ge:ident, $jitter:ident, $jitter_reorder:ident,
      $duplicate:ident, $reorder:ident, $corrupt:ident, $outage:ident, $during:ident) => {
         #[derive(Debug, clap::Args)]
         struct $name {
-            #[arg(long, help = concat!("Independent loss ", $dir, ", percent (netem `loss`)."), default_value = "0", value_parser = percent, value_name = "PERCENT")]
+            #[arg(long, help = concat!("Independent loss ", $dir, ", percent (netem `loss`)."), default_value = "0", value_parser = spec::parse_percent, value_name = "PERCENT")]
             $loss: f64,
             #[arg(long, help = concat!("Gilbert-Elliott bursty loss ", $dir, ": p,r[,1-h[,1-k]] in percent (netem `loss gemodel`); 1-h defaults to 100, 1-k to 0."), value_parser = gilbert_elliott, value_name = "P,R,1-H,1-K")]
-            $ge: Option<GilbertElliott>,
+            $ge: Option<String>,
             #[arg(long, help = concat!("Jitter ", $dir, ": extra delay uniform in [-J, +J] seconds (netem `delay D J distribution uniform`)."), default_value = "0", value_parser = seconds, value_name = "SECONDS")]
-            $jitter: Duration,
+            $jitter: f64,
             #[arg(long, help = concat!("Let jitter ", $dir, " reorder frames, as netem does; by default order is kept."))]
             $jitter_reorder: bool,
-            #[arg(long, help = concat!("Duplication ", $dir, ", percent: the frame is released twice (netem `duplicate`)."), default_value = "0", value_parser = percent, value_name = "PERCENT")]
+            #[arg(long, help = concat!("Duplication ", $dir, ", percent: the frame is released twice (netem `duplicate`)."), default_value = "0", value_parser = spec::parse_percent, value_name = "PERCENT")]
             $duplicate: f64,
-            #[arg(long, help = concat!("Reordering ", $dir, ", percent: the frame skips delay and jitter and overtakes those waiting (netem `reorder P% gap 1`)."), default_value = "0", value_parser = percent, value_name = "PERCENT")]
+            #[arg(long, help = concat!("Reordering ", $dir, ", percent: the frame skips delay and jitter and overtakes those waiting (netem `reorder P% gap 1`)."), default_value = "0", value_parser = spec::parse_percent, value_name = "PERCENT")]
             $reorder: f64,
-            #[arg(long, help = concat!("Corruption ", $dir, ", percent: one random bit of one random byte is flipped (netem `corrupt`)."), default_value = "0", value_parser = percent, value_name = "PERCENT")]
+            #[arg(long, help = concat!("Corruption ", $dir, ", percent: one random bit of one random byte is flipped (netem `corrupt`)."), default_value = "0", value_parser = spec::parse_percent, value_name = "PERCENT")]
             $corrupt: f64,
-            #[arg(long, help = concat!("Outage ", $dir, ": T1-T2 in seconds since start; frames arriving in [T1, T2) are dropped. Repeatable."), value_parser = outage, value_name = "T1-T2")]
-            $outage: Vec<Outage>,
-            #[arg(long, help = concat!("Apply the random faults ", $dir, " only to frames arriving in [T1, T2) seconds since start; outside, only the delay (and outages) apply."), value_parser = outage, value_name = "T1-T2")]
-            $during: Option<Outage>,
+            #[arg(long, help = concat!("Outage ", $dir, ": T1-T2 in seconds since start; frames arriving in [T1, T2) are dropped. Repeatable."), value_parser = window, value_name = "T1-T2")]
+            $outage: Vec<String>,
+            #[arg(long, help = concat!("Apply the random faults ", $dir, " only to frames arriving in [T1, T2) seconds since start; outside, only the delay (and outages) apply."), value_parser = window, value_name = "T1-T2")]
+            $during: Option<String>,
         }
 
         impl $name {
-            fn config(&self) -> FaultConfig {
-                FaultConfig {
-                    loss: self.$loss,
-                    gilbert_elliott: self.$ge,
-                    jitter: self.$jitter,
-                    jitter_reorder: self.$jitter_reorder,
-                    duplicate: self.$duplicate,
-                    reorder: self.$reorder,
-                    corrupt: self.$corrupt,
-                    outages: self.$outage.clone(),
-                    active: self.$during.clone(),
-                }
+            fn fill(&self, spec: &mut LinkSpec) {
+                spec.$loss = Some(self.$loss);
+                spec.$ge = self.$ge.clone();
+                spec.$jitter = Some(self.$jitter);
+                spec.$jitter_reorder = Some(self.$jitter_reorder);
+                spec.$duplicate = Some(self.$duplicate);
+                spec.$reorder = Some(self.$reorder);
+                spec.$corrupt = Some(self.$corrupt);
+                spec.$outage = self.$outage.clone();
+                spec.$during = self.$during.clone();
             }
         }
     };
@@ -119,69 +132,23 @@ fault_args!(
     faults_during_up
 );
 
-// The parsers below return a message that clap prints after
-// "invalid value 'X' for '--flag <VALUE>':", so every error names its flag.
+// The value parsers check with the library's own, whose messages clap prints
+// after "invalid value 'X' for '--flag <VALUE>':", so every error names its
+// flag; they keep the value as written, as a scenario file would hold it.
 
-fn number(s: &str) -> Result<f64, String> {
-    s.trim()
-        .parse::<f64>()
-        .map_err(|_| format!("'{s}' is not a number"))
+fn seconds(s: &str) -> Result<f64, ValueError> {
+    spec::parse_seconds(s)?;
+    spec::parse_number(s)
 }
 
-fn percent(s: &str) -> Result<f64, String> {
-    let v = number(s)?;
-    if !(0.0..=100.0).contains(&v) {
-        return Err(format!("must be a percentage in 0..=100, got {v}"));
-    }
-    Ok(v)
+fn gilbert_elliott(s: &str) -> Result<String, ValueError> {
+    spec::parse_gilbert_elliott(s)?;
+    Ok(s.to_string())
 }
 
-fn seconds_f64(s: &str) -> Result<f64, String> {
-    let v = number(s)?;
-    if !v.is_finite() || v < 0.0 {
-        return Err(format!("must be a number of seconds >= 0, got {v}"));
-    }
-    Ok(v)
-}
-
-fn seconds(s: &str) -> Result<Duration, String> {
-    Duration::try_from_secs_f64(seconds_f64(s)?).map_err(|e| e.to_string())
-}
-
-fn gilbert_elliott(s: &str) -> Result<GilbertElliott, String> {
-    let parts: Vec<&str> = s.split(',').collect();
-    if !(2..=4).contains(&parts.len()) {
-        return Err(format!(
-            "expected p,r[,1-h[,1-k]] (2 to 4 percentages in 0..=100), got {} values",
-            parts.len()
-        ));
-    }
-    let mut v = [0.0, 0.0, 100.0, 0.0];
-    for (i, p) in parts.iter().enumerate() {
-        let name = ["p", "r", "1-h", "1-k"][i];
-        v[i] = percent(p).map_err(|e| format!("{name} {e}"))?;
-    }
-    Ok(GilbertElliott {
-        p: v[0],
-        r: v[1],
-        loss_bad: v[2],
-        loss_good: v[3],
-    })
-}
-
-fn outage(s: &str) -> Result<Outage, String> {
-    let (a, b) = s
-        .split_once('-')
-        .ok_or_else(|| format!("expected T1-T2 in seconds, e.g. 5.0-7.0, got '{s}'"))?;
-    let (start, end) = (seconds(a)?, seconds(b)?);
-    if start >= end {
-        return Err(format!(
-            "T1 must be before T2, got {}-{}",
-            start.as_secs_f64(),
-            end.as_secs_f64()
-        ));
-    }
-    Ok(Outage { start, end })
+fn window(s: &str) -> Result<String, ValueError> {
+    spec::parse_outage(s)?;
+    Ok(s.to_string())
 }
 
 fn print_line(line: &str) -> anyhow::Result<()> {
@@ -202,15 +169,11 @@ async fn main() -> anyhow::Result<()> {
         )
         .init();
     let args = Args::parse();
-    let cfg = RelayConfig {
-        a: args.a,
-        b: args.b,
-        delay_down: args.delay_down,
-        delay_up: args.delay_up,
-        faults_down: args.down.config(),
-        faults_up: args.up.config(),
-        seed: args.seed,
-    };
+    let cfg = args
+        .spec()
+        .resolve()
+        .context("checking the options")?
+        .relay_config(args.a, args.b);
     let relay = Relay::start(cfg.clone())
         .await
         .context("starting the relay")?;
@@ -242,4 +205,155 @@ async fn main() -> anyhow::Result<()> {
     );
     print_line(&stats.stats_line())?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse<S: AsRef<str>>(flags: &[S]) -> Result<Args, clap::Error> {
+        let base = [
+            "link-emu",
+            "--a",
+            "udpin:127.0.0.1:0",
+            "--b",
+            "udpin:127.0.0.1:0",
+        ];
+        Args::try_parse_from(
+            base.into_iter()
+                .map(String::from)
+                .chain(flags.iter().map(|f| f.as_ref().to_string())),
+        )
+    }
+
+    /// Every key, both directions different.
+    const FILE: &str = r#"
+        delay-down = 0.4
+        delay-up = 0.05
+        seed = 42
+        loss-down = 10
+        ge-down = "1,25,100,0"
+        jitter-down = 0.02
+        jitter-reorder-down = true
+        duplicate-down = 2.5
+        reorder-down = 1
+        corrupt-down = 5
+        outage-down = ["5-7", "9.5-10"]
+        faults-during-down = "4-19"
+        loss-up = 0.5
+        ge-up = "5,30"
+        jitter-up = 0.001
+        duplicate-up = 100
+        corrupt-up = 0.125
+        outage-up = ["1-2"]
+        faults-during-up = "0-60"
+    "#;
+
+    #[test]
+    fn a_scenario_file_and_the_flags_give_the_same_link() {
+        let file: LinkSpec = toml::from_str(FILE).unwrap();
+        // As a user types them.
+        let flags = [
+            "--delay-down",
+            "0.4",
+            "--delay-up",
+            "0.05",
+            "--seed",
+            "42",
+            "--loss-down",
+            "10",
+            "--ge-down",
+            "1,25,100,0",
+            "--jitter-down",
+            "0.02",
+            "--jitter-reorder-down",
+            "--duplicate-down",
+            "2.5",
+            "--reorder-down",
+            "1",
+            "--corrupt-down",
+            "5",
+            "--outage-down",
+            "5-7",
+            "--outage-down",
+            "9.5-10",
+            "--faults-during-down",
+            "4-19",
+            "--loss-up",
+            "0.5",
+            "--ge-up",
+            "5,30",
+            "--jitter-up",
+            "0.001",
+            "--duplicate-up",
+            "100",
+            "--corrupt-up",
+            "0.125",
+            "--outage-up",
+            "1-2",
+            "--faults-during-up",
+            "0-60",
+        ];
+        let cli = parse(&flags).unwrap().spec().resolve().unwrap();
+        assert_eq!(cli, file.resolve().unwrap());
+        assert!(!cli.faults_down.is_none() && !cli.faults_up.is_none());
+        // And with nothing given, the defaults agree too.
+        let none: [&str; 0] = [];
+        assert_eq!(
+            parse(&none).unwrap().spec().resolve(),
+            LinkSpec::default().resolve()
+        );
+    }
+
+    #[test]
+    fn to_args_round_trips_through_the_command_line() {
+        let file: LinkSpec = toml::from_str(FILE).unwrap();
+        let back = parse(&file.to_args()).unwrap().spec();
+        assert_eq!(back.resolve(), file.resolve());
+        // Numbers survive bit for bit, windows and the model as written.
+        let odd = LinkSpec {
+            delay_down: Some(0.1 + 0.2),
+            loss_up: Some(100.0 / 3.0),
+            jitter_up: Some(1e-9),
+            outage_up: vec!["0.1-0.30000000000000004".into()],
+            ..LinkSpec::default()
+        };
+        let back = parse(&odd.to_args()).unwrap().spec();
+        assert_eq!(
+            (
+                back.delay_down,
+                back.loss_up,
+                back.jitter_up,
+                &back.outage_up
+            ),
+            (odd.delay_down, odd.loss_up, odd.jitter_up, &odd.outage_up)
+        );
+        assert_eq!(back.resolve(), odd.resolve());
+    }
+
+    #[test]
+    fn a_bad_value_reads_the_same_as_a_flag_and_as_a_key() {
+        for (flag, value, line) in [
+            ("--loss-down", "130", "loss-down = 130"),
+            ("--corrupt-up", "-1", "corrupt-up = -1"),
+            ("--delay-up", "-0.5", "delay-up = -0.5"),
+            ("--jitter-down", "inf", "jitter-down = inf"),
+            ("--ge-up", "1,2,300", r#"ge-up = "1,2,300""#),
+            ("--outage-down", "7-5", r#"outage-down = ["7-5"]"#),
+            ("--faults-during-up", "5", r#"faults-during-up = "5""#),
+        ] {
+            let cli = parse(&[format!("{flag}={value}")]).unwrap_err().to_string();
+            let file = toml::from_str::<LinkSpec>(line)
+                .unwrap()
+                .resolve()
+                .unwrap_err();
+            assert_eq!(file.field, flag[2..]);
+            let want = format!("invalid value '{value}' for '{flag} <");
+            assert!(cli.contains(&want), "{cli}");
+            assert!(
+                cli.contains(&format!(">': {}\n", file.error)),
+                "{cli} / {file}"
+            );
+        }
+    }
 }
