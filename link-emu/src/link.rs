@@ -920,6 +920,67 @@ mod tests {
         assert_ne!(go(Direction::Down.seed(1)).0, go(Direction::Up.seed(1)).0);
     }
 
+    /// FNV-1a over what a line decided and released, to pin the decisions of a seed.
+    fn fingerprint(decisions: &[Decision], out: &[Released]) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |v: u64| {
+            for b in v.to_le_bytes() {
+                h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+            }
+        };
+        for d in decisions {
+            eat(d.dropped.map_or(0, |c| c as u64 + 1));
+            eat(d.duplicated as u64 | (d.reordered as u64) << 1);
+            eat(d
+                .corrupted
+                .map_or(u64::MAX, |f| (f.byte as u64) << 3 | f.bit as u64));
+            eat(d.jitter_ns as u64);
+            eat(d.due.map_or(u64::MAX, |t| t.as_nanos() as u64));
+        }
+        for r in out {
+            eat(r.due.as_nanos() as u64);
+            r.packet.bytes.iter().for_each(|&b| eat(b as u64));
+        }
+        h
+    }
+
+    #[test]
+    fn a_seed_gives_the_decisions_it_always_gave() {
+        // Pinned values: a change to how an arrival draws or decides shows up here, even
+        // when it is still deterministic.
+        let ordered = FaultConfig {
+            jitter_reorder: false,
+            active: Some(Outage {
+                start: 200 * MS,
+                end: 1500 * MS,
+            }),
+            ..everything()
+        };
+        for (faults, want) in [
+            (
+                everything(),
+                (
+                    0x2785_a72a_bec9_ae5b,
+                    [2000, 1771, 99, 117, 100, 87, 180, 81, 1504],
+                ),
+            ),
+            (
+                ordered,
+                (
+                    0x40db_c388_a501_0b89,
+                    [2000, 1800, 68, 84, 100, 52, 114, 58, 934],
+                ),
+            ),
+        ] {
+            let mut l = faulty(100, faults, 42);
+            let d = run(&mut l, 2000);
+            let out = drain(&mut l);
+            // The counters in `FaultStats::fields` order.
+            let counts = l.stats().fields().map(|(_, v)| v);
+            assert_eq!((fingerprint(&d, &out), counts), want);
+        }
+    }
+
     #[test]
     fn switching_one_fault_leaves_the_others_decisions_alone() {
         let loss_only = FaultConfig {
