@@ -470,6 +470,22 @@ fn below(x: u64, n: u64) -> u64 {
     ((x as u128 * n as u128) >> 64) as u64
 }
 
+/// A jitter offset uniform in `[-jitter, +jitter]`, whole nanoseconds, from
+/// a uniform `x`.
+fn jitter_offset(x: u64, jitter: Duration) -> i64 {
+    let j = jitter.as_nanos().min(i64::MAX as u128 / 4) as i64;
+    below(x, 2 * j as u64 + 1) as i64 - j
+}
+
+/// `base` moved by `offset_ns`, no earlier than zero.
+fn shifted(base: Duration, offset_ns: i64) -> Duration {
+    if offset_ns >= 0 {
+        base + Duration::from_nanos(offset_ns as u64)
+    } else {
+        base.saturating_sub(Duration::from_nanos(offset_ns.unsigned_abs()))
+    }
+}
+
 /// The variates one arrival consumes, always all of them, in this order.
 struct Draws {
     ge_loss: u64,
@@ -560,114 +576,143 @@ impl FaultyLine {
         let mut packet = packet.into();
         let d = self.draw();
         self.stats.received += 1;
-        let f = &self.faults;
         // Outside the active window every random fault is off (the draws are still made).
-        let inactive = f.active.as_ref().is_some_and(|w| !w.contains(now));
-
+        let active = self.faults.active.as_ref().is_none_or(|w| w.contains(now));
         // The chain steps on every arrival, outages included, so its state
         // depends only on the arrival count.
-        let ge_lost = match &f.gilbert_elliott {
-            Some(ge) => {
-                let (loss, leave) = if self.ge_bad {
-                    (ge.loss_bad, ge.r)
-                } else {
-                    (ge.loss_good, ge.p)
-                };
-                if hit(d.ge_step, leave) {
-                    self.ge_bad = !self.ge_bad;
-                }
-                !inactive && hit(d.ge_loss, loss)
-            }
-            None => false,
-        };
-        let dropped = if f.outages.iter().any(|o| o.contains(now)) {
-            Some(DropCause::Outage)
-        } else if !inactive && hit(d.loss, f.loss) {
-            Some(DropCause::Random)
-        } else if ge_lost {
-            Some(DropCause::Burst)
-        } else {
-            None
-        };
-        if let Some(cause) = dropped {
-            match cause {
-                DropCause::Outage => self.stats.dropped_outage += 1,
-                DropCause::Random => self.stats.dropped_random += 1,
-                DropCause::Burst => self.stats.dropped_burst += 1,
-            }
+        let burst_lost = self.step_gilbert_elliott(&d) && active;
+        if let Some(cause) = self.drop_cause(now, &d, active, burst_lost) {
+            self.count_drop(cause);
             return Decision {
-                dropped,
+                dropped: Some(cause),
                 ..Decision::default()
             };
         }
-
-        let mut decision = Decision::default();
-        if !inactive && hit(d.corrupt, f.corrupt) && !packet.bytes.is_empty() {
-            // The byte comes from the high bits (multiply-shift), the bit
-            // from the low three, so the two are independent.
-            let flip = BitFlip {
-                byte: below(d.corrupt_where, packet.bytes.len() as u64) as usize,
-                bit: (d.corrupt_where & 7) as u8,
-            };
-            packet.bytes[flip.byte] ^= 1 << flip.bit;
-            decision.corrupted = Some(flip);
-        }
-        decision.duplicated = !inactive && hit(d.duplicate, f.duplicate);
-        decision.reordered = !inactive && hit(d.reorder, f.reorder);
-
-        let delay = self.line.config().delay;
-        let ready = if decision.reordered {
-            now
-        } else if f.jitter.is_zero() || inactive {
-            // Exactly the plain delay line (still behind any jittered frame before it, so
-            // leaving the active window never reorders).
-            if f.jitter_reorder {
-                now + delay
+        let f = &self.faults;
+        let mut decision = Decision {
+            duplicated: active && hit(d.duplicate, f.duplicate),
+            reordered: active && hit(d.reorder, f.reorder),
+            corrupted: if active {
+                self.corrupt(&d, &mut packet)
             } else {
-                (now + delay).max(self.last_ready)
-            }
-        } else {
-            let j = f.jitter.as_nanos().min(i64::MAX as u128 / 4) as i64;
-            let off = below(d.jitter, 2 * j as u64 + 1) as i64 - j;
-            decision.jitter_ns = off;
-            let base = now + delay;
-            let t = if off >= 0 {
-                base + Duration::from_nanos(off as u64)
-            } else {
-                base.saturating_sub(Duration::from_nanos(off.unsigned_abs()))
-            };
-            // Never before the arrival, and in order unless asked otherwise.
-            let mut t = t.max(now);
-            if !f.jitter_reorder {
-                t = t.max(self.last_ready);
-            }
-            t
+                None
+            },
+            ..Decision::default()
         };
-        if !decision.reordered {
-            self.last_ready = self.last_ready.max(ready);
+        let (ready, jitter_ns) = self.ready_time(now, &d, active, decision.reordered);
+        decision.jitter_ns = jitter_ns;
+        decision.due = Some(self.queue(ready, packet, &decision));
+        decision
+    }
+
+    /// Whether the Gilbert-Elliott chain loses this frame in its current
+    /// state; then the chain steps. False without a chain.
+    fn step_gilbert_elliott(&mut self, d: &Draws) -> bool {
+        let Some(ge) = &self.faults.gilbert_elliott else {
+            return false;
+        };
+        let (loss, leave) = if self.ge_bad {
+            (ge.loss_bad, ge.r)
+        } else {
+            (ge.loss_good, ge.p)
+        };
+        let lost = hit(d.ge_loss, loss);
+        if hit(d.ge_step, leave) {
+            self.ge_bad = !self.ge_bad;
         }
-        if decision.jitter_ns != 0 {
-            self.stats.jittered += 1;
+        lost
+    }
+
+    /// The first cause, in this order, that drops a frame arriving at `now`.
+    fn drop_cause(
+        &self,
+        now: Duration,
+        d: &Draws,
+        active: bool,
+        burst_lost: bool,
+    ) -> Option<DropCause> {
+        if self.faults.outages.iter().any(|o| o.contains(now)) {
+            Some(DropCause::Outage)
+        } else if active && hit(d.loss, self.faults.loss) {
+            Some(DropCause::Random)
+        } else if burst_lost {
+            Some(DropCause::Burst)
+        } else {
+            None
         }
-        if decision.reordered {
-            self.stats.reordered += 1;
+    }
+
+    fn count_drop(&mut self, cause: DropCause) {
+        match cause {
+            DropCause::Outage => self.stats.dropped_outage += 1,
+            DropCause::Random => self.stats.dropped_random += 1,
+            DropCause::Burst => self.stats.dropped_burst += 1,
         }
+    }
+
+    /// Flips one bit of `packet` if corruption hits it.
+    fn corrupt(&self, d: &Draws, packet: &mut Packet) -> Option<BitFlip> {
+        if !hit(d.corrupt, self.faults.corrupt) || packet.bytes.is_empty() {
+            return None;
+        }
+        // The byte comes from the high bits (multiply-shift), the bit from
+        // the low three, so the two are independent.
+        let flip = BitFlip {
+            byte: below(d.corrupt_where, packet.bytes.len() as u64) as usize,
+            bit: (d.corrupt_where & 7) as u8,
+        };
+        packet.bytes[flip.byte] ^= 1 << flip.bit;
+        Some(flip)
+    }
+
+    /// When a surviving frame that arrived at `now` is ready to leave, and
+    /// the jitter offset it got [ns]: at once if reordered, else after the
+    /// delay and jitter, never before the arrival, and no earlier than the
+    /// frames before it unless `jitter_reorder`.
+    fn ready_time(
+        &mut self,
+        now: Duration,
+        d: &Draws,
+        active: bool,
+        reordered: bool,
+    ) -> (Duration, i64) {
+        if reordered {
+            return (now, 0);
+        }
+        let f = &self.faults;
+        let offset = if active && !f.jitter.is_zero() {
+            jitter_offset(d.jitter, f.jitter)
+        } else {
+            0
+        };
+        let mut ready = shifted(now + self.line.config().delay, offset).max(now);
+        // Kept behind any jittered frame before it even outside the active
+        // window, so leaving the window never reorders.
+        if !f.jitter_reorder {
+            ready = ready.max(self.last_ready);
+        }
+        self.last_ready = self.last_ready.max(ready);
+        (ready, offset)
+    }
+
+    /// Count what was decided for a surviving frame and queue it, twice if
+    /// duplicated; returns the release time of the first copy.
+    fn queue(&mut self, ready: Duration, packet: Packet, decision: &Decision) -> Duration {
         let copies = if decision.duplicated { 2 } else { 1 };
-        if decision.duplicated {
-            self.stats.duplicated += 1;
-        }
+        let s = &mut self.stats;
+        s.jittered += (decision.jitter_ns != 0) as u64;
+        s.reordered += decision.reordered as u64;
+        s.duplicated += decision.duplicated as u64;
         if decision.corrupted.is_some() {
-            self.stats.corrupted += copies;
+            s.corrupted += copies;
         }
-        let due = if decision.duplicated {
+        if decision.duplicated {
             let first = self.line.push_ready(ready, packet.clone());
             self.line.push_ready(ready, packet);
             first
         } else {
             self.line.push_ready(ready, packet)
-        };
-        decision.due = Some(due);
-        decision
+        }
     }
 
     /// When the next frame is due, if any is waiting.
