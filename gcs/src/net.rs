@@ -1,6 +1,6 @@
 //! The networked ground station: the I/O shell around [`GroundStation`]. It owns the
-//! transports (one per address, each serving any number of vehicles routed by system id), the
-//! telemetry log (`.tlog`, every frame sent and received), the formation CSV, the event log,
+//! transports (one per address, each serving any number of vehicles routed by system id with a
+//! [`PeerTable`] learnt from the frames the core accepted), the telemetry log (`.tlog`, every frame sent and received), the formation CSV, the event log,
 //! telemetry forwarding and the once-a-second status table. Everything it decides comes from
 //! the core; it only moves bytes, keeps time and writes files.
 
@@ -13,9 +13,10 @@ use anyhow::Context;
 use proto::address::Endpoint;
 use proto::contract::GCS_COMPONENT_ID;
 use proto::frame::RawFrame;
+use proto::route::PeerTable;
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
 use proto::tlog::{unix_micros_now, TlogWriter};
-use proto::transport::{Transport, TransportSender, TransportStats};
+use proto::transport::{Dest, Transport, TransportSender, TransportStats};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -106,7 +107,7 @@ impl Logs {
             .context("writing the tlog")?;
         for f in &self.forward {
             // A forwarding target that is not listening must not stop the formation.
-            let _ = f.send(bytes, 0);
+            let _ = f.send_to(bytes, Dest::Remote);
         }
         Ok(())
     }
@@ -244,11 +245,6 @@ pub async fn run(
     if let Some(k) = &cfg.signing_key {
         station.set_verifier(Verifier::new(k.clone(), false));
     }
-    let mut attachments = attachments;
-    for a in &mut attachments {
-        // Routes are learnt only from frames that passed the signature check.
-        a.transport.set_auto_learn(cfg.signing_key.is_none());
-    }
     let endpoints: Vec<String> = attachments
         .iter()
         .map(|a| a.transport.endpoint().to_string())
@@ -261,6 +257,9 @@ pub async fn run(
     let senders: Vec<TransportSender> = attachments.iter().map(|a| a.transport.sender()).collect();
     // Which transport reaches each vehicle: as configured, then as last heard from.
     let mut route = configured.clone();
+    // Per transport, where each vehicle speaks from: learnt only from frames the core accepted
+    // (signature and all), so a forged frame cannot redirect a vehicle's traffic.
+    let mut peers = vec![PeerTable::new(); attachments.len()];
     let stats: Vec<Arc<Mutex<TransportStats>>> = attachments
         .iter()
         .map(|_| Arc::new(Mutex::new(TransportStats::default())))
@@ -325,7 +324,7 @@ pub async fn run(
                 break;
             }
             let outs = station.poll(now);
-            send_all(outs, &mut framer, &mut logs, &senders, &route)?;
+            send_all(outs, &mut framer, &mut logs, &senders, &route, &peers)?;
             for (at, ev) in station.take_events() {
                 let line = match ev {
                     StationEvent::Joined(id) => format!("{at:.3} joined sysid={id}"),
@@ -397,7 +396,7 @@ pub async fn run(
                         if station.handle_frame(secs(at), &frame, unix_micros_now()) {
                             route.insert(sysid, i);
                             if let Some(addr) = from {
-                                senders[i].learn(sysid, addr);
+                                peers[i].learn(sysid, addr);
                             }
                         }
                     }
@@ -492,25 +491,28 @@ pub async fn run(
 }
 
 /// Frames, logs and sends `outs`: broadcasts to every transport, the rest to the transport
-/// that reaches their target (or, for a vehicle not heard from yet, to every transport, whose
-/// own routing by system id decides).
+/// that reaches their target (or, for a vehicle not heard from yet, to every transport); on
+/// each, to where its peer table says the target speaks from (the fixed peer of `udpout` and
+/// serial whatever the table says).
 fn send_all(
     outs: Vec<Outgoing>,
     framer: &mut Framer,
     logs: &mut Logs,
     senders: &[TransportSender],
     route: &HashMap<u8, usize>,
+    peers: &[PeerTable],
 ) -> anyhow::Result<()> {
     for o in outs {
         let bytes = framer.frame(&o.message, unix_micros_now());
         logs.frame(&bytes)?;
-        let targets: Vec<&TransportSender> = match route.get(&o.target_system) {
-            Some(&i) if o.target_system != 0 => vec![&senders[i]],
-            _ => senders.iter().collect(),
+        let targets: Vec<usize> = match route.get(&o.target_system) {
+            Some(&i) if o.target_system != 0 => vec![i],
+            _ => (0..senders.len()).collect(),
         };
-        for s in targets {
-            // A send error is counted by the transport; the formation goes on.
-            let _ = s.send(&bytes, o.target_system);
+        for i in targets {
+            let to = peers[i].route(o.target_system);
+            // A send error, or no known peer, is counted by the transport; the formation goes on.
+            let _ = senders[i].send_to(&bytes, Dest::Peers(&to));
         }
     }
     Ok(())

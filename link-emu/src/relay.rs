@@ -4,6 +4,12 @@
 //! reordering and outages act on whole frames and routing still sees each
 //! frame's original target.
 //!
+//! The relay routes, the transports do not: each side keeps a [`PeerTable`]
+//! learnt from every frame received on it, and a frame released towards a
+//! side goes to the peer its target system was last heard from there, or to
+//! every known peer for a broadcast (target 0). On a side with one fixed
+//! peer (`udpout`, `tcpout`, serial) everything goes to that peer.
+//!
 //! Frames are received on the tokio runtime, stamped on arrival, and handed
 //! to a dedicated thread per direction that releases them. tokio timers have
 //! about 1 ms granularity, so each thread sleeps until about 1 ms before the
@@ -20,7 +26,8 @@ use crate::link::{
     Direction, DirectionConfig, FaultConfig, FaultError, FaultStats, FaultyLine, Packet,
 };
 use proto::address::Endpoint;
-use proto::transport::{Transport, TransportError, TransportSender};
+use proto::route::PeerTable;
+use proto::transport::{Dest, Transport, TransportError, TransportSender};
 
 /// How long before a deadline the release thread stops sleeping and starts
 /// yielding, to absorb the OS's sleep overshoot.
@@ -177,12 +184,17 @@ impl Relay {
         let (a, b) = (ta.endpoint(), tb.endpoint());
         let (down_tx, down_rx) = std_mpsc::channel();
         let (up_tx, up_rx) = std_mpsc::channel();
+        let peers_a = Arc::new(Mutex::new(PeerTable::new()));
+        let peers_b = Arc::new(Mutex::new(PeerTable::new()));
         let threads = vec![
             spawn_release(
                 "emu-down",
                 down_rx,
                 down_line,
-                tb.sender(),
+                Side {
+                    out: tb.sender(),
+                    peers: peers_b.clone(),
+                },
                 origin,
                 stop.clone(),
                 down.clone(),
@@ -191,15 +203,18 @@ impl Relay {
                 "emu-up",
                 up_rx,
                 up_line,
-                ta.sender(),
+                Side {
+                    out: ta.sender(),
+                    peers: peers_a.clone(),
+                },
                 origin,
                 stop.clone(),
                 up.clone(),
             ),
         ];
         let tasks = vec![
-            tokio::spawn(receive("a", ta, down_tx, origin)),
-            tokio::spawn(receive("b", tb, up_tx, origin)),
+            tokio::spawn(receive("a", ta, peers_a, down_tx, origin)),
+            tokio::spawn(receive("b", tb, peers_b, up_tx, origin)),
         ];
         Ok(Relay {
             a,
@@ -270,9 +285,32 @@ impl Drop for Relay {
     }
 }
 
+/// Where a direction's released frames go: one side's transport and the
+/// peers learnt on that side.
+struct Side {
+    out: TransportSender,
+    peers: Arc<Mutex<PeerTable>>,
+}
+
+impl Side {
+    /// Send `packet` to where its target was last heard from (every known
+    /// peer for a broadcast); true when at least one peer got it.
+    fn deliver(&self, packet: &Packet) -> bool {
+        let to = self
+            .peers
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .route(packet.target_system);
+        matches!(self.out.send_to(&packet.bytes, Dest::Peers(&to)), Ok(n) if n > 0)
+    }
+}
+
+/// Receive on one side: learn where each system speaks from, stamp the
+/// frame and hand it to the direction leaving this side.
 async fn receive(
     side: &'static str,
     mut t: Transport,
+    peers: Arc<Mutex<PeerTable>>,
     out: std_mpsc::Sender<(Duration, Packet)>,
     origin: Instant,
 ) {
@@ -281,6 +319,12 @@ async fn receive(
             Ok((frame, from)) => {
                 // Stamp first: the delay counts from arrival.
                 let now = origin.elapsed();
+                if let Some(addr) = from {
+                    peers
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .learn(frame.sysid(), addr);
+                }
                 tracing::trace!(
                     side,
                     sysid = frame.sysid(),
@@ -313,7 +357,7 @@ fn spawn_release(
     name: &str,
     rx: std_mpsc::Receiver<(Duration, Packet)>,
     line: FaultyLine,
-    out: TransportSender,
+    out: Side,
     origin: Instant,
     stop: Arc<AtomicBool>,
     stats: Arc<Mutex<DirectionStats>>,
@@ -327,7 +371,7 @@ fn spawn_release(
 fn release_loop(
     rx: std_mpsc::Receiver<(Duration, Packet)>,
     mut line: FaultyLine,
-    out: TransportSender,
+    out: Side,
     origin: Instant,
     stop: Arc<AtomicBool>,
     stats: Arc<Mutex<DirectionStats>>,
@@ -343,8 +387,7 @@ fn release_loop(
     while !stop.load(Ordering::Relaxed) {
         // Release everything due.
         while let Some(r) = line.pop_due(origin.elapsed()) {
-            let delivered =
-                matches!(out.send(&r.packet.bytes, r.packet.target_system), Ok(n) if n > 0);
+            let delivered = out.deliver(&r.packet);
             let late = origin.elapsed().saturating_sub(r.due).as_nanos() as u64;
             let mut s = stats.lock().unwrap_or_else(|e| e.into_inner());
             s.released += 1;
@@ -495,9 +538,12 @@ mod tests {
         // Everyone speaks first so the relay learns where they are. The
         // heartbeat is routed at release time, by when the vehicles are known.
         let hb = proto::contract::Heartbeat::Gcs.encode();
-        gcs.send(&encode_v2(&hb, 255, 190, 0), 0).await.unwrap();
-        v1.send(&encode_v2(&msg(1), 1, 1, 0), 0).await.unwrap();
-        v2.send(&encode_v2(&msg(2), 2, 1, 0), 0).await.unwrap();
+        gcs.send_to(&encode_v2(&hb, 255, 190, 0), Dest::Remote)
+            .unwrap();
+        v1.send_to(&encode_v2(&msg(1), 1, 1, 0), Dest::Remote)
+            .unwrap();
+        v2.send_to(&encode_v2(&msg(2), 2, 1, 0), Dest::Remote)
+            .unwrap();
         let t0 = Instant::now();
         for _ in 0..2 {
             timeout(Duration::from_secs(5), gcs.recv())
@@ -523,7 +569,8 @@ mod tests {
         }
         .encode();
         let t1 = Instant::now();
-        gcs.send(&encode_v2(&sp, 255, 190, 0), 0).await.unwrap();
+        gcs.send_to(&encode_v2(&sp, 255, 190, 0), Dest::Remote)
+            .unwrap();
         let (f, _) = timeout(Duration::from_secs(5), v2.recv())
             .await
             .unwrap()
@@ -531,7 +578,8 @@ mod tests {
         assert!(t1.elapsed() >= Duration::from_millis(30));
         assert_eq!(f.decode().unwrap(), sp);
         // A heartbeat (broadcast) reaches both; vehicle 1 never saw the setpoint.
-        gcs.send(&encode_v2(&hb, 255, 190, 1), 0).await.unwrap();
+        gcs.send_to(&encode_v2(&hb, 255, 190, 1), Dest::Remote)
+            .unwrap();
         let (f1, _) = timeout(Duration::from_secs(5), v1.recv())
             .await
             .unwrap()

@@ -5,8 +5,12 @@
 //! counted and skipped. Sending is synchronous and never blocks on the peer
 //! (UDP writes the datagram; TCP and serial hand the bytes to a writer), so a
 //! [`TransportSender`] can be used from a timing thread outside the runtime.
-//! On `udpin` and `tcpin` frames are routed by system id with a
-//! [`PeerTable`] learnt from what each peer sends.
+//!
+//! A transport does not route. `udpout`, `tcpout` and serial have one fixed
+//! peer; on `udpin` and `tcpin` the caller says which peers get each frame
+//! ([`Dest`]), usually from a [`PeerTable`](crate::route::PeerTable) it
+//! learns from the source addresses [`Transport::recv`] reports, after
+//! whatever checks it makes, so that a forged frame cannot redirect traffic.
 
 use std::collections::{HashMap, VecDeque};
 use std::io::{self, Read, Write};
@@ -21,7 +25,6 @@ use tokio::sync::mpsc;
 
 use crate::address::Endpoint;
 use crate::frame::{FrameParser, ParserStats, RawFrame};
-use crate::route::PeerTable;
 
 /// Why a transport failed.
 #[derive(Debug, thiserror::Error)]
@@ -63,7 +66,8 @@ pub struct TransportStats {
     pub parser: ParserStats,
     /// Frames handed to the operating system or the writer (once per peer).
     pub frames_sent: u64,
-    /// Frames not sent because no peer is known for their target.
+    /// Frames that reached no peer: [`Dest::Remote`] on `udpin`/`tcpin`, an
+    /// empty [`Dest::Peers`], or peers none of which is connected.
     pub no_route: u64,
     /// Frames whose write failed.
     pub send_errors: u64,
@@ -76,95 +80,113 @@ struct SendCounters {
     errors: AtomicU64,
 }
 
+/// Where [`TransportSender::send_to`] writes a frame: the caller's routing
+/// decision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dest<'a> {
+    /// The one fixed peer of `udpout`, `tcpout` and serial. `udpin` and
+    /// `tcpin` have none: the frame is counted as `no_route` and dropped.
+    Remote,
+    /// Each of these peers of a `udpin` or `tcpin`, by the source addresses
+    /// [`Transport::recv`] reported (typically
+    /// [`PeerTable::route`](crate::route::PeerTable::route)). A frame that
+    /// reaches none of them (an empty list, TCP clients that have gone) is
+    /// counted as `no_route`. On a transport with a fixed peer there is only
+    /// one place to write: the list is not consulted and the frame goes to
+    /// that peer, so "reply to where it came from" works on every transport.
+    Peers(&'a [SocketAddr]),
+}
+
+impl<'a> Dest<'a> {
+    /// The single peer at `addr`.
+    pub fn peer(addr: &'a SocketAddr) -> Dest<'a> {
+        Dest::Peers(std::slice::from_ref(addr))
+    }
+}
+
+/// The sending end of a writer's queue.
+type Writer = mpsc::UnboundedSender<Vec<u8>>;
+
 /// Where sent bytes go.
 #[derive(Debug)]
 enum Tx {
     /// A UDP socket (std, so sends work outside the runtime), with the fixed
-    /// peer for `udpout`, or `None` to route through the peer table.
+    /// peer for `udpout`, or `None` for `udpin`, where the caller names peers.
     Udp {
         sock: std::net::UdpSocket,
         fixed: Option<SocketAddr>,
     },
     /// One byte stream (serial, tcpout) fed through its writer.
-    Single(mpsc::UnboundedSender<Vec<u8>>),
+    Single(Writer),
     /// TCP clients of a `tcpin`, each with its writer.
-    Clients(Arc<Mutex<HashMap<SocketAddr, mpsc::UnboundedSender<Vec<u8>>>>>),
+    Clients(Arc<Mutex<HashMap<SocketAddr, Writer>>>),
 }
 
 /// The sending half of a transport; cheap to clone, usable from any thread.
 #[derive(Debug, Clone)]
 pub struct TransportSender {
     tx: Arc<Tx>,
-    peers: Arc<Mutex<PeerTable>>,
     counters: Arc<SendCounters>,
 }
 
+/// What one send did, before it is counted.
+#[derive(Default)]
+struct Outcome {
+    sent: u64,
+}
+
 impl TransportSender {
-    /// Send one frame to `target_system` (0 = every known peer). On `udpout`,
-    /// `tcpout` and serial there is one peer and the target is ignored.
-    /// Returns how many peers the frame went to; a frame with no route is
-    /// counted and dropped, not an error, since a vehicle that has not spoken
-    /// yet simply cannot be reached.
-    pub fn send(&self, frame: &[u8], target_system: u8) -> Result<usize> {
-        let r = self.send_inner(frame, target_system);
+    /// Send one frame to `dest`. Returns how many peers it was handed to.
+    /// A frame that reaches no peer is counted (`no_route`) and dropped, not
+    /// an error: a vehicle that has not spoken yet simply cannot be reached.
+    /// A failed write is an error, counted in `send_errors`.
+    pub fn send_to(&self, frame: &[u8], dest: Dest<'_>) -> Result<usize> {
+        let mut out = Outcome::default();
+        let r = self.write(frame, dest, &mut out);
+        let c = &self.counters;
+        c.sent.fetch_add(out.sent, Ordering::Relaxed);
         match &r {
-            Ok(0) => self.counters.no_route.fetch_add(1, Ordering::Relaxed),
-            Ok(n) => self.counters.sent.fetch_add(*n as u64, Ordering::Relaxed),
-            Err(_) => self.counters.errors.fetch_add(1, Ordering::Relaxed),
+            Err(_) => c.errors.fetch_add(1, Ordering::Relaxed),
+            Ok(()) if out.sent == 0 => c.no_route.fetch_add(1, Ordering::Relaxed),
+            Ok(()) => 0,
         };
-        r
+        r.map(|()| out.sent as usize)
     }
 
-    fn send_inner(&self, frame: &[u8], target_system: u8) -> Result<usize> {
+    fn write(&self, frame: &[u8], dest: Dest<'_>, out: &mut Outcome) -> Result<()> {
+        let peers = match dest {
+            Dest::Remote => &[][..],
+            Dest::Peers(p) => p,
+        };
         match &*self.tx {
-            Tx::Udp { sock, fixed } => {
-                let dests = match fixed {
-                    Some(a) => vec![*a],
-                    None => self.route(target_system),
-                };
-                for d in &dests {
-                    udp_send(sock, frame, *d)?;
+            Tx::Udp {
+                sock,
+                fixed: Some(to),
+            } => {
+                udp_send(sock, frame, *to)?;
+                out.sent += 1;
+            }
+            Tx::Udp { sock, fixed: None } => {
+                for to in peers {
+                    udp_send(sock, frame, *to)?;
+                    out.sent += 1;
                 }
-                Ok(dests.len())
             }
             Tx::Single(w) => {
                 w.send(frame.to_vec()).map_err(|_| TransportError::Closed)?;
-                Ok(1)
+                out.sent += 1;
             }
             Tx::Clients(clients) => {
-                let dests = self.route(target_system);
                 let clients = clients.lock().unwrap_or_else(|e| e.into_inner());
-                let mut n = 0;
-                for d in &dests {
-                    if let Some(w) = clients.get(d) {
-                        if w.send(frame.to_vec()).is_ok() {
-                            n += 1;
-                        }
+                // A client that has gone is no route to it.
+                for w in peers.iter().filter_map(|to| clients.get(to)) {
+                    if w.send(frame.to_vec()).is_ok() {
+                        out.sent += 1;
                     }
                 }
-                Ok(n)
             }
         }
-    }
-
-    fn route(&self, target_system: u8) -> Vec<SocketAddr> {
-        self.peers
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .route(target_system)
-    }
-
-    /// A snapshot of the learnt peers.
-    pub fn peers(&self) -> PeerTable {
-        self.peers.lock().unwrap_or_else(|e| e.into_inner()).clone()
-    }
-
-    /// Routes `sysid` to `addr` from now on (see [`Transport::set_auto_learn`]).
-    pub fn learn(&self, sysid: u8, addr: SocketAddr) {
-        self.peers
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .learn(sysid, addr);
+        Ok(())
     }
 }
 
@@ -203,10 +225,6 @@ pub struct Transport {
     /// Tells the serial reader thread to stop.
     stop: Arc<AtomicBool>,
     buf: Vec<u8>,
-    /// Learn routes from every received frame (the default). Off when the caller
-    /// authenticates frames first and calls [`TransportSender::learn`] itself, so that a
-    /// forged frame cannot redirect a vehicle's traffic.
-    auto_learn: bool,
 }
 
 impl std::fmt::Debug for Transport {
@@ -236,7 +254,6 @@ impl Transport {
             endpoint: endpoint.to_string(),
             source,
         };
-        let peers = Arc::new(Mutex::new(PeerTable::new()));
         let stop = Arc::new(AtomicBool::new(false));
         let (tx, rx, local_addr) = match endpoint {
             Endpoint::UdpIn { host, port } | Endpoint::UdpOut { host, port } => {
@@ -273,12 +290,7 @@ impl Transport {
                 let local = listener.local_addr().map_err(open_err)?;
                 let (chunk_tx, chunk_rx) = mpsc::unbounded_channel();
                 let clients = Arc::new(Mutex::new(HashMap::new()));
-                tokio::spawn(accept_loop(
-                    listener,
-                    chunk_tx,
-                    clients.clone(),
-                    peers.clone(),
-                ));
+                tokio::spawn(accept_loop(listener, chunk_tx, clients.clone()));
                 (Tx::Clients(clients), Rx::Chunks(chunk_rx), Some(local))
             }
             Endpoint::Serial { path, baud } => {
@@ -300,12 +312,10 @@ impl Transport {
             ready: VecDeque::new(),
             sender: TransportSender {
                 tx: Arc::new(tx),
-                peers,
                 counters: Arc::default(),
             },
             stop,
             buf: vec![0u8; 65536],
-            auto_learn: true,
         })
     }
 
@@ -326,34 +336,22 @@ impl Transport {
         self.local_addr
     }
 
-    /// Whether every received frame teaches the routing table where its system id lives
-    /// (default true). Turn it off to learn only from frames the caller has authenticated.
-    pub fn set_auto_learn(&mut self, on: bool) {
-        self.auto_learn = on;
-    }
-
     /// A sending handle usable from any thread.
     pub fn sender(&self) -> TransportSender {
         self.sender.clone()
     }
 
-    /// Send one frame; see [`TransportSender::send`].
-    pub async fn send(&self, frame: &[u8], target_system: u8) -> Result<usize> {
-        self.sender.send(frame, target_system)
+    /// Send one frame; see [`TransportSender::send_to`].
+    pub fn send_to(&self, frame: &[u8], dest: Dest<'_>) -> Result<usize> {
+        self.sender.send_to(frame, dest)
     }
 
-    /// The next valid frame and, for network transports, where it came from.
-    /// Cancel-safe: a frame is either returned or kept for the next call.
+    /// The next valid frame and, for network transports, where it came from
+    /// (the address to name in [`Dest::Peers`] to answer it). Cancel-safe: a
+    /// frame is either returned or kept for the next call.
     pub async fn recv(&mut self) -> Result<(RawFrame, Option<SocketAddr>)> {
         loop {
             if let Some(item) = self.ready.pop_front() {
-                if let (Some(addr), true) = (item.1, self.auto_learn) {
-                    self.sender
-                        .peers
-                        .lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .learn(item.0.sysid(), addr);
-                }
                 return Ok(item);
             }
             match &mut self.rx {
@@ -399,11 +397,6 @@ impl Transport {
             send_errors: c.errors.load(Ordering::Relaxed),
         }
     }
-
-    /// A snapshot of the learnt peers.
-    pub fn peers(&self) -> PeerTable {
-        self.sender.peers()
-    }
 }
 
 impl Drop for Transport {
@@ -413,13 +406,13 @@ impl Drop for Transport {
 }
 
 /// Run one TCP connection: a reader task feeding `chunks` and a writer task
-/// draining the returned channel. An empty chunk marks the end of the stream.
+/// draining the returned queue. An empty chunk marks the end of the stream.
 fn spawn_tcp(
     stream: TcpStream,
     peer: SocketAddr,
     chunks: mpsc::UnboundedSender<(Vec<u8>, Option<SocketAddr>)>,
     on_close: Option<Box<dyn FnOnce() + Send>>,
-) -> mpsc::UnboundedSender<Vec<u8>> {
+) -> Writer {
     let (mut rd, mut wr) = stream.into_split();
     let (w_tx, mut w_rx) = mpsc::unbounded_channel::<Vec<u8>>();
     tokio::spawn(async move {
@@ -452,8 +445,7 @@ fn spawn_tcp(
 async fn accept_loop(
     listener: TcpListener,
     chunks: mpsc::UnboundedSender<(Vec<u8>, Option<SocketAddr>)>,
-    clients: Arc<Mutex<HashMap<SocketAddr, mpsc::UnboundedSender<Vec<u8>>>>>,
-    peers: Arc<Mutex<PeerTable>>,
+    clients: Arc<Mutex<HashMap<SocketAddr, Writer>>>,
 ) {
     loop {
         let Ok((stream, addr)) = listener.accept().await else {
@@ -463,12 +455,9 @@ async fn accept_loop(
             return;
         }
         let _ = stream.set_nodelay(true);
-        let (c, p) = (clients.clone(), peers.clone());
+        let c = clients.clone();
         let on_close = Box::new(move || {
             c.lock().unwrap_or_else(|e| e.into_inner()).remove(&addr);
-            p.lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .forget_addr(addr);
         });
         let w = spawn_tcp(stream, addr, chunks.clone(), Some(on_close));
         clients
@@ -479,7 +468,7 @@ async fn accept_loop(
 }
 
 type SerialChannels = (
-    mpsc::UnboundedSender<Vec<u8>>,
+    Writer,
     mpsc::UnboundedReceiver<(Vec<u8>, Option<SocketAddr>)>,
 );
 
@@ -535,6 +524,7 @@ fn open_serial(path: &str, baud: u32, stop: Arc<AtomicBool>) -> serialport::Resu
 mod tests {
     use super::*;
     use crate::frame::encode_v2;
+    use crate::route::PeerTable;
     use mavlink::dialects::common::{MavMessage, TIMESYNC_DATA};
     use tokio::time::timeout;
 
@@ -573,65 +563,69 @@ mod tests {
         broken[11] ^= 1;
         dgram.extend_from_slice(&broken);
         dgram.extend_from_slice(&frame(1, 6));
-        client.send(&dgram, 0).await.unwrap();
+        assert_eq!(client.send_to(&dgram, Dest::Remote).unwrap(), 1);
         let (f, from) = timeout(T, server.recv()).await.unwrap().unwrap();
         assert_eq!(f.bytes(), &frame(1, 6)[..]);
         // udpout binds the wildcard address; the server sees loopback.
         let port = client.local_addr().unwrap().port();
-        assert_eq!(from, Some(SocketAddr::from(([127, 0, 0, 1], port))));
+        let from = from.unwrap();
+        assert_eq!(from, SocketAddr::from(([127, 0, 0, 1], port)));
         let s = server.stats();
         assert_eq!((s.parser.frames_ok, s.parser.bad_crc), (1, 1));
-        // And back, routed to the system that spoke.
-        assert_eq!(server.send(&frame(255, 8), 1).await.unwrap(), 1);
+        // And back, to where it came from.
+        assert_eq!(
+            server.send_to(&frame(255, 8), Dest::peer(&from)).unwrap(),
+            1
+        );
         let (f, _) = timeout(T, client.recv()).await.unwrap().unwrap();
         assert_eq!(f.bytes(), &frame(255, 8)[..]);
-        // Unknown target: dropped and counted.
-        assert_eq!(server.send(&frame(255, 9), 42).await.unwrap(), 0);
-        assert_eq!(server.stats().no_route, 1);
+        // No peer named, or the fixed peer a udpin does not have: dropped and counted.
+        assert_eq!(server.send_to(&frame(255, 9), Dest::Peers(&[])).unwrap(), 0);
+        assert_eq!(server.send_to(&frame(255, 9), Dest::Remote).unwrap(), 0);
+        let s = server.stats();
+        assert_eq!((s.frames_sent, s.no_route, s.send_errors), (1, 2, 0));
+        // udpout has one peer, whatever the caller names.
+        let elsewhere = SocketAddr::from(([127, 0, 0, 1], 9));
+        for dest in [Dest::peer(&elsewhere), Dest::Peers(&[])] {
+            assert_eq!(client.send_to(&frame(1, 10), dest).unwrap(), 1);
+            let (f, _) = timeout(T, server.recv()).await.unwrap().unwrap();
+            assert_eq!(f.bytes(), &frame(1, 10)[..]);
+        }
+        assert_eq!(client.stats().frames_sent, 3);
     }
 
     #[tokio::test]
-    async fn udpin_routes_two_peers_by_sysid() {
+    async fn udpin_writes_to_the_peers_the_caller_routes_to() {
         let mut server = udpin().await;
         let mut v1 = udpout_to(&server).await;
         let mut v2 = udpout_to(&server).await;
-        v1.send(&frame(1, 1), 0).await.unwrap();
-        v2.send(&frame(2, 1), 0).await.unwrap();
+        v1.send_to(&frame(1, 1), Dest::Remote).unwrap();
+        v2.send_to(&frame(2, 1), Dest::Remote).unwrap();
+        // The caller learns where each system speaks from.
+        let mut table = PeerTable::new();
         for _ in 0..2 {
-            timeout(T, server.recv()).await.unwrap().unwrap();
+            let (f, from) = timeout(T, server.recv()).await.unwrap().unwrap();
+            table.learn(f.sysid(), from.unwrap());
         }
-        assert_eq!(server.peers().len(), 2);
-        server.send(&frame(255, 10), 1).await.unwrap();
-        server.send(&frame(255, 20), 2).await.unwrap();
-        server.send(&frame(255, 30), 0).await.unwrap();
+        assert_eq!(table.len(), 2);
+        let send =
+            |tc1, target| server.send_to(&frame(255, tc1), Dest::Peers(&table.route(target)));
+        assert_eq!(send(10, 1).unwrap(), 1);
+        assert_eq!(send(20, 2).unwrap(), 1);
+        assert_eq!(send(30, 0).unwrap(), 2);
         let got = |f: RawFrame| match f.decode().unwrap() {
             MavMessage::TIMESYNC(d) => d.tc1,
             _ => -1,
         };
-        let a: Vec<i64> = [
-            timeout(T, v1.recv()).await.unwrap().unwrap().0,
-            timeout(T, v1.recv()).await.unwrap().unwrap().0,
-        ]
-        .into_iter()
-        .map(got)
-        .collect();
-        let b: Vec<i64> = [
-            timeout(T, v2.recv()).await.unwrap().unwrap().0,
-            timeout(T, v2.recv()).await.unwrap().unwrap().0,
-        ]
-        .into_iter()
-        .map(got)
-        .collect();
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        for _ in 0..2 {
+            a.push(got(timeout(T, v1.recv()).await.unwrap().unwrap().0));
+            b.push(got(timeout(T, v2.recv()).await.unwrap().unwrap().0));
+        }
         assert_eq!(a, vec![10, 30]);
         assert_eq!(b, vec![20, 30]);
-
-        // Vehicle 1 restarts from a new port: replies follow it.
-        let mut v1b = udpout_to(&server).await;
-        v1b.send(&frame(1, 2), 0).await.unwrap();
-        timeout(T, server.recv()).await.unwrap().unwrap();
-        server.send(&frame(255, 40), 1).await.unwrap();
-        let (f, _) = timeout(T, v1b.recv()).await.unwrap().unwrap();
-        assert_eq!(got(f), 40);
+        assert_eq!(server.stats().frames_sent, 4);
     }
 
     #[tokio::test]
@@ -645,13 +639,27 @@ mod tests {
             .unwrap();
         let f = frame(3, 1);
         // Split across writes: the stream parser reassembles.
-        client.send(&f[..5], 0).await.unwrap();
-        client.send(&f[5..], 0).await.unwrap();
-        let (got, _) = timeout(T, server.recv()).await.unwrap().unwrap();
+        client.send_to(&f[..5], Dest::Remote).unwrap();
+        client.send_to(&f[5..], Dest::Remote).unwrap();
+        let (got, from) = timeout(T, server.recv()).await.unwrap().unwrap();
         assert_eq!(got.bytes(), &f[..]);
-        server.send(&frame(255, 2), 3).await.unwrap();
+        let from = from.unwrap();
+        assert_eq!(
+            server.send_to(&frame(255, 2), Dest::peer(&from)).unwrap(),
+            1
+        );
         let (got, _) = timeout(T, client.recv()).await.unwrap().unwrap();
         assert_eq!(got.bytes(), &frame(255, 2)[..]);
+        // A client that is not connected is no route.
+        let stranger = SocketAddr::from(([127, 0, 0, 1], 9));
+        assert_eq!(
+            server
+                .send_to(&frame(255, 3), Dest::peer(&stranger))
+                .unwrap(),
+            0
+        );
+        assert_eq!(server.send_to(&frame(255, 3), Dest::Remote).unwrap(), 0);
+        assert_eq!(server.stats().no_route, 2);
     }
 
     #[tokio::test]
@@ -672,7 +680,7 @@ mod tests {
         let (got, from) = timeout(T, t.recv()).await.unwrap().unwrap();
         assert_eq!((got.bytes(), from), (&f[..], None));
 
-        t.send(&frame(255, 0x1311_0D0A), 0).await.unwrap();
+        t.send_to(&frame(255, 0x1311_0D0A), Dest::Remote).unwrap();
         let want = frame(255, 0x1311_0D0A);
         let mut back = vec![0u8; want.len()];
         serialport::SerialPort::set_timeout(&mut master, T).unwrap();

@@ -16,9 +16,10 @@ use proto::contract::{
 };
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
 use proto::tlog::unix_micros_now;
-use proto::transport::{Transport, TransportSender};
+use proto::transport::{Dest, Transport, TransportSender};
 use proto::MavMessage;
 use std::io::Write;
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
@@ -91,6 +92,9 @@ fn check_positive(name: &str, v: f64) -> anyhow::Result<f64> {
 struct Outbox {
     sender: TransportSender,
     framer: Arc<Mutex<Framer>>,
+    /// Where the last authentic ground-station frame came from: where to send on `udpin`
+    /// (`udpout`, `tcpout` and serial have their one peer anyway).
+    ground: Arc<Mutex<Option<SocketAddr>>>,
 }
 
 impl Outbox {
@@ -100,7 +104,8 @@ impl Outbox {
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .frame(msg, unix_micros_now());
-        if let Err(e) = self.sender.send(&frame, 0) {
+        let ground = *self.ground.lock().unwrap_or_else(|e| e.into_inner());
+        if let Err(e) = self.sender.send_to(&frame, Dest::Peers(ground.as_slice())) {
             tracing::debug!("send failed: {e}");
         }
     }
@@ -164,8 +169,6 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let mut transport = Transport::open(&args.connect)
         .await
         .with_context(|| format!("opening {}", args.connect))?;
-    // Routes are learnt below, from frames the inbox let through.
-    transport.set_auto_learn(false);
     {
         let mut out = std::io::stdout().lock();
         writeln!(
@@ -188,6 +191,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
             VEHICLE_COMPONENT_ID,
             signer,
         ))),
+        ground: Arc::default(),
     };
     let mut inbox = VehicleInbox::new(
         args.system_id,
@@ -220,7 +224,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
                 // Answer only where authentic ground-station frames come from, so a forged
                 // frame cannot redirect this vehicle's telemetry.
                 if let (Some(_), Some(addr)) = (&command, from) {
-                    outbox.sender.learn(frame.sysid(), addr);
+                    *outbox.ground.lock().unwrap_or_else(|e| e.into_inner()) = Some(addr);
                 }
                 match command {
                     Some(Command::Setpoint(sp)) => {
