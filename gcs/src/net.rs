@@ -193,8 +193,12 @@ pub fn status_table(
     }
     for (ep, st) in transports {
         s.push_str(&format!(
-            "link {ep}: frames {} bad_crc {} discarded bytes {} no_route {}\n",
-            st.parser.frames_ok, st.parser.bad_crc, st.parser.bytes_discarded, st.no_route
+            "link {ep}: frames {} bad_crc {} discarded bytes {} no_route {} queue_full {}\n",
+            st.parser.frames_ok,
+            st.parser.bad_crc,
+            st.parser.bytes_discarded,
+            st.no_route,
+            st.queue_full
         ));
     }
     s.push_str(&format!(
@@ -470,6 +474,7 @@ pub async fn run(
             "bytes_discarded": s.parser.bytes_discarded,
             "mavlink1": s.parser.mavlink1,
             "no_route": s.no_route,
+            "queue_full": s.queue_full,
         })).collect::<Vec<_>>(),
     });
     std::fs::write(&path, serde_json::to_string_pretty(&doc)? + "\n")

@@ -91,8 +91,8 @@ pub enum RelayError {
 pub struct DirectionStats {
     /// Frames released to the far side (copies included).
     pub released: u64,
-    /// Frames released but not delivered (no known peer for the target, or
-    /// the write failed).
+    /// Frames released but not delivered (no known peer for the target, a
+    /// full writer queue, or the write failed).
     pub undelivered: u64,
     /// Frames in the line, not yet released (at shutdown: dropped with it).
     pub pending: u64,

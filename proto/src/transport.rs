@@ -3,8 +3,10 @@
 //!
 //! Receiving goes through [`FrameParser`], so garbage and bad checksums are
 //! counted and skipped. Sending is synchronous and never blocks on the peer
-//! (UDP writes the datagram; TCP and serial hand the bytes to a writer), so a
-//! [`TransportSender`] can be used from a timing thread outside the runtime.
+//! (UDP writes the datagram; TCP and serial hand the bytes to a writer whose
+//! queue holds at most [`WRITER_QUEUE_FRAMES`] frames, dropping and counting
+//! the rest), so a [`TransportSender`] can be used from a timing thread
+//! outside the runtime.
 //!
 //! A transport does not route. `udpout`, `tcpout` and serial have one fixed
 //! peer; on `udpin` and `tcpin` the caller says which peers get each frame
@@ -25,6 +27,13 @@ use tokio::sync::mpsc;
 
 use crate::address::Endpoint;
 use crate::frame::{FrameParser, ParserStats, RawFrame};
+
+/// Frames the writer of a TCP connection or a serial line holds before
+/// newer ones are dropped (and counted in [`TransportStats::queue_full`]).
+/// At 57600 baud 256 telemetry frames (44 bytes each) are 2 s of line time:
+/// a deeper queue would only deliver staler frames, and an unbounded one
+/// grows without limit when the line is slower than the sender.
+pub const WRITER_QUEUE_FRAMES: usize = 256;
 
 /// Why a transport failed.
 #[derive(Debug, thiserror::Error)]
@@ -71,6 +80,9 @@ pub struct TransportStats {
     pub no_route: u64,
     /// Frames whose write failed.
     pub send_errors: u64,
+    /// Copies dropped because a writer's queue was full
+    /// ([`WRITER_QUEUE_FRAMES`]): the line is slower than the sender.
+    pub queue_full: u64,
 }
 
 #[derive(Debug, Default)]
@@ -78,6 +90,7 @@ struct SendCounters {
     sent: AtomicU64,
     no_route: AtomicU64,
     errors: AtomicU64,
+    queue_full: AtomicU64,
 }
 
 /// Where [`TransportSender::send_to`] writes a frame: the caller's routing
@@ -105,7 +118,22 @@ impl<'a> Dest<'a> {
 }
 
 /// The sending end of a writer's queue.
-type Writer = mpsc::UnboundedSender<Vec<u8>>;
+type Writer = mpsc::Sender<Vec<u8>>;
+
+/// What became of one copy handed to a writer.
+enum Queued {
+    Yes,
+    Full,
+    Closed,
+}
+
+fn enqueue(w: &Writer, frame: &[u8]) -> Queued {
+    match w.try_send(frame.to_vec()) {
+        Ok(()) => Queued::Yes,
+        Err(mpsc::error::TrySendError::Full(_)) => Queued::Full,
+        Err(mpsc::error::TrySendError::Closed(_)) => Queued::Closed,
+    }
+}
 
 /// Where sent bytes go.
 #[derive(Debug)]
@@ -133,21 +161,25 @@ pub struct TransportSender {
 #[derive(Default)]
 struct Outcome {
     sent: u64,
+    full: u64,
 }
 
 impl TransportSender {
     /// Send one frame to `dest`. Returns how many peers it was handed to.
-    /// A frame that reaches no peer is counted (`no_route`) and dropped, not
-    /// an error: a vehicle that has not spoken yet simply cannot be reached.
-    /// A failed write is an error, counted in `send_errors`.
+    /// A frame that reaches no peer is counted (`no_route`, or `queue_full`
+    /// when a writer had no room) and dropped, not an error: a vehicle that
+    /// has not spoken yet simply cannot be reached, and a slow line must not
+    /// hold up the caller. A failed write is an error, counted in
+    /// `send_errors`.
     pub fn send_to(&self, frame: &[u8], dest: Dest<'_>) -> Result<usize> {
         let mut out = Outcome::default();
         let r = self.write(frame, dest, &mut out);
         let c = &self.counters;
         c.sent.fetch_add(out.sent, Ordering::Relaxed);
+        c.queue_full.fetch_add(out.full, Ordering::Relaxed);
         match &r {
             Err(_) => c.errors.fetch_add(1, Ordering::Relaxed),
-            Ok(()) if out.sent == 0 => c.no_route.fetch_add(1, Ordering::Relaxed),
+            Ok(()) if out.sent == 0 && out.full == 0 => c.no_route.fetch_add(1, Ordering::Relaxed),
             Ok(()) => 0,
         };
         r.map(|()| out.sent as usize)
@@ -172,16 +204,19 @@ impl TransportSender {
                     out.sent += 1;
                 }
             }
-            Tx::Single(w) => {
-                w.send(frame.to_vec()).map_err(|_| TransportError::Closed)?;
-                out.sent += 1;
-            }
+            Tx::Single(w) => match enqueue(w, frame) {
+                Queued::Yes => out.sent += 1,
+                Queued::Full => out.full += 1,
+                Queued::Closed => return Err(TransportError::Closed),
+            },
             Tx::Clients(clients) => {
                 let clients = clients.lock().unwrap_or_else(|e| e.into_inner());
                 // A client that has gone is no route to it.
                 for w in peers.iter().filter_map(|to| clients.get(to)) {
-                    if w.send(frame.to_vec()).is_ok() {
-                        out.sent += 1;
+                    match enqueue(w, frame) {
+                        Queued::Yes => out.sent += 1,
+                        Queued::Full => out.full += 1,
+                        Queued::Closed => {}
                     }
                 }
             }
@@ -395,6 +430,7 @@ impl Transport {
             frames_sent: c.sent.load(Ordering::Relaxed),
             no_route: c.no_route.load(Ordering::Relaxed),
             send_errors: c.errors.load(Ordering::Relaxed),
+            queue_full: c.queue_full.load(Ordering::Relaxed),
         }
     }
 }
@@ -414,7 +450,7 @@ fn spawn_tcp(
     on_close: Option<Box<dyn FnOnce() + Send>>,
 ) -> Writer {
     let (mut rd, mut wr) = stream.into_split();
-    let (w_tx, mut w_rx) = mpsc::unbounded_channel::<Vec<u8>>();
+    let (w_tx, mut w_rx) = mpsc::channel::<Vec<u8>>(WRITER_QUEUE_FRAMES);
     tokio::spawn(async move {
         while let Some(bytes) = w_rx.recv().await {
             if wr.write_all(&bytes).await.is_err() {
@@ -483,7 +519,7 @@ fn open_serial(path: &str, baud: u32, stop: Arc<AtomicBool>) -> serialport::Resu
         .open_native()?;
     let mut writer = reader.try_clone_native()?;
     let (chunk_tx, chunk_rx) = mpsc::unbounded_channel();
-    let (w_tx, mut w_rx) = mpsc::unbounded_channel::<Vec<u8>>();
+    let (w_tx, mut w_rx) = mpsc::channel::<Vec<u8>>(WRITER_QUEUE_FRAMES);
     std::thread::Builder::new()
         .name(format!("serial-rd {path}"))
         .spawn(move || {
@@ -662,6 +698,40 @@ mod tests {
         assert_eq!(server.stats().no_route, 2);
     }
 
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_tcp_client_that_never_reads_fills_its_queue_not_the_sender() {
+        let mut server = Transport::open(&"tcpin:127.0.0.1:0".parse().unwrap())
+            .await
+            .unwrap();
+        let port = server.endpoint().host_port().unwrap().1;
+        // A plain socket that connects, speaks once and never reads.
+        let mut sink = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+        sink.write_all(&frame(7, 1)).unwrap();
+        let (_, from) = timeout(T, server.recv()).await.unwrap().unwrap();
+        let from = from.unwrap();
+        // The writer task drains into the socket until the kernel's buffers
+        // are full (a few MB on loopback, 60 kB a frame here), then waits;
+        // after that only the queue takes frames.
+        let n = 2000u64;
+        let sender = server.sender();
+        let flood = std::thread::spawn(move || {
+            let big = vec![0u8; 60_000];
+            for _ in 0..n {
+                sender.send_to(&big, Dest::peer(&from)).unwrap();
+            }
+        });
+        let waited = std::time::Instant::now();
+        while !flood.is_finished() {
+            assert!(waited.elapsed() < T, "the sender blocked");
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let s = server.stats();
+        assert_eq!(s.frames_sent + s.queue_full, n);
+        assert!(s.queue_full > n / 2, "{s:?}");
+        assert_eq!((s.no_route, s.send_errors), (0, 0));
+        drop(sink);
+    }
+
     #[tokio::test]
     async fn frame_over_a_pty_pair() {
         let (mut master, slave) = serialport::TTYPort::pair().unwrap();
@@ -686,5 +756,48 @@ mod tests {
         serialport::SerialPort::set_timeout(&mut master, T).unwrap();
         master.read_exact(&mut back).unwrap();
         assert_eq!(back, want);
+    }
+
+    #[tokio::test]
+    async fn a_serial_line_nobody_reads_drops_and_counts_the_excess() {
+        let (master, slave) = serialport::TTYPort::pair().unwrap();
+        let path = serialport::SerialPort::name(&slave).unwrap();
+        drop(slave);
+        let t = Transport::open(&format!("serial:{path}:57600").parse().unwrap())
+            .await
+            .unwrap();
+        // The master never reads: the writer thread moves frames into the
+        // pseudo-terminal until its buffer is full and the write blocks; after
+        // that only the queue takes frames. Flooding from a plain thread, in
+        // two rounds with time for the writer between them, shows the sender
+        // itself never waits.
+        let sender = t.sender();
+        let (done_tx, done) = std::sync::mpsc::channel();
+        let (go_tx, go) = std::sync::mpsc::channel::<()>();
+        std::thread::spawn(move || {
+            let f = frame(1, 0);
+            for _ in 0..2 {
+                for _ in 0..10_000 {
+                    sender.send_to(&f, Dest::Remote).unwrap();
+                }
+                let _ = done_tx.send(());
+                if go.recv().is_err() {
+                    return;
+                }
+            }
+        });
+        done.recv_timeout(T).expect("the sender blocked");
+        std::thread::sleep(Duration::from_millis(300));
+        let first = t.stats();
+        assert_eq!(first.frames_sent + first.queue_full, 10_000);
+        go_tx.send(()).unwrap();
+        done.recv_timeout(T).expect("the sender blocked");
+        let s = t.stats();
+        assert_eq!(s.frames_sent + s.queue_full, 20_000);
+        // The line took some frames, the rest were dropped and counted.
+        assert!(s.frames_sent > WRITER_QUEUE_FRAMES as u64, "{s:?}");
+        assert!(s.queue_full > 10_000, "{s:?}");
+        assert_eq!((s.no_route, s.send_errors), (0, 0));
+        drop(master);
     }
 }
