@@ -2,12 +2,15 @@
 //!
 //! rust-mavlink's `udpin` answers only the last peer it heard from; a ground
 //! station or link emulator serving a fleet needs each vehicle's own address.
-//! The table is learnt from the source address of every received frame.
+//! Transports do not route: their users keep this table, learn it from the
+//! source addresses `Transport::recv` reports (from every frame, or only from
+//! frames they accepted), and hand `route(target)` to
+//! `TransportSender::send_to` as `Dest::Peers`.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 
-/// `sysid -> SocketAddr`, learnt from received frames.
+/// `sysid -> SocketAddr`, learnt by its owner from received frames.
 #[derive(Debug, Clone, Default)]
 pub struct PeerTable {
     peers: BTreeMap<u8, SocketAddr>,
