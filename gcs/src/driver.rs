@@ -160,8 +160,7 @@ impl StationDriver {
     }
 
     fn begin_if_ready(&mut self, now: f64) -> anyhow::Result<()> {
-        if self.station.begun() || !(self.station.all_up() || now >= self.wait)
-        {
+        if self.station.begun() || !(self.station.all_up() || now >= self.wait) {
             return Ok(());
         }
         if !self.station.all_up() {

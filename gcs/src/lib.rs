@@ -8,19 +8,19 @@
 //! - [`metrics`], [`report`], [`plot`]: the summary, its CSV/JSON/table forms and the figures.
 
 pub mod config;
+pub mod driver;
 pub mod fleet;
 pub mod formation;
 pub mod ground;
 pub mod metrics;
-pub mod driver;
 pub mod net;
 pub mod netsim;
 pub mod outputs;
 pub mod plot;
 pub mod predictor;
 pub mod report;
-pub mod router;
 mod ring;
+pub mod router;
 pub mod simulate;
 pub mod station;
 pub mod world;

@@ -7,12 +7,11 @@
 
 use anyhow::{bail, Context};
 use clap::{Args, Parser, Subcommand};
-use gcs::fleet::{ready_field, sibling_binary, spawn_ready, Fleet};
 use gcs::driver::DriverConfig;
+use gcs::fleet::{ready_field, sibling_binary, spawn_ready, Fleet};
 use gcs::ground::StationConfig;
-use gcs::netsim::{NetWorld, NetWorldConfig};
-use vehicle_sim::RuntimeConfig;
 use gcs::net::{self, Attachment, NetConfig, NetOutcome};
+use gcs::netsim::{NetWorld, NetWorldConfig};
 use gcs::report::{summary_table, SummaryDoc};
 use gcs::{PredictorKind, Scenario};
 use proto::address::Endpoint;
@@ -22,6 +21,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
+use vehicle_sim::RuntimeConfig;
 
 const DEFAULT_SIMULATE_OUT: &str = "out/simulate";
 

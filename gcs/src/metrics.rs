@@ -92,7 +92,6 @@ impl Measure {
     }
 }
 
-
 /// The reduced metrics of one run, with the keys SCENARIO.md defines.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Summary {

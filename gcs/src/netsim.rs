@@ -19,8 +19,8 @@ use crate::driver::{DriverConfig, StationDriver};
 use crate::outputs::{LinkStats, NetOutcome, RunOutputs};
 use crate::router::Dest;
 use anyhow::Context;
+use link_emu::link::{Direction, DirectionConfig, FaultConfig, FaultStats, FaultyLine};
 use proto::frame::{FrameParser, ParserStats, RawFrame};
-use proto::link::{Direction, DirectionConfig, FaultConfig, FaultStats, FaultyLine};
 use proto::transport::TransportStats;
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -333,9 +333,7 @@ impl NetWorld {
     fn poll_station(&mut self, now: f64) -> anyhow::Result<()> {
         let unix = self.unix();
         let vehicles = &self.vehicles;
-        let outs = self
-            .driver
-            .poll(now, unix, || Self::link_stats(vehicles))?;
+        let outs = self.driver.poll(now, unix, || Self::link_stats(vehicles))?;
         let at = Duration::from_micros(self.now_us);
         for o in outs {
             debug_assert_eq!(o.dest, Dest::Remote, "simulated links are point to point");

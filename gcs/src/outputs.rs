@@ -291,6 +291,7 @@ fn vehicles_doc(
             "bytes_discarded": s.parser.bytes_discarded,
             "mavlink1": s.parser.mavlink1,
             "no_route": s.no_route,
+            "queue_full": s.queue_full,
         })).collect::<Vec<_>>(),
     });
     match doc {
@@ -369,8 +370,12 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
     }
     for (ep, st) in links {
         s.push_str(&format!(
-            "link {ep}: frames {} bad_crc {} discarded bytes {} no_route {}\n",
-            st.parser.frames_ok, st.parser.bad_crc, st.parser.bytes_discarded, st.no_route
+            "link {ep}: frames {} bad_crc {} discarded bytes {} no_route {} queue_full {}\n",
+            st.parser.frames_ok,
+            st.parser.bad_crc,
+            st.parser.bytes_discarded,
+            st.no_route,
+            st.queue_full
         ));
     }
     s.push_str(&format!(

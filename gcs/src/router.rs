@@ -118,7 +118,10 @@ mod tests {
         let r = Router::new(&[vec![1], vec![2, 3]]);
         assert!(r.admits(1, 0) && !r.admits(1, 1));
         assert!(r.admits(3, 1) && !r.admits(3, 0));
-        assert!(r.admits(9, 0) && r.admits(9, 1), "unconfigured ids may come from anywhere");
+        assert!(
+            r.admits(9, 0) && r.admits(9, 1),
+            "unconfigured ids may come from anywhere"
+        );
     }
 
     #[test]
@@ -168,6 +171,10 @@ mod tests {
                 }
             ]
         );
-        assert_eq!(r.routes(7).len(), 2, "an unknown vehicle is tried everywhere");
+        assert_eq!(
+            r.routes(7).len(),
+            2,
+            "an unknown vehicle is tried everywhere"
+        );
     }
 }

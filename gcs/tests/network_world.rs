@@ -8,9 +8,9 @@ use gcs::driver::DriverConfig;
 use gcs::ground::StationConfig;
 use gcs::netsim::{LinkFaults, NetWorld, NetWorldConfig, NetWorldOutcome, EPOCH_UNIX_MICROS};
 use gcs::{PredictorKind, Scenario};
+use link_emu::link::{FaultConfig, GilbertElliott, Outage};
 use proto::contract::TargetSetpoint;
 use proto::frame::encode_v2;
-use proto::link::{FaultConfig, GilbertElliott, Outage};
 use proto::signing::{Signer, SigningKey};
 use proto::tlog::TlogReader;
 use std::path::{Path, PathBuf};
@@ -100,7 +100,7 @@ fn cases() -> Vec<Case> {
         end: secs(19.0),
     });
     let f = |faults: FaultConfig| FaultConfig {
-        active: window.clone(),
+        active: window,
         ..faults
     };
     let case = |name, faults, bound| Case {
@@ -315,12 +315,8 @@ fn fault_matrix() {
 
     // The outage: follower 3 coasts, holds still after 1 s without setpoints, then rejoins.
     let dir = &table[8].4;
-    let at = |what: &str| -> Vec<f64> {
-        event_times(dir, what)
-            .into_iter()
-            .map(scenario_t)
-            .collect()
-    };
+    let at =
+        |what: &str| -> Vec<f64> { event_times(dir, what).into_iter().map(scenario_t).collect() };
     let coast = at("mode sysid=3 coasting");
     let c = *coast.first().expect("no coasting");
     let h = at("mode sysid=3 holding")
@@ -347,7 +343,11 @@ fn fault_matrix() {
     let still = text
         .lines()
         .skip(1)
-        .map(|l| l.split(',').map(|x| x.parse::<f64>().unwrap()).collect::<Vec<_>>())
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.parse::<f64>().unwrap())
+                .collect::<Vec<_>>()
+        })
         .filter(|v| v[0] > h + 0.5 && v[0] < resumed - 0.1)
         .map(|v| v[vx].hypot(v[vy]))
         .fold(0.0, f64::max);
@@ -375,7 +375,11 @@ fn same_seed_same_bytes_other_seed_other_faults() {
         let cfg = config(name, paper(6.0), links);
         NetWorld::simulate(&cfg).unwrap();
         let read = |f: &str| std::fs::read(cfg.out.join(f)).unwrap();
-        let files = (read("telemetry.tlog"), read("summary.json"), read("formation.csv"));
+        let files = (
+            read("telemetry.tlog"),
+            read("summary.json"),
+            read("formation.csv"),
+        );
         let _ = std::fs::remove_dir_all(&cfg.out);
         files
     };
@@ -497,7 +501,9 @@ fn signed_follower_refuses_and_counts_every_forged_setpoint() {
     for i in 0..ATTACK {
         world.deliver_to_vehicle(2, &encode_v2(&lure(), 255, 190, i as u8));
         world.deliver_to_vehicle(2, &wrong.encode_signed(&lure(), 255, 190, 0, t0));
-        world.run_until(world.now() + Duration::from_micros(500)).unwrap();
+        world
+            .run_until(world.now() + Duration::from_micros(500))
+            .unwrap();
     }
     // Replays of genuine frames it has already received (sent more than r ago), captured
     // from the ground station's own log (written up to its last once-a-second flush).
@@ -534,7 +540,10 @@ fn signed_follower_refuses_and_counts_every_forged_setpoint() {
         "{d:?}"
     );
     let worst = worst_f2(&cfg.out);
-    assert!(worst < 0.06, "the formation moved: follower 2 off by {worst} m");
+    assert!(
+        worst < 0.06,
+        "the formation moved: follower 2 off by {worst} m"
+    );
     let _ = std::fs::remove_dir_all(&cfg.out);
 }
 
@@ -557,12 +566,17 @@ fn unsigned_follower_refuses_setpoints_from_another_system_id() {
     world.run_until(secs(4.5)).unwrap();
     for i in 0..ATTACK {
         world.deliver_to_vehicle(2, &encode_v2(&lure(), 254, 190, i as u8));
-        world.run_until(world.now() + Duration::from_micros(500)).unwrap();
+        world
+            .run_until(world.now() + Duration::from_micros(500))
+            .unwrap();
     }
     world.run().unwrap();
     let o = world.finish().unwrap();
     assert_eq!(o.vehicles[&2].drops.wrong_sender, ATTACK as u64);
     let worst = worst_f2(&cfg.out);
-    assert!(worst < 0.06, "the formation moved: follower 2 off by {worst} m");
+    assert!(
+        worst < 0.06,
+        "the formation moved: follower 2 off by {worst} m"
+    );
     let _ = std::fs::remove_dir_all(&cfg.out);
 }

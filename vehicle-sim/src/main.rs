@@ -12,11 +12,12 @@
 use anyhow::{bail, Context};
 use clap::Parser;
 use proto::address::Endpoint;
+use proto::clock::unix_micros_now;
 use proto::contract::GCS_SYSTEM_ID;
 use proto::signing::SigningKey;
-use proto::clock::unix_micros_now;
-use proto::transport::{Transport, TransportSender};
+use proto::transport::{Dest, Transport, TransportSender};
 use std::io::Write;
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -89,17 +90,32 @@ fn lock(node: &SharedNode) -> std::sync::MutexGuard<'_, VehicleNode> {
     node.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-fn send_all(sender: &TransportSender, frames: &[Vec<u8>]) {
-    for f in frames {
-        if let Err(e) = sender.send(f, 0) {
-            tracing::debug!("send failed: {e}");
+/// Where the vehicle's frames go: on `udpin`, to where the last authentic ground-station
+/// frame came from (`udpout`, `tcpout` and serial have their one peer anyway).
+#[derive(Clone)]
+struct Uplink {
+    sender: TransportSender,
+    ground: Arc<Mutex<Option<SocketAddr>>>,
+}
+
+impl Uplink {
+    fn send_all(&self, frames: &[Vec<u8>]) {
+        let ground = *self.ground.lock().unwrap_or_else(|e| e.into_inner());
+        for f in frames {
+            if let Err(e) = self.sender.send_to(f, Dest::Peers(ground.as_slice())) {
+                tracing::debug!("send failed: {e}");
+            }
         }
+    }
+
+    fn answer_to(&self, addr: SocketAddr) {
+        *self.ground.lock().unwrap_or_else(|e| e.into_inner()) = Some(addr);
     }
 }
 
 /// The 1 kHz loop: each step runs at its deadline on the monotonic clock, catching up step by
 /// step when late, so simulated time never drifts from wall time.
-fn control_loop(node: SharedNode, sender: TransportSender, stop: Arc<AtomicBool>, start: Instant) {
+fn control_loop(node: SharedNode, uplink: Uplink, stop: Arc<AtomicBool>, start: Instant) {
     let mut out = Vec::new();
     while !stop.load(Ordering::Relaxed) {
         let deadline = start + Duration::from_secs_f64(lock(&node).time());
@@ -108,7 +124,7 @@ fn control_loop(node: SharedNode, sender: TransportSender, stop: Arc<AtomicBool>
             std::thread::sleep(deadline - now);
         }
         lock(&node).step(unix_micros_now(), &mut out);
-        send_all(&sender, &out);
+        uplink.send_all(&out);
         out.clear();
     }
 }
@@ -172,18 +188,19 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let mut transport = Transport::open(&args.connect)
         .await
         .with_context(|| format!("opening {}", args.connect))?;
-    // Routes are learnt below, from frames the node found authentic.
-    transport.set_auto_learn(false);
     print_ready(&args, &transport)?;
     let start = Instant::now();
     let node: SharedNode = Arc::new(Mutex::new(VehicleNode::new(&vehicle, &cfg)));
-    let sender = transport.sender();
+    let uplink = Uplink {
+        sender: transport.sender(),
+        ground: Arc::default(),
+    };
     let stop = Arc::new(AtomicBool::new(false));
     let control = {
-        let (node, sender, stop) = (node.clone(), sender.clone(), stop.clone());
+        let (node, uplink, stop) = (node.clone(), uplink.clone(), stop.clone());
         std::thread::Builder::new()
             .name("control".into())
-            .spawn(move || control_loop(node, sender, stop, start))?
+            .spawn(move || control_loop(node, uplink, stop, start))?
     };
     tracing::info!(sysid = args.system_id, endpoint = %args.connect, signing = args.signing_key.is_some(), "vehicle running");
 
@@ -199,11 +216,12 @@ async fn run(args: Args) -> anyhow::Result<()> {
                 };
                 let now = start.elapsed().as_secs_f64();
                 let received = lock(&node).on_frame(now, &frame, unix_micros_now());
-                // Answer only where authentic ground-station frames come from.
+                // Answer only where authentic ground-station frames come from, so a forged
+                // frame cannot redirect this vehicle's telemetry.
                 if let (true, Some(addr)) = (received.authentic, from) {
-                    sender.learn(frame.sysid(), addr);
+                    uplink.answer_to(addr);
                 }
-                send_all(&sender, &received.replies);
+                uplink.send_all(&received.replies);
             }
         }
     };

@@ -55,10 +55,7 @@ pub struct VehicleNode {
 impl VehicleNode {
     /// A vehicle at its initial state, holding there until a setpoint arrives.
     pub fn new(vehicle: &VehicleConfig, cfg: &NodeConfig) -> Self {
-        let signer = cfg
-            .signing_key
-            .clone()
-            .map(|k| Signer::new(k, cfg.link_id));
+        let signer = cfg.signing_key.clone().map(|k| Signer::new(k, cfg.link_id));
         let verifier = cfg.signing_key.clone().map(|k| Verifier::new(k, false));
         let runtime = VehicleRuntime::new(vehicle, cfg.runtime);
         Self {
@@ -147,10 +144,10 @@ impl VehicleNode {
                 self.next_heartbeat += 1.0;
             }
             self.reported_mode = self.runtime.mode();
-            out.push(
-                self.framer
-                    .frame(&Heartbeat::Vehicle(self.reported_mode).encode(), unix_micros),
-            );
+            out.push(self.framer.frame(
+                &Heartbeat::Vehicle(self.reported_mode).encode(),
+                unix_micros,
+            ));
         }
         self.runtime.step();
     }
