@@ -5,6 +5,7 @@
 
 use crate::formation::{FormationSchedule, OffsetChange};
 use crate::predictor::PredictorKind;
+use link_emu::spec::LinkSpec;
 use nalgebra::{Vector2, Vector4};
 use serde::Deserialize;
 use std::path::Path;
@@ -48,14 +49,18 @@ impl Default for TimeConfig {
     }
 }
 
-/// The link between the ground station and the followers.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// The link between the ground station and the followers: the delay r, and the link
+/// emulator's options in its own vocabulary (the `link-emu` flags without their dashes:
+/// `loss-down = 10`, `ge-down = "5,30"`, `outage-down = ["19-21"]`, `seed = 3`,
+/// `delay-up = 0.05`, ...; see docs/faults.md). The downlink delay is `delay` itself, so
+/// `delay-down` is refused here.
+#[derive(Debug, Clone, PartialEq)]
 pub struct LinkConfig {
     /// Constant delay r on the leader-prediction path to every follower [s] (default 0.4);
     /// must be a whole number of steps.
-    #[serde(default = "default_delay")]
     pub delay: f64,
+    /// Faults and the uplink delay of every follower's link (default none).
+    pub emulator: LinkSpec,
 }
 
 fn default_delay() -> f64 {
@@ -66,7 +71,32 @@ impl Default for LinkConfig {
     fn default() -> Self {
         Self {
             delay: default_delay(),
+            emulator: LinkSpec::default(),
         }
+    }
+}
+
+impl<'de> Deserialize<'de> for LinkConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        let mut table = toml::Table::deserialize(d)?;
+        let delay = match table.remove("delay") {
+            None => default_delay(),
+            Some(toml::Value::Float(v)) => v,
+            Some(toml::Value::Integer(v)) => v as f64,
+            Some(other) => {
+                return Err(D::Error::custom(format!(
+                    "`delay` must be a number of seconds, got {other}"
+                )))
+            }
+        };
+        if table.contains_key("delay-down") {
+            return Err(D::Error::custom(
+                "`delay-down`: the downlink delay of a scenario is `delay` (r)",
+            ));
+        }
+        let emulator = LinkSpec::deserialize(toml::Value::Table(table)).map_err(D::Error::custom)?;
+        Ok(Self { delay, emulator })
     }
 }
 
@@ -211,6 +241,10 @@ pub struct FollowerConfig {
     pub disturbance: DisturbanceConfig,
     /// Offsets from the leader over time.
     pub formation: Vec<OffsetConfig>,
+    /// This follower's own link options in the link emulator's vocabulary (as `[link]`, but
+    /// without `delay`), replacing the scenario-wide ones for its link (default: those).
+    #[serde(default)]
+    pub link: Option<LinkSpec>,
 }
 
 /// Windows over which the summary metrics are taken (SCENARIO.md, Metrics).
@@ -330,6 +364,8 @@ pub struct FollowerSpec {
     pub robot: RobotSpec,
     /// Its offsets over time.
     pub schedule: FormationSchedule,
+    /// Its link's options (the scenario's `[link]` ones unless it has its own), checked.
+    pub link: LinkSpec,
 }
 
 /// Metric windows, checked.
@@ -366,6 +402,8 @@ pub struct Scenario {
     pub followers: Vec<FollowerSpec>,
     /// Metric windows.
     pub metrics: MetricWindows,
+    /// The scenario-wide link options of `[link]`, checked.
+    pub link: LinkSpec,
 }
 
 impl Scenario {
@@ -464,6 +502,19 @@ impl Checker<'_> {
             ));
         }
         Ok(rounded as usize)
+    }
+
+    /// Checks link-emulator options under `table` (`link`, `followers[1].link`).
+    fn link_spec(&self, table: &str, spec: &LinkSpec) -> Result<(), ConfigError> {
+        if spec.delay_down.is_some() {
+            return Err(self.err(
+                format!("{table}.delay-down"),
+                "the downlink delay of a scenario is `link.delay` (r)",
+            ));
+        }
+        spec.resolve()
+            .map(|_| ())
+            .map_err(|e| self.err(format!("{table}.{}", e.field), e.error.to_string()))
     }
 
     fn disturbance(&self, field: &str, d: &DisturbanceConfig) -> Result<Disturbance, ConfigError> {
@@ -589,6 +640,7 @@ impl ScenarioFile {
             reference,
             followers,
             metrics,
+            link: self.link.emulator.clone(),
         })
     }
 
@@ -600,10 +652,11 @@ impl ScenarioFile {
         Ok((dt, steps))
     }
 
-    /// `[link]`: the delay r [s] and in steps of `dt`.
+    /// `[link]`: the delay r [s] and in steps of `dt`, and the emulator's options.
     fn check_link(&self, c: &Checker<'_>, dt: f64) -> Result<(f64, usize), ConfigError> {
         let delay = c.non_negative("link.delay", self.link.delay)?;
         let delay_steps = c.whole_steps("link.delay", delay, dt)?;
+        c.link_spec("link", &self.link.emulator)?;
         Ok((delay, delay_steps))
     }
 
@@ -692,6 +745,13 @@ impl ScenarioFile {
                     vehicle: shared.vehicle(c, &field, &f.initial, &f.disturbance)?,
                 },
                 schedule: c.schedule(&format!("{field}.formation"), &f.formation)?,
+                link: match &f.link {
+                    Some(spec) => {
+                        c.link_spec(&format!("{field}.link"), spec)?;
+                        spec.clone()
+                    }
+                    None => self.link.emulator.clone(),
+                },
             });
         }
         Ok(followers)
@@ -834,6 +894,26 @@ mod tests {
     }
 
     #[test]
+    fn link_options_use_the_emulators_vocabulary() {
+        let s = with(
+            "delay = 0.4",
+            "delay = 0.4\nloss-down = 10\nseed = 3\nfaults-during-down = \"5-19\"",
+        )
+        .unwrap();
+        assert_eq!(s.link.loss_down, Some(10.0));
+        assert_eq!(s.followers[1].link, s.link, "followers inherit [link]");
+        let own = with(
+            "initial = [-1.0, -1.0, 0.0, 0.0, -0.3]",
+            "initial = [-1.0, -1.0, 0.0, 0.0, -0.3]\nlink = { outage-down = [\"19-21\"] }",
+        )
+        .unwrap();
+        assert_eq!(own.followers[1].link.outage_down, vec!["19-21".to_string()]);
+        assert_eq!(own.followers[0].link, LinkSpec::default());
+        let r = own.followers[1].link.resolve().unwrap();
+        assert_eq!(r.faults_down.outages.len(), 1);
+    }
+
+    #[test]
     fn bad_values_name_their_field() {
         let cases = [
             ("step = 0.001", "step = 0.0", "time.step"),
@@ -855,6 +935,13 @@ mod tests {
                 "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]",
                 "initial = [-1.0, nan, 0.0, 0.0, 0.3]",
                 "followers[0].initial[1]",
+            ),
+            ("delay = 0.4", "delay = 0.4\nloss-down = 130", "link.loss-down"),
+            ("delay = 0.4", "delay = 0.4\noutage-up = [\"3-2\"]", "link.outage-up"),
+            (
+                "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]",
+                "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]\nlink = { delay-down = 0.1 }",
+                "followers[0].link.delay-down",
             ),
         ];
         for (from, to, field) in cases {

@@ -21,7 +21,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
-use vehicle_sim::RuntimeConfig;
 
 const DEFAULT_SIMULATE_OUT: &str = "out/simulate";
 
@@ -84,6 +83,10 @@ enum Command {
         /// outputs of `gcs up` (default output folder `out/simulate-network`).
         #[arg(long)]
         network: bool,
+        /// With --network: MAVLink 2 signing key file for the ground station and every
+        /// vehicle, as `gcs up --signing-key`.
+        #[arg(long, requires = "network")]
+        signing_key: Option<PathBuf>,
     },
     /// Spawn the link emulator and every vehicle on loopback and run the formation in real time.
     Up {
@@ -231,19 +234,32 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
     let mut fleet = Fleet {
         children: Vec::new(),
     };
+    // One emulator carries every follower's link, with the scenario's `[link]` options.
+    if let Some((i, _)) = scenario
+        .followers
+        .iter()
+        .enumerate()
+        .find(|(_, f)| f.link != scenario.link)
+    {
+        bail!(
+            "followers[{i}] has a link table of its own, but `gcs up` runs one link emulator for \
+             every follower; use `gcs simulate --network`, or `gcs run` with one `link-emu` per \
+             follower"
+        );
+    }
+    let mut link_args = vec![
+        "--a".into(),
+        format!("udpout:127.0.0.1:{gcs_port}"),
+        "--b".into(),
+        "udpin:127.0.0.1:0".into(),
+        "--delay-down".into(),
+        scenario.delay.to_string(),
+    ];
+    link_args.extend(scenario.link.to_args());
     let link = spawn_ready(
         "link-emu",
         &link_bin,
-        &[
-            "--a".into(),
-            format!("udpout:127.0.0.1:{gcs_port}"),
-            "--b".into(),
-            "udpin:127.0.0.1:0".into(),
-            "--delay-down".into(),
-            scenario.delay.to_string(),
-            "--delay-up".into(),
-            "0".into(),
-        ],
+        &link_args,
         &out.join("logs/link-emu.log"),
         timeout,
     )?;
@@ -362,13 +378,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             json,
             network: true,
-        } => simulate_network(config, predictor, out, json),
+            signing_key,
+        } => simulate_network(config, predictor, out, json, signing_key),
         Command::Simulate {
             config,
             predictor,
             out,
             json,
             network: false,
+            ..
         } => {
             let scenario = load(config.as_deref())?;
             let kinds: Vec<_> = match predictor {
@@ -404,28 +422,28 @@ fn simulate_network(
     predictor: Option<PredictorKind>,
     out: PathBuf,
     json: bool,
+    signing_key: Option<PathBuf>,
 ) -> anyhow::Result<()> {
     let scenario = load(config.as_deref())?;
     let predictor = predictor.unwrap_or(scenario.predictor);
+    let signing_key = match signing_key {
+        Some(p) => Some(SigningKey::load(&p).context("loading the signing key")?),
+        None => None,
+    };
     let out = if out == Path::new(DEFAULT_SIMULATE_OUT) {
         PathBuf::from("out/simulate-network")
     } else {
         out
     };
-    let station = StationConfig::default();
-    let cfg = NetWorldConfig {
-        driver: DriverConfig {
-            predictor,
-            station,
-            signing_key: None,
-            wait: 10.0,
-            status: false,
-            scenario: scenario.clone(),
-        },
-        runtime: RuntimeConfig::default(),
-        follower_links: Vec::new(),
-        out,
+    let driver = DriverConfig {
+        predictor,
+        station: StationConfig::default(),
+        signing_key,
+        wait: 10.0,
+        status: false,
+        scenario: scenario.clone(),
     };
+    let cfg = NetWorldConfig::for_scenario(driver, out)?;
     let outcome = NetWorld::simulate(&cfg)
         .with_context(|| format!("simulating scenario {} on the network world", scenario.name))?;
     report(&outcome.net, &scenario.name, predictor, json);

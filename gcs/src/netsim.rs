@@ -61,6 +61,34 @@ pub struct NetWorldConfig {
     pub out: PathBuf,
 }
 
+impl NetWorldConfig {
+    /// The network world of `cfg`'s scenario as its file describes it: each follower's link
+    /// with the faults of its `link` table (or the scenario's `[link]`), every vehicle with
+    /// the default runtime timing of `vehicle-sim`.
+    pub fn for_scenario(driver: DriverConfig, out: PathBuf) -> anyhow::Result<Self> {
+        let follower_links = driver
+            .scenario
+            .followers
+            .iter()
+            .map(|f| {
+                let l = f.link.resolve().context("link options")?;
+                Ok(LinkFaults {
+                    down: l.faults_down,
+                    up: l.faults_up,
+                    delay_up: l.delay_up,
+                    seed: l.seed,
+                })
+            })
+            .collect::<anyhow::Result<_>>()?;
+        Ok(Self {
+            driver,
+            runtime: RuntimeConfig::default(),
+            follower_links,
+            out,
+        })
+    }
+}
+
 /// What one vehicle saw, from its own side of the link.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct VehicleSide {
