@@ -499,12 +499,33 @@ impl GroundStation {
         }
     }
 
-    /// One formation tick at station time `now`.
+    /// One formation tick at station time `now`: the leader's state, the prediction, every
+    /// vehicle's setpoint, and the sample measured from telemetry.
     fn tick(&mut self, now: f64, out: &mut Vec<Outgoing>) {
         let t = self.scenario_time(now).expect("ticks run only once begun");
         let zeta0 = self.scenario.leader_zeta0();
+        let leader_zeta = self.vehicles[&self.leader_id]
+            .zeta_at(now)
+            .unwrap_or(zeta0);
+        let leader_ok = self.check_leader_fresh(now, t);
+        let omega_prev = self.take_leader_omega();
+        // Before t = 0 the leader is at rest by definition (SCENARIO.md), so the predictor
+        // starts exactly as the simulation world's does.
+        let prediction = if t < 0.0 {
+            zeta0
+        } else {
+            self.formation.on_leader_state(leader_zeta, omega_prev)
+        };
+        let arrived = self.predictions.shift(prediction);
+        self.send_setpoints(now, t, leader_ok, out);
+        if t >= 0.0 && t < self.scenario.steps as f64 * self.scenario.dt {
+            self.measure(now, t, leader_zeta, arrived);
+        }
+    }
+
+    /// Whether the leader is up with fresh telemetry at `now`, announcing each change.
+    fn check_leader_fresh(&mut self, now: f64, t: f64) -> bool {
         let leader = &self.vehicles[&self.leader_id];
-        let leader_zeta = leader.zeta_at(now).unwrap_or(zeta0);
         let fresh = leader
             .telemetry
             .is_some_and(|(rx, _)| now - rx <= self.cfg.leader_stale_after);
@@ -520,73 +541,72 @@ impl GroundStation {
                 },
             ));
         }
-        let omega_prev = if self.leader_omega_count > 0 {
+        leader_ok
+    }
+
+    /// The leader's input held over the last tick: the mean of the Omega its telemetry
+    /// reported since, or the previous tick's when none arrived.
+    fn take_leader_omega(&mut self) -> Vector2<f64> {
+        let omega = if self.leader_omega_count > 0 {
             self.leader_omega_sum / self.leader_omega_count as f64
         } else {
             self.leader_omega_last
         };
-        self.leader_omega_last = omega_prev;
+        self.leader_omega_last = omega;
         self.leader_omega_sum = Vector2::zeros();
         self.leader_omega_count = 0;
-        // Before t = 0 the leader is at rest by definition (SCENARIO.md), so the predictor
-        // starts exactly as the simulation world's does.
-        let prediction = if t < 0.0 {
-            zeta0
-        } else {
-            self.formation.on_leader_state(leader_zeta, omega_prev)
-        };
-        let arrived = self.predictions.shift(prediction);
+        omega
+    }
+
+    /// The leader's target (from t = 0) and, while the leader is fresh, every follower's,
+    /// stamped with the time it is valid: a follower's lands r after it is sent. A lost
+    /// leader's last state is stale: followers are then left without setpoints, so they
+    /// coast and then hold rather than chase it.
+    fn send_setpoints(&mut self, now: f64, t: f64, leader_ok: bool, out: &mut Vec<Outgoing>) {
         let valid_ms = |s: f64| (s * 1000.0).round().max(0.0) as u32;
-
-        if t >= 0.0 {
-            let target = self.formation.leader_target(t);
-            out.push(Outgoing {
-                target_system: self.leader_id,
-                message: TargetSetpoint {
-                    time_of_validity_ms: valid_ms(now),
-                    target_system: self.leader_id,
-                    position: [target[0], target[1]],
-                    velocity: [target[2], target[3]],
-                }
-                .encode(),
-            });
-        }
-        // A lost leader's last state is stale: followers are left without setpoints, so they
-        // coast and then hold rather than chase it.
-        if leader_ok {
-            for (i, &id) in self.follower_ids.iter().enumerate() {
-                let target = if t < 0.0 {
-                    zeta0 + self.formation.offset(i, t + self.formation.delay())
-                } else {
-                    self.formation.follower_target(i, t)
-                };
-                out.push(Outgoing {
-                    target_system: id,
-                    message: TargetSetpoint {
-                        time_of_validity_ms: valid_ms(now + self.formation.delay()),
-                        target_system: id,
-                        position: [target[0], target[1]],
-                        velocity: [target[2], target[3]],
-                    }
-                    .encode(),
-                });
+        let setpoint = |id: u8, valid: f64, target: Vector4<f64>| Outgoing {
+            target_system: id,
+            message: TargetSetpoint {
+                time_of_validity_ms: valid_ms(valid),
+                target_system: id,
+                position: [target[0], target[1]],
+                velocity: [target[2], target[3]],
             }
+            .encode(),
+        };
+        if t >= 0.0 {
+            out.push(setpoint(
+                self.leader_id,
+                now,
+                self.formation.leader_target(t),
+            ));
         }
-
-        if t < 0.0 || t >= self.scenario.steps as f64 * self.scenario.dt {
+        if !leader_ok {
             return;
         }
+        let zeta0 = self.scenario.leader_zeta0();
+        let delay = self.formation.delay();
+        for (i, &id) in self.follower_ids.iter().enumerate() {
+            let target = if t < 0.0 {
+                zeta0 + self.formation.offset(i, t + delay)
+            } else {
+                self.formation.follower_target(i, t)
+            };
+            out.push(setpoint(id, now + delay, target));
+        }
+    }
+
+    /// Measures the sample at scenario time `t` from the telemetry at hand and adds it to
+    /// the trace.
+    fn measure(&mut self, now: f64, t: f64, leader_zeta: Vector4<f64>, arrived: Vector4<f64>) {
         let prediction_error = self.measure.prediction(t, &leader_zeta, &arrived);
         let mut followers = Vec::with_capacity(self.follower_ids.len());
         for (i, id) in self.follower_ids.iter().enumerate() {
             let v = &self.vehicles[id];
-            let zeta = v.zeta_at(now).unwrap_or_else(|| {
-                self.scenario.followers[i]
-                    .robot
-                    .vehicle
-                    .initial
-                    .zeta(self.scenario.followers[i].robot.vehicle.plant.hand)
-            });
+            let robot = &self.scenario.followers[i].robot.vehicle;
+            let zeta = v
+                .zeta_at(now)
+                .unwrap_or_else(|| robot.initial.zeta(robot.plant.hand));
             let target = v.telemetry.map_or(zeta, |(_, tel)| {
                 Vector4::new(
                     tel.target_position[0],

@@ -1,6 +1,6 @@
 //! Crashes: the ground station killed with SIGKILL loses at most about a second of log and
-//! leaves a log that parses up to the cut; its children go with it. A leader that dies makes
-//! the followers hold instead of chasing a stale prediction.
+//! leaves a log that parses up to the cut; its children go with it. (What a leader's death
+//! does to the followers is logic, tested on virtual time in gcs/tests/network_world.rs.)
 
 mod common;
 
@@ -98,61 +98,5 @@ fn sigkill_of_the_ground_station_loses_at_most_the_last_second() {
         report["messages"].as_u64().unwrap() as usize >= whole - 1,
         "{report}"
     );
-    let _ = std::fs::remove_dir_all(dir);
-}
-
-#[test]
-fn followers_hold_when_the_leader_dies() {
-    let dir = scratch("leader-dies");
-    let config = paper_with_duration(&dir, 16.0);
-    let (mut gcs, port) = gcs_run(&dir, &config, 10.0, &[]);
-    let gcs_addr = format!("udpout:127.0.0.1:{port}");
-    let leader = vehicle(1, &gcs_addr, &dir, &[]);
-    let (_emu, b) = link_emu(
-        &gcs_addr,
-        "udpin:127.0.0.1:0",
-        &dir,
-        "link",
-        &["--delay-down", "0.4"],
-    );
-    let f_addr = format!("udpout:127.0.0.1:{}", port_of(&b));
-    let _f2 = vehicle(2, &f_addr, &dir, &[]);
-    let _f3 = vehicle(3, &f_addr, &dir, &[]);
-    let csv = dir.join("out/formation.csv");
-    wait_for_scenario_time(&csv, 6.0, Duration::from_secs(30));
-    leader.signal(libc::SIGKILL);
-    let status = gcs
-        .wait(Duration::from_secs(60))
-        .expect("gcs run did not finish");
-    assert!(status.success());
-    let events = std::fs::read_to_string(dir.join("out/events.log")).unwrap();
-    let time_of = |what: &str| -> Option<f64> {
-        events
-            .lines()
-            .find(|l| l.contains(what))
-            .and_then(|l| l.split_whitespace().next()?.parse().ok())
-    };
-    let stale = time_of("leader stale").unwrap_or_else(|| panic!("no staleness event: {events}"));
-    let lost =
-        time_of("lost sysid=1").unwrap_or_else(|| panic!("leader never marked lost: {events}"));
-    // Telemetry is stale 0.5 s after the kill; the leader counts as lost 3 s after its last
-    // heartbeat (sent up to 1 s before the kill, checked once a second): 1.5 to 3.5 s later.
-    assert!(
-        (1.0..4.5).contains(&(lost - stale)),
-        "stale at {stale}, lost at {lost}"
-    );
-    for id in [2, 3] {
-        let hold = events
-            .lines()
-            .filter(|l| l.ends_with(&format!("mode sysid={id} holding")))
-            .filter_map(|l| l.split_whitespace().next()?.parse::<f64>().ok())
-            .find(|t| *t > stale)
-            .unwrap_or_else(|| panic!("follower {id} never held: {events}"));
-        assert!(
-            hold - stale < 2.0,
-            "follower {id} held only {} s after the leader went stale",
-            hold - stale
-        );
-    }
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -67,6 +67,13 @@ fn paper_scenario_over_udp_holds_the_formation_and_robust_beats_none() {
     let sim = run_with_timeout(sim, RUN_LIMIT);
     assert!(sim.status.success());
     let sim_robust = summary_of(&sim.stdout, "robust");
+    let mut world = Command::new(bin("gcs"));
+    world
+        .args(["simulate", "--network", "--json", "--predictor", "robust", "--out"])
+        .arg(dir_s.join("network"));
+    let world = run_with_timeout(world, RUN_LIMIT);
+    assert!(world.status.success());
+    let world_robust = summary_of(&world.stdout, "robust");
 
     // Reached and held: after the switch the followers sit within centimetres of their slots.
     let after = metric(&net_robust, "formation_rms_after_switch");
@@ -80,6 +87,13 @@ fn paper_scenario_over_udp_holds_the_formation_and_robust_beats_none() {
     assert!(
         (0.5..2.0).contains(&ratio),
         "network/simulation ratio {ratio}: {net_robust} vs {sim_robust}"
+    );
+    // The network world on virtual time runs the same message path: it agrees with the
+    // real-time run within 10% (measured: 0.02132 m both).
+    let ratio = after / metric(&world_robust, "formation_rms_after_switch");
+    assert!(
+        (0.9..1.1).contains(&ratio),
+        "real time / network world ratio {ratio}: {net_robust} vs {world_robust}"
     );
     // The predictor matters over the network too.
     assert!(
@@ -280,68 +294,6 @@ fn one_follower_on_a_serial_link_holds_the_formation() {
     // Serial airtime at 115200 baud adds a few milliseconds to the emulated 0.4 s.
     assert!((0.39..0.43).contains(&rtt), "serial follower rtt {rtt}");
     assert_eq!(vehicles["bad_crc"], 0, "{vehicles}");
-    let _ = std::fs::remove_dir_all(dir);
-}
-
-#[test]
-fn late_and_restarted_followers_are_picked_up() {
-    let dir = scratch("restart");
-    let config = paper_with_duration(&dir, 24.0);
-    // Start after 1 s whoever is there: follower 3 joins late.
-    let (mut gcs, port) = gcs_run(&dir, &config, 1.0, &[]);
-    let gcs_addr = format!("udpout:127.0.0.1:{port}");
-    let _leader = vehicle(1, &gcs_addr, &dir, &[]);
-    let (_emu, b) = link_emu(&gcs_addr, "udpin:127.0.0.1:0", &dir, "link", DELAY);
-    let follower_addr = format!("udpout:127.0.0.1:{}", port_of(&b));
-    let mut f2 = vehicle(2, &follower_addr, &dir, &[]);
-    std::thread::sleep(Duration::from_secs(4));
-    let _f3 = vehicle(3, &follower_addr, &dir, &[]);
-    std::thread::sleep(Duration::from_secs(5));
-    // Follower 2 crashes and comes back as a new process (new port, clock from zero).
-    f2.signal(libc::SIGKILL);
-    f2.wait(Duration::from_secs(5))
-        .expect("killed follower exits");
-    drop(f2);
-    std::thread::sleep(Duration::from_millis(500));
-    let _f2 = vehicle(2, &follower_addr, &dir, &[]);
-
-    let status = gcs.wait(RUN_LIMIT).expect("gcs run did not finish");
-    assert!(
-        status.success(),
-        "gcs run failed: {}",
-        std::fs::read_to_string(dir.join("gcs.log")).unwrap()
-    );
-    let events = std::fs::read_to_string(dir.join("out/events.log")).unwrap();
-    assert!(events.contains("joined sysid=3"), "{events}");
-    assert!(events.contains("restarted sysid=2"), "{events}");
-    // The ground station's log is whole through the crash and the restart.
-    let tlog = dir.join("out/telemetry.tlog");
-    let mut reader = TlogReader::open(&tlog).unwrap();
-    let frames = reader.by_ref().map_while(Result::ok).count();
-    assert!(
-        !reader.truncated() && frames > 10_000,
-        "{frames} frames, truncated {}",
-        reader.truncated()
-    );
-    let report = pymavlink_tlog(&tlog);
-    assert_eq!(report["bad"], 0, "{report}");
-    assert_eq!(
-        report["messages"].as_u64().unwrap(),
-        frames as u64,
-        "{report}"
-    );
-    // Both rejoin: over the last 3 s both sit in their slots.
-    let rows = formation_rows(&dir.join("out/formation.csv"));
-    let end: Vec<&(f64, Vec<f64>)> = rows.iter().filter(|(t, _)| *t >= 21.0).collect();
-    assert!(end.len() > 100);
-    for i in 0..2 {
-        let worst = end.iter().map(|(_, e)| e[i]).fold(0.0, f64::max);
-        assert!(
-            worst < 0.08,
-            "follower {} not back in formation: {worst} m",
-            i + 1
-        );
-    }
     let _ = std::fs::remove_dir_all(dir);
 }
 

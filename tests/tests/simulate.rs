@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{bin, root, run_with_timeout, scratch};
+use common::{bin, pymavlink_tlog, read_json, root, run_with_timeout, scratch};
 use std::process::Command;
 use std::time::Duration;
 
@@ -101,6 +101,65 @@ fn two_runs_give_identical_csv_bytes() {
         !a.join("trace_standard.csv").exists(),
         "--predictor must run only that predictor"
     );
+    let _ = (std::fs::remove_dir_all(a), std::fs::remove_dir_all(b));
+}
+
+#[test]
+fn network_world_is_deterministic_and_its_tlog_opens_in_pymavlink() {
+    let (a, b) = (scratch("net-a"), scratch("net-b"));
+    // Faults from the scenario file, in the link emulator's vocabulary.
+    let paper = std::fs::read_to_string(root().join("configs/paper.toml")).unwrap();
+    let config = a.join("lossy.toml");
+    std::fs::write(
+        &config,
+        paper.replace(
+            "[link]\n",
+            "[link]\nloss-down = 20\njitter-down = 0.01\nseed = 4\n",
+        ),
+    )
+    .unwrap();
+    for dir in [&a, &b] {
+        let out = simulate(&[
+            config.to_str().unwrap(),
+            "--network",
+            "--predictor",
+            "robust",
+            "--out",
+            dir.join("out").to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    for file in ["summary.json", "telemetry.tlog", "formation.csv", "vehicles.json"] {
+        let read = |d: &std::path::Path| std::fs::read(d.join("out").join(file)).unwrap();
+        assert!(read(&a) == read(&b), "{file} differs between identical runs");
+    }
+    let out = a.join("out");
+    for file in [
+        "events.log",
+        "formation_error.png",
+        "prediction_error.png",
+        "trajectories_robust.png",
+    ] {
+        assert!(out.join(file).exists(), "{file} missing");
+    }
+    let vehicles = read_json(&out.join("vehicles.json"));
+    let down = &vehicles["links"]["2"]["down"];
+    assert!(down["dropped_random"].as_u64().unwrap() > 100, "{down}");
+    assert!(down["jittered"].as_u64().unwrap() > 100, "{down}");
+    // The tlog is a standard one: pymavlink reads every frame, in time order, on the
+    // virtual clock (30.4 s from the fixed epoch 2026-01-01).
+    let report = pymavlink_tlog(&out.join("telemetry.tlog"));
+    assert_eq!(report["bad"], 0, "{report}");
+    assert_eq!(report["monotonic"], true, "{report}");
+    assert!(report["messages"].as_u64().unwrap() > 15_000, "{report}");
+    let first = report["first"].as_f64().unwrap();
+    let last = report["last"].as_f64().unwrap();
+    assert!((first - 1_767_225_600.0).abs() < 1e-3, "{report}");
+    assert!((30.0..31.0).contains(&(last - first)), "{report}");
     let _ = (std::fs::remove_dir_all(a), std::fs::remove_dir_all(b));
 }
 
