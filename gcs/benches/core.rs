@@ -1,7 +1,12 @@
 //! Benchmarks of the ground-station core: one predictor update at a short and a long horizon
-//! (the cost must not depend on it) and the whole paper scenario for all five predictors.
+//! (the cost must not depend on it), the whole paper scenario for all five predictors, and
+//! the paper scenario's whole message path in the network world (30 s of scenario; its time
+//! against those 30 s is how much faster than real time it runs).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use gcs::driver::DriverConfig;
+use gcs::ground::StationConfig;
+use gcs::netsim::{NetWorld, NetWorldConfig};
 use gcs::{Predictor, PredictorKind, Scenario, World};
 use nalgebra::{Vector2, Vector4};
 use std::hint::black_box;
@@ -40,5 +45,28 @@ fn whole_scenario(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, predictor_update, whole_scenario);
+fn network_world(c: &mut Criterion) {
+    let out = std::env::temp_dir().join(format!("formation-bench-world-{}", std::process::id()));
+    let cfg = NetWorldConfig::for_scenario(
+        DriverConfig {
+            scenario: Scenario::paper(),
+            predictor: PredictorKind::Robust,
+            station: StationConfig::default(),
+            signing_key: None,
+            wait: 10.0,
+            status: false,
+        },
+        out.clone(),
+    )
+    .unwrap();
+    let mut group = c.benchmark_group("network_world");
+    group.sample_size(10);
+    group.bench_function("paper_30s_robust_with_outputs", |b| {
+        b.iter(|| black_box(NetWorld::simulate(&cfg).unwrap().net.summary))
+    });
+    group.finish();
+    let _ = std::fs::remove_dir_all(out);
+}
+
+criterion_group!(benches, predictor_update, whole_scenario, network_world);
 criterion_main!(benches);

@@ -95,7 +95,8 @@ impl<'de> Deserialize<'de> for LinkConfig {
                 "`delay-down`: the downlink delay of a scenario is `delay` (r)",
             ));
         }
-        let emulator = LinkSpec::deserialize(toml::Value::Table(table)).map_err(D::Error::custom)?;
+        let emulator =
+            LinkSpec::deserialize(toml::Value::Table(table)).map_err(D::Error::custom)?;
         Ok(Self { delay, emulator })
     }
 }
@@ -936,8 +937,16 @@ mod tests {
                 "initial = [-1.0, nan, 0.0, 0.0, 0.3]",
                 "followers[0].initial[1]",
             ),
-            ("delay = 0.4", "delay = 0.4\nloss-down = 130", "link.loss-down"),
-            ("delay = 0.4", "delay = 0.4\noutage-up = [\"3-2\"]", "link.outage-up"),
+            (
+                "delay = 0.4",
+                "delay = 0.4\nloss-down = 130",
+                "link.loss-down",
+            ),
+            (
+                "delay = 0.4",
+                "delay = 0.4\noutage-up = [\"3-2\"]",
+                "link.outage-up",
+            ),
             (
                 "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]",
                 "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]\nlink = { delay-down = 0.1 }",

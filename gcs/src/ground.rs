@@ -504,9 +504,7 @@ impl GroundStation {
     fn tick(&mut self, now: f64, out: &mut Vec<Outgoing>) {
         let t = self.scenario_time(now).expect("ticks run only once begun");
         let zeta0 = self.scenario.leader_zeta0();
-        let leader_zeta = self.vehicles[&self.leader_id]
-            .zeta_at(now)
-            .unwrap_or(zeta0);
+        let leader_zeta = self.vehicles[&self.leader_id].zeta_at(now).unwrap_or(zeta0);
         let leader_ok = self.check_leader_fresh(now, t);
         let omega_prev = self.take_leader_omega();
         // Before t = 0 the leader is at rest by definition (SCENARIO.md), so the predictor

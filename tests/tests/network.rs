@@ -69,7 +69,14 @@ fn paper_scenario_over_udp_holds_the_formation_and_robust_beats_none() {
     let sim_robust = summary_of(&sim.stdout, "robust");
     let mut world = Command::new(bin("gcs"));
     world
-        .args(["simulate", "--network", "--json", "--predictor", "robust", "--out"])
+        .args([
+            "simulate",
+            "--network",
+            "--json",
+            "--predictor",
+            "robust",
+            "--out",
+        ])
         .arg(dir_s.join("network"));
     let world = run_with_timeout(world, RUN_LIMIT);
     assert!(world.status.success());

@@ -133,9 +133,17 @@ fn network_world_is_deterministic_and_its_tlog_opens_in_pymavlink() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    for file in ["summary.json", "telemetry.tlog", "formation.csv", "vehicles.json"] {
+    for file in [
+        "summary.json",
+        "telemetry.tlog",
+        "formation.csv",
+        "vehicles.json",
+    ] {
         let read = |d: &std::path::Path| std::fs::read(d.join("out").join(file)).unwrap();
-        assert!(read(&a) == read(&b), "{file} differs between identical runs");
+        assert!(
+            read(&a) == read(&b),
+            "{file} differs between identical runs"
+        );
     }
     let out = a.join("out");
     for file in [
