@@ -7,10 +7,14 @@
 //! no socket); `spec` is the one vocabulary of the options, read from the
 //! command line or a file and checked into `link`'s configs; `relay` is the
 //! thin I/O shell that feeds the core frames from two `proto` transports and
-//! sends what it releases. The `link-emu` binary (feature `cli`, on by
-//! default) parses the command line and runs a relay.
+//! sends what it releases. With feature `cli` (on by default), `cli` holds
+//! the emulator's fault flags as a clap argument group that other programs
+//! flatten into their own parser, and the `link-emu` binary parses its
+//! command line with the same group and runs a relay.
 //! `docs/faults.md` describes the faults for users.
 
+#[cfg(feature = "cli")]
+pub mod cli;
 pub mod link;
 pub mod relay;
 pub mod spec;
