@@ -13,8 +13,9 @@ use std::io::Write;
 
 use anyhow::Context;
 use clap::Parser;
+use link_emu::cli::{self, FaultFlags};
 use link_emu::relay::{Relay, RelayStats};
-use link_emu::spec::{self, LinkSpec, ValueError};
+use link_emu::spec::LinkSpec;
 use proto::address::Endpoint;
 
 /// Relay MAVLink between two endpoints with an emulated delay and faults.
@@ -30,125 +31,26 @@ struct Args {
     #[arg(long)]
     b: Endpoint,
     /// One-way delay a -> b in seconds.
-    #[arg(long, default_value = "0", value_parser = seconds, value_name = "SECONDS")]
+    #[arg(long, default_value = "0", value_parser = cli::seconds, value_name = "SECONDS")]
     delay_down: f64,
-    /// One-way delay b -> a in seconds.
-    #[arg(long, default_value = "0", value_parser = seconds, value_name = "SECONDS")]
-    delay_up: f64,
-    /// Seed of every fault decision; the same seed and traffic give the
-    /// same faults.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    /// `--delay-up`, `--seed` and the faults of both directions, declared
+    /// once in the library for every program that takes them.
     #[command(flatten)]
-    down: DownFaults,
-    #[command(flatten)]
-    up: UpFaults,
+    faults: FaultFlags,
 }
 
 impl Args {
     /// The options in the vocabulary a scenario file uses, so both are
-    /// checked and turned into fault configs by the same code.
+    /// checked and turned into fault configs by the same code. Flags not
+    /// given stay unset and take [`LinkSpec::resolve`]'s defaults.
     fn spec(&self) -> LinkSpec {
         let mut spec = LinkSpec {
             delay_down: Some(self.delay_down),
-            delay_up: Some(self.delay_up),
-            seed: Some(self.seed),
             ..LinkSpec::default()
         };
-        self.down.fill(&mut spec);
-        self.up.fill(&mut spec);
+        self.faults.apply(&mut spec);
         spec
     }
-}
-
-/// Declares the fault options of one direction, so both sides are spelt
-/// once and cannot drift apart. The field names are the [`LinkSpec`] keys. (`help = concat!(..)` rather than doc
-/// comments, which clap reads before `concat!` expands.)
-macro_rules! fault_args {
-    ($name:ident, $dir:literal, $loss:ident, $ge:ident, $jitter:ident, $jitter_reorder:ident,
-     $duplicate:ident, $reorder:ident, $corrupt:ident, $outage:ident, $during:ident) => {
-        #[derive(Debug, clap::Args)]
-        struct $name {
-            #[arg(long, help = concat!("Independent loss ", $dir, ", percent (netem `loss`)."), default_value = "0", value_parser = spec::parse_percent, value_name = "PERCENT")]
-            $loss: f64,
-            #[arg(long, help = concat!("Gilbert-Elliott bursty loss ", $dir, ": p,r[,1-h[,1-k]] in percent (netem `loss gemodel`); 1-h defaults to 100, 1-k to 0."), value_parser = gilbert_elliott, value_name = "P,R,1-H,1-K")]
-            $ge: Option<String>,
-            #[arg(long, help = concat!("Jitter ", $dir, ": extra delay uniform in [-J, +J] seconds (netem `delay D J distribution uniform`)."), default_value = "0", value_parser = seconds, value_name = "SECONDS")]
-            $jitter: f64,
-            #[arg(long, help = concat!("Let jitter ", $dir, " reorder frames, as netem does; by default order is kept."))]
-            $jitter_reorder: bool,
-            #[arg(long, help = concat!("Duplication ", $dir, ", percent: the frame is released twice (netem `duplicate`)."), default_value = "0", value_parser = spec::parse_percent, value_name = "PERCENT")]
-            $duplicate: f64,
-            #[arg(long, help = concat!("Reordering ", $dir, ", percent: the frame skips delay and jitter and overtakes those waiting (netem `reorder P% gap 1`)."), default_value = "0", value_parser = spec::parse_percent, value_name = "PERCENT")]
-            $reorder: f64,
-            #[arg(long, help = concat!("Corruption ", $dir, ", percent: one random bit of one random byte is flipped (netem `corrupt`)."), default_value = "0", value_parser = spec::parse_percent, value_name = "PERCENT")]
-            $corrupt: f64,
-            #[arg(long, help = concat!("Outage ", $dir, ": T1-T2 in seconds since start; frames arriving in [T1, T2) are dropped. Repeatable."), value_parser = window, value_name = "T1-T2")]
-            $outage: Vec<String>,
-            #[arg(long, help = concat!("Apply the random faults ", $dir, " only to frames arriving in [T1, T2) seconds since start; outside, only the delay (and outages) apply."), value_parser = window, value_name = "T1-T2")]
-            $during: Option<String>,
-        }
-
-        impl $name {
-            fn fill(&self, spec: &mut LinkSpec) {
-                spec.$loss = Some(self.$loss);
-                spec.$ge = self.$ge.clone();
-                spec.$jitter = Some(self.$jitter);
-                spec.$jitter_reorder = Some(self.$jitter_reorder);
-                spec.$duplicate = Some(self.$duplicate);
-                spec.$reorder = Some(self.$reorder);
-                spec.$corrupt = Some(self.$corrupt);
-                spec.$outage = self.$outage.clone();
-                spec.$during = self.$during.clone();
-            }
-        }
-    };
-}
-
-fault_args!(
-    DownFaults,
-    "a -> b",
-    loss_down,
-    ge_down,
-    jitter_down,
-    jitter_reorder_down,
-    duplicate_down,
-    reorder_down,
-    corrupt_down,
-    outage_down,
-    faults_during_down
-);
-fault_args!(
-    UpFaults,
-    "b -> a",
-    loss_up,
-    ge_up,
-    jitter_up,
-    jitter_reorder_up,
-    duplicate_up,
-    reorder_up,
-    corrupt_up,
-    outage_up,
-    faults_during_up
-);
-
-// The value parsers check with the library's own, whose messages clap prints
-// after "invalid value 'X' for '--flag <VALUE>':", so every error names its
-// flag; they keep the value as written, as a scenario file would hold it.
-
-fn seconds(s: &str) -> Result<f64, ValueError> {
-    spec::parse_seconds(s)?;
-    spec::parse_number(s)
-}
-
-fn gilbert_elliott(s: &str) -> Result<String, ValueError> {
-    spec::parse_gilbert_elliott(s)?;
-    Ok(s.to_string())
-}
-
-fn window(s: &str) -> Result<String, ValueError> {
-    spec::parse_outage(s)?;
-    Ok(s.to_string())
 }
 
 fn print_line(line: &str) -> anyhow::Result<()> {
