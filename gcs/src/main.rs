@@ -14,6 +14,7 @@ use gcs::net::{self, Attachment, NetConfig, NetOutcome};
 use gcs::netsim::{NetWorld, NetWorldConfig};
 use gcs::report::{summary_table, SummaryDoc};
 use gcs::{PredictorKind, Scenario};
+use link_emu::cli::FaultFlags;
 use proto::address::Endpoint;
 use proto::contract::{GCS_SYSTEM_ID, TARGET_RATE_HZ};
 use proto::signing::SigningKey;
@@ -87,6 +88,10 @@ enum Command {
         /// vehicle, as `gcs up --signing-key`.
         #[arg(long, requires = "network")]
         signing_key: Option<PathBuf>,
+        /// With --network: the link emulator's options (`link-emu`'s flags), laid over the
+        /// scenario file's `[link]` table and every follower's own link table.
+        #[command(flatten, next_help_heading = "Link faults (with --network)")]
+        faults: FaultFlags,
     },
     /// Spawn the link emulator and every vehicle on loopback and run the formation in real time.
     Up {
@@ -214,6 +219,19 @@ fn report(outcome: &NetOutcome, cfg_name: &str, predictor: PredictorKind, json: 
 
 async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow::Result<()> {
     let scenario = load(config.as_deref())?;
+    // One emulator carries every follower's link, with the scenario's `[link]` options.
+    if let Some((i, _)) = scenario
+        .followers
+        .iter()
+        .enumerate()
+        .find(|(_, f)| f.link != scenario.link)
+    {
+        bail!(
+            "followers[{i}] has a link table of its own, but `gcs up` runs one link emulator for \
+             every follower; use `gcs simulate --network`, or `gcs run` with one `link-emu` per \
+             follower"
+        );
+    }
     let cfg = net_config(
         scenario.clone(),
         &net_args,
@@ -234,19 +252,6 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
     let mut fleet = Fleet {
         children: Vec::new(),
     };
-    // One emulator carries every follower's link, with the scenario's `[link]` options.
-    if let Some((i, _)) = scenario
-        .followers
-        .iter()
-        .enumerate()
-        .find(|(_, f)| f.link != scenario.link)
-    {
-        bail!(
-            "followers[{i}] has a link table of its own, but `gcs up` runs one link emulator for \
-             every follower; use `gcs simulate --network`, or `gcs run` with one `link-emu` per \
-             follower"
-        );
-    }
     let mut link_args = vec![
         "--a".into(),
         format!("udpout:127.0.0.1:{gcs_port}"),
@@ -379,15 +384,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             json,
             network: true,
             signing_key,
-        } => simulate_network(config, predictor, out, json, signing_key),
+            faults,
+        } => simulate_network(config, predictor, out, json, signing_key, &faults),
         Command::Simulate {
             config,
             predictor,
             out,
             json,
             network: false,
+            faults,
             ..
         } => {
+            if faults != FaultFlags::default() {
+                bail!("the link fault flags act on the message path: they need --network");
+            }
             let scenario = load(config.as_deref())?;
             let kinds: Vec<_> = match predictor {
                 Some(k) => vec![k],
@@ -423,8 +433,15 @@ fn simulate_network(
     out: PathBuf,
     json: bool,
     signing_key: Option<PathBuf>,
+    faults: &FaultFlags,
 ) -> anyhow::Result<()> {
-    let scenario = load(config.as_deref())?;
+    let mut scenario = load(config.as_deref())?;
+    for spec in std::iter::once(&mut scenario.link)
+        .chain(scenario.followers.iter_mut().map(|f| &mut f.link))
+    {
+        faults.apply(spec);
+        spec.resolve().context("the link options")?;
+    }
     let predictor = predictor.unwrap_or(scenario.predictor);
     let signing_key = match signing_key {
         Some(p) => Some(SigningKey::load(&p).context("loading the signing key")?),

@@ -38,3 +38,44 @@ fn a_rate_that_does_not_divide_the_delay_is_refused() {
     assert!(!ok);
     assert!(err.contains("whole number of setpoint periods"), "{err}");
 }
+
+#[test]
+fn link_fault_flags_need_the_network_world_and_valid_values() {
+    let (ok, err) = run(&["simulate", "--loss-down", "3"]);
+    assert!(!ok && err.contains("need --network"), "{err}");
+    let (ok, err) = run(&["simulate", "--network", "--loss-down", "300"]);
+    assert!(
+        !ok && err.contains("--loss-down") && err.contains("0..=100"),
+        "{err}"
+    );
+}
+
+#[test]
+fn gcs_up_refuses_a_follower_link_table_it_cannot_emulate() {
+    let dir = std::env::temp_dir().join(format!("formation-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let paper = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/paper.toml"
+    ))
+    .unwrap();
+    let config = dir.join("own-link.toml");
+    let text = paper.replacen(
+        "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]",
+        "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]\nlink = { loss-down = 5 }",
+        1,
+    );
+    assert_ne!(text, paper);
+    std::fs::write(&config, text).unwrap();
+    let (ok, err) = run(&[
+        "up",
+        config.to_str().unwrap(),
+        "--out",
+        dir.join("out").to_str().unwrap(),
+    ]);
+    assert!(
+        !ok && err.contains("followers[0] has a link table of its own"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
