@@ -18,7 +18,7 @@ use crate::station::FormationManager;
 use nalgebra::{Vector2, Vector4};
 use proto::contract::{
     telemetry_time_ms, timesync_request, timesync_rtt, Heartbeat, TargetSetpoint,
-    TelemetryAssembler, VehicleMode, VehicleTelemetry,
+    TelemetryAssembler, VehicleMode, VehicleTelemetry, HEARTBEAT_RATE_HZ,
 };
 use proto::frame::RawFrame;
 use proto::signing::{Rejections, Verifier};
@@ -47,7 +47,7 @@ impl Default for StationConfig {
         Self {
             system_id: 255,
             setpoint_period: 0.02,
-            heartbeat_period: 1.0,
+            heartbeat_period: 1.0 / HEARTBEAT_RATE_HZ,
             lost_after: 3.0,
             leader_stale_after: 0.5,
         }

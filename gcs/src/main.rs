@@ -91,7 +91,7 @@ enum Command {
         /// With --network: the link emulator's options (`link-emu`'s flags), laid over the
         /// scenario file's `[link]` table and every follower's own link table.
         #[command(flatten, next_help_heading = "Link faults (with --network)")]
-        faults: FaultFlags,
+        faults: Box<FaultFlags>,
     },
     /// Spawn the link emulator and every vehicle on loopback and run the formation in real time.
     Up {
@@ -395,7 +395,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             faults,
             ..
         } => {
-            if faults != FaultFlags::default() {
+            if *faults != FaultFlags::default() {
                 bail!("the link fault flags act on the message path: they need --network");
             }
             let scenario = load(config.as_deref())?;

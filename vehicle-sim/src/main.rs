@@ -13,7 +13,7 @@ use anyhow::{bail, Context};
 use clap::Parser;
 use proto::address::Endpoint;
 use proto::clock::unix_micros_now;
-use proto::contract::GCS_SYSTEM_ID;
+use proto::contract::{GCS_SYSTEM_ID, TELEMETRY_RATE_HZ};
 use proto::signing::SigningKey;
 use proto::transport::{Dest, Transport, TransportSender};
 use std::io::Write;
@@ -47,7 +47,7 @@ struct Args {
     #[arg(long, default_value_t = 0.001)]
     step: f64,
     /// Telemetry rate [Hz].
-    #[arg(long, default_value_t = 50.0)]
+    #[arg(long, default_value_t = TELEMETRY_RATE_HZ)]
     telemetry_rate: f64,
     /// Coast along the last setpoint once it is older than this [s].
     #[arg(long, default_value_t = 0.1)]

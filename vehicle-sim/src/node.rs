@@ -11,7 +11,9 @@
 use crate::inbox::{Command, DropCounters, VehicleInbox};
 use crate::runtime::{RuntimeConfig, SetpointOutcome, VehicleRuntime};
 use crate::vehicle::{Vehicle, VehicleConfig};
-use proto::contract::{timesync_reply, Heartbeat, VehicleMode, VEHICLE_COMPONENT_ID};
+use proto::contract::{
+    timesync_reply, Heartbeat, VehicleMode, HEARTBEAT_RATE_HZ, VEHICLE_COMPONENT_ID,
+};
 use proto::frame::RawFrame;
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
 
@@ -141,7 +143,7 @@ impl VehicleNode {
         let t = self.runtime.time();
         if t >= self.next_heartbeat || self.runtime.mode() != self.reported_mode {
             if t >= self.next_heartbeat {
-                self.next_heartbeat += 1.0;
+                self.next_heartbeat += 1.0 / HEARTBEAT_RATE_HZ;
             }
             self.reported_mode = self.runtime.mode();
             out.push(self.framer.frame(

@@ -8,7 +8,7 @@
 use crate::controller::Target;
 use crate::vehicle::{Vehicle, VehicleConfig};
 use nalgebra::{Vector2, Vector4};
-use proto::contract::{TargetSetpoint, VehicleMode, VehicleTelemetry};
+use proto::contract::{TargetSetpoint, VehicleMode, VehicleTelemetry, TELEMETRY_RATE_HZ};
 
 /// Timing parameters of the runtime.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -29,7 +29,7 @@ impl Default for RuntimeConfig {
     fn default() -> Self {
         Self {
             step: 0.001,
-            telemetry_period: 0.02,
+            telemetry_period: 1.0 / TELEMETRY_RATE_HZ,
             coast_after: 0.1,
             hold_after: 1.0,
         }
