@@ -174,32 +174,7 @@ mod tests {
 
     /// Every key set, both directions different.
     fn file() -> LinkSpec {
-        toml::from_str(
-            r#"
-            delay-down = 0.4
-            delay-up = 0.05
-            seed = 42
-            loss-down = 10
-            ge-down = "1,25,100,0"
-            jitter-down = 0.02
-            jitter-reorder-down = true
-            duplicate-down = 2.5
-            reorder-down = 1
-            corrupt-down = 5
-            outage-down = ["5-7", "9.5-10"]
-            faults-during-down = "4-19"
-            loss-up = 0.5
-            ge-up = "5,30"
-            jitter-up = 0.001
-            jitter-reorder-up = false
-            duplicate-up = 100
-            reorder-up = 0
-            corrupt-up = 0.125
-            outage-up = ["1-2"]
-            faults-during-up = "0-60"
-            "#,
-        )
-        .unwrap()
+        toml::from_str(crate::spec::tests::EVERY_KEY).unwrap()
     }
 
     #[test]

@@ -401,7 +401,7 @@ impl LinkSpec {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     const MS: Duration = Duration::from_millis(1);
@@ -414,8 +414,8 @@ mod tests {
         spec(text).resolve().unwrap_err().to_string()
     }
 
-    /// Every key set, both directions different.
-    const EVERY_KEY: &str = r#"
+    /// Every key set, both directions different (the command line's tests use it too).
+    pub(crate) const EVERY_KEY: &str = r#"
         delay-down = 0.4
         delay-up = 0.05
         seed = 42
