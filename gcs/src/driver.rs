@@ -57,6 +57,8 @@ pub struct StationDriver {
     status: bool,
     lost_after: f64,
     next_second: f64,
+    /// The scenario's vehicles, leader first.
+    vehicle_ids: Vec<u8>,
 }
 
 impl StationDriver {
@@ -77,6 +79,9 @@ impl StationDriver {
             status: cfg.status,
             lost_after: cfg.station.lost_after,
             next_second: 1.0,
+            vehicle_ids: std::iter::once(cfg.scenario.leader.system_id)
+                .chain(cfg.scenario.followers.iter().map(|f| f.robot.system_id))
+                .collect(),
         }
     }
 
@@ -136,14 +141,21 @@ impl StationDriver {
         self.begin_if_ready(now)?;
         let mut out = Vec::new();
         for o in self.station.poll(now) {
-            let bytes = self.framer.frame(&o.message, unix_micros);
-            self.outputs.frame(unix_micros, &bytes)?;
-            for r in self.router.routes(o.target_system) {
-                out.push(Outbound {
-                    link: r.link,
-                    dest: r.dest,
-                    bytes: bytes.clone(),
-                });
+            if !self.framer.signs() {
+                let bytes = self.framer.frame(&o.message, unix_micros);
+                self.route(o.target_system, bytes, unix_micros, &mut out)?;
+                continue;
+            }
+            // Signed, every vehicle gets a stream of its own (signing link id = its system
+            // id), a broadcast a copy on each: so no frame meant for one vehicle, replayed to
+            // another, can touch the stream the other's own frames come on.
+            let targets = match o.target_system {
+                0 => self.vehicle_ids.clone(),
+                id => vec![id],
+            };
+            for id in targets {
+                let bytes = self.framer.frame_on(&o.message, id, unix_micros);
+                self.route(id, bytes, unix_micros, &mut out)?;
             }
         }
         self.outputs.record(&mut self.station)?;
@@ -157,6 +169,25 @@ impl StationDriver {
             }
         }
         Ok(out)
+    }
+
+    /// Logs `bytes` as sent and queues them for every route to `target_system`.
+    fn route(
+        &mut self,
+        target_system: u8,
+        bytes: Vec<u8>,
+        unix_micros: u64,
+        out: &mut Vec<Outbound>,
+    ) -> anyhow::Result<()> {
+        self.outputs.frame(unix_micros, &bytes)?;
+        for r in self.router.routes(target_system) {
+            out.push(Outbound {
+                link: r.link,
+                dest: r.dest,
+                bytes: bytes.clone(),
+            });
+        }
+        Ok(())
     }
 
     fn begin_if_ready(&mut self, now: f64) -> anyhow::Result<()> {

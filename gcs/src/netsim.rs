@@ -27,7 +27,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
 use vehicle_sim::inbox::DropCounters;
-use vehicle_sim::node::{NodeConfig, VehicleNode};
+use vehicle_sim::node::{NodeConfig, VehicleNode, DEFAULT_CLOCK_SKEW};
 use vehicle_sim::{RuntimeConfig, VehicleConfig};
 
 /// The virtual wall clock's epoch: 2026-01-01 00:00:00 UTC [µs since the UNIX epoch]. The
@@ -212,9 +212,14 @@ impl NetWorld {
                 signing_key: cfg.driver.signing_key.clone(),
                 link_id: 0,
                 runtime: cfg.runtime,
+                clock_skew: DEFAULT_CLOCK_SKEW,
             };
             vehicles.push(SimVehicle {
-                node: Some(VehicleNode::new(&robot.vehicle, &node_cfg)),
+                node: Some(VehicleNode::new(
+                    &robot.vehicle,
+                    &node_cfg,
+                    EPOCH_UNIX_MICROS,
+                )),
                 config: robot.vehicle.clone(),
                 node_cfg,
                 origin: 0,
@@ -254,6 +259,12 @@ impl NetWorld {
         self.vehicles[self.index(sysid)].node.as_ref()
     }
 
+    /// Pushes the ground station's files written so far to disk (they are flushed once a
+    /// second anyway), e.g. to read the frames it has sent from its tlog.
+    pub fn flush(&mut self) -> anyhow::Result<()> {
+        self.driver.flush()
+    }
+
     /// Stops vehicle `sysid` at once, as `kill -9` would: it sends nothing more and what is
     /// on its way to it is lost on arrival.
     pub fn kill(&mut self, sysid: u8) {
@@ -268,8 +279,9 @@ impl NetWorld {
     pub fn restart(&mut self, sysid: u8) {
         self.kill(sysid);
         let i = self.index(sysid);
+        let unix = self.unix();
         let v = &mut self.vehicles[i];
-        v.node = Some(VehicleNode::new(&v.config, &v.node_cfg));
+        v.node = Some(VehicleNode::new(&v.config, &v.node_cfg, unix));
         v.origin = self.now_us;
     }
 

@@ -580,3 +580,98 @@ fn unsigned_follower_refuses_setpoints_from_another_system_id() {
     );
     let _ = std::fs::remove_dir_all(&cfg.out);
 }
+
+/// The signed frames the ground station sent in `[from, to)` (virtual seconds), read back
+/// from its own tlog: what an attacker on its network could capture.
+fn captured(world: &mut NetWorld, dir: &Path, from: f64, to: f64) -> Vec<proto::frame::RawFrame> {
+    world.flush().unwrap();
+    let at = |s: f64| EPOCH_UNIX_MICROS + (s * 1e6) as u64;
+    TlogReader::open(dir.join("telemetry.tlog"))
+        .unwrap()
+        .map_while(Result::ok)
+        .filter(|r| (at(from)..at(to)).contains(&r.unix_micros))
+        .map(|r| r.frame)
+        .filter(|f| f.sysid() == 255 && f.is_signed())
+        .collect()
+}
+
+fn signed(name: &str, duration: f64) -> NetWorldConfig {
+    let mut cfg = config(name, paper(duration), Vec::new());
+    cfg.driver.signing_key = Some(SigningKey::from_passphrase("formation attack test"));
+    cfg
+}
+
+#[test]
+fn genuine_frames_for_others_replayed_early_do_not_lock_a_follower_out() {
+    let clean_cfg = signed("poison-clean", 14.0);
+    let clean = NetWorld::simulate(&clean_cfg).unwrap();
+    let clean_worst = worst_f2(&clean_cfg.out);
+
+    // From 5 s to 10 s, every 100 ms, the attacker resends to follower 2 everything the
+    // ground station signed in the last 100 ms for the others (their setpoints and their
+    // copies of the broadcasts): newer than follower 2's own setpoints, which are still
+    // 0.4 s on their way.
+    let cfg = signed("poison", 14.0);
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run_until(secs(5.0)).unwrap();
+    let mut sent = 0;
+    while world.now() < secs(10.0) {
+        let now = world.now().as_secs_f64();
+        for f in captured(&mut world, &cfg.out, now - 0.1, now) {
+            if f.signature().is_some_and(|s| s.link_id != 2) {
+                world.deliver_to_vehicle(2, f.bytes());
+                sent += 1;
+            }
+        }
+        world.run_until(world.now() + secs(0.1)).unwrap();
+    }
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    assert!(sent > 500, "only {sent} frames replayed");
+    let d = o.vehicles[&2].drops;
+    assert!(d.not_for_us > 300, "{d:?}");
+    // No genuine setpoint of its own was refused: it took exactly as many as without the
+    // attack, and holds its slot as well.
+    assert_eq!(
+        o.vehicles[&2].setpoints, clean.vehicles[&2].setpoints,
+        "{d:?}"
+    );
+    assert_eq!(d.stale, 0, "{d:?}");
+    let worst = worst_f2(&cfg.out);
+    assert!(
+        worst < 1.5 * clean_worst,
+        "follower 2 off by {worst} m, clean {clean_worst} m"
+    );
+    let _ = std::fs::remove_dir_all(&cfg.out);
+    let _ = std::fs::remove_dir_all(&clean_cfg.out);
+}
+
+#[test]
+fn a_restarted_follower_refuses_frames_recorded_before_it_started() {
+    let cfg = signed("restart-replay", 20.0);
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run_until(secs(12.0)).unwrap();
+    // Its own genuine setpoints from 8-10 s ago, as a recorded tlog holds them.
+    let old: Vec<_> = captured(&mut world, &cfg.out, 2.0, 4.0)
+        .into_iter()
+        .filter(|f| f.target_system() == 2)
+        .collect();
+    assert!(old.len() > 50, "{} recorded setpoints", old.len());
+    world.restart(2);
+    for f in &old {
+        world.deliver_to_vehicle(2, f.bytes());
+    }
+    let node = world.vehicle(2).unwrap();
+    assert_eq!(node.setpoints(), 0, "a replayed setpoint was obeyed");
+    assert_eq!(node.drops().signature.too_old, old.len() as u64);
+    // The genuine ones that follow are taken: it is back in its slot by the end.
+    world.run().unwrap();
+    world.finish().unwrap();
+    let end = formation_rows(&cfg.out)
+        .into_iter()
+        .filter(|(t, _)| *t >= 17.0)
+        .map(|(_, e)| e[0])
+        .fold(0.0, f64::max);
+    assert!(end < 0.08, "follower 2 not back in its slot: {end} m");
+    let _ = std::fs::remove_dir_all(&cfg.out);
+}

@@ -296,12 +296,15 @@ impl Signer {
     }
 }
 
-/// Frames the next outgoing message, signed when a [`Signer`] is set: one sequence counter and
-/// one signing stream per sender, shared by everything it sends.
+/// Frames the next outgoing message, signed when a [`Signer`] is set: one sequence counter per
+/// sender, and one signing stream per link id ([`Framer::frame`] on the signer's own link,
+/// [`Framer::frame_on`] on any other).
 #[derive(Debug)]
 pub struct Framer {
     encoder: crate::frame::FrameEncoder,
     signer: Option<Signer>,
+    /// Streams on other link ids, created on first use with the signer's key.
+    links: std::collections::BTreeMap<u8, Signer>,
 }
 
 impl Framer {
@@ -310,7 +313,27 @@ impl Framer {
         Self {
             encoder: crate::frame::FrameEncoder::new(sysid, compid),
             signer,
+            links: std::collections::BTreeMap::new(),
         }
+    }
+
+    /// Like [`Framer::frame`], but signed on link `link_id`: each link id is a stream of its
+    /// own, with its own timestamps, so receivers keep replay state per link.
+    pub fn frame_on(&mut self, msg: &MavMessage, link_id: u8, now_unix_micros: u64) -> Vec<u8> {
+        let Some(base) = &self.signer else {
+            return self.encoder.encode(msg);
+        };
+        let signer = if base.link_id == link_id {
+            self.signer.as_mut().expect("checked above")
+        } else {
+            let key = base.key.clone();
+            self.links
+                .entry(link_id)
+                .or_insert_with(|| Signer::new(key, link_id))
+        };
+        let (sysid, compid) = (self.encoder.sysid, self.encoder.compid);
+        let seq = self.encoder.next_seq();
+        signer.encode_signed(msg, sysid, compid, seq, now_unix_micros)
     }
 
     /// The next frame carrying `msg`, stamped (when signing) with `now_unix_micros`.
@@ -432,6 +455,13 @@ type StreamKey = (u8, u8, u8);
 
 /// Checks incoming frames against one key and remembers, per stream, the
 /// newest timestamp accepted so replays are refused.
+///
+/// The replay state is the receiver's to protect: [`Verifier::verify`] only
+/// checks, and the timestamp is recorded by [`Verifier::commit`] once the
+/// caller has found the frame good for itself too (from the right sender,
+/// addressed to it). A genuine frame meant for someone else, replayed at this
+/// receiver, therefore cannot move its streams forward and lock out the
+/// genuine frames still on their way.
 #[derive(Debug, Clone)]
 pub struct Verifier {
     key: SigningKey,
@@ -441,7 +471,18 @@ pub struct Verifier {
     /// Only frames with a valid signature add entries, so someone without the
     /// key cannot grow this map.
     replay: HashMap<StreamKey, u64>,
+    /// Signed frames stamped before this (signature timestamp units) are too
+    /// old, whatever their stream: see [`Verifier::refuse_before`].
+    not_before: u64,
     stats: VerifierStats,
+}
+
+/// A frame [`Verifier::verify`] found authentic and new, not yet recorded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[must_use = "an authentic frame's timestamp counts only once committed"]
+pub struct Authentic {
+    /// Its stream and timestamp; `None` for an unsigned frame let through.
+    signed: Option<(StreamKey, u64)>,
 }
 
 impl Verifier {
@@ -451,28 +492,56 @@ impl Verifier {
             key,
             accept_unsigned,
             replay: HashMap::new(),
+            not_before: 0,
             stats: VerifierStats::default(),
         }
+    }
+
+    /// Refuses, as [`Reject::TooOld`], every signed frame stamped before
+    /// `unix_micros`. A receiver that starts with no replay state sets this to
+    /// its own start (less the clock skew it tolerates), so frames recorded
+    /// before it started cannot be replayed to it, although the MAVLink
+    /// signing spec lets a new stream start up to a minute in the past.
+    pub fn refuse_before(&mut self, unix_micros: u64) {
+        self.not_before = timestamp_from_unix_micros(unix_micros);
     }
 
     /// Accept or reject `frame` received at `now_unix_micros`, counting the
     /// outcome. An accepted signed frame becomes its stream's newest.
     pub fn check(&mut self, frame: &RawFrame, now_unix_micros: u64) -> Result<(), Reject> {
-        let r = self.check_inner(frame, now_unix_micros);
-        match r {
-            Ok(true) => self.stats.signed_ok += 1,
-            Ok(false) => self.stats.unsigned_accepted += 1,
-            Err(reason) => self.stats.record(reason),
-        }
-        r.map(|_| ())
+        let a = self.verify(frame, now_unix_micros)?;
+        self.commit(a);
+        Ok(())
     }
 
-    /// `Ok(true)` for a good signed frame, `Ok(false)` for an unsigned frame
-    /// let through.
-    fn check_inner(&mut self, frame: &RawFrame, now_unix_micros: u64) -> Result<bool, Reject> {
+    /// Checks `frame` received at `now_unix_micros` without recording it:
+    /// rejections are counted, an authentic frame comes back for
+    /// [`Verifier::commit`] (or to be dropped by the caller, leaving the
+    /// replay state as it was).
+    pub fn verify(&mut self, frame: &RawFrame, now_unix_micros: u64) -> Result<Authentic, Reject> {
+        let r = self.verify_inner(frame, now_unix_micros);
+        if let Err(reason) = r {
+            self.stats.record(reason);
+        }
+        r
+    }
+
+    /// Records an authentic frame: a signed one becomes its stream's newest.
+    pub fn commit(&mut self, a: Authentic) {
+        match a.signed {
+            Some((stream, ts)) => {
+                let last = self.replay.entry(stream).or_insert(ts);
+                *last = (*last).max(ts);
+                self.stats.signed_ok += 1;
+            }
+            None => self.stats.unsigned_accepted += 1,
+        }
+    }
+
+    fn verify_inner(&self, frame: &RawFrame, now_unix_micros: u64) -> Result<Authentic, Reject> {
         let unsigned = |reason| {
             if self.accept_unsigned {
-                Ok(false)
+                Ok(Authentic { signed: None })
             } else {
                 Err(reason)
             }
@@ -490,6 +559,9 @@ impl Verifier {
         if !ct_eq(&signature_of(&self.key, &bytes[..split]), &bytes[split..]) {
             return Err(Reject::BadSignature);
         }
+        if sig.timestamp < self.not_before {
+            return Err(Reject::TooOld);
+        }
         let stream = (frame.sysid(), frame.compid(), sig.link_id);
         match self.replay.get(&stream) {
             Some(&last) if sig.timestamp <= last => return Err(Reject::Replay),
@@ -503,8 +575,9 @@ impl Verifier {
             }
             _ => {}
         }
-        self.replay.insert(stream, sig.timestamp);
-        Ok(true)
+        Ok(Authentic {
+            signed: Some((stream, sig.timestamp)),
+        })
     }
 
     /// The newest timestamp accepted from a stream, if any.

@@ -69,12 +69,19 @@ impl VehicleInbox {
     /// Filters one frame received at `now_unix_micros`: `Some` for an authentic frame from the
     /// ground station, `None` (and a count) for everything dropped.
     pub fn accept(&mut self, frame: &RawFrame, now_unix_micros: u64) -> Option<Command> {
-        if let Some(v) = &mut self.verifier {
-            if let Err(reason) = v.check(frame, now_unix_micros) {
-                self.drops.signature.record(reason);
-                return None;
-            }
-        }
+        // The signature is checked first, but the frame's timestamp is recorded only once it
+        // has passed every check below: a genuine frame for another vehicle, replayed here
+        // before this vehicle's own (which arrive late by design), must not lock those out.
+        let authentic = match &mut self.verifier {
+            Some(v) => match v.verify(frame, now_unix_micros) {
+                Ok(a) => Some(a),
+                Err(reason) => {
+                    self.drops.signature.record(reason);
+                    return None;
+                }
+            },
+            None => None,
+        };
         if frame.sysid() != self.gcs_id {
             self.drops.wrong_sender += 1;
             return None;
@@ -83,23 +90,34 @@ impl VehicleInbox {
             self.drops.undecodable += 1;
             return None;
         };
-        match &msg {
+        let command = match &msg {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => match TargetSetpoint::decode(&msg) {
                 Ok(sp) if sp.target_system == self.own_id => {
                     self.setpoints += 1;
-                    Some(Command::Setpoint(sp))
+                    Command::Setpoint(sp)
                 }
                 Ok(_) => {
                     self.drops.not_for_us += 1;
-                    None
+                    return None;
                 }
                 Err(_) => {
                     self.drops.bad_setpoint += 1;
-                    None
+                    return None;
                 }
             },
-            MavMessage::TIMESYNC(_) => Some(Command::Timesync(Box::new(msg))),
-            _ => Some(Command::Nothing),
+            MavMessage::TIMESYNC(_) => Command::Timesync(Box::new(msg)),
+            _ => Command::Nothing,
+        };
+        if let (Some(v), Some(a)) = (&mut self.verifier, authentic) {
+            v.commit(a);
+        }
+        Some(command)
+    }
+
+    /// Refuses signed frames stamped before `unix_micros` (see [`Verifier::refuse_before`]).
+    pub fn refuse_before(&mut self, unix_micros: u64) {
+        if let Some(v) = &mut self.verifier {
+            v.refuse_before(unix_micros);
         }
     }
 }
@@ -148,6 +166,42 @@ mod tests {
             ),
             (1, 1, 1)
         );
+    }
+
+    #[test]
+    fn a_genuine_frame_for_another_vehicle_cannot_lock_this_one_out() {
+        let key = SigningKey::from_passphrase("formation");
+        let mut inbox = VehicleInbox::new(2, 255, Some(Verifier::new(key.clone(), false)));
+        let mut gcs = Signer::new(key, 0);
+        // The ground station signs follower 2's setpoint first; it is on its way (late)
+        // when one for follower 3, signed later on the same stream, is replayed to 2.
+        let own = gcs.encode_signed(&setpoint(2), 255, 190, 0, NOW);
+        let other = gcs.encode_signed(&setpoint(3), 255, 190, 1, NOW + 20_000);
+        assert!(inbox.accept(&frame(&other), NOW + 20_000).is_none());
+        assert!(
+            matches!(
+                inbox.accept(&frame(&own), NOW + 400_000),
+                Some(Command::Setpoint(_))
+            ),
+            "its own genuine setpoint is still taken"
+        );
+        assert_eq!(
+            (inbox.drops.not_for_us, inbox.drops.signature.replay),
+            (1, 0)
+        );
+    }
+
+    #[test]
+    fn frames_signed_before_the_vehicle_started_are_too_old() {
+        let key = SigningKey::from_passphrase("formation");
+        let mut inbox = VehicleInbox::new(2, 255, Some(Verifier::new(key.clone(), false)));
+        inbox.refuse_before(NOW);
+        let mut gcs = Signer::new(key, 0);
+        let recorded = gcs.encode_signed(&setpoint(2), 255, 190, 0, NOW - 20_000_000);
+        assert!(inbox.accept(&frame(&recorded), NOW).is_none());
+        assert_eq!(inbox.drops.signature.too_old, 1);
+        let fresh = gcs.encode_signed(&setpoint(2), 255, 190, 1, NOW + 10);
+        assert!(inbox.accept(&frame(&fresh), NOW + 10).is_some());
     }
 
     #[test]

@@ -22,7 +22,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use vehicle_sim::node::{NodeConfig, VehicleNode};
+use vehicle_sim::node::{NodeConfig, VehicleNode, DEFAULT_CLOCK_SKEW};
 use vehicle_sim::{paper_robot, RuntimeConfig, VehicleConfig, VehicleFile};
 
 /// Run one simulated robot.
@@ -60,6 +60,10 @@ struct Args {
     /// are obeyed.
     #[arg(long)]
     signing_key: Option<PathBuf>,
+    /// With signing: how far the ground station's clock may lag this vehicle's [s]; signed
+    /// frames stamped before this vehicle started, less this, are refused as too old.
+    #[arg(long, default_value_t = DEFAULT_CLOCK_SKEW)]
+    clock_skew: f64,
     /// Signing link id of this vehicle's outgoing frames.
     #[arg(long, default_value_t = 0)]
     link_id: u8,
@@ -184,13 +188,25 @@ async fn run(args: Args) -> anyhow::Result<()> {
         signing_key,
         link_id: args.link_id,
         runtime: runtime_config(&args)?,
+        clock_skew: if args.clock_skew.is_finite() && args.clock_skew >= 0.0 {
+            args.clock_skew
+        } else {
+            bail!(
+                "--clock-skew must be a finite number >= 0, got {}",
+                args.clock_skew
+            )
+        },
     };
     let mut transport = Transport::open(&args.connect)
         .await
         .with_context(|| format!("opening {}", args.connect))?;
     print_ready(&args, &transport)?;
     let start = Instant::now();
-    let node: SharedNode = Arc::new(Mutex::new(VehicleNode::new(&vehicle, &cfg)));
+    let node: SharedNode = Arc::new(Mutex::new(VehicleNode::new(
+        &vehicle,
+        &cfg,
+        unix_micros_now(),
+    )));
     let uplink = Uplink {
         sender: transport.sender(),
         ground: Arc::default(),

@@ -31,7 +31,14 @@ pub struct NodeConfig {
     pub link_id: u8,
     /// Timing of the runtime.
     pub runtime: RuntimeConfig,
+    /// With signing: how far the ground station's clock may lag this vehicle's [s]. Signed
+    /// frames stamped earlier than the vehicle's start less this are refused as too old, so
+    /// a restarted vehicle cannot be driven by frames recorded before it started (default 1).
+    pub clock_skew: f64,
 }
+
+/// Default of [`NodeConfig::clock_skew`] [s].
+pub const DEFAULT_CLOCK_SKEW: f64 = 1.0;
 
 /// What one received frame did.
 #[derive(Debug, Default)]
@@ -55,16 +62,20 @@ pub struct VehicleNode {
 }
 
 impl VehicleNode {
-    /// A vehicle at its initial state, holding there until a setpoint arrives.
-    pub fn new(vehicle: &VehicleConfig, cfg: &NodeConfig) -> Self {
+    /// A vehicle at its initial state, holding there until a setpoint arrives, started at
+    /// wall-clock time `boot_unix_micros`.
+    pub fn new(vehicle: &VehicleConfig, cfg: &NodeConfig, boot_unix_micros: u64) -> Self {
         let signer = cfg.signing_key.clone().map(|k| Signer::new(k, cfg.link_id));
         let verifier = cfg.signing_key.clone().map(|k| Verifier::new(k, false));
         let runtime = VehicleRuntime::new(vehicle, cfg.runtime);
+        let mut inbox = VehicleInbox::new(cfg.system_id, cfg.gcs_system_id, verifier);
+        let skew = (cfg.clock_skew.max(0.0) * 1e6).min(u64::MAX as f64) as u64;
+        inbox.refuse_before(boot_unix_micros.saturating_sub(skew));
         Self {
             system_id: cfg.system_id,
             reported_mode: runtime.mode(),
             runtime,
-            inbox: VehicleInbox::new(cfg.system_id, cfg.gcs_system_id, verifier),
+            inbox,
             framer: Framer::new(cfg.system_id, VEHICLE_COMPONENT_ID, signer),
             next_heartbeat: 0.0,
         }
@@ -172,7 +183,9 @@ mod tests {
                 signing_key: None,
                 link_id: 0,
                 runtime: RuntimeConfig::default(),
+                clock_skew: DEFAULT_CLOCK_SKEW,
             },
+            0,
         )
     }
 
