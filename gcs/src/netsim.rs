@@ -96,6 +96,8 @@ pub struct VehicleSide {
     pub parser: ParserStats,
     /// Setpoints it let through.
     pub setpoints: u64,
+    /// Setpoints that arrived before they were due and waited.
+    pub early: u64,
     /// What it dropped, by reason.
     pub drops: DropCounters,
 }
@@ -454,15 +456,18 @@ impl NetWorld {
         for v in &self.vehicles {
             let id = v.node_cfg.system_id;
             let parser = v.rx_parser.stats();
-            let (setpoints, drops) = v
+            let (setpoints, early, drops) = v
                 .node
                 .as_ref()
-                .map_or((0, DropCounters::default()), |n| (n.setpoints(), n.drops()));
+                .map_or((0, 0, DropCounters::default()), |n| {
+                    (n.setpoints(), n.early(), n.drops())
+                });
             sides.insert(
                 id,
                 VehicleSide {
                     parser,
                     setpoints,
+                    early,
                     drops,
                 },
             );
@@ -489,6 +494,7 @@ impl NetWorld {
                         "unknown_msgid": s.parser.unknown_msgid,
                         "bytes_discarded": s.parser.bytes_discarded,
                         "setpoints": s.setpoints,
+                        "early": s.early,
                         "drops": s.drops,
                     })
                 ))

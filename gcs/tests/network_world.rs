@@ -156,13 +156,14 @@ fn cases() -> Vec<Case> {
             }),
             0.06,
         ),
+        // A frame that skips the delay waits at the vehicle until it is due.
         case(
             "reordering 10%",
             f(FaultConfig {
                 reorder: 10.0,
                 ..Default::default()
             }),
-            0.15,
+            0.06,
         ),
         case(
             "corruption 5%",
@@ -264,12 +265,12 @@ fn fault_matrix() {
         table.push((case, o, worst, end, dir));
     }
 
-    println!("| case | worst formation error f1 / f2 [m] | last 3 s f1 / f2 [m] | rms after switch [m] | link down (f1): released / dropped / duplicated / reordered / corrupted | valid frames f1 / f2 | stale f1 / f2 |");
-    println!("| --- | --- | --- | --- | --- | --- | --- |");
+    println!("| case | worst formation error f1 / f2 [m] | last 3 s f1 / f2 [m] | rms after switch [m] | link down (f1): released / dropped / duplicated / reordered / corrupted | valid frames f1 / f2 | early f1 / f2 | stale f1 / f2 |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
     for (case, o, worst, end, _) in &table {
         let d = o.links[&2].down;
         println!(
-            "| {} | {:.3} / {:.3} | {:.3} / {:.3} | {:.4} | {} / {} / {} / {} / {} | {} / {} | {} / {} |",
+            "| {} | {:.3} / {:.3} | {:.3} / {:.3} | {:.4} | {} / {} / {} / {} / {} | {} / {} | {} / {} | {} / {} |",
             case.name,
             worst[0],
             worst[1],
@@ -283,6 +284,8 @@ fn fault_matrix() {
             d.corrupted,
             o.vehicles[&2].parser.frames_ok,
             o.vehicles[&3].parser.frames_ok,
+            o.vehicles[&2].early,
+            o.vehicles[&3].early,
             o.vehicles[&2].drops.stale,
             o.vehicles[&3].drops.stale,
         );
@@ -306,10 +309,14 @@ fn fault_matrix() {
     assert!(down(4).jittered > 0);
     assert!(down(5).duplicated > 0);
     assert!(down(6).reordered > 0);
+    // The setpoints that skipped the delay (the link also reorders heartbeats and TIMESYNC)
+    // waited until they were due, so none of those they overtook was refused as stale.
+    let reordered = &table[6].1.vehicles[&2];
     assert!(
-        table[6].1.vehicles[&2].drops.stale > 0,
-        "overtaken setpoints must be counted stale"
+        reordered.early > 0 && reordered.early <= down(6).reordered,
+        "{reordered:?}"
     );
+    assert_eq!(reordered.drops.stale, 0, "{reordered:?}");
     assert!(down(7).corrupted > 0);
     assert!(table[8].1.links[&3].down.dropped_outage > 50);
 
@@ -674,4 +681,28 @@ fn a_restarted_follower_refuses_frames_recorded_before_it_started() {
         .fold(0.0, f64::max);
     assert!(end < 0.08, "follower 2 not back in its slot: {end} m");
     let _ = std::fs::remove_dir_all(&cfg.out);
+}
+
+#[test]
+fn one_setpoint_from_the_far_future_cannot_pin_a_follower() {
+    let clean_cfg = config("future-clean", paper(14.0), Vec::new());
+    NetWorld::simulate(&clean_cfg).unwrap();
+    let clean_worst = worst_f2(&clean_cfg.out);
+    let cfg = config("future", paper(14.0), Vec::new());
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run_until(secs(5.0)).unwrap();
+    // Unsigned, from the ground station's id, dated 4e9 ms: it would drive follower 2 to
+    // (5, -5) and make every genuine setpoint after it look stale.
+    world.deliver_to_vehicle(2, &encode_v2(&lure(), 255, 190, 0));
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    let d = o.vehicles[&2].drops;
+    assert_eq!((d.future, d.stale), (1, 0), "{d:?}");
+    let worst = worst_f2(&cfg.out);
+    assert!(
+        worst < 1.5 * clean_worst,
+        "follower 2 off by {worst} m, clean {clean_worst} m"
+    );
+    let _ = std::fs::remove_dir_all(&cfg.out);
+    let _ = std::fs::remove_dir_all(&clean_cfg.out);
 }

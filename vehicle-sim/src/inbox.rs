@@ -25,6 +25,8 @@ pub struct DropCounters {
     pub bad_setpoint: u64,
     /// Setpoints older (time of validity) than the newest already used.
     pub stale: u64,
+    /// Setpoints dated further ahead than the link allows (see `vehicle_sim::validity`).
+    pub future: u64,
     /// Frames whose payload does not decode.
     pub undecodable: u64,
 }

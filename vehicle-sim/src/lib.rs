@@ -10,6 +10,7 @@ pub mod inbox;
 pub mod node;
 pub mod plant;
 pub mod runtime;
+pub mod validity;
 pub mod vehicle;
 
 pub use controller::{ControlOutput, Controller, NominalParams, StaGains, SuperTwisting, Target};

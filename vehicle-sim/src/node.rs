@@ -5,12 +5,17 @@
 //! frames to send come back as bytes. The `vehicle-sim` process and the ground station's
 //! network world (`gcs::netsim`) drive the same node, so both run one vehicle code path.
 //!
+//! A setpoint is applied at its time of validity ([`crate::validity`]): an early one waits,
+//! one dated too far ahead is refused.
+//!
 //! Time: `now` is seconds on the vehicle's own clock (0 at its start), the clock of
 //! `time_boot_ms` and of its TIMESYNC answers; `unix_micros` only stamps signatures.
 
 use crate::inbox::{Command, DropCounters, VehicleInbox};
 use crate::runtime::{RuntimeConfig, SetpointOutcome, VehicleRuntime};
+use crate::validity::{Due, ValidityClock};
 use crate::vehicle::{Vehicle, VehicleConfig};
+use proto::contract::TargetSetpoint;
 use proto::contract::{
     timesync_reply, Heartbeat, VehicleMode, HEARTBEAT_RATE_HZ, VEHICLE_COMPONENT_ID,
 };
@@ -40,6 +45,17 @@ pub struct NodeConfig {
 /// Default of [`NodeConfig::clock_skew`] [s].
 pub const DEFAULT_CLOCK_SKEW: f64 = 1.0;
 
+/// How far ahead of its arrival a setpoint may be due before it is refused as `future` [s].
+pub const MAX_EARLY: f64 = 2.0;
+
+/// A setpoint due within this of its arrival is taken at once: it is on time, give or take
+/// the scheduling of one control step [s].
+pub const ON_TIME: f64 = 0.001;
+
+/// Early setpoints waiting to be due, at most; beyond, the one due last is dropped (counted
+/// `future`).
+pub const MAX_WAITING: usize = 256;
+
 /// What one received frame did.
 #[derive(Debug, Default)]
 pub struct Received {
@@ -59,6 +75,12 @@ pub struct VehicleNode {
     framer: Framer,
     next_heartbeat: f64,
     reported_mode: VehicleMode,
+    /// The ground station's clock, to apply each setpoint at its time of validity.
+    validity: ValidityClock,
+    /// Early setpoints and when they are due (local time), in arrival order.
+    waiting: Vec<(f64, TargetSetpoint)>,
+    /// Setpoints that arrived early and waited.
+    early: u64,
 }
 
 impl VehicleNode {
@@ -78,6 +100,9 @@ impl VehicleNode {
             inbox,
             framer: Framer::new(cfg.system_id, VEHICLE_COMPONENT_ID, signer),
             next_heartbeat: 0.0,
+            validity: ValidityClock::new(MAX_EARLY),
+            waiting: Vec::new(),
+            early: 0,
         }
     }
 
@@ -111,6 +136,11 @@ impl VehicleNode {
         self.inbox.setpoints
     }
 
+    /// Setpoints that arrived before they were due and waited.
+    pub fn early(&self) -> u64 {
+        self.early
+    }
+
     /// Takes one frame received at local time `now`: a setpoint becomes the target from the
     /// next step on, a TIMESYNC request is answered at once, everything not authentic from
     /// the ground station is dropped and counted.
@@ -120,11 +150,18 @@ impl VehicleNode {
         };
         let mut replies = Vec::new();
         match command {
-            Command::Setpoint(sp) => {
-                if self.runtime.on_setpoint(now, sp) == SetpointOutcome::Stale {
-                    self.inbox.drops.stale += 1;
+            Command::Setpoint(sp) => match self.validity.due(now, sp.time_of_validity_ms) {
+                Due::Future => self.inbox.drops.future += 1,
+                Due::At(due) if due <= now + ON_TIME => self.apply(now, sp),
+                Due::At(due) => {
+                    self.early += 1;
+                    if self.waiting.len() == MAX_WAITING {
+                        self.inbox.drops.future += 1;
+                    } else {
+                        self.waiting.push((due, sp));
+                    }
                 }
-            }
+            },
             Command::Timesync(msg) => {
                 // One nanosecond past the boot instant, so an answer is never mistaken for a
                 // request (tc1 = 0).
@@ -141,11 +178,32 @@ impl VehicleNode {
         }
     }
 
+    /// Hands a setpoint that is due to the runtime, counting it if it is stale.
+    fn apply(&mut self, at: f64, sp: TargetSetpoint) {
+        if self.runtime.on_setpoint(at, sp) == SetpointOutcome::Stale {
+            self.inbox.drops.stale += 1;
+        }
+    }
+
+    /// Applies the waiting setpoints due by `t`, in the order they are due.
+    fn release_due(&mut self, t: f64) {
+        if self.waiting.is_empty() {
+            return;
+        }
+        let (mut due, rest): (Vec<_>, Vec<_>) = self.waiting.drain(..).partition(|(d, _)| *d <= t);
+        self.waiting = rest;
+        due.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (at, sp) in due {
+            self.apply(at, sp);
+        }
+    }
+
     /// Runs one internal step from [`VehicleNode::time`]: first what is due at its start
     /// (telemetry of the state there, so `time_boot_ms` matches the state; a heartbeat once a
     /// second and at once when the mode changes, so the ground station sees coasting and
     /// holding as they start), then the step. Appends the frames to send to `out`.
     pub fn step(&mut self, unix_micros: u64, out: &mut Vec<Vec<u8>>) {
+        self.release_due(self.runtime.time());
         if let Some(tel) = self.runtime.telemetry() {
             for msg in tel.encode() {
                 out.push(self.framer.frame(&msg, unix_micros));
@@ -170,7 +228,6 @@ impl VehicleNode {
 mod tests {
     use super::*;
     use crate::paper_robot;
-    use proto::contract::TargetSetpoint;
     use proto::frame::{encode_v2, FrameParser};
     use proto::MavMessage;
 
