@@ -162,6 +162,10 @@ impl SimVehicle {
 pub struct NetWorld {
     now_us: u64,
     driver: StationDriver,
+    /// Virtual time of the ground station's clock's zero [µs] (it starts again with it).
+    station_origin: u64,
+    driver_cfg: DriverConfig,
+    links: Vec<Vec<u8>>,
     vehicles: Vec<SimVehicle>,
     scratch: Vec<Vec<u8>>,
 }
@@ -190,6 +194,7 @@ impl NetWorld {
             .collect();
         let links: Vec<Vec<u8>> = robots.iter().map(|r| vec![r.system_id]).collect();
         let driver = StationDriver::new(&cfg.driver, &links, outputs);
+
         let delay = Duration::from_secs_f64(scenario.delay);
         let mut vehicles = Vec::new();
         for (i, robot) in robots.iter().enumerate() {
@@ -234,6 +239,9 @@ impl NetWorld {
         Ok(Self {
             now_us: 0,
             driver,
+            station_origin: 0,
+            driver_cfg: cfg.driver.clone(),
+            links,
             vehicles,
             scratch: Vec::new(),
         })
@@ -265,6 +273,29 @@ impl NetWorld {
     /// second anyway), e.g. to read the frames it has sent from its tlog.
     pub fn flush(&mut self) -> anyhow::Result<()> {
         self.driver.flush()
+    }
+
+    /// Starts the ground station afresh now, as a new process after `kill -9`: its clock
+    /// from zero, no vehicle known, writing its files into `out`. What the old one had not
+    /// flushed is lost, as it would be.
+    pub fn restart_station(&mut self, out: &std::path::Path) -> anyhow::Result<()> {
+        let outputs = RunOutputs::create(out, self.driver_cfg.scenario.followers.len())?;
+        self.driver = StationDriver::new(&self.driver_cfg, &self.links, outputs);
+        self.station_origin = self.now_us;
+        for v in &mut self.vehicles {
+            v.station_parser = FrameParser::new();
+        }
+        Ok(())
+    }
+
+    /// The ground station's clock now [s].
+    fn station_now(&self) -> f64 {
+        (self.now_us - self.station_origin) as f64 * 1e-6
+    }
+
+    /// Virtual time of the ground station's next deadline [µs], rounded up.
+    fn station_deadline(&self) -> u64 {
+        self.station_origin + (self.driver.next_deadline() * 1e6).ceil().max(0.0) as u64
     }
 
     /// Stops vehicle `sysid` at once, as `kill -9` would: it sends nothing more and what is
@@ -315,7 +346,7 @@ impl NetWorld {
     }
 
     fn station_receives(&mut self, i: usize, bytes: &[u8]) -> anyhow::Result<()> {
-        let now = self.now_us as f64 * 1e-6;
+        let now = self.station_now();
         let unix = self.unix();
         let p = &mut self.vehicles[i].station_parser;
         p.push(bytes);
@@ -386,7 +417,7 @@ impl NetWorld {
 
     /// The earliest thing due after everything due now was done [µs].
     fn next_event(&self) -> u64 {
-        let mut next = (self.driver.next_deadline() * 1e6).ceil().max(0.0) as u64;
+        let mut next = self.station_deadline();
         for v in &self.vehicles {
             for t in [
                 v.next_step(),
@@ -410,14 +441,13 @@ impl NetWorld {
             self.step_vehicles();
             // Frames sent now with no delay arrive now too.
             self.deliver_due()?;
-            let deadline = self.driver.next_deadline();
             // The ground station's deadline is rounded up to the microsecond; it is due once
             // the clock reaches that microsecond, whatever the rounding.
-            let due = (deadline * 1e6).ceil() as u64 <= self.now_us;
+            let due = self.station_deadline() <= self.now_us;
             let now = if due {
-                (self.now_us as f64 * 1e-6).max(deadline)
+                self.station_now().max(self.driver.next_deadline())
             } else {
-                self.now_us as f64 * 1e-6
+                self.station_now()
             };
             if self.driver.finished(now) {
                 return Ok(());
@@ -450,7 +480,7 @@ impl NetWorld {
     /// Ends the run now and writes the reports. `vehicles.json` also holds what only the
     /// world can see: each vehicle's own counters and each link's.
     pub fn finish(self) -> anyhow::Result<NetWorldOutcome> {
-        let now = self.now_us as f64 * 1e-6;
+        let now = self.station_now();
         let mut sides = BTreeMap::new();
         let mut links = BTreeMap::new();
         for v in &self.vehicles {

@@ -9,7 +9,7 @@ use gcs::ground::StationConfig;
 use gcs::netsim::{LinkFaults, NetWorld, NetWorldConfig, NetWorldOutcome, EPOCH_UNIX_MICROS};
 use gcs::{PredictorKind, Scenario};
 use link_emu::link::{FaultConfig, GilbertElliott, Outage};
-use proto::contract::TargetSetpoint;
+use proto::contract::{TargetSetpoint, VehicleMode};
 use proto::frame::encode_v2;
 use proto::signing::{Signer, SigningKey};
 use proto::tlog::TlogReader;
@@ -705,4 +705,49 @@ fn one_setpoint_from_the_far_future_cannot_pin_a_follower() {
     );
     let _ = std::fs::remove_dir_all(&cfg.out);
     let _ = std::fs::remove_dir_all(&clean_cfg.out);
+}
+
+#[test]
+fn after_a_ground_station_restart_every_vehicle_tracks_again_within_a_second() {
+    let cfg = signed("gcs-restart", 30.0);
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run_until(secs(12.0)).unwrap();
+    // kill -9 and a new process at once: its clock starts from zero, 12 s behind the old one.
+    let out = cfg.out.join("restarted");
+    world.restart_station(&out).unwrap();
+    let restart = world.now();
+    // It begins once every vehicle's heartbeat came in (within a second); the followers'
+    // first setpoints land r after that.
+    while !world.driver().station().begun() {
+        assert!(
+            world.now() < restart + secs(2.0),
+            "the new station never began"
+        );
+        world.run_until(world.now() + secs(0.01)).unwrap();
+    }
+    let landed = world.now() + secs(0.4);
+    world.run_until(landed + secs(1.0)).unwrap();
+    for id in [1u8, 2, 3] {
+        let v = world.vehicle(id).unwrap();
+        assert_eq!(v.mode(), VehicleMode::Tracking, "vehicle {id}");
+        assert_eq!(v.gcs_restarts(), 1, "vehicle {id}");
+    }
+    world.run_until(landed + secs(8.0)).unwrap();
+    let o = world.finish().unwrap();
+    // Back in formation under the new station, refusing no more than the restart's first
+    // half second of its setpoints.
+    for id in [2u8, 3] {
+        let d = o.vehicles[&id].drops;
+        assert!(d.stale < 30, "vehicle {id}: {d:?}");
+    }
+    let end: Vec<_> = formation_rows(&out)
+        .into_iter()
+        .filter(|(t, _)| *t >= 5.0)
+        .collect();
+    assert!(end.len() > 100);
+    for i in 0..2 {
+        let worst = end.iter().map(|(_, e)| e[i]).fold(0.0, f64::max);
+        assert!(worst < 0.1, "follower {} not back: {worst} m", i + 1);
+    }
+    let _ = std::fs::remove_dir_all(&cfg.out);
 }

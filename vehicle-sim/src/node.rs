@@ -48,6 +48,10 @@ pub const DEFAULT_CLOCK_SKEW: f64 = 1.0;
 /// How far ahead of its arrival a setpoint may be due before it is refused as `future` [s].
 pub const MAX_EARLY: f64 = 2.0;
 
+/// Stale setpoints in a row, each newer than the one before, that show a ground station
+/// whose clock started again: half a second of 50 Hz setpoints.
+pub const RESTART_RUN: usize = 25;
+
 /// A setpoint due within this of its arrival is taken at once: it is on time, give or take
 /// the scheduling of one control step [s].
 pub const ON_TIME: f64 = 0.001;
@@ -81,6 +85,11 @@ pub struct VehicleNode {
     waiting: Vec<(f64, TargetSetpoint)>,
     /// Setpoints that arrived early and waited.
     early: u64,
+    /// Stale setpoints in a row, each newer than the one before, and the last one's time of
+    /// validity: a ground station whose clock started again.
+    stale_run: (usize, u32),
+    /// Times the ground station's clock was seen to start again.
+    gcs_restarts: u64,
 }
 
 impl VehicleNode {
@@ -103,6 +112,8 @@ impl VehicleNode {
             validity: ValidityClock::new(MAX_EARLY),
             waiting: Vec::new(),
             early: 0,
+            stale_run: (0, 0),
+            gcs_restarts: 0,
         }
     }
 
@@ -178,11 +189,36 @@ impl VehicleNode {
         }
     }
 
-    /// Hands a setpoint that is due to the runtime, counting it if it is stale.
+    /// Times the ground station's clock was seen to start again (a restarted ground
+    /// station), after which its setpoints were taken anew.
+    pub fn gcs_restarts(&self) -> u64 {
+        self.gcs_restarts
+    }
+
+    /// Hands a setpoint that is due to the runtime, counting it if it is stale. A run of
+    /// [`RESTART_RUN`] stale setpoints in a row, each newer than the one before, is a ground
+    /// station whose clock started again: its setpoints are then taken from this one on.
     fn apply(&mut self, at: f64, sp: TargetSetpoint) {
-        if self.runtime.on_setpoint(at, sp) == SetpointOutcome::Stale {
-            self.inbox.drops.stale += 1;
+        if self.runtime.on_setpoint(at, sp) == SetpointOutcome::Accepted {
+            self.stale_run = (0, 0);
+            return;
         }
+        let (run, last) = self.stale_run;
+        let run = if run > 0 && sp.time_of_validity_ms <= last {
+            1
+        } else {
+            run + 1
+        };
+        self.stale_run = (run, sp.time_of_validity_ms);
+        if run < RESTART_RUN {
+            self.inbox.drops.stale += 1;
+            return;
+        }
+        self.gcs_restarts += 1;
+        self.stale_run = (0, 0);
+        self.runtime.forget_validity();
+        let taken = self.runtime.on_setpoint(at, sp);
+        debug_assert_eq!(taken, SetpointOutcome::Accepted);
     }
 
     /// Applies the waiting setpoints due by `t`, in the order they are due.

@@ -118,6 +118,14 @@ impl VehicleRuntime {
         SetpointOutcome::Accepted
     }
 
+    /// Forgets the newest time of validity used, so that the next setpoint is taken whatever
+    /// its time: for a ground station whose clock started again (it restarted).
+    pub fn forget_validity(&mut self) {
+        if let Some(a) = &mut self.active {
+            a.setpoint.time_of_validity_ms = 0;
+        }
+    }
+
     /// The target at local time `t` and the mode it implies.
     fn choose_target(&mut self, t: f64) -> (VehicleMode, Target) {
         let Some(a) = self.active else {
