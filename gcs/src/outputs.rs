@@ -292,6 +292,8 @@ fn vehicles_doc(
             "mavlink1": s.parser.mavlink1,
             "no_route": s.no_route,
             "queue_full": s.queue_full,
+            "streams_refused": s.streams_refused,
+            "streams_expired": s.streams_expired,
         })).collect::<Vec<_>>(),
     });
     match doc {
@@ -370,12 +372,20 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
     }
     for (ep, st) in links {
         s.push_str(&format!(
-            "link {ep}: frames {} bad_crc {} discarded bytes {} no_route {} queue_full {}\n",
+            "link {ep}: frames {} bad_crc {} discarded bytes {} no_route {} queue_full {}{}\n",
             st.parser.frames_ok,
             st.parser.bad_crc,
             st.parser.bytes_discarded,
             st.no_route,
-            st.queue_full
+            st.queue_full,
+            if st.streams_refused + st.streams_expired > 0 {
+                format!(
+                    " streams refused {} expired {}",
+                    st.streams_refused, st.streams_expired
+                )
+            } else {
+                String::new()
+            }
         ));
     }
     s.push_str(&format!(

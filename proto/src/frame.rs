@@ -416,6 +416,12 @@ impl FrameParser {
         self.stats
     }
 
+    /// Bytes the parser has allocated for its buffer (at least
+    /// [`pending_len`](Self::pending_len)).
+    pub fn buffered_bytes(&self) -> usize {
+        self.buf.capacity()
+    }
+
     fn discard(&mut self, n: usize) {
         self.start += n;
         self.stats.bytes_discarded += n as u64;

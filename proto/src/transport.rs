@@ -26,7 +26,7 @@ use tokio::net::{TcpListener, TcpStream, UdpSocket};
 use tokio::sync::mpsc;
 
 use crate::address::Endpoint;
-use crate::frame::{FrameParser, ParserStats, RawFrame};
+use crate::frame::{FrameParser, ParserStats, RawFrame, MAX_FRAME_LEN};
 
 /// Frames the writer of a TCP connection or a serial line holds before
 /// newer ones are dropped (and counted in [`TransportStats::queue_full`]).
@@ -34,6 +34,25 @@ use crate::frame::{FrameParser, ParserStats, RawFrame};
 /// a deeper queue would only deliver staler frames, and an unbounded one
 /// grows without limit when the line is slower than the sender.
 pub const WRITER_QUEUE_FRAMES: usize = 256;
+
+/// Byte streams a transport keeps state for at once: the TCP clients a
+/// `tcpin` accepts (one more is refused, closed at once and counted in
+/// [`TransportStats::streams_refused`]), and so the stream parsers it keeps.
+/// A fleet is far smaller; the cap keeps a stranger opening connections from
+/// growing the ground station without limit.
+pub const MAX_STREAMS: usize = 64;
+
+/// The most bytes a stream's parser holds at once: two frames' worth. Bytes
+/// are fed in pieces of at most one frame and complete frames taken out after
+/// each, so what stays is at most one incomplete frame plus one piece. UDP
+/// needs no per-source state at all, because a frame never spans datagrams:
+/// every datagram goes through one scratch parser that is empty afterwards.
+pub const STREAM_PENDING_MAX: usize = 2 * MAX_FRAME_LEN;
+
+/// A `tcpin` client that sends nothing for this long is disconnected and
+/// counted in [`TransportStats::streams_expired`]; vehicles send a heartbeat
+/// every second, so only a dead or hostile peer stays this quiet.
+pub const STREAM_IDLE: Duration = Duration::from_secs(60);
 
 /// Why a transport failed.
 #[derive(Debug, thiserror::Error)]
@@ -83,6 +102,12 @@ pub struct TransportStats {
     /// Copies dropped because a writer's queue was full
     /// ([`WRITER_QUEUE_FRAMES`]): the line is slower than the sender.
     pub queue_full: u64,
+    /// TCP connections a `tcpin` refused because it already had
+    /// [`MAX_STREAMS`] clients.
+    pub streams_refused: u64,
+    /// TCP clients of a `tcpin` disconnected after [`STREAM_IDLE`] without
+    /// a byte.
+    pub streams_expired: u64,
 }
 
 #[derive(Debug, Default)]
@@ -91,6 +116,18 @@ struct SendCounters {
     no_route: AtomicU64,
     errors: AtomicU64,
     queue_full: AtomicU64,
+    streams_refused: AtomicU64,
+    streams_expired: AtomicU64,
+}
+
+/// What a transport holds for its sources, from [`Transport::retained`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Retained {
+    /// Stream parsers kept (at most [`MAX_STREAMS`] TCP clients, or the one
+    /// stream of `tcpout` and serial); UDP keeps none.
+    pub parsers: usize,
+    /// Bytes those parsers and the datagram scratch parser have allocated.
+    pub buffered_bytes: usize,
 }
 
 /// Where [`TransportSender::send_to`] writes a frame: the caller's routing
@@ -251,8 +288,12 @@ pub struct Transport {
     endpoint: Endpoint,
     local_addr: Option<SocketAddr>,
     rx: Rx,
-    /// One parser per source so interleaved streams never mix.
+    /// One parser per byte stream so interleaved streams never mix (at most
+    /// [`MAX_STREAMS`] TCP clients, each holding at most
+    /// [`STREAM_PENDING_MAX`] bytes).
     parsers: HashMap<Option<SocketAddr>, FrameParser>,
+    /// The one parser every datagram goes through; empty between datagrams.
+    datagrams: FrameParser,
     /// Counters of parsers whose source has gone.
     retired: ParserStats,
     ready: VecDeque<(RawFrame, Option<SocketAddr>)>,
@@ -285,11 +326,16 @@ async fn resolve(host: &str, port: u16) -> Result<SocketAddr> {
 impl Transport {
     /// Bind, connect or open `endpoint`. Must run inside a tokio runtime.
     pub async fn open(endpoint: &Endpoint) -> Result<Transport> {
+        Self::open_with(endpoint, STREAM_IDLE).await
+    }
+
+    async fn open_with(endpoint: &Endpoint, idle: Duration) -> Result<Transport> {
         let open_err = |source| TransportError::Open {
             endpoint: endpoint.to_string(),
             source,
         };
         let stop = Arc::new(AtomicBool::new(false));
+        let counters = Arc::<SendCounters>::default();
         let (tx, rx, local_addr) = match endpoint {
             Endpoint::UdpIn { host, port } | Endpoint::UdpOut { host, port } => {
                 let addr = resolve(host, *port).await?;
@@ -316,7 +362,7 @@ impl Transport {
                 stream.set_nodelay(true).map_err(open_err)?;
                 let local = stream.local_addr().map_err(open_err)?;
                 let (chunk_tx, chunk_rx) = mpsc::unbounded_channel();
-                let w = spawn_tcp(stream, addr, chunk_tx, None);
+                let w = spawn_tcp(stream, addr, chunk_tx, None, None);
                 (Tx::Single(w), Rx::Chunks(chunk_rx), Some(local))
             }
             Endpoint::TcpIn { host, port } => {
@@ -325,7 +371,13 @@ impl Transport {
                 let local = listener.local_addr().map_err(open_err)?;
                 let (chunk_tx, chunk_rx) = mpsc::unbounded_channel();
                 let clients = Arc::new(Mutex::new(HashMap::new()));
-                tokio::spawn(accept_loop(listener, chunk_tx, clients.clone()));
+                tokio::spawn(accept_loop(
+                    listener,
+                    chunk_tx,
+                    clients.clone(),
+                    counters.clone(),
+                    idle,
+                ));
                 (Tx::Clients(clients), Rx::Chunks(chunk_rx), Some(local))
             }
             Endpoint::Serial { path, baud } => {
@@ -343,11 +395,12 @@ impl Transport {
             local_addr,
             rx,
             parsers: HashMap::new(),
+            datagrams: FrameParser::new(),
             retired: ParserStats::default(),
             ready: VecDeque::new(),
             sender: TransportSender {
                 tx: Arc::new(tx),
-                counters: Arc::default(),
+                counters,
             },
             stop,
             buf: vec![0u8; 65536],
@@ -392,9 +445,10 @@ impl Transport {
             match &mut self.rx {
                 Rx::Udp(sock) => {
                     let (n, from) = sock.recv_from(&mut self.buf).await?;
-                    let p = self.parsers.entry(Some(from)).or_default();
+                    // A frame never spans datagrams: nothing of one is kept
+                    // for the next, whichever source sends it.
+                    let p = &mut self.datagrams;
                     p.push(&self.buf[..n]);
-                    // A frame never spans datagrams.
                     for f in p.finish() {
                         self.ready.push_back((f, Some(from)));
                     }
@@ -409,18 +463,38 @@ impl Transport {
                         continue;
                     }
                     let p = self.parsers.entry(from).or_default();
-                    p.push(&chunk);
-                    while let Some(f) = p.next_frame() {
-                        self.ready.push_back((f, from));
+                    // One frame's worth at a time keeps what the parser holds
+                    // under STREAM_PENDING_MAX, however large the chunk.
+                    for piece in chunk.chunks(MAX_FRAME_LEN) {
+                        p.push(piece);
+                        while let Some(f) = p.next_frame() {
+                            self.ready.push_back((f, from));
+                        }
                     }
+                    debug_assert!(p.pending_len() < MAX_FRAME_LEN);
                 }
             }
+        }
+    }
+
+    /// What the transport holds for its sources now: bounded by
+    /// [`MAX_STREAMS`] and [`STREAM_PENDING_MAX`] however many sources speak.
+    pub fn retained(&self) -> Retained {
+        Retained {
+            parsers: self.parsers.len(),
+            buffered_bytes: self.datagrams.buffered_bytes()
+                + self
+                    .parsers
+                    .values()
+                    .map(FrameParser::buffered_bytes)
+                    .sum::<usize>(),
         }
     }
 
     /// Counters so far.
     pub fn stats(&self) -> TransportStats {
         let mut parser = self.retired;
+        parser.add(&self.datagrams.stats());
         for p in self.parsers.values() {
             parser.add(&p.stats());
         }
@@ -431,6 +505,8 @@ impl Transport {
             no_route: c.no_route.load(Ordering::Relaxed),
             send_errors: c.errors.load(Ordering::Relaxed),
             queue_full: c.queue_full.load(Ordering::Relaxed),
+            streams_refused: c.streams_refused.load(Ordering::Relaxed),
+            streams_expired: c.streams_expired.load(Ordering::Relaxed),
         }
     }
 }
@@ -443,11 +519,13 @@ impl Drop for Transport {
 
 /// Run one TCP connection: a reader task feeding `chunks` and a writer task
 /// draining the returned queue. An empty chunk marks the end of the stream.
+/// With `idle`, a peer silent that long is disconnected and `on_idle` runs.
 fn spawn_tcp(
     stream: TcpStream,
     peer: SocketAddr,
     chunks: mpsc::UnboundedSender<(Vec<u8>, Option<SocketAddr>)>,
     on_close: Option<Box<dyn FnOnce() + Send>>,
+    idle: Option<(Duration, Box<dyn FnOnce() + Send>)>,
 ) -> Writer {
     let (mut rd, mut wr) = stream.into_split();
     let (w_tx, mut w_rx) = mpsc::channel::<Vec<u8>>(WRITER_QUEUE_FRAMES);
@@ -460,8 +538,24 @@ fn spawn_tcp(
     });
     tokio::spawn(async move {
         let mut buf = vec![0u8; 4096];
+        let (limit, mut on_idle) = match idle {
+            Some((d, f)) => (Some(d), Some(f)),
+            None => (None, None),
+        };
         loop {
-            match rd.read(&mut buf).await {
+            let read = match limit {
+                Some(d) => match tokio::time::timeout(d, rd.read(&mut buf)).await {
+                    Ok(r) => r,
+                    Err(_) => {
+                        if let Some(f) = on_idle.take() {
+                            f();
+                        }
+                        break;
+                    }
+                },
+                None => rd.read(&mut buf).await,
+            };
+            match read {
                 Ok(0) | Err(_) => break,
                 Ok(n) => {
                     if chunks.send((buf[..n].to_vec(), Some(peer))).is_err() {
@@ -482,6 +576,8 @@ async fn accept_loop(
     listener: TcpListener,
     chunks: mpsc::UnboundedSender<(Vec<u8>, Option<SocketAddr>)>,
     clients: Arc<Mutex<HashMap<SocketAddr, Writer>>>,
+    counters: Arc<SendCounters>,
+    idle: Duration,
 ) {
     loop {
         let Ok((stream, addr)) = listener.accept().await else {
@@ -490,16 +586,32 @@ async fn accept_loop(
         if chunks.is_closed() {
             return;
         }
+        // The client table is the bound: a client leaves it when its reader
+        // ends, before the end of its stream reaches the parsers.
+        let mut table = clients.lock().unwrap_or_else(|e| e.into_inner());
+        if table.len() >= MAX_STREAMS {
+            drop(table);
+            drop(stream);
+            counters.streams_refused.fetch_add(1, Ordering::Relaxed);
+            continue;
+        }
         let _ = stream.set_nodelay(true);
         let c = clients.clone();
         let on_close = Box::new(move || {
             c.lock().unwrap_or_else(|e| e.into_inner()).remove(&addr);
         });
-        let w = spawn_tcp(stream, addr, chunks.clone(), Some(on_close));
-        clients
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .insert(addr, w);
+        let k = counters.clone();
+        let on_idle = Box::new(move || {
+            k.streams_expired.fetch_add(1, Ordering::Relaxed);
+        });
+        let w = spawn_tcp(
+            stream,
+            addr,
+            chunks.clone(),
+            Some(on_close),
+            Some((idle, on_idle)),
+        );
+        table.insert(addr, w);
     }
 }
 
@@ -730,6 +842,123 @@ mod tests {
         assert!(s.queue_full > n / 2, "{s:?}");
         assert_eq!((s.no_route, s.send_errors), (0, 0));
         drop(sink);
+    }
+
+    #[tokio::test]
+    async fn datagrams_from_thousands_of_sources_leave_nothing_behind() {
+        let mut server = udpin().await;
+        let to = server.local_addr().unwrap();
+        // Each source sends one large datagram, garbage around one frame, and
+        // goes; the old transport kept a parser with a 60 kB buffer for each.
+        let n = 2000;
+        let mut dgram = vec![0x55u8; 60_000];
+        let f = frame(4, 1);
+        dgram[30_000..30_000 + f.len()].copy_from_slice(&f);
+        for i in 0..n {
+            let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+            sock.send_to(&dgram, to).unwrap();
+            let (got, _) = timeout(T, server.recv()).await.unwrap().unwrap();
+            assert_eq!(got.bytes(), &f[..]);
+            let r = server.retained();
+            assert_eq!(r.parsers, 0, "after {i} sources");
+            assert!(r.buffered_bytes <= 65_536, "after {i} sources: {r:?}");
+        }
+        let s = server.stats();
+        assert_eq!(s.parser.frames_ok, n);
+        assert_eq!(s.parser.bytes_discarded, n * (60_000 - f.len() as u64));
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn tcpin_caps_its_clients_and_what_each_holds() {
+        let mut server = Transport::open(&"tcpin:127.0.0.1:0".parse().unwrap())
+            .await
+            .unwrap();
+        let port = server.endpoint().host_port().unwrap().1;
+        let f = frame(5, 1);
+        // Every client sends a frame, then one frame's first half, so each
+        // parser holds something; the first also sends 100 kB of garbage
+        // with a frame in the middle.
+        let mut clients = Vec::new();
+        for i in 0..MAX_STREAMS {
+            let mut c = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+            if i == 0 {
+                let mut junk = vec![0x55u8; 100_000];
+                junk[50_000..50_000 + f.len()].copy_from_slice(&f);
+                c.write_all(&junk).unwrap();
+                timeout(T, server.recv()).await.unwrap().unwrap();
+            }
+            c.write_all(&f).unwrap();
+            c.write_all(&f[..f.len() / 2]).unwrap();
+            let (got, _) = timeout(T, server.recv()).await.unwrap().unwrap();
+            assert_eq!(got.bytes(), &f[..]);
+            clients.push(c);
+        }
+        // The clients beyond the cap are closed at once and counted.
+        let mut extra = Vec::new();
+        for _ in 0..5 {
+            let mut c = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+            c.set_read_timeout(Some(T)).unwrap();
+            let mut b = [0u8; 1];
+            assert_eq!(
+                c.read(&mut b).unwrap(),
+                0,
+                "a client beyond the cap was kept"
+            );
+            extra.push(c);
+        }
+        let s = server.stats();
+        assert_eq!(s.streams_refused, 5);
+        let r = server.retained();
+        assert_eq!(r.parsers, MAX_STREAMS);
+        assert!(
+            r.buffered_bytes <= MAX_STREAMS * 2 * STREAM_PENDING_MAX,
+            "{r:?}"
+        );
+        // A client that leaves makes room for another.
+        drop(clients.pop());
+        let waited = std::time::Instant::now();
+        loop {
+            let mut c = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+            c.write_all(&f).unwrap();
+            if let Ok(Ok((got, _))) = timeout(Duration::from_millis(200), server.recv()).await {
+                assert_eq!(got.bytes(), &f[..]);
+                break;
+            }
+            assert!(waited.elapsed() < T, "no room after a client left");
+        }
+        assert!(server.retained().parsers <= MAX_STREAMS);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_silent_tcp_client_is_disconnected_and_counted() {
+        let idle = Duration::from_millis(200);
+        let mut server = Transport::open_with(&"tcpin:127.0.0.1:0".parse().unwrap(), idle)
+            .await
+            .unwrap();
+        let port = server.endpoint().host_port().unwrap().1;
+        let mut c = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+        let f = frame(6, 1);
+        c.write_all(&f).unwrap();
+        c.write_all(&f[..10]).unwrap();
+        timeout(T, server.recv()).await.unwrap().unwrap();
+        assert_eq!(server.retained().parsers, 1);
+        // Silent past the limit: the server closes the connection, and the
+        // end of the stream retires its parser.
+        c.set_read_timeout(Some(T)).unwrap();
+        let mut b = [0u8; 1];
+        assert_eq!(c.read(&mut b).unwrap(), 0);
+        assert!(timeout(Duration::from_millis(100), server.recv())
+            .await
+            .is_err());
+        assert_eq!(server.stats().streams_expired, 1);
+        assert_eq!(
+            server.retained(),
+            Retained {
+                parsers: 0,
+                buffered_bytes: 0
+            }
+        );
+        assert_eq!(server.stats().parser.frames_ok, 1);
     }
 
     #[tokio::test]
