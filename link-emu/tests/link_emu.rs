@@ -403,6 +403,62 @@ fn loss_and_corruption_counters_account_for_every_frame() {
     assert_eq!(again.valid, seen.valid);
 }
 
+/// A parent that dies closes the read end of link-emu's stdout; SIGTERM
+/// must still stop it with status 0, the STATS line going to the log.
+#[test]
+fn sigterm_after_stdout_closed_exits_zero() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_link-emu"))
+        .args(["--a", "udpin:127.0.0.1:0", "--b", "udpin:127.0.0.1:0"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn link-emu");
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = stdout.read_line(&mut line);
+        let _ = tx.send(line);
+        // Dropping the reader closes the pipe's only read end.
+    });
+    let ready = rx.recv_timeout(WAIT).expect("READY line in time");
+    assert!(ready.starts_with("READY "), "{ready}");
+    // The reader thread has dropped the pipe once it sent the line; give it
+    // a moment to do so.
+    std::thread::sleep(Duration::from_millis(100));
+    let mut stderr = child.stderr.take().unwrap();
+    let log = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stderr.read_to_string(&mut s);
+        s
+    });
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let deadline = Instant::now() + WAIT;
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("link-emu did not stop on SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let log = log.join().unwrap();
+    assert!(status.success(), "link-emu exited with {status}: {log}");
+    assert!(
+        log.contains("STATS {"),
+        "the STATS line is not in the log: {log}"
+    );
+}
+
 /// Run link-emu with `args`, expecting it to refuse them; returns stderr.
 fn refused(args: &[&str]) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_link-emu"))

@@ -7,7 +7,9 @@
 //! `READY a=<endpoint> b=<endpoint>`, with the real ports where 0 was asked
 //! for, so a parent process can connect to it. Logs go to stderr. On SIGTERM
 //! or SIGINT it stops, prints one line `STATS {json}` with the counters of
-//! both directions ([`RelayStats::stats_line`]) and exits with status 0.
+//! both directions ([`RelayStats::stats_line`]) and exits with status 0,
+//! also when stdout has gone (the parent died): then the line goes to the
+//! log on stderr instead.
 
 use std::io::Write;
 
@@ -53,11 +55,15 @@ impl Args {
     }
 }
 
-fn print_line(line: &str) -> anyhow::Result<()> {
+/// Print one line to stdout for the parent. A parent that has gone (a
+/// closed pipe: EPIPE, since Rust ignores SIGPIPE) or any other write error
+/// must not change how the relay runs or exits, so the failure is logged with
+/// the line instead, and the caller goes on.
+fn print_line(line: &str) {
     let mut out = std::io::stdout().lock();
-    writeln!(out, "{line}")?;
-    out.flush()?;
-    Ok(())
+    if let Err(e) = writeln!(out, "{line}").and_then(|()| out.flush()) {
+        tracing::warn!("stdout is gone ({e}): {line}");
+    }
 }
 
 #[tokio::main]
@@ -79,7 +85,7 @@ async fn main() -> anyhow::Result<()> {
     let relay = Relay::start(cfg.clone())
         .await
         .context("starting the relay")?;
-    print_line(&relay.ready_line())?;
+    print_line(&relay.ready_line());
     tracing::info!(
         a = %relay.a(),
         b = %relay.b(),
@@ -105,7 +111,7 @@ async fn main() -> anyhow::Result<()> {
         up_undelivered = stats.up.undelivered,
         "stopping"
     );
-    print_line(&stats.stats_line())?;
+    print_line(&stats.stats_line());
     Ok(())
 }
 
