@@ -152,6 +152,8 @@ pub struct Relay {
     tasks: Vec<tokio::task::JoinHandle<()>>,
     down: Arc<Mutex<DirectionStats>>,
     up: Arc<Mutex<DirectionStats>>,
+    peers_a: Arc<Mutex<PeerTable>>,
+    peers_b: Arc<Mutex<PeerTable>>,
 }
 
 impl Relay {
@@ -213,8 +215,8 @@ impl Relay {
             ),
         ];
         let tasks = vec![
-            tokio::spawn(receive("a", ta, peers_a, down_tx, origin)),
-            tokio::spawn(receive("b", tb, peers_b, up_tx, origin)),
+            tokio::spawn(receive("a", ta, peers_a.clone(), down_tx, origin)),
+            tokio::spawn(receive("b", tb, peers_b.clone(), up_tx, origin)),
         ];
         Ok(Relay {
             a,
@@ -224,7 +226,17 @@ impl Relay {
             tasks,
             down,
             up,
+            peers_a,
+            peers_b,
         })
+    }
+
+    /// Systems known on side a and on side b. Each side learns one address
+    /// per system id, so neither exceeds 256 however many addresses speak;
+    /// the transports keep nothing per UDP source either.
+    pub fn known_peers(&self) -> (usize, usize) {
+        let n = |t: &Mutex<PeerTable>| t.lock().unwrap_or_else(|e| e.into_inner()).len();
+        (n(&self.peers_a), n(&self.peers_b))
     }
 
     /// Side a as opened (real port where 0 was asked for).
@@ -511,6 +523,41 @@ mod tests {
             e.to_string(),
             "faults up: duplicate must be a percentage in 0..=100, got 150"
         );
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn frames_from_thousands_of_addresses_leave_bounded_state() {
+        let relay = Relay::start(RelayConfig::new(
+            "udpin:127.0.0.1:0".parse().unwrap(),
+            "udpin:127.0.0.1:0".parse().unwrap(),
+        ))
+        .await
+        .unwrap();
+        let (_, port) = relay.a().host_port().unwrap();
+        let to = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+        // 3000 sources, each its own port, with system ids wrapping round.
+        let n = 3000u64;
+        for i in 0..n {
+            let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+            let hb = proto::contract::Heartbeat::Gcs.encode();
+            sock.send_to(&encode_v2(&hb, (i % 256) as u8, 190, 0), to)
+                .unwrap();
+            if i % 64 == 63 {
+                // Let the relay keep up so the kernel drops nothing.
+                let waited = Instant::now();
+                while relay.down_stats().faults.received < i + 1 {
+                    assert!(waited.elapsed() < Duration::from_secs(5), "relay stalled");
+                    tokio::time::sleep(Duration::from_millis(1)).await;
+                }
+            }
+        }
+        let waited = Instant::now();
+        while relay.down_stats().faults.received < n {
+            assert!(waited.elapsed() < Duration::from_secs(5), "relay stalled");
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        assert_eq!(relay.known_peers(), (256, 0));
+        relay.shutdown();
     }
 
     #[tokio::test]
