@@ -608,11 +608,22 @@ fn signed(name: &str, duration: f64) -> NetWorldConfig {
     cfg
 }
 
+/// Follower 2's worst formation error in the attacked run `attacked` stays within 1.5x of the
+/// clean run's; both folders are removed.
+fn holds_as_in_the_clean_run(attacked: &Path, clean: &Path) {
+    let (worst, clean_worst) = (worst_f2(attacked), worst_f2(clean));
+    assert!(
+        worst < 1.5 * clean_worst,
+        "follower 2 off by {worst} m, clean {clean_worst} m"
+    );
+    let _ = std::fs::remove_dir_all(attacked);
+    let _ = std::fs::remove_dir_all(clean);
+}
+
 #[test]
 fn genuine_frames_for_others_replayed_early_do_not_lock_a_follower_out() {
     let clean_cfg = signed("poison-clean", 14.0);
     let clean = NetWorld::simulate(&clean_cfg).unwrap();
-    let clean_worst = worst_f2(&clean_cfg.out);
 
     // From 5 s to 10 s, every 100 ms, the attacker resends to follower 2 everything the
     // ground station signed in the last 100 ms for the others (their setpoints and their
@@ -644,13 +655,7 @@ fn genuine_frames_for_others_replayed_early_do_not_lock_a_follower_out() {
         "{d:?}"
     );
     assert_eq!(d.stale, 0, "{d:?}");
-    let worst = worst_f2(&cfg.out);
-    assert!(
-        worst < 1.5 * clean_worst,
-        "follower 2 off by {worst} m, clean {clean_worst} m"
-    );
-    let _ = std::fs::remove_dir_all(&cfg.out);
-    let _ = std::fs::remove_dir_all(&clean_cfg.out);
+    holds_as_in_the_clean_run(&cfg.out, &clean_cfg.out);
 }
 
 #[test]
@@ -687,7 +692,6 @@ fn a_restarted_follower_refuses_frames_recorded_before_it_started() {
 fn one_setpoint_from_the_far_future_cannot_pin_a_follower() {
     let clean_cfg = config("future-clean", paper(14.0), Vec::new());
     NetWorld::simulate(&clean_cfg).unwrap();
-    let clean_worst = worst_f2(&clean_cfg.out);
     let cfg = config("future", paper(14.0), Vec::new());
     let mut world = NetWorld::new(&cfg).unwrap();
     world.run_until(secs(5.0)).unwrap();
@@ -698,13 +702,7 @@ fn one_setpoint_from_the_far_future_cannot_pin_a_follower() {
     let o = world.finish().unwrap();
     let d = o.vehicles[&2].drops;
     assert_eq!((d.future, d.stale), (1, 0), "{d:?}");
-    let worst = worst_f2(&cfg.out);
-    assert!(
-        worst < 1.5 * clean_worst,
-        "follower 2 off by {worst} m, clean {clean_worst} m"
-    );
-    let _ = std::fs::remove_dir_all(&cfg.out);
-    let _ = std::fs::remove_dir_all(&clean_cfg.out);
+    holds_as_in_the_clean_run(&cfg.out, &clean_cfg.out);
 }
 
 #[test]
