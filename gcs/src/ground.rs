@@ -54,6 +54,9 @@ impl Default for StationConfig {
     }
 }
 
+/// A vehicle whose telemetry falls this far behind its own clock could not keep up [s].
+pub const VEHICLE_LAG_LIMIT: f64 = 0.5;
+
 /// What a vehicle is in the formation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {
@@ -163,7 +166,34 @@ pub struct VehicleEntry {
     pub reconnects: u64,
     /// Frames claiming its id that were dropped, by reason.
     pub drops: Drops,
+    /// How late its telemetry comes against its own clock: a vehicle that cannot keep up.
+    pub lag: TelemetryLag,
     state: LinkState,
+}
+
+/// How late a vehicle's telemetry arrives, measured against its own clock: `arrival -
+/// time_boot_ms` is the clock offset plus the telemetry's lateness, so its excess over the
+/// smallest value seen is how far the vehicle (its 1 kHz loop, or its link) has fallen behind
+/// [s]. A restart of the vehicle starts the measure again.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct TelemetryLag {
+    /// Smallest `arrival - time_boot_ms` seen [s].
+    #[serde(skip)]
+    base: Option<f64>,
+    /// Lag of the latest sample [s].
+    pub now: f64,
+    /// Largest lag seen [s].
+    pub max: f64,
+}
+
+impl TelemetryLag {
+    fn observe(&mut self, arrival: f64, time_boot_ms: u32) {
+        let seen = arrival - f64::from(time_boot_ms) * 1e-3;
+        let base = self.base.map_or(seen, |b| b.min(seen));
+        self.base = Some(base);
+        self.now = seen - base;
+        self.max = self.max.max(self.now);
+    }
 }
 
 impl VehicleEntry {
@@ -181,6 +211,7 @@ impl VehicleEntry {
             window_count: 0,
             window_start: 0.0,
             reconnects: 0,
+            lag: TelemetryLag::default(),
             drops: Drops::default(),
             state: LinkState::Waiting,
         }
@@ -259,6 +290,38 @@ pub struct GroundStation {
     pub unattributed: Drops,
     verifier: Option<Verifier>,
     leader_fresh: bool,
+    /// How late the ticks ran.
+    load: LoopLoad,
+}
+
+/// How well the ground station keeps up: how late its formation ticks ran against their
+/// schedule, and the largest batch of frames that waited to be taken in.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct LoopLoad {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks that ran more than two setpoint periods late.
+    pub late_ticks: u64,
+    /// The largest lateness of a tick [s].
+    pub max_lateness: f64,
+    /// The most received frames that waited at once (the shell's receive backlog).
+    pub max_backlog: u64,
+}
+
+impl LoopLoad {
+    fn tick(&mut self, lateness: f64, period: f64) {
+        self.ticks += 1;
+        if lateness > 2.0 * period {
+            self.late_ticks += 1;
+        }
+        self.max_lateness = self.max_lateness.max(lateness);
+    }
+
+    /// True when the run was degraded by overload: more than 5 % of the ticks ran more than
+    /// two setpoint periods late.
+    pub fn degraded(&self) -> bool {
+        self.late_ticks * 20 > self.ticks
+    }
 }
 
 impl GroundStation {
@@ -296,8 +359,26 @@ impl GroundStation {
             unattributed: Drops::default(),
             verifier: None,
             leader_fresh: true,
+            load: LoopLoad::default(),
             scenario: scenario.clone(),
         }
+    }
+
+    /// How well it keeps up so far.
+    pub fn load(&self) -> LoopLoad {
+        self.load
+    }
+
+    /// Notes that `frames` received frames waited to be taken in at once.
+    pub fn note_backlog(&mut self, frames: usize) {
+        self.load.max_backlog = self.load.max_backlog.max(frames as u64);
+    }
+
+    /// True when the run was degraded by overload: the ground station's ticks ran late
+    /// ([`LoopLoad::degraded`]) or a vehicle's telemetry fell more than
+    /// [`VEHICLE_LAG_LIMIT`] behind its own clock.
+    pub fn degraded(&self) -> bool {
+        self.load.degraded() || self.vehicles.values().any(|v| v.lag.max > VEHICLE_LAG_LIMIT)
     }
 
     /// The predictor in use.
@@ -433,12 +514,14 @@ impl GroundStation {
                         // restarted; its new samples must not be taken for stragglers.
                         self.assembler.forget(sysid);
                         entry.telemetry = None;
+                        entry.lag = TelemetryLag::default();
                         self.events.push((now, StationEvent::Restarted(sysid)));
                     } else if t_new < old.time_boot_ms {
                         entry.drops.stale += 1;
                     }
                 }
                 if let Some(tel) = self.assembler.push(sysid, msg) {
+                    entry.lag.observe(now, tel.time_boot_ms);
                     entry.telemetry = Some((now, tel));
                     if sysid == self.leader_id {
                         self.leader_omega_sum += Vector2::new(tel.omega[0], tel.omega[1]);
@@ -471,6 +554,7 @@ impl GroundStation {
             self.update_link_states(now);
         }
         while let Some(tick) = self.next_tick.filter(|t| *t <= now) {
+            self.load.tick(now - tick, self.cfg.setpoint_period);
             self.tick_index += 1;
             self.next_tick = Some(
                 self.start.unwrap() - self.formation.delay()
