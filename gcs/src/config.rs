@@ -2,6 +2,12 @@
 //! (every field documented with its unit and default, unknown keys refused), which
 //! [`ScenarioFile::validate`] turns once into the checked [`Scenario`] that everything else
 //! uses. Errors name the file, the field and what would be valid.
+//!
+//! Every number has a range (in its doc below, and the table in README.md, "Configuration
+//! ranges"), chosen generous for rover simulations and such that no run overflows, allocates
+//! without bound or goes non-finite: at most [`MAX_STEPS`] steps and [`MAX_ROBOT_STEPS`]
+//! robot-steps (the trace of every robot is kept in memory), a delay of at most [`MAX_DELAY`]
+//! and never longer than the run.
 
 use crate::formation::{FormationSchedule, OffsetChange};
 use crate::predictor::PredictorKind;
@@ -9,6 +15,7 @@ use link_emu::spec::LinkSpec;
 use nalgebra::{Vector2, Vector4};
 use serde::Deserialize;
 use std::path::Path;
+use vehicle_sim::bounds::{self, exact, Range};
 use vehicle_sim::{
     Disturbance, NominalParams, PlantParams, Sinusoid, StaGains, State, VehicleConfig,
 };
@@ -21,14 +28,52 @@ pub const PAPER_TOML: &str = include_str!("../../configs/paper.toml");
 /// file's path and the dotted field, e.g. `followers[1].formation[0].at`.
 pub type ConfigError = vehicle_sim::FileError;
 
+/// `time.step` [s].
+pub const STEP: Range = Range {
+    lo: 1e-5,
+    hi: 0.1,
+    unit: "s",
+};
+/// Longest `time.duration` [s]; also bounds every time in `[metrics]` and the schedules.
+pub const MAX_DURATION: f64 = 3600.0;
+/// Most steps in a run, `duration / step`.
+pub const MAX_STEPS: usize = 10_000_000;
+/// Most steps times robots (leader and followers) in a run.
+pub const MAX_ROBOT_STEPS: usize = 10_000_000;
+/// Longest `link.delay` [s].
+pub const MAX_DELAY: f64 = 60.0;
+/// Most entries of one follower's formation schedule.
+pub const MAX_OFFSETS: usize = 10_000;
+/// Times of schedules and metric windows [s].
+const TIME: Range = Range {
+    lo: 0.0,
+    hi: MAX_DURATION,
+    unit: "s",
+};
+/// A circle reference's radius [m].
+const RADIUS: Range = Range {
+    lo: 1e-3,
+    hi: 1e4,
+    unit: "m",
+};
+/// A circle reference's angular rate [rad/s].
+const REFERENCE_RATE: Range = Range {
+    lo: -100.0,
+    hi: 100.0,
+    unit: "rad/s",
+};
+/// The ground station's default system id, which no robot may take.
+const GCS_ID: u8 = proto::contract::GCS_SYSTEM_ID;
+
 /// Time stepping.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TimeConfig {
-    /// Fixed integration and control step dt [s] (default 0.001).
+    /// Fixed integration and control step dt [s] (default 0.001), in [1e-5, 0.1].
     #[serde(default = "default_step")]
     pub step: f64,
-    /// Length of the run T [s] (default 30).
+    /// Length of the run T [s] (default 30), in (0, 3600], a whole number of steps, at most
+    /// 10 million steps and 10 million steps times robots.
     #[serde(default = "default_duration")]
     pub duration: f64,
 }
@@ -56,8 +101,8 @@ impl Default for TimeConfig {
 /// `delay-down` is refused here.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinkConfig {
-    /// Constant delay r on the leader-prediction path to every follower [s] (default 0.4);
-    /// must be a whole number of steps.
+    /// Constant delay r on the leader-prediction path to every follower [s] (default 0.4),
+    /// in [0, 60] and at most the run's duration; must be a whole number of steps.
     pub delay: f64,
     /// Faults and the uplink delay of every follower's link (default none).
     pub emulator: LinkSpec,
@@ -105,20 +150,20 @@ impl<'de> Deserialize<'de> for LinkConfig {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
-    /// Nominal mass m_hat [kg] (default 0.16).
+    /// Nominal mass m_hat [kg] (default 0.16), in [1e-6, 1e6].
     #[serde(default = "default_nominal_mass")]
     pub mass: f64,
-    /// Nominal inertia I_hat [kg m^2] (default 1.2e-4).
+    /// Nominal inertia I_hat [kg m^2] (default 1.2e-4), in [1e-9, 1e6].
     #[serde(default = "default_nominal_inertia")]
     pub inertia: f64,
-    /// Sliding gain lambda per axis [1/s] (default [1, 1]).
-    #[serde(default = "default_lambda")]
+    /// Sliding gain lambda per axis [1/s] (default [1, 1]), each in [1e-6, 1e6].
+    #[serde(default = "default_lambda", deserialize_with = "exact")]
     pub lambda: [f64; 2],
-    /// Super-twisting gain k1 per axis (default [100, 100]).
-    #[serde(default = "default_gain")]
+    /// Super-twisting gain k1 per axis (default [100, 100]), each in [1e-6, 1e6].
+    #[serde(default = "default_gain", deserialize_with = "exact")]
     pub k1: [f64; 2],
-    /// Super-twisting gain k2 per axis (default [100, 100]).
-    #[serde(default = "default_gain")]
+    /// Super-twisting gain k2 per axis (default [100, 100]), each in [1e-6, 1e6].
+    #[serde(default = "default_gain", deserialize_with = "exact")]
     pub k2: [f64; 2],
 }
 
@@ -156,17 +201,19 @@ pub enum DisturbanceConfig {
     Zero,
     /// Constant force [N] and torque [N m].
     Constant {
-        /// d_F [N].
+        /// d_F [N], |d_F| <= 1e6.
         force: f64,
-        /// d_tau [N m].
+        /// d_tau [N m], |d_tau| <= 1e6.
         torque: f64,
     },
     /// The paper scenario's sinusoids for robot `index` (SCENARIO.md).
     Paper {
-        /// Robot index i in the phase 0.7 i (0 = leader).
+        /// Robot index i in the phase 0.7 i: 0 (the leader), 1 or 2, the robots SCENARIO.md
+        /// defines.
         index: usize,
     },
-    /// Sums of sinusoids.
+    /// Sums of sinusoids, at most 64 terms per channel; |amplitude| <= 1e6,
+    /// |rate| <= 1e4 rad/s, |phase| <= 1e4 rad.
     Sinusoids {
         /// Terms of d_F [N].
         #[serde(default)]
@@ -183,14 +230,15 @@ pub enum DisturbanceConfig {
 pub enum ReferenceConfig {
     /// `p*(t) = (R sin(w t), R (1 - cos(w t)))`, starting at the origin heading along x.
     Circle {
-        /// Radius R [m].
+        /// Radius R [m], in [1e-3, 1e4].
         radius: f64,
-        /// Angular rate w [rad/s].
+        /// Angular rate w [rad/s], |w| <= 100.
         rate: f64,
     },
     /// A fixed point.
     Hold {
-        /// Position [m].
+        /// Position [m], each coordinate |p| <= 1e4.
+        #[serde(deserialize_with = "exact")]
         position: [f64; 2],
     },
 }
@@ -199,11 +247,13 @@ pub enum ReferenceConfig {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LeaderConfig {
-    /// MAVLink system id (default 1).
+    /// MAVLink system id (default 1), 1..=254: 0 is the broadcast id, 255 the ground
+    /// station's.
     #[serde(default = "default_leader_id")]
     pub system_id: u8,
-    /// Initial state [x, y, v, w, th] in [m, m, m/s, rad/s, rad] (default all zero).
-    #[serde(default)]
+    /// Initial state [x, y, v, w, th] in [m, m, m/s, rad/s, rad] (default all zero):
+    /// |x|, |y| <= 1e4, |v| <= 1e3, |w| <= 1e3, |th| <= 1e3.
+    #[serde(default, deserialize_with = "exact")]
     pub initial: [f64; 5],
     /// Input disturbance (default none).
     #[serde(default)]
@@ -220,11 +270,13 @@ fn default_leader_id() -> u8 {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OffsetConfig {
-    /// Time this offset starts to apply [s]; the first entry must be at 0.
+    /// Time this offset starts to apply [s], in [0, 3600]; the first entry must be at 0.
     pub at: f64,
-    /// Offset (x, y) from the leader [m].
+    /// Offset (x, y) from the leader [m], each coordinate |x| <= 1e4.
+    #[serde(deserialize_with = "exact")]
     pub offset: [f64; 2],
-    /// Duration of a smooth blend from the previous offset [s] (default 0: a step).
+    /// Duration of a smooth blend from the previous offset [s] (default 0: a step), in
+    /// [0, 3600].
     #[serde(default)]
     pub transition: f64,
 }
@@ -233,14 +285,16 @@ pub struct OffsetConfig {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FollowerConfig {
-    /// MAVLink system id (default 2 + the follower's index).
+    /// MAVLink system id (default 2 + the follower's index), 1..=254 and unique: 0 is the
+    /// broadcast id, 255 the ground station's.
     pub system_id: Option<u8>,
-    /// Initial state [x, y, v, w, th] in [m, m, m/s, rad/s, rad].
+    /// Initial state [x, y, v, w, th] in [m, m, m/s, rad/s, rad], ranges as the leader's.
+    #[serde(deserialize_with = "exact")]
     pub initial: [f64; 5],
     /// Input disturbance (default none).
     #[serde(default)]
     pub disturbance: DisturbanceConfig,
-    /// Offsets from the leader over time.
+    /// Offsets from the leader over time (1 to 10 000 entries).
     pub formation: Vec<OffsetConfig>,
     /// This follower's own link options in the link emulator's vocabulary (as `[link]`, but
     /// without `delay`), replacing the scenario-wide ones for its link (default: those).
@@ -252,13 +306,14 @@ pub struct FollowerConfig {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MetricsConfig {
-    /// Samples before this time are ignored by every metric [s] (default 2).
+    /// Samples before this time are ignored by every metric [s] (default 2), in [0, 3600].
     #[serde(default = "default_settle")]
     pub from: f64,
-    /// The formation switch; `formation_rms_before_switch` ends here [s] (default 15).
+    /// The formation switch; `formation_rms_before_switch` ends here [s] (default 15), in
+    /// [0, 3600].
     #[serde(default = "default_switch")]
     pub switch: f64,
-    /// `formation_rms_after_switch` starts here [s] (default 17).
+    /// `formation_rms_after_switch` starts here [s] (default 17), in [0, 3600].
     #[serde(default = "default_after")]
     pub after_switch_from: f64,
 }
@@ -309,7 +364,7 @@ pub struct ScenarioFile {
     pub metrics: MetricsConfig,
     /// The leader.
     pub leader: LeaderConfig,
-    /// The followers (at least one).
+    /// The followers (1 to 253, as their system ids are).
     pub followers: Vec<FollowerConfig>,
 }
 
@@ -454,14 +509,6 @@ impl Checker<'_> {
         }
     }
 
-    fn finite(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
-        if v.is_finite() {
-            Ok(v)
-        } else {
-            Err(self.err(field, format!("must be a finite number, got {v}")))
-        }
-    }
-
     fn positive(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
         if v.is_finite() && v > 0.0 {
             Ok(v)
@@ -478,16 +525,13 @@ impl Checker<'_> {
         }
     }
 
-    fn all_finite(&self, field: &str, vs: &[f64]) -> Result<(), ConfigError> {
-        for (i, v) in vs.iter().enumerate() {
-            self.finite(&format!("{field}[{i}]"), *v)?;
-        }
-        Ok(())
+    fn ranged(&self, field: &str, v: f64, range: Range) -> Result<f64, ConfigError> {
+        range.check(v).map_err(|m| self.err(field, m))
     }
 
-    fn all_positive(&self, field: &str, vs: &[f64]) -> Result<(), ConfigError> {
+    fn all_ranged(&self, field: &str, vs: &[f64], range: Range) -> Result<(), ConfigError> {
         for (i, v) in vs.iter().enumerate() {
-            self.positive(&format!("{field}[{i}]"), *v)?;
+            self.ranged(&format!("{field}[{i}]"), *v, range)?;
         }
         Ok(())
     }
@@ -521,30 +565,29 @@ impl Checker<'_> {
     fn disturbance(&self, field: &str, d: &DisturbanceConfig) -> Result<Disturbance, ConfigError> {
         let out = match d {
             DisturbanceConfig::Zero => Disturbance::Zero,
-            DisturbanceConfig::Constant { force, torque } => {
-                self.finite(&format!("{field}.force"), *force)?;
-                self.finite(&format!("{field}.torque"), *torque)?;
-                Disturbance::Constant {
-                    force: *force,
-                    torque: *torque,
-                }
+            DisturbanceConfig::Constant { force, torque } => Disturbance::Constant {
+                force: *force,
+                torque: *torque,
+            },
+            DisturbanceConfig::Paper { index } if *index <= bounds::PAPER_INDEX_MAX => {
+                Disturbance::paper(*index)
             }
-            DisturbanceConfig::Paper { index } => Disturbance::paper(*index),
-            DisturbanceConfig::Sinusoids { force, torque } => {
-                for (name, terms) in [("force", force), ("torque", torque)] {
-                    for (i, s) in terms.iter().enumerate() {
-                        let f = format!("{field}.{name}[{i}]");
-                        self.finite(&format!("{f}.amplitude"), s.amplitude)?;
-                        self.finite(&format!("{f}.rate"), s.rate)?;
-                        self.finite(&format!("{f}.phase"), s.phase)?;
-                    }
-                }
-                Disturbance::Sinusoids {
-                    force: force.clone(),
-                    torque: torque.clone(),
-                }
+            DisturbanceConfig::Paper { index } => {
+                return Err(self.err(
+                    format!("{field}.index"),
+                    format!(
+                        "must be 0..={} (the robots of the paper scenario), got {index}",
+                        bounds::PAPER_INDEX_MAX
+                    ),
+                ))
             }
+            DisturbanceConfig::Sinusoids { force, torque } => Disturbance::Sinusoids {
+                force: force.clone(),
+                torque: torque.clone(),
+            },
         };
+        out.check()
+            .map_err(|(sub, m)| self.err(format!("{field}{sub}"), m))?;
         Ok(out)
     }
 
@@ -559,11 +602,17 @@ impl Checker<'_> {
                 "needs at least one offset, e.g. [{ at = 0.0, offset = [-0.5, 0.5] }]",
             ));
         }
+        if entries.len() > MAX_OFFSETS {
+            return Err(self.err(
+                field,
+                format!("at most {MAX_OFFSETS} offsets, got {}", entries.len()),
+            ));
+        }
         let mut changes = Vec::with_capacity(entries.len());
         let mut busy_until = f64::NEG_INFINITY;
         for (i, e) in entries.iter().enumerate() {
             let f = format!("{field}[{i}]");
-            let at = self.non_negative(&format!("{f}.at"), e.at)?;
+            let at = self.ranged(&format!("{f}.at"), e.at, TIME)?;
             if i == 0 && at != 0.0 {
                 return Err(self.err(
                     format!("{f}.at"),
@@ -576,8 +625,8 @@ impl Checker<'_> {
                     format!("must be >= {busy_until} (after the previous offset and its transition), got {at}"),
                 ));
             }
-            self.all_finite(&format!("{f}.offset"), &e.offset)?;
-            let transition = self.non_negative(&format!("{f}.transition"), e.transition)?;
+            self.all_ranged(&format!("{f}.offset"), &e.offset, bounds::POSITION)?;
+            let transition = self.ranged(&format!("{f}.transition"), e.transition, TIME)?;
             busy_until = at + transition;
             changes.push(OffsetChange {
                 at,
@@ -607,7 +656,9 @@ impl SharedRobot {
         initial: &[f64; 5],
         d: &DisturbanceConfig,
     ) -> Result<VehicleConfig, ConfigError> {
-        c.all_finite(&format!("{field}.initial"), initial)?;
+        for (i, (v, range)) in initial.iter().zip(bounds::INITIAL).enumerate() {
+            c.ranged(&format!("{field}.initial[{i}]"), *v, range)?;
+        }
         Ok(VehicleConfig {
             plant: self.plant,
             nominal: self.nominal,
@@ -624,7 +675,7 @@ impl ScenarioFile {
     pub fn validate(&self, path: &Path) -> Result<Scenario, ConfigError> {
         let c = Checker { path };
         let (dt, steps) = self.check_time(&c)?;
-        let (delay, delay_steps) = self.check_link(&c, dt)?;
+        let (delay, delay_steps) = self.check_link(&c, dt, steps)?;
         let shared = self.check_shared_robot(&c)?;
         let reference = self.check_reference(&c)?;
         let leader = self.check_leader(&c, &shared)?;
@@ -647,16 +698,53 @@ impl ScenarioFile {
 
     /// `[time]`: the step dt [s] and the run's length in steps.
     fn check_time(&self, c: &Checker<'_>) -> Result<(f64, usize), ConfigError> {
-        let dt = c.positive("time.step", self.time.step)?;
+        let dt = c.ranged("time.step", self.time.step, STEP)?;
         let duration = c.positive("time.duration", self.time.duration)?;
+        if duration > MAX_DURATION {
+            return Err(c.err(
+                "time.duration",
+                format!("must be in (0, {MAX_DURATION}] s, got {duration}"),
+            ));
+        }
         let steps = c.whole_steps("time.duration", duration, dt)?;
+        let robots = 1 + self.followers.len();
+        if steps > MAX_STEPS || steps.saturating_mul(robots) > MAX_ROBOT_STEPS {
+            return Err(c.err(
+                "time.duration",
+                format!(
+                    "at most {MAX_STEPS} steps and {MAX_ROBOT_STEPS} steps times robots, got \
+                     {duration} s / {dt} s = {steps} steps for {robots} robots; use a longer \
+                     time.step or a shorter run"
+                ),
+            ));
+        }
         Ok((dt, steps))
     }
 
     /// `[link]`: the delay r [s] and in steps of `dt`, and the emulator's options.
-    fn check_link(&self, c: &Checker<'_>, dt: f64) -> Result<(f64, usize), ConfigError> {
+    fn check_link(
+        &self,
+        c: &Checker<'_>,
+        dt: f64,
+        steps: usize,
+    ) -> Result<(f64, usize), ConfigError> {
         let delay = c.non_negative("link.delay", self.link.delay)?;
+        if delay > MAX_DELAY {
+            return Err(c.err(
+                "link.delay",
+                format!("must be in [0, {MAX_DELAY}] s, got {delay}"),
+            ));
+        }
         let delay_steps = c.whole_steps("link.delay", delay, dt)?;
+        if delay_steps > steps {
+            return Err(c.err(
+                "link.delay",
+                format!(
+                    "must be at most the run's duration {} s, got {delay}",
+                    self.time.duration
+                ),
+            ));
+        }
         c.link_spec("link", &self.link.emulator)?;
         Ok((delay, delay_steps))
     }
@@ -664,19 +752,19 @@ impl ScenarioFile {
     /// `[plant]` and `[controller]`, which every robot shares.
     fn check_shared_robot(&self, c: &Checker<'_>) -> Result<SharedRobot, ConfigError> {
         let plant = PlantParams {
-            mass: c.positive("plant.mass", self.plant.mass)?,
-            inertia: c.positive("plant.inertia", self.plant.inertia)?,
-            hand: c.positive("plant.hand", self.plant.hand)?,
+            mass: c.ranged("plant.mass", self.plant.mass, bounds::MASS)?,
+            inertia: c.ranged("plant.inertia", self.plant.inertia, bounds::INERTIA)?,
+            hand: c.ranged("plant.hand", self.plant.hand, bounds::HAND)?,
         };
         let ctl = &self.controller;
         let nominal = NominalParams {
-            mass: c.positive("controller.mass", ctl.mass)?,
-            inertia: c.positive("controller.inertia", ctl.inertia)?,
+            mass: c.ranged("controller.mass", ctl.mass, bounds::MASS)?,
+            inertia: c.ranged("controller.inertia", ctl.inertia, bounds::INERTIA)?,
             hand: plant.hand,
         };
-        c.all_positive("controller.lambda", &ctl.lambda)?;
-        c.all_positive("controller.k1", &ctl.k1)?;
-        c.all_positive("controller.k2", &ctl.k2)?;
+        c.all_ranged("controller.lambda", &ctl.lambda, bounds::GAIN)?;
+        c.all_ranged("controller.k1", &ctl.k1, bounds::GAIN)?;
+        c.all_ranged("controller.k2", &ctl.k2, bounds::GAIN)?;
         let gains = StaGains {
             k1: ctl.k1,
             k2: ctl.k2,
@@ -693,11 +781,11 @@ impl ScenarioFile {
     fn check_reference(&self, c: &Checker<'_>) -> Result<Reference, ConfigError> {
         let reference = match &self.leader.reference {
             ReferenceConfig::Circle { radius, rate } => Reference::Circle {
-                radius: c.positive("leader.reference.radius", *radius)?,
-                rate: c.finite("leader.reference.rate", *rate)?,
+                radius: c.ranged("leader.reference.radius", *radius, RADIUS)?,
+                rate: c.ranged("leader.reference.rate", *rate, REFERENCE_RATE)?,
             },
             ReferenceConfig::Hold { position } => {
-                c.all_finite("leader.reference.position", position)?;
+                c.all_ranged("leader.reference.position", position, bounds::POSITION)?;
                 Reference::Hold(Vector2::new(position[0], position[1]))
             }
         };
@@ -714,10 +802,13 @@ impl ScenarioFile {
             system_id: self.leader.system_id,
             vehicle: shared.vehicle(c, "leader", &self.leader.initial, &self.leader.disturbance)?,
         };
-        if leader.system_id == 0 {
+        if leader.system_id == 0 || leader.system_id == GCS_ID {
             return Err(c.err(
                 "leader.system_id",
-                "must be 1..=255 (0 is the broadcast id)",
+                format!(
+                    "must be 1..=254 (0 is the broadcast id, {GCS_ID} the ground station's), got {}",
+                    leader.system_id
+                ),
             ));
         }
         Ok(leader)
@@ -769,19 +860,20 @@ impl ScenarioFile {
         let default_id = 2 + index;
         let system_id = match given {
             Some(id) => id,
-            None if default_id <= 255 => default_id as u8,
+            None if default_id < GCS_ID as usize => default_id as u8,
             None => {
                 return Err(c.err(
                     format!("{field}.system_id"),
-                    "must be set: the default 2 + index is over 255",
+                    format!("must be set: the default 2 + index is over {}", GCS_ID - 1),
                 ))
             }
         };
-        if system_id == 0 || taken.contains(&system_id) {
+        if system_id == 0 || system_id == GCS_ID || taken.contains(&system_id) {
             return Err(c.err(
                 format!("{field}.system_id"),
                 format!(
-                    "must be 1..=255 and unique across robots, got {system_id} (taken: {taken:?})"
+                    "must be 1..=254 (0 is the broadcast id, {GCS_ID} the ground station's) and \
+                     unique across robots, got {system_id} (taken: {taken:?})"
                 ),
             ));
         }
@@ -792,9 +884,9 @@ impl ScenarioFile {
     fn check_metrics(&self, c: &Checker<'_>) -> Result<MetricWindows, ConfigError> {
         let m = &self.metrics;
         let metrics = MetricWindows {
-            from: c.non_negative("metrics.from", m.from)?,
-            switch: c.non_negative("metrics.switch", m.switch)?,
-            after_switch_from: c.non_negative("metrics.after_switch_from", m.after_switch_from)?,
+            from: c.ranged("metrics.from", m.from, TIME)?,
+            switch: c.ranged("metrics.switch", m.switch, TIME)?,
+            after_switch_from: c.ranged("metrics.after_switch_from", m.after_switch_from, TIME)?,
         };
         if !(metrics.from <= metrics.switch && metrics.switch <= metrics.after_switch_from) {
             return Err(c.err(
@@ -960,6 +1052,111 @@ mod tests {
                 "{to}: {m}"
             );
         }
+    }
+
+    #[test]
+    fn huge_and_odd_values_are_refused_with_their_range() {
+        let cases = [
+            ("delay = 0.4", "delay = 1e300", "link.delay", "[0, 60]"),
+            ("delay = 0.4", "delay = 1e6", "link.delay", "[0, 60]"),
+            ("delay = 0.4", "delay = 40.0", "link.delay", "duration"),
+            ("duration = 30.0", "duration = 1e12", "time.duration", "3600"),
+            ("duration = 30.0", "duration = 3600.0", "time.duration", "steps"),
+            ("step = 0.001", "step = 1e-12", "time.step", "[1e-5, 0.1]"),
+            ("step = 0.001", "step = 1.0", "time.step", "[1e-5, 0.1]"),
+            (
+                "offset = [0.0, 0.6]",
+                "offset = [1e308, 0.6]",
+                "followers[0].formation[1].offset[0]",
+                "[-1e4, 1e4]",
+            ),
+            (
+                "k1 = [100.0, 100.0]",
+                "k1 = [1e308, 100.0]",
+                "controller.k1[0]",
+                "[1e-6, 1e6]",
+            ),
+            ("mass = 0.2", "mass = 1e300", "plant.mass", "[1e-6, 1e6]"),
+            ("hand = 0.045", "hand = 1e-300", "plant.hand", "[1e-4, 10]"),
+            (
+                "radius = 1.0",
+                "radius = 1e300",
+                "leader.reference.radius",
+                "[1e-3, 1e4]",
+            ),
+            (
+                "initial = [0.0, 0.0, 0.0, 0.0, 0.0]",
+                "initial = [0.0, 0.0, 1e300, 0.0, 0.0]",
+                "leader.initial[2]",
+                "[-1000, 1000]",
+            ),
+            (
+                "disturbance = { kind = \"paper\", index = 1 }",
+                "disturbance = { kind = \"paper\", index = 99 }",
+                "followers[0].disturbance.index",
+                "0..=2",
+            ),
+            (
+                "disturbance = { kind = \"paper\", index = 1 }",
+                "disturbance = { kind = \"constant\", force = 1e300, torque = 0.0 }",
+                "followers[0].disturbance.force",
+                "[-1e6, 1e6]",
+            ),
+            (
+                "disturbance = { kind = \"paper\", index = 1 }",
+                "disturbance = { kind = \"sinusoids\", force = [{ amplitude = 1.0, rate = 1e300 }] }",
+                "followers[0].disturbance.force[0].rate",
+                "[-1e4, 1e4]",
+            ),
+            ("at = 15.0", "at = 1e300", "followers[0].formation[1].at", "3600"),
+            ("switch = 15.0", "switch = 1e300", "metrics.switch", "3600"),
+            ("system_id = 2", "system_id = 255", "followers[0].system_id", "1..=254"),
+            ("system_id = 2", "system_id = 0", "followers[0].system_id", "1..=254"),
+            ("system_id = 1", "system_id = 255", "leader.system_id", "1..=254"),
+        ];
+        for (from, to, field, allowed) in cases {
+            let m = message(with(from, to));
+            assert!(
+                m.starts_with("test.toml: field `")
+                    && m.contains(&format!("`{field}`"))
+                    && m.contains(allowed),
+                "{to}: {m}"
+            );
+        }
+    }
+
+    #[test]
+    fn arrays_of_the_wrong_length_are_refused() {
+        for (from, to) in [
+            ("offset = [0.0, 0.6]", "offset = [0.0, 0.6, 1.0]"),
+            ("k2 = [100.0, 100.0]", "k2 = [100.0]"),
+            (
+                "initial = [0.0, 0.0, 0.0, 0.0, 0.0]",
+                "initial = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
+            ),
+        ] {
+            let m = message(with(from, to));
+            assert!(
+                m.contains("test.toml") && m.contains("exactly"),
+                "{to}: {m}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_limits_themselves_are_accepted() {
+        let s = with("step = 0.001", "step = 0.1").unwrap();
+        assert_eq!(s.steps, 300);
+        assert!(
+            with("duration = 30.0", "duration = 3600.0").is_err(),
+            "3600 s at 1 ms with 3 robots is over the robot-step budget"
+        );
+        let long = PAPER_TOML
+            .replacen("step = 0.001", "step = 0.01", 1)
+            .replacen("duration = 30.0", "duration = 3600.0", 1)
+            .replacen("delay = 0.4", "delay = 60.0", 1);
+        let s = Scenario::from_toml_str(&long, Path::new("long.toml")).unwrap();
+        assert_eq!((s.steps, s.delay_steps), (360_000, 6000));
     }
 
     #[test]

@@ -34,6 +34,15 @@ pub fn simulate(scenario: &Scenario, kind: PredictorKind) -> (Summary, Trace) {
     (summary, trace)
 }
 
+/// True when every state and target in `row` is a finite number.
+fn row_is_finite(row: &TraceRow) -> bool {
+    row.leader.iter().all(|v| v.is_finite())
+        && row
+            .followers
+            .iter()
+            .all(|f| f.zeta.iter().chain(f.target.iter()).all(|v| v.is_finite()))
+}
+
 /// What `gcs simulate` produced.
 #[derive(Debug)]
 pub struct SimulateOutput {
@@ -57,6 +66,14 @@ pub fn run_simulate(
     let mut files = Vec::new();
     for &kind in kinds {
         let (summary, trace) = simulate(scenario, kind);
+        if let Some(row) = trace.rows.iter().find(|r| !row_is_finite(r)) {
+            anyhow::bail!(
+                "the run with predictor {} diverged: a state is not finite at t = {} s; lower \
+                 the controller gains or time.step",
+                kind.name(),
+                row.t
+            );
+        }
         let path = out.join(format!("trace_{}.csv", kind.name()));
         trace
             .save_csv(&path)

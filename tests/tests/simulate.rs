@@ -227,3 +227,57 @@ fn invalid_config_is_refused_naming_file_and_field() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("robust-kinematic"));
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// Every bad value the hardening issue found (huge, tiny, odd) is refused before anything
+/// runs: a message naming the file and the field, and exit code 1, never a panic (101) or an
+/// abort (134).
+#[test]
+fn huge_and_odd_config_values_are_refused_by_name() {
+    let dir = scratch("bad-configs");
+    let paper = std::fs::read_to_string(root().join("configs/paper.toml")).unwrap();
+    let cases = [
+        ("delay = 0.4", "delay = 1e300", "link.delay"),
+        ("delay = 0.4", "delay = 1e6", "link.delay"),
+        ("duration = 30.0", "duration = 1e12", "time.duration"),
+        ("step = 0.001", "step = 1e-12", "time.step"),
+        (
+            "offset = [0.0, 0.6]",
+            "offset = [1e308, 0.6]",
+            "followers[0].formation[1].offset[0]",
+        ),
+        (
+            "k1 = [100.0, 100.0]",
+            "k1 = [1e308, 100.0]",
+            "controller.k1[0]",
+        ),
+        ("system_id = 2", "system_id = 255", "followers[0].system_id"),
+        (
+            "index = 1 }",
+            "index = 99 }",
+            "followers[0].disturbance.index",
+        ),
+        (
+            "offset = [0.0, 0.6]",
+            "offset = [0.0, 0.6, 1.0]",
+            "exactly 2 numbers",
+        ),
+    ];
+    for (i, (from, to, needle)) in cases.iter().enumerate() {
+        assert!(paper.contains(from), "fixture: {from}");
+        let path = dir.join(format!("bad{i}.toml"));
+        std::fs::write(&path, paper.replacen(from, to, 1)).unwrap();
+        let out = simulate(&[
+            path.to_str().unwrap(),
+            "--predictor",
+            "none",
+            "--out",
+            dir.join("out").to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{to}: {err}");
+        assert!(
+            err.contains(path.to_str().unwrap()) && err.contains(needle),
+            "{to}: {err}"
+        );
+    }
+}

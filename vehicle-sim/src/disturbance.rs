@@ -1,6 +1,7 @@
 //! Input disturbances `d = [d_F, d_tau]` added to the actuator input (eq. 4), as functions of
 //! time: sums of sinusoids (the paper scenario), constants, or nothing.
 
+use crate::bounds;
 use crate::plant::Input;
 use serde::{Deserialize, Serialize};
 
@@ -8,11 +9,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Sinusoid {
-    /// Amplitude [N or N m].
+    /// Amplitude [N or N m], |amplitude| <= 1e6.
     pub amplitude: f64,
-    /// Angular rate [rad/s].
+    /// Angular rate [rad/s], |rate| <= 1e4.
     pub rate: f64,
-    /// Phase [rad] (default 0).
+    /// Phase [rad] (default 0), |phase| <= 1e4.
     #[serde(default)]
     pub phase: f64,
     /// Use cosine instead of sine (default false).
@@ -37,12 +38,12 @@ pub enum Disturbance {
     Zero,
     /// A constant force [N] and torque [N m].
     Constant {
-        /// Force [N].
+        /// Force [N], |force| <= 1e6.
         force: f64,
-        /// Torque [N m].
+        /// Torque [N m], |torque| <= 1e6.
         torque: f64,
     },
-    /// Sums of sinusoids on each channel.
+    /// Sums of sinusoids on each channel (at most 64 terms each).
     Sinusoids {
         /// Terms of d_F [N].
         #[serde(default)]
@@ -83,6 +84,49 @@ impl Disturbance {
         Disturbance::Sinusoids {
             force: vec![term(0.02, 1.5, ph, false), term(0.01, 0.5, 0.0, true)],
             torque: vec![term(2e-5, 2.0, ph, false), term(1e-5, 0.7, ph, true)],
+        }
+    }
+
+    /// Checks every parameter against its range ([`crate::bounds`]); on error, the field
+    /// below the disturbance (`.force`, `.torque[1].rate`, `.force` for too many terms) and
+    /// what is allowed.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        match self {
+            Disturbance::Zero => Ok(()),
+            Disturbance::Constant { force, torque } => {
+                for (name, v) in [("force", force), ("torque", torque)] {
+                    bounds::DISTURBANCE
+                        .check(*v)
+                        .map_err(|m| (format!(".{name}"), m))?;
+                }
+                Ok(())
+            }
+            Disturbance::Sinusoids { force, torque } => {
+                for (name, terms) in [("force", force), ("torque", torque)] {
+                    if terms.len() > bounds::MAX_SINUSOIDS {
+                        return Err((
+                            format!(".{name}"),
+                            format!(
+                                "at most {} terms, got {}",
+                                bounds::MAX_SINUSOIDS,
+                                terms.len()
+                            ),
+                        ));
+                    }
+                    for (i, s) in terms.iter().enumerate() {
+                        for (part, v, range) in [
+                            ("amplitude", s.amplitude, bounds::DISTURBANCE),
+                            ("rate", s.rate, bounds::DISTURBANCE_RATE),
+                            ("phase", s.phase, bounds::PHASE),
+                        ] {
+                            range
+                                .check(v)
+                                .map_err(|m| (format!(".{name}[{i}].{part}"), m))?;
+                        }
+                    }
+                }
+                Ok(())
+            }
         }
     }
 

@@ -2,6 +2,7 @@
 //! as the `vehicle-sim` process reads it (`--vehicle FILE`). `gcs up` writes one per robot
 //! from the scenario; without a file a vehicle is the paper scenario's robot for its system id.
 
+use crate::bounds;
 use crate::controller::{NominalParams, StaGains};
 use crate::disturbance::Disturbance;
 use crate::plant::{PlantParams, State};
@@ -49,13 +50,16 @@ pub struct VehicleFile {
     pub plant: PlantParams,
     /// What the controller assumes (`hand` must equal the plant's: l is known exactly).
     pub nominal: NominalParams,
-    /// Sliding gain lambda per axis [1/s].
+    /// Sliding gain lambda per axis [1/s], each in [1e-6, 1e6].
+    #[serde(deserialize_with = "crate::bounds::exact")]
     pub lambda: [f64; 2],
     /// Super-twisting gains.
     pub gains: StaGains,
     /// Input disturbance.
     pub disturbance: Disturbance,
-    /// Initial state [x, y, v, w, th].
+    /// Initial state [x, y, v, w, th]: |x|, |y| <= 1e4 m, |v| <= 1e3 m/s, |w| <= 1e3 rad/s,
+    /// |th| <= 1e3 rad.
+    #[serde(deserialize_with = "crate::bounds::exact")]
     pub initial: [f64; 5],
 }
 
@@ -98,42 +102,31 @@ impl VehicleFile {
             field: field.to_string(),
             message,
         };
-        let positive = [
-            ("plant.mass", self.plant.mass),
-            ("plant.inertia", self.plant.inertia),
-            ("plant.hand", self.plant.hand),
-            ("nominal.mass", self.nominal.mass),
-            ("nominal.inertia", self.nominal.inertia),
-            ("nominal.hand", self.nominal.hand),
-            ("lambda[0]", self.lambda[0]),
-            ("lambda[1]", self.lambda[1]),
-            ("gains.k1[0]", self.gains.k1[0]),
-            ("gains.k1[1]", self.gains.k1[1]),
-            ("gains.k2[0]", self.gains.k2[0]),
-            ("gains.k2[1]", self.gains.k2[1]),
+        let ranged = [
+            ("plant.mass", self.plant.mass, bounds::MASS),
+            ("plant.inertia", self.plant.inertia, bounds::INERTIA),
+            ("plant.hand", self.plant.hand, bounds::HAND),
+            ("nominal.mass", self.nominal.mass, bounds::MASS),
+            ("nominal.inertia", self.nominal.inertia, bounds::INERTIA),
+            ("nominal.hand", self.nominal.hand, bounds::HAND),
+            ("lambda[0]", self.lambda[0], bounds::GAIN),
+            ("lambda[1]", self.lambda[1], bounds::GAIN),
+            ("gains.k1[0]", self.gains.k1[0], bounds::GAIN),
+            ("gains.k1[1]", self.gains.k1[1], bounds::GAIN),
+            ("gains.k2[0]", self.gains.k2[0], bounds::GAIN),
+            ("gains.k2[1]", self.gains.k2[1], bounds::GAIN),
         ];
-        for (field, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(invalid(
-                    field,
-                    format!("must be a finite number > 0, got {v}"),
-                ));
-            }
+        for (field, v, range) in ranged {
+            range.check(v).map_err(|m| invalid(field, m))?;
         }
-        for (i, v) in self.initial.iter().enumerate() {
-            if !v.is_finite() {
-                return Err(invalid(
-                    &format!("initial[{i}]"),
-                    format!("must be finite, got {v}"),
-                ));
-            }
+        for (i, (v, range)) in self.initial.iter().zip(bounds::INITIAL).enumerate() {
+            range
+                .check(*v)
+                .map_err(|m| invalid(&format!("initial[{i}]"), m))?;
         }
-        if !self.disturbance.is_finite() {
-            return Err(invalid(
-                "disturbance",
-                "every parameter must be finite".to_string(),
-            ));
-        }
+        self.disturbance
+            .check()
+            .map_err(|(field, m)| invalid(&format!("disturbance{field}"), m))?;
         Ok(VehicleConfig {
             plant: self.plant,
             nominal: self.nominal,
@@ -190,5 +183,37 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("mas"), "{e}");
+    }
+
+    #[test]
+    fn huge_values_and_wrong_lengths_are_refused() {
+        let good = VehicleFile::from(&paper_robot(1).unwrap());
+        let mut f = good.clone();
+        f.gains.k1[0] = 1e308;
+        let e = f.check(Path::new("v.toml")).unwrap_err().to_string();
+        assert!(
+            e.contains("gains.k1[0]") && e.contains("[1e-6, 1e6]"),
+            "{e}"
+        );
+        let mut f = good.clone();
+        f.initial[1] = 1e308;
+        let e = f.check(Path::new("v.toml")).unwrap_err().to_string();
+        assert!(e.contains("initial[1]"), "{e}");
+        let mut f = good.clone();
+        f.disturbance = Disturbance::Constant {
+            force: 1e300,
+            torque: 0.0,
+        };
+        let e = f.check(Path::new("v.toml")).unwrap_err().to_string();
+        assert!(e.contains("disturbance.force"), "{e}");
+        let text = good.to_toml().replace(
+            "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]",
+            "initial = [-1.0, 1.0, 0.0, 0.0, 0.3, 7.0]",
+        );
+        assert_ne!(text, good.to_toml(), "fixture");
+        let e = toml::from_str::<VehicleFile>(&text)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("exactly 5 numbers"), "{e}");
     }
 }

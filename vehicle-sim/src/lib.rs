@@ -3,6 +3,7 @@
 //! (eq. 10, 21, 23). No I/O and no clock: time comes in through method arguments. The
 //! `vehicle-sim` binary and the ground station's simulation world drive it.
 
+pub mod bounds;
 pub mod controller;
 pub mod disturbance;
 pub mod file;
