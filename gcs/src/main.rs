@@ -169,6 +169,15 @@ fn net_config(
     if !(net.rate.is_finite() && net.rate > 0.0) {
         bail!("--rate must be a finite number > 0, got {}", net.rate);
     }
+    let robots: Vec<u8> = std::iter::once(scenario.leader.system_id)
+        .chain(scenario.followers.iter().map(|f| f.robot.system_id))
+        .collect();
+    if net.system_id == 0 || robots.contains(&net.system_id) {
+        bail!(
+            "--system-id {} must be 1..=255 and not a robot's (the scenario's are {robots:?})",
+            net.system_id
+        );
+    }
     let period = 1.0 / net.rate;
     let steps = scenario.delay / period;
     if (steps - steps.round()).abs() > 1e-6 {
@@ -337,6 +346,13 @@ async fn attach(
     if !(wait.is_finite() && wait >= 0.0) {
         bail!("--wait must be a number of seconds >= 0, got {wait}");
     }
+    // Every option is checked before a transport opens or READY is printed.
+    let cfg = net_config(
+        scenario.clone(),
+        &net_args,
+        out,
+        Duration::from_secs_f64(wait),
+    )?;
     let known: Vec<u8> = std::iter::once(scenario.leader.system_id)
         .chain(scenario.followers.iter().map(|f| f.robot.system_id))
         .collect();
@@ -363,12 +379,6 @@ async fn attach(
         .map(|a| a.transport.endpoint().to_string())
         .collect();
     eprintln!("READY endpoints={}", ready.join(","));
-    let cfg = net_config(
-        scenario.clone(),
-        &net_args,
-        out,
-        Duration::from_secs_f64(wait),
-    )?;
     let predictor = cfg.predictor;
     let outcome = net::run(cfg, attachments, shutdown_signal()).await?;
     report(&outcome, &scenario.name, predictor, net_args.json);

@@ -79,3 +79,52 @@ fn gcs_up_refuses_a_follower_link_table_it_cannot_emulate() {
     );
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn run_checks_its_options_before_it_prints_ready() {
+    for args in [
+        vec!["--rate", "0"],
+        vec!["--system-id", "2"],
+        vec!["--signing-key", "/nonexistent/k.key"],
+    ] {
+        let mut all = vec!["run", "--vehicle", "1=udpin:127.0.0.1:0"];
+        all.extend(&args);
+        let (ok, err) = run(&all);
+        assert!(!ok, "{args:?}: {err}");
+        assert!(!err.contains("READY"), "{args:?}: {err}");
+    }
+    let (_, err) = run(&["run", "--rate", "0", "--vehicle", "1=udpin:127.0.0.1:0"]);
+    assert!(err.contains("--rate"), "{err}");
+    let (_, err) = run(&[
+        "run",
+        "--system-id",
+        "2",
+        "--vehicle",
+        "1=udpin:127.0.0.1:0",
+    ]);
+    assert!(err.contains("--system-id 2"), "{err}");
+}
+
+#[test]
+fn os_errors_are_printed_once() {
+    for args in [
+        vec!["simulate", "/nonexistent/s.toml"],
+        vec![
+            "simulate",
+            "--network",
+            "--signing-key",
+            "/nonexistent/k.key",
+        ],
+        vec![
+            "run",
+            "--signing-key",
+            "/nonexistent/k.key",
+            "--vehicle",
+            "1=udpin:127.0.0.1:0",
+        ],
+    ] {
+        let (ok, err) = run(&args);
+        assert!(!ok && err.contains("/nonexistent/"), "{args:?}: {err}");
+        assert_eq!(err.matches("os error 2").count(), 1, "{args:?}: {err}");
+    }
+}

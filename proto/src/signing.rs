@@ -55,7 +55,8 @@ pub enum KeyError {
     #[error("hex signing key has a non-hex character at position {0}")]
     HexDigit(usize),
     /// The key file could not be read.
-    #[error("cannot read signing key file {}: {source}", path.display())]
+    /// (The OS error is the source, printed after this by `{:#}`, not a second time here.)
+    #[error("cannot read signing key file {}", path.display())]
     Read {
         /// The key file.
         path: PathBuf,
@@ -197,7 +198,7 @@ pub fn signature_of(key: &SigningKey, signed_part: &[u8]) -> [u8; SIGNATURE_VALU
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum SignError {
     /// The bytes are not exactly one valid frame.
-    #[error("not a valid frame: {0}")]
+    #[error("not a valid frame")]
     Frame(#[from] FrameError),
     /// MAVLink 1 frames have no room for a signature.
     #[error("MAVLink 1 frames cannot be signed")]

@@ -17,10 +17,10 @@ use crate::frame::{FrameError, RawFrame, SIGNATURE_LEN, STX_V1, STX_V2};
 #[derive(Debug, thiserror::Error)]
 pub enum TlogError {
     /// The underlying reader failed.
-    #[error("tlog read failed: {0}")]
+    #[error("tlog read failed")]
     Io(#[from] io::Error),
     /// A record's bytes are not a valid frame, so the layout is lost from here on.
-    #[error("tlog record at byte {offset} is not a valid frame: {source}")]
+    #[error("tlog record at byte {offset} is not a valid frame")]
     BadFrame {
         /// Offset of the record's timestamp in the file.
         offset: u64,

@@ -15,7 +15,8 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum FileError {
     /// The file could not be read.
-    #[error("{path}: cannot read: {source}")]
+    /// (The I/O error is the source, printed after this by `{:#}`, not a second time here.)
+    #[error("{path}: cannot read")]
     Read {
         /// The file.
         path: PathBuf,
@@ -215,5 +216,13 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("exactly 5 numbers"), "{e}");
+    }
+
+    #[test]
+    fn unreadable_file_states_the_os_error_once() {
+        let e = VehicleFile::load(Path::new("/nonexistent/v.toml")).unwrap_err();
+        let all = format!("{:#}", anyhow::Error::from(e));
+        assert_eq!(all.matches("os error 2").count(), 1, "{all}");
+        assert!(all.contains("/nonexistent/v.toml"), "{all}");
     }
 }

@@ -29,7 +29,8 @@ use vehicle_sim::{paper_robot, RuntimeConfig, VehicleConfig, VehicleFile};
 #[derive(Debug, Parser)]
 #[command(name = "vehicle-sim", version)]
 struct Args {
-    /// This vehicle's MAVLink system id.
+    /// This vehicle's MAVLink system id, 1..=254 and not the ground station's (0 is the
+    /// broadcast id).
     #[arg(long, default_value_t = 1)]
     system_id: u8,
     /// Where to speak MAVLink: udpout:HOST:PORT (to a ground station or link emulator),
@@ -52,7 +53,7 @@ struct Args {
     /// Coast along the last setpoint once it is older than this [s].
     #[arg(long, default_value_t = 0.1)]
     coast_after: f64,
-    /// Brake and hold once the last setpoint is older than this [s].
+    /// Brake and hold once the last setpoint is older than this [s] (at least --coast-after).
     #[arg(long, default_value_t = 1.0)]
     hold_after: f64,
     /// MAVLink 2 signing key file (64 hex digits, or a passphrase hashed with SHA-256 as
@@ -130,12 +131,34 @@ fn control_loop(node: SharedNode, uplink: Uplink, stop: Arc<AtomicBool>, start: 
 }
 
 fn runtime_config(args: &Args) -> anyhow::Result<RuntimeConfig> {
+    let coast_after = check_positive("coast-after", args.coast_after)?;
+    let hold_after = check_positive("hold-after", args.hold_after)?;
+    if hold_after < coast_after {
+        bail!("--hold-after ({hold_after} s) must be at least --coast-after ({coast_after} s)");
+    }
     Ok(RuntimeConfig {
         step: check_positive("step", args.step)?,
         telemetry_period: 1.0 / check_positive("telemetry-rate", args.telemetry_rate)?,
-        coast_after: check_positive("coast-after", args.coast_after)?,
-        hold_after: check_positive("hold-after", args.hold_after)?,
+        coast_after,
+        hold_after,
     })
+}
+
+/// This vehicle's and its ground station's ids: neither the broadcast id 0, and not equal.
+fn check_ids(args: &Args) -> anyhow::Result<()> {
+    if args.system_id == 0 {
+        bail!("--system-id 0 is the broadcast id; use 1..=254");
+    }
+    if args.gcs_system_id == 0 {
+        bail!("--gcs-system-id 0 is the broadcast id; use 1..=255");
+    }
+    if args.system_id == args.gcs_system_id {
+        bail!(
+            "--system-id {} is the ground station's (--gcs-system-id); use another id",
+            args.system_id
+        );
+    }
+    Ok(())
 }
 
 fn print_ready(args: &Args, transport: &Transport) -> anyhow::Result<()> {
@@ -173,6 +196,8 @@ fn print_stats(system_id: u8, transport: &Transport, node: &VehicleNode) {
 }
 
 async fn run(args: Args) -> anyhow::Result<()> {
+    check_ids(&args)?;
+    let runtime = runtime_config(&args)?;
     let vehicle = vehicle_config(&args)?;
     let signing_key = match &args.signing_key {
         Some(path) => Some(SigningKey::load(path).context("loading the signing key")?),
@@ -183,7 +208,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
         gcs_system_id: args.gcs_system_id,
         signing_key,
         link_id: args.link_id,
-        runtime: runtime_config(&args)?,
+        runtime,
     };
     let mut transport = Transport::open(&args.connect)
         .await

@@ -75,3 +75,79 @@ fn a_bad_vehicle_file_names_file_and_field() {
     assert!(!ok && err.contains("missing.key"), "{err}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn the_broadcast_and_ground_station_ids_are_refused() {
+    for (args, needle) in [
+        (vec!["--system-id", "0"], "--system-id 0"),
+        (vec!["--system-id", "255"], "ground station"),
+        (
+            vec!["--system-id", "7", "--gcs-system-id", "7"],
+            "ground station",
+        ),
+    ] {
+        let mut all = args.clone();
+        all.extend(["--connect", "udpout:127.0.0.1:9"]);
+        let (ok, err) = run(&all);
+        assert!(!ok && err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("READY"), "{err}");
+    }
+}
+
+#[test]
+fn hold_after_below_coast_after_is_refused() {
+    let (ok, err) = run(&[
+        "--coast-after",
+        "0.5",
+        "--hold-after",
+        "0.2",
+        "--connect",
+        "udpout:127.0.0.1:9",
+    ]);
+    assert!(
+        !ok && err.contains("--hold-after") && err.contains("--coast-after"),
+        "{err}"
+    );
+}
+
+#[test]
+fn os_errors_are_printed_once() {
+    for flag in ["--signing-key", "--vehicle"] {
+        let (ok, err) = run(&[flag, "/nonexistent/x", "--connect", "udpout:127.0.0.1:9"]);
+        assert!(!ok && err.contains("/nonexistent/x"), "{flag}: {err}");
+        assert_eq!(err.matches("os error 2").count(), 1, "{flag}: {err}");
+    }
+}
+
+#[test]
+fn a_vehicle_file_with_huge_values_or_wrong_lengths_is_refused() {
+    let dir = std::env::temp_dir().join(format!("vehicle-cli-huge-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let good = vehicle_sim::VehicleFile::from(&vehicle_sim::paper_robot(1).unwrap()).to_toml();
+    for (name, from, to, needle) in [
+        (
+            "k1.toml",
+            "k1 = [100.0, 100.0]",
+            "k1 = [1e308, 100.0]",
+            "gains.k1[0]",
+        ),
+        (
+            "len.toml",
+            "lambda = [1.0, 1.0]",
+            "lambda = [1.0, 1.0, 1.0]",
+            "exactly 2 numbers",
+        ),
+    ] {
+        assert!(good.contains(from), "fixture: {from} in {good}");
+        let path = dir.join(name);
+        std::fs::write(&path, good.replacen(from, to, 1)).unwrap();
+        let (ok, err) = run(&[
+            "--vehicle",
+            path.to_str().unwrap(),
+            "--connect",
+            "udpout:127.0.0.1:9",
+        ]);
+        assert!(!ok && err.contains(needle), "{name}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
