@@ -59,6 +59,7 @@ pub struct StationDriver {
     next_second: f64,
     /// The scenario's vehicles, leader first.
     vehicle_ids: Vec<u8>,
+    warned_overload: bool,
 }
 
 impl StationDriver {
@@ -82,6 +83,7 @@ impl StationDriver {
             vehicle_ids: std::iter::once(cfg.scenario.leader.system_id)
                 .chain(cfg.scenario.followers.iter().map(|f| f.robot.system_id))
                 .collect(),
+            warned_overload: false,
         }
     }
 
@@ -111,6 +113,11 @@ impl StationDriver {
             self.router.learn(sysid, link, from);
         }
         Ok(())
+    }
+
+    /// Notes that `frames` received frames waited to be taken in at once.
+    pub fn note_backlog(&mut self, frames: usize) {
+        self.station.note_backlog(frames);
     }
 
     /// True once the scenario has run to its end.
@@ -164,6 +171,25 @@ impl StationDriver {
             self.outputs.flush()?;
             let stats = links();
             self.outputs.drops(now, &self.station, &stats)?;
+            if self.station.degraded() && !self.warned_overload {
+                self.warned_overload = true;
+                let load = self.station.load();
+                let line = format!(
+                    "{now:.3} overload: cannot keep up ({} of {} ticks late, at most {:.0} ms; \
+                     vehicle lag up to {:.0} ms)",
+                    load.late_ticks,
+                    load.ticks,
+                    load.max_lateness * 1e3,
+                    self.station
+                        .vehicles()
+                        .values()
+                        .map(|v| v.lag.max)
+                        .fold(0.0, f64::max)
+                        * 1e3
+                );
+                tracing::warn!("{line}");
+                self.outputs.event(&line)?;
+            }
             if self.status {
                 eprint!("{}", status_table(&self.station, now, &stats));
             }

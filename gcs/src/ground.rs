@@ -378,7 +378,11 @@ impl GroundStation {
     /// ([`LoopLoad::degraded`]) or a vehicle's telemetry fell more than
     /// [`VEHICLE_LAG_LIMIT`] behind its own clock.
     pub fn degraded(&self) -> bool {
-        self.load.degraded() || self.vehicles.values().any(|v| v.lag.max > VEHICLE_LAG_LIMIT)
+        self.load.degraded()
+            || self
+                .vehicles
+                .values()
+                .any(|v| v.lag.max > VEHICLE_LAG_LIMIT)
     }
 
     /// The predictor in use.
@@ -770,6 +774,41 @@ mod tests {
 
     fn heartbeat() -> MavMessage {
         Heartbeat::Vehicle(VehicleMode::Tracking).encode()
+    }
+
+    #[test]
+    fn late_ticks_and_lagging_telemetry_make_a_run_degraded() {
+        let mut g = station();
+        for id in [1, 2, 3] {
+            g.handle_message(0.0, id, &heartbeat());
+        }
+        g.begin(0.0);
+        // On time for 2 s: 100 ticks.
+        for k in 0..100 {
+            g.poll(k as f64 * 0.02);
+        }
+        assert_eq!((g.load().ticks, g.load().late_ticks), (100, 0));
+        assert!(!g.degraded());
+        // Starved for 0.3 s: the 15 ticks due meanwhile run at once, 13 of them late.
+        g.poll(2.3);
+        let load = g.load();
+        assert_eq!(load.ticks, 115);
+        assert_eq!(load.late_ticks, 13, "ticks more than 40 ms late");
+        assert!((load.max_lateness - 0.3).abs() < 1e-9, "{load:?}");
+        assert!(g.degraded(), "13 of 115 ticks late is more than 5 %");
+        // Telemetry that falls behind the vehicle's own clock.
+        let mut g = station();
+        for k in 0..10u32 {
+            for m in telemetry(k * 20, 0.0) {
+                g.handle_message(f64::from(k) * 0.02, 2, &m);
+            }
+        }
+        assert_eq!(g.vehicles()[&2].lag.max, 0.0);
+        for m in telemetry(200, 0.0) {
+            g.handle_message(0.2 + 0.6, 2, &m);
+        }
+        assert!((g.vehicles()[&2].lag.max - 0.6).abs() < 1e-9);
+        assert!(g.degraded());
     }
 
     #[test]

@@ -332,7 +332,7 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
     drop(fleet);
     let outcome = outcome?;
     report(&outcome, &scenario.name, predictor, net_args.json);
-    Ok(())
+    overload_verdict(&outcome)
 }
 
 async fn attach(
@@ -382,6 +382,35 @@ async fn attach(
     let predictor = cfg.predictor;
     let outcome = net::run(cfg, attachments, shutdown_signal()).await?;
     report(&outcome, &scenario.name, predictor, net_args.json);
+    overload_verdict(&outcome)
+}
+
+/// The exit code of a run that finished but was degraded by overload (documented in the
+/// README): its outputs are complete, its numbers not to be trusted.
+const EXIT_DEGRADED: u8 = 3;
+
+/// Why a finished run exits non-zero without a failure of its own.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "the run was degraded by overload: {late} of {ticks} ticks ran more than two setpoint \
+     periods late (at most {max_ms:.0} ms) or a vehicle fell behind; see the loop line of the \
+     status and vehicles.json"
+)]
+struct Degraded {
+    late: u64,
+    ticks: u64,
+    max_ms: f64,
+}
+
+fn overload_verdict(outcome: &NetOutcome) -> anyhow::Result<()> {
+    if outcome.degraded {
+        return Err(Degraded {
+            late: outcome.load.late_ticks,
+            ticks: outcome.load.ticks,
+            max_ms: outcome.load.max_lateness * 1e3,
+        }
+        .into());
+    }
     Ok(())
 }
 
@@ -494,6 +523,10 @@ fn main() -> ExitCode {
         .init();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.downcast_ref::<Degraded>().is_some() => {
+            eprintln!("gcs: warning: {e:#}");
+            ExitCode::from(EXIT_DEGRADED)
+        }
         Err(e) => {
             eprintln!("gcs: error: {e:#}");
             ExitCode::FAILURE

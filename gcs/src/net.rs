@@ -218,6 +218,7 @@ pub async fn run(
                     while let Ok(more) = receivers.rx.try_recv() {
                         batch.push(more);
                     }
+                    driver.note_backlog(batch.len());
                     for (link, at, frame, from) in batch {
                         driver.receive(secs(at), unix_micros_now(), link, &frame, from)?;
                     }

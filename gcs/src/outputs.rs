@@ -5,7 +5,7 @@
 //! Times come in from the caller: the tlog's timestamps are whatever clock the shell runs on.
 
 use crate::config::Scenario;
-use crate::ground::{Drops, GroundStation, LinkState, Role, StationEvent};
+use crate::ground::{Drops, GroundStation, LinkState, LoopLoad, Role, StationEvent, TelemetryLag};
 use crate::metrics::Summary;
 use crate::predictor::PredictorKind;
 use crate::report::{render_figures, write_csv_header, SummaryDoc};
@@ -39,6 +39,8 @@ pub struct VehicleReport {
     pub reconnects: u64,
     /// Frames claiming its id that were dropped, by reason.
     pub drops: Drops,
+    /// How far its telemetry fell behind its own clock [s].
+    pub lag: TelemetryLag,
 }
 
 /// What a networked run produced.
@@ -50,6 +52,10 @@ pub struct NetOutcome {
     pub vehicles: BTreeMap<u8, VehicleReport>,
     /// True when the run was stopped before the scenario's end.
     pub interrupted: bool,
+    /// How well the ground station kept up.
+    pub load: LoopLoad,
+    /// True when overload degraded the run (see [`GroundStation::degraded`]).
+    pub degraded: bool,
     /// Files written.
     pub files: Vec<PathBuf>,
 }
@@ -211,6 +217,8 @@ impl RunOutputs {
             summary,
             vehicles,
             interrupted,
+            load: station.load(),
+            degraded: station.degraded(),
             files,
         })
     }
@@ -266,6 +274,7 @@ fn vehicle_reports(
                     rtt_samples: v.rtt_count,
                     reconnects: v.reconnects,
                     drops: v.drops,
+                    lag: v.lag,
                 },
             )
         })
@@ -280,6 +289,8 @@ fn vehicles_doc(
 ) -> serde_json::Map<String, serde_json::Value> {
     let doc = serde_json::json!({
         "vehicles": vehicles,
+        "loop": station.load(),
+        "degraded": station.degraded(),
         "unattributed_drops": station.unattributed,
         "bad_crc": links.iter().map(|(_, s)| s.parser.bad_crc).sum::<u64>(),
         "frames_received": links.iter().map(|(_, s)| s.parser.frames_ok).sum::<u64>(),
@@ -391,6 +402,25 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
     s.push_str(&format!(
         "unattributed drops: {}\n",
         station.unattributed.describe()
+    ));
+    let load = station.load();
+    s.push_str(&format!(
+        "loop: ticks late {}/{}, max lateness {:.1} ms, receive backlog max {}; vehicle lag max {:.1} ms{}\n",
+        load.late_ticks,
+        load.ticks,
+        load.max_lateness * 1e3,
+        load.max_backlog,
+        station
+            .vehicles()
+            .values()
+            .map(|v| v.lag.max)
+            .fold(0.0, f64::max)
+            * 1e3,
+        if station.degraded() {
+            "  CANNOT KEEP UP"
+        } else {
+            ""
+        }
     ));
     s
 }

@@ -100,3 +100,37 @@ fn sigkill_of_the_ground_station_loses_at_most_the_last_second() {
     );
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn a_ground_station_that_cannot_keep_up_says_so_and_exits_3() {
+    let dir = scratch("overload");
+    let config = paper_with_duration(&dir, 8.0);
+    let (mut gcs, port) = gcs_run(&dir, &config, 10.0, &[]);
+    let addr = format!("udpout:127.0.0.1:{port}");
+    let _vehicles: Vec<Proc> = [1, 2, 3]
+        .iter()
+        .map(|id| vehicle(*id, &addr, &dir, &[]))
+        .collect();
+    let csv = dir.join("out/formation.csv");
+    wait_for_scenario_time(&csv, 2.0, Duration::from_secs(30));
+    // Stopped for 1.5 s, as an overloaded machine would starve it: some 75 ticks of about
+    // 400 run late when it goes on.
+    gcs.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(1500));
+    gcs.signal(libc::SIGCONT);
+    let status = gcs
+        .wait(Duration::from_secs(60))
+        .expect("gcs run did not finish");
+    let log = std::fs::read_to_string(dir.join("gcs.log")).unwrap();
+    assert_eq!(status.code(), Some(3), "{log}");
+    assert!(log.contains("degraded by overload"), "{log}");
+    let events = std::fs::read_to_string(dir.join("out/events.log")).unwrap();
+    assert!(events.contains("overload: cannot keep up"), "{events}");
+    let vehicles = read_json(&dir.join("out/vehicles.json"));
+    assert_eq!(vehicles["degraded"], true);
+    let late = vehicles["loop"]["late_ticks"].as_u64().unwrap();
+    assert!(late > 40, "{}", vehicles["loop"]);
+    let max = vehicles["loop"]["max_lateness"].as_f64().unwrap();
+    assert!((1.2..2.5).contains(&max), "{}", vehicles["loop"]);
+    let _ = std::fs::remove_dir_all(dir);
+}
