@@ -191,7 +191,13 @@ impl StationDriver {
                 self.outputs.event(&line)?;
             }
             if self.status {
-                eprint!("{}", status_table(&self.station, now, &stats));
+                // A closed stderr must not stop the formation.
+                use std::io::Write as _;
+                let _ = write!(
+                    std::io::stderr(),
+                    "{}",
+                    status_table(&self.station, now, &stats)
+                );
             }
         }
         Ok(out)

@@ -23,6 +23,31 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
+/// `println!` that never panics: a parent that stopped reading (a closed pipe) must not turn
+/// a finished run into a crash; what cannot be printed is lost, the files keep it.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
+/// `print!` that never panics (see `say!`).
+macro_rules! say_raw {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($t)*);
+    }};
+}
+
+/// `eprintln!` that never panics (see `say!`).
+macro_rules! tell {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($t)*);
+    }};
+}
+
 const DEFAULT_SIMULATE_OUT: &str = "out/simulate";
 
 #[derive(Parser)]
@@ -207,20 +232,22 @@ fn net_config(
 
 fn report(outcome: &NetOutcome, cfg_name: &str, predictor: PredictorKind, json: bool) {
     if outcome.interrupted {
-        eprintln!("gcs: stopped before the end of the scenario; outputs cover the run so far");
+        tell!("gcs: stopped before the end of the scenario; outputs cover the run so far");
     }
     let results = [(predictor, outcome.summary)];
     if json {
-        println!("{}", SummaryDoc::new(cfg_name, &results).to_json());
+        say!("{}", SummaryDoc::new(cfg_name, &results).to_json());
     } else {
-        print!("{}", summary_table(cfg_name, &results));
+        say_raw!("{}", summary_table(cfg_name, &results));
         for (id, v) in &outcome.vehicles {
             let rtt = v
                 .rtt_mean
                 .map_or("-".to_string(), |r| format!("{:.1} ms", r * 1e3));
-            println!(
+            say!(
                 "sysid {id:>3} {:<10} link {:<7} received {:>7}  mean rtt {rtt}",
-                v.role, v.link, v.received
+                v.role,
+                v.link,
+                v.received
             );
         }
     }
@@ -378,7 +405,7 @@ async fn attach(
         .iter()
         .map(|a| a.transport.endpoint().to_string())
         .collect();
-    eprintln!("READY endpoints={}", ready.join(","));
+    tell!("READY endpoints={}", ready.join(","));
     let predictor = cfg.predictor;
     let outcome = net::run(cfg, attachments, shutdown_signal()).await?;
     report(&outcome, &scenario.name, predictor, net_args.json);
@@ -445,13 +472,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let output = gcs::simulate::run_simulate(&scenario, &kinds, &out)
                 .with_context(|| format!("simulating scenario {}", scenario.name))?;
             if json {
-                println!(
+                say!(
                     "{}",
                     SummaryDoc::new(&scenario.name, &output.results).to_json()
                 );
             } else {
-                print!("{}", summary_table(&scenario.name, &output.results));
-                println!("wrote {} files to {}", output.files.len(), out.display());
+                say_raw!("{}", summary_table(&scenario.name, &output.results));
+                say!("wrote {} files to {}", output.files.len(), out.display());
             }
             Ok(())
         }
@@ -524,11 +551,11 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if e.downcast_ref::<Degraded>().is_some() => {
-            eprintln!("gcs: warning: {e:#}");
+            tell!("gcs: warning: {e:#}");
             ExitCode::from(EXIT_DEGRADED)
         }
         Err(e) => {
-            eprintln!("gcs: error: {e:#}");
+            tell!("gcs: error: {e:#}");
             ExitCode::FAILURE
         }
     }

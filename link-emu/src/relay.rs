@@ -77,7 +77,7 @@ pub enum RelayError {
     #[error(transparent)]
     Transport(#[from] TransportError),
     /// The faults of a direction are invalid.
-    #[error("faults {direction}: {source}")]
+    #[error("faults {direction}")]
     Faults {
         /// `down` or `up`.
         direction: &'static str,

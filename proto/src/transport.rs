@@ -61,7 +61,7 @@ pub enum TransportError {
     #[error("cannot resolve {0}")]
     Resolve(String),
     /// Binding, connecting or opening the device failed.
-    #[error("cannot open {endpoint}: {source}")]
+    #[error("cannot open {endpoint}")]
     Open {
         /// The endpoint being opened.
         endpoint: String,
@@ -69,7 +69,7 @@ pub enum TransportError {
         source: io::Error,
     },
     /// Opening the serial device failed.
-    #[error("cannot open serial {endpoint}: {source}")]
+    #[error("cannot open serial {endpoint}")]
     Serial {
         /// The endpoint being opened.
         endpoint: String,
@@ -78,10 +78,18 @@ pub enum TransportError {
     },
     /// A read or write failed.
     #[error("transport I/O: {0}")]
-    Io(#[from] io::Error),
+    Io(io::Error),
     /// The reading side has gone (peer closed the stream, device vanished).
     #[error("transport closed")]
     Closed,
+}
+
+// By hand rather than `#[from]`, which would also make the I/O error the `source()`: printed
+// with its chain it would then appear twice.
+impl From<io::Error> for TransportError {
+    fn from(e: io::Error) -> Self {
+        TransportError::Io(e)
+    }
 }
 
 /// Shorthand for transport results.
