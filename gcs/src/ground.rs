@@ -54,6 +54,11 @@ impl Default for StationConfig {
     }
 }
 
+/// Telemetry whose `time_boot_ms` advanced this much more than the station's clock since the
+/// vehicle's last sample is refused as `future` [s]: a vehicle's clock does not run ahead, so
+/// such a sample is forged, and taking it would make every genuine one after it look old.
+pub const FUTURE_TELEMETRY: f64 = 1.0;
+
 /// A vehicle whose telemetry falls this far behind its own clock could not keep up [s].
 pub const VEHICLE_LAG_LIMIT: f64 = 0.5;
 
@@ -105,12 +110,20 @@ pub struct Drops {
     pub stale: u64,
     /// Payload does not decode.
     pub undecodable: u64,
+    /// Telemetry dated more than [`FUTURE_TELEMETRY`] ahead of the vehicle's clock as its
+    /// last sample showed it.
+    pub future: u64,
 }
 
 impl Drops {
     /// Sum over every reason.
     pub fn total(&self) -> u64 {
-        self.unknown_id + self.signature.total() + self.wrong_sender + self.stale + self.undecodable
+        self.unknown_id
+            + self.signature.total()
+            + self.wrong_sender
+            + self.stale
+            + self.undecodable
+            + self.future
     }
 
     /// `reason=count` for every non-zero reason, for tables and logs.
@@ -125,6 +138,7 @@ impl Drops {
             ("wrong_sender", self.wrong_sender),
             ("stale", self.stale),
             ("undecodable", self.undecodable),
+            ("future", self.future),
         ];
         let parts: Vec<String> = all
             .iter()
@@ -512,6 +526,16 @@ impl GroundStation {
                 }
             }
             _ => {
+                if let (Some(t_new), Some((rx, old))) = (telemetry_time_ms(msg), entry.telemetry) {
+                    // The vehicle's clock cannot have run ahead of the station's since its
+                    // last sample by more than the allowance.
+                    let ahead =
+                        (f64::from(t_new) - f64::from(old.time_boot_ms)) * 1e-3 - (now - rx);
+                    if ahead > FUTURE_TELEMETRY {
+                        entry.drops.future += 1;
+                        return;
+                    }
+                }
                 if let (Some(t_new), Some((_, old))) = (telemetry_time_ms(msg), entry.telemetry) {
                     if t_new + 1000 < old.time_boot_ms {
                         // A clock that went back by more than a second means the vehicle

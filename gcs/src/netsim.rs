@@ -325,6 +325,13 @@ impl NetWorld {
         self.vehicle_receives(i, bytes);
     }
 
+    /// Hands `bytes` to the ground station now, as if they arrived over vehicle `sysid`'s link
+    /// from elsewhere (an attacker on that network), bypassing the link.
+    pub fn deliver_to_station(&mut self, sysid: u8, bytes: &[u8]) -> anyhow::Result<()> {
+        let i = self.index(sysid);
+        self.station_receives(i, bytes)
+    }
+
     fn unix(&self) -> u64 {
         EPOCH_UNIX_MICROS + self.now_us
     }

@@ -9,7 +9,7 @@ use gcs::ground::StationConfig;
 use gcs::netsim::{LinkFaults, NetWorld, NetWorldConfig, NetWorldOutcome, EPOCH_UNIX_MICROS};
 use gcs::{PredictorKind, Scenario};
 use link_emu::link::{FaultConfig, GilbertElliott, Outage};
-use proto::contract::{TargetSetpoint, VehicleMode};
+use proto::contract::{TargetSetpoint, VehicleMode, VehicleTelemetry};
 use proto::frame::encode_v2;
 use proto::signing::{Signer, SigningKey};
 use proto::tlog::TlogReader;
@@ -748,4 +748,40 @@ fn after_a_ground_station_restart_every_vehicle_tracks_again_within_a_second() {
         assert!(worst < 0.1, "follower {} not back: {worst} m", i + 1);
     }
     let _ = std::fs::remove_dir_all(&cfg.out);
+}
+
+#[test]
+fn one_leader_sample_from_the_far_future_moves_no_prediction() {
+    // The spoofed sample comes just before the leader falls silent, so that, if taken, it
+    // would be the leader's last word for the half second until its telemetry counts stale.
+    let run = |name: &str, spoof: bool| {
+        let cfg = config(name, paper(10.0), Vec::new());
+        let mut world = NetWorld::new(&cfg).unwrap();
+        world.run_until(secs(6.0)).unwrap();
+        if spoof {
+            // Far from the leader and dated 4e9 ms: taken, it would move the prediction
+            // and make every genuine sample after it look old.
+            let sample = VehicleTelemetry {
+                time_boot_ms: 4_000_000_000,
+                position: [19.0, 19.6],
+                ..VehicleTelemetry::default()
+            };
+            for (seq, m) in sample.encode().iter().enumerate() {
+                world
+                    .deliver_to_station(1, &encode_v2(m, 1, 1, seq as u8))
+                    .unwrap();
+            }
+        }
+        world.kill(1);
+        world.run().unwrap();
+        let o = world.finish().unwrap();
+        let _ = std::fs::remove_dir_all(&cfg.out);
+        o
+    };
+    let clean = run("telemetry-future-clean", false);
+    let attacked = run("telemetry-future", true);
+    let d = attacked.net.vehicles[&1].drops;
+    assert_eq!((d.future, d.stale), (4, 0), "{d:?}");
+    let (a, c) = (attacked.net.summary, clean.net.summary);
+    assert!(a.prediction_max < 1.5 * c.prediction_max, "{a:?} vs {c:?}");
 }
