@@ -128,8 +128,12 @@ fn control_loop(node: SharedNode, uplink: Uplink, stop: Arc<AtomicBool>, start: 
         if deadline > now {
             std::thread::sleep(deadline - now);
         }
-        lock(&node).step(unix_micros_now(), &mut out);
+        // Sent before the node is let go, so frames leave in the order of their sequence
+        // numbers even when the receive loop answers a TIMESYNC meanwhile.
+        let mut n = lock(&node);
+        n.step(unix_micros_now(), &mut out);
         uplink.send_all(&out);
+        drop(n);
         out.clear();
     }
 }
@@ -256,13 +260,15 @@ async fn run(args: Args) -> anyhow::Result<()> {
                     Err(e) => break Err(e).context("receiving"),
                 };
                 let now = start.elapsed().as_secs_f64();
-                let received = lock(&node).on_frame(now, &frame, unix_micros_now());
+                let mut n = lock(&node);
+                let received = n.on_frame(now, &frame, unix_micros_now());
                 // Answer only where authentic ground-station frames come from, so a forged
                 // frame cannot redirect this vehicle's telemetry.
                 if let (true, Some(addr)) = (received.authentic, from) {
                     uplink.answer_to(addr);
                 }
                 uplink.send_all(&received.replies);
+                drop(n);
             }
         }
     };
