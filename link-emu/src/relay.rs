@@ -519,9 +519,14 @@ mod tests {
             ),
             "{e}"
         );
+        // The cause is the error's source, printed once in its chain.
+        let source = std::error::Error::source(&e).map(ToString::to_string);
         assert_eq!(
-            e.to_string(),
-            "faults up: duplicate must be a percentage in 0..=100, got 150"
+            (e.to_string(), source.as_deref()),
+            (
+                "faults up".to_string(),
+                Some("duplicate must be a percentage in 0..=100, got 150")
+            )
         );
     }
 
