@@ -487,6 +487,11 @@ impl Scenario {
         file.validate(path)
     }
 
+    /// Every robot, the leader first, then the followers in scenario order.
+    pub fn robots(&self) -> impl Iterator<Item = &RobotSpec> {
+        std::iter::once(&self.leader).chain(self.followers.iter().map(|f| &f.robot))
+    }
+
     /// The leader's zeta at t = 0.
     pub fn leader_zeta0(&self) -> Vector4<f64> {
         self.leader

@@ -80,9 +80,7 @@ impl StationDriver {
             status: cfg.status,
             lost_after: cfg.station.lost_after,
             next_second: 1.0,
-            vehicle_ids: std::iter::once(cfg.scenario.leader.system_id)
-                .chain(cfg.scenario.followers.iter().map(|f| f.robot.system_id))
-                .collect(),
+            vehicle_ids: cfg.scenario.robots().map(|r| r.system_id).collect(),
             warned_overload: false,
         }
     }
@@ -180,12 +178,7 @@ impl StationDriver {
                     load.late_ticks,
                     load.ticks,
                     load.max_lateness * 1e3,
-                    self.station
-                        .vehicles()
-                        .values()
-                        .map(|v| v.lag.max)
-                        .fold(0.0, f64::max)
-                        * 1e3
+                    self.station.max_vehicle_lag() * 1e3
                 );
                 tracing::warn!("{line}");
                 self.outputs.event(&line)?;

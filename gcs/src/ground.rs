@@ -392,11 +392,15 @@ impl GroundStation {
     /// ([`LoopLoad::degraded`]) or a vehicle's telemetry fell more than
     /// [`VEHICLE_LAG_LIMIT`] behind its own clock.
     pub fn degraded(&self) -> bool {
-        self.load.degraded()
-            || self
-                .vehicles
-                .values()
-                .any(|v| v.lag.max > VEHICLE_LAG_LIMIT)
+        self.load.degraded() || self.max_vehicle_lag() > VEHICLE_LAG_LIMIT
+    }
+
+    /// The largest lag any vehicle's telemetry showed so far [s].
+    pub fn max_vehicle_lag(&self) -> f64 {
+        self.vehicles
+            .values()
+            .map(|v| v.lag.max)
+            .fold(0.0, f64::max)
     }
 
     /// The predictor in use.

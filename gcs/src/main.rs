@@ -194,9 +194,7 @@ fn net_config(
     if !(net.rate.is_finite() && net.rate > 0.0) {
         bail!("--rate must be a finite number > 0, got {}", net.rate);
     }
-    let robots: Vec<u8> = std::iter::once(scenario.leader.system_id)
-        .chain(scenario.followers.iter().map(|f| f.robot.system_id))
-        .collect();
+    let robots: Vec<u8> = scenario.robots().map(|r| r.system_id).collect();
     if net.system_id == 0 || robots.contains(&net.system_id) {
         bail!(
             "--system-id {} must be 1..=255 and not a robot's (the scenario's are {robots:?})",
@@ -380,9 +378,7 @@ async fn attach(
         out,
         Duration::from_secs_f64(wait),
     )?;
-    let known: Vec<u8> = std::iter::once(scenario.leader.system_id)
-        .chain(scenario.followers.iter().map(|f| f.robot.system_id))
-        .collect();
+    let known: Vec<u8> = scenario.robots().map(|r| r.system_id).collect();
     let mut by_address: BTreeMap<String, (Endpoint, Vec<u8>)> = BTreeMap::new();
     for (id, ep) in vehicles {
         if !known.contains(&id) {

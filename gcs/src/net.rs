@@ -248,10 +248,8 @@ pub async fn open(endpoint: &Endpoint) -> anyhow::Result<Transport> {
 /// Writes one vehicle file per robot of `scenario` into `dir`, returning (sysid, path).
 pub fn write_vehicle_files(scenario: &Scenario, dir: &Path) -> anyhow::Result<Vec<(u8, PathBuf)>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let robots =
-        std::iter::once(&scenario.leader).chain(scenario.followers.iter().map(|f| &f.robot));
     let mut files = Vec::new();
-    for r in robots {
+    for r in scenario.robots() {
         let path = dir.join(format!("vehicle-{}.toml", r.system_id));
         let text = vehicle_sim::VehicleFile::from(&r.vehicle).to_toml();
         std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;

@@ -189,9 +189,7 @@ impl NetWorld {
     pub fn new(cfg: &NetWorldConfig) -> anyhow::Result<Self> {
         let scenario = &cfg.driver.scenario;
         let outputs = RunOutputs::create(&cfg.out, scenario.followers.len())?;
-        let robots: Vec<_> = std::iter::once(&scenario.leader)
-            .chain(scenario.followers.iter().map(|f| &f.robot))
-            .collect();
+        let robots: Vec<_> = scenario.robots().collect();
         let links: Vec<Vec<u8>> = robots.iter().map(|r| vec![r.system_id]).collect();
         let driver = StationDriver::new(&cfg.driver, &links, outputs);
 

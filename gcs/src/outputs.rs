@@ -410,12 +410,7 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
         load.ticks,
         load.max_lateness * 1e3,
         load.max_backlog,
-        station
-            .vehicles()
-            .values()
-            .map(|v| v.lag.max)
-            .fold(0.0, f64::max)
-            * 1e3,
+        station.max_vehicle_lag() * 1e3,
         if station.degraded() {
             "  CANNOT KEEP UP"
         } else {
