@@ -18,7 +18,7 @@ use crate::station::FormationManager;
 use nalgebra::{Vector2, Vector4};
 use proto::contract::{
     telemetry_time_ms, timesync_request, timesync_rtt, Heartbeat, TargetSetpoint,
-    TelemetryAssembler, VehicleMode, VehicleTelemetry, HEARTBEAT_RATE_HZ,
+    TelemetryAssembler, VehicleStatus, VehicleTelemetry, HEARTBEAT_RATE_HZ,
 };
 use proto::frame::RawFrame;
 use proto::signing::{Rejections, Verifier};
@@ -160,8 +160,8 @@ pub struct VehicleEntry {
     pub role: Role,
     /// When its last heartbeat arrived [s, station clock].
     pub last_heartbeat: Option<f64>,
-    /// The mode its last heartbeat reported.
-    pub mode: Option<VehicleMode>,
+    /// Mode, arming and controller state its last heartbeat reported.
+    pub status: Option<VehicleStatus>,
     /// Newest complete telemetry and when it arrived.
     pub telemetry: Option<(f64, VehicleTelemetry)>,
     /// Latest measured round-trip delay [s] (TIMESYNC).
@@ -215,7 +215,7 @@ impl VehicleEntry {
         Self {
             role,
             last_heartbeat: None,
-            mode: None,
+            status: None,
             telemetry: None,
             rtt: None,
             rtt_sum: 0.0,
@@ -260,8 +260,8 @@ pub enum StationEvent {
     Returned(u8),
     /// A vehicle's clock went backwards: it restarted.
     Restarted(u8),
-    /// A vehicle reported a new mode.
-    Mode(u8, VehicleMode),
+    /// A vehicle reported a new mode, arming or controller state.
+    Mode(u8, VehicleStatus),
     /// The leader's telemetry went stale: followers get no setpoints until it is fresh again.
     LeaderStale,
     /// The leader's telemetry is fresh again.
@@ -504,11 +504,11 @@ impl GroundStation {
         entry.window_count += 1;
         match msg {
             MavMessage::HEARTBEAT(_) => {
-                if let Ok(Heartbeat::Vehicle(mode)) = Heartbeat::decode(msg) {
-                    if entry.mode != Some(mode) {
-                        self.events.push((now, StationEvent::Mode(sysid, mode)));
+                if let Ok(Heartbeat::Vehicle(status)) = Heartbeat::decode(msg) {
+                    if entry.status != Some(status) {
+                        self.events.push((now, StationEvent::Mode(sysid, status)));
                     }
-                    entry.mode = Some(mode);
+                    entry.status = Some(status);
                 }
                 match entry.state {
                     LinkState::Waiting => self.events.push((now, StationEvent::Joined(sysid))),
@@ -779,7 +779,7 @@ fn nanos(now: f64) -> i64 {
 mod tests {
     use super::*;
     use proptest::prelude::*;
-    use proto::contract::VehicleMode;
+    use proto::contract::{VehicleMode, VehicleStatus};
     use proto::frame::{encode_v2, FrameParser};
     use proto::signing::{Signer, SigningKey};
 
@@ -801,7 +801,7 @@ mod tests {
     }
 
     fn heartbeat() -> MavMessage {
-        Heartbeat::Vehicle(VehicleMode::Tracking).encode()
+        Heartbeat::Vehicle(VehicleStatus::formation(VehicleMode::Tracking)).encode()
     }
 
     #[test]

@@ -231,12 +231,7 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
         StationEvent::Lost(id) => format!("{at:.3} lost sysid={id}"),
         StationEvent::Returned(id) => format!("{at:.3} returned sysid={id}"),
         StationEvent::Restarted(id) => format!("{at:.3} restarted sysid={id}"),
-        StationEvent::Mode(id, m) => {
-            format!(
-                "{at:.3} mode sysid={id} {}",
-                format!("{m:?}").to_lowercase()
-            )
-        }
+        StationEvent::Mode(id, m) => format!("{at:.3} mode sysid={id} {}", m.label()),
         StationEvent::LeaderStale => {
             format!("{at:.3} leader stale: followers get no setpoints")
         }
@@ -359,9 +354,7 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
         "form err [m]"
     );
     for (id, v) in station.vehicles() {
-        let mode = v
-            .mode
-            .map_or("-".to_string(), |m| format!("{m:?}").to_lowercase());
+        let mode = v.status.map_or("-", |m| m.label());
         let rtt = v.rtt.map_or("-".to_string(), |r| format!("{:.1}", r * 1e3));
         let err = match v.role {
             Role::Follower(i) => station

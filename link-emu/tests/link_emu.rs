@@ -10,7 +10,7 @@ use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 use proto::address::Endpoint;
-use proto::contract::{Heartbeat, TargetSetpoint, VehicleMode};
+use proto::contract::{Heartbeat, TargetSetpoint, VehicleMode, VehicleStatus};
 use proto::frame::{encode_v2, FrameParser, ParserStats, RawFrame};
 use proto::MavMessage;
 
@@ -132,7 +132,7 @@ fn udp_frames_arrive_after_the_delay_in_order() {
     // Both sides speak so the emulator learns their addresses.
     gcs.send_to(&encode_v2(&Heartbeat::Gcs.encode(), 255, 190, 0), a)
         .unwrap();
-    let vhb = Heartbeat::Vehicle(VehicleMode::Holding).encode();
+    let vhb = Heartbeat::Vehicle(VehicleStatus::formation(VehicleMode::Holding)).encode();
     // The emulator may release the vehicle's first frame before it has
     // learnt the ground station's address; repeat until one gets through.
     let deadline = Instant::now() + WAIT;
@@ -214,7 +214,7 @@ fn udp_to_serial_over_a_pty() {
     gcs.send_to(&encode_v2(&Heartbeat::Gcs.encode(), 255, 190, 0), a)
         .unwrap();
     // Vehicle -> ground station, through the serial side.
-    let vhb = Heartbeat::Vehicle(VehicleMode::Tracking).encode();
+    let vhb = Heartbeat::Vehicle(VehicleStatus::formation(VehicleMode::Tracking)).encode();
     let t0 = Instant::now();
     // Resend until the emulator has learnt the ground station's address.
     let got = loop {
@@ -293,7 +293,7 @@ fn faulty_run(n: u32, faults: &[&str]) -> Seen {
     // direction sees exactly the n setpoints. The emulator learns the
     // vehicle's address on receipt; the pause covers that, and the STATS
     // check of `undelivered` below would catch it if it did not.
-    let vhb = Heartbeat::Vehicle(VehicleMode::Holding).encode();
+    let vhb = Heartbeat::Vehicle(VehicleStatus::formation(VehicleMode::Holding)).encode();
     vehicle.send_to(&encode_v2(&vhb, 1, 1, 0), b).unwrap();
     std::thread::sleep(Duration::from_millis(200));
 

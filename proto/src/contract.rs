@@ -50,7 +50,7 @@ pub enum ContractError {
     #[error("non-finite value in {0}")]
     NonFinite(&'static str),
     /// A heartbeat's custom_mode is not one of the vehicle modes.
-    #[error("custom_mode {0} is not a vehicle mode (0 tracking, 1 coasting, 2 holding)")]
+    #[error("custom_mode {0} is not a vehicle mode (4 HOLD, 15 FORMATION)")]
     UnknownMode(u32),
     /// A heartbeat from something that is neither a ground station nor a
     /// formation vehicle.
@@ -153,31 +153,149 @@ impl TargetSetpoint {
     }
 }
 
-/// What a vehicle is doing, carried in its HEARTBEAT's custom_mode.
+/// What a vehicle's controller is doing at the moment.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum VehicleMode {
-    /// custom_mode 0: following fresh setpoints.
-    Tracking = 0,
-    /// custom_mode 1: setpoints are late; extrapolating the last one.
-    Coasting = 1,
-    /// custom_mode 2: no usable setpoint; holding position.
-    Holding = 2,
+    /// Following fresh setpoints.
+    Tracking,
+    /// Setpoints are late; extrapolating the last one.
+    Coasting,
+    /// No usable setpoint, commanded HOLD or disarmed: holding position (braked when disarmed).
+    Holding,
 }
 
-impl VehicleMode {
+/// The mode a vehicle was commanded into (MAV_CMD_DO_SET_MODE's custom mode). The numbers are
+/// ArduPilot Rover's for the same behaviour, so MAVProxy, Mission Planner and QGroundControl
+/// show them by name: HOLD is 4 and FORMATION is GUIDED's 15 (it follows the ground station's
+/// setpoints).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum FlightMode {
+    /// custom_mode 4: hold position, ignore setpoints.
+    Hold,
+    /// custom_mode 15: follow the ground station's setpoints (coasting, then holding, when
+    /// they stop: failsafes it leaves by itself when they resume).
+    Formation,
+}
+
+/// custom_mode of [`FlightMode::Hold`] (ArduPilot Rover HOLD).
+pub const CUSTOM_MODE_HOLD: u32 = 4;
+/// custom_mode of [`FlightMode::Formation`] (ArduPilot Rover GUIDED).
+pub const CUSTOM_MODE_FORMATION: u32 = 15;
+
+impl FlightMode {
     /// The custom_mode value.
     pub fn custom_mode(self) -> u32 {
-        self as u32
+        match self {
+            FlightMode::Hold => CUSTOM_MODE_HOLD,
+            FlightMode::Formation => CUSTOM_MODE_FORMATION,
+        }
     }
 
     /// From a custom_mode value.
     pub fn from_custom_mode(v: u32) -> Result<Self, ContractError> {
         match v {
-            0 => Ok(VehicleMode::Tracking),
-            1 => Ok(VehicleMode::Coasting),
-            2 => Ok(VehicleMode::Holding),
+            CUSTOM_MODE_HOLD => Ok(FlightMode::Hold),
+            CUSTOM_MODE_FORMATION => Ok(FlightMode::Formation),
             other => Err(ContractError::UnknownMode(other)),
         }
+    }
+
+    /// Its name, as tools show it.
+    pub fn name(self) -> &'static str {
+        match self {
+            FlightMode::Hold => "HOLD",
+            FlightMode::Formation => "FORMATION",
+        }
+    }
+}
+
+/// Everything a vehicle's heartbeat says about it.
+///
+/// On the wire: `base_mode` carries CUSTOM_MODE_ENABLED and, when armed, SAFETY_ARMED;
+/// `custom_mode` the commanded mode, except that a vehicle in FORMATION holding for want of
+/// setpoints (a failsafe) reports HOLD, as ArduPilot does on a failsafe; `system_status` is
+/// STANDBY when disarmed, CRITICAL during a failsafe (coasting, or holding in FORMATION),
+/// ACTIVE otherwise.
+///
+/// | state                         | custom_mode | system_status |
+/// |-------------------------------|-------------|---------------|
+/// | FORMATION, armed, tracking    | 15          | ACTIVE        |
+/// | FORMATION, armed, coasting    | 15          | CRITICAL      |
+/// | FORMATION, armed, holding     | 4           | CRITICAL      |
+/// | FORMATION, disarmed           | 15          | STANDBY       |
+/// | HOLD, armed                   | 4           | ACTIVE        |
+/// | HOLD, disarmed                | 4           | STANDBY       |
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct VehicleStatus {
+    /// The commanded mode.
+    pub mode: FlightMode,
+    /// Whether it is armed (a disarmed vehicle does not move).
+    pub armed: bool,
+    /// What its controller does.
+    pub state: VehicleMode,
+}
+
+impl VehicleStatus {
+    /// Armed, in FORMATION, in the given state: what the paper's vehicles are.
+    pub fn formation(state: VehicleMode) -> Self {
+        Self {
+            mode: FlightMode::Formation,
+            armed: true,
+            state,
+        }
+    }
+
+    /// The state implied by mode and arming, the controller's state where they leave it
+    /// open: a disarmed or HOLD vehicle is always holding.
+    pub fn new(mode: FlightMode, armed: bool, state: VehicleMode) -> Self {
+        let state = if armed && mode == FlightMode::Formation {
+            state
+        } else {
+            VehicleMode::Holding
+        };
+        Self { mode, armed, state }
+    }
+
+    /// One word for status tables and event logs: `disarmed`, `hold` (commanded), or in
+    /// FORMATION what the controller does (`tracking`, `coasting`, `holding`).
+    pub fn label(self) -> &'static str {
+        match (self.armed, self.mode, self.state) {
+            (false, _, _) => "disarmed",
+            (true, FlightMode::Hold, _) => "hold",
+            (true, FlightMode::Formation, VehicleMode::Tracking) => "tracking",
+            (true, FlightMode::Formation, VehicleMode::Coasting) => "coasting",
+            (true, FlightMode::Formation, VehicleMode::Holding) => "holding",
+        }
+    }
+
+    /// (custom_mode, system_status) as in the table above.
+    fn wire(self) -> (u32, MavState) {
+        match (self.armed, self.mode, self.state) {
+            (false, mode, _) => (mode.custom_mode(), MavState::MAV_STATE_STANDBY),
+            (true, FlightMode::Hold, _) => (CUSTOM_MODE_HOLD, MavState::MAV_STATE_ACTIVE),
+            (true, FlightMode::Formation, VehicleMode::Tracking) => {
+                (CUSTOM_MODE_FORMATION, MavState::MAV_STATE_ACTIVE)
+            }
+            (true, FlightMode::Formation, VehicleMode::Coasting) => {
+                (CUSTOM_MODE_FORMATION, MavState::MAV_STATE_CRITICAL)
+            }
+            (true, FlightMode::Formation, VehicleMode::Holding) => {
+                (CUSTOM_MODE_HOLD, MavState::MAV_STATE_CRITICAL)
+            }
+        }
+    }
+
+    fn from_wire(armed: bool, custom_mode: u32, status: MavState) -> Result<Self, ContractError> {
+        let mode = FlightMode::from_custom_mode(custom_mode)?;
+        let failsafe = armed && status == MavState::MAV_STATE_CRITICAL;
+        Ok(match (mode, failsafe) {
+            (FlightMode::Formation, true) => Self::formation(VehicleMode::Coasting),
+            (FlightMode::Hold, true) => Self::formation(VehicleMode::Holding),
+            (FlightMode::Formation, false) => {
+                Self::new(FlightMode::Formation, armed, VehicleMode::Tracking)
+            }
+            (FlightMode::Hold, false) => Self::new(FlightMode::Hold, armed, VehicleMode::Holding),
+        })
     }
 }
 
@@ -186,34 +304,42 @@ impl VehicleMode {
 pub enum Heartbeat {
     /// A ground station (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID).
     Gcs,
-    /// A formation vehicle (MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_GENERIC) in
-    /// the given mode.
-    Vehicle(VehicleMode),
+    /// A formation vehicle (MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_GENERIC) and its status.
+    Vehicle(VehicleStatus),
 }
 
 impl Heartbeat {
-    /// As HEARTBEAT, system_status MAV_STATE_ACTIVE.
+    /// As HEARTBEAT (a ground station's with system_status MAV_STATE_ACTIVE).
     pub fn encode(&self) -> MavMessage {
-        let (mavtype, autopilot, base_mode, custom_mode) = match self {
+        let (mavtype, autopilot, base_mode, custom_mode, system_status) = match self {
             Heartbeat::Gcs => (
                 MavType::MAV_TYPE_GCS,
                 MavAutopilot::MAV_AUTOPILOT_INVALID,
                 MavModeFlag::empty(),
                 0,
+                MavState::MAV_STATE_ACTIVE,
             ),
-            Heartbeat::Vehicle(mode) => (
-                MavType::MAV_TYPE_GROUND_ROVER,
-                MavAutopilot::MAV_AUTOPILOT_GENERIC,
-                MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                mode.custom_mode(),
-            ),
+            Heartbeat::Vehicle(status) => {
+                let (custom_mode, system_status) = status.wire();
+                let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+                if status.armed {
+                    base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+                }
+                (
+                    MavType::MAV_TYPE_GROUND_ROVER,
+                    MavAutopilot::MAV_AUTOPILOT_GENERIC,
+                    base_mode,
+                    custom_mode,
+                    system_status,
+                )
+            }
         };
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode,
             mavtype,
             autopilot,
             base_mode,
-            system_status: MavState::MAV_STATE_ACTIVE,
+            system_status,
             mavlink_version: MAVLINK_VERSION,
         })
     }
@@ -225,9 +351,12 @@ impl Heartbeat {
         };
         match d.mavtype {
             MavType::MAV_TYPE_GCS => Ok(Heartbeat::Gcs),
-            MavType::MAV_TYPE_GROUND_ROVER => Ok(Heartbeat::Vehicle(
-                VehicleMode::from_custom_mode(d.custom_mode)?,
-            )),
+            MavType::MAV_TYPE_GROUND_ROVER => Ok(Heartbeat::Vehicle(VehicleStatus::from_wire(
+                d.base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+                d.custom_mode,
+                d.system_status,
+            )?)),
             other => Err(ContractError::UnknownSender(format!("{other:?}"))),
         }
     }
@@ -562,21 +691,48 @@ mod tests {
 
     #[test]
     fn heartbeats_round_trip() {
-        for hb in [
-            Heartbeat::Gcs,
-            Heartbeat::Vehicle(VehicleMode::Tracking),
-            Heartbeat::Vehicle(VehicleMode::Coasting),
-            Heartbeat::Vehicle(VehicleMode::Holding),
-        ] {
-            assert_eq!(Heartbeat::decode(&hb.encode()), Ok(hb));
+        use FlightMode::*;
+        use VehicleMode::*;
+        let mut all = vec![Heartbeat::Gcs];
+        for mode in [Hold, Formation] {
+            for armed in [false, true] {
+                for state in [Tracking, Coasting, Holding] {
+                    all.push(Heartbeat::Vehicle(VehicleStatus::new(mode, armed, state)));
+                }
+            }
         }
-        let MavMessage::HEARTBEAT(d) = Heartbeat::Vehicle(VehicleMode::Holding).encode() else {
-            panic!()
+        for hb in all {
+            assert_eq!(Heartbeat::decode(&hb.encode()), Ok(hb), "{hb:?}");
+        }
+        let wire = |status: VehicleStatus| {
+            let MavMessage::HEARTBEAT(d) = Heartbeat::Vehicle(status).encode() else {
+                panic!()
+            };
+            (d.custom_mode, d.system_status, d.base_mode.bits())
         };
-        assert_eq!(d.custom_mode, 2);
-        assert_eq!(d.system_status, MavState::MAV_STATE_ACTIVE);
+        use MavState::*;
         assert_eq!(
-            VehicleMode::from_custom_mode(3),
+            wire(VehicleStatus::formation(Tracking)),
+            (15, MAV_STATE_ACTIVE, 1 | 128)
+        );
+        assert_eq!(
+            wire(VehicleStatus::formation(Coasting)),
+            (15, MAV_STATE_CRITICAL, 129)
+        );
+        assert_eq!(
+            wire(VehicleStatus::formation(Holding)),
+            (4, MAV_STATE_CRITICAL, 129)
+        );
+        assert_eq!(
+            wire(VehicleStatus::new(Formation, false, Tracking)),
+            (15, MAV_STATE_STANDBY, 1)
+        );
+        assert_eq!(
+            wire(VehicleStatus::new(Hold, true, Tracking)),
+            (4, MAV_STATE_ACTIVE, 129)
+        );
+        assert_eq!(
+            FlightMode::from_custom_mode(3),
             Err(ContractError::UnknownMode(3))
         );
     }

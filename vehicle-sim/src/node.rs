@@ -17,7 +17,7 @@ use crate::validity::{Due, ValidityClock};
 use crate::vehicle::{Vehicle, VehicleConfig};
 use proto::contract::TargetSetpoint;
 use proto::contract::{
-    timesync_reply, Heartbeat, VehicleMode, HEARTBEAT_RATE_HZ, VEHICLE_COMPONENT_ID,
+    timesync_reply, Heartbeat, VehicleMode, VehicleStatus, HEARTBEAT_RATE_HZ, VEHICLE_COMPONENT_ID,
 };
 use proto::frame::RawFrame;
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
@@ -252,7 +252,7 @@ impl VehicleNode {
             }
             self.reported_mode = self.runtime.mode();
             out.push(self.framer.frame(
-                &Heartbeat::Vehicle(self.reported_mode).encode(),
+                &Heartbeat::Vehicle(VehicleStatus::formation(self.reported_mode)).encode(),
                 unix_micros,
             ));
         }
