@@ -300,6 +300,7 @@ fn vehicles_doc(
             "queue_full": s.queue_full,
             "streams_refused": s.streams_refused,
             "streams_expired": s.streams_expired,
+            "kernel_drops": s.kernel_drops,
         })).collect::<Vec<_>>(),
     });
     match doc {
@@ -318,8 +319,8 @@ fn drops_line(station: &GroundStation, links: &[LinkStats]) -> String {
     parts.push(format!("unattributed[{}]", station.unattributed.describe()));
     for (ep, st) in links {
         parts.push(format!(
-            "{ep}[bad_crc={} discarded_bytes={} unknown_msgid={}]",
-            st.parser.bad_crc, st.parser.bytes_discarded, st.parser.unknown_msgid
+            "{ep}[bad_crc={} discarded_bytes={} unknown_msgid={} kernel_drops={}]",
+            st.parser.bad_crc, st.parser.bytes_discarded, st.parser.unknown_msgid, st.kernel_drops
         ));
     }
     parts.join(" ")
@@ -375,21 +376,23 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
         ));
     }
     for (ep, st) in links {
+        let mut extra = String::new();
+        if st.streams_refused + st.streams_expired > 0 {
+            extra += &format!(
+                " streams refused {} expired {}",
+                st.streams_refused, st.streams_expired
+            );
+        }
+        if st.kernel_drops > 0 {
+            extra += &format!(" kernel_drops {}", st.kernel_drops);
+        }
         s.push_str(&format!(
-            "link {ep}: frames {} bad_crc {} discarded bytes {} no_route {} queue_full {}{}\n",
+            "link {ep}: frames {} bad_crc {} discarded bytes {} no_route {} queue_full {}{extra}\n",
             st.parser.frames_ok,
             st.parser.bad_crc,
             st.parser.bytes_discarded,
             st.no_route,
             st.queue_full,
-            if st.streams_refused + st.streams_expired > 0 {
-                format!(
-                    " streams refused {} expired {}",
-                    st.streams_refused, st.streams_expired
-                )
-            } else {
-                String::new()
-            }
         ));
     }
     s.push_str(&format!(

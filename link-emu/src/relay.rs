@@ -96,6 +96,10 @@ pub struct DirectionStats {
     pub undelivered: u64,
     /// Frames in the line, not yet released (at shutdown: dropped with it).
     pub pending: u64,
+    /// Datagrams the operating system dropped on the receiving socket before
+    /// the emulator read them (its buffer was full): losses that are not the
+    /// emulated faults' (UDP on Linux; see `TransportStats::kernel_drops`).
+    pub kernel_drops: u64,
     /// What the faults did; `faults.released == released`.
     pub faults: FaultStats,
     /// How late each release was against its due time, in nanoseconds (the
@@ -118,7 +122,7 @@ pub struct RelayStats {
 impl RelayStats {
     /// The line `link-emu` prints on stopping: `STATS ` and one JSON object,
     /// `{"down":{..},"up":{..}}`, each with the keys `received`,
-    /// `released`, `undelivered`, `pending`, `dropped_random`,
+    /// `released`, `undelivered`, `pending`, `kernel_drops`, `dropped_random`,
     /// `dropped_burst`, `dropped_outage`, `duplicated`, `reordered`,
     /// `corrupted`, `jittered` (integers). Written by hand because the
     /// shape is fixed and small.
@@ -129,6 +133,7 @@ impl RelayStats {
                 ("released", d.released),
                 ("undelivered", d.undelivered),
                 ("pending", d.pending),
+                ("kernel_drops", d.kernel_drops),
             ];
             f.extend(d.faults.fields().into_iter().skip(2));
             let body: Vec<String> = f.iter().map(|(k, v)| format!("\"{k}\":{v}")).collect();
@@ -215,8 +220,15 @@ impl Relay {
             ),
         ];
         let tasks = vec![
-            tokio::spawn(receive("a", ta, peers_a.clone(), down_tx, origin)),
-            tokio::spawn(receive("b", tb, peers_b.clone(), up_tx, origin)),
+            tokio::spawn(receive(
+                "a",
+                ta,
+                peers_a.clone(),
+                down_tx,
+                origin,
+                down.clone(),
+            )),
+            tokio::spawn(receive("b", tb, peers_b.clone(), up_tx, origin, up.clone())),
         ];
         Ok(Relay {
             a,
@@ -325,12 +337,19 @@ async fn receive(
     peers: Arc<Mutex<PeerTable>>,
     out: std_mpsc::Sender<(Duration, Packet)>,
     origin: Instant,
+    stats: Arc<Mutex<DirectionStats>>,
 ) {
+    let mut kernel_drops = 0;
     loop {
         match t.recv().await {
             Ok((frame, from)) => {
                 // Stamp first: the delay counts from arrival.
                 let now = origin.elapsed();
+                let k = t.stats().kernel_drops;
+                if k != kernel_drops {
+                    kernel_drops = k;
+                    stats.lock().unwrap_or_else(|e| e.into_inner()).kernel_drops = k;
+                }
                 if let Some(addr) = from {
                     peers
                         .lock()
@@ -493,10 +512,10 @@ mod tests {
         assert_eq!(
             st.stats_line(),
             "STATS {\"down\":{\"received\":9,\"released\":7,\"undelivered\":0,\"pending\":0,\
-             \"dropped_random\":2,\"dropped_burst\":0,\"dropped_outage\":0,\"duplicated\":0,\
+             \"kernel_drops\":0,\"dropped_random\":2,\"dropped_burst\":0,\"dropped_outage\":0,\"duplicated\":0,\
              \"reordered\":0,\"corrupted\":0,\"jittered\":0},\
              \"up\":{\"received\":0,\"released\":0,\"undelivered\":0,\"pending\":1,\
-             \"dropped_random\":0,\"dropped_burst\":0,\"dropped_outage\":0,\"duplicated\":0,\
+             \"kernel_drops\":0,\"dropped_random\":0,\"dropped_burst\":0,\"dropped_outage\":0,\"duplicated\":0,\
              \"reordered\":0,\"corrupted\":3,\"jittered\":0}}"
         );
     }

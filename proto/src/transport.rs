@@ -116,6 +116,10 @@ pub struct TransportStats {
     /// TCP clients of a `tcpin` disconnected after [`STREAM_IDLE`] without
     /// a byte.
     pub streams_expired: u64,
+    /// Datagrams the operating system dropped before we read them, because
+    /// the socket's receive buffer was full (UDP on Linux, from
+    /// `SO_RXQ_OVFL`; the count is known when the next datagram is read).
+    pub kernel_drops: u64,
 }
 
 #[derive(Debug, Default)]
@@ -283,6 +287,77 @@ fn udp_send(sock: &std::net::UdpSocket, frame: &[u8], to: SocketAddr) -> io::Res
     Err(io::ErrorKind::WouldBlock.into())
 }
 
+/// The kernel's count of datagrams dropped on a UDP socket for want of
+/// buffer space, read with every datagram (`SO_RXQ_OVFL`).
+#[cfg(target_os = "linux")]
+mod kernel_drops {
+    use nix::sys::socket::{
+        recvmsg, setsockopt, sockopt, ControlMessageOwned, MsgFlags, SockaddrStorage,
+    };
+    use std::io::{self, IoSliceMut};
+    use std::net::{SocketAddr, SocketAddrV4, SocketAddrV6};
+    use std::os::fd::{AsFd, AsRawFd};
+
+    /// Asks the kernel to report its drop count with every datagram.
+    pub fn enable(sock: &impl AsFd) -> io::Result<()> {
+        setsockopt(sock, sockopt::RxqOvfl, &1).map_err(io::Error::from)
+    }
+
+    /// One datagram: its length, its source and the socket's drop count
+    /// so far (`None` when the kernel sent none: nothing dropped yet).
+    pub fn recv(
+        sock: &impl AsRawFd,
+        buf: &mut [u8],
+    ) -> io::Result<(usize, SocketAddr, Option<u32>)> {
+        let mut iov = [IoSliceMut::new(buf)];
+        let mut cmsg = nix::cmsg_space!(u32);
+        let msg = recvmsg::<SockaddrStorage>(
+            sock.as_raw_fd(),
+            &mut iov,
+            Some(&mut cmsg),
+            MsgFlags::empty(),
+        )
+        .map_err(io::Error::from)?;
+        let mut drops = None;
+        for c in msg.cmsgs().map_err(io::Error::from)? {
+            if let ControlMessageOwned::RxqOvfl(n) = c {
+                drops = Some(n);
+            }
+        }
+        let from = msg
+            .address
+            .and_then(|a| {
+                if let Some(v4) = a.as_sockaddr_in() {
+                    Some(SocketAddr::V4(SocketAddrV4::from(*v4)))
+                } else {
+                    a.as_sockaddr_in6()
+                        .map(|v6| SocketAddr::V6(SocketAddrV6::from(*v6)))
+                }
+            })
+            .ok_or_else(|| io::Error::other("datagram without an IP source address"))?;
+        Ok((msg.bytes, from, drops))
+    }
+}
+
+/// Receives one datagram and the kernel's drop count so far.
+async fn udp_recv(
+    sock: &UdpSocket,
+    buf: &mut [u8],
+) -> io::Result<(usize, SocketAddr, Option<u32>)> {
+    #[cfg(target_os = "linux")]
+    {
+        sock.async_io(tokio::io::Interest::READABLE, || {
+            kernel_drops::recv(sock, buf)
+        })
+        .await
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let (n, from) = sock.recv_from(buf).await?;
+        Ok((n, from, None))
+    }
+}
+
 /// Where received bytes come from.
 enum Rx {
     Udp(UdpSocket),
@@ -309,6 +384,8 @@ pub struct Transport {
     /// Tells the serial reader thread to stop.
     stop: Arc<AtomicBool>,
     buf: Vec<u8>,
+    /// The kernel's drop count on a UDP socket, as last reported.
+    kernel_drops: u64,
 }
 
 impl std::fmt::Debug for Transport {
@@ -359,6 +436,8 @@ impl Transport {
                 };
                 let sock = std::net::UdpSocket::bind(bind).map_err(open_err)?;
                 sock.set_nonblocking(true).map_err(open_err)?;
+                #[cfg(target_os = "linux")]
+                kernel_drops::enable(&sock).map_err(open_err)?;
                 let recv =
                     UdpSocket::from_std(sock.try_clone().map_err(open_err)?).map_err(open_err)?;
                 let local = sock.local_addr().map_err(open_err)?;
@@ -412,6 +491,7 @@ impl Transport {
             },
             stop,
             buf: vec![0u8; 65536],
+            kernel_drops: 0,
         })
     }
 
@@ -452,7 +532,12 @@ impl Transport {
             }
             match &mut self.rx {
                 Rx::Udp(sock) => {
-                    let (n, from) = sock.recv_from(&mut self.buf).await?;
+                    let (n, from, drops) = udp_recv(sock, &mut self.buf).await?;
+                    if let Some(d) = drops {
+                        // The kernel's counter is per socket and only grows
+                        // (modulo 2^32).
+                        self.kernel_drops = self.kernel_drops.max(u64::from(d));
+                    }
                     // A frame never spans datagrams: nothing of one is kept
                     // for the next, whichever source sends it.
                     let p = &mut self.datagrams;
@@ -515,6 +600,7 @@ impl Transport {
             queue_full: c.queue_full.load(Ordering::Relaxed),
             streams_refused: c.streams_refused.load(Ordering::Relaxed),
             streams_expired: c.streams_expired.load(Ordering::Relaxed),
+            kernel_drops: self.kernel_drops,
         }
     }
 }
@@ -816,6 +902,37 @@ mod tests {
         );
         assert_eq!(server.send_to(&frame(255, 3), Dest::Remote).unwrap(), 0);
         assert_eq!(server.stats().no_route, 2);
+    }
+
+    #[cfg(target_os = "linux")]
+    #[tokio::test]
+    async fn datagrams_the_kernel_dropped_for_a_full_buffer_are_counted() {
+        let mut server = udpin().await;
+        let port = server.endpoint().host_port().unwrap().1;
+        let client = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        // Far more than the receive buffer holds, sent while nobody reads.
+        let sent = 20_000u64;
+        let f = frame(7, 1);
+        for _ in 0..sent {
+            client.send_to(&f, ("127.0.0.1", port)).unwrap();
+        }
+        // What the buffer held reads back; none of it was queued after a
+        // drop, so none carries a count yet.
+        let mut queued = 0u64;
+        while timeout(Duration::from_millis(200), server.recv())
+            .await
+            .is_ok()
+        {
+            queued += 1;
+        }
+        assert!(queued > 0 && queued < sent, "queued {queued} of {sent}");
+        assert_eq!(server.stats().kernel_drops, 0);
+        // The next datagram brings the kernel's count: every other one.
+        client.send_to(&f, ("127.0.0.1", port)).unwrap();
+        timeout(T, server.recv()).await.unwrap().unwrap();
+        let s = server.stats();
+        assert_eq!(s.kernel_drops, sent - queued);
+        assert_eq!(s.parser.frames_ok, queued + 1);
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -187,13 +187,15 @@ fn print_ready(args: &Args, transport: &Transport) -> anyhow::Result<()> {
 /// One machine-readable line at exit, so whoever started the vehicle can account for every
 /// frame.
 fn print_stats(system_id: u8, transport: &Transport, node: &VehicleNode) {
-    let parser = transport.stats().parser;
+    let transport_stats = transport.stats();
+    let parser = transport_stats.parser;
     let stats = serde_json::json!({
         "sysid": system_id,
         "frames_ok": parser.frames_ok,
         "bad_crc": parser.bad_crc,
         "unknown_msgid": parser.unknown_msgid,
         "bytes_discarded": parser.bytes_discarded,
+        "kernel_drops": transport_stats.kernel_drops,
         "setpoints": node.setpoints(),
         "drops": node.drops(),
     });
