@@ -1,5 +1,6 @@
 //! Crashes: the ground station killed with SIGKILL loses at most about a second of log and
-//! leaves a log that parses up to the cut; its children go with it. (What a leader's death
+//! leaves a log that parses up to the cut; its children go with it; one started again in
+//! its place has the vehicles back within a second. (What a leader's death
 //! does to the followers is logic, tested on virtual time in gcs/tests/network_world.rs.)
 
 mod common;
@@ -132,5 +133,71 @@ fn a_ground_station_that_cannot_keep_up_says_so_and_exits_3() {
     assert!(late > 40, "{}", vehicles["loop"]);
     let max = vehicles["loop"]["max_lateness"].as_f64().unwrap();
     assert!((1.2..2.5).contains(&max), "{}", vehicles["loop"]);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_ground_station_killed_and_restarted_has_its_vehicles_back_within_a_second() {
+    let dir = scratch("restart");
+    let config = paper_with_duration(&dir, 30.0);
+    let (mut first, port) = gcs_run(&dir, &config, 10.0, &[]);
+    let addr = format!("udpout:127.0.0.1:{port}");
+    let mut vehicles: Vec<Proc> = [1, 2, 3]
+        .iter()
+        .map(|id| vehicle(*id, &addr, &dir, &[]))
+        .collect();
+    wait_for_scenario_time(&dir.join("out/formation.csv"), 4.0, Duration::from_secs(30));
+    first.signal(libc::SIGKILL);
+    first
+        .wait(Duration::from_secs(5))
+        .expect("killed gcs exits");
+
+    // A new ground station on the same port: its clock starts at 0, far behind the one the
+    // vehicles knew, so its first setpoints all look stale to them.
+    let second_dir = dir.join("second");
+    std::fs::create_dir_all(&second_dir).unwrap();
+    let short = paper_with_duration(&second_dir, 8.0);
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["run", "--quiet", "--json", "--wait", "10", "--config"])
+        .arg(&short)
+        .arg("--out")
+        .arg(second_dir.join("out"));
+    for id in 1..=3 {
+        cmd.args(["--vehicle", &format!("{id}=udpin:127.0.0.1:{port}")]);
+    }
+    let log = second_dir.join("gcs.log");
+    let mut second = Proc::spawn("second gcs run", cmd, &log);
+    let status = second
+        .wait(Duration::from_secs(60))
+        .expect("the second gcs run did not finish");
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(status.success(), "{text}");
+
+    // Each vehicle saw the clock start again once and refused only the new station's first
+    // setpoints: the 25th stale one in a row makes a restart, so fewer than 50 refused (one
+    // second at 50 Hz) means it tracked again within a second of them.
+    for v in &mut vehicles {
+        let stats = v.stop_for_stats();
+        assert_eq!(stats["gcs_restarts"], 1, "{}: {stats}", v.name);
+        let stale = stats["drops"]["stale"].as_u64().unwrap();
+        assert!((24..50).contains(&stale), "{}: {stats}", v.name);
+    }
+    let events = std::fs::read_to_string(second_dir.join("out/events.log")).unwrap();
+    for id in 1..=3 {
+        assert!(
+            events.contains(&format!("mode sysid={id} tracking")),
+            "{events}"
+        );
+    }
+    // And the formation holds under the new station once the leader is back on its circle.
+    let end: Vec<_> = formation_rows(&second_dir.join("out/formation.csv"))
+        .into_iter()
+        .filter(|(t, _)| *t >= 5.0)
+        .collect();
+    assert!(end.len() > 100, "{} rows", end.len());
+    for i in 0..2 {
+        let worst = end.iter().map(|(_, e)| e[i]).fold(0.0, f64::max);
+        assert!(worst < 0.1, "follower {} not back: {worst} m", i + 1);
+    }
     let _ = std::fs::remove_dir_all(dir);
 }

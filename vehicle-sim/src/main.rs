@@ -197,6 +197,8 @@ fn print_stats(system_id: u8, transport: &Transport, node: &VehicleNode) {
         "bytes_discarded": parser.bytes_discarded,
         "kernel_drops": transport_stats.kernel_drops,
         "setpoints": node.setpoints(),
+        "early": node.early(),
+        "gcs_restarts": node.gcs_restarts(),
         "drops": node.drops(),
     });
     tracing::info!("vehicle stopped: {stats}");
