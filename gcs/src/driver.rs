@@ -9,13 +9,14 @@
 //! the wall clock that stamps the tlog and signatures; in the network world both are virtual.
 
 use crate::config::Scenario;
-use crate::ground::{GroundStation, StationConfig};
+use crate::ground::{GroundStation, Outgoing, StationConfig};
 use crate::outputs::{status_table, LinkStats, NetOutcome, RunOutputs};
 use crate::predictor::PredictorKind;
 use crate::router::{Dest, Router};
-use proto::contract::GCS_COMPONENT_ID;
+use proto::contract::{StationClock, GCS_COMPONENT_ID};
 use proto::frame::RawFrame;
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
+use proto::MavMessage;
 use std::net::SocketAddr;
 
 /// How the ground station of a run is set up.
@@ -145,7 +146,22 @@ impl StationDriver {
     ) -> anyhow::Result<Vec<Outbound>> {
         self.begin_if_ready(now)?;
         let mut out = Vec::new();
-        for o in self.station.poll(now) {
+        let mut due = self.station.poll(now);
+        // Each heartbeat comes with the station's clock against the wall clock, which only
+        // the driver holds both of: vehicles put times of validity on their own clocks with it.
+        if let Some(i) = due
+            .iter()
+            .position(|o| matches!(o.message, MavMessage::HEARTBEAT(_)))
+        {
+            due.insert(
+                i + 1,
+                Outgoing {
+                    target_system: 0,
+                    message: StationClock::at(now, unix_micros).encode(),
+                },
+            );
+        }
+        for o in due {
             if !self.framer.signs() {
                 let bytes = self.framer.frame(&o.message, unix_micros);
                 self.route(o.target_system, bytes, unix_micros, &mut out)?;

@@ -659,6 +659,41 @@ fn genuine_frames_for_others_replayed_early_do_not_lock_a_follower_out() {
 }
 
 #[test]
+fn a_followers_own_frames_resent_early_wait_until_they_are_due() {
+    let clean_cfg = signed("early-own-clean", 14.0);
+    let clean = NetWorld::simulate(&clean_cfg).unwrap();
+
+    // From 5 s to 10 s the attacker, on the ground station's side of the delayed link, hands
+    // follower 2 each of its own signed frames as soon as it is sent: 0.4 s ahead of the
+    // genuine copy. Taken on arrival, they would put it 0.4 s ahead of its slot.
+    let cfg = signed("early-own", 14.0);
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run_until(secs(5.0)).unwrap();
+    let mut sent = 0;
+    while world.now() < secs(10.0) {
+        let now = world.now().as_secs_f64();
+        for f in captured(&mut world, &cfg.out, now - 0.01, now) {
+            if f.signature().is_some_and(|s| s.link_id == 2) {
+                world.deliver_to_vehicle(2, f.bytes());
+                sent += 1;
+            }
+        }
+        world.run_until(world.now() + secs(0.01)).unwrap();
+    }
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    assert!(sent > 250, "only {sent} frames resent");
+    let v = &o.vehicles[&2];
+    // The early copies waited for their time; the genuine frames that came after them are
+    // their duplicates. Every setpoint was taken once, none refused as stale.
+    assert!(v.early > 200, "early {}", v.early);
+    assert!(v.drops.signature.replay > 200, "{:?}", v.drops);
+    assert_eq!(v.setpoints, clean.vehicles[&2].setpoints, "{:?}", v.drops);
+    assert_eq!(v.drops.stale, 0, "{:?}", v.drops);
+    holds_as_in_the_clean_run(&cfg.out, &clean_cfg.out);
+}
+
+#[test]
 fn a_restarted_follower_refuses_frames_recorded_before_it_started() {
     let cfg = signed("restart-replay", 20.0);
     let mut world = NetWorld::new(&cfg).unwrap();

@@ -12,7 +12,8 @@ use std::time::Duration;
 use mavlink::dialects::common::{
     MavAutopilot, MavFrame, MavMessage, MavModeFlag, MavState, MavType, PositionTargetTypemask,
     ATTITUDE_DATA, DEBUG_VECT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
-    POSITION_TARGET_LOCAL_NED_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, TIMESYNC_DATA,
+    POSITION_TARGET_LOCAL_NED_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, SYSTEM_TIME_DATA,
+    TIMESYNC_DATA,
 };
 
 /// System id the ground station uses unless configured otherwise.
@@ -358,6 +359,58 @@ impl Heartbeat {
                 d.system_status,
             )?)),
             other => Err(ContractError::UnknownSender(format!("{other:?}"))),
+        }
+    }
+}
+
+/// The ground station's clock against the wall clock, as SYSTEM_TIME (ground station to all,
+/// with every heartbeat): `time_boot_ms` is its clock (the clock of setpoints' times of
+/// validity) at the wall-clock instant `time_unix_usec`. Signed, it lets a vehicle whose wall
+/// clock is synchronised (NTP, GPS) put each setpoint's time of validity on its own clock
+/// without estimating anything from arrivals, which an attacker resending frames early could
+/// shift; and a clock that went back is a ground station that started again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StationClock {
+    /// Wall-clock time [µs since the Unix epoch].
+    pub unix_micros: u64,
+    /// The ground station's clock at that instant [ms].
+    pub boot_ms: u32,
+}
+
+impl StationClock {
+    /// The clock at station time `now` [s] and wall-clock `unix_micros`, rounded to the
+    /// millisecond the message carries, with the wall time moved to match, so that
+    /// [`StationClock::boot_unix_micros`] is exact.
+    pub fn at(now: f64, unix_micros: u64) -> Self {
+        let boot_ms = (now * 1e3).round().clamp(0.0, f64::from(u32::MAX)) as u32;
+        let boot_unix = unix_micros.saturating_sub((now * 1e6).round().max(0.0) as u64);
+        Self {
+            unix_micros: boot_unix + u64::from(boot_ms) * 1000,
+            boot_ms,
+        }
+    }
+
+    /// The wall-clock time at which the ground station's clock read 0 [µs].
+    pub fn boot_unix_micros(&self) -> i64 {
+        self.unix_micros as i64 - i64::from(self.boot_ms) * 1000
+    }
+
+    /// As SYSTEM_TIME.
+    pub fn encode(&self) -> MavMessage {
+        MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+            time_unix_usec: self.unix_micros,
+            time_boot_ms: self.boot_ms,
+        })
+    }
+
+    /// From SYSTEM_TIME.
+    pub fn decode(msg: &MavMessage) -> Result<Self, ContractError> {
+        match msg {
+            MavMessage::SYSTEM_TIME(d) => Ok(Self {
+                unix_micros: d.time_unix_usec,
+                boot_ms: d.time_boot_ms,
+            }),
+            other => Err(wrong("SYSTEM_TIME", other)),
         }
     }
 }
@@ -735,6 +788,15 @@ mod tests {
             FlightMode::from_custom_mode(3),
             Err(ContractError::UnknownMode(3))
         );
+    }
+
+    #[test]
+    fn station_clock_maps_its_milliseconds_onto_the_wall_clock_exactly() {
+        let c = StationClock::at(12.345_678, 1_800_000_000_000_000);
+        assert_eq!(c.boot_ms, 12_346);
+        assert_eq!(c.boot_unix_micros(), 1_800_000_000_000_000 - 12_345_678);
+        assert_eq!(StationClock::decode(&c.encode()), Ok(c));
+        assert!(StationClock::decode(&timesync_request(1)).is_err());
     }
 
     #[test]

@@ -16,7 +16,7 @@
 //! It builds on [`crate::frame`], which parses the signature block but knows
 //! nothing of keys; the dependency goes one way, signing to frame.
 
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap};
 use std::fmt;
 use std::io;
 use std::path::{Path, PathBuf};
@@ -454,6 +454,60 @@ impl VerifierStats {
 /// One signed stream: sender system, sender component, link id.
 type StreamKey = (u8, u8, u8);
 
+/// Timestamps older than a stream's newest that a [`Verifier`] with a replay
+/// window remembers at most, per stream; beyond, the oldest are forgotten and
+/// everything at or below them refused.
+pub const MAX_WINDOW_TIMESTAMPS: usize = 1024;
+
+/// What a [`Verifier`] remembers of one stream.
+#[derive(Debug, Clone)]
+struct StreamState {
+    /// The newest timestamp accepted.
+    newest: u64,
+    /// Older timestamps accepted within the replay window.
+    seen: BTreeSet<u64>,
+    /// Nothing at or below this is taken (raised when `seen` overflows).
+    floor: u64,
+}
+
+impl StreamState {
+    fn new(ts: u64) -> Self {
+        Self {
+            newest: ts,
+            seen: BTreeSet::new(),
+            floor: 0,
+        }
+    }
+
+    /// Whether `ts` was never accepted and is newer than the newest, or within
+    /// `window` behind it.
+    fn fresh(&self, ts: u64, window: u64) -> bool {
+        ts > self.newest
+            || (ts < self.newest
+                && ts.saturating_add(window) > self.newest
+                && ts > self.floor
+                && !self.seen.contains(&ts))
+    }
+
+    fn record(&mut self, ts: u64, window: u64) {
+        if ts > self.newest {
+            if window > 0 {
+                self.seen.insert(self.newest);
+            }
+            self.newest = ts;
+            let oldest = self.newest.saturating_sub(window);
+            self.seen = self.seen.split_off(&oldest);
+        } else if ts < self.newest && window > 0 {
+            self.seen.insert(ts);
+        }
+        while self.seen.len() > MAX_WINDOW_TIMESTAMPS {
+            if let Some(first) = self.seen.pop_first() {
+                self.floor = self.floor.max(first);
+            }
+        }
+    }
+}
+
 /// Checks incoming frames against one key and remembers, per stream, the
 /// newest timestamp accepted so replays are refused.
 ///
@@ -471,7 +525,10 @@ pub struct Verifier {
     pub accept_unsigned: bool,
     /// Only frames with a valid signature add entries, so someone without the
     /// key cannot grow this map.
-    replay: HashMap<StreamKey, u64>,
+    replay: HashMap<StreamKey, StreamState>,
+    /// How far behind its stream's newest an unseen timestamp may be and still
+    /// be taken (signature timestamp units; 0: never, as the MAVLink spec).
+    replay_window: u64,
     /// Signed frames stamped before this (signature timestamp units) are too
     /// old, whatever their stream: see [`Verifier::refuse_before`].
     not_before: u64,
@@ -493,9 +550,22 @@ impl Verifier {
             key,
             accept_unsigned,
             replay: HashMap::new(),
+            replay_window: 0,
             not_before: 0,
             stats: VerifierStats::default(),
         }
+    }
+
+    /// Takes a signed frame older than its stream's newest if it is at most
+    /// `window` behind it and was never taken before: a sliding anti-replay
+    /// window (as IPsec's, RFC 4303 section 3.4.3) instead of the MAVLink
+    /// spec's "newer than the newest". A link that delays and reorders, or an
+    /// attacker who hands over a genuine frame ahead of the delayed ones, then
+    /// costs none of the frames still on their way; each frame is still taken
+    /// at most once.
+    pub fn with_replay_window(mut self, window: std::time::Duration) -> Self {
+        self.replay_window = (window.as_micros() / 10).min(u128::from(u64::MAX)) as u64;
+        self
     }
 
     /// Refuses, as [`Reject::TooOld`], every signed frame stamped before
@@ -531,8 +601,11 @@ impl Verifier {
     pub fn commit(&mut self, a: Authentic) {
         match a.signed {
             Some((stream, ts)) => {
-                let last = self.replay.entry(stream).or_insert(ts);
-                *last = (*last).max(ts);
+                let window = self.replay_window;
+                self.replay
+                    .entry(stream)
+                    .or_insert_with(|| StreamState::new(ts))
+                    .record(ts, window);
                 self.stats.signed_ok += 1;
             }
             None => self.stats.unsigned_accepted += 1,
@@ -565,7 +638,9 @@ impl Verifier {
         }
         let stream = (frame.sysid(), frame.compid(), sig.link_id);
         match self.replay.get(&stream) {
-            Some(&last) if sig.timestamp <= last => return Err(Reject::Replay),
+            Some(state) if !state.fresh(sig.timestamp, self.replay_window) => {
+                return Err(Reject::Replay)
+            }
             // Only the receiver's own clock sets the bar, not the newest
             // timestamp seen from others: a sender whose clock runs ahead must
             // not lock every other vehicle out.
@@ -583,7 +658,7 @@ impl Verifier {
 
     /// The newest timestamp accepted from a stream, if any.
     pub fn last_timestamp(&self, sysid: u8, compid: u8, link_id: u8) -> Option<u64> {
-        self.replay.get(&(sysid, compid, link_id)).copied()
+        self.replay.get(&(sysid, compid, link_id)).map(|s| s.newest)
     }
 
     /// Counters so far.
@@ -916,6 +991,47 @@ mod tests {
         // An older timestamp on a known stream is a replay even if recent.
         let f = Signer::new(test_key(), 0).encode_signed(&heartbeat(), 1, 1, 1, now - 10);
         assert_eq!(v.check(&parsed(&f), now), Err(Reject::Replay));
+    }
+
+    #[test]
+    fn a_replay_window_takes_each_unseen_older_frame_once() {
+        let now = JAN_2025_US;
+        let mut v =
+            Verifier::new(test_key(), false).with_replay_window(std::time::Duration::from_secs(2));
+        let mk = |t| parsed(&Signer::new(test_key(), 0).encode_signed(&heartbeat(), 1, 1, 0, t));
+        // Sent at 0, 20, 40 ms; 40 overtakes the others.
+        assert_eq!(v.check(&mk(now + 40_000), now), Ok(()));
+        assert_eq!(v.check(&mk(now), now), Ok(()));
+        assert_eq!(v.check(&mk(now + 20_000), now), Ok(()));
+        for t in [now, now + 20_000, now + 40_000] {
+            assert_eq!(v.check(&mk(t), now), Err(Reject::Replay), "{t}");
+        }
+        assert_eq!(v.last_timestamp(1, 1, 0), Some(JAN_2025_TS + 4_000));
+        // More than the window behind the newest: refused, seen or not.
+        assert_eq!(v.check(&mk(now + 3_000_000), now), Ok(()));
+        assert_eq!(v.check(&mk(now + 30_000), now), Err(Reject::Replay));
+        assert_eq!(v.check(&mk(now + 1_000_010), now), Ok(()));
+        // Without a window, as the spec says, only newer frames.
+        let mut strict = Verifier::new(test_key(), false);
+        assert_eq!(strict.check(&mk(now + 40_000), now), Ok(()));
+        assert_eq!(strict.check(&mk(now), now), Err(Reject::Replay));
+    }
+
+    #[test]
+    fn a_replay_window_remembers_a_bounded_number_of_frames() {
+        let now = JAN_2025_US;
+        let mut v =
+            Verifier::new(test_key(), false).with_replay_window(std::time::Duration::from_secs(60));
+        let mk = |t| parsed(&Signer::new(test_key(), 0).encode_signed(&heartbeat(), 1, 1, 0, t));
+        let n = MAX_WINDOW_TIMESTAMPS as u64 + 100;
+        assert_eq!(v.check(&mk(now + 10 * (n + 1)), now), Ok(()));
+        for k in 0..n {
+            assert_eq!(v.check(&mk(now + 10 * k), now), Ok(()), "{k}");
+        }
+        let state = &v.replay[&(1, 1, 0)];
+        assert_eq!(state.seen.len(), MAX_WINDOW_TIMESTAMPS);
+        // What had to be forgotten is refused from then on.
+        assert_eq!(v.check(&mk(now + 10 * 50), now), Err(Reject::Replay));
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //! decodes to a valid setpoint. Everything else is dropped and counted by reason, since the
 //! MAVLink library would drop much of it silently.
 
-use proto::contract::TargetSetpoint;
+use proto::contract::{StationClock, TargetSetpoint};
 use proto::frame::RawFrame;
 use proto::signing::{Rejections, Verifier};
 use proto::MavMessage;
@@ -38,6 +38,14 @@ pub enum Command {
     Setpoint(TargetSetpoint),
     /// Answer this TIMESYNC request (boxed: a message is large next to a setpoint).
     Timesync(Box<MavMessage>),
+    /// The ground station's clock against the wall clock; `signed` when signing is on (the
+    /// frame passed the signature check), so that it may be trusted.
+    StationClock {
+        /// The clock.
+        clock: StationClock,
+        /// Whether it came signed.
+        signed: bool,
+    },
     /// Nothing to do, but the frame is authentic and from the ground station (a heartbeat,
     /// say): its source may be answered.
     Nothing,
@@ -108,6 +116,13 @@ impl VehicleInbox {
                 }
             },
             MavMessage::TIMESYNC(_) => Command::Timesync(Box::new(msg)),
+            MavMessage::SYSTEM_TIME(_) => match StationClock::decode(&msg) {
+                Ok(clock) => Command::StationClock {
+                    clock,
+                    signed: authentic.is_some(),
+                },
+                Err(_) => Command::Nothing,
+            },
             _ => Command::Nothing,
         };
         if let (Some(v), Some(a)) = (&mut self.verifier, authentic) {

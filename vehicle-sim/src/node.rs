@@ -6,7 +6,9 @@
 //! network world (`gcs::netsim`) drive the same node, so both run one vehicle code path.
 //!
 //! A setpoint is applied at its time of validity ([`crate::validity`]): an early one waits,
-//! one dated too far ahead is refused.
+//! one dated too far ahead is refused. With signing, the ground station's signed SYSTEM_TIME
+//! puts its clock on the vehicle's, and a clock that went back there is a ground station that
+//! started again.
 //!
 //! Time: `now` is seconds on the vehicle's own clock (0 at its start), the clock of
 //! `time_boot_ms` and of its TIMESYNC answers; `unix_micros` only stamps signatures.
@@ -15,10 +17,10 @@ use crate::inbox::{Command, DropCounters, VehicleInbox};
 use crate::runtime::{RuntimeConfig, SetpointOutcome, VehicleRuntime};
 use crate::validity::{Due, ValidityClock};
 use crate::vehicle::{Vehicle, VehicleConfig};
-use proto::contract::TargetSetpoint;
 use proto::contract::{
     timesync_reply, Heartbeat, VehicleMode, VehicleStatus, HEARTBEAT_RATE_HZ, VEHICLE_COMPONENT_ID,
 };
+use proto::contract::{StationClock, TargetSetpoint};
 use proto::frame::RawFrame;
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
 
@@ -36,9 +38,11 @@ pub struct NodeConfig {
     pub link_id: u8,
     /// Timing of the runtime.
     pub runtime: RuntimeConfig,
-    /// With signing: how far the ground station's clock may lag this vehicle's [s]. Signed
-    /// frames stamped earlier than the vehicle's start less this are refused as too old, so
-    /// a restarted vehicle cannot be driven by frames recorded before it started (default 1).
+    /// With signing: how far the ground station's wall clock may be from this vehicle's [s].
+    /// Signed frames stamped earlier than the vehicle's start less this are refused as too
+    /// old, so a restarted vehicle cannot be driven by frames recorded before it started; and
+    /// the ground station's signed clock (SYSTEM_TIME) dates setpoints while it agrees with
+    /// their arrivals within this (default 1).
     pub clock_skew: f64,
 }
 
@@ -90,6 +94,8 @@ pub struct VehicleNode {
     stale_run: (usize, u32),
     /// Times the ground station's clock was seen to start again.
     gcs_restarts: u64,
+    /// The ground station's clock in its last signed SYSTEM_TIME [ms].
+    station_boot_ms: Option<u32>,
 }
 
 impl VehicleNode {
@@ -97,7 +103,12 @@ impl VehicleNode {
     /// wall-clock time `boot_unix_micros`.
     pub fn new(vehicle: &VehicleConfig, cfg: &NodeConfig, boot_unix_micros: u64) -> Self {
         let signer = cfg.signing_key.clone().map(|k| Signer::new(k, cfg.link_id));
-        let verifier = cfg.signing_key.clone().map(|k| Verifier::new(k, false));
+        // A frame may come up to MAX_EARLY before its time, so the genuine ones it overtook
+        // (a link's reordering, or an attacker's early copy) may be that far behind it.
+        let verifier = cfg.signing_key.clone().map(|k| {
+            Verifier::new(k, false)
+                .with_replay_window(std::time::Duration::from_secs_f64(MAX_EARLY))
+        });
         let runtime = VehicleRuntime::new(vehicle, cfg.runtime);
         let mut inbox = VehicleInbox::new(cfg.system_id, cfg.gcs_system_id, verifier);
         let skew = (cfg.clock_skew.max(0.0) * 1e6).min(u64::MAX as f64) as u64;
@@ -109,7 +120,8 @@ impl VehicleNode {
             inbox,
             framer: Framer::new(cfg.system_id, VEHICLE_COMPONENT_ID, signer),
             next_heartbeat: 0.0,
-            validity: ValidityClock::new(MAX_EARLY),
+            validity: ValidityClock::new(MAX_EARLY, cfg.clock_skew.max(0.0)),
+            station_boot_ms: None,
             waiting: Vec::new(),
             early: 0,
             stale_run: (0, 0),
@@ -181,12 +193,50 @@ impl VehicleNode {
                     replies.push(self.framer.frame(&reply, unix_micros));
                 }
             }
+            Command::StationClock { clock, signed } => {
+                // Only the ground station's signed word is trusted: unsigned, anyone could
+                // move every setpoint's due time with one datagram.
+                if signed {
+                    self.on_station_clock(now, clock, unix_micros);
+                }
+            }
             Command::Nothing => {}
         }
         Received {
             authentic: true,
             replies,
         }
+    }
+
+    /// The ground station's signed clock, received at local time `now` and wall-clock
+    /// `unix_micros`: the offset between its clock and this vehicle's, through the wall clock.
+    /// A clock that went back is a ground station that started again: what was learnt of the
+    /// old one is forgotten, so its first setpoints are taken at once.
+    fn on_station_clock(&mut self, now: f64, clock: StationClock, unix_micros: u64) {
+        if self
+            .station_boot_ms
+            .is_some_and(|last| clock.boot_ms < last)
+        {
+            self.new_station();
+        }
+        self.station_boot_ms = Some(clock.boot_ms);
+        let wall_to_local = clock.boot_unix_micros() - unix_micros as i64;
+        self.validity.trust(now + wall_to_local as f64 * 1e-6);
+    }
+
+    /// Forgets the ground station's clock and the setpoints waiting on it: it started again.
+    fn new_station(&mut self) {
+        self.gcs_restarts += 1;
+        self.stale_run = (0, 0);
+        self.waiting.clear();
+        self.validity.forget();
+        self.runtime.forget_validity();
+    }
+
+    /// Setpoints applied by the estimate from arrivals because the ground station's signed
+    /// clock disagreed with it by more than the clock skew allowed.
+    pub fn clock_mismatched(&self) -> u64 {
+        self.validity.mismatched()
     }
 
     /// Times the ground station's clock was seen to start again (a restarted ground

@@ -12,6 +12,14 @@
 //! after it would otherwise all be older than it, and refused as stale. Only a run of
 //! [`WINDOW`]` / 2` such frames in a row, as a ground station whose clock jumped ahead sends,
 //! makes it take the clock anew.
+//!
+//! With signing, the ground station's clock is also known first hand: it announces it against
+//! the wall clock (signed SYSTEM_TIME), and a vehicle whose wall clock is synchronised puts it
+//! on its own clock ([`ValidityClock::trust`]). That offset is used whenever it agrees with the
+//! estimate from arrivals within a tolerance (the clock skew the vehicle allows): an attacker
+//! who resends genuine frames ahead of the delayed link moves the estimate from arrivals, but
+//! not what the ground station signed, so its early copies wait until they are due. Wall clocks
+//! further apart than the tolerance fall back on the estimate (counted, `mismatched`).
 
 use std::collections::VecDeque;
 
@@ -35,15 +43,58 @@ pub struct ValidityClock {
     offsets: VecDeque<f64>,
     /// Setpoints refused as future in a row.
     future_run: usize,
+    /// The offset from the ground station's own signed word (see [`ValidityClock::trust`]).
+    trusted: Option<f64>,
+    /// How far the trusted offset and the estimate may differ for the trusted one to be used.
+    tolerance: f64,
+    /// Setpoints for which the two differed by more than that.
+    mismatched: u64,
 }
 
 impl ValidityClock {
-    /// A clock that refuses setpoints due more than `max_early` seconds after they arrive.
-    pub fn new(max_early: f64) -> Self {
+    /// A clock that refuses setpoints due more than `max_early` seconds after they arrive
+    /// and uses a trusted offset while it is within `tolerance` of the estimate.
+    pub fn new(max_early: f64, tolerance: f64) -> Self {
         Self {
             max_early,
             offsets: VecDeque::with_capacity(WINDOW),
             future_run: 0,
+            trusted: None,
+            tolerance,
+            mismatched: 0,
+        }
+    }
+
+    /// The offset (local time minus the ground station's) as the ground station itself
+    /// stated it, authenticated: from then on it is used while the estimate agrees.
+    pub fn trust(&mut self, offset: f64) {
+        self.trusted = Some(offset);
+    }
+
+    /// Forgets what was learnt of the clock (a ground station that started again).
+    pub fn forget(&mut self) {
+        self.offsets.clear();
+        self.trusted = None;
+        self.future_run = 0;
+    }
+
+    /// Setpoints for which the trusted offset and the estimate disagreed, so the estimate was
+    /// used.
+    pub fn mismatched(&self) -> u64 {
+        self.mismatched
+    }
+
+    /// The offset used for the next setpoint: the trusted one while it agrees with the
+    /// estimate, else the estimate.
+    fn in_use(&mut self) -> Option<f64> {
+        let estimate = self.offset()?;
+        match self.trusted {
+            Some(t) if (t - estimate).abs() <= self.tolerance => Some(t),
+            Some(_) => {
+                self.mismatched += 1;
+                Some(estimate)
+            }
+            None => Some(estimate),
         }
     }
 
@@ -63,7 +114,7 @@ impl ValidityClock {
     pub fn due(&mut self, arrival: f64, validity_ms: u32) -> Due {
         let validity = f64::from(validity_ms) * 1e-3;
         let seen = arrival - validity;
-        let due = match self.offset() {
+        let due = match self.in_use() {
             // The first setpoint sets the clock.
             None => arrival,
             Some(offset) => {
@@ -107,7 +158,7 @@ mod tests {
 
     #[test]
     fn an_early_frame_waits_until_due_a_late_one_is_used_at_once() {
-        let mut c = ValidityClock::new(2.0);
+        let mut c = ValidityClock::new(2.0, 1.0);
         steady(&mut c, 60, 0.0);
         assert!((c.offset().unwrap() - 100.0).abs() < 1e-9);
         // Valid at 3.0 s on the ground station's clock, arriving 0.4 s early.
@@ -124,7 +175,7 @@ mod tests {
 
     #[test]
     fn a_frame_from_the_far_future_is_refused_and_moves_nothing() {
-        let mut c = ValidityClock::new(2.0);
+        let mut c = ValidityClock::new(2.0, 1.0);
         steady(&mut c, 60, 0.05);
         let before = c.offset();
         assert_eq!(c.due(102.0, 4_000_000_000), Due::Future);
@@ -133,7 +184,7 @@ mod tests {
 
     #[test]
     fn a_clock_that_jumps_ahead_is_taken_anew_after_half_a_window() {
-        let mut c = ValidityClock::new(2.0);
+        let mut c = ValidityClock::new(2.0, 1.0);
         steady(&mut c, 60, 0.0);
         let mut refused = 0;
         for k in 0..40u32 {
@@ -148,8 +199,35 @@ mod tests {
     }
 
     #[test]
+    fn a_trusted_offset_keeps_early_copies_waiting_when_the_estimate_moves() {
+        let mut c = ValidityClock::new(2.0, 1.0);
+        c.trust(50.0);
+        // Every frame 0.4 s early: the estimate follows them, the trusted offset does not.
+        let mut last = None;
+        for k in 0..200u32 {
+            let validity_ms = 20 * k;
+            last = Some(c.due(50.0 + f64::from(validity_ms) * 1e-3 - 0.4, validity_ms));
+        }
+        assert!((c.offset().unwrap() - 49.6).abs() < 1e-9);
+        match last {
+            Some(Due::At(t)) => assert!((t - 53.98).abs() < 1e-9, "{t}"),
+            d => panic!("{d:?}"),
+        }
+        assert_eq!(c.mismatched(), 0);
+        // A wall clock 5 s off is no reason to hold every frame: the estimate takes over.
+        let mut c = ValidityClock::new(2.0, 1.0);
+        c.trust(55.0);
+        steady(&mut c, 10, 0.0);
+        match c.due(103.0, 3000) {
+            Due::At(t) => assert!((t - 103.0).abs() < 1e-9, "{t}"),
+            d => panic!("{d:?}"),
+        }
+        assert!(c.mismatched() > 0);
+    }
+
+    #[test]
     fn a_minority_of_early_frames_does_not_move_the_offset() {
-        let mut c = ValidityClock::new(2.0);
+        let mut c = ValidityClock::new(2.0, 1.0);
         for k in 0..200u32 {
             let validity_ms = 20 * k;
             let early = if k % 10 == 0 { 0.4 } else { 0.0 };
