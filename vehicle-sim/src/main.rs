@@ -169,9 +169,11 @@ fn check_ids(args: &Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn print_ready(args: &Args, transport: &Transport) -> anyhow::Result<()> {
+/// The READY line whoever started the vehicle waits for. A closed stdout is no reason to
+/// stop a vehicle (nobody is reading), so a failed write is logged, not fatal.
+fn print_ready(args: &Args, transport: &Transport) {
     let mut out = std::io::stdout().lock();
-    writeln!(
+    let written = writeln!(
         out,
         "READY sysid={} endpoint={} local={}",
         args.system_id,
@@ -179,9 +181,11 @@ fn print_ready(args: &Args, transport: &Transport) -> anyhow::Result<()> {
         transport
             .local_addr()
             .map_or("-".to_string(), |a| a.to_string())
-    )?;
-    out.flush()?;
-    Ok(())
+    )
+    .and_then(|()| out.flush());
+    if let Err(e) = written {
+        tracing::warn!("READY line not written: {e}");
+    }
 }
 
 /// One machine-readable line at exit, so whoever started the vehicle can account for every
@@ -233,7 +237,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let mut transport = Transport::open(&args.connect)
         .await
         .with_context(|| format!("opening {}", args.connect))?;
-    print_ready(&args, &transport)?;
+    print_ready(&args, &transport);
     let start = Instant::now();
     let node: SharedNode = Arc::new(Mutex::new(VehicleNode::new(
         &vehicle,

@@ -151,3 +151,48 @@ fn a_vehicle_file_with_huge_values_or_wrong_lengths_is_refused() {
     }
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// A parent that stopped reading before the READY line closes the pipe's read end: the
+/// vehicle still runs (heartbeats keep coming) and SIGTERM still stops it with status 0.
+#[test]
+fn a_closed_stdout_stops_nothing() {
+    use std::time::{Duration, Instant};
+    let sink = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    sink.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let port = sink.local_addr().unwrap().port();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_vehicle-sim"))
+        .args(["--connect", &format!("udpout:127.0.0.1:{port}")])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("vehicle-sim runs");
+    drop(child.stdout.take());
+    // Frames for two seconds after it started: it did not stop at the READY line.
+    let start = Instant::now();
+    let mut buf = [0u8; 512];
+    let mut late_frames = 0;
+    while start.elapsed() < Duration::from_secs(10) && late_frames < 10 {
+        if sink.recv(&mut buf).is_ok() && start.elapsed() > Duration::from_secs(2) {
+            late_frames += 1;
+        }
+    }
+    assert!(child.try_wait().unwrap().is_none(), "it exited");
+    assert_eq!(late_frames, 10);
+    let pid = child.id() as i32;
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid.to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "no exit on SIGTERM");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.success(), "{status}");
+}
