@@ -3,7 +3,7 @@
 //! logs. The link emulator that puts a delay between them builds on this
 //! crate and lives in its own (`link-emu`).
 //!
-//! Pure cores (`address`, `frame`, `contract`, `route`, `tlog`, `signing`)
+//! Pure cores (`address`, `frame`, `contract`, `rover`, `route`, `tlog`, `signing`)
 //! hold all the logic and never touch a clock or a socket; `transport` is the
 //! thin I/O shell around them, and `clock` is the one place that reads the
 //! wall clock, for the shells.
@@ -13,6 +13,7 @@ pub mod clock;
 pub mod contract;
 pub mod frame;
 pub mod route;
+pub mod rover;
 pub mod signing;
 pub mod tlog;
 pub mod transport;
