@@ -11,6 +11,7 @@ pub mod inbox;
 pub mod node;
 pub mod plant;
 pub mod runtime;
+pub mod streams;
 pub mod validity;
 pub mod vehicle;
 

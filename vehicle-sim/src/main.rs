@@ -217,6 +217,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
         signing_key,
         link_id: args.link_id,
         runtime,
+        home: proto::rover::Home::SITL,
         clock_skew: if args.clock_skew.is_finite() && args.clock_skew >= 0.0 {
             args.clock_skew
         } else {

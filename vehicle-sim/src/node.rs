@@ -13,6 +13,7 @@
 
 use crate::inbox::{Command, DropCounters, VehicleInbox};
 use crate::runtime::{RuntimeConfig, SetpointOutcome, VehicleRuntime};
+use crate::streams::Streams;
 use crate::validity::{Due, ValidityClock};
 use crate::vehicle::{Vehicle, VehicleConfig};
 use proto::contract::TargetSetpoint;
@@ -20,6 +21,7 @@ use proto::contract::{
     timesync_reply, Heartbeat, VehicleMode, VehicleStatus, HEARTBEAT_RATE_HZ, VEHICLE_COMPONENT_ID,
 };
 use proto::frame::RawFrame;
+use proto::rover::{Home, Kinematics};
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
 
 /// Who a vehicle is and whom it obeys.
@@ -40,6 +42,9 @@ pub struct NodeConfig {
     /// frames stamped earlier than the vehicle's start less this are refused as too old, so
     /// a restarted vehicle cannot be driven by frames recorded before it started (default 1).
     pub clock_skew: f64,
+    /// Where its local origin is on Earth, for GLOBAL_POSITION_INT and HOME_POSITION (default
+    /// [`Home::SITL`]).
+    pub home: Home,
 }
 
 /// Default of [`NodeConfig::clock_skew`] [s].
@@ -90,6 +95,10 @@ pub struct VehicleNode {
     stale_run: (usize, u32),
     /// Times the ground station's clock was seen to start again.
     gcs_restarts: u64,
+    /// What it publishes when.
+    streams: Streams,
+    /// Its local origin on Earth.
+    home: Home,
 }
 
 impl VehicleNode {
@@ -114,7 +123,19 @@ impl VehicleNode {
             early: 0,
             stale_run: (0, 0),
             gcs_restarts: 0,
+            streams: Streams::new(cfg.runtime.step, cfg.runtime.telemetry_period),
+            home: cfg.home,
         }
+    }
+
+    /// Its published streams, for the stream commands and the TELEM_RATE parameter.
+    pub fn streams_mut(&mut self) -> &mut Streams {
+        &mut self.streams
+    }
+
+    /// Its published streams.
+    pub fn streams(&self) -> &Streams {
+        &self.streams
     }
 
     /// Its system id.
@@ -237,13 +258,28 @@ impl VehicleNode {
     /// Runs one internal step from [`VehicleNode::time`]: first what is due at its start
     /// (telemetry of the state there, so `time_boot_ms` matches the state; a heartbeat once a
     /// second and at once when the mode changes, so the ground station sees coasting and
-    /// holding as they start), then the step. Appends the frames to send to `out`.
+    /// holding as they start; the other streams and requested messages, [`Streams`]), then
+    /// the step. Appends the frames to send to `out`: the contract's four, the heartbeat, the
+    /// rest.
     pub fn step(&mut self, unix_micros: u64, out: &mut Vec<Vec<u8>>) {
         self.release_due(self.runtime.time());
-        if let Some(tel) = self.runtime.telemetry() {
-            for msg in tel.encode() {
-                out.push(self.framer.frame(&msg, unix_micros));
+        let due = self.streams.due(self.runtime.time());
+        let contract = if due.sample {
+            Some(self.runtime.sample())
+        } else if due.contract().contains(&true) {
+            Some(self.runtime.peek())
+        } else {
+            None
+        };
+        if let Some(tel) = contract {
+            for (msg, send) in tel.encode().into_iter().zip(due.contract()) {
+                if send {
+                    out.push(self.framer.frame(&msg, unix_micros));
+                }
             }
+        }
+        if self.streams.take_heartbeat_request() {
+            self.next_heartbeat = self.next_heartbeat.min(self.runtime.time());
         }
         let t = self.runtime.time();
         if t >= self.next_heartbeat || self.runtime.mode() != self.reported_mode {
@@ -256,7 +292,22 @@ impl VehicleNode {
                 unix_micros,
             ));
         }
+        let kinematics = self.kinematics();
+        for msg in due.rover_messages(&self.home, &kinematics, self.system_id) {
+            out.push(self.framer.frame(&msg, unix_micros));
+        }
         self.runtime.step();
+    }
+
+    /// The state a map needs, at [`VehicleNode::time`] (the hand point, as LOCAL_POSITION_NED).
+    fn kinematics(&self) -> Kinematics {
+        let z = self.runtime.vehicle().zeta();
+        Kinematics {
+            time_boot_ms: (self.runtime.time() * 1000.0).round() as u32,
+            position: [z[0], z[1]],
+            velocity: [z[2], z[3]],
+            heading: self.runtime.vehicle().state().th,
+        }
     }
 }
 
@@ -277,6 +328,7 @@ mod tests {
                 link_id: 0,
                 runtime: RuntimeConfig::default(),
                 clock_skew: DEFAULT_CLOCK_SKEW,
+                home: Home::SITL,
             },
             0,
         )
@@ -295,8 +347,13 @@ mod tests {
         let mut out = Vec::new();
         n.step(0, &mut out);
         let msgs = decode(&out);
-        assert_eq!(msgs.len(), 5, "four telemetry messages and a heartbeat");
+        assert_eq!(
+            msgs.len(),
+            9,
+            "four telemetry messages, a heartbeat and, at step 0, every other stream"
+        );
         assert!(matches!(msgs[4], MavMessage::HEARTBEAT(_)));
+        assert!(matches!(msgs[5], MavMessage::GLOBAL_POSITION_INT(_)));
         out.clear();
         for _ in 0..19 {
             n.step(0, &mut out);
@@ -309,7 +366,82 @@ mod tests {
             .iter()
             .map(|b| RawFrame::parse(b).unwrap().seq())
             .collect();
-        assert_eq!(seqs, vec![5, 6, 7, 8]);
+        assert_eq!(seqs, vec![9, 10, 11, 12]);
+    }
+
+    /// The contract's four messages, byte for byte, as the runtime's own 50 Hz schedule
+    /// makes them (what the node sent before it had streams), and the map's messages at their
+    /// rates, stamped with a contract sample's time_boot_ms.
+    #[test]
+    fn default_streams_keep_the_contract_bytes() {
+        let mut n = node();
+        let mut reference = VehicleRuntime::new(&paper_robot(1).unwrap(), RuntimeConfig::default());
+        let sp = TargetSetpoint {
+            time_of_validity_ms: 0,
+            target_system: 2,
+            position: [0.5, 1.5],
+            velocity: [0.2, 0.0],
+        };
+        reference.on_setpoint(0.0, sp);
+        n.apply(0.0, sp);
+        let mut counts = std::collections::BTreeMap::<String, usize>::new();
+        let mut contract_times = Vec::new();
+        let mut out = Vec::new();
+        for _ in 0..2000 {
+            out.clear();
+            n.step(0, &mut out);
+            let want: Vec<MavMessage> = reference
+                .telemetry()
+                .map(|t| t.encode())
+                .unwrap_or_default();
+            reference.step();
+            let msgs = decode(&out);
+            let contract: Vec<MavMessage> = msgs
+                .iter()
+                .filter(|m| {
+                    matches!(
+                        m,
+                        MavMessage::LOCAL_POSITION_NED(_)
+                            | MavMessage::ATTITUDE(_)
+                            | MavMessage::POSITION_TARGET_LOCAL_NED(_)
+                            | MavMessage::DEBUG_VECT(_)
+                    )
+                })
+                .cloned()
+                .collect();
+            assert_eq!(contract, want, "at {} s", n.time());
+            if let Some(MavMessage::LOCAL_POSITION_NED(d)) = want.first() {
+                contract_times.push(d.time_boot_ms);
+            }
+            for m in &msgs {
+                let name = format!("{m:?}");
+                *counts
+                    .entry(name.split('(').next().unwrap().to_string())
+                    .or_default() += 1;
+                if let MavMessage::GLOBAL_POSITION_INT(d) = m {
+                    assert!(contract_times.last() == Some(&d.time_boot_ms), "{d:?}");
+                }
+            }
+        }
+        // Heartbeats (1 Hz and at every mode change) are not a stream.
+        let counts: Vec<(&str, usize)> = counts
+            .iter()
+            .filter(|(k, _)| k.as_str() != "HEARTBEAT")
+            .map(|(k, v)| (k.as_str(), *v))
+            .collect();
+        assert_eq!(
+            counts,
+            [
+                ("ATTITUDE", 100),
+                ("DEBUG_VECT", 100),
+                ("GLOBAL_POSITION_INT", 20),
+                ("GPS_RAW_INT", 10),
+                ("LOCAL_POSITION_NED", 100),
+                ("POSITION_TARGET_LOCAL_NED", 100),
+                ("SYS_STATUS", 2),
+                ("VFR_HUD", 8),
+            ]
+        );
     }
 
     #[test]

@@ -182,6 +182,23 @@ impl VehicleRuntime {
             return None;
         }
         self.next_telemetry += self.cfg.telemetry_period;
+        Some(self.sample())
+    }
+
+    /// Telemetry now, whatever the period: [`VehicleRuntime::peek`], after which Omega's
+    /// average starts again (the streams schedule, `crate::streams`, calls it once per
+    /// telemetry period).
+    pub fn sample(&mut self) -> VehicleTelemetry {
+        let t = self.peek();
+        self.omega_sum = Vector2::zeros();
+        self.omega_count = 0;
+        t
+    }
+
+    /// The state at `time()`, the target tracked in the last step and Omega averaged over the
+    /// steps since the last [`VehicleRuntime::sample`], without starting the average again
+    /// (for a telemetry message requested off its schedule).
+    pub fn peek(&self) -> VehicleTelemetry {
         let z = self.vehicle.zeta();
         let s = self.vehicle.state();
         let omega = if self.omega_count > 0 {
@@ -189,10 +206,8 @@ impl VehicleRuntime {
         } else {
             Vector2::zeros()
         };
-        self.omega_sum = Vector2::zeros();
-        self.omega_count = 0;
         let sliding = self.vehicle.last_control().sliding;
-        Some(VehicleTelemetry {
+        VehicleTelemetry {
             time_boot_ms: (self.t * 1000.0).round() as u32,
             position: [z[0], z[1]],
             velocity: [z[2], z[3]],
@@ -202,7 +217,7 @@ impl VehicleRuntime {
             target_velocity: [self.target[2], self.target[3]],
             omega: [omega.x, omega.y],
             sliding: [sliding.x, sliding.y],
-        })
+        }
     }
 }
 
