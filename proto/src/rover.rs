@@ -11,9 +11,9 @@
 use std::fmt;
 
 use mavlink::dialects::common::{
-    GpsFixType, MavMessage, MavProtocolCapability, MavSysStatusSensor, AUTOPILOT_VERSION_DATA,
-    GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA, HOME_POSITION_DATA, MESSAGE_INTERVAL_DATA,
-    SYS_STATUS_DATA, VFR_HUD_DATA,
+    GpsFixType, MavMessage, MavProtocolCapability, MavSysStatusSensor, MavSysStatusSensorExtended,
+    AUTOPILOT_VERSION_DATA, GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA, HOME_POSITION_DATA,
+    MESSAGE_INTERVAL_DATA, SYS_STATUS_DATA, VFR_HUD_DATA,
 };
 
 /// Altitudes a home may have [m above mean sea level]: from below the Dead Sea shore to above
@@ -200,7 +200,9 @@ pub const GPS_SATELLITES: u8 = 10;
 
 /// GPS_RAW_INT of a simulated GPS with a 3D fix: `time_usec` the vehicle time [µs since boot],
 /// position as [`global_position_int`], `vel` ground speed [cm/s], `cog` the direction of the
-/// velocity [cdeg] (the heading when standing still), eph/epv and satellites as SITL.
+/// velocity [cdeg] (the heading when standing still), eph/epv and satellites as SITL. The
+/// extensions: `alt_ellipsoid` the home's altitude (no geoid is modelled), accuracies 0 (the
+/// simulated position is exact), `yaw` 0 (a GPS without heading).
 pub fn gps_raw_int(home: &Home, k: &Kinematics) -> MavMessage {
     let (lat, lon) = home.to_geodetic(k.position[0], k.position[1]);
     let speed = k.ground_speed();
@@ -221,6 +223,12 @@ pub fn gps_raw_int(home: &Home, k: &Kinematics) -> MavMessage {
         cog: centidegrees(course),
         fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
         satellites_visible: GPS_SATELLITES,
+        alt_ellipsoid: (home.alt * 1000.0).round() as i32,
+        h_acc: 0,
+        v_acc: 0,
+        vel_acc: 0,
+        hdg_acc: 0,
+        yaw: 0,
     })
 }
 
@@ -270,12 +278,15 @@ pub fn sys_status() -> MavMessage {
         errors_count3: 0,
         errors_count4: 0,
         battery_remaining: -1,
+        onboard_control_sensors_present_extended: MavSysStatusSensorExtended::empty(),
+        onboard_control_sensors_enabled_extended: MavSysStatusSensorExtended::empty(),
+        onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
     })
 }
 
 /// HOME_POSITION: the home [degE7, mm AMSL], at the local origin (x, y, z 0), identity
-/// orientation, no approach vector.
-pub fn home_position(home: &Home) -> MavMessage {
+/// orientation, no approach vector, stamped `time_usec` [µs since boot].
+pub fn home_position(home: &Home, time_usec: u64) -> MavMessage {
     MavMessage::HOME_POSITION(HOME_POSITION_DATA {
         latitude: deg_e7(home.lat),
         longitude: deg_e7(home.lon),
@@ -287,6 +298,7 @@ pub fn home_position(home: &Home) -> MavMessage {
         approach_x: 0.0,
         approach_y: 0.0,
         approach_z: 0.0,
+        time_usec,
     })
 }
 
@@ -346,6 +358,7 @@ pub fn autopilot_version(system_id: u8) -> MavMessage {
         flight_custom_version: [0; 8],
         middleware_custom_version: [0; 8],
         os_custom_version: [0; 8],
+        uid2: [0; 18],
     })
 }
 
@@ -520,14 +533,14 @@ mod tests {
 
     #[test]
     fn home_position_and_autopilot_version() {
-        let MavMessage::HOME_POSITION(h) = home_position(&Home::SITL) else {
+        let MavMessage::HOME_POSITION(h) = home_position(&Home::SITL, 5000) else {
             panic!()
         };
         assert_eq!(
             (h.latitude, h.longitude, h.altitude),
             (-353_632_610, 1_491_652_300, 584_000)
         );
-        assert_eq!(h.q, [1.0, 0.0, 0.0, 0.0]);
+        assert_eq!((h.q, h.time_usec), ([1.0, 0.0, 0.0, 0.0], 5000));
         let MavMessage::AUTOPILOT_VERSION(v) = autopilot_version(7) else {
             panic!()
         };

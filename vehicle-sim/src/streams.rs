@@ -157,7 +157,7 @@ impl Due {
                 Published::GpsRawInt => rover::gps_raw_int(home, k),
                 Published::VfrHud => rover::vfr_hud(home, k),
                 Published::SysStatus => rover::sys_status(),
-                Published::HomePosition => rover::home_position(home),
+                Published::HomePosition => rover::home_position(home, k.time_boot_ms as u64 * 1000),
                 Published::AutopilotVersion => rover::autopilot_version(system_id),
                 _ => unreachable!("contract messages come from the runtime"),
             })
