@@ -13,6 +13,7 @@ use crate::formation::{FormationSchedule, OffsetChange};
 use crate::predictor::PredictorKind;
 use link_emu::spec::LinkSpec;
 use nalgebra::{Vector2, Vector4};
+use proto::rover::Home;
 use serde::Deserialize;
 use std::path::Path;
 use vehicle_sim::bounds::{self, exact, Range};
@@ -347,6 +348,13 @@ pub struct ScenarioFile {
     /// Predictor the networked run uses (default `robust`).
     #[serde(default = "default_predictor")]
     pub predictor: PredictorKind,
+    /// Geodetic home of the local frame (x north, y east) for every vehicle's
+    /// GLOBAL_POSITION_INT and HOME_POSITION: `[lat, lon]` or `[lat, lon, alt]`, degrees
+    /// (WGS84) and metres above mean sea level; latitude in [-90, 90], longitude in
+    /// [-180, 180], altitude in [-1000, 10000] (default 584). Default ArduPilot SITL's home
+    /// (-35.363261, 149.165230, 584). `gcs up` passes it to its vehicles as `--home`.
+    #[serde(default)]
+    pub home: Option<Vec<f64>>,
     /// Time stepping.
     #[serde(default)]
     pub time: TimeConfig,
@@ -460,6 +468,8 @@ pub struct Scenario {
     pub metrics: MetricWindows,
     /// The scenario-wide link options of `[link]`, checked.
     pub link: LinkSpec,
+    /// Geodetic home of the local frame, for the vehicles' map position.
+    pub home: Home,
 }
 
 impl Scenario {
@@ -698,6 +708,7 @@ impl ScenarioFile {
             followers,
             metrics,
             link: self.link.emulator.clone(),
+            home: self.check_home(&c)?,
         })
     }
 
@@ -901,6 +912,15 @@ impl ScenarioFile {
         }
         Ok(metrics)
     }
+
+    /// `home`: the default (ArduPilot SITL's) when absent.
+    fn check_home(&self, c: &Checker<'_>) -> Result<Home, ConfigError> {
+        match &self.home {
+            None => Ok(Home::SITL),
+            Some(v) => Home::from_slice(v)
+                .map_err(|e| c.err("home", format!("{e}; write [lat, lon] or [lat, lon, alt]"))),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -918,6 +938,28 @@ mod tests {
 
     fn message(r: Result<Scenario, ConfigError>) -> String {
         format!("{}", r.expect_err("config should be refused"))
+    }
+
+    #[test]
+    fn home_defaults_to_sitl_and_is_checked() {
+        assert_eq!(Scenario::paper().home, Home::SITL);
+        let name = "name = \"paper\"";
+        let s = with(name, &format!("{name}\nhome = [47.397742, 8.545594, 488]")).unwrap();
+        assert_eq!(s.home, Home::new(47.397742, 8.545594, 488.0).unwrap());
+        let s = with(name, &format!("{name}\nhome = [47.5, 8.5]")).unwrap();
+        assert_eq!((s.home.lat(), s.home.alt()), (47.5, Home::SITL.alt()));
+        for (bad, says) in [
+            ("[-90.5, 0]", "latitude -90.5"),
+            ("[0, 181]", "longitude 181"),
+            ("[0, 0, -5000]", "altitude -5000"),
+            ("[1]", "[lat, lon]"),
+        ] {
+            let m = message(with(name, &format!("{name}\nhome = {bad}")));
+            assert!(
+                m.contains("test.toml") && m.contains("field `home`") && m.contains(says),
+                "{bad}: {m}"
+            );
+        }
     }
 
     #[test]

@@ -329,6 +329,7 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
             "--gcs-system-id".into(),
             net_args.system_id.to_string(),
         ];
+        args.push(format!("--home={}", scenario.home));
         // The key travels as the path of its file, never as text on a command line.
         if let Some(key) = &net_args.signing_key {
             args.extend(["--signing-key".into(), key.display().to_string()]);

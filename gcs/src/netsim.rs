@@ -218,7 +218,7 @@ impl NetWorld {
                 link_id: 0,
                 runtime: cfg.runtime,
                 clock_skew: DEFAULT_CLOCK_SKEW,
-                home: proto::rover::Home::SITL,
+                home: scenario.home,
             };
             vehicles.push(SimVehicle {
                 node: Some(VehicleNode::new(

@@ -1,5 +1,5 @@
 //! The vehicle file: one robot's true parameters, controller, disturbance and initial state,
-//! as the `vehicle-sim` process reads it (`--vehicle FILE`). `gcs up` writes one per robot
+//! and optionally its geodetic home, as the `vehicle-sim` process reads it (`--vehicle FILE`). `gcs up` writes one per robot
 //! from the scenario; without a file a vehicle is the paper scenario's robot for its system id.
 
 use crate::bounds;
@@ -7,6 +7,7 @@ use crate::controller::{NominalParams, StaGains};
 use crate::disturbance::Disturbance;
 use crate::plant::{PlantParams, State};
 use crate::vehicle::VehicleConfig;
+use proto::rover::Home;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -62,6 +63,12 @@ pub struct VehicleFile {
     /// |th| <= 1e3 rad.
     #[serde(deserialize_with = "crate::bounds::exact")]
     pub initial: [f64; 5],
+    /// Geodetic home of the local frame: `[lat, lon]` or `[lat, lon, alt]`, degrees (WGS84)
+    /// and metres above mean sea level; latitude in [-90, 90], longitude in [-180, 180],
+    /// altitude in [-1000, 10000] (default 584). Absent: ArduPilot SITL's home
+    /// (-35.363261, 149.165230, 584). `vehicle-sim --home` overrides it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub home: Option<Vec<f64>>,
 }
 
 impl From<&VehicleConfig> for VehicleFile {
@@ -73,6 +80,7 @@ impl From<&VehicleConfig> for VehicleFile {
             gains: c.gains,
             disturbance: c.disturbance.clone(),
             initial: c.initial.to_array(),
+            home: None,
         }
     }
 }
@@ -85,15 +93,34 @@ impl VehicleFile {
 
     /// Reads and checks a vehicle file.
     pub fn load(path: &Path) -> Result<VehicleConfig, FileError> {
+        Self::read(path)?.check(path)
+    }
+
+    /// Reads a vehicle file as written, unchecked ([`VehicleFile::check`],
+    /// [`VehicleFile::home`] check it).
+    pub fn read(path: &Path) -> Result<VehicleFile, FileError> {
         let text = std::fs::read_to_string(path).map_err(|source| FileError::Read {
             path: path.to_path_buf(),
             source,
         })?;
-        let file: VehicleFile = toml::from_str(&text).map_err(|e| FileError::Parse {
+        toml::from_str(&text).map_err(|e| FileError::Parse {
             path: path.to_path_buf(),
             message: e.to_string(),
-        })?;
-        file.check(path)
+        })
+    }
+
+    /// The file's `home`, checked; None when it has none.
+    pub fn home(&self, path: &Path) -> Result<Option<Home>, FileError> {
+        self.home
+            .as_deref()
+            .map(|v| {
+                Home::from_slice(v).map_err(|e| FileError::Invalid {
+                    path: path.to_path_buf(),
+                    field: "home".to_string(),
+                    message: format!("{e}; write [lat, lon] or [lat, lon, alt]"),
+                })
+            })
+            .transpose()
     }
 
     /// Checks every value and builds the [`VehicleConfig`].
@@ -216,6 +243,45 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("exactly 5 numbers"), "{e}");
+    }
+
+    #[test]
+    fn home_is_optional_and_checked() {
+        let good = VehicleFile::from(&paper_robot(1).unwrap());
+        let p = Path::new("v.toml");
+        assert_eq!(good.home(p).unwrap(), None);
+        assert!(!good.to_toml().contains("home"), "absent stays absent");
+        let with = |text: &str| {
+            let toml = format!("home = {text}\n{}", good.to_toml());
+            toml::from_str::<VehicleFile>(&toml).unwrap()
+        };
+        assert_eq!(
+            with("[47.397742, 8.545594, 488.0]").home(p).unwrap(),
+            Some(Home::new(47.397742, 8.545594, 488.0).unwrap())
+        );
+        let two = with("[47.5, 8.5]").home(p).unwrap().unwrap();
+        assert_eq!(
+            (two.lat(), two.lon(), two.alt()),
+            (47.5, 8.5, Home::SITL.alt())
+        );
+        // It survives the round trip, and the plant is untouched by it.
+        let f = with("[1.0, 2.0]");
+        let back: VehicleFile = toml::from_str(&f.to_toml()).unwrap();
+        assert_eq!(back.home, Some(vec![1.0, 2.0]));
+        assert_eq!(f.check(p).unwrap(), paper_robot(1).unwrap());
+        for (bad, says) in [
+            ("[91.0, 0.0]", "latitude 91"),
+            ("[0.0, -181.0]", "longitude -181"),
+            ("[0.0, 0.0, 20000.0]", "altitude 20000"),
+            ("[1.0]", "[lat, lon]"),
+            ("[1.0, 2.0, 3.0, 4.0]", "[lat, lon]"),
+        ] {
+            let e = with(bad).home(p).unwrap_err().to_string();
+            assert!(
+                e.contains("v.toml") && e.contains("field `home`") && e.contains(says),
+                "{bad}: {e}"
+            );
+        }
     }
 
     #[test]

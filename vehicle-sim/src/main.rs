@@ -14,6 +14,7 @@ use clap::Parser;
 use proto::address::Endpoint;
 use proto::clock::unix_micros_now;
 use proto::contract::{GCS_SYSTEM_ID, TELEMETRY_RATE_HZ};
+use proto::rover::Home;
 use proto::signing::SigningKey;
 use proto::transport::{Dest, Transport, TransportSender};
 use std::io::Write;
@@ -68,14 +69,35 @@ struct Args {
     /// Signing link id of this vehicle's outgoing frames.
     #[arg(long, default_value_t = 0)]
     link_id: u8,
+    /// Geodetic home of the local frame (x north, y east), for GLOBAL_POSITION_INT and
+    /// HOME_POSITION: LAT,LON[,ALT] in degrees (WGS84) and metres above mean sea level,
+    /// latitude in [-90, 90], longitude in [-180, 180], altitude in [-1000, 10000] (default
+    /// 584). Overrides the vehicle file's `home`; default ArduPilot SITL's
+    /// -35.363261,149.165230,584.
+    #[arg(long, value_parser = parse_home, allow_hyphen_values = true)]
+    home: Option<Home>,
 }
 
-fn vehicle_config(args: &Args) -> anyhow::Result<VehicleConfig> {
+fn parse_home(s: &str) -> Result<Home, String> {
+    s.parse::<Home>().map_err(|e| e.to_string())
+}
+
+/// The robot and its home: from the vehicle file when given (`--home` wins over its `home`),
+/// else the paper scenario's robot for the system id.
+fn vehicle_config(args: &Args) -> anyhow::Result<(VehicleConfig, Home)> {
     if let Some(path) = &args.vehicle {
-        return Ok(VehicleFile::load(path)?);
+        let file = VehicleFile::read(path)?;
+        let home = match args.home {
+            Some(home) => home,
+            None => file.home(path)?.unwrap_or_default(),
+        };
+        return Ok((file.check(path)?, home));
     }
     match args.system_id {
-        1..=3 => Ok(paper_robot(args.system_id as usize - 1).expect("paper robot")),
+        1..=3 => Ok((
+            paper_robot(args.system_id as usize - 1).expect("paper robot"),
+            args.home.unwrap_or_default(),
+        )),
         id => bail!("no --vehicle file given and system id {id} is not one of the paper scenario's (1, 2, 3)"),
     }
 }
@@ -206,7 +228,7 @@ fn print_stats(system_id: u8, transport: &Transport, node: &VehicleNode) {
 async fn run(args: Args) -> anyhow::Result<()> {
     check_ids(&args)?;
     let runtime = runtime_config(&args)?;
-    let vehicle = vehicle_config(&args)?;
+    let (vehicle, home) = vehicle_config(&args)?;
     let signing_key = match &args.signing_key {
         Some(path) => Some(SigningKey::load(path).context("loading the signing key")?),
         None => None,
@@ -217,7 +239,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
         signing_key,
         link_id: args.link_id,
         runtime,
-        home: proto::rover::Home::SITL,
+        home,
         clock_skew: if args.clock_skew.is_finite() && args.clock_skew >= 0.0 {
             args.clock_skew
         } else {
