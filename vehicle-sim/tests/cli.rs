@@ -50,6 +50,11 @@ fn a_bad_vehicle_file_names_file_and_field() {
             good.replacen("[plant]", "[plant]\nweight = 1.0", 1),
             "weight",
         ),
+        (
+            "home.toml",
+            format!("home = [95.0, 0.0]\n{good}"),
+            "field `home`: latitude 95",
+        ),
     ] {
         let path = dir.join(name);
         std::fs::write(&path, text).unwrap();
