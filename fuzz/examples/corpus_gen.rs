@@ -89,6 +89,7 @@ fn fleet(s: &mut Senders, rounds: u32, noise: bool) -> Vec<u8> {
                 let answer = MavMessage::TIMESYNC(TIMESYNC_DATA {
                     tc1: 1_000_000 * id as i64,
                     ts1: 0,
+                    ..Default::default()
                 });
                 out.extend(s.frame(id, &answer, t));
                 out.extend(s.frame(id, &Heartbeat::Vehicle(VehicleMode::Tracking).encode(), t));
@@ -129,6 +130,7 @@ fn commands(s: &mut Senders, n: u32) -> Vec<u8> {
             let req = MavMessage::TIMESYNC(TIMESYNC_DATA {
                 tc1: 0,
                 ts1: 123_456_789,
+                ..Default::default()
             });
             out.extend(s.frame(255, &req, t));
             out.extend(s.frame(255, &Heartbeat::Gcs.encode(), t));

@@ -586,7 +586,13 @@ mod tests {
         let mut gcs = Transport::open(&to(relay.a())).await.unwrap();
         let mut v1 = Transport::open(&to(relay.b())).await.unwrap();
         let mut v2 = Transport::open(&to(relay.b())).await.unwrap();
-        let msg = |tc1| MavMessage::TIMESYNC(TIMESYNC_DATA { tc1, ts1: 1 });
+        let msg = |tc1| {
+            MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1,
+                ts1: 1,
+                ..Default::default()
+            })
+        };
         // Everyone speaks first so the relay learns where they are. The
         // heartbeat is routed at release time, by when the vehicles are known.
         let hb = proto::contract::Heartbeat::Gcs.encode();

@@ -616,6 +616,7 @@ pub fn timesync_request(now_ns: i64) -> MavMessage {
     MavMessage::TIMESYNC(TIMESYNC_DATA {
         tc1: 0,
         ts1: now_ns,
+        ..Default::default()
     })
 }
 
@@ -627,6 +628,7 @@ pub fn timesync_reply(msg: &MavMessage, now_ns: i64) -> Option<MavMessage> {
         MavMessage::TIMESYNC(d) if d.tc1 == 0 => Some(MavMessage::TIMESYNC(TIMESYNC_DATA {
             tc1: now_ns,
             ts1: d.ts1,
+            ..Default::default()
         })),
         _ => None,
     }

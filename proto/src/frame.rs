@@ -453,6 +453,24 @@ pub fn encode_v2(msg: &MavMessage, sysid: u8, compid: u8, seq: u8) -> Vec<u8> {
     raw.raw_bytes().to_vec()
 }
 
+/// [`encode_v2`] with `patch` applied to the payload bytes, the CRC computed over the patched
+/// frame. The patch must not change the payload's length.
+pub fn encode_v2_patched(
+    msg: &MavMessage,
+    sysid: u8,
+    compid: u8,
+    seq: u8,
+    patch: impl FnOnce(&mut [u8]),
+) -> Vec<u8> {
+    let mut bytes = encode_v2(msg, sysid, compid, seq);
+    let end = bytes.len() - 2;
+    patch(&mut bytes[1 + V2_HEADER..end]);
+    let msgid = u32::from_le_bytes([bytes[7], bytes[8], bytes[9], 0]);
+    let crc = mavlink::calculate_crc(&bytes[1..end], MavMessage::extra_crc(msgid));
+    bytes[end..].copy_from_slice(&crc.to_le_bytes());
+    bytes
+}
+
 /// Encodes messages from one (system, component), numbering them in sequence.
 #[derive(Debug, Clone)]
 pub struct FrameEncoder {
@@ -578,6 +596,7 @@ mod tests {
         let msg = MavMessage::TIMESYNC(TIMESYNC_DATA {
             tc1: 0,
             ts1: 0x0102,
+            ..Default::default()
         });
         let bytes = encode_v2(&msg, 1, 1, 0);
         let mut expect = vec![0xFD, 10, 0, 0, 0, 1, 1, 111, 0, 0];
@@ -622,6 +641,7 @@ mod tests {
                 enc.encode(&MavMessage::TIMESYNC(TIMESYNC_DATA {
                     tc1: i,
                     ts1: 0x0A0D_1113,
+                    ..Default::default()
                 }))
             })
             .collect();
@@ -717,7 +737,7 @@ mod tests {
         fn valid_frames_survive_surrounding_noise(
             pre in proptest::collection::vec(any::<u8>(), 0..64),
             tc1 in any::<i64>(), ts1 in any::<i64>()) {
-            let frame = encode_v2(&MavMessage::TIMESYNC(TIMESYNC_DATA { tc1, ts1 }), 1, 1, 0);
+            let frame = encode_v2(&MavMessage::TIMESYNC(TIMESYNC_DATA { tc1, ts1, ..Default::default() }), 1, 1, 0);
             let mut p = FrameParser::new();
             p.push(&pre);
             p.push(&frame);

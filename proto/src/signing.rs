@@ -349,6 +349,25 @@ impl Framer {
         }
     }
 
+    /// Like [`Framer::frame`], with `patch` rewriting the payload bytes before the CRC and the
+    /// signature are computed: for a value the typed dialect cannot hold, such as the id of a
+    /// command it does not know in the COMMAND_ACK that refuses it. The patch must not change
+    /// the payload's length.
+    pub fn frame_patched(
+        &mut self,
+        msg: &MavMessage,
+        patch: impl FnOnce(&mut [u8]),
+        now_unix_micros: u64,
+    ) -> Vec<u8> {
+        let (sysid, compid) = (self.encoder.sysid, self.encoder.compid);
+        let seq = self.encoder.next_seq();
+        let bytes = crate::frame::encode_v2_patched(msg, sysid, compid, seq, patch);
+        match &mut self.signer {
+            Some(s) => s.sign_valid(bytes, now_unix_micros),
+            None => bytes,
+        }
+    }
+
     /// True when frames are signed.
     pub fn signs(&self) -> bool {
         self.signer.is_some()

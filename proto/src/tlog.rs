@@ -210,7 +210,11 @@ mod tests {
         (0..4)
             .map(|i| {
                 encode_v2(
-                    &MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: i, ts1: 99 }),
+                    &MavMessage::TIMESYNC(TIMESYNC_DATA {
+                        tc1: i,
+                        ts1: 99,
+                        ..Default::default()
+                    }),
                     1,
                     1,
                     i as u8,

@@ -688,7 +688,11 @@ mod tests {
 
     fn frame(sysid: u8, tc1: i64) -> Vec<u8> {
         encode_v2(
-            &MavMessage::TIMESYNC(TIMESYNC_DATA { tc1, ts1: 7 }),
+            &MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1,
+                ts1: 7,
+                ..Default::default()
+            }),
             sysid,
             1,
             0,
