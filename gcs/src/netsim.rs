@@ -26,8 +26,10 @@ use serde_json::json;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
+use vehicle_sim::commands::CommandCounters;
 use vehicle_sim::inbox::DropCounters;
 use vehicle_sim::node::{NodeConfig, VehicleNode, DEFAULT_CLOCK_SKEW};
+use vehicle_sim::params::ParamCounters;
 use vehicle_sim::{RuntimeConfig, VehicleConfig};
 
 /// The virtual wall clock's epoch: 2026-01-01 00:00:00 UTC [µs since the UNIX epoch]. The
@@ -100,6 +102,10 @@ pub struct VehicleSide {
     pub early: u64,
     /// What it dropped, by reason.
     pub drops: DropCounters,
+    /// Commands it answered, by result.
+    pub commands: CommandCounters,
+    /// What its parameter protocol did.
+    pub params: ParamCounters,
 }
 
 /// What a network-world run produced: what `gcs up` reports, plus what only a world that
@@ -218,6 +224,9 @@ impl NetWorld {
                 link_id: 0,
                 runtime: cfg.runtime,
                 clock_skew: DEFAULT_CLOCK_SKEW,
+                // Armed in FORMATION from the start, as the paper's vehicles are.
+                autostart: true,
+                operators: Vec::new(),
             };
             vehicles.push(SimVehicle {
                 node: Some(VehicleNode::new(
@@ -491,12 +500,24 @@ impl NetWorld {
         for v in &self.vehicles {
             let id = v.node_cfg.system_id;
             let parser = v.rx_parser.stats();
-            let (setpoints, early, drops) = v
-                .node
-                .as_ref()
-                .map_or((0, 0, DropCounters::default()), |n| {
-                    (n.setpoints(), n.early(), n.drops())
-                });
+            let (setpoints, early, drops, commands, params) = v.node.as_ref().map_or(
+                (
+                    0,
+                    0,
+                    DropCounters::default(),
+                    CommandCounters::default(),
+                    ParamCounters::default(),
+                ),
+                |n| {
+                    (
+                        n.setpoints(),
+                        n.early(),
+                        n.drops(),
+                        n.commands(),
+                        n.params(),
+                    )
+                },
+            );
             sides.insert(
                 id,
                 VehicleSide {
@@ -504,6 +525,8 @@ impl NetWorld {
                     setpoints,
                     early,
                     drops,
+                    commands,
+                    params,
                 },
             );
             links.insert(
@@ -531,6 +554,8 @@ impl NetWorld {
                         "setpoints": s.setpoints,
                         "early": s.early,
                         "drops": s.drops,
+                        "commands": s.commands,
+                        "params": s.params,
                     })
                 ))
                 .collect::<serde_json::Map<_, _>>()),

@@ -1,14 +1,23 @@
 //! What a vehicle lets in: every received frame passes here before it can move the robot.
 //! A frame is obeyed only if it is authentic (signed with the shared key, when signing is on),
-//! comes from the configured ground-station system id, is addressed to this vehicle and
-//! decodes to a valid setpoint. Everything else is dropped and counted by reason, since the
-//! MAVLink library would drop much of it silently.
+//! comes from the configured ground-station system id (setpoints) or from it or an operator
+//! on the allow-list (commands, mode changes, parameters), is addressed to this vehicle and
+//! decodes. Everything else is dropped and counted by reason, since the MAVLink library would
+//! drop much of it silently. What the accepted frames ask is carried out by
+//! [`crate::node::VehicleNode`] ([`crate::commands`], [`crate::params`]).
 
+use crate::params::ParamRequest;
 use proto::contract::TargetSetpoint;
+use proto::dialect::MavCmd;
 use proto::frame::RawFrame;
 use proto::signing::{Rejections, Verifier};
 use proto::MavMessage;
 use serde::Serialize;
+
+/// Message id of COMMAND_INT.
+const COMMAND_INT_ID: u32 = 75;
+/// Message id of COMMAND_LONG.
+const COMMAND_LONG_ID: u32 = 76;
 
 /// Frames dropped on receipt, by reason.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
@@ -17,9 +26,10 @@ pub struct DropCounters {
     /// be signed), another key or altered, replayed, more than a minute old.
     #[serde(flatten)]
     pub signature: Rejections,
-    /// From a system id other than the ground station's.
+    /// From a system id other than the ground station's (or, for commands and parameters,
+    /// an operator's).
     pub wrong_sender: u64,
-    /// Setpoints addressed to another vehicle.
+    /// Setpoints, commands and parameter messages addressed to another vehicle or component.
     pub not_for_us: u64,
     /// Setpoints with a wrong frame or non-finite values.
     pub bad_setpoint: u64,
@@ -38,9 +48,60 @@ pub enum Command {
     Setpoint(TargetSetpoint),
     /// Answer this TIMESYNC request (boxed: a message is large next to a setpoint).
     Timesync(Box<MavMessage>),
+    /// Carry out this COMMAND_LONG or COMMAND_INT and acknowledge it.
+    Command(CommandRequest),
+    /// The deprecated SET_MODE message (no acknowledgement exists for it).
+    SetMode {
+        /// Its base_mode flags.
+        base_mode: u8,
+        /// Its custom_mode.
+        custom_mode: u32,
+    },
+    /// A parameter-protocol request.
+    Param(Peer, ParamRequest),
     /// Nothing to do, but the frame is authentic and from the ground station (a heartbeat,
     /// say): its source may be answered.
     Nothing,
+}
+
+/// Who sent a frame: where answers are addressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Peer {
+    /// Its system id.
+    pub system: u8,
+    /// Its component id.
+    pub component: u8,
+}
+
+/// A COMMAND_LONG or COMMAND_INT, whatever its command id.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandRequest {
+    /// Who sent it (the acknowledgement goes back there).
+    pub from: Peer,
+    /// The command id as sent.
+    pub id: u16,
+    /// The command, when the dialect knows the id.
+    pub command: Option<MavCmd>,
+    /// param1..param7 (COMMAND_INT: param1..4, then x, y as numbers, and z).
+    pub params: [f32; 7],
+}
+
+/// Reads a COMMAND_LONG (76) or COMMAND_INT (75) payload field by field, so a command id the
+/// dialect does not know (which makes the typed decoder fail) still gets its UNSUPPORTED.
+/// Returns the command id, the target (system, component) and the seven parameters.
+fn raw_command(msgid: u32, payload: &[u8]) -> Option<(u16, u8, u8, [f32; 7])> {
+    // MAVLink 2 cuts trailing zero bytes: put them back.
+    let mut p = [0u8; 35];
+    let n = payload.len().min(p.len());
+    p[..n].copy_from_slice(&payload[..n]);
+    let f = |i: usize| f32::from_le_bytes([p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]]);
+    let i = |i: usize| i32::from_le_bytes([p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]]);
+    let params = match msgid {
+        COMMAND_LONG_ID => [f(0), f(1), f(2), f(3), f(4), f(5), f(6)],
+        COMMAND_INT_ID => [f(0), f(1), f(2), f(3), i(4) as f32, i(5) as f32, f(6)],
+        _ => return None,
+    };
+    Some((u16::from_le_bytes([p[28], p[29]]), p[30], p[31], params))
 }
 
 /// The vehicle's receive filter.
@@ -48,6 +109,9 @@ pub enum Command {
 pub struct VehicleInbox {
     own_id: u8,
     gcs_id: u8,
+    /// System ids besides the ground station's whose commands and parameter messages are
+    /// obeyed.
+    operators: Vec<u8>,
     verifier: Option<Verifier>,
     /// Drops so far.
     pub drops: DropCounters,
@@ -62,14 +126,29 @@ impl VehicleInbox {
         Self {
             own_id,
             gcs_id,
+            operators: Vec::new(),
             verifier,
             drops: DropCounters::default(),
             setpoints: 0,
         }
     }
 
+    /// Also obeys commands and parameter messages from these system ids (operators: MAVProxy,
+    /// QGroundControl, a MAVSDK program); setpoints stay the ground station's alone.
+    pub fn with_operators(mut self, operators: &[u8]) -> Self {
+        self.operators = operators.to_vec();
+        self
+    }
+
+    /// True for a target our own: our system id or broadcast, and (where the message names
+    /// one) our component (1) or every component.
+    fn for_us(&self, system: u8, component: Option<u8>) -> bool {
+        (system == self.own_id || system == 0)
+            && component.is_none_or(|c| c == proto::contract::VEHICLE_COMPONENT_ID || c == 0)
+    }
+
     /// Filters one frame received at `now_unix_micros`: `Some` for an authentic frame from the
-    /// ground station, `None` (and a count) for everything dropped.
+    /// ground station or an operator, `None` (and a count) for everything dropped.
     pub fn accept(&mut self, frame: &RawFrame, now_unix_micros: u64) -> Option<Command> {
         // The signature is checked first, but the frame's timestamp is recorded only once it
         // has passed every check below: a genuine frame for another vehicle, replayed here
@@ -84,19 +163,48 @@ impl VehicleInbox {
             },
             None => None,
         };
-        if frame.sysid() != self.gcs_id {
+        let ground = frame.sysid() == self.gcs_id;
+        if !ground && !self.operators.contains(&frame.sysid()) {
             self.drops.wrong_sender += 1;
             return None;
         }
-        let Ok(msg) = frame.decode() else {
-            self.drops.undecodable += 1;
-            return None;
+        let from = Peer {
+            system: frame.sysid(),
+            component: frame.compid(),
         };
-        let command = match &msg {
+        let msg = match frame.decode() {
+            Ok(msg) => msg,
+            Err(_) => {
+                // A command the dialect does not know still deserves its UNSUPPORTED.
+                let Some((id, system, component, params)) =
+                    raw_command(frame.msgid(), frame.payload())
+                else {
+                    self.drops.undecodable += 1;
+                    return None;
+                };
+                if !self.for_us(system, Some(component)) {
+                    self.drops.not_for_us += 1;
+                    return None;
+                }
+                let request = CommandRequest {
+                    from,
+                    id,
+                    command: None,
+                    params,
+                };
+                self.commit(authentic);
+                return Some(Command::Command(request));
+            }
+        };
+        let (target, command) = match &msg {
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) if !ground => {
+                self.drops.wrong_sender += 1;
+                return None;
+            }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => match TargetSetpoint::decode(&msg) {
                 Ok(sp) if sp.target_system == self.own_id => {
                     self.setpoints += 1;
-                    Command::Setpoint(sp)
+                    (None, Command::Setpoint(sp))
                 }
                 Ok(_) => {
                     self.drops.not_for_us += 1;
@@ -107,13 +215,67 @@ impl VehicleInbox {
                     return None;
                 }
             },
-            MavMessage::TIMESYNC(_) => Command::Timesync(Box::new(msg)),
-            _ => Command::Nothing,
+            MavMessage::TIMESYNC(_) => (None, Command::Timesync(Box::new(msg.clone()))),
+            MavMessage::COMMAND_LONG(d) => (
+                Some((d.target_system, Some(d.target_component))),
+                Command::Command(CommandRequest {
+                    from,
+                    id: d.command as u16,
+                    command: Some(d.command),
+                    params: [
+                        d.param1, d.param2, d.param3, d.param4, d.param5, d.param6, d.param7,
+                    ],
+                }),
+            ),
+            MavMessage::COMMAND_INT(d) => (
+                Some((d.target_system, Some(d.target_component))),
+                Command::Command(CommandRequest {
+                    from,
+                    id: d.command as u16,
+                    command: Some(d.command),
+                    params: [
+                        d.param1, d.param2, d.param3, d.param4, d.x as f32, d.y as f32, d.z,
+                    ],
+                }),
+            ),
+            // Deprecated since 2015, but tools still send it.
+            #[allow(deprecated)]
+            MavMessage::SET_MODE(d) => (
+                Some((d.target_system, None)),
+                Command::SetMode {
+                    base_mode: d.base_mode.bits(),
+                    custom_mode: d.custom_mode,
+                },
+            ),
+            MavMessage::PARAM_REQUEST_LIST(d) => (
+                Some((d.target_system, Some(d.target_component))),
+                Command::Param(from, ParamRequest::List),
+            ),
+            MavMessage::PARAM_REQUEST_READ(d) => (
+                Some((d.target_system, Some(d.target_component))),
+                Command::Param(from, ParamRequest::read(d)),
+            ),
+            MavMessage::PARAM_SET(d) => (
+                Some((d.target_system, Some(d.target_component))),
+                Command::Param(from, ParamRequest::set(d)),
+            ),
+            _ => (None, Command::Nothing),
         };
+        if let Some((system, component)) = target {
+            if !self.for_us(system, component) {
+                self.drops.not_for_us += 1;
+                return None;
+            }
+        }
+        self.commit(authentic);
+        Some(command)
+    }
+
+    /// Records a frame's signature timestamp once it passed every check.
+    fn commit(&mut self, authentic: Option<proto::signing::Authentic>) {
         if let (Some(v), Some(a)) = (&mut self.verifier, authentic) {
             v.commit(a);
         }
-        Some(command)
     }
 
     /// Refuses signed frames stamped before `unix_micros` (see [`Verifier::refuse_before`]).

@@ -4,11 +4,13 @@
 //! `vehicle-sim` binary and the ground station's simulation world drive it.
 
 pub mod bounds;
+pub mod commands;
 pub mod controller;
 pub mod disturbance;
 pub mod file;
 pub mod inbox;
 pub mod node;
+pub mod params;
 pub mod plant;
 pub mod runtime;
 pub mod validity;

@@ -68,6 +68,14 @@ struct Args {
     /// Signing link id of this vehicle's outgoing frames.
     #[arg(long, default_value_t = 0)]
     link_id: u8,
+    /// Boot armed in FORMATION, following setpoints at once, instead of disarmed in HOLD
+    /// waiting for the ground station (or an operator) to arm it.
+    #[arg(long)]
+    autostart: bool,
+    /// Also obey commands and parameter messages from this system id (MAVProxy,
+    /// QGroundControl, a MAVSDK program; repeatable). Setpoints stay the ground station's.
+    #[arg(long = "operator", value_name = "ID")]
+    operators: Vec<u8>,
 }
 
 fn vehicle_config(args: &Args) -> anyhow::Result<VehicleConfig> {
@@ -96,25 +104,58 @@ fn lock(node: &SharedNode) -> std::sync::MutexGuard<'_, VehicleNode> {
 }
 
 /// Where the vehicle's frames go: on `udpin`, to where the last authentic ground-station
-/// frame came from (`udpout`, `tcpout` and serial have their one peer anyway).
+/// frame came from and to where each operator's last authentic frame came from (`udpout`,
+/// `tcpout` and serial have their one peer anyway). At most one address per allowed system
+/// id, so the table is bounded by the allow-list.
 #[derive(Clone)]
 struct Uplink {
     sender: TransportSender,
-    ground: Arc<Mutex<Option<SocketAddr>>>,
+    peers: Arc<Mutex<Peers>>,
+}
+
+/// The addresses answered: the ground station's first, then the operators' by system id.
+#[derive(Default)]
+struct Peers {
+    ground: Option<SocketAddr>,
+    operators: std::collections::BTreeMap<u8, SocketAddr>,
+    all: Vec<SocketAddr>,
+}
+
+impl Peers {
+    fn rebuild(&mut self) {
+        self.all = self.ground.iter().copied().collect();
+        for a in self.operators.values() {
+            if !self.all.contains(a) {
+                self.all.push(*a);
+            }
+        }
+    }
 }
 
 impl Uplink {
     fn send_all(&self, frames: &[Vec<u8>]) {
-        let ground = *self.ground.lock().unwrap_or_else(|e| e.into_inner());
+        let peers = self.peers.lock().unwrap_or_else(|e| e.into_inner());
         for f in frames {
-            if let Err(e) = self.sender.send_to(f, Dest::Peers(ground.as_slice())) {
+            if let Err(e) = self.sender.send_to(f, Dest::Peers(&peers.all)) {
                 tracing::debug!("send failed: {e}");
             }
         }
     }
 
     fn answer_to(&self, addr: SocketAddr) {
-        *self.ground.lock().unwrap_or_else(|e| e.into_inner()) = Some(addr);
+        let mut peers = self.peers.lock().unwrap_or_else(|e| e.into_inner());
+        if peers.ground != Some(addr) {
+            peers.ground = Some(addr);
+            peers.rebuild();
+        }
+    }
+
+    fn answer_operator(&self, sysid: u8, addr: SocketAddr) {
+        let mut peers = self.peers.lock().unwrap_or_else(|e| e.into_inner());
+        if peers.operators.get(&sysid) != Some(&addr) {
+            peers.operators.insert(sysid, addr);
+            peers.rebuild();
+        }
     }
 }
 
@@ -166,6 +207,14 @@ fn check_ids(args: &Args) -> anyhow::Result<()> {
             args.system_id
         );
     }
+    for &op in &args.operators {
+        if op == 0 || op == args.system_id {
+            bail!(
+                "--operator {op}: an operator needs a system id of its own, not 0 (broadcast) nor this vehicle's ({})",
+                args.system_id
+            );
+        }
+    }
     Ok(())
 }
 
@@ -196,6 +245,9 @@ fn print_stats(system_id: u8, transport: &Transport, node: &VehicleNode) {
         "bytes_discarded": parser.bytes_discarded,
         "setpoints": node.setpoints(),
         "drops": node.drops(),
+        "status": node.status().label(),
+        "commands": node.commands(),
+        "params": node.params(),
     });
     tracing::info!("vehicle stopped: {stats}");
     let mut out = std::io::stdout().lock();
@@ -225,6 +277,8 @@ async fn run(args: Args) -> anyhow::Result<()> {
                 args.clock_skew
             )
         },
+        autostart: args.autostart,
+        operators: args.operators.clone(),
     };
     let mut transport = Transport::open(&args.connect)
         .await
@@ -238,7 +292,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
     )));
     let uplink = Uplink {
         sender: transport.sender(),
-        ground: Arc::default(),
+        peers: Arc::default(),
     };
     let stop = Arc::new(AtomicBool::new(false));
     let control = {
@@ -266,6 +320,9 @@ async fn run(args: Args) -> anyhow::Result<()> {
                 // frame cannot redirect this vehicle's telemetry.
                 if let (true, Some(addr)) = (received.authentic, from) {
                     uplink.answer_to(addr);
+                }
+                if let (Some(sysid), Some(addr)) = (received.operator, from) {
+                    uplink.answer_operator(sysid, addr);
                 }
                 uplink.send_all(&received.replies);
                 drop(n);

@@ -8,17 +8,27 @@
 //! A setpoint is applied at its time of validity ([`crate::validity`]): an early one waits,
 //! one dated too far ahead is refused.
 //!
+//! Commands (COMMAND_LONG, COMMAND_INT, SET_MODE) and parameter messages from the ground
+//! station or an operator are carried out here ([`crate::commands`], [`crate::params`]), each
+//! command answered by one COMMAND_ACK to its sender. A vehicle boots disarmed in HOLD unless
+//! [`NodeConfig::autostart`]; its heartbeat reports the real [`VehicleStatus`], at once when it
+//! changes.
+//!
 //! Time: `now` is seconds on the vehicle's own clock (0 at its start), the clock of
 //! `time_boot_ms` and of its TIMESYNC answers; `unix_micros` only stamps signatures.
 
-use crate::inbox::{Command, DropCounters, VehicleInbox};
+use crate::commands::{self, CommandCounters};
+use crate::inbox::{Command, CommandRequest, DropCounters, VehicleInbox};
+use crate::params::Params;
 use crate::runtime::{RuntimeConfig, SetpointOutcome, VehicleRuntime};
 use crate::validity::{Due, ValidityClock};
 use crate::vehicle::{Vehicle, VehicleConfig};
 use proto::contract::TargetSetpoint;
 use proto::contract::{
-    timesync_reply, Heartbeat, VehicleMode, VehicleStatus, HEARTBEAT_RATE_HZ, VEHICLE_COMPONENT_ID,
+    timesync_reply, FlightMode, Heartbeat, VehicleMode, VehicleStatus, HEARTBEAT_RATE_HZ,
+    VEHICLE_COMPONENT_ID,
 };
+use proto::dialect::{MavMessage, MavResult, COMMAND_ACK_DATA};
 use proto::frame::RawFrame;
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
 
@@ -40,6 +50,13 @@ pub struct NodeConfig {
     /// frames stamped earlier than the vehicle's start less this are refused as too old, so
     /// a restarted vehicle cannot be driven by frames recorded before it started (default 1).
     pub clock_skew: f64,
+    /// Boot armed in FORMATION (following the ground station's setpoints at once, as the
+    /// paper's vehicles do) instead of disarmed in HOLD, waiting to be armed (default false).
+    pub autostart: bool,
+    /// System ids besides the ground station's whose commands and parameter messages are
+    /// obeyed (MAVProxy, QGroundControl, a MAVSDK program); setpoints stay the ground
+    /// station's alone.
+    pub operators: Vec<u8>,
 }
 
 /// Default of [`NodeConfig::clock_skew`] [s].
@@ -66,7 +83,10 @@ pub struct Received {
     /// True when the frame was authentic and from the ground station: only then may the
     /// caller answer where it came from, so a forged frame cannot redirect telemetry.
     pub authentic: bool,
-    /// Frames to send back at once (a TIMESYNC answer).
+    /// The operator's system id when the frame was authentic and from an operator: the
+    /// caller may answer there too.
+    pub operator: Option<u8>,
+    /// Frames to send back at once (a TIMESYNC answer, a COMMAND_ACK, a PARAM_VALUE).
     pub replies: Vec<Vec<u8>>,
 }
 
@@ -78,7 +98,12 @@ pub struct VehicleNode {
     inbox: VehicleInbox,
     framer: Framer,
     next_heartbeat: f64,
-    reported_mode: VehicleMode,
+    gcs_system_id: u8,
+    reported: VehicleStatus,
+    /// Commands answered, by result.
+    commands: CommandCounters,
+    /// The parameter protocol.
+    params: Params,
     /// The ground station's clock, to apply each setpoint at its time of validity.
     validity: ValidityClock,
     /// Early setpoints and when they are due (local time), in arrival order.
@@ -98,13 +123,21 @@ impl VehicleNode {
     pub fn new(vehicle: &VehicleConfig, cfg: &NodeConfig, boot_unix_micros: u64) -> Self {
         let signer = cfg.signing_key.clone().map(|k| Signer::new(k, cfg.link_id));
         let verifier = cfg.signing_key.clone().map(|k| Verifier::new(k, false));
-        let runtime = VehicleRuntime::new(vehicle, cfg.runtime);
-        let mut inbox = VehicleInbox::new(cfg.system_id, cfg.gcs_system_id, verifier);
+        let mut runtime = VehicleRuntime::new(vehicle, cfg.runtime);
+        if !cfg.autostart {
+            runtime.set_armed(false);
+            runtime.set_flight_mode(FlightMode::Hold);
+        }
+        let mut inbox = VehicleInbox::new(cfg.system_id, cfg.gcs_system_id, verifier)
+            .with_operators(&cfg.operators);
         let skew = (cfg.clock_skew.max(0.0) * 1e6).min(u64::MAX as f64) as u64;
         inbox.refuse_before(boot_unix_micros.saturating_sub(skew));
         Self {
             system_id: cfg.system_id,
-            reported_mode: runtime.mode(),
+            gcs_system_id: cfg.gcs_system_id,
+            reported: runtime.status(),
+            commands: CommandCounters::default(),
+            params: Params::new(),
             runtime,
             inbox,
             framer: Framer::new(cfg.system_id, VEHICLE_COMPONENT_ID, signer),
@@ -130,6 +163,26 @@ impl VehicleNode {
     /// Its current mode.
     pub fn mode(&self) -> VehicleMode {
         self.runtime.mode()
+    }
+
+    /// What its heartbeat reports: commanded mode, arming, controller state.
+    pub fn status(&self) -> VehicleStatus {
+        self.runtime.status()
+    }
+
+    /// Commands answered so far, by result.
+    pub fn commands(&self) -> CommandCounters {
+        self.commands
+    }
+
+    /// What the parameter protocol did so far.
+    pub fn params(&self) -> crate::params::ParamCounters {
+        self.params.counters
+    }
+
+    /// The runtime (controller, timing), to read what the parameters set.
+    pub fn runtime(&self) -> &VehicleRuntime {
+        &self.runtime
     }
 
     /// The robot.
@@ -160,6 +213,7 @@ impl VehicleNode {
             return Received::default();
         };
         let mut replies = Vec::new();
+        let operator = (frame.sysid() != self.gcs_system_id).then_some(frame.sysid());
         match command {
             Command::Setpoint(sp) => match self.validity.due(now, sp.time_of_validity_ms) {
                 Due::Future => self.inbox.drops.future += 1,
@@ -181,12 +235,67 @@ impl VehicleNode {
                     replies.push(self.framer.frame(&reply, unix_micros));
                 }
             }
+            Command::Command(request) => {
+                let (ack, follow) = self.command(request, unix_micros);
+                replies.push(ack);
+                for m in follow {
+                    replies.push(self.framer.frame(&m, unix_micros));
+                }
+            }
+            Command::SetMode {
+                base_mode,
+                custom_mode,
+            } => commands::set_mode(
+                &mut self.runtime,
+                base_mode,
+                custom_mode,
+                &mut self.commands,
+            ),
+            Command::Param(from, request) => {
+                for m in self.params.handle(&mut self.runtime, from, request) {
+                    replies.push(self.framer.frame(&m, unix_micros));
+                }
+            }
             Command::Nothing => {}
         }
         Received {
-            authentic: true,
+            authentic: operator.is_none(),
+            operator,
             replies,
         }
+    }
+
+    /// Carries out one command: the framed COMMAND_ACK to its sender, and the messages to send
+    /// right after it. Stream commands go to the telemetry streams first (one call, once they
+    /// exist; until then they are UNSUPPORTED like every command not handled here).
+    fn command(&mut self, request: CommandRequest, unix_micros: u64) -> (Vec<u8>, Vec<MavMessage>) {
+        let result = commands::execute(
+            &mut self.runtime,
+            request.command,
+            request.params,
+            &mut self.commands,
+        );
+        let follow = Vec::new();
+        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: request.command.unwrap_or_default(),
+            result,
+            progress: 0,
+            result_param2: 0,
+            target_system: request.from.system,
+            target_component: request.from.component,
+        });
+        let frame = match request.command {
+            Some(_) => self.framer.frame(&ack, unix_micros),
+            // The dialect cannot hold the id: write it into the payload's first two bytes
+            // (COMMAND_ACK's `command`, a little-endian u16).
+            None => self.framer.frame_patched(
+                &ack,
+                |payload| payload[..2].copy_from_slice(&request.id.to_le_bytes()),
+                unix_micros,
+            ),
+        };
+        debug_assert!(result != MavResult::MAV_RESULT_IN_PROGRESS);
+        (frame, follow)
     }
 
     /// Times the ground station's clock was seen to start again (a restarted ground
@@ -246,15 +355,18 @@ impl VehicleNode {
             }
         }
         let t = self.runtime.time();
-        if t >= self.next_heartbeat || self.runtime.mode() != self.reported_mode {
+        if t >= self.next_heartbeat || self.runtime.status() != self.reported {
             if t >= self.next_heartbeat {
                 self.next_heartbeat += 1.0 / HEARTBEAT_RATE_HZ;
             }
-            self.reported_mode = self.runtime.mode();
-            out.push(self.framer.frame(
-                &Heartbeat::Vehicle(VehicleStatus::formation(self.reported_mode)).encode(),
-                unix_micros,
-            ));
+            self.reported = self.runtime.status();
+            out.push(
+                self.framer
+                    .frame(&Heartbeat::Vehicle(self.reported).encode(), unix_micros),
+            );
+        }
+        for m in self.params.poll(&self.runtime) {
+            out.push(self.framer.frame(&m, unix_micros));
         }
         self.runtime.step();
     }
@@ -264,8 +376,8 @@ impl VehicleNode {
 mod tests {
     use super::*;
     use crate::paper_robot;
+    use proto::dialect::MavCmd;
     use proto::frame::{encode_v2, FrameParser};
-    use proto::MavMessage;
 
     fn node() -> VehicleNode {
         VehicleNode::new(
@@ -277,6 +389,8 @@ mod tests {
                 link_id: 0,
                 runtime: RuntimeConfig::default(),
                 clock_skew: DEFAULT_CLOCK_SKEW,
+                autostart: true,
+                operators: vec![],
             },
             0,
         )
@@ -335,5 +449,397 @@ mod tests {
             [MavMessage::TIMESYNC(d)] => assert_eq!((d.tc1, d.ts1), (500_000_001, 7)),
             other => panic!("expected one TIMESYNC answer, got {other:?}"),
         }
+    }
+
+    // ---- arming, modes and commands ----
+
+    fn booted(autostart: bool) -> VehicleNode {
+        VehicleNode::new(
+            &paper_robot(1).unwrap(),
+            &NodeConfig {
+                system_id: 2,
+                gcs_system_id: 255,
+                signing_key: None,
+                link_id: 0,
+                runtime: RuntimeConfig::default(),
+                clock_skew: DEFAULT_CLOCK_SKEW,
+                autostart,
+                operators: vec![245],
+            },
+            0,
+        )
+    }
+
+    fn raw(m: &MavMessage, sysid: u8, compid: u8) -> RawFrame {
+        RawFrame::parse(&encode_v2(m, sysid, compid, 0)).unwrap()
+    }
+
+    fn long(command: MavCmd, p: [f32; 7], target: (u8, u8)) -> MavMessage {
+        MavMessage::COMMAND_LONG(proto::dialect::COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command,
+            target_system: target.0,
+            target_component: target.1,
+            confirmation: 0,
+        })
+    }
+
+    fn arm(v: f32) -> MavMessage {
+        long(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [v, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            (2, 1),
+        )
+    }
+
+    fn set_mode(base: f32, custom: f32) -> MavMessage {
+        long(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [base, custom, 0.0, 0.0, 0.0, 0.0, 0.0],
+            (2, 1),
+        )
+    }
+
+    /// Sends `m` from (sysid, compid) and returns the one COMMAND_ACK it gets, raw: (command
+    /// id, result, target system, target component).
+    fn ack_of(n: &mut VehicleNode, m: &MavMessage, sysid: u8, compid: u8) -> (u16, u8, u8, u8) {
+        let t = n.time();
+        let r = n.on_frame(t, &raw(m, sysid, compid), 0);
+        assert_eq!(r.replies.len(), 1, "exactly one answer to {m:?}");
+        let f = RawFrame::parse(&r.replies[0]).unwrap();
+        assert_eq!(f.msgid(), 77, "a COMMAND_ACK");
+        let mut p = [0u8; 10];
+        p[..f.payload().len()].copy_from_slice(f.payload());
+        (u16::from_le_bytes([p[0], p[1]]), p[2], p[8], p[9])
+    }
+
+    fn run(n: &mut VehicleNode, seconds: f64) -> Vec<MavMessage> {
+        let mut out = Vec::new();
+        let end = n.time() + seconds;
+        while n.time() < end - 1e-9 {
+            n.step(0, &mut out);
+        }
+        decode(&out)
+    }
+
+    fn heartbeats(msgs: &[MavMessage]) -> Vec<VehicleStatus> {
+        msgs.iter()
+            .filter_map(|m| match Heartbeat::decode(m) {
+                Ok(Heartbeat::Vehicle(s)) if matches!(m, MavMessage::HEARTBEAT(_)) => Some(s),
+                _ => None,
+            })
+            .collect()
+    }
+
+    const ACCEPTED: u8 = MavResult::MAV_RESULT_ACCEPTED as u8;
+    const DENIED: u8 = MavResult::MAV_RESULT_DENIED as u8;
+    const UNSUPPORTED: u8 = MavResult::MAV_RESULT_UNSUPPORTED as u8;
+
+    #[test]
+    fn boots_disarmed_in_hold_and_does_not_move_under_the_paper_disturbance() {
+        let mut n = booted(false);
+        let start = *n.vehicle().state();
+        let msgs = run(&mut n, 5.0);
+        assert_eq!(
+            n.status(),
+            VehicleStatus::new(FlightMode::Hold, false, VehicleMode::Holding)
+        );
+        // Exactly where it started: the paper disturbance pushes on an armed robot (robot 1's
+        // is never zero), not on a braked one.
+        let end = *n.vehicle().state();
+        assert_eq!((end.x, end.y, end.th), (start.x, start.y, start.th));
+        assert_eq!((end.v, end.w), (0.0, 0.0));
+        let hb = heartbeats(&msgs);
+        assert_eq!(hb.len(), 5, "one a second");
+        assert!(hb.iter().all(|s| !s.armed && s.mode == FlightMode::Hold));
+        // Setpoints pass the inbox but move nothing.
+        let sp = TargetSetpoint {
+            time_of_validity_ms: 10,
+            target_system: 2,
+            position: [3.0, 3.0],
+            velocity: [1.0, 0.0],
+        };
+        assert!(
+            n.on_frame(n.time(), &raw(&sp.encode(), 255, 190), 0)
+                .authentic
+        );
+        run(&mut n, 0.5);
+        assert_eq!(*n.vehicle().state(), end);
+        // The same robot armed from the start is pushed off its spot by that disturbance
+        // while holding: so the test above could fail.
+        let mut armed = booted(true);
+        run(&mut armed, 5.0);
+        assert_ne!(*armed.vehicle().state(), start);
+    }
+
+    #[test]
+    fn autostart_is_armed_in_formation() {
+        let n = booted(true);
+        assert_eq!(n.status(), VehicleStatus::formation(VehicleMode::Holding));
+    }
+
+    #[test]
+    fn arm_and_set_mode_are_acknowledged_to_the_sender_and_heartbeats_follow_at_once() {
+        let mut n = booted(false);
+        run(&mut n, 0.1);
+        assert_eq!(
+            ack_of(&mut n, &arm(1.0), 255, 190),
+            (400, ACCEPTED, 255, 190)
+        );
+        // The next step reports it, not the next second.
+        let hb = heartbeats(&run(&mut n, 0.001));
+        assert_eq!(
+            hb,
+            vec![VehicleStatus::new(
+                FlightMode::Hold,
+                true,
+                VehicleMode::Holding
+            )]
+        );
+        assert_eq!(
+            ack_of(&mut n, &set_mode(1.0, 15.0), 245, 190),
+            (176, ACCEPTED, 245, 190),
+            "from an operator"
+        );
+        let hb = heartbeats(&run(&mut n, 0.001));
+        assert_eq!(hb.len(), 1);
+        assert_eq!((hb[0].mode, hb[0].armed), (FlightMode::Formation, true));
+        // Again: already there, still ACCEPTED, no change to report.
+        assert_eq!(ack_of(&mut n, &arm(1.0), 255, 190).1, ACCEPTED);
+        assert!(heartbeats(&run(&mut n, 0.001)).is_empty());
+        assert_eq!(ack_of(&mut n, &arm(0.0), 255, 190).1, ACCEPTED);
+        assert!(!n.status().armed);
+        assert_eq!(n.commands().accepted, 4);
+    }
+
+    #[test]
+    fn formation_follows_setpoints_and_hold_holds_where_it_began() {
+        let mut n = booted(false);
+        ack_of(&mut n, &arm(1.0), 255, 190);
+        ack_of(&mut n, &set_mode(1.0, 15.0), 255, 190);
+        let feed = |n: &mut VehicleNode, seconds: f64| {
+            let end = n.time() + seconds;
+            let mut out = Vec::new();
+            while n.time() < end - 1e-9 {
+                let t = n.time();
+                if ((t * 1000.0).round() as u64).is_multiple_of(20) {
+                    let sp = TargetSetpoint {
+                        time_of_validity_ms: (t * 1000.0).round() as u32,
+                        target_system: 2,
+                        position: [-1.0 + 0.2 * t, 1.0],
+                        velocity: [0.2, 0.0],
+                    };
+                    n.on_frame(t, &raw(&sp.encode(), 255, 190), 0);
+                }
+                n.step(0, &mut out);
+            }
+        };
+        feed(&mut n, 3.0);
+        assert_eq!(n.mode(), VehicleMode::Tracking);
+        let x = n.vehicle().zeta()[0];
+        assert!(x > -0.6, "follows the setpoints: x = {x}");
+        ack_of(&mut n, &set_mode(1.0, 4.0), 255, 190);
+        let held = n.vehicle().zeta();
+        feed(&mut n, 3.0);
+        assert_eq!(n.status().label(), "hold");
+        let z = n.vehicle().zeta();
+        // Braked from 0.2 m/s onto the point where HOLD began, setpoints ignored.
+        assert!(
+            (z[0] - held[0]).abs() < 0.05 && (z[1] - held[1]).abs() < 0.05,
+            "{z:?} vs {held:?}"
+        );
+        assert!(z[2].abs() < 0.01 && z[3].abs() < 0.01);
+        // Back to FORMATION: tracking the fresh setpoints again.
+        ack_of(&mut n, &set_mode(1.0, 15.0), 255, 190);
+        feed(&mut n, 0.1);
+        assert_eq!(n.mode(), VehicleMode::Tracking);
+    }
+
+    #[test]
+    fn every_command_gets_exactly_one_ack_with_the_result_the_protocol_says() {
+        let mut n = booted(false);
+        let cases: Vec<(MavMessage, u16, u8)> = vec![
+            (arm(f32::NAN), 400, DENIED),
+            (arm(2.0), 400, DENIED),
+            (arm(f32::INFINITY), 400, DENIED),
+            (set_mode(f32::NAN, 4.0), 176, DENIED),
+            (set_mode(1.0, f32::NAN), 176, DENIED),
+            (set_mode(0.0, 4.0), 176, DENIED),
+            (set_mode(1.0, 3.0), 176, DENIED),
+            (set_mode(1.0, 4.5), 176, DENIED),
+            (
+                long(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0; 7], (2, 1)),
+                22,
+                UNSUPPORTED,
+            ),
+            (
+                long(MavCmd::MAV_CMD_NAV_TAKEOFF, [f32::NAN; 7], (0, 0)),
+                22,
+                UNSUPPORTED,
+            ),
+        ];
+        for (m, id, result) in &cases {
+            let (cmd, res, ts, tc) = ack_of(&mut n, m, 255, 190);
+            assert_eq!((cmd, res, ts, tc), (*id, *result, 255, 190), "{m:?}");
+        }
+        assert_eq!(
+            n.status(),
+            VehicleStatus::new(FlightMode::Hold, false, VehicleMode::Holding),
+            "nothing refused changed anything"
+        );
+        // COMMAND_INT carries the same commands.
+        let int = MavMessage::COMMAND_INT(proto::dialect::COMMAND_INT_DATA {
+            param1: 1.0,
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            target_system: 2,
+            target_component: 1,
+            ..Default::default()
+        });
+        assert_eq!(ack_of(&mut n, &int, 255, 190), (400, ACCEPTED, 255, 190));
+        assert!(n.status().armed);
+        // An id the dialect does not know: UNSUPPORTED, with that id in the ACK.
+        for (msg, id) in [(arm(1.0), 76u32), (int.clone(), 75)] {
+            let bytes = proto::frame::encode_v2_patched(&msg, 255, 190, 0, |p| {
+                p[28..30].copy_from_slice(&54_321u16.to_le_bytes())
+            });
+            let f = RawFrame::parse(&bytes).unwrap();
+            assert_eq!(f.msgid(), id);
+            assert!(f.decode().is_err(), "the typed decoder refuses it");
+            let t = n.time();
+            let r = n.on_frame(t, &f, 0);
+            let ack = RawFrame::parse(&r.replies[0]).unwrap();
+            assert_eq!(r.replies.len(), 1);
+            assert_eq!(&ack.payload()[..3], &[0x31, 0xD4, UNSUPPORTED]);
+        }
+        let c = n.commands();
+        assert_eq!(
+            (c.accepted, c.denied, c.unsupported, c.non_finite),
+            (1, 8, 4, 4)
+        );
+    }
+
+    #[test]
+    fn commands_from_strangers_or_for_others_are_dropped_and_counted() {
+        let mut n = booted(false);
+        let t = n.time();
+        let drops_before = n.drops();
+        for (m, sysid) in [
+            (arm(1.0), 200),
+            (
+                long(
+                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                    (3, 1),
+                ),
+                255,
+            ),
+            (
+                long(
+                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                    (2, 2),
+                ),
+                255,
+            ),
+        ] {
+            let r = n.on_frame(t, &raw(&m, sysid, 190), 0);
+            assert!(r.replies.is_empty() && !r.authentic && r.operator.is_none());
+        }
+        let d = n.drops();
+        assert_eq!(
+            (
+                d.wrong_sender - drops_before.wrong_sender,
+                d.not_for_us - drops_before.not_for_us
+            ),
+            (1, 2)
+        );
+        // Setpoints stay the ground station's, even from an operator.
+        let sp = TargetSetpoint {
+            time_of_validity_ms: 10,
+            target_system: 2,
+            position: [0.0, 0.0],
+            velocity: [0.0, 0.0],
+        };
+        assert!(n
+            .on_frame(t, &raw(&sp.encode(), 245, 190), 0)
+            .operator
+            .is_none());
+        assert_eq!(n.drops().wrong_sender, 2);
+        assert!(!n.status().armed);
+        // Broadcast is for us.
+        let r = n.on_frame(
+            t,
+            &raw(
+                &long(
+                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                    (0, 0),
+                ),
+                245,
+                190,
+            ),
+            0,
+        );
+        assert_eq!(r.operator, Some(245));
+        assert!(n.status().armed);
+    }
+
+    #[test]
+    fn with_signing_commands_must_be_signed_and_replays_are_refused() {
+        let key = proto::signing::SigningKey::from_passphrase("formation");
+        let cfg = NodeConfig {
+            system_id: 2,
+            gcs_system_id: 255,
+            signing_key: Some(key.clone()),
+            link_id: 0,
+            runtime: RuntimeConfig::default(),
+            clock_skew: DEFAULT_CLOCK_SKEW,
+            autostart: false,
+            operators: vec![245],
+        };
+        const NOW: u64 = 1_800_000_000_000_000;
+        let mut n = VehicleNode::new(&paper_robot(1).unwrap(), &cfg, NOW);
+        let unsigned = raw(&arm(1.0), 245, 190);
+        assert!(n.on_frame(0.0, &unsigned, NOW).replies.is_empty());
+        let mut op = Signer::new(key, 3);
+        let signed = RawFrame::parse(&op.encode_signed(&arm(1.0), 245, 190, 0, NOW + 10)).unwrap();
+        assert_eq!(n.on_frame(0.0, &signed, NOW + 20).replies.len(), 1);
+        assert!(n.status().armed);
+        assert!(
+            n.on_frame(0.0, &signed, NOW + 30).replies.is_empty(),
+            "replay"
+        );
+        let d = n.drops().signature;
+        assert_eq!((d.unsigned, d.replay), (1, 1));
+    }
+
+    #[test]
+    fn set_mode_message_switches_the_mode_without_an_answer() {
+        #[allow(deprecated)]
+        let m = |base: u8, custom: u32| {
+            MavMessage::SET_MODE(proto::dialect::SET_MODE_DATA {
+                custom_mode: custom,
+                target_system: 2,
+                base_mode: proto::dialect::MavModeFlag::from_bits_truncate(base),
+            })
+        };
+        let mut n = booted(false);
+        let t = n.time();
+        assert!(n
+            .on_frame(t, &raw(&m(1, 15), 255, 190), 0)
+            .replies
+            .is_empty());
+        assert_eq!(n.status().mode, FlightMode::Formation);
+        n.on_frame(t, &raw(&m(0, 4), 255, 190), 0);
+        n.on_frame(t, &raw(&m(1, 7), 255, 190), 0);
+        assert_eq!(n.status().mode, FlightMode::Formation);
+        let c = n.commands();
+        assert_eq!((c.set_mode, c.set_mode_refused), (1, 2));
     }
 }

@@ -4,11 +4,18 @@
 //! steps the [`Vehicle`] on a fixed internal step, and produces telemetry at its own rate with
 //! Omega averaged over each telemetry period (so the ground station's integral of Omega stays
 //! exact at that resolution).
+//!
+//! Arming and the commanded mode ([`FlightMode`]) decide what the controller does: disarmed,
+//! the brakes are on and the plant does not move; in HOLD it holds where HOLD began; in
+//! FORMATION it tracks, coasts and holds as the setpoints allow. A runtime starts armed in
+//! FORMATION (the paper's vehicles); the node disarms it at boot unless told to autostart.
 
-use crate::controller::Target;
+use crate::controller::{Controller, Target};
 use crate::vehicle::{Vehicle, VehicleConfig};
 use nalgebra::{Vector2, Vector4};
-use proto::contract::{TargetSetpoint, VehicleMode, VehicleTelemetry, TELEMETRY_RATE_HZ};
+use proto::contract::{
+    FlightMode, TargetSetpoint, VehicleMode, VehicleStatus, VehicleTelemetry, TELEMETRY_RATE_HZ,
+};
 
 /// Timing parameters of the runtime.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -35,6 +42,11 @@ impl Default for RuntimeConfig {
         }
     }
 }
+
+/// A setting refused because its value is out of range: nothing changed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("value out of range; nothing changed")]
+pub struct OutOfRange;
 
 /// Whether a setpoint was taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -66,6 +78,10 @@ pub struct VehicleRuntime {
     omega_sum: Vector2<f64>,
     omega_count: u32,
     next_telemetry: f64,
+    /// Armed: the controller drives the plant. Disarmed: brakes on, nothing moves.
+    armed: bool,
+    /// The commanded mode.
+    flight_mode: FlightMode,
 }
 
 impl VehicleRuntime {
@@ -85,7 +101,88 @@ impl VehicleRuntime {
             omega_sum: Vector2::zeros(),
             omega_count: 0,
             next_telemetry: 0.0,
+            armed: true,
+            flight_mode: FlightMode::Formation,
         }
+    }
+
+    /// What its heartbeat reports: commanded mode, arming, and the controller's state.
+    pub fn status(&self) -> VehicleStatus {
+        VehicleStatus::new(self.flight_mode, self.armed, self.mode)
+    }
+
+    /// True when armed.
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    /// The commanded mode.
+    pub fn flight_mode(&self) -> FlightMode {
+        self.flight_mode
+    }
+
+    /// Arms (the controller takes over from the next step, holding where the vehicle stands
+    /// in HOLD, or following the setpoints in FORMATION) or disarms (brakes on at the next
+    /// step). Arming an armed vehicle, or disarming a disarmed one, changes nothing.
+    pub fn set_armed(&mut self, armed: bool) {
+        if armed == self.armed {
+            return;
+        }
+        self.armed = armed;
+        if armed {
+            // The vehicle stood still since it was disarmed: hold there until told otherwise.
+            let z = self.vehicle.zeta();
+            self.hold_point = Vector2::new(z[0], z[1]);
+            self.mode = VehicleMode::Holding;
+        }
+    }
+
+    /// Switches the commanded mode; HOLD holds where the vehicle is when it takes effect.
+    pub fn set_flight_mode(&mut self, mode: FlightMode) {
+        self.flight_mode = mode;
+    }
+
+    /// The timing in force.
+    pub fn config(&self) -> RuntimeConfig {
+        self.cfg
+    }
+
+    /// Changes when a vehicle in FORMATION coasts and holds for want of setpoints [s]; both
+    /// finite, positive and `hold_after >= coast_after`, else nothing changes.
+    pub fn set_failsafe_times(
+        &mut self,
+        coast_after: f64,
+        hold_after: f64,
+    ) -> Result<(), OutOfRange> {
+        let ok = |v: f64| v.is_finite() && v > 0.0;
+        if !(ok(coast_after) && ok(hold_after) && hold_after >= coast_after) {
+            return Err(OutOfRange);
+        }
+        self.cfg.coast_after = coast_after;
+        self.cfg.hold_after = hold_after;
+        Ok(())
+    }
+
+    /// Changes the telemetry period [s] (finite, at least one step), from the next report on.
+    pub fn set_telemetry_period(&mut self, period: f64) -> Result<(), OutOfRange> {
+        if !(period.is_finite() && period >= self.cfg.step - 1e-12) {
+            return Err(OutOfRange);
+        }
+        // The next report comes one new period after the last one.
+        let last = self.next_telemetry - self.cfg.telemetry_period;
+        self.cfg.telemetry_period = period;
+        self.next_telemetry = (last + period).max(self.t);
+        Ok(())
+    }
+
+    /// The controller (gains, lambda, nominal parameters).
+    pub fn controller(&self) -> &Controller {
+        self.vehicle.controller()
+    }
+
+    /// The controller, to tune it live: changes take effect at the next step.
+    pub fn controller_mut(&mut self) -> &mut Controller {
+        self.vehicle.controller_mut()
     }
 
     /// Local time of the next step [s].
@@ -163,7 +260,22 @@ impl VehicleRuntime {
     /// Runs one internal step from `time()`.
     pub fn step(&mut self) {
         let t = self.t;
-        let (mode, target) = self.choose_target(t);
+        if !self.armed {
+            // Brakes on: the plant stands where it is, whatever the input or the disturbance.
+            let z = self.vehicle.zeta();
+            self.hold_point = Vector2::new(z[0], z[1]);
+            self.mode = VehicleMode::Holding;
+            self.target = Vector4::new(z[0], z[1], 0.0, 0.0);
+            self.vehicle.brake();
+            self.omega_count += 1;
+            self.steps += 1;
+            self.t = self.steps as f64 * self.cfg.step;
+            return;
+        }
+        let (mode, target) = match self.flight_mode {
+            FlightMode::Formation => self.choose_target(t),
+            FlightMode::Hold => (VehicleMode::Holding, self.hold()),
+        };
         self.mode = mode;
         self.target = target;
         let out = self.vehicle.control(&target, self.cfg.step);

@@ -83,4 +83,27 @@ impl Vehicle {
     pub fn last_control(&self) -> &ControlOutput {
         &self.last
     }
+
+    /// The controller, to read its gains and nominal parameters.
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
+    /// The controller, to tune it while running (the parameter protocol): a change takes
+    /// effect at the next control step.
+    pub fn controller_mut(&mut self) -> &mut Controller {
+        &mut self.controller
+    }
+
+    /// Disarmed: zero input and the brakes on. Speed and turn rate drop to zero and the plant
+    /// is not advanced, so neither the input nor the disturbance can move it (a braked robot
+    /// standing on its wheels). The controller's integral state is cleared, so that arming
+    /// again starts it afresh instead of from what it had wound up before.
+    pub fn brake(&mut self) {
+        self.state.v = 0.0;
+        self.state.w = 0.0;
+        self.input = Input::default();
+        self.last = ControlOutput::default();
+        self.controller.sta.nu = nalgebra::Vector2::zeros();
+    }
 }
