@@ -227,6 +227,7 @@ impl NetWorld {
                 // Armed in FORMATION from the start, as the paper's vehicles are.
                 autostart: true,
                 operators: Vec::new(),
+                home: proto::rover::Home::SITL,
             };
             vehicles.push(SimVehicle {
                 node: Some(VehicleNode::new(

@@ -13,6 +13,7 @@ pub mod node;
 pub mod params;
 pub mod plant;
 pub mod runtime;
+pub mod streams;
 pub mod validity;
 pub mod vehicle;
 
