@@ -358,3 +358,6 @@ impl Params {
         out
     }
 }
+
+#[cfg(test)]
+mod tests;
