@@ -24,8 +24,9 @@ const PARAMS: [&str; 11] = [
     "TELEM_RATE",
 ];
 
-/// The ArduPilot SITL home, the vehicle's default.
-const HOME: &str = "-35.363261,149.165230";
+/// A home other than the default (ArduPilot SITL's), so the mapping about it is what is
+/// tested: PX4 SITL's, in Zurich.
+const HOME: &str = "47.397742,8.545594";
 
 /// MAVSDK's own system id as a ground station (MAVSDK's default for
 /// `ComponentType.GROUND_STATION`); the script reports it and the test checks it.
@@ -87,7 +88,8 @@ fn mavsdk_discovers_maps_arms_and_tunes_a_vehicle() {
     cmd.args(["--system-id", "7", "--connect", "udpin:127.0.0.1:0"])
         .arg("--vehicle")
         .arg(&file)
-        .args(["--operator", &MAVSDK_SYSTEM_ID.to_string()]);
+        .args(["--operator", &MAVSDK_SYSTEM_ID.to_string()])
+        .arg(format!("--home={HOME}"));
     let mut vehicle = Proc::spawn("vehicle 7", cmd, &dir.join("vehicle-7.log"));
     let ready = vehicle.ready_line(Duration::from_secs(10));
     let port = port_of(&field(&ready, "local"));
@@ -113,6 +115,11 @@ fn mavsdk_discovers_maps_arms_and_tunes_a_vehicle() {
     let pos = &report["position"];
     let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
     assert!(f(&pos["error_m"]) < 0.1, "{pos}");
+    let home_lat: f64 = HOME.split(',').next().unwrap().parse().unwrap();
+    assert!(
+        (f(&pos["lat"]) - home_lat).abs() < 1e-3,
+        "not about the home given: {pos}"
+    );
     assert!(
         (f(&pos["north"]) - 3.0).abs() < 1e-3 && (f(&pos["east"]) + 2.0).abs() < 1e-3,
         "local position {pos}"
