@@ -1,6 +1,7 @@
 //! Vehicle side of the formation manager, as a pure core: the unicycle plant (eq. 1-3), the
 //! disturbance profiles, and the super-twisting controller with nominal-parameter feedback
-//! (eq. 10, 21, 23). No I/O and no clock: time comes in through method arguments. The
+//! (eq. 10, 21, 23), and the vehicle's MAVLink side (inbox, command and parameter protocols,
+//! streams). No I/O and no clock: time comes in through method arguments. The
 //! `vehicle-sim` binary and the ground station's simulation world drive it.
 
 pub mod bounds;

@@ -809,6 +809,27 @@ mod tests {
     }
 
     #[test]
+    fn disarming_a_moving_vehicle_stops_it_at_once_where_it_is() {
+        let mut n = booted(true);
+        let sp = TargetSetpoint {
+            time_of_validity_ms: 0,
+            target_system: 2,
+            position: [1.0, 1.0],
+            velocity: [0.0, 0.0],
+        };
+        n.on_frame(0.0, &raw(&sp.encode(), 255, 190), 0);
+        run(&mut n, 0.5);
+        assert!(n.vehicle().state().v.abs() > 0.05, "moving");
+        ack_of(&mut n, &arm(0.0), 255, 190);
+        run(&mut n, 0.001);
+        let stopped = *n.vehicle().state();
+        assert_eq!((stopped.v, stopped.w), (0.0, 0.0));
+        run(&mut n, 2.0);
+        assert_eq!(*n.vehicle().state(), stopped);
+        assert_eq!(n.status().label(), "disarmed");
+    }
+
+    #[test]
     fn every_command_gets_exactly_one_ack_with_the_result_the_protocol_says() {
         let mut n = booted(false);
         let cases: Vec<(MavMessage, u16, u8)> = vec![

@@ -151,3 +151,19 @@ fn a_vehicle_file_with_huge_values_or_wrong_lengths_is_refused() {
     }
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn an_operator_needs_an_id_of_its_own() {
+    for id in ["0", "2"] {
+        let (ok, err) = run(&[
+            "--system-id",
+            "2",
+            "--operator",
+            id,
+            "--connect",
+            "udpout:127.0.0.1:9",
+        ]);
+        assert!(!ok);
+        assert!(err.contains(&format!("--operator {id}")), "{err}");
+    }
+}
