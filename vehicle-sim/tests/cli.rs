@@ -201,3 +201,19 @@ fn a_closed_stdout_stops_nothing() {
     };
     assert!(status.success(), "{status}");
 }
+
+#[test]
+fn an_operator_needs_an_id_of_its_own() {
+    for id in ["0", "2"] {
+        let (ok, err) = run(&[
+            "--system-id",
+            "2",
+            "--operator",
+            id,
+            "--connect",
+            "udpout:127.0.0.1:9",
+        ]);
+        assert!(!ok);
+        assert!(err.contains(&format!("--operator {id}")), "{err}");
+    }
+}
