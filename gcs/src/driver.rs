@@ -144,8 +144,21 @@ impl StationDriver {
         links: impl FnOnce() -> Vec<LinkStats>,
     ) -> anyhow::Result<Vec<Outbound>> {
         self.begin_if_ready(now)?;
+        let outgoing = self.station.poll(now);
+        let out = self.send(outgoing, unix_micros)?;
+        self.outputs.record(&mut self.station)?;
+        self.once_a_second(now, links)?;
+        Ok(out)
+    }
+
+    /// Frames, signs and logs `outgoing`, returning where each frame goes.
+    fn send(
+        &mut self,
+        outgoing: Vec<crate::ground::Outgoing>,
+        unix_micros: u64,
+    ) -> anyhow::Result<Vec<Outbound>> {
         let mut out = Vec::new();
-        for o in self.station.poll(now) {
+        for o in outgoing {
             if !self.framer.signs() {
                 let bytes = self.framer.frame(&o.message, unix_micros);
                 self.route(o.target_system, bytes, unix_micros, &mut out)?;
@@ -163,7 +176,16 @@ impl StationDriver {
                 self.route(id, bytes, unix_micros, &mut out)?;
             }
         }
-        self.outputs.record(&mut self.station)?;
+        Ok(out)
+    }
+
+    /// Once a second: flushes the files, logs changed drop counters, warns of overload and
+    /// prints the status table.
+    fn once_a_second(
+        &mut self,
+        now: f64,
+        links: impl FnOnce() -> Vec<LinkStats>,
+    ) -> anyhow::Result<()> {
         if now >= self.next_second {
             self.next_second += 1.0;
             self.outputs.flush()?;
@@ -193,7 +215,36 @@ impl StationDriver {
                 );
             }
         }
+        Ok(())
+    }
+
+    /// Ends the formation at `now`: from now on [`StationDriver::poll_exit`] puts every
+    /// vehicle in HOLD, until [`StationDriver::exit_done`] (every vehicle answered, or the
+    /// commander's bounded wait is over).
+    pub fn begin_exit(&mut self, now: f64) -> anyhow::Result<()> {
+        self.station.begin_exit(now);
+        self.outputs.event(&format!(
+            "{now:.3} exit: HOLD to every vehicle, waiting up to {:.1} s for the answers",
+            self.station.commander().exit_wait()
+        ))
+    }
+
+    /// The exit's frames due at `now` (see [`StationDriver::begin_exit`]).
+    pub fn poll_exit(&mut self, now: f64, unix_micros: u64) -> anyhow::Result<Vec<Outbound>> {
+        let outgoing = self.station.poll_exit(now);
+        let out = self.send(outgoing, unix_micros)?;
+        self.outputs.record(&mut self.station)?;
         Ok(out)
+    }
+
+    /// True once the exit is over (see [`StationDriver::begin_exit`]).
+    pub fn exit_done(&self, now: f64) -> bool {
+        self.station.exit_done(now)
+    }
+
+    /// Station time by which [`StationDriver::poll_exit`] must be called again.
+    pub fn exit_deadline(&self) -> f64 {
+        self.station.commander().next_deadline()
     }
 
     /// Logs `bytes` as sent and queues them for every route to `target_system`.
@@ -216,12 +267,12 @@ impl StationDriver {
     }
 
     fn begin_if_ready(&mut self, now: f64) -> anyhow::Result<()> {
-        if self.station.begun() || !(self.station.all_up() || now >= self.wait) {
+        if self.station.begun() || !(self.station.fleet_ready() || now >= self.wait) {
             return Ok(());
         }
-        if !self.station.all_up() {
+        if !self.station.fleet_ready() {
             tracing::warn!(
-                "starting without every vehicle up after waiting {} s",
+                "starting without every vehicle up and armed in FORMATION after waiting {} s",
                 self.wait
             );
         }

@@ -10,6 +10,7 @@
 //! the first follower setpoints, sent during `[-r, 0)`, land at `t = 0` just as the
 //! simulation world's predictions in flight do.
 
+use crate::commander::{CommandEvent, Commander};
 use crate::config::Scenario;
 use crate::metrics::{FollowerRow, Measure, Summary, Trace, TraceRow};
 use crate::predictor::PredictorKind;
@@ -18,7 +19,7 @@ use crate::station::FormationManager;
 use nalgebra::{Vector2, Vector4};
 use proto::contract::{
     telemetry_time_ms, timesync_request, timesync_rtt, Heartbeat, TargetSetpoint,
-    TelemetryAssembler, VehicleStatus, VehicleTelemetry, HEARTBEAT_RATE_HZ,
+    TelemetryAssembler, VehicleStatus, VehicleTelemetry, GCS_COMPONENT_ID, HEARTBEAT_RATE_HZ,
 };
 use proto::frame::RawFrame;
 use proto::signing::{Rejections, Verifier};
@@ -266,6 +267,8 @@ pub enum StationEvent {
     LeaderStale,
     /// The leader's telemetry is fresh again.
     LeaderFresh,
+    /// The command handshake with a vehicle moved on ([`crate::commander`]).
+    Command(u8, CommandEvent),
 }
 
 /// A message to send and who it is for (0 = everyone).
@@ -306,6 +309,8 @@ pub struct GroundStation {
     leader_fresh: bool,
     /// How late the ticks ran.
     load: LoopLoad,
+    /// Arms the vehicles and puts them in FORMATION, and in HOLD on exit.
+    commander: Commander,
 }
 
 /// How well the ground station keeps up: how late its formation ticks ran against their
@@ -374,6 +379,14 @@ impl GroundStation {
             verifier: None,
             leader_fresh: true,
             load: LoopLoad::default(),
+            commander: Commander::new(scenario.robots().map(|r| {
+                let delay = if r.system_id == scenario.leader.system_id {
+                    0.0
+                } else {
+                    scenario.delay
+                };
+                (r.system_id, delay)
+            })),
             scenario: scenario.clone(),
         }
     }
@@ -435,6 +448,55 @@ impl GroundStation {
     pub fn next_deadline(&self) -> f64 {
         self.next_tick
             .map_or(self.next_heartbeat, |t| t.min(self.next_heartbeat))
+            .min(self.commander.next_deadline())
+    }
+
+    /// The command handshake with every vehicle.
+    pub fn commander(&self) -> &Commander {
+        &self.commander
+    }
+
+    /// True when every vehicle of the scenario is up and the handshake with each is over
+    /// (ready, refused, or in an operator's hands): the scenario may begin.
+    pub fn fleet_ready(&self) -> bool {
+        self.all_up() && self.commander.settled()
+    }
+
+    /// Ends the formation at `now` and puts every vehicle in HOLD: from now on
+    /// [`GroundStation::poll_exit`] sends the HOLD commands, until [`GroundStation::exit_done`].
+    pub fn begin_exit(&mut self, now: f64) {
+        self.commander.begin_exit(now);
+    }
+
+    /// The exit's HOLD commands due at `now` (no heartbeat, no setpoint: the formation is
+    /// over).
+    pub fn poll_exit(&mut self, now: f64) -> Vec<Outgoing> {
+        let out = self.commands(now);
+        self.take_command_events();
+        out
+    }
+
+    /// True once every vehicle answered the exit's HOLD or its wait is over.
+    pub fn exit_done(&self, now: f64) -> bool {
+        self.commander.exit_done(now)
+    }
+
+    /// The commander's commands due at `now`.
+    fn commands(&mut self, now: f64) -> Vec<Outgoing> {
+        self.commander
+            .poll(now)
+            .into_iter()
+            .map(|(target_system, message)| Outgoing {
+                target_system,
+                message,
+            })
+            .collect()
+    }
+
+    fn take_command_events(&mut self) {
+        for (at, id, e) in self.commander.take_events() {
+            self.events.push((at, StationEvent::Command(id, e)));
+        }
     }
 
     /// Scenario time at station time `now`, once begun.
@@ -480,6 +542,22 @@ impl GroundStation {
             }
         }
         match frame.decode() {
+            Ok(MavMessage::COMMAND_ACK(ack)) => {
+                // The crate decodes no extension fields; the ACK's target (the sender it
+                // answers) is read from the payload, so another tool's ACKs are not ours.
+                let p = frame.payload();
+                let target = (p.get(8).copied(), p.get(9).copied());
+                let ours = match target {
+                    (Some(s), Some(c)) => s == self.cfg.system_id && c == GCS_COMPONENT_ID,
+                    _ => true,
+                };
+                self.handle_message(now, sysid, &MavMessage::COMMAND_ACK(ack.clone()));
+                if ours && self.vehicles.contains_key(&sysid) {
+                    self.commander.on_ack(now, sysid, ack.command, ack.result);
+                    self.take_command_events();
+                }
+                self.vehicles.contains_key(&sysid)
+            }
             Ok(msg) => {
                 self.handle_message(now, sysid, &msg);
                 self.vehicles.contains_key(&sysid)
@@ -509,6 +587,10 @@ impl GroundStation {
                         self.events.push((now, StationEvent::Mode(sysid, status)));
                     }
                     entry.status = Some(status);
+                    self.commander.on_heartbeat(now, sysid, status);
+                    for (at, id, e) in self.commander.take_events() {
+                        self.events.push((at, StationEvent::Command(id, e)));
+                    }
                 }
                 match entry.state {
                     LinkState::Waiting => self.events.push((now, StationEvent::Joined(sysid))),
@@ -548,6 +630,7 @@ impl GroundStation {
                         entry.telemetry = None;
                         entry.lag = TelemetryLag::default();
                         self.events.push((now, StationEvent::Restarted(sysid)));
+                        self.commander.on_restart(now, sysid);
                     } else if t_new < old.time_boot_ms {
                         entry.drops.stale += 1;
                     }
@@ -585,6 +668,8 @@ impl GroundStation {
             });
             self.update_link_states(now);
         }
+        out.extend(self.commands(now));
+        self.take_command_events();
         while let Some(tick) = self.next_tick.filter(|t| *t <= now) {
             self.load.tick(now - tick, self.cfg.setpoint_period);
             self.tick_index += 1;

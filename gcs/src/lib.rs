@@ -3,10 +3,12 @@
 //! - [`predictor`]: the leader-state predictors (eq. 17-19) with sliding-sum windows.
 //! - [`formation`]: the followers' offsets over time.
 //! - [`station`]: the formation logic the ground station runs, shared by simulation and network.
+//! - [`commander`]: arms the vehicles and puts them in FORMATION mode by command, HOLD on exit.
 //! - [`config`]: the scenario files and their validation.
 //! - [`world`]: the closed loop on virtual time (ground station, vehicles, delay line).
 //! - [`metrics`], [`report`], [`plot`]: the summary, its CSV/JSON/table forms and the figures.
 
+pub mod commander;
 pub mod config;
 pub mod driver;
 pub mod fleet;

@@ -227,6 +227,11 @@ pub async fn run(
         }
     }
     .await;
+    // The run is over: every vehicle is put in HOLD, with a bounded wait for the answers.
+    let result = match result {
+        Ok(()) => hold_on_exit(&mut driver, &senders, &mut receivers, clock).await,
+        Err(e) => Err(e),
+    };
     // Whatever happened above, the logs are flushed before anything else can fail.
     let flushed = driver.flush();
     result?;
@@ -236,6 +241,41 @@ pub async fn run(
     drop(receivers);
     let now = secs(Instant::now());
     driver.finish(now, &stats, serde_json::Map::new(), interrupted)
+}
+
+/// The exit: HOLD to every vehicle, retried, taking in the answers, until each answered or
+/// the commander's wait (a couple of seconds) is over.
+async fn hold_on_exit(
+    driver: &mut StationDriver,
+    senders: &[TransportSender],
+    receivers: &mut Receivers,
+    clock: Instant,
+) -> anyhow::Result<()> {
+    let secs = |at: Instant| at.saturating_duration_since(clock).as_secs_f64();
+    driver.begin_exit(secs(Instant::now()))?;
+    loop {
+        let now = secs(Instant::now());
+        for o in driver.poll_exit(now, unix_micros_now())? {
+            send(senders, &o);
+        }
+        if driver.exit_done(now) {
+            return Ok(());
+        }
+        let wake = clock + Duration::from_secs_f64(driver.exit_deadline().clamp(0.0, 1e6));
+        tokio::select! {
+            _ = tokio::time::sleep_until(wake.into()) => {}
+            got = receivers.rx.recv() => {
+                let Some(first) = got else { return Ok(()) };
+                let mut batch = vec![first];
+                while let Ok(more) = receivers.rx.try_recv() {
+                    batch.push(more);
+                }
+                for (link, at, frame, from) in batch {
+                    driver.receive(secs(at), unix_micros_now(), link, &frame, from)?;
+                }
+            }
+        }
+    }
 }
 
 /// Opens `endpoint` for the ground station.

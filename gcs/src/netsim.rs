@@ -168,6 +168,8 @@ pub struct NetWorld {
     links: Vec<Vec<u8>>,
     vehicles: Vec<SimVehicle>,
     scratch: Vec<Vec<u8>>,
+    /// True once the run ended and the ground station puts the vehicles in HOLD.
+    exiting: bool,
 }
 
 impl std::fmt::Debug for NetWorld {
@@ -242,6 +244,7 @@ impl NetWorld {
             links,
             vehicles,
             scratch: Vec::new(),
+            exiting: false,
         })
     }
 
@@ -293,7 +296,17 @@ impl NetWorld {
 
     /// Virtual time of the ground station's next deadline [µs], rounded up.
     fn station_deadline(&self) -> u64 {
-        self.station_origin + (self.driver.next_deadline() * 1e6).ceil().max(0.0) as u64
+        let at = self.driver_deadline();
+        self.station_origin + (at * 1e6).ceil().clamp(0.0, 1e15) as u64
+    }
+
+    /// The driver's next deadline [s, station clock]: its formation's, or the exit's.
+    fn driver_deadline(&self) -> f64 {
+        if self.exiting {
+            self.driver.exit_deadline()
+        } else {
+            self.driver.next_deadline()
+        }
     }
 
     /// Stops vehicle `sysid` at once, as `kill -9` would: it sends nothing more and what is
@@ -411,7 +424,11 @@ impl NetWorld {
     fn poll_station(&mut self, now: f64) -> anyhow::Result<()> {
         let unix = self.unix();
         let vehicles = &self.vehicles;
-        let outs = self.driver.poll(now, unix, || Self::link_stats(vehicles))?;
+        let outs = if self.exiting {
+            self.driver.poll_exit(now, unix)?
+        } else {
+            self.driver.poll(now, unix, || Self::link_stats(vehicles))?
+        };
         let at = Duration::from_micros(self.now_us);
         for o in outs {
             debug_assert_eq!(o.dest, Dest::Remote, "simulated links are point to point");
@@ -450,16 +467,19 @@ impl NetWorld {
             // the clock reaches that microsecond, whatever the rounding.
             let due = self.station_deadline() <= self.now_us;
             let now = if due {
-                self.station_now().max(self.driver.next_deadline())
+                self.station_now().max(self.driver_deadline())
             } else {
                 self.station_now()
             };
-            if self.driver.finished(now) {
+            if !self.exiting && self.driver.finished(now) {
                 return Ok(());
             }
             if due {
                 self.poll_station(now)?;
                 self.deliver_due()?;
+            }
+            if self.exiting && self.driver.exit_done(now) {
+                return Ok(());
             }
             let next = self.next_event();
             if next > until {
@@ -482,9 +502,16 @@ impl NetWorld {
         world.finish()
     }
 
-    /// Ends the run now and writes the reports. `vehicles.json` also holds what only the
-    /// world can see: each vehicle's own counters and each link's.
-    pub fn finish(self) -> anyhow::Result<NetWorldOutcome> {
+    /// Ends the run now, as `gcs up` does: the ground station puts every vehicle in HOLD and
+    /// waits (on virtual time, the vehicles and links running on) until each answered or the
+    /// commander's bounded wait is over; then it writes the reports. `vehicles.json` also
+    /// holds what only the world can see: each vehicle's own counters and each link's.
+    pub fn finish(mut self) -> anyhow::Result<NetWorldOutcome> {
+        let end = self.station_now();
+        let finished = self.driver.finished(end);
+        self.exiting = true;
+        self.driver.begin_exit(end)?;
+        self.run_until(Duration::MAX)?;
         let now = self.station_now();
         let mut sides = BTreeMap::new();
         let mut links = BTreeMap::new();
@@ -558,7 +585,7 @@ impl NetWorld {
                 .collect::<serde_json::Map<_, _>>()),
         );
         let stats = Self::link_stats(&self.vehicles);
-        let interrupted = !self.driver.finished(now);
+        let interrupted = !finished;
         let net = self.driver.finish(now, &stats, extra, interrupted)?;
         Ok(NetWorldOutcome {
             net,

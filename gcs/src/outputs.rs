@@ -4,6 +4,7 @@
 //! end `summary.json`, `vehicles.json` and the figures. Also the once-a-second status table.
 //! Times come in from the caller: the tlog's timestamps are whatever clock the shell runs on.
 
+use crate::commander::{CommandEvent, ExitResult, Phase, VehicleCommand};
 use crate::config::Scenario;
 use crate::ground::{Drops, GroundStation, LinkState, LoopLoad, Role, StationEvent, TelemetryLag};
 use crate::metrics::Summary;
@@ -41,6 +42,8 @@ pub struct VehicleReport {
     pub drops: Drops,
     /// How far its telemetry fell behind its own clock [s].
     pub lag: TelemetryLag,
+    /// The command handshake: phase, tries, last answer, the exit's HOLD.
+    pub command: Option<VehicleCommand>,
 }
 
 /// What a networked run produced.
@@ -236,6 +239,29 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
             format!("{at:.3} leader stale: followers get no setpoints")
         }
         StationEvent::LeaderFresh => format!("{at:.3} leader fresh again"),
+        StationEvent::Command(id, e) => {
+            let what = match e {
+                CommandEvent::Ready(n) => {
+                    format!("armed in FORMATION after {n} tries")
+                }
+                CommandEvent::Refused(order, result) => {
+                    format!("REFUSED {}: {result}", order.name())
+                }
+                CommandEvent::NoAnswer(n) => {
+                    format!("NO ANSWER to mode/arm after {n} tries (still trying)")
+                }
+                CommandEvent::Operator(s) => format!(
+                    "changed by an operator to {}: reported, not undone",
+                    s.label()
+                ),
+                CommandEvent::Rejoined => "back armed in FORMATION".to_string(),
+                CommandEvent::Exit(ExitResult::Accepted) => "exit HOLD acknowledged".into(),
+                CommandEvent::Exit(ExitResult::Refused) => "exit HOLD REFUSED".into(),
+                CommandEvent::Exit(ExitResult::NoAnswer)
+                | CommandEvent::Exit(ExitResult::Pending) => "exit HOLD NO ANSWER".into(),
+            };
+            format!("{at:.3} command sysid={id} {what}")
+        }
     }
 }
 
@@ -270,6 +296,7 @@ fn vehicle_reports(
                     reconnects: v.reconnects,
                     drops: v.drops,
                     lag: v.lag,
+                    command: station.commander().vehicles().get(id).cloned(),
                 },
             )
         })
@@ -333,6 +360,27 @@ pub fn role_name(role: Role) -> String {
     }
 }
 
+/// The status table's mode column: what the heartbeat says, and how the command handshake
+/// stands unless it is done (`disarmed arming#2`, `hold REFUSED`, `disarmed NO ANSWER#5`,
+/// `hold operator`), or how the exit's HOLD went.
+pub fn mode_cell(label: &str, command: Option<&VehicleCommand>) -> String {
+    let Some(c) = command else {
+        return label.to_string();
+    };
+    let suffix = match (c.exit, c.phase) {
+        (Some(ExitResult::Pending), _) => format!(" exit#{}", c.attempts),
+        (Some(ExitResult::Accepted), _) => " exit-ok".to_string(),
+        (Some(ExitResult::Refused), _) => " exit-REFUSED".to_string(),
+        (Some(ExitResult::NoAnswer), _) => " exit-NO-ANSWER".to_string(),
+        (None, Phase::Waiting | Phase::Ready) => String::new(),
+        (None, Phase::Commanding) => format!(" arming#{}", c.attempts),
+        (None, Phase::Refused) => " REFUSED".to_string(),
+        (None, Phase::NoAnswer) => format!(" NO-ANSWER#{}", c.attempts),
+        (None, Phase::Operator) => " operator".to_string(),
+    };
+    format!("{label}{suffix}")
+}
+
 /// The status table, as printed once a second: per vehicle its link, mode, message rate,
 /// measured round trip, formation error and dropped frames; then the per-link parser
 /// counters and the drops that name no vehicle.
@@ -343,7 +391,7 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
             format!("t = {t:6.2} s")
         });
     let mut s = format!(
-        "{t}  predictor {}\n{:<6} {:<10} {:<8} {:<9} {:>8} {:>9} {:>12}  drops\n",
+        "{t}  predictor {}\n{:<6} {:<10} {:<8} {:<22} {:>8} {:>9} {:>12}  drops\n",
         station.predictor(),
         "sysid",
         "role",
@@ -354,7 +402,10 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
         "form err [m]"
     );
     for (id, v) in station.vehicles() {
-        let mode = v.status.map_or("-", |m| m.label());
+        let mode = mode_cell(
+            v.status.map_or("-", |m| m.label()),
+            station.commander().vehicles().get(id),
+        );
         let rtt = v.rtt.map_or("-".to_string(), |r| format!("{:.1}", r * 1e3));
         let err = match v.role {
             Role::Follower(i) => station
@@ -363,7 +414,7 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
             Role::Leader => "-".to_string(),
         };
         s.push_str(&format!(
-            "{:<6} {:<10} {:<8} {:<9} {:>8.1} {:>9} {:>12}  {}\n",
+            "{:<6} {:<10} {:<8} {:<22} {:>8.1} {:>9} {:>12}  {}\n",
             id,
             role_name(v.role),
             v.state().name(),
