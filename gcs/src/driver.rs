@@ -12,7 +12,7 @@ use crate::config::Scenario;
 use crate::ground::{GroundStation, StationConfig};
 use crate::outputs::{status_table, LinkStats, NetOutcome, RunOutputs};
 use crate::predictor::PredictorKind;
-use crate::router::{Dest, Router};
+use crate::router::{tool_relay, Dest, Router, ToolRelayStats};
 use proto::contract::GCS_COMPONENT_ID;
 use proto::frame::RawFrame;
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
@@ -60,6 +60,8 @@ pub struct StationDriver {
     /// The scenario's vehicles, leader first.
     vehicle_ids: Vec<u8>,
     warned_overload: bool,
+    /// What the tools on the forward endpoints sent, and what was relayed.
+    tools: ToolRelayStats,
 }
 
 impl StationDriver {
@@ -82,6 +84,7 @@ impl StationDriver {
             next_second: 1.0,
             vehicle_ids: cfg.scenario.robots().map(|r| r.system_id).collect(),
             warned_overload: false,
+            tools: ToolRelayStats::default(),
         }
     }
 
@@ -111,6 +114,39 @@ impl StationDriver {
             self.router.learn(sysid, link, from);
         }
         Ok(())
+    }
+
+    /// One frame from a tool on a forward endpoint (MAVProxy, QGroundControl): a command or
+    /// parameter message for a vehicle of the fleet (or all of them) is relayed byte for byte
+    /// on that vehicle's route and logged; everything else (setpoints included) goes nowhere.
+    /// Both are counted ([`StationDriver::tool_stats`]). The frame is not the core's business:
+    /// it is neither taken as telemetry nor a route to learn. The vehicle's answer comes back
+    /// as any of its frames, and the forward tap copies it to the tools.
+    pub fn from_tool(
+        &mut self,
+        unix_micros: u64,
+        frame: &RawFrame,
+    ) -> anyhow::Result<Vec<Outbound>> {
+        let fate = tool_relay(frame, &self.vehicle_ids);
+        self.tools.count(frame, fate);
+        let mut out = Vec::new();
+        if let Ok(target) = fate {
+            // Logged, but not tapped: the tool does not need its own frame back.
+            self.outputs.log_frame(unix_micros, frame.bytes())?;
+            for r in self.router.routes(target) {
+                out.push(Outbound {
+                    link: r.link,
+                    dest: r.dest,
+                    bytes: frame.bytes().to_vec(),
+                });
+            }
+        }
+        Ok(out)
+    }
+
+    /// What the tools sent and what became of it.
+    pub fn tool_stats(&self) -> &ToolRelayStats {
+        &self.tools
     }
 
     /// Notes that `frames` received frames waited to be taken in at once.
@@ -208,11 +244,17 @@ impl StationDriver {
             if self.status {
                 // A closed stderr must not stop the formation.
                 use std::io::Write as _;
-                let _ = write!(
-                    std::io::stderr(),
-                    "{}",
-                    status_table(&self.station, now, &stats)
-                );
+                let mut table = status_table(&self.station, now, &stats);
+                let t = &self.tools;
+                if t.relayed + t.not_relayed() > 0 {
+                    table.push_str(&format!(
+                        "tools: relayed {} {:?}, not relayed {}\n",
+                        t.relayed,
+                        t.relayed_by_message,
+                        t.not_relayed()
+                    ));
+                }
+                let _ = write!(std::io::stderr(), "{table}");
             }
         }
         Ok(())
@@ -296,6 +338,8 @@ impl StationDriver {
         extra: serde_json::Map<String, serde_json::Value>,
         interrupted: bool,
     ) -> anyhow::Result<NetOutcome> {
+        let mut extra = extra;
+        extra.insert("tools".into(), serde_json::to_value(&self.tools)?);
         self.outputs.finish(
             &self.station,
             now,

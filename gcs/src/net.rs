@@ -36,7 +36,8 @@ pub struct NetConfig {
     pub station: StationConfig,
     /// Output folder for the tlog, CSVs, summary and figures.
     pub out: PathBuf,
-    /// Copy every frame, both directions, to these endpoints.
+    /// Copy every frame, both directions, to these endpoints, and relay the commands and
+    /// parameter requests that tools there send to the vehicles they address.
     pub forward: Vec<Endpoint>,
     /// Start the scenario after this long even if not every vehicle is up.
     pub wait: Duration,
@@ -147,7 +148,8 @@ impl Drop for Receivers {
 }
 
 /// Opens the forwarding targets and returns them with a tap that copies every logged frame
-/// to each (a target that is not listening must not stop the formation).
+/// to each (a target that is not listening must not stop the formation). The targets are
+/// received from too: tools there send commands and parameter requests back.
 async fn open_forwards(
     endpoints: &[Endpoint],
 ) -> anyhow::Result<(Vec<Transport>, crate::outputs::FrameTap)> {
@@ -191,7 +193,16 @@ pub async fn run(
     let links: Vec<Vec<u8>> = attachments.iter().map(|a| a.vehicles.clone()).collect();
     let mut driver = StationDriver::new(&cfg.driver(), &links, outputs);
     let senders: Vec<TransportSender> = attachments.iter().map(|a| a.transport.sender()).collect();
-    let mut receivers = Receivers::spawn(attachments.into_iter().map(|a| a.transport).collect());
+    // The forward endpoints are received from too, after the vehicles' links: link indices
+    // from `vehicle_links` on are tools.
+    let vehicle_links = attachments.len();
+    let mut receivers = Receivers::spawn(
+        attachments
+            .into_iter()
+            .map(|a| a.transport)
+            .chain(forwards)
+            .collect(),
+    );
 
     let clock = Instant::now();
     let secs = |at: Instant| at.saturating_duration_since(clock).as_secs_f64();
@@ -220,6 +231,12 @@ pub async fn run(
                     }
                     driver.note_backlog(batch.len());
                     for (link, at, frame, from) in batch {
+                        if link >= vehicle_links {
+                            for o in driver.from_tool(unix_micros_now(), &frame)? {
+                                send(&senders, &o);
+                            }
+                            continue;
+                        }
                         driver.receive(secs(at), unix_micros_now(), link, &frame, from)?;
                     }
                 }
@@ -229,14 +246,13 @@ pub async fn run(
     .await;
     // The run is over: every vehicle is put in HOLD, with a bounded wait for the answers.
     let result = match result {
-        Ok(()) => hold_on_exit(&mut driver, &senders, &mut receivers, clock).await,
+        Ok(()) => hold_on_exit(&mut driver, &senders, &mut receivers, vehicle_links, clock).await,
         Err(e) => Err(e),
     };
     // Whatever happened above, the logs are flushed before anything else can fail.
     let flushed = driver.flush();
     result?;
     flushed?;
-    drop(forwards);
     let stats = receivers.link_stats();
     drop(receivers);
     let now = secs(Instant::now());
@@ -249,6 +265,7 @@ async fn hold_on_exit(
     driver: &mut StationDriver,
     senders: &[TransportSender],
     receivers: &mut Receivers,
+    vehicle_links: usize,
     clock: Instant,
 ) -> anyhow::Result<()> {
     let secs = |at: Instant| at.saturating_duration_since(clock).as_secs_f64();
@@ -270,7 +287,8 @@ async fn hold_on_exit(
                 while let Ok(more) = receivers.rx.try_recv() {
                     batch.push(more);
                 }
-                for (link, at, frame, from) in batch {
+                // Tools are not relayed to during the exit: the vehicles are being stopped.
+                for (link, at, frame, from) in batch.into_iter().filter(|r| r.0 < vehicle_links) {
                     driver.receive(secs(at), unix_micros_now(), link, &frame, from)?;
                 }
             }

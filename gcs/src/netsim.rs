@@ -343,6 +343,22 @@ impl NetWorld {
         self.station_receives(i, bytes)
     }
 
+    /// Hands `bytes` to the ground station now as if they came from a tool on a forward
+    /// endpoint (MAVProxy, say): commands and parameter requests for the fleet are relayed
+    /// down the addressed vehicle's link, everything else is counted and goes nowhere.
+    pub fn deliver_from_tool(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
+        let unix = self.unix();
+        let mut parser = FrameParser::new();
+        parser.push(bytes);
+        let at = Duration::from_micros(self.now_us);
+        for frame in parser.finish() {
+            for o in self.driver.from_tool(unix, &frame)? {
+                self.vehicles[o.link].down.push(at, o.bytes);
+            }
+        }
+        Ok(())
+    }
+
     fn unix(&self) -> u64 {
         EPOCH_UNIX_MICROS + self.now_us
     }

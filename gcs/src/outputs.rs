@@ -130,6 +130,13 @@ impl RunOutputs {
         Ok(())
     }
 
+    /// Logs one frame in the tlog only, not handing it to the tap.
+    pub fn log_frame(&mut self, unix_micros: u64, bytes: &[u8]) -> anyhow::Result<()> {
+        self.tlog
+            .write(unix_micros, bytes)
+            .context("writing the tlog")
+    }
+
     /// One line of the event log.
     pub fn event(&mut self, line: &str) -> anyhow::Result<()> {
         writeln!(self.events, "{line}").context("writing the event log")

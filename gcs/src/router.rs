@@ -5,9 +5,96 @@
 //! learnt only from frames the ground-station core accepted, so a forged frame cannot
 //! redirect a vehicle's setpoints. The transports themselves do not route: they send where
 //! they are told.
+//!
+//! Tools on the `--forward` endpoints (MAVProxy, QGroundControl) talk back: [`tool_relay`]
+//! decides which of their frames go on to a vehicle (commands and parameter requests, byte
+//! for byte) and [`ToolRelayStats`] counts what was relayed and what was not.
 
+use proto::frame::RawFrame;
+use serde::Serialize;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
+
+/// The messages a tool may send on to a vehicle, by MAVLink message id: what MAVProxy's
+/// `mode`, `arm`, `param fetch` and `param set` and QGroundControl's equivalents send.
+pub const TOOL_MESSAGES: [(u32, &str); 6] = [
+    (11, "SET_MODE"),
+    (20, "PARAM_REQUEST_READ"),
+    (21, "PARAM_REQUEST_LIST"),
+    (23, "PARAM_SET"),
+    (75, "COMMAND_INT"),
+    (76, "COMMAND_LONG"),
+];
+
+/// Why a tool's frame was not relayed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NotRelayed {
+    /// A message tools may not send on (setpoints, heartbeats, REQUEST_DATA_STREAM, ...).
+    Message,
+    /// Addressed to a system that is not a vehicle of the fleet.
+    NotForFleet,
+    /// Its payload does not decode.
+    Undecodable,
+}
+
+/// Whether a frame from a tool goes on to the fleet: `Ok(target)` for a command or parameter
+/// message addressed to a vehicle of `fleet` (or to every vehicle, 0).
+pub fn tool_relay(frame: &RawFrame, fleet: &[u8]) -> Result<u8, NotRelayed> {
+    if !TOOL_MESSAGES.iter().any(|(id, _)| *id == frame.msgid()) {
+        return Err(NotRelayed::Message);
+    }
+    frame.decode().map_err(|_| NotRelayed::Undecodable)?;
+    let target = frame.target_system();
+    if target == 0 || fleet.contains(&target) {
+        Ok(target)
+    } else {
+        Err(NotRelayed::NotForFleet)
+    }
+}
+
+/// What the tools sent and what became of it.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct ToolRelayStats {
+    /// Frames relayed to a vehicle (a broadcast counts once).
+    pub relayed: u64,
+    /// Relayed frames by message name.
+    pub relayed_by_message: BTreeMap<&'static str, u64>,
+    /// Relayed frames by target system id (0: every vehicle).
+    pub relayed_by_target: BTreeMap<u8, u64>,
+    /// Not relayed: messages tools may not send on, by message id.
+    pub not_relayed_by_msgid: BTreeMap<u32, u64>,
+    /// Not relayed: a command or parameter message for a system outside the fleet.
+    pub not_for_fleet: u64,
+    /// Not relayed: did not decode.
+    pub undecodable: u64,
+}
+
+impl ToolRelayStats {
+    /// Counts the fate of `frame`.
+    pub fn count(&mut self, frame: &RawFrame, fate: Result<u8, NotRelayed>) {
+        match fate {
+            Ok(target) => {
+                self.relayed += 1;
+                let name = TOOL_MESSAGES
+                    .iter()
+                    .find(|(id, _)| *id == frame.msgid())
+                    .map_or("?", |(_, n)| n);
+                *self.relayed_by_message.entry(name).or_default() += 1;
+                *self.relayed_by_target.entry(target).or_default() += 1;
+            }
+            Err(NotRelayed::Message) => {
+                *self.not_relayed_by_msgid.entry(frame.msgid()).or_default() += 1
+            }
+            Err(NotRelayed::NotForFleet) => self.not_for_fleet += 1,
+            Err(NotRelayed::Undecodable) => self.undecodable += 1,
+        }
+    }
+
+    /// Frames not relayed, for every reason.
+    pub fn not_relayed(&self) -> u64 {
+        self.not_relayed_by_msgid.values().sum::<u64>() + self.not_for_fleet + self.undecodable
+    }
+}
 
 /// Where on a link a frame goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -108,6 +195,73 @@ impl Router {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proto::contract::{Heartbeat, TargetSetpoint};
+    use proto::dialect::{
+        MavCmd, MavParamType, COMMAND_LONG_DATA, PARAM_REQUEST_LIST_DATA, PARAM_SET_DATA,
+    };
+    use proto::frame::encode_v2;
+    use proto::MavMessage;
+
+    #[test]
+    fn tools_may_send_commands_and_parameter_requests_to_the_fleet_only() {
+        let frame = |m: &MavMessage| RawFrame::parse(&encode_v2(m, 255, 230, 0)).unwrap();
+        let command = |target| {
+            frame(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                param1: 1.0,
+                target_system: target,
+                target_component: 1,
+                ..COMMAND_LONG_DATA::default()
+            }))
+        };
+        let fleet = [1, 2, 3];
+        let mut stats = ToolRelayStats::default();
+        let cases = [
+            (command(2), Ok(2)),
+            (command(0), Ok(0)),
+            (command(9), Err(NotRelayed::NotForFleet)),
+            (
+                frame(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                    target_system: 3,
+                    target_component: 1,
+                })),
+                Ok(3),
+            ),
+            (
+                frame(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+                    param_value: 1.0,
+                    target_system: 1,
+                    target_component: 1,
+                    param_id: "STA_K1_1".into(),
+                    param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+                })),
+                Ok(1),
+            ),
+            // A setpoint from a tool never reaches a vehicle, nor does its heartbeat.
+            (
+                frame(
+                    &TargetSetpoint {
+                        time_of_validity_ms: 0,
+                        target_system: 2,
+                        position: [5.0, 5.0],
+                        velocity: [0.0, 0.0],
+                    }
+                    .encode(),
+                ),
+                Err(NotRelayed::Message),
+            ),
+            (frame(&Heartbeat::Gcs.encode()), Err(NotRelayed::Message)),
+        ];
+        for (f, want) in cases {
+            let fate = tool_relay(&f, &fleet);
+            assert_eq!(fate, want, "{:?}", f.decode());
+            stats.count(&f, fate);
+        }
+        assert_eq!((stats.relayed, stats.not_relayed()), (4, 3));
+        assert_eq!(stats.relayed_by_message["COMMAND_LONG"], 2);
+        assert_eq!(stats.not_relayed_by_msgid[&84], 1);
+        assert_eq!(stats.relayed_by_target[&0], 1);
+    }
 
     fn addr(port: u16) -> SocketAddr {
         ([127, 0, 0, 1], port).into()
