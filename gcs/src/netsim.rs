@@ -329,6 +329,14 @@ impl NetWorld {
         v.origin = self.now_us;
     }
 
+    /// Like [`NetWorld::restart`], with its node configured anew by `change` first (another
+    /// ground-station id, say), for this and later restarts.
+    pub fn restart_with(&mut self, sysid: u8, change: impl FnOnce(&mut NodeConfig)) {
+        let i = self.index(sysid);
+        change(&mut self.vehicles[i].node_cfg);
+        self.restart(sysid);
+    }
+
     /// Hands `bytes` to vehicle `sysid` now, as if they reached its socket from elsewhere
     /// (an attacker on its network), bypassing its link.
     pub fn deliver_to_vehicle(&mut self, sysid: u8, bytes: &[u8]) {

@@ -459,6 +459,13 @@ fn late_and_restarted_followers_are_picked_up() {
     assert!((1.0..1.01).contains(&begin[0]), "began at {}", begin[0]);
     assert!(!event_times(dir, "joined sysid=3").is_empty());
     assert!(!event_times(dir, "restarted sysid=2").is_empty());
+    // Each incarnation booted disarmed and was armed by the station: follower 2 twice.
+    let armed = events_with(dir, "command sysid=2 armed in FORMATION");
+    assert!(armed.len() == 2 && armed[1] > 9.5, "{armed:?}");
+    assert_eq!(
+        events_with(dir, "command sysid=3 armed in FORMATION").len(),
+        1
+    );
     // The log is whole through the crash and the restart.
     let mut reader = TlogReader::open(dir.join("telemetry.tlog")).unwrap();
     let frames = reader.by_ref().map_while(Result::ok).count();
@@ -784,4 +791,149 @@ fn one_leader_sample_from_the_far_future_moves_no_prediction() {
     assert_eq!((d.future, d.stale), (4, 0), "{d:?}");
     let (a, c) = (attacked.net.summary, clean.net.summary);
     assert!(a.prediction_max < 1.5 * c.prediction_max, "{a:?} vs {c:?}");
+}
+
+/// Station times of the event-log lines that contain `what`.
+fn events_with(dir: &Path, what: &str) -> Vec<f64> {
+    std::fs::read_to_string(dir.join("events.log"))
+        .unwrap()
+        .lines()
+        .filter(|l| l.contains(what))
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect()
+}
+
+/// The label of the last `mode sysid=N` event.
+fn last_mode(dir: &Path, id: u8) -> String {
+    let needle = format!(" mode sysid={id} ");
+    std::fs::read_to_string(dir.join("events.log"))
+        .unwrap()
+        .lines()
+        .rev()
+        .find_map(|l| l.split_once(&needle).map(|(_, m)| m.to_string()))
+        .unwrap_or_default()
+}
+
+#[test]
+fn the_station_arms_the_fleet_in_formation_and_holds_it_on_finish() {
+    let cfg = signed("arming", 8.0);
+    let o = NetWorld::simulate(&cfg).unwrap();
+    let dir = &cfg.out;
+    // Every vehicle boots disarmed in HOLD and is armed by command, signed on its stream:
+    // the leader at once, the followers after their 0.4 s downlink; the first try does it.
+    for (id, bound) in [(1u8, 0.05), (2, 0.45), (3, 0.45)] {
+        let ready = events_with(
+            dir,
+            &format!("command sysid={id} armed in FORMATION after 1 tries"),
+        );
+        assert_eq!(ready.len(), 1, "vehicle {id}");
+        assert!(ready[0] < bound, "vehicle {id} armed at {} s", ready[0]);
+        let c = o.net.vehicles[&id].command.as_ref().unwrap();
+        assert_eq!((c.sessions, c.attempts), (1, 1), "vehicle {id}: {c:?}");
+    }
+    // The formation begins once the fleet is armed, and its first setpoints land on armed
+    // followers: none was wasted on a disarmed vehicle.
+    let begin = events_with(dir, "begin predictor=robust")[0];
+    assert!((0.4..0.5).contains(&begin), "began at {begin}");
+    for id in [2u8, 3] {
+        assert_eq!(
+            o.vehicles[&id].drops,
+            vehicle_sim::inbox::DropCounters::default(),
+            "{:?}",
+            o.vehicles[&id].drops
+        );
+    }
+    // On finish every vehicle is put in HOLD and acknowledges it, within the bound.
+    let exit = events_with(dir, "exit: HOLD to every vehicle")[0];
+    for id in [1u8, 2, 3] {
+        let acked = events_with(dir, &format!("command sysid={id} exit HOLD acknowledged"));
+        assert!(
+            acked.len() == 1 && acked[0] - exit < 1.0,
+            "vehicle {id}: exit at {exit}, {acked:?}"
+        );
+        assert_eq!(last_mode(dir, id), "hold", "vehicle {id}");
+        assert_eq!(
+            o.net.vehicles[&id].command.as_ref().unwrap().exit,
+            Some(gcs::commander::ExitResult::Accepted)
+        );
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// DO_SET_MODE HOLD from a tool on the forward path (MAVProxy's ids, 255:230).
+fn operator_hold(target: u8) -> Vec<u8> {
+    use proto::dialect::{MavCmd, COMMAND_LONG_DATA};
+    let msg = proto::MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        command: MavCmd::MAV_CMD_DO_SET_MODE,
+        param1: 1.0,
+        param2: 4.0,
+        target_system: target,
+        target_component: 1,
+        ..COMMAND_LONG_DATA::default()
+    });
+    encode_v2(&msg, 255, 230, 0)
+}
+
+#[test]
+fn an_operator_who_puts_a_follower_in_hold_is_reported_and_not_fought() {
+    let cfg = config("operator", paper(14.0), Vec::new());
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run_until(secs(6.0)).unwrap();
+    world.deliver_from_tool(&operator_hold(2)).unwrap();
+    // A setpoint from the tool goes nowhere.
+    world
+        .deliver_from_tool(&encode_v2(&lure(), 255, 230, 1))
+        .unwrap();
+    world.run_until(secs(13.0)).unwrap();
+    world.flush().unwrap();
+    let dir = &cfg.out;
+    let reported = events_with(dir, "command sysid=2 changed by an operator to hold");
+    assert_eq!(reported.len(), 1, "{reported:?}");
+    assert!((6.4..6.5).contains(&reported[0]), "{reported:?}");
+    // Still in HOLD at the end: the station sent it no command after the operator's.
+    assert_eq!(last_mode(dir, 2), "hold");
+    let commands_to_2 = TlogReader::open(dir.join("telemetry.tlog"))
+        .unwrap()
+        .map_while(Result::ok)
+        .filter(|r| r.unix_micros > EPOCH_UNIX_MICROS + 6_000_000)
+        .filter(|r| r.frame.msgid() == 76 && r.frame.target_system() == 2)
+        .map(|r| r.frame.compid())
+        .collect::<Vec<_>>();
+    assert_eq!(commands_to_2, vec![230], "only the operator's command");
+    let o = world.finish().unwrap();
+    let c = o.net.vehicles[&2].command.as_ref().unwrap();
+    assert_eq!(c.phase, gcs::commander::Phase::Operator);
+    // Follower 3 was not disturbed.
+    assert_eq!(
+        o.net.vehicles[&3].command.as_ref().unwrap().phase,
+        gcs::commander::Phase::Ready
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_follower_obeying_another_ground_station_is_reported_as_not_answering() {
+    let mut cfg = config("wrong-gcs", paper(10.0), Vec::new());
+    cfg.driver.wait = 3.0;
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.restart_with(3, |n| n.gcs_system_id = 200);
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    let dir = &cfg.out;
+    let c = o.net.vehicles[&3].command.as_ref().unwrap();
+    assert_eq!(c.phase, gcs::commander::Phase::NoAnswer, "{c:?}");
+    assert!(c.attempts >= 5 && c.last_result.is_none(), "{c:?}");
+    let silent = events_with(dir, "command sysid=3 NO ANSWER to mode/arm after 5 tries");
+    // Five tries 1.3 s apart, the first at once.
+    assert!(
+        silent.len() == 1 && (5.2..5.3).contains(&silent[0]),
+        "{silent:?}"
+    );
+    // The formation began without it once the wait was over, and it never moved.
+    let begin = events_with(dir, "begin predictor=robust");
+    assert!((3.0..3.01).contains(&begin[0]), "{begin:?}");
+    assert_eq!(last_mode(dir, 3), "disarmed");
+    assert!(o.vehicles[&3].drops.wrong_sender > 0);
+    assert!(events_with(dir, "command sysid=3 exit HOLD NO ANSWER").len() == 1);
+    let _ = std::fs::remove_dir_all(dir);
 }
