@@ -2,7 +2,9 @@
 //! loopback with ephemeral ports. Each child reports readiness with one `READY ...` line on
 //! stdout; its stderr goes to a log file in the output folder. Children are asked to exit with
 //! SIGTERM, killed if they do not, and get SIGTERM from the kernel if the ground station itself
-//! dies (PR_SET_PDEATHSIG), so none is ever orphaned.
+//! dies (PR_SET_PDEATHSIG), so none is ever orphaned. Each runs in a process group of its own,
+//! so a Ctrl-C meant for the ground station does not stop the vehicles before it has put them
+//! in HOLD.
 
 use anyhow::{bail, Context};
 use nix::sys::prctl::set_pdeathsig;
@@ -79,7 +81,10 @@ pub fn spawn_ready(
     cmd.args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
-        .stderr(log_file);
+        .stderr(log_file)
+        // A process group of its own: Ctrl-C in the terminal reaches the ground station only,
+        // which puts the vehicles in HOLD before it stops them.
+        .process_group(0);
     let die_with_parent = || set_pdeathsig(Signal::SIGTERM).map_err(std::io::Error::from);
     // SAFETY: the hook runs in the child between fork and exec, where only async-signal-safe
     // calls are allowed; it makes one prctl(2) system call and allocates nothing.

@@ -241,8 +241,17 @@ fn report(outcome: &NetOutcome, cfg_name: &str, predictor: PredictorKind, json: 
             let rtt = v
                 .rtt_mean
                 .map_or("-".to_string(), |r| format!("{:.1} ms", r * 1e3));
+            let command = v.command.as_ref().map_or("-".to_string(), |c| {
+                let exit = c.exit.map_or(String::new(), |e| {
+                    format!(
+                        ", exit HOLD {}",
+                        serde_json::json!(e).as_str().unwrap_or("?")
+                    )
+                });
+                format!("{} after {} tries{exit}", c.phase.name(), c.attempts)
+            });
             say!(
-                "sysid {id:>3} {:<10} link {:<7} received {:>7}  mean rtt {rtt}",
+                "sysid {id:>3} {:<10} link {:<7} received {:>7}  mean rtt {rtt}  command {command}",
                 v.role,
                 v.link,
                 v.received
