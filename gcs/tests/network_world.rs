@@ -862,16 +862,20 @@ fn the_station_arms_the_fleet_in_formation_and_holds_it_on_finish() {
 
 /// DO_SET_MODE HOLD from a tool on the forward path (MAVProxy's ids, 255:230).
 fn operator_hold(target: u8) -> Vec<u8> {
+    encode_v2(&hold_command(target), 255, 230, 0)
+}
+
+/// MAV_CMD_DO_SET_MODE HOLD for `target`, as MAVProxy's `mode HOLD` sends it.
+fn hold_command(target: u8) -> proto::MavMessage {
     use proto::dialect::{MavCmd, COMMAND_LONG_DATA};
-    let msg = proto::MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+    proto::MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
         command: MavCmd::MAV_CMD_DO_SET_MODE,
         param1: 1.0,
         param2: 4.0,
         target_system: target,
         target_component: 1,
         ..COMMAND_LONG_DATA::default()
-    });
-    encode_v2(&msg, 255, 230, 0)
+    })
 }
 
 #[test]
@@ -936,4 +940,34 @@ fn a_follower_obeying_another_ground_station_is_reported_as_not_answering() {
     assert!(o.vehicles[&3].drops.wrong_sender > 0);
     assert!(events_with(dir, "command sysid=3 exit HOLD NO ANSWER").len() == 1);
     let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn with_signing_a_tool_must_sign_with_the_fleet_key() {
+    let cfg = signed("tool-signing", 10.0);
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run_until(secs(5.0)).unwrap();
+    // Unsigned, as MAVProxy sends without `signing setup`: relayed, refused by the vehicle.
+    world.deliver_from_tool(&operator_hold(2)).unwrap();
+    // Signed with the fleet's key on a stream of the tool's own: obeyed.
+    let unix = EPOCH_UNIX_MICROS + world.now().as_micros() as u64;
+    let mut tool = Signer::new(SigningKey::from_passphrase("formation attack test"), 7);
+    world
+        .deliver_from_tool(&tool.encode_signed(&hold_command(3), 255, 230, 1, unix))
+        .unwrap();
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    assert_eq!(o.vehicles[&2].drops.signature.unsigned, 1);
+    let phase = |id: u8| o.net.vehicles[&id].command.as_ref().unwrap().phase;
+    assert_eq!(
+        phase(2),
+        gcs::commander::Phase::Ready,
+        "the unsigned HOLD was refused"
+    );
+    assert_eq!(
+        phase(3),
+        gcs::commander::Phase::Operator,
+        "the signed HOLD was obeyed"
+    );
+    let _ = std::fs::remove_dir_all(&cfg.out);
 }
