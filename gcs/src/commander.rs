@@ -170,6 +170,8 @@ pub struct VehicleCommand {
     pub last_result: Option<Answer>,
     /// The exit's HOLD, once the exit began.
     pub exit: Option<ExitResult>,
+    /// Tries of the exit's HOLD.
+    pub exit_attempts: u32,
     /// Retry period [s]: [`RETRY_BASE`] plus twice its configured delay.
     pub retry: f64,
     #[serde(skip)]
@@ -191,6 +193,7 @@ impl VehicleCommand {
             sessions: 0,
             last_result: None,
             exit: None,
+            exit_attempts: 0,
             retry,
             accepted: [false; 2],
             answered: false,
@@ -390,11 +393,11 @@ impl Commander {
             let Some(at) = v.next_try.filter(|t| *t <= now) else {
                 continue;
             };
-            let confirmation = u8::try_from(v.attempts).unwrap_or(u8::MAX);
-            v.attempts += 1;
             v.next_try = Some(at.max(now - v.retry) + v.retry);
             if exiting {
                 if v.exit == Some(ExitResult::Pending) {
+                    let confirmation = u8::try_from(v.exit_attempts).unwrap_or(u8::MAX);
+                    v.exit_attempts += 1;
                     out.push((id, Order::Hold.message(id, confirmation)));
                     v.sent += 1;
                 } else {
@@ -402,6 +405,8 @@ impl Commander {
                 }
                 continue;
             }
+            let confirmation = u8::try_from(v.attempts).unwrap_or(u8::MAX);
+            v.attempts += 1;
             // Each command until accepted and seen in the heartbeat: an ACK can be lost, a
             // heartbeat tells the truth.
             let confirmed = v.confirmed();
@@ -440,7 +445,6 @@ impl Commander {
         self.exit_deadline = Some(now + self.exit_wait());
         for v in self.vehicles.values_mut() {
             v.exit = Some(ExitResult::Pending);
-            v.attempts = 0;
             v.next_try = Some(now);
         }
     }

@@ -164,6 +164,10 @@ impl StationDriver {
     pub fn next_deadline(&self) -> f64 {
         let mut t = self.station.next_deadline().min(self.next_second);
         if !self.station.begun() {
+            // The last vehicle just came up (a frame came in): begin at once.
+            if self.station.all_up() {
+                return 0.0;
+            }
             t = t.min(self.wait);
         }
         t
@@ -179,6 +183,9 @@ impl StationDriver {
         unix_micros: u64,
         links: impl FnOnce() -> Vec<LinkStats>,
     ) -> anyhow::Result<Vec<Outbound>> {
+        // What the frames taken in since the last poll did, logged before the begin they
+        // may have brought about.
+        self.outputs.record(&mut self.station)?;
         self.begin_if_ready(now)?;
         let outgoing = self.station.poll(now);
         let out = self.send(outgoing, unix_micros)?;
@@ -309,12 +316,15 @@ impl StationDriver {
     }
 
     fn begin_if_ready(&mut self, now: f64) -> anyhow::Result<()> {
-        if self.station.begun() || !(self.station.fleet_ready() || now >= self.wait) {
+        // Every vehicle up means every handshake began: its commands go out in this poll,
+        // ahead of the first setpoints on the same ordered link, so those land on a vehicle
+        // already armed in FORMATION.
+        if self.station.begun() || !(self.station.all_up() || now >= self.wait) {
             return Ok(());
         }
-        if !self.station.fleet_ready() {
+        if !self.station.all_up() {
             tracing::warn!(
-                "starting without every vehicle up and armed in FORMATION after waiting {} s",
+                "starting without every vehicle up after waiting {} s",
                 self.wait
             );
         }
@@ -332,7 +342,7 @@ impl StationDriver {
 
     /// Ends the run at `now`: flushes and writes the reports (see [`RunOutputs::finish`]).
     pub fn finish(
-        self,
+        mut self,
         now: f64,
         links: &[LinkStats],
         extra: serde_json::Map<String, serde_json::Value>,
@@ -340,6 +350,8 @@ impl StationDriver {
     ) -> anyhow::Result<NetOutcome> {
         let mut extra = extra;
         extra.insert("tools".into(), serde_json::to_value(&self.tools)?);
+        // The events of the last frames taken in (the exit's answers).
+        self.outputs.record(&mut self.station)?;
         self.outputs.finish(
             &self.station,
             now,

@@ -456,12 +456,6 @@ impl GroundStation {
         &self.commander
     }
 
-    /// True when every vehicle of the scenario is up and the handshake with each is over
-    /// (ready, refused, or in an operator's hands): the scenario may begin.
-    pub fn fleet_ready(&self) -> bool {
-        self.all_up() && self.commander.settled()
-    }
-
     /// Ends the formation at `now` and puts every vehicle in HOLD: from now on
     /// [`GroundStation::poll_exit`] sends the HOLD commands, until [`GroundStation::exit_done`].
     pub fn begin_exit(&mut self, now: f64) {
@@ -543,14 +537,12 @@ impl GroundStation {
         }
         match frame.decode() {
             Ok(MavMessage::COMMAND_ACK(ack)) => {
-                // The crate decodes no extension fields; the ACK's target (the sender it
-                // answers) is read from the payload, so another tool's ACKs are not ours.
-                let p = frame.payload();
-                let target = (p.get(8).copied(), p.get(9).copied());
-                let ours = match target {
-                    (Some(s), Some(c)) => s == self.cfg.system_id && c == GCS_COMPONENT_ID,
-                    _ => true,
-                };
+                // The ACK names the sender it answers (its extension fields): another tool's
+                // ACKs, which come on the same stream, are not ours. An autopilot that fills
+                // no target (0, 0) answers whoever asked.
+                let ours = (ack.target_system, ack.target_component)
+                    == (self.cfg.system_id, GCS_COMPONENT_ID)
+                    || (ack.target_system, ack.target_component) == (0, 0);
                 self.handle_message(now, sysid, &MavMessage::COMMAND_ACK(ack.clone()));
                 if ours && self.vehicles.contains_key(&sysid) {
                     self.commander.on_ack(now, sysid, ack.command, ack.result);

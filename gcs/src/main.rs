@@ -337,8 +337,6 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
             format!("udpout:127.0.0.1:{port}"),
             "--gcs-system-id".into(),
             net_args.system_id.to_string(),
-            // Armed in FORMATION from the start, as the paper's vehicles are.
-            "--autostart".into(),
         ];
         // The key travels as the path of its file, never as text on a command line.
         if let Some(key) = &net_args.signing_key {

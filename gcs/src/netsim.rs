@@ -226,8 +226,8 @@ impl NetWorld {
                 link_id: 0,
                 runtime: cfg.runtime,
                 clock_skew: DEFAULT_CLOCK_SKEW,
-                // Armed in FORMATION from the start, as the paper's vehicles are.
-                autostart: true,
+                // Booted disarmed in HOLD, as real vehicles are: the ground station arms them.
+                autostart: false,
                 operators: Vec::new(),
             };
             vehicles.push(SimVehicle {

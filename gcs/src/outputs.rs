@@ -375,7 +375,7 @@ pub fn mode_cell(label: &str, command: Option<&VehicleCommand>) -> String {
         return label.to_string();
     };
     let suffix = match (c.exit, c.phase) {
-        (Some(ExitResult::Pending), _) => format!(" exit#{}", c.attempts),
+        (Some(ExitResult::Pending), _) => format!(" exit#{}", c.exit_attempts),
         (Some(ExitResult::Accepted), _) => " exit-ok".to_string(),
         (Some(ExitResult::Refused), _) => " exit-REFUSED".to_string(),
         (Some(ExitResult::NoAnswer), _) => " exit-NO-ANSWER".to_string(),

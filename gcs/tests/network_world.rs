@@ -831,10 +831,17 @@ fn the_station_arms_the_fleet_in_formation_and_holds_it_on_finish() {
         let c = o.net.vehicles[&id].command.as_ref().unwrap();
         assert_eq!((c.sessions, c.attempts), (1, 1), "vehicle {id}: {c:?}");
     }
-    // The formation begins once the fleet is armed, and its first setpoints land on armed
-    // followers: none was wasted on a disarmed vehicle.
+    // The formation begins once the fleet is up; the commands go ahead of the first setpoints
+    // on each link, so those land on armed followers: none was refused or wasted.
     let begin = events_with(dir, "begin predictor=robust")[0];
-    assert!((0.4..0.5).contains(&begin), "began at {begin}");
+    assert!(begin < 0.01, "began at {begin}");
+    for id in [2u8, 3] {
+        let tracking = events_with(dir, &format!("mode sysid={id} tracking"))[0];
+        assert!(
+            (0.4..0.41).contains(&tracking),
+            "vehicle {id} tracking at {tracking}"
+        );
+    }
     for id in [2u8, 3] {
         assert_eq!(
             o.vehicles[&id].drops,
@@ -899,7 +906,7 @@ fn an_operator_who_puts_a_follower_in_hold_is_reported_and_not_fought() {
     let commands_to_2 = TlogReader::open(dir.join("telemetry.tlog"))
         .unwrap()
         .map_while(Result::ok)
-        .filter(|r| r.unix_micros > EPOCH_UNIX_MICROS + 6_000_000)
+        .filter(|r| r.unix_micros >= EPOCH_UNIX_MICROS + 6_000_000)
         .filter(|r| r.frame.msgid() == 76 && r.frame.target_system() == 2)
         .map(|r| r.frame.compid())
         .collect::<Vec<_>>();
@@ -917,8 +924,7 @@ fn an_operator_who_puts_a_follower_in_hold_is_reported_and_not_fought() {
 
 #[test]
 fn a_follower_obeying_another_ground_station_is_reported_as_not_answering() {
-    let mut cfg = config("wrong-gcs", paper(10.0), Vec::new());
-    cfg.driver.wait = 3.0;
+    let cfg = config("wrong-gcs", paper(10.0), Vec::new());
     let mut world = NetWorld::new(&cfg).unwrap();
     world.restart_with(3, |n| n.gcs_system_id = 200);
     world.run().unwrap();
@@ -933,10 +939,12 @@ fn a_follower_obeying_another_ground_station_is_reported_as_not_answering() {
         silent.len() == 1 && (5.2..5.3).contains(&silent[0]),
         "{silent:?}"
     );
-    // The formation began without it once the wait was over, and it never moved.
-    let begin = events_with(dir, "begin predictor=robust");
-    assert!((3.0..3.01).contains(&begin[0]), "{begin:?}");
+    // The others were not held up: they are in formation, it stayed disarmed.
     assert_eq!(last_mode(dir, 3), "disarmed");
+    assert_eq!(
+        o.net.vehicles[&2].command.as_ref().unwrap().phase,
+        gcs::commander::Phase::Ready
+    );
     assert!(o.vehicles[&3].drops.wrong_sender > 0);
     assert!(events_with(dir, "command sysid=3 exit HOLD NO ANSWER").len() == 1);
     let _ = std::fs::remove_dir_all(dir);

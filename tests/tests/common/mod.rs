@@ -361,12 +361,11 @@ fn parse_formation_rows(text: &str) -> Vec<(f64, Vec<f64>)> {
         .collect()
 }
 
-/// Starts a `vehicle-sim`, armed in FORMATION from the start (`--autostart`, as `gcs run`
-/// expects of its vehicles), and waits for its READY line.
+/// Starts a `vehicle-sim` (it boots disarmed in HOLD; the ground station arms it) and waits
+/// for its READY line.
 pub fn vehicle(sysid: u8, connect: &str, dir: &Path, extra: &[&str]) -> Proc {
     let mut cmd = Command::new(bin("vehicle-sim"));
     cmd.args(["--system-id", &sysid.to_string(), "--connect", connect])
-        .arg("--autostart")
         .args(extra);
     let mut p = Proc::spawn(
         &format!("vehicle {sysid}"),
