@@ -159,7 +159,8 @@ fn network_world_is_deterministic_and_its_tlog_opens_in_pymavlink() {
     assert!(down["dropped_random"].as_u64().unwrap() > 100, "{down}");
     assert!(down["jittered"].as_u64().unwrap() > 100, "{down}");
     // The tlog is a standard one: pymavlink reads every frame, in time order, on the
-    // virtual clock (30.4 s from the fixed epoch 2026-01-01).
+    // virtual clock (30.4 s from the fixed epoch 2026-01-01, then the exit's HOLD, answered
+    // within its bound of 1.8 s).
     let report = pymavlink_tlog(&out.join("telemetry.tlog"));
     assert_eq!(report["bad"], 0, "{report}");
     assert_eq!(report["monotonic"], true, "{report}");
@@ -167,7 +168,7 @@ fn network_world_is_deterministic_and_its_tlog_opens_in_pymavlink() {
     let first = report["first"].as_f64().unwrap();
     let last = report["last"].as_f64().unwrap();
     assert!((first - 1_767_225_600.0).abs() < 1e-3, "{report}");
-    assert!((30.0..31.0).contains(&(last - first)), "{report}");
+    assert!((30.0..32.5).contains(&(last - first)), "{report}");
     let _ = (std::fs::remove_dir_all(a), std::fs::remove_dir_all(b));
 }
 
