@@ -96,7 +96,7 @@ fn paper_scenario_over_udp_holds_the_formation_and_robust_beats_none() {
         "network/simulation ratio {ratio}: {net_robust} vs {sim_robust}"
     );
     // The network world on virtual time runs the same message path: it agrees with the
-    // real-time run within 10% (measured: 0.02132 m both).
+    // real-time run within 10% (measured: 0.0212 m real time, 0.0200 m network world).
     let ratio = after / metric(&world_robust, "formation_rms_after_switch");
     assert!(
         (0.9..1.1).contains(&ratio),
