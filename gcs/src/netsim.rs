@@ -229,6 +229,7 @@ impl NetWorld {
                 // Booted disarmed in HOLD, as real vehicles are: the ground station arms them.
                 autostart: false,
                 operators: Vec::new(),
+                home: scenario.home,
             };
             vehicles.push(SimVehicle {
                 node: Some(VehicleNode::new(

@@ -20,6 +20,7 @@
 use crate::bounds::{self, Range};
 use crate::inbox::Peer;
 use crate::runtime::{OutOfRange, VehicleRuntime};
+use crate::streams::Streams;
 use proto::dialect::{
     MavMessage, MavParamError, MavParamType, PARAM_ERROR_DATA, PARAM_REQUEST_READ_DATA,
     PARAM_SET_DATA, PARAM_VALUE_DATA,
@@ -179,7 +180,7 @@ pub fn index_of(name: &str) -> Option<usize> {
 }
 
 /// The current value of parameter `index`.
-pub fn value(rt: &VehicleRuntime, index: usize) -> f64 {
+pub fn value(rt: &VehicleRuntime, streams: &Streams, index: usize) -> f64 {
     let c = rt.controller();
     let cfg = rt.config();
     match index {
@@ -193,14 +194,20 @@ pub fn value(rt: &VehicleRuntime, index: usize) -> f64 {
         7 => c.feedback.params.inertia,
         8 => cfg.coast_after,
         9 => cfg.hold_after,
-        10 => 1.0 / cfg.telemetry_period,
+        10 => streams.telemetry_rate(),
         _ => f64::NAN,
     }
 }
 
 /// Sets parameter `index` to `v` on the running vehicle, if `v` is in its range (and the
-/// failsafe times stay ordered). Nothing changes on `Err`.
-pub fn set(rt: &mut VehicleRuntime, index: usize, v: f64) -> Result<(), OutOfRange> {
+/// failsafe times stay ordered; TELEM_RATE goes to the streams, on their step grid). Nothing
+/// changes on `Err`.
+pub fn set(
+    rt: &mut VehicleRuntime,
+    streams: &mut Streams,
+    index: usize,
+    v: f64,
+) -> Result<(), OutOfRange> {
     let info = PARAMS.get(index).ok_or(OutOfRange)?;
     info.range.check(v).map_err(|_| OutOfRange)?;
     let cfg = rt.config();
@@ -216,7 +223,7 @@ pub fn set(rt: &mut VehicleRuntime, index: usize, v: f64) -> Result<(), OutOfRan
         7 => c.feedback.params.inertia = v,
         8 => return rt.set_failsafe_times(v, cfg.hold_after),
         9 => return rt.set_failsafe_times(cfg.coast_after, v),
-        10 => return rt.set_telemetry_period(1.0 / v),
+        10 => return streams.set_telemetry_rate(v).map_err(|_| OutOfRange),
         _ => return Err(OutOfRange),
     }
     Ok(())
@@ -242,10 +249,10 @@ impl Params {
         self.lists.len()
     }
 
-    fn param_value(&mut self, rt: &VehicleRuntime, index: usize) -> MavMessage {
+    fn param_value(&mut self, rt: &VehicleRuntime, streams: &Streams, index: usize) -> MavMessage {
         self.counters.values_sent += 1;
         MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
-            param_value: value(rt, index) as f32,
+            param_value: value(rt, streams, index) as f32,
             param_count: PARAMS.len() as u16,
             param_index: index as u16,
             param_id: PARAMS[index].name.into(),
@@ -268,6 +275,7 @@ impl Params {
     pub fn handle(
         &mut self,
         rt: &mut VehicleRuntime,
+        streams: &mut Streams,
         from: Peer,
         request: ParamRequest,
     ) -> Vec<MavMessage> {
@@ -292,7 +300,7 @@ impl Params {
                 match found {
                     Some(i) => {
                         self.counters.reads += 1;
-                        vec![self.param_value(rt, i)]
+                        vec![self.param_value(rt, streams, i)]
                     }
                     None => {
                         self.counters.unknown += 1;
@@ -318,14 +326,14 @@ impl Params {
                 let refusal = if kind != MavParamType::MAV_PARAM_TYPE_REAL32 {
                     self.counters.refused_type += 1;
                     Some(MavParamError::MAV_PARAM_ERROR_TYPE_MISMATCH)
-                } else if set(rt, i, f64::from(value)).is_err() {
+                } else if set(rt, streams, i, f64::from(value)).is_err() {
                     self.counters.refused_range += 1;
                     Some(MavParamError::MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
                 } else {
                     self.counters.sets += 1;
                     None
                 };
-                let mut out = vec![self.param_value(rt, i)];
+                let mut out = vec![self.param_value(rt, streams, i)];
                 if let Some(e) = refusal {
                     out.push(Self::error(from, &name, i as i16, e));
                 }
@@ -335,14 +343,14 @@ impl Params {
     }
 
     /// The list values due this step: one per list in flight.
-    pub fn poll(&mut self, rt: &VehicleRuntime) -> Vec<MavMessage> {
+    pub fn poll(&mut self, rt: &VehicleRuntime, streams: &Streams) -> Vec<MavMessage> {
         if self.lists.is_empty() {
             return Vec::new();
         }
         let mut out = Vec::with_capacity(self.lists.len());
         let mut lists = std::mem::take(&mut self.lists);
         for (_, next) in &mut lists {
-            out.push(self.param_value(rt, *next));
+            out.push(self.param_value(rt, streams, *next));
             *next += 1;
         }
         lists.retain(|(_, next)| *next < PARAMS.len());
@@ -350,3 +358,6 @@ impl Params {
         out
     }
 }
+
+#[cfg(test)]
+mod tests;
