@@ -12,7 +12,7 @@ use crate::config::Scenario;
 use crate::ground::{GroundStation, Outgoing, StationConfig};
 use crate::outputs::{status_table, LinkStats, NetOutcome, RunOutputs};
 use crate::predictor::PredictorKind;
-use crate::router::{Dest, Router};
+use crate::router::{tool_relay, Dest, Router, ToolRelayStats};
 use proto::contract::{StationClock, GCS_COMPONENT_ID};
 use proto::frame::RawFrame;
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
@@ -61,6 +61,8 @@ pub struct StationDriver {
     /// The scenario's vehicles, leader first.
     vehicle_ids: Vec<u8>,
     warned_overload: bool,
+    /// What the tools on the forward endpoints sent, and what was relayed.
+    tools: ToolRelayStats,
 }
 
 impl StationDriver {
@@ -83,6 +85,7 @@ impl StationDriver {
             next_second: 1.0,
             vehicle_ids: cfg.scenario.robots().map(|r| r.system_id).collect(),
             warned_overload: false,
+            tools: ToolRelayStats::default(),
         }
     }
 
@@ -114,6 +117,39 @@ impl StationDriver {
         Ok(())
     }
 
+    /// One frame from a tool on a forward endpoint (MAVProxy, QGroundControl): a command or
+    /// parameter message for a vehicle of the fleet (or all of them) is relayed byte for byte
+    /// on that vehicle's route and logged; everything else (setpoints included) goes nowhere.
+    /// Both are counted ([`StationDriver::tool_stats`]). The frame is not the core's business:
+    /// it is neither taken as telemetry nor a route to learn. The vehicle's answer comes back
+    /// as any of its frames, and the forward tap copies it to the tools.
+    pub fn from_tool(
+        &mut self,
+        unix_micros: u64,
+        frame: &RawFrame,
+    ) -> anyhow::Result<Vec<Outbound>> {
+        let fate = tool_relay(frame, &self.vehicle_ids);
+        self.tools.count(frame, fate);
+        let mut out = Vec::new();
+        if let Ok(target) = fate {
+            // Logged, but not tapped: the tool does not need its own frame back.
+            self.outputs.log_frame(unix_micros, frame.bytes())?;
+            for r in self.router.routes(target) {
+                out.push(Outbound {
+                    link: r.link,
+                    dest: r.dest,
+                    bytes: frame.bytes().to_vec(),
+                });
+            }
+        }
+        Ok(out)
+    }
+
+    /// What the tools sent and what became of it.
+    pub fn tool_stats(&self) -> &ToolRelayStats {
+        &self.tools
+    }
+
     /// Notes that `frames` received frames waited to be taken in at once.
     pub fn note_backlog(&mut self, frames: usize) {
         self.station.note_backlog(frames);
@@ -129,6 +165,10 @@ impl StationDriver {
     pub fn next_deadline(&self) -> f64 {
         let mut t = self.station.next_deadline().min(self.next_second);
         if !self.station.begun() {
+            // The last vehicle just came up (a frame came in): begin at once.
+            if self.station.all_up() {
+                return 0.0;
+            }
             t = t.min(self.wait);
         }
         t
@@ -144,16 +184,18 @@ impl StationDriver {
         unix_micros: u64,
         links: impl FnOnce() -> Vec<LinkStats>,
     ) -> anyhow::Result<Vec<Outbound>> {
+        // What the frames taken in since the last poll did, logged before the begin they
+        // may have brought about.
+        self.outputs.record(&mut self.station)?;
         self.begin_if_ready(now)?;
-        let mut out = Vec::new();
-        let mut due = self.station.poll(now);
+        let mut outgoing = self.station.poll(now);
         // Each heartbeat comes with the station's clock against the wall clock, which only
         // the driver holds both of: vehicles put times of validity on their own clocks with it.
-        if let Some(i) = due
+        if let Some(i) = outgoing
             .iter()
             .position(|o| matches!(o.message, MavMessage::HEARTBEAT(_)))
         {
-            due.insert(
+            outgoing.insert(
                 i + 1,
                 Outgoing {
                     target_system: 0,
@@ -161,7 +203,16 @@ impl StationDriver {
                 },
             );
         }
-        for o in due {
+        let out = self.send(outgoing, unix_micros)?;
+        self.outputs.record(&mut self.station)?;
+        self.once_a_second(now, links)?;
+        Ok(out)
+    }
+
+    /// Frames, signs and logs `outgoing`, returning where each frame goes.
+    fn send(&mut self, outgoing: Vec<Outgoing>, unix_micros: u64) -> anyhow::Result<Vec<Outbound>> {
+        let mut out = Vec::new();
+        for o in outgoing {
             if !self.framer.signs() {
                 let bytes = self.framer.frame(&o.message, unix_micros);
                 self.route(o.target_system, bytes, unix_micros, &mut out)?;
@@ -179,7 +230,16 @@ impl StationDriver {
                 self.route(id, bytes, unix_micros, &mut out)?;
             }
         }
-        self.outputs.record(&mut self.station)?;
+        Ok(out)
+    }
+
+    /// Once a second: flushes the files, logs changed drop counters, warns of overload and
+    /// prints the status table.
+    fn once_a_second(
+        &mut self,
+        now: f64,
+        links: impl FnOnce() -> Vec<LinkStats>,
+    ) -> anyhow::Result<()> {
         if now >= self.next_second {
             self.next_second += 1.0;
             self.outputs.flush()?;
@@ -202,14 +262,49 @@ impl StationDriver {
             if self.status {
                 // A closed stderr must not stop the formation.
                 use std::io::Write as _;
-                let _ = write!(
-                    std::io::stderr(),
-                    "{}",
-                    status_table(&self.station, now, &stats)
-                );
+                let mut table = status_table(&self.station, now, &stats);
+                let t = &self.tools;
+                if t.relayed + t.not_relayed() > 0 {
+                    table.push_str(&format!(
+                        "tools: relayed {} {:?}, not relayed {}\n",
+                        t.relayed,
+                        t.relayed_by_message,
+                        t.not_relayed()
+                    ));
+                }
+                let _ = write!(std::io::stderr(), "{table}");
             }
         }
+        Ok(())
+    }
+
+    /// Ends the formation at `now`: from now on [`StationDriver::poll_exit`] puts every
+    /// vehicle in HOLD, until [`StationDriver::exit_done`] (every vehicle answered, or the
+    /// commander's bounded wait is over).
+    pub fn begin_exit(&mut self, now: f64) -> anyhow::Result<()> {
+        self.station.begin_exit(now);
+        self.outputs.event(&format!(
+            "{now:.3} exit: HOLD to every vehicle, waiting up to {:.1} s for the answers",
+            self.station.commander().exit_wait()
+        ))
+    }
+
+    /// The exit's frames due at `now` (see [`StationDriver::begin_exit`]).
+    pub fn poll_exit(&mut self, now: f64, unix_micros: u64) -> anyhow::Result<Vec<Outbound>> {
+        let outgoing = self.station.poll_exit(now);
+        let out = self.send(outgoing, unix_micros)?;
+        self.outputs.record(&mut self.station)?;
         Ok(out)
+    }
+
+    /// True once the exit is over (see [`StationDriver::begin_exit`]).
+    pub fn exit_done(&self, now: f64) -> bool {
+        self.station.exit_done(now)
+    }
+
+    /// Station time by which [`StationDriver::poll_exit`] must be called again.
+    pub fn exit_deadline(&self) -> f64 {
+        self.station.commander().next_deadline()
     }
 
     /// Logs `bytes` as sent and queues them for every route to `target_system`.
@@ -232,6 +327,9 @@ impl StationDriver {
     }
 
     fn begin_if_ready(&mut self, now: f64) -> anyhow::Result<()> {
+        // Every vehicle up means every handshake began: its commands go out in this poll,
+        // ahead of the first setpoints on the same ordered link, so those land on a vehicle
+        // already armed in FORMATION.
         if self.station.begun() || !(self.station.all_up() || now >= self.wait) {
             return Ok(());
         }
@@ -255,12 +353,16 @@ impl StationDriver {
 
     /// Ends the run at `now`: flushes and writes the reports (see [`RunOutputs::finish`]).
     pub fn finish(
-        self,
+        mut self,
         now: f64,
         links: &[LinkStats],
         extra: serde_json::Map<String, serde_json::Value>,
         interrupted: bool,
     ) -> anyhow::Result<NetOutcome> {
+        let mut extra = extra;
+        extra.insert("tools".into(), serde_json::to_value(&self.tools)?);
+        // The events of the last frames taken in (the exit's answers).
+        self.outputs.record(&mut self.station)?;
         self.outputs.finish(
             &self.station,
             now,

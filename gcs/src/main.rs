@@ -241,8 +241,17 @@ fn report(outcome: &NetOutcome, cfg_name: &str, predictor: PredictorKind, json: 
             let rtt = v
                 .rtt_mean
                 .map_or("-".to_string(), |r| format!("{:.1} ms", r * 1e3));
+            let command = v.command.as_ref().map_or("-".to_string(), |c| {
+                let exit = c.exit.map_or(String::new(), |e| {
+                    format!(
+                        ", exit HOLD {}",
+                        serde_json::json!(e).as_str().unwrap_or("?")
+                    )
+                });
+                format!("{} after {} tries{exit}", c.phase.name(), c.attempts)
+            });
             say!(
-                "sysid {id:>3} {:<10} link {:<7} received {:>7}  mean rtt {rtt}",
+                "sysid {id:>3} {:<10} link {:<7} received {:>7}  mean rtt {rtt}  command {command}",
                 v.role,
                 v.link,
                 v.received
@@ -328,8 +337,6 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
             format!("udpout:127.0.0.1:{port}"),
             "--gcs-system-id".into(),
             net_args.system_id.to_string(),
-            // Armed in FORMATION from the start, as the paper's vehicles are.
-            "--autostart".into(),
         ];
         args.push(format!("--home={}", scenario.home));
         // The key travels as the path of its file, never as text on a command line.

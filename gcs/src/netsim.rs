@@ -174,6 +174,8 @@ pub struct NetWorld {
     links: Vec<Vec<u8>>,
     vehicles: Vec<SimVehicle>,
     scratch: Vec<Vec<u8>>,
+    /// True once the run ended and the ground station puts the vehicles in HOLD.
+    exiting: bool,
 }
 
 impl std::fmt::Debug for NetWorld {
@@ -224,8 +226,8 @@ impl NetWorld {
                 link_id: 0,
                 runtime: cfg.runtime,
                 clock_skew: DEFAULT_CLOCK_SKEW,
-                // Armed in FORMATION from the start, as the paper's vehicles are.
-                autostart: true,
+                // Booted disarmed in HOLD, as real vehicles are: the ground station arms them.
+                autostart: false,
                 operators: Vec::new(),
                 home: scenario.home,
             };
@@ -252,6 +254,7 @@ impl NetWorld {
             links,
             vehicles,
             scratch: Vec::new(),
+            exiting: false,
         })
     }
 
@@ -303,7 +306,17 @@ impl NetWorld {
 
     /// Virtual time of the ground station's next deadline [µs], rounded up.
     fn station_deadline(&self) -> u64 {
-        self.station_origin + (self.driver.next_deadline() * 1e6).ceil().max(0.0) as u64
+        let at = self.driver_deadline();
+        self.station_origin + (at * 1e6).ceil().clamp(0.0, 1e15) as u64
+    }
+
+    /// The driver's next deadline [s, station clock]: its formation's, or the exit's.
+    fn driver_deadline(&self) -> f64 {
+        if self.exiting {
+            self.driver.exit_deadline()
+        } else {
+            self.driver.next_deadline()
+        }
     }
 
     /// Stops vehicle `sysid` at once, as `kill -9` would: it sends nothing more and what is
@@ -326,6 +339,14 @@ impl NetWorld {
         v.origin = self.now_us;
     }
 
+    /// Like [`NetWorld::restart`], with its node configured anew by `change` first (another
+    /// ground-station id, say), for this and later restarts.
+    pub fn restart_with(&mut self, sysid: u8, change: impl FnOnce(&mut NodeConfig)) {
+        let i = self.index(sysid);
+        change(&mut self.vehicles[i].node_cfg);
+        self.restart(sysid);
+    }
+
     /// Hands `bytes` to vehicle `sysid` now, as if they reached its socket from elsewhere
     /// (an attacker on its network), bypassing its link.
     pub fn deliver_to_vehicle(&mut self, sysid: u8, bytes: &[u8]) {
@@ -338,6 +359,22 @@ impl NetWorld {
     pub fn deliver_to_station(&mut self, sysid: u8, bytes: &[u8]) -> anyhow::Result<()> {
         let i = self.index(sysid);
         self.station_receives(i, bytes)
+    }
+
+    /// Hands `bytes` to the ground station now as if they came from a tool on a forward
+    /// endpoint (MAVProxy, say): commands and parameter requests for the fleet are relayed
+    /// down the addressed vehicle's link, everything else is counted and goes nowhere.
+    pub fn deliver_from_tool(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
+        let unix = self.unix();
+        let mut parser = FrameParser::new();
+        parser.push(bytes);
+        let at = Duration::from_micros(self.now_us);
+        for frame in parser.finish() {
+            for o in self.driver.from_tool(unix, &frame)? {
+                self.vehicles[o.link].down.push(at, o.bytes);
+            }
+        }
+        Ok(())
     }
 
     fn unix(&self) -> u64 {
@@ -421,7 +458,11 @@ impl NetWorld {
     fn poll_station(&mut self, now: f64) -> anyhow::Result<()> {
         let unix = self.unix();
         let vehicles = &self.vehicles;
-        let outs = self.driver.poll(now, unix, || Self::link_stats(vehicles))?;
+        let outs = if self.exiting {
+            self.driver.poll_exit(now, unix)?
+        } else {
+            self.driver.poll(now, unix, || Self::link_stats(vehicles))?
+        };
         let at = Duration::from_micros(self.now_us);
         for o in outs {
             debug_assert_eq!(o.dest, Dest::Remote, "simulated links are point to point");
@@ -460,16 +501,19 @@ impl NetWorld {
             // the clock reaches that microsecond, whatever the rounding.
             let due = self.station_deadline() <= self.now_us;
             let now = if due {
-                self.station_now().max(self.driver.next_deadline())
+                self.station_now().max(self.driver_deadline())
             } else {
                 self.station_now()
             };
-            if self.driver.finished(now) {
+            if !self.exiting && self.driver.finished(now) {
                 return Ok(());
             }
             if due {
                 self.poll_station(now)?;
                 self.deliver_due()?;
+            }
+            if self.exiting && self.driver.exit_done(now) {
+                return Ok(());
             }
             let next = self.next_event();
             if next > until {
@@ -492,9 +536,16 @@ impl NetWorld {
         world.finish()
     }
 
-    /// Ends the run now and writes the reports. `vehicles.json` also holds what only the
-    /// world can see: each vehicle's own counters and each link's.
-    pub fn finish(self) -> anyhow::Result<NetWorldOutcome> {
+    /// Ends the run now, as `gcs up` does: the ground station puts every vehicle in HOLD and
+    /// waits (on virtual time, the vehicles and links running on) until each answered or the
+    /// commander's bounded wait is over; then it writes the reports. `vehicles.json` also
+    /// holds what only the world can see: each vehicle's own counters and each link's.
+    pub fn finish(mut self) -> anyhow::Result<NetWorldOutcome> {
+        let end = self.station_now();
+        let finished = self.driver.finished(end);
+        self.exiting = true;
+        self.driver.begin_exit(end)?;
+        self.run_until(Duration::MAX)?;
         let now = self.station_now();
         let mut sides = BTreeMap::new();
         let mut links = BTreeMap::new();
@@ -584,7 +635,7 @@ impl NetWorld {
                 .collect::<serde_json::Map<_, _>>()),
         );
         let stats = Self::link_stats(&self.vehicles);
-        let interrupted = !self.driver.finished(now);
+        let interrupted = !finished;
         let net = self.driver.finish(now, &stats, extra, interrupted)?;
         Ok(NetWorldOutcome {
             net,
