@@ -592,6 +592,12 @@ impl GroundStation {
                     }
                     LinkState::Up => {}
                 }
+                if entry.state != LinkState::Up {
+                    // A vehicle heard for the first time (or again) gets the station's
+                    // heartbeat and clock at the next poll, not up to a second later: the
+                    // ones sent before it could be reached went nowhere.
+                    self.next_heartbeat = self.next_heartbeat.min(now);
+                }
                 entry.state = LinkState::Up;
                 entry.last_heartbeat = Some(now);
             }

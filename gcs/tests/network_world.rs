@@ -774,11 +774,12 @@ fn after_a_ground_station_restart_every_vehicle_tracks_again_within_a_second() {
     }
     world.run_until(landed + secs(8.0)).unwrap();
     let o = world.finish().unwrap();
-    // Back in formation under the new station, refusing no more than the restart's first
-    // half second of its setpoints.
-    for id in [2u8, 3] {
+    // Back in formation under the new station, refusing none of its setpoints as stale: its
+    // first signed SYSTEM_TIME, whose clock went back, announced the restart. (Unsigned, the
+    // vehicles tell it from 25 stale setpoints in a row: tests/tests/crash.rs.)
+    for id in [1u8, 2, 3] {
         let d = o.vehicles[&id].drops;
-        assert!(d.stale < 30, "vehicle {id}: {d:?}");
+        assert_eq!(d.stale, 0, "vehicle {id}: {d:?}");
     }
     let end: Vec<_> = formation_rows(&out)
         .into_iter()

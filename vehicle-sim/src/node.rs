@@ -411,6 +411,10 @@ impl VehicleNode {
         self.gcs_restarts += 1;
         self.stale_run = (0, 0);
         self.runtime.forget_validity();
+        // The old station's clock is of no use now, nor its last SYSTEM_TIME: the new one's
+        // first must not count as a second restart.
+        self.validity.forget();
+        self.station_boot_ms = None;
         let taken = self.runtime.on_setpoint(at, sp);
         debug_assert_eq!(taken, SetpointOutcome::Accepted);
     }
