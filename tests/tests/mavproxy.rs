@@ -20,18 +20,7 @@ struct MavProxy {
 
 impl MavProxy {
     fn start(port: u16, dir: &std::path::Path) -> MavProxy {
-        let python = python_with_pymavlink();
-        let has = Command::new(&python)
-            .args(["-c", "import MAVProxy"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success());
-        assert!(
-            has,
-            "MAVProxy is not installed for {}: pip install MAVProxy (CI does, in .ci/run)",
-            python.display()
-        );
+        let python = python_with_peers();
         let mut child = Command::new(&python)
             .args(["-m", "MAVProxy.mavproxy", "--master"])
             .arg(format!("udpin:127.0.0.1:{port}"))

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{bin, field, port_of, run_with_timeout, scratch, Proc};
+use common::{bin, field, port_of, python_with_peers, run_with_timeout, scratch, Proc};
 use std::process::Command;
 use std::time::Duration;
 
@@ -58,29 +58,9 @@ force = 0.01
 torque = 1e-6
 "#;
 
-/// `python3` with `mavsdk` importable, or a panic that says how to get it: this test is never
-/// skipped.
-fn python_with_mavsdk() -> &'static str {
-    let out = run_with_timeout(
-        {
-            let mut c = Command::new("python3");
-            c.args(["-c", "import mavsdk, sys; print(mavsdk.__version__)"]);
-            c
-        },
-        Duration::from_secs(60),
-    );
-    assert!(
-        out.status.success(),
-        "this test needs python3 with the PyPI package mavsdk (pip install mavsdk; .ci/run \
-         installs it): {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    "python3"
-}
-
 #[test]
 fn mavsdk_discovers_maps_arms_and_tunes_a_vehicle() {
-    let python = python_with_mavsdk();
+    let python = python_with_peers();
     let dir = scratch("mavsdk");
     let file = dir.join("vehicle.toml");
     std::fs::write(&file, VEHICLE).unwrap();

@@ -18,7 +18,7 @@ const RECORD_S: u64 = 3;
 /// Runs one vehicle against pymavlink and returns the listener's JSON report.
 fn listen(home: Option<&str>, name: &str) -> serde_json::Value {
     let dir = scratch(name);
-    let mut py = Command::new(python_with_pymavlink());
+    let mut py = Command::new(python_with_peers());
     py.arg(root().join("tests/tools/listen_streams.py"))
         .arg(RECORD_S.to_string());
     let mut listener = Proc::spawn("listen_streams.py", py, &dir.join("listener.log"));

@@ -89,16 +89,21 @@ pub fn root() -> PathBuf {
         .to_path_buf()
 }
 
-/// A Python interpreter that has pymavlink: the system's `python3` when it has it, otherwise
-/// a virtual environment under `target/` where pymavlink is installed once from PyPI, so the
-/// test command works on a fresh machine.
-pub fn python_with_pymavlink() -> PathBuf {
+/// The Python packages the tests use as peers that are not ours: pymavlink (tlogs and
+/// frames), mavsdk (MAVSDK's C++ core, `mavsdk.rs`) and MAVProxy (`mavproxy.rs`).
+pub const PYTHON_PEERS: [&str; 3] = ["pymavlink", "mavsdk", "MAVProxy"];
+
+/// A Python interpreter that has every package of [`PYTHON_PEERS`]: the system's `python3`
+/// when it has them, otherwise a virtual environment under `target/` where they are installed
+/// once from PyPI, so the test command works on a fresh machine.
+pub fn python_with_peers() -> PathBuf {
     static PYTHON: OnceLock<PathBuf> = OnceLock::new();
     PYTHON
         .get_or_init(|| {
+            let imports = format!("import {}", PYTHON_PEERS.join(", "));
             let has = |py: &Path| {
                 Command::new(py)
-                    .args(["-c", "import pymavlink"])
+                    .args(["-c", &imports])
                     .stdout(Stdio::null())
                     .stderr(Stdio::null())
                     .status()
@@ -108,13 +113,13 @@ pub fn python_with_pymavlink() -> PathBuf {
             if has(&system) {
                 return system;
             }
-            let venv = root().join("target/pymavlink-venv");
+            let venv = root().join("target/python-peers-venv");
             let python = venv.join("bin/python3");
             if !has(&python) {
                 let step = |cmd: &mut Command, what: &str| {
                     let out = run_with_timeout(
                         std::mem::replace(cmd, Command::new("true")),
-                        Duration::from_secs(300),
+                        Duration::from_secs(600),
                     );
                     assert!(
                         out.status.success(),
@@ -124,18 +129,19 @@ pub fn python_with_pymavlink() -> PathBuf {
                 };
                 step(
                     Command::new("python3").args(["-m", "venv"]).arg(&venv),
-                    "creating a venv for pymavlink",
+                    "creating a venv for the Python peers",
                 );
                 step(
-                    Command::new(&python).args([
-                        "-m",
-                        "pip",
-                        "install",
-                        "--quiet",
-                        "--disable-pip-version-check",
-                        "pymavlink",
-                    ]),
-                    "installing pymavlink",
+                    Command::new(&python)
+                        .args([
+                            "-m",
+                            "pip",
+                            "install",
+                            "--quiet",
+                            "--disable-pip-version-check",
+                        ])
+                        .args(PYTHON_PEERS),
+                    "installing the Python peers",
                 );
             }
             python
@@ -146,7 +152,7 @@ pub fn python_with_pymavlink() -> PathBuf {
 /// Parses a `.tlog` with pymavlink (tests/tools/check_tlog.py) and returns its JSON report.
 pub fn pymavlink_tlog(path: &Path) -> serde_json::Value {
     let script = root().join("tests/tools/check_tlog.py");
-    let mut cmd = Command::new(python_with_pymavlink());
+    let mut cmd = Command::new(python_with_peers());
     cmd.arg(script).arg(path);
     let out = run_with_timeout(cmd, Duration::from_secs(120));
     assert!(
