@@ -125,7 +125,9 @@ pub struct VehicleNode {
     /// Times the ground station's clock was seen to start again.
     gcs_restarts: u64,
     /// The ground station's clock in its last signed SYSTEM_TIME [ms].
-    station_boot_ms: Option<u32>,
+    station_clock: Option<StationClock>,
+    /// How far apart two wall clocks may be [µs] (`NodeConfig::clock_skew`).
+    clock_skew_micros: i64,
     /// What it publishes when.
     streams: Streams,
     /// Its local origin on Earth.
@@ -163,7 +165,8 @@ impl VehicleNode {
             framer: Framer::new(cfg.system_id, VEHICLE_COMPONENT_ID, signer),
             next_heartbeat: 0.0,
             validity: ValidityClock::new(MAX_EARLY, cfg.clock_skew.max(0.0)),
-            station_boot_ms: None,
+            station_clock: None,
+            clock_skew_micros: (cfg.clock_skew.max(0.0) * 1e6).min(i64::MAX as f64) as i64,
             waiting: Vec::new(),
             early: 0,
             stale_run: (0, 0),
@@ -310,16 +313,21 @@ impl VehicleNode {
 
     /// The ground station's signed clock, received at local time `now` and wall-clock
     /// `unix_micros`: the offset between its clock and this vehicle's, through the wall clock.
-    /// A clock that went back is a ground station that started again: what was learnt of the
-    /// old one is forgotten, so its first setpoints are taken at once.
+    /// A clock that went back, on a station that booted later (by more than the clock skew),
+    /// is a ground station that started again: what was learnt of the old one is forgotten, so
+    /// its first setpoints are taken at once. An older word of the same station (reordered,
+    /// or a genuine copy held back and resent) changes nothing.
     fn on_station_clock(&mut self, now: f64, clock: StationClock, unix_micros: u64) {
-        if self
-            .station_boot_ms
-            .is_some_and(|last| clock.boot_ms < last)
-        {
-            self.new_station();
+        if let Some(last) = self.station_clock {
+            if clock.boot_ms < last.boot_ms {
+                let booted_later = clock.boot_unix_micros() - last.boot_unix_micros();
+                if booted_later <= self.clock_skew_micros {
+                    return;
+                }
+                self.new_station();
+            }
         }
-        self.station_boot_ms = Some(clock.boot_ms);
+        self.station_clock = Some(clock);
         let wall_to_local = clock.boot_unix_micros() - unix_micros as i64;
         self.validity.trust(now + wall_to_local as f64 * 1e-6);
     }
@@ -414,7 +422,7 @@ impl VehicleNode {
         // The old station's clock is of no use now, nor its last SYSTEM_TIME: the new one's
         // first must not count as a second restart.
         self.validity.forget();
-        self.station_boot_ms = None;
+        self.station_clock = None;
         let taken = self.runtime.on_setpoint(at, sp);
         debug_assert_eq!(taken, SetpointOutcome::Accepted);
     }
@@ -498,22 +506,22 @@ mod tests {
     use proto::dialect::MavCmd;
     use proto::frame::{encode_v2, FrameParser};
 
+    fn node_config() -> NodeConfig {
+        NodeConfig {
+            system_id: 2,
+            gcs_system_id: 255,
+            signing_key: None,
+            link_id: 0,
+            runtime: RuntimeConfig::default(),
+            clock_skew: DEFAULT_CLOCK_SKEW,
+            autostart: true,
+            operators: vec![],
+            home: Home::SITL,
+        }
+    }
+
     fn node() -> VehicleNode {
-        VehicleNode::new(
-            &paper_robot(1).unwrap(),
-            &NodeConfig {
-                system_id: 2,
-                gcs_system_id: 255,
-                signing_key: None,
-                link_id: 0,
-                runtime: RuntimeConfig::default(),
-                clock_skew: DEFAULT_CLOCK_SKEW,
-                autostart: true,
-                operators: vec![],
-                home: Home::SITL,
-            },
-            0,
-        )
+        VehicleNode::new(&paper_robot(1).unwrap(), &node_config(), 0)
     }
 
     fn decode(frames: &[Vec<u8>]) -> Vec<MavMessage> {
@@ -521,6 +529,39 @@ mod tests {
             .iter()
             .map(|b| RawFrame::parse(b).unwrap().decode().unwrap())
             .collect()
+    }
+
+    #[test]
+    fn only_a_station_that_booted_later_counts_as_a_restart() {
+        let key = SigningKey::from_passphrase("station clock test");
+        let boot = 1_800_000_000_000_000u64;
+        let mut n = VehicleNode::new(
+            &paper_robot(1).unwrap(),
+            &NodeConfig {
+                signing_key: Some(key.clone()),
+                ..node_config()
+            },
+            boot,
+        );
+        let mut station = Framer::new(255, 190, Some(Signer::new(key, 2)));
+        let mut tell = |n: &mut VehicleNode, now: f64, clock: StationClock| {
+            let unix = boot + (now * 1e6) as u64;
+            let bytes = station.frame(&clock.encode(), unix);
+            let frame = RawFrame::parse(&bytes).unwrap();
+            assert!(n.on_frame(now, &frame, unix).authentic);
+        };
+        // A station that booted with the vehicle.
+        let clock = |now: f64| StationClock::at(now, boot + (now * 1e6) as u64);
+        tell(&mut n, 5.0, clock(5.0));
+        tell(&mut n, 6.0, clock(6.0));
+        // Its word of 5.5 s, held back and handed over late: the same station, no restart.
+        tell(&mut n, 6.2, clock(5.5));
+        assert_eq!(n.gcs_restarts(), 0);
+        // A new station, booted at 6.5 s: its clock went back and it booted later.
+        tell(&mut n, 7.0, StationClock::at(0.5, boot + 7_000_000));
+        assert_eq!(n.gcs_restarts(), 1);
+        tell(&mut n, 8.0, StationClock::at(1.5, boot + 8_000_000));
+        assert_eq!(n.gcs_restarts(), 1);
     }
 
     #[test]
