@@ -27,8 +27,8 @@ use crate::streams::Streams;
 use crate::validity::{Due, ValidityClock};
 use crate::vehicle::{Vehicle, VehicleConfig};
 use proto::contract::{
-    timesync_reply, FlightMode, Heartbeat, VehicleMode, VehicleStatus, HEARTBEAT_RATE_HZ,
-    VEHICLE_COMPONENT_ID,
+    timesync_reply, FlightMode, Heartbeat, VehicleMode, VehicleStatus, GCS_SYSTEM_ID,
+    HEARTBEAT_RATE_HZ, VEHICLE_COMPONENT_ID,
 };
 use proto::contract::{StationClock, TargetSetpoint};
 use proto::dialect::{MavMessage, MavResult, COMMAND_ACK_DATA};
@@ -70,6 +70,24 @@ pub struct NodeConfig {
 
 /// Default of [`NodeConfig::clock_skew`] [s].
 pub const DEFAULT_CLOCK_SKEW: f64 = 1.0;
+
+impl Default for NodeConfig {
+    /// What `vehicle-sim` runs with no flags: system id 1, obeying ground station 255, no
+    /// signing, booting disarmed in HOLD at ArduPilot SITL's home.
+    fn default() -> Self {
+        Self {
+            system_id: 1,
+            gcs_system_id: GCS_SYSTEM_ID,
+            signing_key: None,
+            link_id: 0,
+            runtime: RuntimeConfig::default(),
+            clock_skew: DEFAULT_CLOCK_SKEW,
+            autostart: false,
+            operators: Vec::new(),
+            home: Home::SITL,
+        }
+    }
+}
 
 /// How far ahead of its arrival a setpoint may be due before it is refused as `future` [s].
 pub const MAX_EARLY: f64 = 2.0;
@@ -509,14 +527,8 @@ mod tests {
     fn node_config() -> NodeConfig {
         NodeConfig {
             system_id: 2,
-            gcs_system_id: 255,
-            signing_key: None,
-            link_id: 0,
-            runtime: RuntimeConfig::default(),
-            clock_skew: DEFAULT_CLOCK_SKEW,
             autostart: true,
-            operators: vec![],
-            home: Home::SITL,
+            ..NodeConfig::default()
         }
     }
 
@@ -699,14 +711,9 @@ mod tests {
             &paper_robot(1).unwrap(),
             &NodeConfig {
                 system_id: 2,
-                gcs_system_id: 255,
-                signing_key: None,
-                link_id: 0,
-                runtime: RuntimeConfig::default(),
-                clock_skew: DEFAULT_CLOCK_SKEW,
                 autostart,
                 operators: vec![245],
-                home: Home::SITL,
+                ..NodeConfig::default()
             },
             0,
         )
@@ -1058,14 +1065,9 @@ mod tests {
         let key = proto::signing::SigningKey::from_passphrase("formation");
         let cfg = NodeConfig {
             system_id: 2,
-            gcs_system_id: 255,
             signing_key: Some(key.clone()),
-            link_id: 0,
-            runtime: RuntimeConfig::default(),
-            clock_skew: DEFAULT_CLOCK_SKEW,
-            autostart: false,
             operators: vec![245],
-            home: Home::SITL,
+            ..NodeConfig::default()
         };
         const NOW: u64 = 1_800_000_000_000_000;
         let mut n = VehicleNode::new(&paper_robot(1).unwrap(), &cfg, NOW);

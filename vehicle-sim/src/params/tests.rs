@@ -2,29 +2,23 @@
 //! out.
 
 use super::*;
-use crate::node::{NodeConfig, VehicleNode, DEFAULT_CLOCK_SKEW};
-use crate::{paper_robot, RuntimeConfig};
+use crate::node::{NodeConfig, VehicleNode};
+use crate::paper_robot;
 use proto::contract::{TargetSetpoint, VehicleMode};
 use proto::dialect::{
     MavCmd, MavResult, COMMAND_LONG_DATA, PARAM_REQUEST_LIST_DATA, PARAM_REQUEST_READ_DATA,
     PARAM_SET_DATA,
 };
 use proto::frame::{encode_v2, RawFrame};
-use proto::rover::Home;
 
 fn node() -> VehicleNode {
     VehicleNode::new(
         &paper_robot(1).unwrap(),
         &NodeConfig {
             system_id: 2,
-            gcs_system_id: 255,
-            signing_key: None,
-            link_id: 0,
-            runtime: RuntimeConfig::default(),
-            clock_skew: DEFAULT_CLOCK_SKEW,
             autostart: true,
             operators: vec![245],
-            home: Home::SITL,
+            ..NodeConfig::default()
         },
         0,
     )
