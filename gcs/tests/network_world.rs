@@ -609,6 +609,30 @@ fn captured(world: &mut NetWorld, dir: &Path, from: f64, to: f64) -> Vec<proto::
         .collect()
 }
 
+/// The attacker of the signing tests: from 5 s to 10 s, every `every` seconds, it hands
+/// follower 2 what the ground station signed in the last `every` seconds on the signing links
+/// `keep` selects. Returns the frames it handed over.
+fn resend_to_follower_2(
+    world: &mut NetWorld,
+    dir: &Path,
+    every: f64,
+    keep: impl Fn(u8) -> bool,
+) -> usize {
+    world.run_until(secs(5.0)).unwrap();
+    let mut sent = 0;
+    while world.now() < secs(10.0) {
+        let now = world.now().as_secs_f64();
+        for f in captured(world, dir, now - every, now) {
+            if f.signature().is_some_and(|s| keep(s.link_id)) {
+                world.deliver_to_vehicle(2, f.bytes());
+                sent += 1;
+            }
+        }
+        world.run_until(world.now() + secs(every)).unwrap();
+    }
+    sent
+}
+
 fn signed(name: &str, duration: f64) -> NetWorldConfig {
     let mut cfg = config(name, paper(duration), Vec::new());
     cfg.driver.signing_key = Some(SigningKey::from_passphrase("formation attack test"));
@@ -638,18 +662,7 @@ fn genuine_frames_for_others_replayed_early_do_not_lock_a_follower_out() {
     // 0.4 s on their way.
     let cfg = signed("poison", 14.0);
     let mut world = NetWorld::new(&cfg).unwrap();
-    world.run_until(secs(5.0)).unwrap();
-    let mut sent = 0;
-    while world.now() < secs(10.0) {
-        let now = world.now().as_secs_f64();
-        for f in captured(&mut world, &cfg.out, now - 0.1, now) {
-            if f.signature().is_some_and(|s| s.link_id != 2) {
-                world.deliver_to_vehicle(2, f.bytes());
-                sent += 1;
-            }
-        }
-        world.run_until(world.now() + secs(0.1)).unwrap();
-    }
+    let sent = resend_to_follower_2(&mut world, &cfg.out, 0.1, |link| link != 2);
     world.run().unwrap();
     let o = world.finish().unwrap();
     assert!(sent > 500, "only {sent} frames replayed");
@@ -675,18 +688,7 @@ fn a_followers_own_frames_resent_early_wait_until_they_are_due() {
     // genuine copy. Taken on arrival, they would put it 0.4 s ahead of its slot.
     let cfg = signed("early-own", 14.0);
     let mut world = NetWorld::new(&cfg).unwrap();
-    world.run_until(secs(5.0)).unwrap();
-    let mut sent = 0;
-    while world.now() < secs(10.0) {
-        let now = world.now().as_secs_f64();
-        for f in captured(&mut world, &cfg.out, now - 0.01, now) {
-            if f.signature().is_some_and(|s| s.link_id == 2) {
-                world.deliver_to_vehicle(2, f.bytes());
-                sent += 1;
-            }
-        }
-        world.run_until(world.now() + secs(0.01)).unwrap();
-    }
+    let sent = resend_to_follower_2(&mut world, &cfg.out, 0.01, |link| link == 2);
     world.run().unwrap();
     let o = world.finish().unwrap();
     assert!(sent > 250, "only {sent} frames resent");
