@@ -342,7 +342,9 @@ impl VehicleNode {
                 if booted_later <= self.clock_skew_micros {
                     return;
                 }
-                self.new_station();
+                // The setpoints waiting were dated on the old clock.
+                self.waiting.clear();
+                self.forget_station();
             }
         }
         self.station_clock = Some(clock);
@@ -350,12 +352,15 @@ impl VehicleNode {
         self.validity.trust(now + wall_to_local as f64 * 1e-6);
     }
 
-    /// Forgets the ground station's clock and the setpoints waiting on it: it started again.
-    fn new_station(&mut self) {
+    /// A ground station whose clock started again: counted, and everything learnt of the old
+    /// one's clock forgotten (its offset, its last SYSTEM_TIME, the newest time of validity
+    /// used), so the new one's setpoints are taken from the next on and its first SYSTEM_TIME
+    /// does not count as a second restart.
+    fn forget_station(&mut self) {
         self.gcs_restarts += 1;
         self.stale_run = (0, 0);
-        self.waiting.clear();
         self.validity.forget();
+        self.station_clock = None;
         self.runtime.forget_validity();
     }
 
@@ -434,13 +439,7 @@ impl VehicleNode {
             self.inbox.drops.stale += 1;
             return;
         }
-        self.gcs_restarts += 1;
-        self.stale_run = (0, 0);
-        self.runtime.forget_validity();
-        // The old station's clock is of no use now, nor its last SYSTEM_TIME: the new one's
-        // first must not count as a second restart.
-        self.validity.forget();
-        self.station_clock = None;
+        self.forget_station();
         let taken = self.runtime.on_setpoint(at, sp);
         debug_assert_eq!(taken, SetpointOutcome::Accepted);
     }
