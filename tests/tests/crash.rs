@@ -136,10 +136,21 @@ fn a_ground_station_that_cannot_keep_up_says_so_and_exits_3() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
+/// The paper scenario cut to `duration`, with no delay: the vehicles here talk to the ground
+/// station directly, without a link emulator, so a horizon of 0.4 s would put every follower
+/// 0.4 s ahead of its slot (about 0.08 m on the paper's circle).
+fn undelayed_paper(dir: &std::path::Path, duration: f64) -> std::path::PathBuf {
+    let path = paper_with_duration(dir, duration);
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("delay = 0.4"));
+    std::fs::write(&path, text.replacen("delay = 0.4", "delay = 0.0", 1)).unwrap();
+    path
+}
+
 #[test]
 fn a_ground_station_killed_and_restarted_has_its_vehicles_back_within_a_second() {
     let dir = scratch("restart");
-    let config = paper_with_duration(&dir, 30.0);
+    let config = undelayed_paper(&dir, 30.0);
     let (mut first, port) = gcs_run(&dir, &config, 10.0, &[]);
     let addr = format!("udpout:127.0.0.1:{port}");
     let mut vehicles: Vec<Proc> = [1, 2, 3]
@@ -156,7 +167,7 @@ fn a_ground_station_killed_and_restarted_has_its_vehicles_back_within_a_second()
     // vehicles knew, so its first setpoints all look stale to them.
     let second_dir = dir.join("second");
     std::fs::create_dir_all(&second_dir).unwrap();
-    let short = paper_with_duration(&second_dir, 8.0);
+    let short = undelayed_paper(&second_dir, 8.0);
     let mut cmd = Command::new(bin("gcs"));
     cmd.args(["run", "--quiet", "--json", "--wait", "10", "--config"])
         .arg(&short)
@@ -189,7 +200,8 @@ fn a_ground_station_killed_and_restarted_has_its_vehicles_back_within_a_second()
             "{events}"
         );
     }
-    // And the formation holds under the new station once the leader is back on its circle.
+    // And the formation holds under the new station once the leader is back on its circle
+    // (about 0.01 m from 5 s on, measured; the bound leaves 5x).
     let end: Vec<_> = formation_rows(&second_dir.join("out/formation.csv"))
         .into_iter()
         .filter(|(t, _)| *t >= 5.0)
@@ -197,7 +209,7 @@ fn a_ground_station_killed_and_restarted_has_its_vehicles_back_within_a_second()
     assert!(end.len() > 100, "{} rows", end.len());
     for i in 0..2 {
         let worst = end.iter().map(|(_, e)| e[i]).fold(0.0, f64::max);
-        assert!(worst < 0.1, "follower {} not back: {worst} m", i + 1);
+        assert!(worst < 0.05, "follower {} not back: {worst} m", i + 1);
     }
     let _ = std::fs::remove_dir_all(dir);
 }
