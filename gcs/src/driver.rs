@@ -13,6 +13,7 @@ use crate::ground::{GroundStation, Outgoing, StationConfig};
 use crate::outputs::{status_table, LinkStats, NetOutcome, RunOutputs};
 use crate::predictor::PredictorKind;
 use crate::router::{tool_relay, Dest, Router, ToolRelayStats};
+use crate::view::tty::StatusScreen;
 use proto::contract::{StationClock, GCS_COMPONENT_ID};
 use proto::frame::RawFrame;
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
@@ -63,6 +64,8 @@ pub struct StationDriver {
     warned_overload: bool,
     /// What the tools on the forward endpoints sent, and what was relayed.
     tools: ToolRelayStats,
+    /// Where the once-a-second status goes.
+    screen: StatusScreen,
 }
 
 impl StationDriver {
@@ -86,6 +89,7 @@ impl StationDriver {
             vehicle_ids: cfg.scenario.robots().map(|r| r.system_id).collect(),
             warned_overload: false,
             tools: ToolRelayStats::default(),
+            screen: StatusScreen::detect(),
         }
     }
 
@@ -260,8 +264,6 @@ impl StationDriver {
                 self.outputs.event(&line)?;
             }
             if self.status {
-                // A closed stderr must not stop the formation.
-                use std::io::Write as _;
                 let mut table = status_table(&self.station, now, &stats);
                 let t = &self.tools;
                 if t.relayed + t.not_relayed() > 0 {
@@ -272,7 +274,8 @@ impl StationDriver {
                         t.not_relayed()
                     ));
                 }
-                let _ = write!(std::io::stderr(), "{table}");
+                // In place on a terminal, one compact line otherwise (crate::view::tty).
+                self.screen.show(&self.station, now, &table);
             }
         }
         Ok(())

@@ -851,6 +851,11 @@ impl GroundStation {
     pub fn scenario(&self) -> &Scenario {
         &self.scenario
     }
+
+    /// The formation logic: the latest leader prediction and the followers' offsets.
+    pub fn formation(&self) -> &FormationManager {
+        &self.formation
+    }
 }
 
 /// Station seconds as TIMESYNC nanoseconds.

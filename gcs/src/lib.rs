@@ -25,6 +25,7 @@ mod ring;
 pub mod router;
 pub mod simulate;
 pub mod station;
+pub mod view;
 pub mod world;
 
 pub use config::{ConfigError, Scenario};

@@ -87,6 +87,8 @@ struct NetArgs {
     /// MAVLink 1 frames are dropped and counted. `gcs up` hands the same file to its vehicles.
     #[arg(long)]
     signing_key: Option<PathBuf>,
+    #[command(flatten)]
+    http: gcs::view::HttpArgs,
 }
 
 #[derive(Subcommand)]
@@ -145,6 +147,22 @@ enum Command {
         wait: f64,
         #[command(flatten)]
         net: NetArgs,
+    },
+    /// Serve the web view of a finished run's folder (gcs up, gcs run, gcs simulate, gcs
+    /// simulate --network), with a time slider. Read-only; stops on Ctrl-C.
+    View {
+        /// The run's output folder.
+        dir: PathBuf,
+        /// The scenario the run used: its followers' slots, switches and metrics window
+        /// (without it, the paper's window and each follower's tracked target).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Where to serve it (port 0: any free port; the URL is printed).
+        #[arg(long, default_value = "127.0.0.1:0", value_name = "ADDR")]
+        http: String,
+        /// Allow --http on an address other than loopback.
+        #[arg(long)]
+        http_public: bool,
     },
 }
 
@@ -225,7 +243,30 @@ fn net_config(
             Some(p) => Some(SigningKey::load(p).context("loading the signing key")?),
             None => None,
         },
+        view: None,
     })
+}
+
+/// Starts the live web view when `--http` asks for it: `cfg` publishes to it, the returned
+/// server serves it until dropped. Prints `VIEW url=...` on stderr.
+async fn start_view(
+    net: &NetArgs,
+    cfg: &mut NetConfig,
+) -> anyhow::Result<Option<gcs::view::server::Server>> {
+    let Some(addr) = net.http.addr()? else {
+        return Ok(None);
+    };
+    let live = gcs::view::LiveView::new(gcs::view::RunInfo::live(&cfg.scenario, cfg.predictor));
+    let server = gcs::view::server::serve_live(
+        addr,
+        live.info(),
+        live.subscribe(),
+        gcs::view::server::Limits::default(),
+    )
+    .await?;
+    tell!("VIEW url={}", server.url());
+    cfg.view = Some(live);
+    Ok(Some(server))
 }
 
 fn report(outcome: &NetOutcome, cfg_name: &str, predictor: PredictorKind, json: bool) {
@@ -275,12 +316,13 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
              follower"
         );
     }
-    let cfg = net_config(
+    let mut cfg = net_config(
         scenario.clone(),
         &net_args,
         out.clone(),
         Duration::from_secs(10),
     )?;
+    let _view = start_view(&net_args, &mut cfg).await?;
     std::fs::create_dir_all(out.join("logs"))
         .with_context(|| format!("creating {}", out.display()))?;
     let gcs_transport = net::open(&"udpin:127.0.0.1:0".parse()?).await?;
@@ -382,12 +424,13 @@ async fn attach(
         bail!("--wait must be a number of seconds >= 0, got {wait}");
     }
     // Every option is checked before a transport opens or READY is printed.
-    let cfg = net_config(
+    let mut cfg = net_config(
         scenario.clone(),
         &net_args,
         out,
         Duration::from_secs_f64(wait),
     )?;
+    let _view = start_view(&net_args, &mut cfg).await?;
     let known: Vec<u8> = scenario.robots().map(|r| r.system_id).collect();
     let mut by_address: BTreeMap<String, (Endpoint, Vec<u8>)> = BTreeMap::new();
     for (id, ep) in vehicles {
@@ -496,6 +539,30 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             wait,
             net,
         } => tokio_runtime()?.block_on(attach(config, vehicles, out, wait, net)),
+        Command::View {
+            dir,
+            config,
+            http,
+            http_public,
+        } => {
+            let scenario = config.as_deref().map(Scenario::load).transpose()?;
+            let addr = gcs::view::listen_addr(&http, http_public)?;
+            let (info, replay) = gcs::view::replay::load(&dir, scenario.as_ref())
+                .with_context(|| format!("reading the run in {}", dir.display()))?;
+            let json = serde_json::to_string(&replay)?;
+            tokio_runtime()?.block_on(async {
+                let server = gcs::view::server::serve_replay(
+                    addr,
+                    &info,
+                    json,
+                    gcs::view::server::Limits::default(),
+                )
+                .await?;
+                tell!("VIEW url={}", server.url());
+                shutdown_signal().await;
+                Ok(())
+            })
+        }
     }
 }
 

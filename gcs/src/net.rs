@@ -45,6 +45,8 @@ pub struct NetConfig {
     pub status: bool,
     /// MAVLink 2 signing key: sign everything sent, accept only correctly signed frames.
     pub signing_key: Option<SigningKey>,
+    /// The live web view to publish snapshots to (`--http`), if any.
+    pub view: Option<crate::view::LiveView>,
 }
 
 impl NetConfig {
@@ -204,6 +206,7 @@ pub async fn run(
             .collect(),
     );
 
+    let mut view = cfg.view.as_ref().map(|v| v.publisher(&cfg.scenario));
     let clock = Instant::now();
     let secs = |at: Instant| at.saturating_duration_since(clock).as_secs_f64();
     tokio::pin!(shutdown);
@@ -216,6 +219,10 @@ pub async fn run(
             }
             for o in driver.poll(now, unix_micros_now(), || receivers.link_stats())? {
                 send(&senders, &o);
+            }
+            // A swap into a watch channel at most every 50 ms: the web side never blocks this.
+            if let Some(v) = &mut view {
+                v.publish(now, driver.station());
             }
             // Sleep until the driver's next deadline (tokio's timer is ~1 ms, plenty for
             // 50 Hz setpoints whose times are computed, not measured) or the next frame.
@@ -249,6 +256,9 @@ pub async fn run(
         Ok(()) => hold_on_exit(&mut driver, &senders, &mut receivers, vehicle_links, clock).await,
         Err(e) => Err(e),
     };
+    if let Some(mut v) = view.take() {
+        v.finish(secs(Instant::now()), driver.station());
+    }
     // Whatever happened above, the logs are flushed before anything else can fail.
     let flushed = driver.flush();
     result?;

@@ -1,0 +1,534 @@
+//! The view's HTTP server: one static page (`page.html`, compiled in), a few JSON documents and
+//! a stream of server-sent events. GET and HEAD only; every bound is in [`Limits`].
+//!
+//! | path | what |
+//! | --- | --- |
+//! | `/` | the page |
+//! | `/api/info` | the run ([`RunInfo`]) |
+//! | `/api/snapshot` | the latest [`Snapshot`] (live) |
+//! | `/api/history` | the last samples of the run so far, for a page opened late (live) |
+//! | `/api/stream` | server-sent events: each new snapshot as `data:`, then `event: end` (live) |
+//! | `/api/replay` | the whole run ([`super::replay::Replay`], replay) |
+//!
+//! Bounds: at most [`Limits::max_connections`] connections (more are closed at once), at
+//! most [`Limits::max_streams`] streams (more get 503), request heads of at most
+//! [`Limits::max_head_bytes`] (more get 431) that must arrive within
+//! [`Limits::head_timeout`], and a connection that moves no byte either way for
+//! [`Limits::idle_timeout`] (an idle keep-alive, or a client that stopped reading its
+//! stream) is closed. Each stream holds one serialized snapshot at a time: a slow client
+//! skips to the latest.
+
+use super::{RunInfo, Snapshot};
+use axum::extract::State;
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::Router;
+use hyper_util::rt::{TokioIo, TokioTimer};
+use hyper_util::service::TowerToHyperService;
+use std::collections::VecDeque;
+use std::convert::Infallible;
+use std::future::Future;
+use std::net::SocketAddr;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::task::{Context, Poll};
+use std::time::Duration;
+use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{watch, Semaphore};
+use tokio::time::{Instant, Sleep};
+
+/// The page, served as it is.
+pub const PAGE: &str = include_str!("page.html");
+
+/// The server's bounds.
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    /// Open connections at most; the next ones are closed as soon as accepted.
+    pub max_connections: usize,
+    /// Event streams at most; the next requests get 503.
+    pub max_streams: usize,
+    /// A request head (request line and headers) larger than this gets 431.
+    pub max_head_bytes: usize,
+    /// A request head must arrive within this.
+    pub head_timeout: Duration,
+    /// A connection on which no byte moves either way for this long is closed.
+    pub idle_timeout: Duration,
+    /// Samples kept for `/api/history`.
+    pub history: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_connections: 256,
+            max_streams: 32,
+            max_head_bytes: 16 * 1024,
+            head_timeout: Duration::from_secs(5),
+            idle_timeout: Duration::from_secs(15),
+            history: 1200,
+        }
+    }
+}
+
+/// What the server counted.
+#[derive(Debug, Default)]
+pub struct ServerStats {
+    /// Connections accepted and served.
+    pub connections: AtomicU64,
+    /// Connections closed at once: too many open.
+    pub connections_refused: AtomicU64,
+    /// Stream requests answered 503: too many streams.
+    pub streams_refused: AtomicU64,
+    /// Connections closed for idleness (or a client that stopped reading).
+    pub idle_closed: AtomicU64,
+}
+
+/// The position samples `/api/history` serves: the trails and time series of a page opened
+/// while the run goes.
+#[derive(Debug, Default, serde::Serialize)]
+struct History {
+    t: VecDeque<f64>,
+    prediction_error: VecDeque<Option<f64>>,
+    formation_error: VecDeque<Option<f64>>,
+    /// Per vehicle (snapshot order), its positions.
+    pos: Vec<VecDeque<Option<[f64; 2]>>>,
+    /// The leader's predicted position at t + r.
+    prediction: VecDeque<Option<[f64; 2]>>,
+}
+
+impl History {
+    fn push(&mut self, s: &Snapshot, cap: usize) {
+        let Some(t) = s.t else { return };
+        if self.t.back().is_some_and(|last| *last >= t) {
+            return;
+        }
+        if self.t.len() == cap {
+            self.t.pop_front();
+            self.prediction_error.pop_front();
+            self.formation_error.pop_front();
+            self.prediction.pop_front();
+            for p in &mut self.pos {
+                p.pop_front();
+            }
+        }
+        self.t.push_back(t);
+        self.prediction_error.push_back(s.prediction_error);
+        self.formation_error.push_back(s.formation_error);
+        self.prediction.push_back(s.prediction);
+        let n = self.t.len();
+        self.pos
+            .resize_with(s.vehicles.len(), || VecDeque::from(vec![None; n - 1]));
+        for (p, v) in self.pos.iter_mut().zip(&s.vehicles) {
+            p.push_back(v.pos);
+        }
+    }
+}
+
+/// The shared state of the handlers.
+#[derive(Clone)]
+struct AppState {
+    info: Arc<str>,
+    /// The latest snapshot as JSON; `None` once the run is over and the last was sent.
+    latest: watch::Receiver<Option<Arc<str>>>,
+    history: Arc<Mutex<History>>,
+    replay: Option<Arc<str>>,
+    streams: Arc<Semaphore>,
+    stats: Arc<ServerStats>,
+}
+
+/// A running server; dropping it stops accepting.
+pub struct Server {
+    addr: SocketAddr,
+    accept: tokio::task::JoinHandle<()>,
+    serializer: Option<tokio::task::JoinHandle<()>>,
+    stats: Arc<ServerStats>,
+}
+
+impl Server {
+    /// The address it listens on (the real port when asked for port 0).
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// The page's URL.
+    pub fn url(&self) -> String {
+        format!("http://{}/", self.addr)
+    }
+
+    /// What it counted.
+    pub fn stats(&self) -> &ServerStats {
+        &self.stats
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.accept.abort();
+        if let Some(s) = &self.serializer {
+            s.abort();
+        }
+    }
+}
+
+/// Serves the live view of `snapshots` (the control loop's [`super::LiveView`]) on `addr`.
+/// Each new snapshot is serialized once, here, off the control loop.
+pub async fn serve_live(
+    addr: SocketAddr,
+    info: &RunInfo,
+    mut snapshots: watch::Receiver<Arc<Snapshot>>,
+    limits: Limits,
+) -> anyhow::Result<Server> {
+    let (latest_tx, latest) = watch::channel::<Option<Arc<str>>>(None);
+    let history = Arc::new(Mutex::new(History::default()));
+    let hist = history.clone();
+    let serializer = tokio::spawn(async move {
+        // Until the publisher is gone: the run is over.
+        while snapshots.changed().await.is_ok() {
+            let snap = snapshots.borrow_and_update().clone();
+            let json: Arc<str> = match serde_json::to_string(&*snap) {
+                Ok(j) => j.into(),
+                Err(e) => {
+                    tracing::warn!("view: snapshot does not serialize: {e}");
+                    continue;
+                }
+            };
+            hist.lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(&snap, limits.history);
+            latest_tx.send_replace(Some(json));
+        }
+    });
+    let state = AppState {
+        info: serde_json::to_string(info)?.into(),
+        latest,
+        history,
+        replay: None,
+        streams: Arc::new(Semaphore::new(limits.max_streams)),
+        stats: Arc::default(),
+    };
+    let mut server = start(addr, state, limits).await?;
+    server.serializer = Some(serializer);
+    Ok(server)
+}
+
+/// Serves a finished run: `info` and the whole run as JSON (`/api/replay`).
+pub async fn serve_replay(
+    addr: SocketAddr,
+    info: &RunInfo,
+    replay_json: String,
+    limits: Limits,
+) -> anyhow::Result<Server> {
+    let (_, latest) = watch::channel::<Option<Arc<str>>>(None);
+    let state = AppState {
+        info: serde_json::to_string(info)?.into(),
+        latest,
+        history: Arc::default(),
+        replay: Some(replay_json.into()),
+        streams: Arc::new(Semaphore::new(limits.max_streams)),
+        stats: Arc::default(),
+    };
+    start(addr, state, limits).await
+}
+
+fn router(state: AppState) -> Router {
+    Router::new()
+        .route("/", get(page))
+        .route("/index.html", get(page))
+        .route("/api/info", get(info))
+        .route("/api/snapshot", get(snapshot))
+        .route("/api/history", get(history))
+        .route("/api/stream", get(stream))
+        .route("/api/replay", get(replay))
+        .fallback(not_found)
+        .with_state(state)
+}
+
+async fn start(addr: SocketAddr, state: AppState, limits: Limits) -> anyhow::Result<Server> {
+    let listener = TcpListener::bind(addr)
+        .await
+        .map_err(|e| anyhow::anyhow!("--http {addr}: cannot listen: {e}"))?;
+    let addr = listener.local_addr()?;
+    let stats = state.stats.clone();
+    let app = router(state);
+    let connections = Arc::new(Semaphore::new(limits.max_connections));
+    let accept_stats = stats.clone();
+    let accept = tokio::spawn(async move {
+        loop {
+            let (tcp, _) = match listener.accept().await {
+                Ok(c) => c,
+                Err(e) => {
+                    // Out of descriptors and the like: wait a little rather than spin.
+                    tracing::warn!("view: accept failed: {e}");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                }
+            };
+            let Ok(permit) = connections.clone().try_acquire_owned() else {
+                accept_stats
+                    .connections_refused
+                    .fetch_add(1, Ordering::Relaxed);
+                drop(tcp);
+                continue;
+            };
+            accept_stats.connections.fetch_add(1, Ordering::Relaxed);
+            let _ = tcp.set_nodelay(true);
+            let service = TowerToHyperService::new(app.clone());
+            let stats = accept_stats.clone();
+            tokio::spawn(async move {
+                let io = TokioIo::new(Watchdog::new(tcp, limits.idle_timeout));
+                let served = hyper::server::conn::http1::Builder::new()
+                    .timer(TokioTimer::new())
+                    .header_read_timeout(limits.head_timeout)
+                    .max_buf_size(limits.max_head_bytes.max(8192))
+                    .serve_connection(io, service)
+                    .await;
+                if let Err(e) = served {
+                    if is_idle(&e) {
+                        stats.idle_closed.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                drop(permit);
+            });
+        }
+    });
+    Ok(Server {
+        addr,
+        accept,
+        serializer: None,
+        stats,
+    })
+}
+
+/// True when a connection ended because the watchdog found it idle.
+fn is_idle(e: &hyper::Error) -> bool {
+    let mut source: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(s) = source {
+        if let Some(io) = s.downcast_ref::<std::io::Error>() {
+            return io.kind() == std::io::ErrorKind::TimedOut;
+        }
+        source = s.source();
+    }
+    false
+}
+
+fn with_type(body: impl IntoResponse, content_type: &'static str) -> Response {
+    let mut r = body.into_response();
+    let h = r.headers_mut();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    h.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    r
+}
+
+fn json(text: Arc<str>) -> Response {
+    with_type(text.to_string(), "application/json")
+}
+
+async fn page() -> Response {
+    let mut r = with_type(PAGE, "text/html; charset=utf-8");
+    r.headers_mut().insert(
+        header::CONTENT_SECURITY_POLICY,
+        HeaderValue::from_static(
+            "default-src 'self'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; \
+             form-action 'none'; frame-ancestors 'none'",
+        ),
+    );
+    r
+}
+
+async fn not_found() -> Response {
+    (StatusCode::NOT_FOUND, "not found: this server answers GET on /, /api/info, /api/snapshot, /api/history, /api/stream, /api/replay\n").into_response()
+}
+
+async fn info(State(s): State<AppState>) -> Response {
+    json(s.info.clone())
+}
+
+async fn snapshot(State(s): State<AppState>) -> Response {
+    if s.replay.is_some() {
+        return (StatusCode::NOT_FOUND, "a replay has no live snapshot\n").into_response();
+    }
+    let latest = s.latest.borrow().clone();
+    match latest {
+        Some(j) => json(j),
+        None => json("null".into()),
+    }
+}
+
+async fn history(State(s): State<AppState>) -> Response {
+    let text = serde_json::to_string(&*s.history.lock().unwrap_or_else(|e| e.into_inner()))
+        .unwrap_or_else(|_| "null".into());
+    json(text.into())
+}
+
+async fn replay(State(s): State<AppState>) -> Response {
+    match &s.replay {
+        Some(r) => json(r.clone()),
+        None => (StatusCode::NOT_FOUND, "a live run has no replay\n").into_response(),
+    }
+}
+
+async fn stream(State(s): State<AppState>) -> Response {
+    if s.replay.is_some() {
+        return (StatusCode::NOT_FOUND, "a replay has no stream\n").into_response();
+    }
+    let Ok(permit) = s.streams.clone().try_acquire_owned() else {
+        s.stats.streams_refused.fetch_add(1, Ordering::Relaxed);
+        let mut r = (
+            StatusCode::SERVICE_UNAVAILABLE,
+            "too many streams open; try again later\n",
+        )
+            .into_response();
+        r.headers_mut()
+            .insert(header::CONNECTION, HeaderValue::from_static("close"));
+        r.headers_mut()
+            .insert(header::RETRY_AFTER, HeaderValue::from_static("5"));
+        return r;
+    };
+    let mut rx = s.latest.clone();
+    rx.mark_changed();
+    // (receiver, permit held for the stream's life, whether the end was sent)
+    let events =
+        futures_util::stream::unfold((rx, permit, false), |(mut rx, permit, ended)| async move {
+            if ended {
+                return None;
+            }
+            let ev = match rx.changed().await {
+                Ok(()) => match rx.borrow_and_update().clone() {
+                    Some(j) => Event::default().data(&*j),
+                    None => Event::default().comment("waiting"),
+                },
+                Err(_) => {
+                    // The run is over: the last snapshot went out before.
+                    return Some((
+                        Ok::<_, Infallible>(Event::default().event("end").data("end")),
+                        (rx, permit, true),
+                    ));
+                }
+            };
+            Some((Ok(ev), (rx, permit, false)))
+        });
+    let mut r = Sse::new(events)
+        .keep_alive(KeepAlive::new().interval(Duration::from_secs(1)))
+        .into_response();
+    r.headers_mut()
+        .insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    r
+}
+
+/// A connection that closes itself when no byte moved either way for `idle`: an idle
+/// keep-alive, or a client that stopped reading while the server has more to write.
+struct Watchdog {
+    inner: TcpStream,
+    idle: Duration,
+    deadline: Pin<Box<Sleep>>,
+}
+
+impl Watchdog {
+    fn new(inner: TcpStream, idle: Duration) -> Self {
+        Self {
+            inner,
+            idle,
+            deadline: Box::pin(tokio::time::sleep(idle)),
+        }
+    }
+
+    fn moved(&mut self) {
+        let at = Instant::now() + self.idle;
+        self.deadline.as_mut().reset(at);
+    }
+
+    /// Pending I/O: still pending, or an error once the connection has been idle too long.
+    fn pending<T>(&mut self, cx: &mut Context<'_>) -> Poll<std::io::Result<T>> {
+        match self.deadline.as_mut().poll(cx) {
+            Poll::Ready(()) => Poll::Ready(Err(std::io::Error::new(
+                std::io::ErrorKind::TimedOut,
+                "connection idle",
+            ))),
+            Poll::Pending => Poll::Pending,
+        }
+    }
+}
+
+impl AsyncRead for Watchdog {
+    fn poll_read(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<std::io::Result<()>> {
+        let this = self.get_mut();
+        let before = buf.filled().len();
+        match Pin::new(&mut this.inner).poll_read(cx, buf) {
+            Poll::Ready(r) => {
+                if buf.filled().len() > before {
+                    this.moved();
+                }
+                Poll::Ready(r)
+            }
+            Poll::Pending => this.pending(cx),
+        }
+    }
+}
+
+impl AsyncWrite for Watchdog {
+    fn poll_write(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &[u8],
+    ) -> Poll<std::io::Result<usize>> {
+        let this = self.get_mut();
+        match Pin::new(&mut this.inner).poll_write(cx, buf) {
+            Poll::Ready(r) => {
+                if matches!(r, Ok(n) if n > 0) {
+                    this.moved();
+                }
+                Poll::Ready(r)
+            }
+            Poll::Pending => this.pending(cx),
+        }
+    }
+
+    fn poll_write_vectored(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[std::io::IoSlice<'_>],
+    ) -> Poll<std::io::Result<usize>> {
+        let this = self.get_mut();
+        match Pin::new(&mut this.inner).poll_write_vectored(cx, bufs) {
+            Poll::Ready(r) => {
+                if matches!(r, Ok(n) if n > 0) {
+                    this.moved();
+                }
+                Poll::Ready(r)
+            }
+            Poll::Pending => this.pending(cx),
+        }
+    }
+
+    fn is_write_vectored(&self) -> bool {
+        self.inner.is_write_vectored()
+    }
+
+    fn poll_flush(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        let this = self.get_mut();
+        match Pin::new(&mut this.inner).poll_flush(cx) {
+            Poll::Ready(r) => Poll::Ready(r),
+            Poll::Pending => this.pending(cx),
+        }
+    }
+
+    fn poll_shutdown(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        let this = self.get_mut();
+        match Pin::new(&mut this.inner).poll_shutdown(cx) {
+            Poll::Ready(r) => Poll::Ready(r),
+            Poll::Pending => this.pending(cx),
+        }
+    }
+}
