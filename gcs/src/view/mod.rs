@@ -193,6 +193,11 @@ impl LiveView {
         self.tx.subscribe()
     }
 
+    /// Publishes `snapshot` as the latest: a swap, never waiting for the web side.
+    pub fn send(&self, snapshot: Snapshot) {
+        self.tx.send_replace(Arc::new(snapshot));
+    }
+
     /// The control loop's publisher.
     pub fn publisher(&self, scenario: &Scenario) -> Publisher {
         Publisher {

@@ -1,0 +1,304 @@
+//! The live view's server against bad clients, with short limits so each bound shows within a
+//! second or two: streams beyond the limit get 503, a client that stops reading is cut off
+//! and its slot freed, a request head that never completes or is too large is refused, and
+//! publishing never waits for any of them. Plain TCP on 127.0.0.1, every wait bounded.
+
+use gcs::view::server::{serve_live, serve_replay, Limits, Server};
+use gcs::view::{LiveView, RunInfo, Snapshot, VehicleView};
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+fn info() -> RunInfo {
+    RunInfo::live(&gcs::Scenario::paper(), gcs::PredictorKind::Robust)
+}
+
+/// A snapshot of 100 followers, about 40 kB of JSON.
+fn big_snapshot(seq: u64) -> Snapshot {
+    let v = |i: u8| VehicleView {
+        sysid: i,
+        role: format!("follower{i}"),
+        link: "up".into(),
+        mode: "tracking".into(),
+        rtt_ms: Some(400.123456),
+        rate: 220.0,
+        received: 12345,
+        drops: 0,
+        lag_ms: 1.0,
+        pos: Some([1.234567, 2.345678]),
+        slot: Some([1.2, 2.3]),
+        target: Some([1.2, 2.3]),
+        formation_error: Some(0.0123456789),
+        formation_rms: Some(0.0234567891),
+        samples: 1000,
+    };
+    Snapshot {
+        seq,
+        t: Some(seq as f64 * 0.05),
+        vehicles: (1..=101).map(v).collect(),
+        ..Snapshot::default()
+    }
+}
+
+fn limits() -> Limits {
+    Limits {
+        max_connections: 16,
+        max_streams: 2,
+        max_head_bytes: 8192,
+        head_timeout: Duration::from_millis(500),
+        idle_timeout: Duration::from_millis(800),
+        history: 100,
+    }
+}
+
+fn connect(server: &Server) -> TcpStream {
+    let s = TcpStream::connect(server.addr()).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    s
+}
+
+fn get(path: &str) -> Vec<u8> {
+    format!("GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").into_bytes()
+}
+
+/// True once `read` on `s` ends (EOF or error) within `timeout`.
+fn closed_within(s: &mut TcpStream, timeout: Duration) -> bool {
+    let start = Instant::now();
+    let mut buf = vec![0u8; 64 * 1024];
+    while start.elapsed() < timeout {
+        match s.read(&mut buf) {
+            Ok(0) | Err(_) => return true,
+            Ok(_) => {}
+        }
+    }
+    false
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn streams_are_bounded_and_a_client_that_stops_reading_is_cut_off() {
+    let live = LiveView::new(info());
+    let server = serve_live(
+        "127.0.0.1:0".parse().unwrap(),
+        live.info(),
+        live.subscribe(),
+        limits(),
+    )
+    .await
+    .unwrap();
+    live.send(big_snapshot(1));
+    let addr_server = &server;
+    // Two clients take both stream slots and never read.
+    let stalled: Vec<TcpStream> = (0..2)
+        .map(|_| {
+            let mut s = connect(addr_server);
+            s.write_all(&get("/api/stream")).unwrap();
+            s
+        })
+        .collect();
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let third = tokio::task::spawn_blocking({
+        let addr = server.addr();
+        move || {
+            let mut s = TcpStream::connect(addr).unwrap();
+            s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            s.write_all(&get("/api/stream")).unwrap();
+            let mut buf = [0u8; 256];
+            let n = s.read(&mut buf).unwrap();
+            String::from_utf8_lossy(&buf[..n]).into_owned()
+        }
+    })
+    .await
+    .unwrap();
+    assert!(third.starts_with("HTTP/1.1 503"), "{third}");
+    assert_eq!(server.stats().streams_refused.load(Ordering::Relaxed), 1);
+    // Publishing 40 kB snapshots at 200 Hz while both stall: never waits.
+    let mut worst = Duration::ZERO;
+    for seq in 2..400 {
+        let start = Instant::now();
+        live.send(big_snapshot(seq));
+        worst = worst.max(start.elapsed());
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    assert!(worst < Duration::from_millis(5), "a publish took {worst:?}");
+    // By now both stalled clients moved nothing for longer than the idle timeout: cut off, their
+    // slots free again.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while server.stats().idle_closed.load(Ordering::Relaxed) < 2 {
+        assert!(
+            Instant::now() < deadline,
+            "the stalled streams were not cut off"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    drop(stalled);
+    let fresh = tokio::task::spawn_blocking({
+        let addr = server.addr();
+        move || {
+            let mut s = TcpStream::connect(addr).unwrap();
+            s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            s.write_all(&get("/api/stream")).unwrap();
+            let mut got = Vec::new();
+            let mut buf = [0u8; 4096];
+            while !String::from_utf8_lossy(&got).contains("\ndata: {") {
+                let n = s.read(&mut buf).unwrap();
+                assert!(n > 0, "stream closed");
+                got.extend_from_slice(&buf[..n]);
+            }
+            String::from_utf8_lossy(&got).into_owned()
+        }
+    })
+    .await
+    .unwrap();
+    assert!(fresh.starts_with("HTTP/1.1 200"), "{fresh}");
+    assert!(fresh.contains("text/event-stream"), "{fresh}");
+    assert!(
+        fresh.contains("\"seq\":399"),
+        "the stream starts at the latest snapshot"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_requests_get_clear_answers_and_the_server_keeps_serving() {
+    let live = LiveView::new(info());
+    let server = serve_live(
+        "127.0.0.1:0".parse().unwrap(),
+        live.info(),
+        live.subscribe(),
+        limits(),
+    )
+    .await
+    .unwrap();
+    let addr = server.addr();
+    tokio::task::spawn_blocking(move || {
+        let server = ServerAddr(addr);
+        // Garbage is not HTTP.
+        let st = server.status(b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03garbage\r\n\r\n");
+        assert!(st.starts_with("HTTP/1.1 400"), "{st:?}");
+        // A head larger than the limit.
+        let mut huge = b"GET / HTTP/1.1\r\nHost: x\r\nX-Big: ".to_vec();
+        huge.extend(std::iter::repeat_n(b'a', 64 * 1024));
+        huge.extend_from_slice(b"\r\n\r\n");
+        let st = server.status(&huge);
+        assert!(st.starts_with("HTTP/1.1 431"), "{st:?}");
+        // Read-only: anything but GET and HEAD is refused, bodies and all.
+        let st =
+            server.status(b"POST /api/info HTTP/1.1\r\nHost: x\r\nContent-Length: 5\r\n\r\nhello");
+        assert!(st.starts_with("HTTP/1.1 405"), "{st:?}");
+        let st = server.status(b"PUT / HTTP/1.1\r\nHost: x\r\nContent-Length: 0\r\n\r\n");
+        assert!(st.starts_with("HTTP/1.1 405"), "{st:?}");
+        let st = server.status(&get("/no/such/thing"));
+        assert!(st.starts_with("HTTP/1.1 404"), "{st:?}");
+        // A head that never completes is closed after the head timeout.
+        let mut slow = TcpStream::connect(addr).unwrap();
+        slow.set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        slow.write_all(b"GET / HTTP/1.1\r\nHost: x\r\n").unwrap();
+        let start = Instant::now();
+        assert!(closed_within(&mut slow, Duration::from_secs(5)));
+        assert!(
+            start.elapsed() < Duration::from_secs(3),
+            "{:?}",
+            start.elapsed()
+        );
+        // More connections than the limit: the extra ones are closed at once, and once they go
+        // the server answers again.
+        let held: Vec<TcpStream> = (0..16).map(|_| TcpStream::connect(addr).unwrap()).collect();
+        std::thread::sleep(Duration::from_millis(100));
+        let mut extra = TcpStream::connect(addr).unwrap();
+        extra
+            .set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        let _ = extra.write_all(&get("/api/info"));
+        assert!(closed_within(&mut extra, Duration::from_secs(2)));
+        drop(held);
+        std::thread::sleep(Duration::from_millis(100));
+        let st = server.status(&get("/api/info"));
+        assert!(st.starts_with("HTTP/1.1 200"), "{st:?}");
+        let st = server.status(&get("/"));
+        assert!(st.starts_with("HTTP/1.1 200"), "{st:?}");
+    })
+    .await
+    .unwrap();
+    assert!(server.stats().connections_refused.load(Ordering::Relaxed) >= 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_stream_ends_after_the_last_snapshot_and_a_replay_has_none() {
+    let live = LiveView::new(info());
+    let server = serve_live(
+        "127.0.0.1:0".parse().unwrap(),
+        live.info(),
+        live.subscribe(),
+        Limits::default(),
+    )
+    .await
+    .unwrap();
+    live.send(Snapshot {
+        seq: 7,
+        t: Some(1.0),
+        finished: true,
+        ..Snapshot::default()
+    });
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let addr = server.addr();
+    let reader = tokio::task::spawn_blocking(move || {
+        let mut s = TcpStream::connect(addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        s.write_all(&get("/api/stream")).unwrap();
+        let mut got = Vec::new();
+        let mut buf = [0u8; 4096];
+        loop {
+            match s.read(&mut buf) {
+                Ok(0) | Err(_) => break,
+                Ok(n) => got.extend_from_slice(&buf[..n]),
+            }
+        }
+        String::from_utf8_lossy(&got).into_owned()
+    });
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    // The run is over: the publisher goes.
+    drop(live);
+    let got = reader.await.unwrap();
+    assert!(got.contains("\"seq\":7"), "{got}");
+    assert!(got.contains("\"finished\":true"), "{got}");
+    assert!(got.contains("event: end"), "{got}");
+
+    let replay = serve_replay(
+        "127.0.0.1:0".parse().unwrap(),
+        &info(),
+        "{\"runs\":[]}".into(),
+        Limits::default(),
+    )
+    .await
+    .unwrap();
+    let addr = replay.addr();
+    tokio::task::spawn_blocking(move || {
+        let server = ServerAddr(addr);
+        assert!(server
+            .status(&get("/api/replay"))
+            .starts_with("HTTP/1.1 200"));
+        assert!(server
+            .status(&get("/api/stream"))
+            .starts_with("HTTP/1.1 404"));
+    })
+    .await
+    .unwrap();
+}
+
+struct ServerAddr(std::net::SocketAddr);
+
+impl ServerAddr {
+    fn status(&self, request: &[u8]) -> String {
+        let mut s = TcpStream::connect(self.0).expect("connect");
+        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        let _ = s.write_all(request);
+        let mut buf = vec![0u8; 512];
+        let n = s.read(&mut buf).unwrap_or(0);
+        String::from_utf8_lossy(&buf[..n])
+            .lines()
+            .next()
+            .unwrap_or("")
+            .to_string()
+    }
+}
