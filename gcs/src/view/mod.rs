@@ -137,7 +137,8 @@ pub struct LoadView {
 pub struct Snapshot {
     /// Counts the snapshots published.
     pub seq: u64,
-    /// Scenario time [s]; none while waiting for the vehicles.
+    /// Scenario time [s] of the sample shown (the latest row of `formation.csv`); none while
+    /// waiting for the vehicles.
     pub t: Option<f64>,
     /// The run is over: this is the last snapshot, its summary the run's.
     pub finished: bool,
@@ -259,7 +260,8 @@ impl Publisher {
         }
         self.rows_seen = rows.len();
         let row = rows.last();
-        let t = station.scenario_time(now);
+        // The time of the sample shown (a trace row), else the scenario's clock.
+        let t = row.map(|r| r.t).or(station.scenario_time(now));
         let formation = station.formation();
         let leader = row.map(|r| r.leader);
         let mut vehicles = Vec::with_capacity(station.vehicles().len());

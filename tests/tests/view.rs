@@ -1,0 +1,499 @@
+//! The web view against a real browser: headless Chromium (Debian's `chromium`, installed by
+//! `.ci/run`) loads the live page during a real `gcs up` run and the replay page of finished
+//! runs (`gcs up`, `gcs simulate`, `gcs simulate --network`), and the DOM must show every
+//! vehicle with the formation error the ground station itself wrote (its CSV and
+//! `summary.json`) within 10 %. Screenshots go to `target/view-artifacts/`. Also: a flood of
+//! bad clients during a run leaves the run's loop on time and the server answering.
+
+mod common;
+
+use common::*;
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+/// The browser, or `None` (the test is then skipped, except in CI, where it must be there).
+fn chromium() -> Option<PathBuf> {
+    for name in ["chromium", "chromium-browser"] {
+        if let Ok(out) = Command::new("sh")
+            .args(["-c", &format!("command -v {name}")])
+            .output()
+        {
+            let p = String::from_utf8_lossy(&out.stdout).trim().to_string();
+            if out.status.success() && !p.is_empty() {
+                return Some(PathBuf::from(p));
+            }
+        }
+    }
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "chromium is not installed (.ci/run installs it with apt-get)"
+    );
+    eprintln!("chromium not installed: skipping");
+    None
+}
+
+/// Runs headless Chromium on `url` with `args` (`--dump-dom`, `--screenshot=...`), a profile
+/// of its own, killed after `timeout`. Returns its stdout.
+fn browse(
+    browser: &Path,
+    scratch_dir: &Path,
+    url: &str,
+    args: &[&str],
+    timeout: Duration,
+) -> String {
+    static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let profile = scratch_dir.join(format!("chromium-profile-{n}"));
+    let mut cmd = Command::new(browser);
+    cmd.args([
+        "--headless",
+        // Root (CI) has no user namespace sandbox.
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        "--no-first-run",
+        "--hide-scrollbars",
+        // The page's script runs until its updates are in (it closes its stream after
+        // `?frames=N` updates or at the end of the run), then this much more virtual time.
+        "--virtual-time-budget=3000",
+    ])
+    .arg(format!("--user-data-dir={}", profile.display()))
+    .args(args)
+    .arg(url);
+    let out = run_with_timeout(cmd, timeout);
+    assert!(
+        out.status.success(),
+        "chromium failed on {url}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Where the screenshots are kept (a CI artifact): `target/view-artifacts/`.
+fn artifacts() -> PathBuf {
+    let target = bin("gcs")
+        .parent()
+        .and_then(Path::parent)
+        .expect("target dir")
+        .join("view-artifacts");
+    std::fs::create_dir_all(&target).unwrap();
+    target
+}
+
+fn screenshot(browser: &Path, dir: &Path, url: &str, name: &str) {
+    let path = artifacts().join(name);
+    let _ = std::fs::remove_file(&path);
+    browse(
+        browser,
+        dir,
+        url,
+        &[
+            &format!("--screenshot={}", path.display()),
+            "--window-size=1400,1000",
+        ],
+        Duration::from_secs(60),
+    );
+    let len = std::fs::metadata(&path).map_or(0, |m| m.len());
+    assert!(len > 10_000, "{} is {len} bytes", path.display());
+}
+
+/// The `data-*` attributes of the first tag in `dom` that starts with `open`.
+fn attrs(tag: &str) -> std::collections::BTreeMap<String, String> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut rest = tag;
+    while let Some(i) = rest.find(" data-") {
+        rest = &rest[i + 6..];
+        let Some(eq) = rest.find("=\"") else { break };
+        let key = rest[..eq].to_string();
+        let after = &rest[eq + 2..];
+        let end = after.find('"').unwrap_or(after.len());
+        out.insert(key, after[..end].to_string());
+        rest = &after[end..];
+    }
+    out
+}
+
+fn tags<'a>(dom: &'a str, open: &str) -> Vec<&'a str> {
+    let mut v = Vec::new();
+    let mut rest = dom;
+    while let Some(i) = rest.find(open) {
+        let end = rest[i..].find('>').map_or(rest.len(), |e| i + e);
+        v.push(&rest[i..end]);
+        rest = &rest[end..];
+    }
+    v
+}
+
+/// The vehicle rows of the page: the attributes of each `<tr class="veh">`.
+fn rows(dom: &str) -> Vec<std::collections::BTreeMap<String, String>> {
+    tags(dom, "<tr class=\"veh")
+        .into_iter()
+        .map(attrs)
+        .collect()
+}
+
+fn summary_attrs(dom: &str) -> std::collections::BTreeMap<String, String> {
+    attrs(
+        tags(dom, "<span id=\"summary\"")
+            .first()
+            .unwrap_or_else(|| panic!("no summary in the page: {dom}")),
+    )
+}
+
+fn num(m: &std::collections::BTreeMap<String, String>, key: &str) -> f64 {
+    m.get(key)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no number {key} in {m:?}"))
+}
+
+fn within_10_percent(what: &str, page: f64, station: f64) {
+    assert!(
+        (page - station).abs() <= 0.1 * station.abs().max(1e-6),
+        "{what}: the page shows {page}, the ground station {station}"
+    );
+}
+
+/// Every vehicle of the paper scenario is a row: sysids 1-3, leader first.
+fn assert_paper_vehicles(rows: &[std::collections::BTreeMap<String, String>], sysids: bool) {
+    let roles: Vec<&str> = rows.iter().map(|r| r["role"].as_str()).collect();
+    assert_eq!(roles, ["leader", "follower1", "follower2"], "{rows:?}");
+    if sysids {
+        let ids: Vec<&str> = rows.iter().map(|r| r["sysid"].as_str()).collect();
+        assert_eq!(ids, ["1", "2", "3"], "{rows:?}");
+    }
+}
+
+/// The pooled RMS of the followers' formation errors over `from <= t <= until` of a CSV, and
+/// each follower's.
+fn csv_rms(csv: &[(f64, Vec<f64>)], from: f64, until: f64) -> (f64, Vec<f64>) {
+    let picked: Vec<&Vec<f64>> = csv
+        .iter()
+        .filter(|(t, _)| *t >= from && *t <= until + 1e-9)
+        .map(|(_, e)| e)
+        .collect();
+    let n = picked.first().map_or(0, |e| e.len());
+    let per: Vec<f64> = (0..n)
+        .map(|i| (picked.iter().map(|e| e[i] * e[i]).sum::<f64>() / picked.len() as f64).sqrt())
+        .collect();
+    let pooled = (per.iter().map(|r| r * r).sum::<f64>() / n as f64).sqrt();
+    (pooled, per)
+}
+
+/// The tests of this file run one at a time: each runs a real-time fleet or a browser, and
+/// two at once on a small machine would measure each other.
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn gcs_up_with_view(dir: &Path, duration: f64) -> (Proc, String, PathBuf) {
+    let config = paper_with_duration(dir, duration);
+    let out = dir.join("out");
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet", "--json", "--http", "127.0.0.1:0", "--out"])
+        .arg(&out)
+        .arg(&config);
+    let log = dir.join("gcs.log");
+    let p = Proc::spawn("gcs up", cmd, &log);
+    let line = wait_for_line_in_file(&log, "VIEW", Duration::from_secs(60));
+    let url = field(&line, "url");
+    assert!(url.starts_with("http://127.0.0.1:"), "{url}");
+    (p, url, out)
+}
+
+fn serve_replay(dir: &Path, out: &Path, name: &str) -> (Proc, String) {
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["view", "--http", "127.0.0.1:0"]).arg(out);
+    let log = dir.join(format!("{name}.log"));
+    let p = Proc::spawn(name, cmd, &log);
+    let line = wait_for_line_in_file(&log, "VIEW", Duration::from_secs(30));
+    (p, field(&line, "url"))
+}
+
+fn summary_rms(out: &Path, predictor: &str) -> f64 {
+    read_json(&out.join("summary.json"))["predictors"][predictor]["formation_rms"]
+        .as_f64()
+        .expect("formation_rms")
+}
+
+#[test]
+fn live_page_shows_every_vehicle_with_the_stations_formation_error() {
+    let _one = one_at_a_time();
+    let Some(browser) = chromium() else { return };
+    let dir = scratch("view-live");
+    let (mut gcs, url, out) = gcs_up_with_view(&dir, 12.0);
+    let csv_path = out.join("formation.csv");
+    wait_for_scenario_time(&csv_path, 3.0, Duration::from_secs(60));
+
+    // During the run: ten updates, then the page stops its stream and is read.
+    let dom = browse(
+        &browser,
+        &dir,
+        &format!("{url}?frames=10"),
+        &["--dump-dom"],
+        Duration::from_secs(60),
+    );
+    let live_rows = rows(&dom);
+    assert_paper_vehicles(&live_rows, true);
+    for r in &live_rows {
+        assert_eq!(r["link"], "up", "{r:?}");
+    }
+    let live_summary = summary_attrs(&dom);
+    assert_eq!(live_summary["finished"], "false", "{live_summary:?}");
+    screenshot(&browser, &dir, &format!("{url}?frames=10"), "live.png");
+
+    // A page that stays open to the end shows the run's last numbers.
+    let final_dom = browse(
+        &browser,
+        &dir,
+        &url,
+        &["--dump-dom"],
+        Duration::from_secs(90),
+    );
+    let status = gcs
+        .wait(Duration::from_secs(60))
+        .expect("gcs up did not finish");
+    assert!(
+        status.success(),
+        "gcs up: {status}\n{}",
+        std::fs::read_to_string(dir.join("gcs.log")).unwrap_or_default()
+    );
+
+    // The page during the run against the CSV the ground station wrote: the same sample.
+    let csv = formation_rows(&csv_path);
+    let t = num(&live_rows[1], "t");
+    let (_, errs) = csv
+        .iter()
+        .find(|(row_t, _)| (row_t - t).abs() < 1e-9)
+        .unwrap_or_else(|| panic!("no CSV row at t = {t}"));
+    let (pooled, per) = csv_rms(&csv, 2.0, t);
+    for (i, r) in live_rows[1..].iter().enumerate() {
+        within_10_percent(
+            &format!("follower {} formation error at t = {t}", i + 1),
+            num(r, "formation-error"),
+            errs[i],
+        );
+        within_10_percent(
+            &format!("follower {} formation rms up to t = {t}", i + 1),
+            num(r, "formation-rms"),
+            per[i],
+        );
+    }
+    within_10_percent(
+        "pooled formation rms during the run",
+        num(&live_summary, "formation-rms"),
+        pooled,
+    );
+
+    // The page at the end against summary.json.
+    let fin = summary_attrs(&final_dom);
+    assert_eq!(fin["finished"], "true", "{fin:?}");
+    let station = summary_rms(&out, "robust");
+    within_10_percent(
+        "formation rms at the end",
+        num(&fin, "formation-rms"),
+        station,
+    );
+    let final_rows = rows(&final_dom);
+    assert_paper_vehicles(&final_rows, true);
+    let pooled_rows = (final_rows[1..]
+        .iter()
+        .map(|r| num(r, "formation-rms").powi(2))
+        .sum::<f64>()
+        / 2.0)
+        .sqrt();
+    within_10_percent("the rows' formation rms at the end", pooled_rows, station);
+
+    // And the finished run's folder, replayed.
+    let (_viewer, replay_url) = serve_replay(&dir, &out, "gcs view up");
+    let dom = browse(
+        &browser,
+        &dir,
+        &replay_url,
+        &["--dump-dom"],
+        Duration::from_secs(60),
+    );
+    check_replay(&dom, &out, "robust", true);
+    screenshot(&browser, &dir, &replay_url, "replay-up.png");
+}
+
+/// The replay page's DOM against the run's own `summary.json`.
+fn check_replay(dom: &str, out: &Path, predictor: &str, sysids: bool) {
+    let r = rows(dom);
+    assert_paper_vehicles(&r, sysids);
+    let s = summary_attrs(dom);
+    assert_eq!(s["predictor"], predictor, "{s:?}");
+    let station = summary_rms(out, predictor);
+    within_10_percent("replayed formation rms", num(&s, "formation-rms"), station);
+    let pooled_rows = (r[1..]
+        .iter()
+        .map(|r| num(r, "formation-rms").powi(2))
+        .sum::<f64>()
+        / 2.0)
+        .sqrt();
+    within_10_percent("the replayed rows' formation rms", pooled_rows, station);
+    for f in &r[1..] {
+        assert!(num(f, "formation-error").is_finite(), "{f:?}");
+    }
+}
+
+#[test]
+fn replay_page_of_simulate_and_simulate_network_runs() {
+    let _one = one_at_a_time();
+    let Some(browser) = chromium() else { return };
+    let dir = scratch("view-replay");
+    let config = paper_with_duration(&dir, 8.0);
+    for (name, network) in [("simulate", false), ("simulate-network", true)] {
+        let out = dir.join(name);
+        let mut cmd = Command::new(bin("gcs"));
+        cmd.arg("simulate").arg(&config).arg("--out").arg(&out);
+        if network {
+            cmd.arg("--network");
+        }
+        let o = run_with_timeout(cmd, Duration::from_secs(120));
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let (_viewer, url) = serve_replay(&dir, &out, &format!("gcs view {name}"));
+        let dom = browse(
+            &browser,
+            &dir,
+            &url,
+            &["--dump-dom"],
+            Duration::from_secs(60),
+        );
+        // Plain simulate has no vehicles.json, so no system ids; every predictor is a run.
+        check_replay(&dom, &out, "robust", network);
+        if !network {
+            let dom = browse(
+                &browser,
+                &dir,
+                &format!("{url}?predictor=standard&t=5"),
+                &["--dump-dom"],
+                Duration::from_secs(60),
+            );
+            check_replay(&dom, &out, "standard", false);
+            let t = num(&rows(&dom)[1], "t");
+            assert!((t - 5.0).abs() < 0.11, "the slider is at {t}");
+        }
+        screenshot(&browser, &dir, &url, &format!("replay-{name}.png"));
+    }
+    // A folder without a run is refused with a clear message.
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["view", "--http", "127.0.0.1:0"]).arg(&dir);
+    let o = run_with_timeout(cmd, Duration::from_secs(30));
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("holds no run"), "{err}");
+}
+
+fn rss_kib(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0)
+}
+
+fn answer(addr: &str, request: &[u8]) -> String {
+    let mut s = TcpStream::connect(addr).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let _ = s.write_all(request);
+    let mut buf = vec![0u8; 1024];
+    let n = s.read(&mut buf).unwrap_or(0);
+    String::from_utf8_lossy(&buf[..n]).into_owned()
+}
+
+#[test]
+fn bad_clients_during_a_run_leave_its_loop_on_time() {
+    let _one = one_at_a_time();
+    let dir = scratch("view-flood");
+    let (mut gcs, url, out) = gcs_up_with_view(&dir, 8.0);
+    let addr = url
+        .trim_start_matches("http://")
+        .trim_end_matches('/')
+        .to_string();
+    wait_for_scenario_time(&out.join("formation.csv"), 1.0, Duration::from_secs(60));
+    let rss_before = rss_kib(gcs.child.id());
+    let start = Instant::now();
+    // 100 clients ask for the stream and never read a byte.
+    let stalled: Vec<TcpStream> = (0..100)
+        .map(|_| {
+            let mut s = TcpStream::connect(&addr).expect("connect");
+            s.write_all(b"GET /api/stream HTTP/1.1\r\nHost: x\r\n\r\n")
+                .unwrap();
+            s
+        })
+        .collect();
+    // Garbage, a huge head, a write attempt: each gets its answer.
+    let garbage = answer(&addr, b"\x00\x01\x02\xffnot http at all\r\n\r\n");
+    assert!(garbage.starts_with("HTTP/1.1 400"), "{garbage:?}");
+    let mut huge = b"GET / HTTP/1.1\r\nHost: x\r\nCookie: ".to_vec();
+    huge.extend(std::iter::repeat_n(b'x', 64 * 1024));
+    huge.extend_from_slice(b"\r\n\r\n");
+    let big = answer(&addr, &huge);
+    assert!(big.starts_with("HTTP/1.1 431"), "{big:?}");
+    let post = answer(
+        &addr,
+        b"POST /api/stream HTTP/1.1\r\nHost: x\r\nContent-Length: 3\r\n\r\narm",
+    );
+    assert!(post.starts_with("HTTP/1.1 405"), "{post:?}");
+    // The stream slots are all taken by the stalled clients: a new one is told so...
+    let busy = answer(&addr, b"GET /api/stream HTTP/1.1\r\nHost: x\r\n\r\n");
+    assert!(busy.starts_with("HTTP/1.1 503"), "{busy:?}");
+    // ...and everything else still answers, at once.
+    for _ in 0..20 {
+        let t = Instant::now();
+        let ok = answer(
+            &addr,
+            b"GET /api/snapshot HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n",
+        );
+        assert!(ok.starts_with("HTTP/1.1 200"), "{ok:?}");
+        assert!(t.elapsed() < Duration::from_secs(1), "{:?}", t.elapsed());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let rss_after = rss_kib(gcs.child.id());
+    assert!(
+        rss_after < rss_before + 64 * 1024,
+        "memory grew from {rss_before} KiB to {rss_after} KiB in {:?}",
+        start.elapsed()
+    );
+    drop(stalled);
+    let status = gcs
+        .wait(Duration::from_secs(60))
+        .expect("gcs up did not finish");
+    assert!(
+        status.success(),
+        "gcs up: {status}\n{}",
+        std::fs::read_to_string(dir.join("gcs.log")).unwrap_or_default()
+    );
+    let v = read_json(&out.join("vehicles.json"));
+    let (late, ticks) = (
+        v["loop"]["late_ticks"].as_u64().unwrap(),
+        v["loop"]["ticks"].as_u64().unwrap(),
+    );
+    assert!(ticks > 300, "{v}");
+    assert!(
+        late * 100 <= ticks,
+        "{late} of {ticks} ticks late: {}",
+        v["loop"]
+    );
+    assert_eq!(v["degraded"], false);
+}
+
+#[test]
+fn http_refuses_a_public_address_unless_asked() {
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--http", "0.0.0.0:0", "--out"])
+        .arg(scratch("view-public").join("out"));
+    let o = run_with_timeout(cmd, Duration::from_secs(30));
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("not a loopback address") && err.contains("--http-public"),
+        "{err}"
+    );
+}
