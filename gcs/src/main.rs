@@ -265,6 +265,7 @@ async fn start_view(
     )
     .await?;
     tell!("VIEW url={}", server.url());
+    gcs::view::tty::set_note(format!("web view: {}", server.url()));
     cfg.view = Some(live);
     Ok(Some(server))
 }

@@ -231,7 +231,8 @@ impl Publisher {
         if now < self.next {
             return;
         }
-        self.next = now + PUBLISH_PERIOD;
+        // On the period's own grid, so ticks every 20 ms give every 50 ms, not every 60 ms.
+        self.next = (self.next + PUBLISH_PERIOD).max(now);
         self.send(now, station, false);
     }
 

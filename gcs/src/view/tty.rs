@@ -38,6 +38,15 @@ impl StatusScreen {
     }
 }
 
+/// A line the in-place screen keeps under its title (the live view's URL), since whatever
+/// was printed before is cleared at each redraw.
+static NOTE: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+
+/// Sets the line the screen keeps under its title; the first call wins.
+pub fn set_note(line: String) {
+    let _ = NOTE.set(line);
+}
+
 /// The scenario's progress at `now` as `[#####.....]  41 %`, `width` cells wide.
 pub fn progress_bar(fraction: f64, width: usize) -> String {
     let f = if fraction.is_finite() {
@@ -68,9 +77,10 @@ fn screen(station: &GroundStation, now: f64, table: &str) -> String {
     let time = t.map_or("waiting for vehicles".into(), |t| {
         format!("{:.1} / {total:.1} s", t.max(0.0))
     });
+    let note = NOTE.get().map_or(String::new(), |n| format!("{n}\n"));
     // Clear to the end of the screen after the text, so a shorter table leaves no residue.
     format!(
-        "\x1b[H\x1b[2J{} {}  {bar}  {time}\n{table}\x1b[J",
+        "\x1b[H\x1b[2J{} {}  {bar}  {time}\n{note}{table}\x1b[J",
         station.scenario().name,
         station.predictor()
     )
