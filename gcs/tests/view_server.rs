@@ -302,3 +302,87 @@ impl ServerAddr {
             .to_string()
     }
 }
+
+/// Headless Chromium's DOM of `url` (None when it is not installed outside CI).
+fn chromium_dom(url: &str, dir: &std::path::Path) -> Option<String> {
+    let found = std::process::Command::new("sh")
+        .args(["-c", "command -v chromium"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !found {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "chromium is not installed (.ci/run installs it)"
+        );
+        eprintln!("chromium not installed: skipping");
+        return None;
+    }
+    std::fs::create_dir_all(dir).unwrap();
+    let out = dir.join("dom.html");
+    let mut child = std::process::Command::new("chromium")
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-dev-shm-usage",
+            "--virtual-time-budget=3000",
+            "--dump-dom",
+        ])
+        .arg(format!("--user-data-dir={}", dir.join("profile").display()))
+        .arg(url)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::fs::File::create(&out).unwrap())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("chromium");
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("chromium did not finish");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Some(std::fs::read_to_string(&out).unwrap())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_live_page_keeps_up_with_a_hundred_followers() {
+    let live = LiveView::new(info());
+    let server = serve_live(
+        "127.0.0.1:0".parse().unwrap(),
+        live.info(),
+        live.subscribe(),
+        Limits::default(),
+    )
+    .await
+    .unwrap();
+    let publisher = live.clone();
+    let publishing = tokio::spawn(async move {
+        for seq in 1.. {
+            let mut s = big_snapshot(seq);
+            s.vehicles[0].role = "leader".into();
+            for v in &mut s.vehicles {
+                let a = seq as f64 * 0.01 + f64::from(v.sysid);
+                v.pos = Some([a.cos() * 3.0, a.sin() * 3.0]);
+            }
+            publisher.send(s);
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    });
+    let url = format!("{}?frames=40", server.url());
+    let dir = std::env::temp_dir().join(format!("gcs-view-hundred-{}", std::process::id()));
+    let dom = tokio::task::spawn_blocking(move || chromium_dom(&url, &dir))
+        .await
+        .unwrap();
+    publishing.abort();
+    let Some(dom) = dom else { return };
+    assert_eq!(dom.matches("<tr class=\"veh\"").count(), 101);
+    assert!(
+        dom.contains("data-frames=\"40\""),
+        "the page took 40 updates"
+    );
+    assert!(dom.contains("data-role=\"follower100\""));
+    assert!(dom.contains("data-formation-error=\"0.0123456789\""));
+}

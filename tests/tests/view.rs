@@ -63,13 +63,35 @@ fn browse(
     .arg(format!("--user-data-dir={}", profile.display()))
     .args(args)
     .arg(url);
-    let out = run_with_timeout(cmd, timeout);
-    assert!(
-        out.status.success(),
-        "chromium failed on {url}: {}",
-        String::from_utf8_lossy(&out.stderr)
+    // Into files, not pipes: a large DOM would fill a pipe read only at the end.
+    let (stdout, stderr) = (
+        scratch_dir.join(format!("chromium-{n}.out")),
+        scratch_dir.join(format!("chromium-{n}.err")),
     );
-    String::from_utf8_lossy(&out.stdout).into_owned()
+    let mut child = cmd
+        .stdin(std::process::Stdio::null())
+        .stdout(std::fs::File::create(&stdout).unwrap())
+        .stderr(std::fs::File::create(&stderr).unwrap())
+        .spawn()
+        .expect("starting chromium");
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("try_wait") {
+            break s;
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("chromium on {url} did not finish within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(
+        status.success(),
+        "chromium failed on {url}: {}",
+        std::fs::read_to_string(&stderr).unwrap_or_default()
+    );
+    std::fs::read_to_string(&stdout).unwrap_or_default()
 }
 
 /// Where the screenshots are kept (a CI artifact): `target/view-artifacts/`.
@@ -496,4 +518,77 @@ fn http_refuses_a_public_address_unless_asked() {
         err.contains("not a loopback address") && err.contains("--http-public"),
         "{err}"
     );
+}
+
+/// The paper scenario with 100 followers on a ring (ids 2-101), `duration` seconds long.
+fn hundred_followers(dir: &Path, duration: f64) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("configs/paper.toml")).expect("paper.toml");
+    let head = &text[..text.find("[[followers]]").expect("followers")];
+    let mut s = head.replacen("duration = 30.0", &format!("duration = {duration:.1}"), 1);
+    for i in 0..100 {
+        let a = std::f64::consts::TAU * i as f64 / 100.0;
+        let r = 1.0 + 0.5 * (i % 5) as f64;
+        s += &format!(
+            "[[followers]]\nsystem_id = {}\ninitial = [{:.3}, {:.3}, 0.0, 0.0, 0.0]\n\
+             disturbance = {{ kind = \"paper\", index = {} }}\nformation = [\n  \
+             {{ at = 0.0, offset = [{:.3}, {:.3}] }},\n  {{ at = 2.5, offset = [{:.3}, {:.3}] }},\n]\n\n",
+            i + 2,
+            -1.0 + 1.5 * a.cos(),
+            1.5 * a.sin(),
+            1 + i % 2,
+            r * a.cos(),
+            r * a.sin(),
+            (r + 0.5) * (a + 0.3).cos(),
+            (r + 0.5) * (a + 0.3).sin(),
+        );
+    }
+    let path = dir.join("hundred.toml");
+    std::fs::write(&path, s).unwrap();
+    path
+}
+
+#[test]
+fn replay_page_of_a_hundred_followers() {
+    let _one = one_at_a_time();
+    let Some(browser) = chromium() else { return };
+    let dir = scratch("view-hundred");
+    let config = hundred_followers(&dir, 4.0);
+    let out = dir.join("out");
+    let mut cmd = Command::new(bin("gcs"));
+    // Quiet logs: a hundred vehicles' events would fill the pipe that is read only at the end.
+    cmd.args(["simulate", "--network", "--out"])
+        .arg(&out)
+        .arg(&config)
+        .env("RUST_LOG", "warn");
+    let o = run_with_timeout(cmd, Duration::from_secs(120));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["view", "--http", "127.0.0.1:0", "--config"])
+        .arg(&config)
+        .arg(&out);
+    let log = dir.join("gcs-view.log");
+    let _viewer = Proc::spawn("gcs view", cmd, &log);
+    let url = field(
+        &wait_for_line_in_file(&log, "VIEW", Duration::from_secs(30)),
+        "url",
+    );
+    let dom = browse(
+        &browser,
+        &dir,
+        &format!("{url}?t=3"),
+        &["--dump-dom"],
+        Duration::from_secs(60),
+    );
+    let r = rows(&dom);
+    assert_eq!(r.len(), 101, "every vehicle is a row");
+    for (k, row) in r.iter().enumerate() {
+        assert_eq!(row["sysid"], (k + 1).to_string(), "{row:?}");
+    }
+    let s = summary_attrs(&dom);
+    within_10_percent(
+        "formation rms of 100 followers",
+        num(&s, "formation-rms"),
+        summary_rms(&out, "robust"),
+    );
+    screenshot(&browser, &dir, &format!("{url}?t=3"), "replay-100.png");
 }
