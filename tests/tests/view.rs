@@ -592,3 +592,49 @@ fn replay_page_of_a_hundred_followers() {
     );
     screenshot(&browser, &dir, &format!("{url}?t=3"), "replay-100.png");
 }
+
+/// The whole answer to GET `path` (the server closes after it).
+fn fetch(addr: &str, path: &str) -> String {
+    let mut s = TcpStream::connect(addr).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut text = String::new();
+    s.read_to_string(&mut text).expect("the whole answer");
+    text
+}
+
+#[test]
+fn gcs_run_serves_the_view_of_vehicles_it_waits_for() {
+    let _one = one_at_a_time();
+    let dir = scratch("view-run");
+    let config = paper_with_duration(&dir, 3.0);
+    // No vehicle runs: the ground station waits, then goes on without them; the page shows
+    // every vehicle of the scenario as it stands.
+    let (mut gcs, _port) = gcs_run(&dir, &config, 5.0, &["--http", "127.0.0.1:0"]);
+    let line = wait_for_line_in_file(&dir.join("gcs.log"), "VIEW", Duration::from_secs(30));
+    let addr = field(&line, "url")
+        .trim_start_matches("http://")
+        .trim_end_matches('/')
+        .to_string();
+    let reply = fetch(&addr, "/api/snapshot");
+    let body = &reply[reply.find("\r\n\r\n").expect("a body") + 4..];
+    let snap: serde_json::Value = serde_json::from_str(body).expect("JSON snapshot");
+    let v = snap["vehicles"].as_array().expect("vehicles");
+    let ids: Vec<u64> = v.iter().map(|v| v["sysid"].as_u64().unwrap()).collect();
+    assert_eq!(ids, [1, 2, 3], "{snap}");
+    assert!(v.iter().all(|v| v["link"] == "waiting"), "{snap}");
+    let info = answer(
+        &addr,
+        b"GET /api/info HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n",
+    );
+    assert!(info.contains("\"mode\":\"live\""), "{info}");
+    gcs.signal(libc::SIGTERM);
+    assert!(
+        gcs.wait(Duration::from_secs(30)).is_some(),
+        "gcs run did not stop"
+    );
+}
