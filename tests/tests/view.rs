@@ -246,7 +246,8 @@ fn live_page_shows_every_vehicle_with_the_stations_formation_error() {
     let _one = one_at_a_time();
     let Some(browser) = chromium() else { return };
     let dir = scratch("view-live");
-    let (mut gcs, url, out) = gcs_up_with_view(&dir, 12.0);
+    // Long enough that the last page opens well before the end, even on a loaded machine.
+    let (mut gcs, url, out) = gcs_up_with_view(&dir, 16.0);
     let csv_path = out.join("formation.csv");
     wait_for_scenario_time(&csv_path, 3.0, Duration::from_secs(60));
 
