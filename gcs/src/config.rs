@@ -39,8 +39,12 @@ pub const STEP: Range = Range {
 pub const MAX_DURATION: f64 = 3600.0;
 /// Most steps in a run, `duration / step`.
 pub const MAX_STEPS: usize = 10_000_000;
-/// Most steps times robots (leader and followers) in a run.
+/// Most steps times robots (leader and followers) in a run whose trace is kept in memory
+/// (fleets of at most [`crate::fleetsim::STREAMED_ABOVE`] followers).
 pub const MAX_ROBOT_STEPS: usize = 10_000_000;
+/// Most steps times robots in a run of a larger fleet, whose trace is streamed to disk
+/// (`gcs simulate`, gcs/src/fleetsim.rs).
+pub const MAX_STREAMED_ROBOT_STEPS: usize = 400_000_000;
 /// Longest `link.delay` [s].
 pub const MAX_DELAY: f64 = 60.0;
 /// Most entries of one follower's formation schedule.
@@ -65,6 +69,9 @@ const REFERENCE_RATE: Range = Range {
 };
 /// The ground station's default system id, which no robot may take.
 const GCS_ID: u8 = proto::contract::GCS_SYSTEM_ID;
+/// The system id of a generated follower that has none (more followers than ids): such a
+/// scenario runs on virtual time only ([`Scenario::check_wire`]).
+pub const NO_SYSTEM_ID: u8 = 0;
 
 /// Time stepping.
 #[derive(Debug, Clone, Deserialize)]
@@ -242,6 +249,33 @@ pub enum ReferenceConfig {
         #[serde(deserialize_with = "exact")]
         position: [f64; 2],
     },
+    /// A straight line from the origin: `p*(t) = speed t (cos heading, sin heading)`.
+    Line {
+        /// Speed [m/s], in [0, 100].
+        speed: f64,
+        /// Direction [rad] (default 0: along x), |heading| <= 1e4.
+        #[serde(default)]
+        heading: f64,
+    },
+    /// A figure eight through the origin, heading along x+y at the start:
+    /// `p*(t) = (A sin(w t), (A / 2) sin(2 w t))`.
+    FigureEight {
+        /// Half-width A [m], in [1e-3, 1e4].
+        size: f64,
+        /// Angular rate w [rad/s], |w| <= 100.
+        rate: f64,
+    },
+    /// Waypoints at a constant speed: from the first point to the last along straight
+    /// segments, then holding there (or back to the first and round again with `loop`).
+    Waypoints {
+        /// 2 to 10 000 points [m], each coordinate |p| <= 1e4.
+        points: Vec<[f64; 2]>,
+        /// Speed along the path [m/s], in (0, 100].
+        speed: f64,
+        /// Go round again from the last point to the first (default false: hold at the last).
+        #[serde(default, rename = "loop")]
+        repeat: bool,
+    },
 }
 
 /// The leader robot.
@@ -372,8 +406,17 @@ pub struct ScenarioFile {
     pub metrics: MetricsConfig,
     /// The leader.
     pub leader: LeaderConfig,
-    /// The followers (1 to 253, as their system ids are).
+    /// The followers (1 to 253, as their system ids are). Either these or `[fleet]`.
+    #[serde(default)]
     pub followers: Vec<FollowerConfig>,
+    /// A generated fleet instead of `[[followers]]`: count, spacing and shapes over time
+    /// (gcs/src/shapes.rs).
+    #[serde(default)]
+    pub fleet: Option<crate::shapes::FleetConfig>,
+    /// The predictors `gcs simulate` compares when `--predictor` is not given (default all
+    /// five).
+    #[serde(default)]
+    pub predictors: Option<Vec<PredictorKind>>,
 }
 
 fn default_predictor() -> PredictorKind {
@@ -381,7 +424,7 @@ fn default_predictor() -> PredictorKind {
 }
 
 /// The leader's reference, checked.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Reference {
     /// Circle of radius [m] at rate [rad/s].
     Circle {
@@ -392,6 +435,17 @@ pub enum Reference {
     },
     /// A fixed point [m].
     Hold(Vector2<f64>),
+    /// A straight line from the origin at this velocity [m/s].
+    Line(Vector2<f64>),
+    /// A figure eight of half-width `size` [m] at `rate` [rad/s].
+    FigureEight {
+        /// A [m].
+        size: f64,
+        /// w [rad/s].
+        rate: f64,
+    },
+    /// Waypoints at a constant speed.
+    Waypoints(crate::reference::WaypointPath),
 }
 
 impl Reference {
@@ -408,6 +462,13 @@ impl Reference {
                 )
             }
             Reference::Hold(p) => Vector4::new(p.x, p.y, 0.0, 0.0),
+            Reference::Line(v) => Vector4::new(v.x * t, v.y * t, v.x, v.y),
+            Reference::FigureEight { size, rate } => {
+                let (s, c) = (rate * t).sin_cos();
+                let (s2, c2) = (2.0 * rate * t).sin_cos();
+                Vector4::new(size * s, 0.5 * size * s2, size * rate * c, size * rate * c2)
+            }
+            Reference::Waypoints(ref path) => path.at(t),
         }
     }
 }
@@ -470,6 +531,10 @@ pub struct Scenario {
     pub link: LinkSpec,
     /// Geodetic home of the local frame, for the vehicles' map position.
     pub home: Home,
+    /// The predictors `gcs simulate` compares by default (the file's `predictors`, else all).
+    pub simulate_predictors: Vec<PredictorKind>,
+    /// Why this scenario cannot go on the wire (its followers have no system ids), if so.
+    pub unwired: Option<String>,
 }
 
 impl Scenario {
@@ -500,6 +565,15 @@ impl Scenario {
     /// Every robot, the leader first, then the followers in scenario order.
     pub fn robots(&self) -> impl Iterator<Item = &RobotSpec> {
         std::iter::once(&self.leader).chain(self.followers.iter().map(|f| &f.robot))
+    }
+
+    /// Refuses a scenario whose followers have no MAVLink system ids (`gcs up`, `gcs run`,
+    /// `gcs simulate --network`), naming the file and the field.
+    pub fn check_wire(&self) -> anyhow::Result<()> {
+        match &self.unwired {
+            Some(why) => anyhow::bail!("{why}"),
+            None => Ok(()),
+        }
     }
 
     /// The leader's zeta at t = 0.
@@ -694,7 +768,10 @@ impl ScenarioFile {
         let shared = self.check_shared_robot(&c)?;
         let reference = self.check_reference(&c)?;
         let leader = self.check_leader(&c, &shared)?;
-        let followers = self.check_followers(&c, &shared, leader.system_id)?;
+        let (followers, unwired) = match &self.fleet {
+            None => (self.check_followers(&c, &shared, leader.system_id)?, None),
+            Some(fleet) => self.check_fleet(&c, &shared, fleet, leader.system_id)?,
+        };
         let metrics = self.check_metrics(&c)?;
         Ok(Scenario {
             name: self.name.clone(),
@@ -709,7 +786,67 @@ impl ScenarioFile {
             metrics,
             link: self.link.emulator.clone(),
             home: self.check_home(&c)?,
+            simulate_predictors: match &self.predictors {
+                None => PredictorKind::ALL.to_vec(),
+                Some(list) if list.is_empty() => {
+                    return Err(c.err("predictors", "needs at least one predictor"))
+                }
+                Some(list) => list.clone(),
+            },
+            unwired,
         })
+    }
+
+    /// Followers in the scenario: `[[followers]]` or the fleet's count.
+    fn follower_count(&self) -> usize {
+        self.fleet
+            .as_ref()
+            .map_or(self.followers.len(), |f| f.count)
+    }
+
+    /// `[fleet]`: the generated followers, their system ids (leader's + 1 ...) when there are
+    /// enough, else none and the reason the scenario cannot go on the wire.
+    fn check_fleet(
+        &self,
+        c: &Checker<'_>,
+        shared: &SharedRobot,
+        fleet: &crate::shapes::FleetConfig,
+        leader_id: u8,
+    ) -> Result<(Vec<FollowerSpec>, Option<String>), ConfigError> {
+        if !self.followers.is_empty() {
+            return Err(c.err(
+                "followers",
+                "give either [[followers]] or [fleet], not both",
+            ));
+        }
+        let generated = fleet
+            .generate(&self.leader.initial)
+            .map_err(|e| c.err(e.field, e.message))?;
+        let ids = crate::shapes::assign_ids(leader_id, generated.len());
+        let unwired = ids.is_none().then(|| {
+            format!(
+                "{}: field `fleet.count`: {} followers cannot each have a MAVLink system id \
+                 (1..=254 less the leader's {leader_id}: at most 253 followers); `gcs up`, \
+                 `gcs run` and `gcs simulate --network` need one per vehicle, `gcs simulate` \
+                 runs up to {} followers without",
+                c.path.display(),
+                generated.len(),
+                crate::shapes::MAX_FLEET
+            )
+        });
+        let mut followers = Vec::with_capacity(generated.len());
+        for (i, g) in generated.into_iter().enumerate() {
+            let field = format!("fleet (follower {})", i + 1);
+            followers.push(FollowerSpec {
+                robot: RobotSpec {
+                    system_id: ids.as_ref().map_or(NO_SYSTEM_ID, |ids| ids[i]),
+                    vehicle: shared.vehicle(c, &field, &g.initial, &g.disturbance)?,
+                },
+                schedule: g.schedule,
+                link: self.link.emulator.clone(),
+            });
+        }
+        Ok((followers, unwired))
     }
 
     /// `[time]`: the step dt [s] and the run's length in steps.
@@ -723,12 +860,17 @@ impl ScenarioFile {
             ));
         }
         let steps = c.whole_steps("time.duration", duration, dt)?;
-        let robots = 1 + self.followers.len();
-        if steps > MAX_STEPS || steps.saturating_mul(robots) > MAX_ROBOT_STEPS {
+        let robots = 1 + self.follower_count();
+        let robot_steps = if self.follower_count() > crate::fleetsim::STREAMED_ABOVE {
+            MAX_STREAMED_ROBOT_STEPS
+        } else {
+            MAX_ROBOT_STEPS
+        };
+        if steps > MAX_STEPS || steps.saturating_mul(robots) > robot_steps {
             return Err(c.err(
                 "time.duration",
                 format!(
-                    "at most {MAX_STEPS} steps and {MAX_ROBOT_STEPS} steps times robots, got \
+                    "at most {MAX_STEPS} steps and {robot_steps} steps times robots, got \
                      {duration} s / {dt} s = {steps} steps for {robots} robots; use a longer \
                      time.step or a shorter run"
                 ),
@@ -804,6 +946,31 @@ impl ScenarioFile {
                 c.all_ranged("leader.reference.position", position, bounds::POSITION)?;
                 Reference::Hold(Vector2::new(position[0], position[1]))
             }
+            ReferenceConfig::Line { speed, heading } => {
+                let speed = c.ranged(
+                    "leader.reference.speed",
+                    *speed,
+                    crate::reference::LINE_SPEED,
+                )?;
+                let heading = c.ranged(
+                    "leader.reference.heading",
+                    *heading,
+                    crate::reference::HEADING,
+                )?;
+                Reference::Line(Vector2::new(heading.cos(), heading.sin()) * speed)
+            }
+            ReferenceConfig::FigureEight { size, rate } => Reference::FigureEight {
+                size: c.ranged("leader.reference.size", *size, RADIUS)?,
+                rate: c.ranged("leader.reference.rate", *rate, REFERENCE_RATE)?,
+            },
+            ReferenceConfig::Waypoints {
+                points,
+                speed,
+                repeat,
+            } => Reference::Waypoints(
+                crate::reference::WaypointPath::new(points, *speed, *repeat)
+                    .map_err(|(field, m)| c.err(format!("leader.reference.{field}"), m))?,
+            ),
         };
         Ok(reference)
     }

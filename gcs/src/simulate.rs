@@ -59,6 +59,10 @@ pub fn run_simulate(
     kinds: &[PredictorKind],
     out: &Path,
 ) -> anyhow::Result<SimulateOutput> {
+    // Large fleets: both cores, the trace streamed to disk (gcs/src/fleetsim.rs).
+    if scenario.followers.len() > crate::fleetsim::STREAMED_ABOVE {
+        return crate::fleetsim::run_simulate(scenario, kinds, out);
+    }
     std::fs::create_dir_all(out)
         .with_context(|| format!("creating output folder {}", out.display()))?;
     let mut results = Vec::new();

@@ -24,7 +24,7 @@ impl FormationManager {
         let steps = (scenario.delay / dt).round() as usize;
         let zeta0 = scenario.leader_zeta0();
         Self {
-            reference: scenario.reference,
+            reference: scenario.reference.clone(),
             schedules: scenario
                 .followers
                 .iter()

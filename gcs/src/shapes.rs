@@ -1,0 +1,557 @@
+//! Generated fleets: a scenario's `[fleet]` table gives a follower count, a spacing and a
+//! schedule of shapes (line, column, wedge, ring, grid) instead of listing every follower by
+//! hand; this module turns it into each follower's formation schedule, initial state and
+//! disturbance, and refuses slots that overlap.
+//!
+//! Offsets are in the scenario's frame, as hand-written ones are (x ahead of the leader's
+//! initial heading, y to its left), relative to the leader's hand point. Follower j
+//! (1-based, in slot order) takes slot j of every shape, so a change of shape is a change of
+//! every follower's offset at the same time (a step, or a blend over `transition`).
+//!
+//! | shape | slot j (s = spacing, k = ceil(j / 2), side = + for odd j, - for even j) |
+//! |---|---|
+//! | `line` | abreast of the leader: (0, side k s) |
+//! | `column` | in file behind it: (-j s, 0) |
+//! | `wedge` | a V behind it: (-k depth, side k s), depth defaults to s |
+//! | `ring` | a circle about it, slot 1 straight behind, counter-clockwise: radius R at angle pi + 2 pi (j - 1) / n; R defaults to s / (2 sin(pi / n)), so neighbours are s apart |
+//! | `grid` | rows behind it, `columns` wide (default ceil(sqrt(n))), centred: (-(row + 1) s, (col - (columns - 1) / 2) s) |
+//!
+//! The paper's switch is a wedge with spacing 0.5 followed at 15 s by a line with spacing 0.6
+//! (for two followers these give exactly the paper's offsets).
+//!
+//! Checks: every shape's slots are at least `min_separation` apart from each other and from
+//! the leader (the slot (0, 0)); the first one closer names both slots and their distance.
+//! Slots are checked at each shape, not along a blend between two shapes.
+//!
+//! Followers start at their first slot (plus `start_offset`), heading as the leader starts,
+//! at rest. Their disturbance is `disturbance` when given, otherwise the paper scenario's
+//! follower disturbances cycled: follower j gets the paper's `index = 1 + (j - 1) mod 2`
+//! (odd followers that of the paper's follower 1, even ones that of its follower 2).
+
+use crate::config::{DisturbanceConfig, MAX_DURATION};
+use crate::formation::{FormationSchedule, OffsetChange};
+use nalgebra::Vector2;
+use serde::Deserialize;
+use vehicle_sim::bounds::{self, exact, Range};
+
+/// Most followers a generated fleet may have.
+pub const MAX_FLEET: usize = 10_000;
+/// Most shapes in a fleet's schedule.
+pub const MAX_SHAPES: usize = 1_000;
+/// A fleet's spacing, depth and ring radius [m].
+pub const SPACING: Range = Range {
+    lo: 1e-3,
+    hi: 1e3,
+    unit: "m",
+};
+/// A fleet's minimum separation [m].
+pub const SEPARATION: Range = Range {
+    lo: 0.0,
+    hi: 1e3,
+    unit: "m",
+};
+const TIME: Range = Range {
+    lo: 0.0,
+    hi: MAX_DURATION,
+    unit: "s",
+};
+
+fn default_spacing() -> f64 {
+    0.5
+}
+fn default_separation() -> f64 {
+    0.2
+}
+
+/// The `[fleet]` table: a generated set of followers.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FleetConfig {
+    /// Number of followers, 1..=10 000 (on the wire, `gcs up`, `gcs run` and
+    /// `gcs simulate --network`, at most 253: one MAVLink system id each).
+    pub count: usize,
+    /// Distance between neighbouring slots [m] (default 0.5), in [1e-3, 1e3]; a shape may
+    /// set its own.
+    #[serde(default = "default_spacing")]
+    pub spacing: f64,
+    /// Slots closer than this to each other or to the leader are refused [m] (default 0.2),
+    /// in [0, 1e3].
+    #[serde(default = "default_separation")]
+    pub min_separation: f64,
+    /// Where each follower starts relative to its first slot [m] (default [0, 0]), each
+    /// coordinate in [-1e4, 1e4].
+    #[serde(default, deserialize_with = "exact")]
+    pub start_offset: [f64; 2],
+    /// Every follower's disturbance (default: the paper's follower disturbances cycled, see
+    /// the module docs).
+    #[serde(default)]
+    pub disturbance: Option<DisturbanceConfig>,
+    /// The shapes over time (1 to 1000 entries); the first must be at 0.
+    pub shapes: Vec<ShapeConfig>,
+}
+
+/// A shape's kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ShapeKind {
+    /// Abreast of the leader, alternating left and right.
+    Line,
+    /// In file behind the leader.
+    Column,
+    /// A V behind the leader.
+    Wedge,
+    /// A circle about the leader.
+    Ring,
+    /// Rows behind the leader.
+    Grid,
+}
+
+impl ShapeKind {
+    /// The name used in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            ShapeKind::Line => "line",
+            ShapeKind::Column => "column",
+            ShapeKind::Wedge => "wedge",
+            ShapeKind::Ring => "ring",
+            ShapeKind::Grid => "grid",
+        }
+    }
+}
+
+/// One entry of `fleet.shapes`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShapeConfig {
+    /// Time this shape starts to apply [s], in [0, 3600]; the first entry must be at 0.
+    pub at: f64,
+    /// `line`, `column`, `wedge`, `ring` or `grid`.
+    pub shape: ShapeKind,
+    /// Distance between neighbouring slots [m] (default the fleet's), in [1e-3, 1e3].
+    #[serde(default)]
+    pub spacing: Option<f64>,
+    /// Blend from the previous shape over this long [s] (default 0: a step), in [0, 3600].
+    #[serde(default)]
+    pub transition: f64,
+    /// `wedge` only: distance back per rank [m] (default the spacing), in [1e-3, 1e3].
+    #[serde(default)]
+    pub depth: Option<f64>,
+    /// `ring` only: radius [m] (default: neighbours `spacing` apart), in [1e-3, 1e3].
+    #[serde(default)]
+    pub radius: Option<f64>,
+    /// `grid` only: slots per row (default ceil(sqrt(count))), 1..=count.
+    #[serde(default)]
+    pub columns: Option<usize>,
+}
+
+/// Why a fleet was refused: the dotted field under `fleet` and what is allowed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FleetError {
+    /// E.g. `fleet.shapes[1].spacing`.
+    pub field: String,
+    /// What is wrong and what would be valid.
+    pub message: String,
+}
+
+fn err(field: impl Into<String>, message: impl Into<String>) -> FleetError {
+    FleetError {
+        field: field.into(),
+        message: message.into(),
+    }
+}
+
+fn ranged(field: &str, v: f64, range: Range) -> Result<f64, FleetError> {
+    range.check(v).map_err(|m| err(field, m))
+}
+
+/// One generated follower, before the scenario's shared plant and controller are added.
+#[derive(Debug, Clone)]
+pub struct GeneratedFollower {
+    /// Initial state [x, y, v, w, th].
+    pub initial: [f64; 5],
+    /// Its disturbance, as a file would give it.
+    pub disturbance: DisturbanceConfig,
+    /// Its offsets over time.
+    pub schedule: FormationSchedule,
+}
+
+/// The slots of one shape for `n` followers, in follower order; `field` names the entry.
+pub fn slots(
+    field: &str,
+    shape: &ShapeConfig,
+    n: usize,
+    default_spacing: f64,
+) -> Result<Vec<Vector2<f64>>, FleetError> {
+    let s = match shape.spacing {
+        Some(v) => ranged(&format!("{field}.spacing"), v, SPACING)?,
+        None => default_spacing,
+    };
+    let only = |name: &str, set: bool, kind: ShapeKind| -> Result<(), FleetError> {
+        if set && shape.shape != kind {
+            return Err(err(
+                format!("{field}.{name}"),
+                format!(
+                    "applies to a {} only, this shape is a {}",
+                    kind.name(),
+                    shape.shape.name()
+                ),
+            ));
+        }
+        Ok(())
+    };
+    only("depth", shape.depth.is_some(), ShapeKind::Wedge)?;
+    only("radius", shape.radius.is_some(), ShapeKind::Ring)?;
+    only("columns", shape.columns.is_some(), ShapeKind::Grid)?;
+    let rank = |j: usize| j.div_ceil(2) as f64;
+    let side = |j: usize| if j % 2 == 1 { 1.0 } else { -1.0 };
+    let out = match shape.shape {
+        ShapeKind::Line => (1..=n)
+            .map(|j| Vector2::new(0.0, side(j) * rank(j) * s))
+            .collect(),
+        ShapeKind::Column => (1..=n)
+            .map(|j| Vector2::new(-(j as f64) * s, 0.0))
+            .collect(),
+        ShapeKind::Wedge => {
+            let depth = match shape.depth {
+                Some(v) => ranged(&format!("{field}.depth"), v, SPACING)?,
+                None => s,
+            };
+            (1..=n)
+                .map(|j| Vector2::new(-rank(j) * depth, side(j) * rank(j) * s))
+                .collect()
+        }
+        ShapeKind::Ring => {
+            let radius = match shape.radius {
+                Some(v) => ranged(&format!("{field}.radius"), v, SPACING)?,
+                None if n == 1 => s,
+                None => s / (2.0 * (std::f64::consts::PI / n as f64).sin()),
+            };
+            (0..n)
+                .map(|m| {
+                    let a = std::f64::consts::PI + std::f64::consts::TAU * m as f64 / n as f64;
+                    Vector2::new(radius * a.cos(), radius * a.sin())
+                })
+                .collect()
+        }
+        ShapeKind::Grid => {
+            let columns = match shape.columns {
+                Some(c) if (1..=n).contains(&c) => c,
+                Some(c) => {
+                    return Err(err(
+                        format!("{field}.columns"),
+                        format!("must be 1..={n} (the fleet's count), got {c}"),
+                    ))
+                }
+                None => (n as f64).sqrt().ceil() as usize,
+            };
+            let centre = (columns as f64 - 1.0) / 2.0;
+            (0..n)
+                .map(|m| {
+                    let (row, col) = (m / columns, m % columns);
+                    Vector2::new(-(row as f64 + 1.0) * s, (col as f64 - centre) * s)
+                })
+                .collect()
+        }
+    };
+    Ok(out)
+}
+
+/// The closest pair among `points` and the leader's slot (0, 0) closer than `min`, as
+/// (index a, index b, distance) with index 0 the leader and i >= 1 follower i; None when
+/// every pair is at least `min` apart. O(n log n) for well-spread points (sweep along x).
+pub fn first_overlap(points: &[Vector2<f64>], min: f64) -> Option<(usize, usize, f64)> {
+    let mut all: Vec<(usize, Vector2<f64>)> = std::iter::once((0, Vector2::zeros()))
+        .chain(points.iter().enumerate().map(|(i, p)| (i + 1, *p)))
+        .collect();
+    all.sort_by(|a, b| a.1.x.total_cmp(&b.1.x).then(a.0.cmp(&b.0)));
+    let mut worst: Option<(usize, usize, f64)> = None;
+    for i in 0..all.len() {
+        for j in i + 1..all.len() {
+            if all[j].1.x - all[i].1.x >= min {
+                break;
+            }
+            let d = (all[j].1 - all[i].1).norm();
+            if d < min && worst.is_none_or(|w| d < w.2) {
+                let (a, b) = (all[i].0.min(all[j].0), all[i].0.max(all[j].0));
+                worst = Some((a, b, d));
+            }
+        }
+    }
+    worst
+}
+
+fn slot_name(i: usize) -> String {
+    if i == 0 {
+        "the leader (0, 0)".to_string()
+    } else {
+        format!("slot {i}")
+    }
+}
+
+/// The disturbance of generated follower `j` (1-based) when the fleet gives none.
+pub fn cycled_disturbance(j: usize) -> DisturbanceConfig {
+    DisturbanceConfig::Paper {
+        index: 1 + (j - 1) % 2,
+    }
+}
+
+impl FleetConfig {
+    /// Checks the table and generates its followers; `leader_initial` is the leader's
+    /// initial state [x, y, v, w, th].
+    pub fn generate(
+        &self,
+        leader_initial: &[f64; 5],
+    ) -> Result<Vec<GeneratedFollower>, FleetError> {
+        let n = self.count;
+        if !(1..=MAX_FLEET).contains(&n) {
+            return Err(err(
+                "fleet.count",
+                format!("must be 1..={MAX_FLEET} followers, got {n}"),
+            ));
+        }
+        let spacing = ranged("fleet.spacing", self.spacing, SPACING)?;
+        let min = ranged("fleet.min_separation", self.min_separation, SEPARATION)?;
+        for (i, v) in self.start_offset.iter().enumerate() {
+            ranged(&format!("fleet.start_offset[{i}]"), *v, bounds::POSITION)?;
+        }
+        if self.shapes.is_empty() {
+            return Err(err(
+                "fleet.shapes",
+                "needs at least one shape, e.g. [{ at = 0.0, shape = \"wedge\" }]",
+            ));
+        }
+        if self.shapes.len() > MAX_SHAPES {
+            return Err(err(
+                "fleet.shapes",
+                format!("at most {MAX_SHAPES} shapes, got {}", self.shapes.len()),
+            ));
+        }
+        let mut per_shape = Vec::with_capacity(self.shapes.len());
+        let mut busy_until = f64::NEG_INFINITY;
+        for (k, shape) in self.shapes.iter().enumerate() {
+            let field = format!("fleet.shapes[{k}]");
+            let at = ranged(&format!("{field}.at"), shape.at, TIME)?;
+            if k == 0 && at != 0.0 {
+                return Err(err(
+                    format!("{field}.at"),
+                    format!("the first shape must start at 0, got {at}"),
+                ));
+            }
+            if k > 0 && at < busy_until {
+                return Err(err(
+                    format!("{field}.at"),
+                    format!(
+                        "must be >= {busy_until} (after the previous shape and its transition), got {at}"
+                    ),
+                ));
+            }
+            let transition = ranged(&format!("{field}.transition"), shape.transition, TIME)?;
+            busy_until = at + transition;
+            let points = slots(&field, shape, n, spacing)?;
+            for (i, p) in points.iter().enumerate() {
+                for (c, v) in [p.x, p.y].into_iter().enumerate() {
+                    if bounds::POSITION.check(v).is_err() {
+                        return Err(err(
+                            field.clone(),
+                            format!(
+                                "slot {} lies at {v} m in coordinate {c}, beyond the offsets' \
+                                 [-1e4, 1e4] m: use a smaller spacing or fewer followers",
+                                i + 1
+                            ),
+                        ));
+                    }
+                }
+            }
+            if let Some((a, b, d)) = first_overlap(&points, min) {
+                let hint = match shape.shape {
+                    ShapeKind::Ring if n >= 2 => format!(
+                        "; a ring of {n} slots {min} m apart needs a radius of at least {:.4} m",
+                        (min / (2.0 * (std::f64::consts::PI / n as f64).sin())).max(min)
+                    ),
+                    _ => format!("; use a spacing of at least {min} m"),
+                };
+                return Err(err(
+                    field,
+                    format!(
+                        "{} of this {} has {} and {} {d:.4} m apart, closer than \
+                         fleet.min_separation = {min} m{hint}",
+                        n,
+                        shape.shape.name(),
+                        slot_name(a),
+                        slot_name(b),
+                    ),
+                ));
+            }
+            per_shape.push((at, transition, points));
+        }
+        let (x0, y0, th0) = (leader_initial[0], leader_initial[1], leader_initial[4]);
+        let followers = (0..n)
+            .map(|i| {
+                let first = per_shape[0].2[i];
+                GeneratedFollower {
+                    initial: [
+                        x0 + first.x + self.start_offset[0],
+                        y0 + first.y + self.start_offset[1],
+                        0.0,
+                        0.0,
+                        th0,
+                    ],
+                    disturbance: self
+                        .disturbance
+                        .clone()
+                        .unwrap_or_else(|| cycled_disturbance(i + 1)),
+                    schedule: FormationSchedule::new(
+                        per_shape
+                            .iter()
+                            .map(|(at, transition, points)| OffsetChange {
+                                at: *at,
+                                offset: points[i],
+                                transition: *transition,
+                            })
+                            .collect(),
+                    ),
+                }
+            })
+            .collect();
+        Ok(followers)
+    }
+}
+
+/// System ids for `count` followers of a leader with id `leader`: leader + 1, leader + 2, ...
+/// wrapping from 254 to 1, never 0, the ground station's 255 nor the leader's; None when
+/// there are more followers than ids (253 at most).
+pub fn assign_ids(leader: u8, count: usize) -> Option<Vec<u8>> {
+    let free: Vec<u8> = (1..=254u8)
+        .map(|k| ((leader as u16 - 1 + k as u16) % 254 + 1) as u8)
+        .filter(|&id| id != leader)
+        .collect();
+    (count <= free.len()).then(|| free[..count].to_vec())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fleet(count: usize, shapes: &str) -> Result<Vec<GeneratedFollower>, FleetError> {
+        let text = format!("count = {count}\nshapes = {shapes}\n");
+        let f: FleetConfig = toml::from_str(&text).expect("parses");
+        f.generate(&[0.0; 5])
+    }
+
+    #[test]
+    fn wedge_to_line_of_two_is_the_papers_switch() {
+        let f = fleet(
+            2,
+            r#"[{ at = 0.0, shape = "wedge", spacing = 0.5 }, { at = 15.0, shape = "line", spacing = 0.6 }]"#,
+        )
+        .unwrap();
+        let paper = crate::config::Scenario::paper();
+        for (g, p) in f.iter().zip(&paper.followers) {
+            assert_eq!(g.schedule, p.schedule);
+        }
+        assert!(matches!(
+            f[0].disturbance,
+            DisturbanceConfig::Paper { index: 1 }
+        ));
+        assert!(matches!(
+            f[1].disturbance,
+            DisturbanceConfig::Paper { index: 2 }
+        ));
+        assert_eq!(f[0].initial, [-0.5, 0.5, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn shapes_place_their_slots() {
+        let at = |shape: &str, n: usize| -> Vec<Vector2<f64>> {
+            fleet(n, &format!("[{{ at = 0.0, {shape} }}]"))
+                .unwrap()
+                .iter()
+                .map(|g| g.schedule.changes()[0].offset)
+                .collect()
+        };
+        assert_eq!(
+            at("shape = \"column\", spacing = 1.0", 2),
+            vec![Vector2::new(-1.0, 0.0), Vector2::new(-2.0, 0.0)]
+        );
+        let grid = at("shape = \"grid\", spacing = 1.0", 4);
+        assert_eq!(grid[0], Vector2::new(-1.0, -0.5));
+        assert_eq!(grid[3], Vector2::new(-2.0, 0.5));
+        let ring = at("shape = \"ring\", spacing = 0.5", 100);
+        let chord = (ring[1] - ring[0]).norm();
+        assert!((chord - 0.5).abs() < 1e-12, "{chord}");
+        assert!((ring[0] - Vector2::new(-ring[0].norm(), 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn overlapping_or_unfitting_slots_are_refused_by_name() {
+        let e = fleet(3, r#"[{ at = 0.0, shape = "line", spacing = 0.1 }]"#).unwrap_err();
+        assert_eq!(e.field, "fleet.shapes[0]");
+        assert!(
+            e.message.contains("0.1000 m apart") && e.message.contains("min_separation = 0.2"),
+            "{}",
+            e.message
+        );
+        let e = fleet(1000, r#"[{ at = 0.0, shape = "ring", radius = 5.0 }]"#).unwrap_err();
+        assert!(
+            e.message.contains("ring of 1000") && e.message.contains("radius of at least"),
+            "{}",
+            e.message
+        );
+        let e = fleet(
+            4,
+            r#"[{ at = 0.0, shape = "wedge" }, { at = 5.0, shape = "ring", radius = 0.1 }]"#,
+        )
+        .unwrap_err();
+        assert_eq!(e.field, "fleet.shapes[1]");
+        assert!(e.message.contains("the leader"), "{}", e.message);
+    }
+
+    #[test]
+    fn bad_counts_and_fields_are_refused() {
+        let e = fleet(0, r#"[{ at = 0.0, shape = "line" }]"#).unwrap_err();
+        assert_eq!(e.field, "fleet.count");
+        assert!(e.message.contains("1..=10000"), "{}", e.message);
+        let e = fleet(20_000, r#"[{ at = 0.0, shape = "line" }]"#).unwrap_err();
+        assert_eq!(e.field, "fleet.count");
+        let e = fleet(2, r#"[{ at = 1.0, shape = "line" }]"#).unwrap_err();
+        assert_eq!(e.field, "fleet.shapes[0].at");
+        let e = fleet(2, r#"[{ at = 0.0, shape = "line", radius = 3.0 }]"#).unwrap_err();
+        assert_eq!(e.field, "fleet.shapes[0].radius");
+        let e = fleet(2, r#"[{ at = 0.0, shape = "grid", columns = 0 }]"#).unwrap_err();
+        assert_eq!(e.field, "fleet.shapes[0].columns");
+        let e = fleet(2, r#"[{ at = 0.0, shape = "line", spacing = nan }]"#).unwrap_err();
+        assert_eq!(e.field, "fleet.shapes[0].spacing");
+        let e = fleet(
+            2,
+            r#"[{ at = 0.0, shape = "line" }, { at = 4.0, shape = "wedge", transition = 2.0 }, { at = 5.0, shape = "line" }]"#,
+        )
+        .unwrap_err();
+        assert_eq!(e.field, "fleet.shapes[2].at");
+        let e = fleet(2, "[]").unwrap_err();
+        assert_eq!(e.field, "fleet.shapes");
+    }
+
+    #[test]
+    fn ids_follow_the_leader_and_skip_reserved_ones() {
+        assert_eq!(assign_ids(1, 3), Some(vec![2, 3, 4]));
+        assert_eq!(assign_ids(253, 3), Some(vec![254, 1, 2]));
+        let all = assign_ids(1, 253).unwrap();
+        assert_eq!((all[0], all[252]), (2, 254));
+        let mid = assign_ids(100, 253).unwrap();
+        assert!(!mid.contains(&100) && !mid.contains(&0) && !mid.contains(&255));
+        assert_eq!(assign_ids(1, 254), None);
+    }
+
+    #[test]
+    fn overlap_search_finds_the_closest_pair() {
+        let pts = [
+            Vector2::new(1.0, 0.0),
+            Vector2::new(5.0, 0.0),
+            Vector2::new(5.05, 0.0),
+        ];
+        let (a, b, d) = first_overlap(&pts, 0.2).unwrap();
+        assert_eq!((a, b), (2, 3));
+        assert!((d - 0.05).abs() < 1e-12);
+        assert!(first_overlap(&pts, 0.01).is_none());
+    }
+}
