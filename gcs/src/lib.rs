@@ -15,6 +15,7 @@ pub mod fleet;
 pub mod fleetsim;
 pub mod formation;
 pub mod ground;
+pub mod hosting;
 pub mod metrics;
 pub mod net;
 pub mod netsim;

@@ -412,6 +412,7 @@ fn report(outcome: &NetOutcome, cfg_name: &str, predictor: PredictorKind, json: 
 async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow::Result<()> {
     let scenario = load(config.as_deref())?;
     scenario.check_wire()?;
+    let (wall0, cpu0) = (std::time::Instant::now(), gcs::hosting::cpu_seconds());
     // One emulator carries every follower's link, with the scenario's `[link]` options.
     if let Some((i, _)) = scenario
         .followers
@@ -470,7 +471,44 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
         .map(|(_, p)| p)
         .context("link-emu b side has no port")?;
     fleet.children.push(link);
+    // Large fleets: the followers in `vehicle-sim --host` processes (gcs/src/hosting.rs).
+    let hosted = scenario.followers.len() > gcs::hosting::HOSTED_ABOVE;
+    let leader_id = scenario.leader.system_id;
+    if hosted {
+        let followers: Vec<_> = files
+            .iter()
+            .filter(|(id, _)| *id != leader_id)
+            .cloned()
+            .collect();
+        for (h, hosts) in gcs::hosting::host_groups(&followers)
+            .into_iter()
+            .enumerate()
+        {
+            let mut args: Vec<String> = vec![
+                "--connect".into(),
+                format!("udpout:127.0.0.1:{link_port}"),
+                "--gcs-system-id".into(),
+                net_args.system_id.to_string(),
+                format!("--home={}", scenario.home),
+            ];
+            if let Some(key) = &net_args.signing_key {
+                args.extend(["--signing-key".into(), key.display().to_string()]);
+            }
+            args.extend(hosts);
+            let child = spawn_ready(
+                &format!("vehicle-host-{h}"),
+                &vehicle_bin,
+                &args,
+                &out.join(format!("logs/vehicle-host-{h}.log")),
+                timeout,
+            )?;
+            fleet.children.push(child);
+        }
+    }
     for (sysid, file) in &files {
+        if hosted && *sysid != leader_id {
+            continue;
+        }
         // The leader's own target is not delayed in this setting; followers get theirs through
         // the link emulator.
         let port = if *sysid == scenario.leader.system_id {
@@ -514,9 +552,19 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
         shutdown_signal(),
     )
     .await;
+    let (wall, cpu) = (wall0.elapsed().as_secs_f64(), gcs::hosting::cpu_seconds());
     drop(fleet);
     let outcome = outcome?;
     report(&outcome, &scenario.name, predictor, net_args.json);
+    if let (Some(c0), Some(c1)) = (cpu0, cpu) {
+        let robots = files.len();
+        tell!(
+            "gcs: ground-station CPU {:.2} s over {wall:.1} s: {:.2} % of a core, {:.3} % per vehicle ({robots} vehicles)",
+            c1 - c0,
+            100.0 * (c1 - c0) / wall,
+            100.0 * (c1 - c0) / wall / robots as f64
+        );
+    }
     overload_verdict(&outcome)
 }
 

@@ -641,7 +641,8 @@ fn render(doc: &SweepDoc, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
             });
             for &p in &doc.grid.predictor {
                 if let Some(Some(m)) = doc.margin.get(p.name()) {
-                    vertical_lines.push((*m, format!("{} {m} s", p.name())));
+                    // Named in the legend; labels here would overlap where margins are close.
+                    vertical_lines.push((*m, String::new()));
                 }
             }
         }

@@ -298,10 +298,17 @@ mod kernel_drops {
     use std::net::{SocketAddr, SocketAddrV4, SocketAddrV6};
     use std::os::fd::{AsFd, AsRawFd};
 
-    /// Asks the kernel to report its drop count with every datagram.
+    /// Asks the kernel to report its drop count with every datagram, and asks for a receive
+    /// buffer of [`RECV_BUFFER`] bytes (the kernel caps it at net.core.rmem_max; a smaller
+    /// buffer is no error), so a fleet's telemetry bursts are not dropped at the socket.
     pub fn enable(sock: &impl AsFd) -> io::Result<()> {
+        let _ = setsockopt(sock, sockopt::RcvBuf, &RECV_BUFFER);
         setsockopt(sock, sockopt::RxqOvfl, &1).map_err(io::Error::from)
     }
+
+    /// The receive buffer asked for [bytes]: about 4000 small datagrams at the kernel's
+    /// accounting, 20 ms of a hundred vehicles' telemetry.
+    pub const RECV_BUFFER: usize = 4 << 20;
 
     /// One datagram: its length, its source and the socket's drop count
     /// so far (`None` when the kernel sent none: nothing dropped yet).

@@ -26,6 +26,8 @@ use std::time::{Duration, Instant};
 use vehicle_sim::node::{NodeConfig, VehicleNode, DEFAULT_CLOCK_SKEW};
 use vehicle_sim::{paper_robot, RuntimeConfig, VehicleConfig, VehicleFile};
 
+mod host;
+
 /// Run one simulated robot.
 #[derive(Debug, Parser)]
 #[command(name = "vehicle-sim", version)]
@@ -84,6 +86,11 @@ struct Args {
     /// -35.363261,149.165230,584.
     #[arg(long, value_parser = parse_home, allow_hyphen_values = true)]
     home: Option<Home>,
+    /// Host this vehicle in this process (repeatable, at most 253): SYSID=FILE, each with its
+    /// own socket to --connect, all stepped by one 1 kHz loop (src/host.rs). Replaces
+    /// --system-id and --vehicle; the other options apply to every hosted vehicle.
+    #[arg(long = "host", value_name = "SYSID=FILE", value_parser = host::parse_hosted)]
+    hosted: Vec<(u8, PathBuf)>,
 }
 
 fn parse_home(s: &str) -> Result<Home, String> {
@@ -286,6 +293,9 @@ fn print_stats(system_id: u8, transport: &Transport, node: &VehicleNode) {
 }
 
 async fn run(args: Args) -> anyhow::Result<()> {
+    if !args.hosted.is_empty() {
+        return host::run_hosted(&args).await;
+    }
     check_ids(&args)?;
     let runtime = runtime_config(&args)?;
     let (vehicle, home) = vehicle_config(&args)?;
