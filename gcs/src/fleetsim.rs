@@ -37,7 +37,7 @@ use anyhow::Context;
 use nalgebra::{Vector2, Vector4};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use vehicle_sim::Vehicle;
+use vehicle_sim::{Disturbance, Input, Unicycle, Vehicle};
 
 /// Scenarios with more followers than this are simulated by this module.
 pub const STREAMED_ABOVE: usize = 10;
@@ -67,7 +67,13 @@ struct Member {
     vehicle: Vehicle,
     link: Ring<Vector4<f64>>,
     schedule: FormationSchedule,
+    /// Which of the fleet's shared disturbances it has, if it shares one.
+    shared: Option<usize>,
 }
+
+/// Most distinct disturbances whose stage values are computed once per step for all the
+/// followers that share them (a generated fleet has one or two).
+const SHARED_DISTURBANCES: usize = 16;
 
 /// The leader side of one step.
 #[derive(Clone, Copy)]
@@ -172,8 +178,24 @@ pub fn run(
             // As World::new: the targets in flight before t = 0.
             link: Ring::from_fn(n, |m| zeta0 + station.offset(i, m as f64 * dt)),
             schedule: f.schedule.clone(),
+            shared: None,
         })
         .collect();
+    // Disturbances shared by followers: evaluated once per step for all of them, with the
+    // same arithmetic as each vehicle's own (Unicycle::stage_disturbances).
+    let mut shared: Vec<Disturbance> = Vec::new();
+    for m in &mut members {
+        let d = m.vehicle.disturbance();
+        m.shared = match shared.iter().position(|s| s == d) {
+            Some(i) => Some(i),
+            None if shared.len() < SHARED_DISTURBANCES => {
+                shared.push(d.clone());
+                Some(shared.len() - 1)
+            }
+            None => None,
+        };
+    }
+    let mut stages: Vec<[Input; 3]> = vec![[Input::default(); 3]; shared.len() * BLOCK];
     let count = members.len();
     let mut predictions = Ring::filled(n, zeta0);
     let mut omega_prev = Vector2::zeros();
@@ -210,8 +232,12 @@ pub fn run(
                 prediction_error: prediction_error(&zeta, &arrived),
             });
             leader.advance(t, dt);
+            for (i, d) in shared.iter().enumerate() {
+                stages[i * BLOCK + (k - k0)] = Unicycle::stage_disturbances(d, t, dt);
+            }
         }
         let steps = &leader_steps;
+        let stages = &stages;
         let (want_trace, trace_every, plot_every) =
             (csv.is_some(), opts.trace_every.max(1), opts.plot_every);
         let keep_rows = move |k: usize| {
@@ -240,7 +266,10 @@ pub fn run(
                                     formation_error: e,
                                 };
                             }
-                            member.vehicle.advance(s.t, dt);
+                            match member.shared {
+                                Some(d) => member.vehicle.advance_with(stages[d * BLOCK + j], dt),
+                                None => member.vehicle.advance(s.t, dt),
+                            }
                         }
                     }
                 };

@@ -373,9 +373,8 @@ impl FleetConfig {
                 return Err(err(
                     field,
                     format!(
-                        "{} of this {} has {} and {} {d:.4} m apart, closer than \
+                        "this {} of {n} slots has {} and {} {d:.4} m apart, closer than \
                          fleet.min_separation = {min} m{hint}",
-                        n,
                         shape.shape.name(),
                         slot_name(a),
                         slot_name(b),
@@ -431,6 +430,7 @@ pub fn assign_ids(leader: u8, count: usize) -> Option<Vec<u8>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector4;
 
     fn fleet(count: usize, shapes: &str) -> Result<Vec<GeneratedFollower>, FleetError> {
         let text = format!("count = {count}\nshapes = {shapes}\n");
@@ -553,5 +553,127 @@ mod tests {
         assert_eq!((a, b), (2, 3));
         assert!((d - 0.05).abs() < 1e-12);
         assert!(first_overlap(&pts, 0.01).is_none());
+    }
+
+    fn scenario(fleet: &str) -> Result<crate::config::Scenario, crate::ConfigError> {
+        let text = crate::config::PAPER_TOML
+            .split("[[followers]]")
+            .next()
+            .unwrap()
+            .to_string()
+            + fleet;
+        crate::config::Scenario::from_toml_str(&text, std::path::Path::new("fleet.toml"))
+    }
+
+    #[test]
+    fn fleets_in_a_scenario_get_ids_starts_and_disturbances() {
+        let s = scenario(
+            "[fleet]\ncount = 4\nstart_offset = [-0.1, 0.0]\nshapes = [{ at = 0.0, shape = \"column\" }]\n",
+        )
+        .unwrap();
+        let ids: Vec<u8> = s.followers.iter().map(|f| f.robot.system_id).collect();
+        assert_eq!(ids, vec![2, 3, 4, 5]);
+        assert!(s.check_wire().is_ok());
+        let x0 = &s.followers[1].robot.vehicle.initial;
+        assert_eq!((x0.x, x0.y), (-1.0 - 0.1, 0.0));
+        assert_eq!(
+            s.followers[2].robot.vehicle.disturbance,
+            vehicle_sim::Disturbance::paper(1)
+        );
+        assert_eq!(
+            s.followers[3].robot.vehicle.disturbance,
+            vehicle_sim::Disturbance::paper(2)
+        );
+        assert_eq!(s.simulate_predictors, crate::PredictorKind::ALL.to_vec());
+    }
+
+    #[test]
+    fn a_fleet_beyond_the_id_space_runs_on_virtual_time_only() {
+        let s =
+            scenario("[fleet]\ncount = 300\nshapes = [{ at = 0.0, shape = \"grid\" }]\n").unwrap();
+        assert!(s.followers.iter().all(|f| f.robot.system_id == 0));
+        let e = s.check_wire().unwrap_err().to_string();
+        assert!(
+            e.starts_with("fleet.toml: field `fleet.count`")
+                && e.contains("300 followers")
+                && e.contains("at most 253"),
+            "{e}"
+        );
+        let s =
+            scenario("[fleet]\ncount = 253\nshapes = [{ at = 0.0, shape = \"grid\" }]\n").unwrap();
+        assert!(s.check_wire().is_ok());
+    }
+
+    #[test]
+    fn scenario_level_fleet_errors_name_the_file_and_field() {
+        for (fleet, field) in [
+            ("[fleet]\ncount = 0\nshapes = [{ at = 0.0, shape = \"line\" }]\n", "fleet.count"),
+            (
+                "[fleet]\ncount = 3\nspacing = 0.1\nshapes = [{ at = 0.0, shape = \"line\" }]\n",
+                "fleet.shapes[0]",
+            ),
+            (
+                "[fleet]\ncount = 3\nshapes = [{ at = 0.0, shape = \"line\" }]\n[[followers]]\ninitial = [0.0, 0.0, 0.0, 0.0, 0.0]\nformation = [{ at = 0.0, offset = [1.0, 1.0] }]\n",
+                "followers",
+            ),
+            (
+                "[fleet]\ncount = 3\nshapes = [{ at = 0.0, shape = \"hexagon\" }]\n",
+                "",
+            ),
+        ] {
+            let e = scenario(fleet).unwrap_err().to_string();
+            assert!(
+                e.starts_with("fleet.toml") && e.contains(&format!("`{field}")),
+                "{fleet}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn an_empty_predictor_list_is_refused() {
+        let text = crate::config::PAPER_TOML.replacen(
+            "predictor = \"robust\"",
+            "predictor = \"robust\"\npredictors = []",
+            1,
+        );
+        let e = crate::config::Scenario::from_toml_str(&text, std::path::Path::new("p.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`predictors`") && e.contains("at least one"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn references_parse_from_files() {
+        let with = |r: &str| {
+            let text = crate::config::PAPER_TOML.replacen(
+                "reference = { kind = \"circle\", radius = 1.0, rate = 0.2 }",
+                r,
+                1,
+            );
+            crate::config::Scenario::from_toml_str(&text, std::path::Path::new("r.toml"))
+        };
+        let s = with("reference = { kind = \"line\", speed = 0.2, heading = 0.5 }").unwrap();
+        assert!((s.reference.at(10.0)[0] - 2.0 * 0.5f64.cos()).abs() < 1e-12);
+        let s = with("reference = { kind = \"figure-eight\", size = 1.5, rate = 0.2 }").unwrap();
+        assert!(matches!(
+            s.reference,
+            crate::config::Reference::FigureEight { .. }
+        ));
+        let s = with(
+            "reference = { kind = \"waypoints\", points = [[0.0, 0.0], [3.0, 4.0]], speed = 0.5 }",
+        )
+        .unwrap();
+        assert_eq!(s.reference.at(2.0), Vector4::new(0.6, 0.8, 0.3, 0.4));
+        let e = with("reference = { kind = \"waypoints\", points = [[0.0, 0.0]], speed = 0.5 }")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`leader.reference.points`"), "{e}");
+        let e = with("reference = { kind = \"line\", speed = -1.0 }")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`leader.reference.speed`"), "{e}");
     }
 }

@@ -139,10 +139,21 @@ impl Unicycle {
     /// One classical RK4 step of length `dt` from time `t`, with `u` held over the step and the
     /// disturbance evaluated at the stage times `t`, `t + dt/2`, `t + dt/2`, `t + dt`.
     pub fn rk4_step(&self, x: &State, u: Input, dist: &Disturbance, t: f64, dt: f64) -> State {
+        self.rk4_step_with(x, u, Self::stage_disturbances(dist, t, dt), dt)
+    }
+
+    /// The disturbance at the stage times `t`, `t + dt/2`, `t + dt` of an RK4 step, which
+    /// robots sharing one disturbance can compute once ([`Self::rk4_step_with`]).
+    pub fn stage_disturbances(dist: &Disturbance, t: f64, dt: f64) -> [Input; 3] {
         let half = 0.5 * dt;
-        let d0 = dist.at(t);
-        let dh = dist.at(t + half);
-        let d1 = dist.at(t + dt);
+        [dist.at(t), dist.at(t + half), dist.at(t + dt)]
+    }
+
+    /// [`Self::rk4_step`] with the disturbance at its stage times given
+    /// ([`Self::stage_disturbances`]): the same arithmetic, the same result.
+    pub fn rk4_step_with(&self, x: &State, u: Input, d: [Input; 3], dt: f64) -> State {
+        let half = 0.5 * dt;
+        let [d0, dh, d1] = d;
         let k1 = self.derivative(x, u, d0);
         let k2 = self.derivative(&x.add_scaled(&k1, half), u, dh);
         let k3 = self.derivative(&x.add_scaled(&k2, half), u, dh);

@@ -62,6 +62,18 @@ impl Vehicle {
             .rk4_step(&self.state, self.input, &self.disturbance, t, dt);
     }
 
+    /// [`Self::advance`] with the disturbance at the step's stage times given
+    /// (`Unicycle::stage_disturbances` of [`Self::disturbance`]), for many vehicles sharing one
+    /// disturbance: the same result.
+    pub fn advance_with(&mut self, d: [Input; 3], dt: f64) {
+        self.state = self.plant.rk4_step_with(&self.state, self.input, d, dt);
+    }
+
+    /// The input disturbance.
+    pub fn disturbance(&self) -> &Disturbance {
+        &self.disturbance
+    }
+
     /// `control` then `advance`: one full step at time `t`.
     pub fn step(&mut self, t: f64, dt: f64, target: &Target) -> ControlOutput {
         let out = self.control(target, dt);
