@@ -1006,7 +1006,10 @@ impl ScenarioFile {
         leader_id: u8,
     ) -> Result<Vec<FollowerSpec>, ConfigError> {
         if self.followers.is_empty() {
-            return Err(c.err("followers", "needs at least one [[followers]] entry"));
+            return Err(c.err(
+                "followers",
+                "needs at least one [[followers]] entry, or a [fleet] table",
+            ));
         }
         let mut ids = vec![leader_id];
         let mut followers = Vec::with_capacity(self.followers.len());

@@ -241,7 +241,8 @@ pub fn run(
         let (want_trace, trace_every, plot_every) =
             (csv.is_some(), opts.trace_every.max(1), opts.plot_every);
         let keep_rows = move |k: usize| {
-            (want_trace && k % trace_every == 0) || (plot_every > 0 && k % plot_every == 0)
+            (want_trace && k.is_multiple_of(trace_every))
+                || (plot_every > 0 && k.is_multiple_of(plot_every))
         };
         std::thread::scope(|scope| {
             let work = members
@@ -294,7 +295,7 @@ pub fn run(
                 diverged_at = Some(s.t);
             }
             if let Some(w) = csv.as_mut() {
-                if k % opts.trace_every == 0 {
+                if k.is_multiple_of(opts.trace_every.max(1)) {
                     TraceRow {
                         t: s.t,
                         leader: s.zeta,
@@ -305,7 +306,7 @@ pub fn run(
                     .write_csv(w)?;
                 }
             }
-            if opts.plot_every > 0 && k % opts.plot_every == 0 {
+            if opts.plot_every > 0 && k.is_multiple_of(opts.plot_every) {
                 sorted.clear();
                 sorted.extend((0..count).map(|i| errors[i * BLOCK + j]));
                 let stacked = sorted.iter().map(|e| e * e).sum::<f64>().sqrt();

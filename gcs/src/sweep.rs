@@ -584,6 +584,9 @@ pub fn write_outputs(doc: &SweepDoc, out: &Path) -> anyhow::Result<Vec<PathBuf>>
     Ok(files)
 }
 
+/// One metric of a row.
+type Metric = dyn Fn(&Row) -> Option<f64>;
+
 /// `formation_vs_delay.png` and `prediction_vs_delay.png`: per predictor, the worst value
 /// over the other parameters at each delay; the threshold and each margin marked.
 fn render(doc: &SweepDoc, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
@@ -598,7 +601,7 @@ fn render(doc: &SweepDoc, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
             .fold(f64::NEG_INFINITY, f64::max)
     };
     let mut files = Vec::new();
-    let figs: [(&str, &str, &str, &dyn Fn(&Row) -> Option<f64>); 2] = [
+    let figs: [(&str, &str, &str, &Metric); 2] = [
         (
             "formation_vs_delay.png",
             "Formation error after the switch vs delay",
