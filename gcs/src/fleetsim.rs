@@ -405,7 +405,7 @@ pub fn render_fleet_figures(
     for (kind, r) in runs {
         let fig = time_figure(
             &format!(
-                "Formation error of {followers} followers, {} predictor: percentiles",
+                "Formation error of {followers} followers, {}: percentiles",
                 kind.name()
             ),
             "|p_i - p_o - L_i| [m]",
@@ -448,7 +448,7 @@ pub fn render_fleet_figures(
         }
         let fig = Figure {
             title: format!(
-                "Trajectories, {} predictor: leader and {} of {followers} followers",
+                "Trajectories, {}: {} of {followers} followers",
                 kind.name(),
                 r.tracked.len()
             ),
