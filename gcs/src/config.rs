@@ -860,7 +860,8 @@ impl ScenarioFile {
             ));
         }
         let steps = c.whole_steps("time.duration", duration, dt)?;
-        let robots = 1 + self.follower_count();
+        // A fleet's count beyond its own limit is refused by `fleet.count`, not here.
+        let robots = 1 + self.follower_count().min(crate::shapes::MAX_FLEET);
         let robot_steps = if self.follower_count() > crate::fleetsim::STREAMED_ABOVE {
             MAX_STREAMED_ROBOT_STEPS
         } else {

@@ -609,6 +609,10 @@ mod tests {
         for (fleet, field) in [
             ("[fleet]\ncount = 0\nshapes = [{ at = 0.0, shape = \"line\" }]\n", "fleet.count"),
             (
+                "[fleet]\ncount = 20000\nshapes = [{ at = 0.0, shape = \"line\" }]\n",
+                "fleet.count",
+            ),
+            (
                 "[fleet]\ncount = 3\nspacing = 0.1\nshapes = [{ at = 0.0, shape = \"line\" }]\n",
                 "fleet.shapes[0]",
             ),
