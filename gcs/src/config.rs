@@ -17,6 +17,7 @@ use proto::rover::Home;
 use serde::Deserialize;
 use std::path::Path;
 use vehicle_sim::bounds::{self, exact, Range};
+use vehicle_sim::ControllerKind;
 use vehicle_sim::{
     Disturbance, NominalParams, PlantParams, Sinusoid, StaGains, State, VehicleConfig,
 };
@@ -166,6 +167,11 @@ pub struct ControllerConfig {
     /// Super-twisting gain k2 per axis (default [100, 100]), each in [1e-6, 1e6].
     #[serde(default = "default_gain", deserialize_with = "exact")]
     pub k2: [f64; 2],
+    /// Discretization of the super-twisting law every robot runs unless its own `controller`
+    /// says otherwise: `sta` (explicit Euler, the paper's; default) or `implicit-sta`
+    /// (implicit Euler, chattering-free; docs/control.md).
+    #[serde(default)]
+    pub kind: ControllerKind,
 }
 
 fn default_nominal_mass() -> f64 {
@@ -189,6 +195,7 @@ impl Default for ControllerConfig {
             lambda: default_lambda(),
             k1: default_gain(),
             k2: default_gain(),
+            kind: ControllerKind::default(),
         }
     }
 }
@@ -261,6 +268,9 @@ pub struct LeaderConfig {
     pub disturbance: DisturbanceConfig,
     /// Reference trajectory.
     pub reference: ReferenceConfig,
+    /// The leader's controller (`sta` or `implicit-sta`; default `controller.kind`).
+    #[serde(default)]
+    pub controller: Option<ControllerKind>,
 }
 
 fn default_leader_id() -> u8 {
@@ -301,6 +311,9 @@ pub struct FollowerConfig {
     /// without `delay`), replacing the scenario-wide ones for its link (default: those).
     #[serde(default)]
     pub link: Option<LinkSpec>,
+    /// This follower's controller (`sta` or `implicit-sta`; default `controller.kind`).
+    #[serde(default)]
+    pub controller: Option<ControllerKind>,
 }
 
 /// Windows over which the summary metrics are taken (SCENARIO.md, Metrics).
@@ -659,6 +672,7 @@ struct SharedRobot {
     nominal: NominalParams,
     lambda: [f64; 2],
     gains: StaGains,
+    controller: ControllerKind,
 }
 
 impl SharedRobot {
@@ -679,6 +693,7 @@ impl SharedRobot {
             nominal: self.nominal,
             lambda: self.lambda,
             gains: self.gains,
+            controller: self.controller,
             disturbance: c.disturbance(&format!("{field}.disturbance"), d)?,
             initial: State::from_array(*initial),
         })
@@ -693,8 +708,16 @@ impl ScenarioFile {
         let (delay, delay_steps) = self.check_link(&c, dt, steps)?;
         let shared = self.check_shared_robot(&c)?;
         let reference = self.check_reference(&c)?;
-        let leader = self.check_leader(&c, &shared)?;
-        let followers = self.check_followers(&c, &shared, leader.system_id)?;
+        let mut leader = self.check_leader(&c, &shared)?;
+        let mut followers = self.check_followers(&c, &shared, leader.system_id)?;
+        if let Some(kind) = self.leader.controller {
+            leader.vehicle.controller = kind;
+        }
+        for (f, file) in followers.iter_mut().zip(&self.followers) {
+            if let Some(kind) = file.controller {
+                f.robot.vehicle.controller = kind;
+            }
+        }
         let metrics = self.check_metrics(&c)?;
         Ok(Scenario {
             name: self.name.clone(),
@@ -790,6 +813,7 @@ impl ScenarioFile {
             nominal,
             lambda: ctl.lambda,
             gains,
+            controller: ctl.kind,
         })
     }
 

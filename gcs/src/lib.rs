@@ -8,8 +8,10 @@
 //! - [`world`]: the closed loop on virtual time (ground station, vehicles, delay line).
 //! - [`metrics`], [`report`], [`plot`]: the summary, its CSV/JSON/table forms and the figures.
 
+pub mod chatter;
 pub mod commander;
 pub mod config;
+pub mod delay;
 pub mod driver;
 pub mod fleet;
 pub mod formation;

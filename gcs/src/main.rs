@@ -104,6 +104,10 @@ enum Command {
         /// Print one JSON object instead of the table.
         #[arg(long)]
         json: bool,
+        /// Without --network: run only this controller on every robot (sta, implicit-sta), or
+        /// each robot's own from the scenario file (scenario); default sta then implicit-sta.
+        #[arg(long, value_parser = parse_controller_choice)]
+        controller: Option<gcs::simulate::ControllerChoice>,
         /// Run the whole message path on virtual time: the ground station, the vehicles and
         /// the link emulator's delay and faults, exchanging real MAVLink frames, with the
         /// outputs of `gcs up` (default output folder `out/simulate-network`).
@@ -447,6 +451,10 @@ fn overload_verdict(outcome: &NetOutcome) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn parse_controller_choice(s: &str) -> Result<gcs::simulate::ControllerChoice, String> {
+    s.parse()
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Simulate {
@@ -457,6 +465,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             network: true,
             signing_key,
             faults,
+            ..
         } => simulate_network(config, predictor, out, json, signing_key, &faults),
         Command::Simulate {
             config,
@@ -465,25 +474,32 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             json,
             network: false,
             faults,
+            controller,
             ..
         } => {
             if *faults != FaultFlags::default() {
                 bail!("the link fault flags act on the message path: they need --network");
             }
             let scenario = load(config.as_deref())?;
+            gcs::delay::check_constant(&scenario)?;
             let kinds: Vec<_> = match predictor {
                 Some(k) => vec![k],
                 None => PredictorKind::ALL.to_vec(),
             };
-            let output = gcs::simulate::run_simulate(&scenario, &kinds, &out)
-                .with_context(|| format!("simulating scenario {}", scenario.name))?;
+            let controllers = gcs::simulate::controller_choices(controller);
+            let output =
+                gcs::simulate::run_simulate_controllers(&scenario, &controllers, &kinds, &out)
+                    .with_context(|| format!("simulating scenario {}", scenario.name))?;
             if json {
                 say!(
                     "{}",
-                    SummaryDoc::new(&scenario.name, &output.results).to_json()
+                    SummaryDoc::with_controllers(&scenario.name, &output.results).to_json()
                 );
             } else {
-                say_raw!("{}", summary_table(&scenario.name, &output.results));
+                say_raw!(
+                    "{}",
+                    gcs::report::controller_table(&scenario.name, &output.results)
+                );
                 say!("wrote {} files to {}", output.files.len(), out.display());
             }
             Ok(())

@@ -3,9 +3,11 @@
 //! windows, and the per-sample trace of a run. The simulation world and the ground-station core
 //! measure through the same [`Measure`], so both compute each error by one formula.
 
+use crate::chatter::{worst, InputSummary, InputVariation};
 use crate::config::MetricWindows;
 use nalgebra::{Vector2, Vector4};
 use serde::Serialize;
+use vehicle_sim::Input;
 
 /// One follower at one sample.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -56,6 +58,8 @@ pub fn formation_error(zeta: &Vector4<f64>, leader: &Vector4<f64>, offset: &Vect
 #[derive(Debug, Clone)]
 pub struct Measure {
     metrics: MetricsAccumulator,
+    /// Each follower's input variation (the chattering measure, [`crate::chatter`]).
+    inputs: Vec<InputVariation>,
 }
 
 impl Measure {
@@ -63,7 +67,25 @@ impl Measure {
     pub fn new(windows: MetricWindows) -> Self {
         Self {
             metrics: MetricsAccumulator::new(windows),
+            inputs: Vec::new(),
         }
+    }
+
+    /// Follower `i`'s actuator input at `t`, for the chattering measure (samples before
+    /// `metrics.from` are ignored, as by every metric).
+    pub fn input(&mut self, i: usize, t: f64, u: Input) {
+        if t < self.metrics.windows.from {
+            return;
+        }
+        if self.inputs.len() <= i {
+            self.inputs.resize(i + 1, InputVariation::default());
+        }
+        self.inputs[i].add(t, u);
+    }
+
+    /// Each follower's chattering measure so far, in follower order.
+    pub fn inputs(&self) -> Vec<InputSummary> {
+        self.inputs.iter().map(|v| v.summary()).collect()
     }
 
     /// The prediction error at `t` of the prediction `arrived` that lands then.
@@ -88,7 +110,10 @@ impl Measure {
 
     /// The reduced metrics so far.
     pub fn summary(&self) -> Summary {
-        self.metrics.summary()
+        Summary {
+            input: worst(&self.inputs()),
+            ..self.metrics.summary()
+        }
     }
 }
 
@@ -107,6 +132,9 @@ pub struct Summary {
     pub formation_rms_before_switch: f64,
     /// RMS formation error over `t >= after_switch_from` [m].
     pub formation_rms_after_switch: f64,
+    /// The chattering measure of the followers' input over `t >= from`, the worst follower's
+    /// of each number ([`crate::chatter`]).
+    pub input: InputSummary,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -194,6 +222,7 @@ impl MetricsAccumulator {
             formation_max: self.formation.max(),
             formation_rms_before_switch: self.before.rms(),
             formation_rms_after_switch: self.after.rms(),
+            input: worst(&[]),
         }
     }
 }

@@ -99,6 +99,10 @@ pub struct SummaryDoc {
     pub scenario: String,
     /// Metrics per predictor name.
     pub predictors: BTreeMap<String, Summary>,
+    /// With several controllers (`gcs simulate`): metrics per controller name, then per
+    /// predictor name; `predictors` are then the first controller's.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub controllers: BTreeMap<String, BTreeMap<String, Summary>>,
 }
 
 impl SummaryDoc {
@@ -110,7 +114,29 @@ impl SummaryDoc {
                 .iter()
                 .map(|(k, s)| (k.name().to_string(), *s))
                 .collect(),
+            controllers: BTreeMap::new(),
         }
+    }
+
+    /// A document from per-controller, per-predictor results; `predictors` are the first
+    /// controller's.
+    pub fn with_controllers(scenario: &str, results: &[(String, PredictorKind, Summary)]) -> Self {
+        let first = results.first().map(|(c, _, _)| c.clone());
+        let mut doc = Self::new(
+            scenario,
+            &results
+                .iter()
+                .filter(|(c, _, _)| Some(c) == first.as_ref())
+                .map(|(_, k, s)| (*k, *s))
+                .collect::<Vec<_>>(),
+        );
+        for (c, k, s) in results {
+            doc.controllers
+                .entry(c.clone())
+                .or_default()
+                .insert(k.name().to_string(), *s);
+        }
+        doc
     }
 
     /// Pretty JSON text.
@@ -138,6 +164,45 @@ pub fn summary_table(scenario: &str, results: &[(PredictorKind, Summary)]) -> St
             m.formation_max,
             m.formation_rms_before_switch,
             m.formation_rms_after_switch
+        ));
+    }
+    s
+}
+
+/// The table of [`summary_table`] with the controller as a first column and the chattering
+/// measure (the worst follower's total variation of force and torque per second) after the
+/// formation error.
+pub fn controller_table(scenario: &str, results: &[(String, PredictorKind, Summary)]) -> String {
+    let mut s = format!(
+        "scenario {scenario}: prediction error |zeta_o(t) - zeta_bar_o(t - r)|, formation error |p_i - p_o - L_i| [m], \
+         followers' input total variation per second (worst follower) [N/s, N m/s]\n"
+    );
+    s.push_str(&format!(
+        "{:<13} {:<17} {:>10} {:>10} {:>10} {:>10} {:>12} {:>12} {:>11} {:>11}\n",
+        "controller",
+        "predictor",
+        "pred rms",
+        "pred max",
+        "form rms",
+        "form max",
+        "form before",
+        "form after",
+        "tv force",
+        "tv torque"
+    ));
+    for (c, k, m) in results {
+        s.push_str(&format!(
+            "{:<13} {:<17} {:>10.6} {:>10.6} {:>10.6} {:>10.6} {:>12.6} {:>12.6} {:>11.4} {:>11.6}\n",
+            c,
+            k.name(),
+            m.prediction_rms,
+            m.prediction_max,
+            m.formation_rms,
+            m.formation_max,
+            m.formation_rms_before_switch,
+            m.formation_rms_after_switch,
+            m.input.force_tv_per_s,
+            m.input.torque_tv_per_s,
         ));
     }
     s

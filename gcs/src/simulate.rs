@@ -91,3 +91,103 @@ pub fn run_simulate(
     files.extend(render_figures(out, &refs, scenario.metrics.switch).context("rendering figures")?);
     Ok(SimulateOutput { results, files })
 }
+
+/// Which controllers `gcs simulate` runs: every robot on one discretization, or each robot on
+/// the one its scenario file names (`scenario`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControllerChoice {
+    /// Every robot on this discretization.
+    All(vehicle_sim::ControllerKind),
+    /// Each robot as the scenario file says (`controller.kind`, its own `controller`).
+    Scenario,
+}
+
+impl ControllerChoice {
+    /// The name in tables, JSON and output folders.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerChoice::All(k) => k.name(),
+            ControllerChoice::Scenario => "scenario",
+        }
+    }
+
+    /// `scenario` with this choice applied to every robot.
+    pub fn apply(self, scenario: &Scenario) -> Scenario {
+        let mut s = scenario.clone();
+        if let ControllerChoice::All(kind) = self {
+            s.leader.vehicle.controller = kind;
+            for f in &mut s.followers {
+                f.robot.vehicle.controller = kind;
+            }
+        }
+        s
+    }
+}
+
+impl std::str::FromStr for ControllerChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "scenario" {
+            return Ok(ControllerChoice::Scenario);
+        }
+        s.parse().map(ControllerChoice::All).map_err(
+            |_: vehicle_sim::controller::UnknownController| {
+                format!("unknown controller `{s}` (allowed: sta, implicit-sta, scenario)")
+            },
+        )
+    }
+}
+
+/// What `gcs simulate` produced over several controllers.
+#[derive(Debug)]
+pub struct ControllersOutput {
+    /// Metrics per controller and predictor, in run order.
+    pub results: Vec<(String, PredictorKind, Summary)>,
+    /// Files written.
+    pub files: Vec<PathBuf>,
+}
+
+/// [`run_simulate`] once per controller: the first controller's outputs go into `out` (for
+/// `sta`, exactly today's files), every other one's into `out/<controller>/`; `summary.json`
+/// in `out` then holds every controller's metrics too.
+pub fn run_simulate_controllers(
+    scenario: &Scenario,
+    controllers: &[ControllerChoice],
+    kinds: &[PredictorKind],
+    out: &Path,
+) -> anyhow::Result<ControllersOutput> {
+    let mut results = Vec::new();
+    let mut files = Vec::new();
+    for (i, c) in controllers.iter().enumerate() {
+        let dir = if i == 0 {
+            out.to_path_buf()
+        } else {
+            out.join(c.name())
+        };
+        let o = run_simulate(&c.apply(scenario), kinds, &dir)
+            .with_context(|| format!("controller {}", c.name()))?;
+        results.extend(
+            o.results
+                .into_iter()
+                .map(|(k, s)| (c.name().to_string(), k, s)),
+        );
+        files.extend(o.files);
+    }
+    let doc = SummaryDoc::with_controllers(&scenario.name, &results);
+    let path = out.join("summary.json");
+    std::fs::write(&path, doc.to_json() + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(ControllersOutput { results, files })
+}
+
+/// The controllers `gcs simulate --controller` asks for: that one, or by default `sta` then
+/// `implicit-sta`.
+pub fn controller_choices(choice: Option<ControllerChoice>) -> Vec<ControllerChoice> {
+    match choice {
+        Some(c) => vec![c],
+        None => vehicle_sim::ControllerKind::ALL
+            .into_iter()
+            .map(ControllerChoice::All)
+            .collect(),
+    }
+}

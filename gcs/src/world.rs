@@ -130,6 +130,7 @@ impl World {
             let out = follower.control(&target, dt);
             let offset = self.station.offset(i, t);
             let formation_error = self.measure.formation(t, &zeta, &leader_zeta, &offset);
+            self.measure.input(i, t, out.input);
             self.samples[i] = FollowerSample {
                 zeta,
                 target,

@@ -88,14 +88,66 @@ impl Default for StaGains {
     }
 }
 
-/// The super-twisting algorithm of eq. (23), discretised with forward Euler on nu:
-/// `Omega_k = -k1 sqrt(|s_k|) sign(s_k) + nu_k`, `nu_{k+1} = nu_k - k2/2 sign(s_k) dt`.
+/// How the super-twisting law of eq. (23) is discretised.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default, Serialize, Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    /// `sta`: explicit (forward) Euler, the paper's implementation: `Omega_k = -k1
+    /// sqrt(|s_k|) sign(s_k) + nu_k`, `nu_{k+1} = nu_k - k2/2 sign(s_k) dt`.
+    #[default]
+    Sta,
+    /// `implicit-sta`: the implicit (backward-Euler) discretization, chattering-free
+    /// ([`crate::implicit`]).
+    ImplicitSta,
+}
+
+impl ControllerKind {
+    /// Every controller, in the order tables list them.
+    pub const ALL: [ControllerKind; 2] = [ControllerKind::Sta, ControllerKind::ImplicitSta];
+
+    /// The name used on command lines, in files and in JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerKind::Sta => "sta",
+            ControllerKind::ImplicitSta => "implicit-sta",
+        }
+    }
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A controller name that is not one of [`ControllerKind::ALL`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown controller `{0}` (allowed: sta, implicit-sta)")]
+pub struct UnknownController(pub String);
+
+impl std::str::FromStr for ControllerKind {
+    type Err = UnknownController;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        ControllerKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| UnknownController(s.to_string()))
+    }
+}
+
+/// The super-twisting algorithm of eq. (23), discretised as `kind` says (default `sta`,
+/// forward Euler on nu: `Omega_k = -k1 sqrt(|s_k|) sign(s_k) + nu_k`,
+/// `nu_{k+1} = nu_k - k2/2 sign(s_k) dt`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SuperTwisting {
     /// The gains.
     pub gains: StaGains,
     /// The integral state nu.
     pub nu: Vector2<f64>,
+    /// The discretization.
+    pub kind: ControllerKind,
 }
 
 /// `sign(0) = 0`, as SCENARIO.md requires (`f64::signum(0.0)` is 1).
@@ -110,17 +162,32 @@ fn sign(v: f64) -> f64 {
 }
 
 impl SuperTwisting {
-    /// A controller with `nu = 0`.
+    /// An explicit (`sta`) controller with `nu = 0`.
     pub fn new(gains: StaGains) -> Self {
+        Self::with_kind(gains, ControllerKind::Sta)
+    }
+
+    /// A controller of `kind` with `nu = 0`.
+    pub fn with_kind(gains: StaGains, kind: ControllerKind) -> Self {
         Self {
             gains,
             nu: Vector2::zeros(),
+            kind,
         }
     }
 
     /// Returns Omega for the sliding variable `s`, then advances nu over `dt`.
     pub fn update(&mut self, s: Vector2<f64>, dt: f64) -> Vector2<f64> {
         let mut omega = Vector2::zeros();
+        if self.kind == ControllerKind::ImplicitSta {
+            for a in 0..2 {
+                let g = &self.gains;
+                let (o, nu) = crate::implicit::step(s[a], self.nu[a], g.k1[a], 0.5 * g.k2[a], dt);
+                omega[a] = o;
+                self.nu[a] = nu;
+            }
+            return omega;
+        }
         for a in 0..2 {
             let sg = sign(s[a]);
             omega[a] = -self.gains.k1[a] * s[a].abs().sqrt() * sg + self.nu[a];
@@ -158,13 +225,23 @@ pub struct Controller {
 }
 
 impl Controller {
-    /// A controller with the given nominal parameters, lambda and gains.
+    /// A controller with the given nominal parameters, lambda and gains (explicit `sta`).
     pub fn new(nominal: NominalParams, lambda: [f64; 2], gains: StaGains) -> Self {
+        Self::with_kind(nominal, lambda, gains, ControllerKind::Sta)
+    }
+
+    /// A controller of `kind` with the given nominal parameters, lambda and gains.
+    pub fn with_kind(
+        nominal: NominalParams,
+        lambda: [f64; 2],
+        gains: StaGains,
+        kind: ControllerKind,
+    ) -> Self {
         Self {
             sliding: SlidingVariable {
                 lambda: Vector2::new(lambda[0], lambda[1]),
             },
-            sta: SuperTwisting::new(gains),
+            sta: SuperTwisting::with_kind(gains, kind),
             feedback: NominalFeedback { params: nominal },
         }
     }

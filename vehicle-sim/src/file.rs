@@ -3,7 +3,7 @@
 //! from the scenario; without a file a vehicle is the paper scenario's robot for its system id.
 
 use crate::bounds;
-use crate::controller::{NominalParams, StaGains};
+use crate::controller::{ControllerKind, NominalParams, StaGains};
 use crate::disturbance::Disturbance;
 use crate::plant::{PlantParams, State};
 use crate::vehicle::VehicleConfig;
@@ -57,6 +57,11 @@ pub struct VehicleFile {
     pub lambda: [f64; 2],
     /// Super-twisting gains.
     pub gains: StaGains,
+    /// Discretization of the super-twisting law: `sta` (explicit Euler, the paper's; default)
+    /// or `implicit-sta` (implicit Euler, chattering-free). `vehicle-sim --controller`
+    /// overrides it.
+    #[serde(default, skip_serializing_if = "is_sta")]
+    pub controller: ControllerKind,
     /// Input disturbance.
     pub disturbance: Disturbance,
     /// Initial state [x, y, v, w, th]: |x|, |y| <= 1e4 m, |v| <= 1e3 m/s, |w| <= 1e3 rad/s,
@@ -71,6 +76,10 @@ pub struct VehicleFile {
     pub home: Option<Vec<f64>>,
 }
 
+fn is_sta(kind: &ControllerKind) -> bool {
+    *kind == ControllerKind::Sta
+}
+
 impl From<&VehicleConfig> for VehicleFile {
     fn from(c: &VehicleConfig) -> Self {
         Self {
@@ -78,6 +87,7 @@ impl From<&VehicleConfig> for VehicleFile {
             nominal: c.nominal,
             lambda: c.lambda,
             gains: c.gains,
+            controller: c.controller,
             disturbance: c.disturbance.clone(),
             initial: c.initial.to_array(),
             home: None,
@@ -160,6 +170,7 @@ impl VehicleFile {
             nominal: self.nominal,
             lambda: self.lambda,
             gains: self.gains,
+            controller: self.controller,
             disturbance: self.disturbance.clone(),
             initial: State::from_array(self.initial),
         })
@@ -181,6 +192,7 @@ pub fn paper_robot(index: usize) -> Option<VehicleConfig> {
         nominal: NominalParams::default(),
         lambda: [1.0, 1.0],
         gains: StaGains::default(),
+        controller: ControllerKind::Sta,
         disturbance: Disturbance::paper(index),
         initial: State::from_array(initial),
     })

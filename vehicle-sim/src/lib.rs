@@ -9,6 +9,7 @@ pub mod commands;
 pub mod controller;
 pub mod disturbance;
 pub mod file;
+pub mod implicit;
 pub mod inbox;
 pub mod node;
 pub mod params;
@@ -18,7 +19,9 @@ pub mod streams;
 pub mod validity;
 pub mod vehicle;
 
-pub use controller::{ControlOutput, Controller, NominalParams, StaGains, SuperTwisting, Target};
+pub use controller::{
+    ControlOutput, Controller, ControllerKind, NominalParams, StaGains, SuperTwisting, Target,
+};
 pub use disturbance::{Disturbance, Sinusoid};
 pub use file::{paper_robot, FileError, VehicleFile};
 pub use plant::{Input, PlantParams, State, Unicycle};

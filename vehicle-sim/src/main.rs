@@ -24,7 +24,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use vehicle_sim::node::{NodeConfig, VehicleNode, DEFAULT_CLOCK_SKEW};
-use vehicle_sim::{paper_robot, RuntimeConfig, VehicleConfig, VehicleFile};
+use vehicle_sim::{paper_robot, ControllerKind, RuntimeConfig, VehicleConfig, VehicleFile};
 
 /// Run one simulated robot.
 #[derive(Debug, Parser)]
@@ -84,6 +84,15 @@ struct Args {
     /// -35.363261,149.165230,584.
     #[arg(long, value_parser = parse_home, allow_hyphen_values = true)]
     home: Option<Home>,
+    /// Discretization of the super-twisting law: `sta` (explicit Euler, the paper's) or
+    /// `implicit-sta` (implicit Euler, chattering-free). Overrides the vehicle file's
+    /// `controller`; default the file's, else `sta`.
+    #[arg(long, value_parser = parse_controller)]
+    controller: Option<ControllerKind>,
+}
+
+fn parse_controller(s: &str) -> Result<ControllerKind, String> {
+    s.parse::<ControllerKind>().map_err(|e| e.to_string())
 }
 
 fn parse_home(s: &str) -> Result<Home, String> {
@@ -93,6 +102,14 @@ fn parse_home(s: &str) -> Result<Home, String> {
 /// The robot and its home: from the vehicle file when given (`--home` wins over its `home`),
 /// else the paper scenario's robot for the system id.
 fn vehicle_config(args: &Args) -> anyhow::Result<(VehicleConfig, Home)> {
+    let (mut vehicle, home) = file_or_paper_robot(args)?;
+    if let Some(kind) = args.controller {
+        vehicle.controller = kind;
+    }
+    Ok((vehicle, home))
+}
+
+fn file_or_paper_robot(args: &Args) -> anyhow::Result<(VehicleConfig, Home)> {
     if let Some(path) = &args.vehicle {
         let file = VehicleFile::read(path)?;
         let home = match args.home {

@@ -332,6 +332,7 @@ mod tests {
             nominal: NominalParams::default(),
             lambda: [1.0, 1.0],
             gains: StaGains::default(),
+            controller: Default::default(),
             disturbance: Disturbance::paper(1),
             initial: State::from_array([-1.0, 1.0, 0.0, 0.0, 0.3]),
         }

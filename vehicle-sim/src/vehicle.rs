@@ -1,7 +1,9 @@
 //! One robot: its true plant, its disturbance and its controller, advanced in time that the
 //! caller passes in. The vehicle-sim process and the simulation world both drive this.
 
-use crate::controller::{ControlOutput, Controller, NominalParams, StaGains, Target};
+use crate::controller::{
+    ControlOutput, Controller, ControllerKind, NominalParams, StaGains, Target,
+};
 use crate::disturbance::Disturbance;
 use crate::plant::{Input, PlantParams, State, Unicycle};
 use nalgebra::Vector4;
@@ -17,6 +19,8 @@ pub struct VehicleConfig {
     pub lambda: [f64; 2],
     /// Super-twisting gains.
     pub gains: StaGains,
+    /// How the super-twisting law is discretised (`sta` or `implicit-sta`).
+    pub controller: ControllerKind,
     /// Input disturbance.
     pub disturbance: Disturbance,
     /// State at t = 0.
@@ -39,7 +43,7 @@ impl Vehicle {
     pub fn new(cfg: &VehicleConfig) -> Self {
         Self {
             plant: Unicycle::new(cfg.plant),
-            controller: Controller::new(cfg.nominal, cfg.lambda, cfg.gains),
+            controller: Controller::with_kind(cfg.nominal, cfg.lambda, cfg.gains, cfg.controller),
             disturbance: cfg.disturbance.clone(),
             state: cfg.initial,
             input: Input::default(),
