@@ -108,6 +108,10 @@ pub struct LinkConfig {
     pub delay: f64,
     /// Faults and the uplink delay of every follower's link (default none).
     pub emulator: LinkSpec,
+    /// `delay = "measured"`: the ground station measures each follower's downlink delay and
+    /// predicts over it ([`crate::delay`]); `delay` is then 0 until the first measurement, and
+    /// the link's downlink delay is `delay-profile-down` (default 0).
+    pub measured: bool,
 }
 
 fn default_delay() -> f64 {
@@ -119,6 +123,7 @@ impl Default for LinkConfig {
         Self {
             delay: default_delay(),
             emulator: LinkSpec::default(),
+            measured: false,
         }
     }
 }
@@ -127,13 +132,18 @@ impl<'de> Deserialize<'de> for LinkConfig {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         use serde::de::Error;
         let mut table = toml::Table::deserialize(d)?;
+        let mut measured = false;
         let delay = match table.remove("delay") {
             None => default_delay(),
             Some(toml::Value::Float(v)) => v,
             Some(toml::Value::Integer(v)) => v as f64,
+            Some(toml::Value::String(s)) if s == "measured" => {
+                measured = true;
+                0.0
+            }
             Some(other) => {
                 return Err(D::Error::custom(format!(
-                    "`delay` must be a number of seconds, got {other}"
+                    "`delay` must be a number of seconds or \"measured\", got {other}"
                 )))
             }
         };
@@ -144,7 +154,11 @@ impl<'de> Deserialize<'de> for LinkConfig {
         }
         let emulator =
             LinkSpec::deserialize(toml::Value::Table(table)).map_err(D::Error::custom)?;
-        Ok(Self { delay, emulator })
+        Ok(Self {
+            delay,
+            emulator,
+            measured,
+        })
     }
 }
 
@@ -471,6 +485,8 @@ pub struct Scenario {
     pub delay: f64,
     /// Delay in steps, N = r / dt.
     pub delay_steps: usize,
+    /// The horizon is measured per follower (`link.delay = "measured"`, [`crate::delay`]).
+    pub measured_delay: bool,
     /// The leader.
     pub leader: RobotSpec,
     /// The leader's reference.
@@ -726,6 +742,7 @@ impl ScenarioFile {
             steps,
             delay,
             delay_steps,
+            measured_delay: self.link.measured,
             leader,
             reference,
             followers,

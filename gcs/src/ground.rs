@@ -284,6 +284,8 @@ pub struct Outgoing {
 #[derive(Debug)]
 pub struct GroundStation {
     cfg: StationConfig,
+    /// With `link.delay = "measured"`: each follower's measured horizon ([`crate::delay`]).
+    measured: Option<crate::delay::MeasuredHorizons>,
     scenario: Scenario,
     formation: FormationManager,
     leader_id: u8,
@@ -354,6 +356,9 @@ impl GroundStation {
         }
         let n = (scenario.delay / cfg.setpoint_period).round() as usize;
         Self {
+            measured: scenario
+                .measured_delay
+                .then(|| crate::delay::MeasuredHorizons::new(scenario, kind, cfg.setpoint_period)),
             cfg,
             formation,
             leader_id: scenario.leader.system_id,
@@ -529,6 +534,9 @@ impl GroundStation {
     /// of the scenario: only then may the shell route replies to where it came from.
     pub fn handle_frame(&mut self, now: f64, frame: &RawFrame, unix_micros: u64) -> bool {
         let sysid = frame.sysid();
+        if let Some(m) = &mut self.measured {
+            m.note_wall(now, unix_micros);
+        }
         if let Some(v) = &mut self.verifier {
             if let Err(reason) = v.check(frame, unix_micros) {
                 self.drops_for(sysid).signature.record(reason);
@@ -572,6 +580,9 @@ impl GroundStation {
         };
         entry.received += 1;
         entry.window_count += 1;
+        if let Some(m) = &mut self.measured {
+            m.on_message(sysid, msg);
+        }
         match msg {
             MavMessage::HEARTBEAT(_) => {
                 if let Ok(Heartbeat::Vehicle(status)) = Heartbeat::decode(msg) {
@@ -711,9 +722,15 @@ impl GroundStation {
         let prediction = if t < 0.0 {
             zeta0
         } else {
+            if let Some(m) = &mut self.measured {
+                m.update(leader_zeta, omega_prev);
+            }
             self.formation.on_leader_state(leader_zeta, omega_prev)
         };
-        let arrived = self.predictions.shift(prediction);
+        let mut arrived = self.predictions.shift(prediction);
+        if let Some(m) = &mut self.measured {
+            arrived = m.landed(now).unwrap_or(zeta0);
+        }
         self.send_setpoints(now, t, leader_ok, out);
         if t >= 0.0 && t < self.scenario.steps as f64 * self.scenario.dt {
             self.measure(now, t, leader_zeta, arrived);
@@ -784,6 +801,17 @@ impl GroundStation {
         let zeta0 = self.scenario.leader_zeta0();
         let delay = self.formation.delay();
         for (i, &id) in self.follower_ids.iter().enumerate() {
+            if let Some(m) = &mut self.measured {
+                // The horizon measured for this follower ([`crate::delay`]).
+                let h = m.horizon(id);
+                let prediction = if t < 0.0 { zeta0 } else { m.predict(h) };
+                if i == 0 {
+                    m.sent(now + h, prediction);
+                }
+                let target = prediction + self.formation.offset(i, t + h);
+                out.push(setpoint(id, now + h, target));
+                continue;
+            }
             let target = if t < 0.0 {
                 zeta0 + self.formation.offset(i, t + delay)
             } else {
@@ -850,6 +878,11 @@ impl GroundStation {
     /// The scenario.
     pub fn scenario(&self) -> &Scenario {
         &self.scenario
+    }
+
+    /// With `link.delay = "measured"`: the measured horizons.
+    pub fn measured(&self) -> Option<&crate::delay::MeasuredHorizons> {
+        self.measured.as_ref()
     }
 }
 

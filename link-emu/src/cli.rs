@@ -57,6 +57,13 @@ pub fn window(s: &str) -> Result<String, ValueError> {
     Ok(s.to_string())
 }
 
+/// Value parser of a delay profile (`--delay-profile-down`): checked with
+/// [`crate::profile::DelayProfile::parse`] (a `file:` profile is read), kept as written.
+pub fn delay_profile(s: &str) -> Result<String, ValueError> {
+    crate::profile::DelayProfile::parse(s)?;
+    Ok(s.to_string())
+}
+
 /// `Some` overrides, `None` keeps.
 fn set<T: Clone>(key: &mut Option<T>, flag: &Option<T>) {
     if flag.is_some() {
@@ -86,6 +93,10 @@ macro_rules! fault_flags {
             pub delay_up: Option<f64>,
             #[arg(long, help = "Seed of every fault decision; the same seed and traffic give the same faults; default 1.")]
             pub seed: Option<u64>,
+            #[arg(long, help = "Delay a -> b that moves with time, instead of --delay-down: step:T=D,... | ramp:T=D,... | sine:MEAN,AMPLITUDE,PERIOD[,PHASE] | file:PATH (lines `T D`); T seconds since start, D seconds in [0, 60].", value_parser = delay_profile, value_name = "PROFILE")]
+            pub delay_profile_down: Option<String>,
+            #[arg(long, help = "Delay b -> a that moves with time, instead of --delay-up (forms as --delay-profile-down).", value_parser = delay_profile, value_name = "PROFILE")]
+            pub delay_profile_up: Option<String>,
             $(
                 #[arg(long, help = concat!("Independent loss ", $dir, ", percent (netem `loss`); default 0."), value_parser = spec::parse_percent, value_name = "PERCENT")]
                 pub $loss: Option<f64>,
@@ -118,6 +129,8 @@ macro_rules! fault_flags {
             pub fn apply(&self, spec: &mut LinkSpec) {
                 set(&mut spec.delay_up, &self.delay_up);
                 set(&mut spec.seed, &self.seed);
+                set(&mut spec.delay_profile_down, &self.delay_profile_down);
+                set(&mut spec.delay_profile_up, &self.delay_profile_up);
                 $(
                     set(&mut spec.$loss, &self.$loss);
                     set(&mut spec.$ge, &self.$ge);

@@ -16,5 +16,6 @@
 #[cfg(feature = "cli")]
 pub mod cli;
 pub mod link;
+pub mod profile;
 pub mod relay;
 pub mod spec;

@@ -278,6 +278,9 @@ pub struct FaultConfig {
     /// generator draws for every frame either way, so decisions inside the window do not
     /// depend on it.
     pub active: Option<Outage>,
+    /// A delay that moves with time (seconds since the line's origin), used instead of the
+    /// line's constant delay when set ([`crate::profile`]).
+    pub delay_profile: Option<crate::profile::DelayProfile>,
 }
 
 /// Why a [`FaultConfig`] is unusable.
@@ -685,7 +688,11 @@ impl FaultyLine {
         } else {
             0
         };
-        let mut ready = shifted(now + self.line.config().delay, offset).max(now);
+        let delay = match &f.delay_profile {
+            Some(p) => Duration::from_secs_f64(p.at(now.as_secs_f64())),
+            None => self.line.config().delay,
+        };
+        let mut ready = shifted(now + delay, offset).max(now);
         // Kept behind any jittered frame before it even outside the active
         // window, so leaving the window never reorders.
         if !f.jitter_reorder {

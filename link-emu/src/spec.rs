@@ -59,6 +59,9 @@ pub enum ValueError {
         /// T2 [s].
         end: f64,
     },
+    /// A delay profile that is refused ([`crate::profile`]).
+    #[error(transparent)]
+    Profile(#[from] crate::profile::ProfileError),
 }
 
 /// A number as the command line writes it (surrounding blanks allowed).
@@ -157,6 +160,11 @@ pub struct LinkSpec {
     pub delay_down: Option<f64>,
     /// One-way delay b → a [s] (default 0).
     pub delay_up: Option<f64>,
+    /// A delay a → b that moves with time, replacing `delay-down` ([`crate::profile`]:
+    /// `"step:0=0.4,10=0.8"`, `"ramp:..."`, `"sine:..."`, `"file:PATH"`).
+    pub delay_profile_down: Option<String>,
+    /// A delay b → a that moves with time, replacing `delay-up`.
+    pub delay_profile_up: Option<String>,
     /// Seed of every fault decision (default 1).
     pub seed: Option<u64>,
 
@@ -257,6 +265,7 @@ struct DirectionSpec<'a> {
     corrupt: Option<f64>,
     outages: &'a [String],
     during: Option<&'a str>,
+    profile: Option<&'a str>,
 }
 
 impl DirectionSpec<'_> {
@@ -297,6 +306,14 @@ impl DirectionSpec<'_> {
                 .map(parse_outage)
                 .transpose()
                 .map_err(at("faults-during"))?,
+            delay_profile: self
+                .profile
+                .map(crate::profile::DelayProfile::parse)
+                .transpose()
+                .map_err(|e| SpecError {
+                    field: self.key("delay-profile"),
+                    error: ValueError::Profile(e),
+                })?,
         })
     }
 
@@ -320,6 +337,11 @@ impl DirectionSpec<'_> {
             out,
             self.key("faults-during"),
             self.during.map(str::to_string),
+        );
+        push(
+            out,
+            self.key("delay-profile"),
+            self.profile.map(str::to_string),
         );
     }
 }
@@ -346,6 +368,7 @@ impl LinkSpec {
                 corrupt: self.corrupt_down,
                 outages: &self.outage_down,
                 during: self.faults_during_down.as_deref(),
+                profile: self.delay_profile_down.as_deref(),
             },
             Direction::Up => DirectionSpec {
                 dir,
@@ -358,6 +381,7 @@ impl LinkSpec {
                 corrupt: self.corrupt_up,
                 outages: &self.outage_up,
                 during: self.faults_during_up.as_deref(),
+                profile: self.delay_profile_up.as_deref(),
             },
         }
     }

@@ -493,6 +493,12 @@ impl VehicleNode {
                 self.framer
                     .frame(&Heartbeat::Vehicle(self.reported).encode(), unix_micros),
             );
+            // Its own clock against the wall clock (SYSTEM_TIME, as ArduPilot sends it): with
+            // synchronised wall clocks the ground station measures the one-way delay from it.
+            out.push(
+                self.framer
+                    .frame(&StationClock::at(t, unix_micros).encode(), unix_micros),
+            );
         }
         for m in self.params.poll(&self.runtime, &self.streams) {
             out.push(self.framer.frame(&m, unix_micros));
