@@ -952,7 +952,27 @@ mod tests {
                 end: 400 * MS,
             }],
             active: None,
+            delay_profile: None,
         }
+    }
+
+    #[test]
+    fn a_delay_profile_delays_each_frame_by_its_arrival_time_and_keeps_order() {
+        let profile = crate::profile::DelayProfile::parse("step:0=0.4,1=0.8,2=0.1").unwrap();
+        let mut l = faulty(
+            400,
+            FaultConfig {
+                delay_profile: Some(profile),
+                ..FaultConfig::default()
+            },
+            1,
+        );
+        let due = |l: &mut FaultyLine, at_ms: u32| l.push(at_ms * MS, vec![0u8]).due.unwrap();
+        assert_eq!(due(&mut l, 500), 900 * MS);
+        assert_eq!(due(&mut l, 1500), 2300 * MS);
+        // The delay drops to 0.1 s at 2 s: a frame sent then waits behind the one before.
+        assert_eq!(due(&mut l, 2000), 2300 * MS);
+        assert_eq!(due(&mut l, 2500), 2600 * MS);
     }
 
     #[test]

@@ -442,6 +442,8 @@ pub(crate) mod tests {
     pub(crate) const EVERY_KEY: &str = r#"
         delay-down = 0.4
         delay-up = 0.05
+        delay-profile-down = "step:0=0.4,10=0.8"
+        delay-profile-up = "sine:0.05,0.01,5"
         seed = 42
         loss-down = 10
         ge-down = "1,25,100,0"
@@ -479,6 +481,7 @@ pub(crate) mod tests {
             corrupt: p("5"),
             outages: vec![window("5-7"), window("9.5-10")],
             active: Some(window("4-19")),
+            delay_profile: Some(crate::profile::DelayProfile::Steps(vec![(0.0, 0.4), (10.0, 0.8)])),
         };
         let up = FaultConfig {
             loss: p("0.5"),
@@ -490,6 +493,12 @@ pub(crate) mod tests {
             corrupt: p("0.125"),
             outages: vec![window("1-2")],
             active: Some(window("0-60")),
+            delay_profile: Some(crate::profile::DelayProfile::Sine {
+                mean: 0.05,
+                amplitude: 0.01,
+                period: 5.0,
+                phase: 0.0,
+            }),
         };
         let r = spec(EVERY_KEY).resolve().unwrap();
         assert_eq!(
@@ -636,6 +645,7 @@ pub(crate) mod tests {
                 "--outage-down=5-7",
                 "--outage-down=9.5-10",
                 "--faults-during-down=4-19",
+                "--delay-profile-down=step:0=0.4,10=0.8",
                 "--loss-up=0.5",
                 "--ge-up=5,30",
                 "--jitter-up=0.001",
@@ -644,6 +654,7 @@ pub(crate) mod tests {
                 "--corrupt-up=0.125",
                 "--outage-up=1-2",
                 "--faults-during-up=0-60",
+                "--delay-profile-up=sine:0.05,0.01,5",
             ]
         );
         // Every value is passed exactly as the spec holds it.

@@ -364,6 +364,56 @@ mod tests {
         );
     }
 
+    /// `s' = a(t) + Omega` from s = (2, -1.5) for 6 s: when sliding was reached and the
+    /// largest step-to-step change of Omega after it (t > t0 + 0.5 s).
+    fn sliding_run(kind: ControllerKind) -> (f64, f64, f64) {
+        let dt = 1e-3;
+        let mut sta = SuperTwisting::with_kind(StaGains::default(), kind);
+        let mut s = Vector2::new(2.0, -1.5);
+        let a = |t: f64| Vector2::new(5.0 + (3.0 * t).sin(), -4.0 + 0.5 * (2.0 * t).cos());
+        let (mut reached, mut jump, mut worst_s) = (None, 0.0_f64, 0.0_f64);
+        let mut prev: Option<Vector2<f64>> = None;
+        for k in 0..6000 {
+            let t = k as f64 * dt;
+            let omega = sta.update(s, dt);
+            s += (a(t) + omega) * dt;
+            if reached.is_none() && s.amax() < 1e-2 {
+                reached = Some(t);
+            }
+            if let (Some(t0), Some(p)) = (reached, prev) {
+                if t > t0 + 0.5 {
+                    jump = jump.max((omega - p).amax());
+                    worst_s = worst_s.max(s.amax());
+                }
+            }
+            prev = Some(omega);
+        }
+        (reached.expect("sliding reached"), jump, worst_s)
+    }
+
+    #[test]
+    fn implicit_sta_slides_without_chattering() {
+        let (t_explicit, jump_explicit, _) = sliding_run(ControllerKind::Sta);
+        let (t_implicit, jump_implicit, s_implicit) = sliding_run(ControllerKind::ImplicitSta);
+        assert!(t_implicit < 3.0 && t_explicit < 3.0, "{t_implicit} {t_explicit}");
+        // Explicit Euler flips Omega by about k1 sqrt(|s|) + k2 dt / 2 each step; the implicit
+        // step follows the perturbation, whose change per step is at most 3e-3.
+        assert!(jump_explicit > 0.1, "explicit {jump_explicit}");
+        assert!(jump_implicit < 1e-2, "implicit {jump_implicit}");
+        // On the sliding set the implicit step cancels s_k without knowing the perturbation,
+        // so s_{k+1} = h a(t_k): |s| <= h max|a| = 6e-3 (O(h), not chattering).
+        assert!(s_implicit <= 6e-3 + 1e-9, "implicit |s| {s_implicit}");
+    }
+
+    #[test]
+    fn controller_names_round_trip_and_unknown_ones_are_refused() {
+        for k in ControllerKind::ALL {
+            assert_eq!(k.name().parse::<ControllerKind>(), Ok(k));
+        }
+        let e = "twisting".parse::<ControllerKind>().unwrap_err().to_string();
+        assert!(e.contains("sta, implicit-sta"), "{e}");
+    }
+
     proptest! {
         #[test]
         fn controller_output_is_finite_for_finite_input(

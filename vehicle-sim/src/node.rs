@@ -485,7 +485,8 @@ impl VehicleNode {
         }
         let t = self.runtime.time();
         if t >= self.next_heartbeat || self.runtime.status() != self.reported {
-            if t >= self.next_heartbeat {
+            let periodic = t >= self.next_heartbeat;
+            if periodic {
                 self.next_heartbeat += 1.0 / HEARTBEAT_RATE_HZ;
             }
             self.reported = self.runtime.status();
@@ -493,12 +494,15 @@ impl VehicleNode {
                 self.framer
                     .frame(&Heartbeat::Vehicle(self.reported).encode(), unix_micros),
             );
-            // Its own clock against the wall clock (SYSTEM_TIME, as ArduPilot sends it): with
-            // synchronised wall clocks the ground station measures the one-way delay from it.
-            out.push(
-                self.framer
-                    .frame(&StationClock::at(t, unix_micros).encode(), unix_micros),
-            );
+            // With the 1 Hz heartbeat, its own clock against the wall clock (SYSTEM_TIME, as
+            // ArduPilot sends it): with synchronised wall clocks the ground station measures
+            // the one-way delay from it (gcs/src/delay.rs).
+            if periodic {
+                out.push(
+                    self.framer
+                        .frame(&StationClock::at(t, unix_micros).encode(), unix_micros),
+                );
+            }
         }
         for m in self.params.poll(&self.runtime, &self.streams) {
             out.push(self.framer.frame(&m, unix_micros));
@@ -589,11 +593,12 @@ mod tests {
         let msgs = decode(&out);
         assert_eq!(
             msgs.len(),
-            9,
-            "four telemetry messages, a heartbeat and, at step 0, every other stream"
+            10,
+            "four telemetry messages, a heartbeat with the vehicle's clock and, at step 0, every other stream"
         );
         assert!(matches!(msgs[4], MavMessage::HEARTBEAT(_)));
-        assert!(matches!(msgs[5], MavMessage::GLOBAL_POSITION_INT(_)));
+        assert!(matches!(msgs[5], MavMessage::SYSTEM_TIME(_)));
+        assert!(matches!(msgs[6], MavMessage::GLOBAL_POSITION_INT(_)));
         out.clear();
         for _ in 0..19 {
             n.step(0, &mut out);
@@ -606,7 +611,7 @@ mod tests {
             .iter()
             .map(|b| RawFrame::parse(b).unwrap().seq())
             .collect();
-        assert_eq!(seqs, vec![9, 10, 11, 12]);
+        assert_eq!(seqs, vec![10, 11, 12, 13]);
     }
 
     /// The contract's four messages, byte for byte, as the runtime's own 50 Hz schedule
@@ -663,10 +668,10 @@ mod tests {
                 }
             }
         }
-        // Heartbeats (1 Hz and at every mode change) are not a stream.
+        // Heartbeats (1 Hz and at every mode change) and the clock with them are not a stream.
         let counts: Vec<(&str, usize)> = counts
             .iter()
-            .filter(|(k, _)| k.as_str() != "HEARTBEAT")
+            .filter(|(k, _)| k.as_str() != "HEARTBEAT" && k.as_str() != "SYSTEM_TIME")
             .map(|(k, v)| (k.as_str(), *v))
             .collect();
         assert_eq!(
