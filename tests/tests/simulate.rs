@@ -185,11 +185,23 @@ fn table_lists_every_predictor() {
         "robust",
         "robust-kinematic",
     ] {
-        assert!(
-            text.lines().any(|l| l.starts_with(name)),
-            "no row for {name}:\n{text}"
-        );
+        for controller in ["sta", "implicit-sta"] {
+            assert!(
+                text.lines().any(|l| {
+                    let mut w = l.split_whitespace();
+                    w.next() == Some(controller) && w.next() == Some(name)
+                }),
+                "no row for {controller} {name}:\n{text}"
+            );
+        }
     }
+    // `sta` is the paper's explicit Euler: its numbers are today's.
+    let robust = text
+        .lines()
+        .find(|l| l.starts_with("sta ") && l.split_whitespace().nth(1) == Some("robust"))
+        .unwrap();
+    let v: Vec<&str> = robust.split_whitespace().collect();
+    assert_eq!((v[2], v[7]), ("0.021871", "0.018922"), "{robust}");
     let _ = std::fs::remove_dir_all(dir);
 }
 
