@@ -26,6 +26,8 @@ pub struct FollowerSample {
     pub sliding: Vector2<f64>,
     /// `|p_i - p_o - L_i(t)|` [m].
     pub formation_error: f64,
+    /// Its actuator input u over this step.
+    pub input: vehicle_sim::Input,
 }
 
 /// What happened at one step; borrowed from the world, valid until the next step.
@@ -136,6 +138,7 @@ impl World {
                 target,
                 sliding: out.sliding,
                 formation_error,
+                input: out.input,
             };
         }
 

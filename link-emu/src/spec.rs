@@ -481,7 +481,10 @@ pub(crate) mod tests {
             corrupt: p("5"),
             outages: vec![window("5-7"), window("9.5-10")],
             active: Some(window("4-19")),
-            delay_profile: Some(crate::profile::DelayProfile::Steps(vec![(0.0, 0.4), (10.0, 0.8)])),
+            delay_profile: Some(crate::profile::DelayProfile::Steps(vec![
+                (0.0, 0.4),
+                (10.0, 0.8),
+            ])),
         };
         let up = FaultConfig {
             loss: p("0.5"),

@@ -395,7 +395,10 @@ mod tests {
     fn implicit_sta_slides_without_chattering() {
         let (t_explicit, jump_explicit, _) = sliding_run(ControllerKind::Sta);
         let (t_implicit, jump_implicit, s_implicit) = sliding_run(ControllerKind::ImplicitSta);
-        assert!(t_implicit < 3.0 && t_explicit < 3.0, "{t_implicit} {t_explicit}");
+        assert!(
+            t_implicit < 3.0 && t_explicit < 3.0,
+            "{t_implicit} {t_explicit}"
+        );
         // Explicit Euler flips Omega by about k1 sqrt(|s|) + k2 dt / 2 each step; the implicit
         // step follows the perturbation, whose change per step is at most 3e-3.
         assert!(jump_explicit > 0.1, "explicit {jump_explicit}");
@@ -410,7 +413,10 @@ mod tests {
         for k in ControllerKind::ALL {
             assert_eq!(k.name().parse::<ControllerKind>(), Ok(k));
         }
-        let e = "twisting".parse::<ControllerKind>().unwrap_err().to_string();
+        let e = "twisting"
+            .parse::<ControllerKind>()
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("sta, implicit-sta"), "{e}");
     }
 
