@@ -100,7 +100,10 @@ impl Default for TimeConfig {
 /// emulator's options in its own vocabulary (the `link-emu` flags without their dashes:
 /// `loss-down = 10`, `ge-down = "5,30"`, `outage-down = ["19-21"]`, `seed = 3`,
 /// `delay-up = 0.05`, ...; see docs/faults.md). The downlink delay is `delay` itself, so
-/// `delay-down` is refused here.
+/// `delay-down` is refused here; a downlink delay that moves is `delay-profile-down =
+/// "step:0=0.4,10=0.8"` (also `ramp:`, `sine:`, `file:PATH`; docs/control.md), which the
+/// link follows while the horizon stays `delay`, or follows the measured delay with
+/// `delay = "measured"`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinkConfig {
     /// Constant delay r on the leader-prediction path to every follower [s] (default 0.4),

@@ -842,6 +842,15 @@ impl GroundStation {
             });
             let offset = self.formation.offset(i, t);
             let formation_error = self.measure.formation(t, &zeta, &leader_zeta, &offset);
+            if let Some((_, tel)) = v.telemetry {
+                // The chattering measure from what the telemetry reports: the input its
+                // controller computed from Omega and the heading (eq. 10).
+                let feedback = vehicle_sim::controller::NominalFeedback {
+                    params: robot.nominal,
+                };
+                let omega = Vector2::new(tel.omega[0], tel.omega[1]);
+                self.measure.input(i, t, feedback.input(tel.heading, omega));
+            }
             followers.push(FollowerRow {
                 zeta,
                 target,

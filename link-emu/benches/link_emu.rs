@@ -221,6 +221,7 @@ fn core_cost() {
             end: Duration::from_secs(101),
         }],
         active: None,
+        delay_profile: None,
     };
     let cfg = DirectionConfig {
         delay: Duration::from_millis(50),

@@ -27,9 +27,12 @@
 //!   `x = 2 (|a| - g) / (h k1 + sqrt(h^2 k1^2 + 4 (|a| - g)))` (the root written without
 //!   cancellation, so it stays accurate when `h k1` dominates).
 //!
-//! On the sliding set the input is `Omega_k = -s_k / h`, which follows the perturbation
-//! smoothly instead of switching `k1 |s|^{1/2}` from one step to the next: no numerical
-//! chattering. Without a step (`h = 0`) it reduces to the explicit law.
+//! On the sliding set (`|a| <= g`) the input is `Omega_k = -s_k / h = nu_{k+1}`: the step
+//! cancels what the model sees, and the true sliding variable lands on `s_{k+1} = h p_k`, the
+//! perturbation over one step (O(h)). The input then follows the perturbation smoothly
+//! instead of switching `k1 |s|^{1/2}` sign by sign from one step to the next: no numerical
+//! chattering. Without a step (`h = 0`) it reduces to the explicit law. The gains are the
+//! paper's, unchanged.
 
 /// One axis of the implicit super-twisting step: from `s_k` and `nu_k`, the input `Omega_k`
 /// held over the step and `nu_{k+1}`. `c2` is the integral gain of `nu' = -c2 sgn(s)` (the
