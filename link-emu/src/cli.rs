@@ -191,6 +191,34 @@ mod tests {
     }
 
     #[test]
+    fn delay_profiles_are_checked_as_parsed_and_land_in_their_keys() {
+        let got = over(
+            &LinkSpec::default(),
+            &[
+                "--delay-profile-down",
+                "step:0=0.4,10=0.8",
+                "--delay-profile-up=sine:0.1,0.05,4",
+            ],
+        );
+        assert_eq!(got.delay_profile_down.as_deref(), Some("step:0=0.4,10=0.8"));
+        assert_eq!(got.delay_profile_up.as_deref(), Some("sine:0.1,0.05,4"));
+        for (value, want) in [
+            ("step:0=0.4,10=-1", "[0, 60]"),
+            ("ramp:0=0.4,5=NaN", "finite"),
+            ("step:5=0.4,1=0.8", "strictly increasing"),
+            ("file:/nonexistent/delays.txt", "/nonexistent/delays.txt:0:"),
+        ] {
+            let e = parse(&["--delay-profile-down", value])
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("--delay-profile-down <PROFILE>") && e.contains(want),
+                "{value}: {e}"
+            );
+        }
+    }
+
+    #[test]
     fn the_parser_is_well_formed() {
         Prog::command().debug_assert();
     }
