@@ -491,10 +491,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 gcs::simulate::run_simulate_controllers(&scenario, &controllers, &kinds, &out)
                     .with_context(|| format!("simulating scenario {}", scenario.name))?;
             if json {
-                say!(
-                    "{}",
-                    SummaryDoc::with_controllers(&scenario.name, &output.results).to_json()
-                );
+                let mut doc = SummaryDoc::with_controllers(&scenario.name, &output.results);
+                doc.followers_input = output.inputs;
+                say!("{}", doc.to_json());
             } else {
                 say_raw!(
                     "{}",

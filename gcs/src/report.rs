@@ -103,6 +103,10 @@ pub struct SummaryDoc {
     /// predictor name; `predictors` are then the first controller's.
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub controllers: BTreeMap<String, BTreeMap<String, Summary>>,
+    /// With several controllers (`gcs simulate`): each follower's chattering measure, in
+    /// follower order, per controller and predictor name.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub followers_input: BTreeMap<String, BTreeMap<String, Vec<crate::chatter::InputSummary>>>,
 }
 
 impl SummaryDoc {
@@ -115,6 +119,7 @@ impl SummaryDoc {
                 .map(|(k, s)| (k.name().to_string(), *s))
                 .collect(),
             controllers: BTreeMap::new(),
+            followers_input: BTreeMap::new(),
         }
     }
 

@@ -1,6 +1,7 @@
 //! `gcs simulate`: runs a scenario on virtual time for one or every predictor and writes the
 //! trace CSVs, the summary and the figures into an output folder.
 
+use crate::chatter::InputSummary;
 use crate::config::Scenario;
 use crate::metrics::{FollowerRow, Summary, Trace, TraceRow};
 use crate::predictor::PredictorKind;
@@ -11,10 +12,20 @@ use std::path::{Path, PathBuf};
 
 /// Runs `scenario` with `kind` and records every step.
 pub fn simulate(scenario: &Scenario, kind: PredictorKind) -> (Summary, Trace) {
+    let (summary, trace, _) = simulate_with_inputs(scenario, kind);
+    (summary, trace)
+}
+
+/// [`simulate`], and each follower's chattering measure.
+pub fn simulate_with_inputs(
+    scenario: &Scenario,
+    kind: PredictorKind,
+) -> (Summary, Trace, Vec<InputSummary>) {
     let mut trace = Trace {
         rows: Vec::with_capacity(scenario.steps),
     };
-    let summary = World::new(scenario, kind).run(|v| {
+    let mut world = World::new(scenario, kind);
+    let summary = world.run(|v| {
         trace.rows.push(TraceRow {
             t: v.t,
             leader: v.leader_zeta,
@@ -31,7 +42,7 @@ pub fn simulate(scenario: &Scenario, kind: PredictorKind) -> (Summary, Trace) {
                 .collect(),
         });
     });
-    (summary, trace)
+    (summary, trace, world.inputs())
 }
 
 /// True when every state and target in `row` is a finite number.
@@ -48,6 +59,8 @@ fn row_is_finite(row: &TraceRow) -> bool {
 pub struct SimulateOutput {
     /// Metrics per predictor, in run order.
     pub results: Vec<(PredictorKind, Summary)>,
+    /// Each follower's chattering measure per predictor, in run order.
+    pub inputs: Vec<(PredictorKind, Vec<InputSummary>)>,
     /// Files written.
     pub files: Vec<PathBuf>,
 }
@@ -64,8 +77,10 @@ pub fn run_simulate(
     let mut results = Vec::new();
     let mut traces = Vec::new();
     let mut files = Vec::new();
+    let mut inputs = Vec::new();
     for &kind in kinds {
-        let (summary, trace) = simulate(scenario, kind);
+        let (summary, trace, followers) = simulate_with_inputs(scenario, kind);
+        inputs.push((kind, followers));
         if let Some(row) = trace.rows.iter().find(|r| !row_is_finite(r)) {
             anyhow::bail!(
                 "the run with predictor {} diverged: a state is not finite at t = {} s; lower \
@@ -89,7 +104,11 @@ pub fn run_simulate(
     files.push(path);
     let refs: Vec<_> = traces.iter().map(|(k, t)| (*k, t)).collect();
     files.extend(render_figures(out, &refs, scenario.metrics.switch).context("rendering figures")?);
-    Ok(SimulateOutput { results, files })
+    Ok(SimulateOutput {
+        results,
+        inputs,
+        files,
+    })
 }
 
 /// Which controllers `gcs simulate` runs: every robot on one discretization, or each robot on
@@ -138,11 +157,17 @@ impl std::str::FromStr for ControllerChoice {
     }
 }
 
+/// Each follower's chattering measure (in follower order) by controller and predictor name.
+pub type FollowersInput =
+    std::collections::BTreeMap<String, std::collections::BTreeMap<String, Vec<InputSummary>>>;
+
 /// What `gcs simulate` produced over several controllers.
 #[derive(Debug)]
 pub struct ControllersOutput {
     /// Metrics per controller and predictor, in run order.
     pub results: Vec<(String, PredictorKind, Summary)>,
+    /// Each follower's chattering measure, by controller and predictor name.
+    pub inputs: FollowersInput,
     /// Files written.
     pub files: Vec<PathBuf>,
 }
@@ -158,6 +183,7 @@ pub fn run_simulate_controllers(
 ) -> anyhow::Result<ControllersOutput> {
     let mut results = Vec::new();
     let mut files = Vec::new();
+    let mut inputs = FollowersInput::new();
     for (i, c) in controllers.iter().enumerate() {
         let dir = if i == 0 {
             out.to_path_buf()
@@ -171,13 +197,24 @@ pub fn run_simulate_controllers(
                 .into_iter()
                 .map(|(k, s)| (c.name().to_string(), k, s)),
         );
+        for (k, f) in o.inputs {
+            inputs
+                .entry(c.name().to_string())
+                .or_default()
+                .insert(k.name().to_string(), f);
+        }
         files.extend(o.files);
     }
-    let doc = SummaryDoc::with_controllers(&scenario.name, &results);
+    let mut doc = SummaryDoc::with_controllers(&scenario.name, &results);
+    doc.followers_input = inputs.clone();
     let path = out.join("summary.json");
     std::fs::write(&path, doc.to_json() + "\n")
         .with_context(|| format!("writing {}", path.display()))?;
-    Ok(ControllersOutput { results, files })
+    Ok(ControllersOutput {
+        results,
+        inputs,
+        files,
+    })
 }
 
 /// The controllers `gcs simulate --controller` asks for: that one, or by default `sta` then

@@ -173,6 +173,11 @@ impl World {
     pub fn summary(&self) -> Summary {
         self.measure.summary()
     }
+
+    /// Each follower's chattering measure so far ([`crate::chatter`]).
+    pub fn inputs(&self) -> Vec<crate::chatter::InputSummary> {
+        self.measure.inputs()
+    }
 }
 
 #[cfg(test)]

@@ -59,3 +59,35 @@ fn a_measured_delay_is_a_word_and_nothing_else() {
     let e = parse(&paper_text().replace("delay = 0.4 ", "delay = \"soon\" ")).unwrap_err();
     assert!(e.contains("s.toml") && e.contains("measured"), "{e}");
 }
+
+#[test]
+fn implicit_sta_cuts_every_followers_input_variation_tenfold_at_the_same_formation() {
+    use gcs::simulate::ControllerChoice;
+    use gcs::world::World;
+    use gcs::PredictorKind;
+    let paper = Scenario::paper();
+    let run = |kind| {
+        let mut w = World::new(
+            &ControllerChoice::All(kind).apply(&paper),
+            PredictorKind::Robust,
+        );
+        let summary = w.run(|_| {});
+        (summary, w.inputs())
+    };
+    let (sta, sta_inputs) = run(ControllerKind::Sta);
+    let (implicit, implicit_inputs) = run(ControllerKind::ImplicitSta);
+    // `sta` is today's controller: today's numbers.
+    assert_eq!(format!("{:.5}", sta.prediction_rms), "0.02187");
+    assert_eq!(format!("{:.5}", sta.formation_rms_after_switch), "0.01892");
+    // Measured: force 1390 -> 0.72 and 1085 -> 0.83 N/s, torque 90.6 -> 0.0078 and
+    // 95.0 -> 0.0031 N m/s; formation after the switch 0.018922 -> 0.019223 m.
+    for (e, i) in sta_inputs.iter().zip(&implicit_inputs) {
+        assert!(e.force_tv_per_s > 10.0 * i.force_tv_per_s, "{e:?} {i:?}");
+        assert!(e.torque_tv_per_s > 10.0 * i.torque_tv_per_s, "{e:?} {i:?}");
+        assert!(e.force_step_rms > 10.0 * i.force_step_rms, "{e:?} {i:?}");
+    }
+    assert!(
+        implicit.formation_rms_after_switch <= 1.1 * sta.formation_rms_after_switch,
+        "{implicit:?} vs {sta:?}"
+    );
+}
