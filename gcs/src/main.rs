@@ -106,7 +106,8 @@ enum Command {
         json: bool,
         /// Without --network: run only this controller on every robot (sta, implicit-sta), or
         /// each robot's own from the scenario file (scenario); default sta then implicit-sta.
-        #[arg(long, value_parser = parse_controller_choice)]
+        /// (With --network, the scenario file's `controller` settings apply.)
+        #[arg(long, value_parser = parse_controller_choice, conflicts_with = "network")]
         controller: Option<gcs::simulate::ControllerChoice>,
         /// Run the whole message path on virtual time: the ground station, the vehicles and
         /// the link emulator's delay and faults, exchanging real MAVLink frames, with the
