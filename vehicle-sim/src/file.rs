@@ -208,6 +208,17 @@ mod tests {
         let text = VehicleFile::from(&cfg).to_toml();
         let back: VehicleFile = toml::from_str(&text).unwrap();
         assert_eq!(back.check(Path::new("x.toml")).unwrap(), cfg);
+        // `sta`, the default, is not written; another controller is, and reads back.
+        assert!(!text.contains("controller"), "{text}");
+        let mut implicit = cfg.clone();
+        implicit.controller = ControllerKind::ImplicitSta;
+        let text = VehicleFile::from(&implicit).to_toml();
+        assert!(text.contains("controller = \"implicit-sta\""), "{text}");
+        let back: VehicleFile = toml::from_str(&text).unwrap();
+        assert_eq!(back.check(Path::new("x.toml")).unwrap(), implicit);
+        let bad = text.replace("\"implicit-sta\"", "\"twisting\"");
+        let e = toml::from_str::<VehicleFile>(&bad).unwrap_err().to_string();
+        assert!(e.contains("twisting") && e.contains("implicit-sta"), "{e}");
     }
 
     #[test]

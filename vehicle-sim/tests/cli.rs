@@ -15,6 +15,21 @@ fn run(args: &[&str]) -> (bool, String) {
 }
 
 #[test]
+fn an_unknown_controller_is_refused_with_the_allowed_ones() {
+    let (ok, err) = run(&[
+        "--controller",
+        "twisting",
+        "--connect",
+        "udpout:127.0.0.1:9",
+    ]);
+    assert!(!ok);
+    assert!(
+        err.contains("--controller") && err.contains("sta, implicit-sta"),
+        "{err}"
+    );
+}
+
+#[test]
 fn a_bad_address_names_the_grammar() {
     let (ok, err) = run(&["--connect", "udp:127.0.0.1:5"]);
     assert!(!ok);
