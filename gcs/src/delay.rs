@@ -373,3 +373,25 @@ impl MeasuredHorizons {
         &self.meters
     }
 }
+
+impl MeasuredHorizons {
+    /// What `vehicles.json` shows under `measured_delay`: per follower system id, its horizon
+    /// [s], the latest sample [s], and how many samples were taken and refused.
+    pub fn report(&self) -> serde_json::Value {
+        self.meters
+            .iter()
+            .map(|(id, m)| {
+                (
+                    id.to_string(),
+                    serde_json::json!({
+                        "horizon": self.horizon(*id),
+                        "last_sample": m.last,
+                        "samples": m.taken,
+                        "refused": m.refused,
+                    }),
+                )
+            })
+            .collect::<serde_json::Map<_, _>>()
+            .into()
+    }
+}

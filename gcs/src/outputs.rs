@@ -338,7 +338,12 @@ fn vehicles_doc(
         })).collect::<Vec<_>>(),
     });
     match doc {
-        serde_json::Value::Object(m) => m,
+        serde_json::Value::Object(mut m) => {
+            if let Some(measured) = station.measured() {
+                m.insert("measured_delay".into(), measured.report());
+            }
+            m
+        }
         _ => unreachable!("a JSON object literal"),
     }
 }

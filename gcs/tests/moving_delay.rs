@@ -35,6 +35,17 @@ fn after_switch(file: &str, predictor: PredictorKind) -> f64 {
     };
     let cfg = NetWorldConfig::for_scenario(driver, scratch(&name)).unwrap();
     let outcome = NetWorld::simulate(&cfg).unwrap();
+    if file.contains("measured") {
+        // Each follower's horizon ends on the link's 0.8 s, from 30 samples (one a second).
+        let text = std::fs::read_to_string(cfg.out.join("vehicles.json")).unwrap();
+        let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+        for id in ["2", "3"] {
+            let m = &doc["measured_delay"][id];
+            assert_eq!(m["horizon"].as_f64(), Some(0.8), "{m}");
+            assert!(m["samples"].as_u64().unwrap() >= 25, "{m}");
+            assert_eq!(m["refused"].as_u64(), Some(0), "{m}");
+        }
+    }
     let _ = std::fs::remove_dir_all(&cfg.out);
     outcome.net.summary.formation_rms_after_switch
 }
