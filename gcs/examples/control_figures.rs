@@ -173,9 +173,17 @@ fn delays(out: &Path, predictor: PredictorKind) -> anyhow::Result<()> {
         predictor.name(),
         constant.1
     );
-    for (name, what) in [
-        ("step", "delay step 0.4 -> 0.8 s at 10 s"),
-        ("ramp", "delay ramp 0.4 -> 0.8 s over 8-14 s"),
+    for (name, what, short) in [
+        (
+            "step",
+            "delay step 0.4 -> 0.8 s at 10 s",
+            "delay step at link 10 s",
+        ),
+        (
+            "ramp",
+            "delay ramp 0.4 -> 0.8 s over 8-14 s",
+            "delay ramp over link 8-14 s",
+        ),
     ] {
         let fixed = network(&format!("delay-{name}-fixed.toml"), predictor, out)?;
         let measured = network(&format!("delay-{name}-measured.toml"), predictor, out)?;
@@ -204,10 +212,7 @@ fn delays(out: &Path, predictor: PredictorKind) -> anyhow::Result<()> {
         render_png(
             &out.join(format!("{tag}_formation_error.png")),
             &figure(
-                &format!(
-                    "Formation error, {what} (link clock), {} predictor",
-                    predictor.name()
-                ),
+                &format!("Formation error, {short}, {}", predictor.name()),
                 "|eps(t)| [m], followers stacked",
                 series,
                 true,
@@ -232,7 +237,7 @@ fn delays(out: &Path, predictor: PredictorKind) -> anyhow::Result<()> {
                 x_label: "link time [s]".into(),
                 ..figure(
                     &format!("Measured horizon, {what}"),
-                    "[s]",
+                    "delay [s]",
                     horizon,
                     false,
                     false,
