@@ -17,6 +17,7 @@ use proto::rover::Home;
 use serde::Deserialize;
 use std::path::Path;
 use vehicle_sim::bounds::{self, exact, Range};
+use vehicle_sim::ControllerKind;
 use vehicle_sim::{
     Disturbance, NominalParams, PlantParams, Sinusoid, StaGains, State, VehicleConfig,
 };
@@ -106,7 +107,10 @@ impl Default for TimeConfig {
 /// emulator's options in its own vocabulary (the `link-emu` flags without their dashes:
 /// `loss-down = 10`, `ge-down = "5,30"`, `outage-down = ["19-21"]`, `seed = 3`,
 /// `delay-up = 0.05`, ...; see docs/faults.md). The downlink delay is `delay` itself, so
-/// `delay-down` is refused here.
+/// `delay-down` is refused here; a downlink delay that moves is `delay-profile-down =
+/// "step:0=0.4,10=0.8"` (also `ramp:`, `sine:`, `file:PATH`; docs/control.md), which the
+/// link follows while the horizon stays `delay`, or follows the measured delay with
+/// `delay = "measured"`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinkConfig {
     /// Constant delay r on the leader-prediction path to every follower [s] (default 0.4),
@@ -114,6 +118,10 @@ pub struct LinkConfig {
     pub delay: f64,
     /// Faults and the uplink delay of every follower's link (default none).
     pub emulator: LinkSpec,
+    /// `delay = "measured"`: the ground station measures each follower's downlink delay and
+    /// predicts over it ([`crate::delay`]); `delay` is then 0 until the first measurement, and
+    /// the link's downlink delay is `delay-profile-down` (default 0).
+    pub measured: bool,
 }
 
 fn default_delay() -> f64 {
@@ -125,6 +133,7 @@ impl Default for LinkConfig {
         Self {
             delay: default_delay(),
             emulator: LinkSpec::default(),
+            measured: false,
         }
     }
 }
@@ -133,13 +142,18 @@ impl<'de> Deserialize<'de> for LinkConfig {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         use serde::de::Error;
         let mut table = toml::Table::deserialize(d)?;
+        let mut measured = false;
         let delay = match table.remove("delay") {
             None => default_delay(),
             Some(toml::Value::Float(v)) => v,
             Some(toml::Value::Integer(v)) => v as f64,
+            Some(toml::Value::String(s)) if s == "measured" => {
+                measured = true;
+                0.0
+            }
             Some(other) => {
                 return Err(D::Error::custom(format!(
-                    "`delay` must be a number of seconds, got {other}"
+                    "`delay` must be a number of seconds or \"measured\", got {other}"
                 )))
             }
         };
@@ -150,7 +164,11 @@ impl<'de> Deserialize<'de> for LinkConfig {
         }
         let emulator =
             LinkSpec::deserialize(toml::Value::Table(table)).map_err(D::Error::custom)?;
-        Ok(Self { delay, emulator })
+        Ok(Self {
+            delay,
+            emulator,
+            measured,
+        })
     }
 }
 
@@ -173,6 +191,11 @@ pub struct ControllerConfig {
     /// Super-twisting gain k2 per axis (default [100, 100]), each in [1e-6, 1e6].
     #[serde(default = "default_gain", deserialize_with = "exact")]
     pub k2: [f64; 2],
+    /// Discretization of the super-twisting law every robot runs unless its own `controller`
+    /// says otherwise: `sta` (explicit Euler, the paper's; default) or `implicit-sta`
+    /// (implicit Euler, chattering-free; docs/control.md).
+    #[serde(default)]
+    pub kind: ControllerKind,
 }
 
 fn default_nominal_mass() -> f64 {
@@ -196,6 +219,7 @@ impl Default for ControllerConfig {
             lambda: default_lambda(),
             k1: default_gain(),
             k2: default_gain(),
+            kind: ControllerKind::default(),
         }
     }
 }
@@ -295,6 +319,9 @@ pub struct LeaderConfig {
     pub disturbance: DisturbanceConfig,
     /// Reference trajectory.
     pub reference: ReferenceConfig,
+    /// The leader's controller (`sta` or `implicit-sta`; default `controller.kind`).
+    #[serde(default)]
+    pub controller: Option<ControllerKind>,
 }
 
 fn default_leader_id() -> u8 {
@@ -335,6 +362,9 @@ pub struct FollowerConfig {
     /// without `delay`), replacing the scenario-wide ones for its link (default: those).
     #[serde(default)]
     pub link: Option<LinkSpec>,
+    /// This follower's controller (`sta` or `implicit-sta`; default `controller.kind`).
+    #[serde(default)]
+    pub controller: Option<ControllerKind>,
 }
 
 /// Windows over which the summary metrics are taken (SCENARIO.md, Metrics).
@@ -519,6 +549,8 @@ pub struct Scenario {
     pub delay: f64,
     /// Delay in steps, N = r / dt.
     pub delay_steps: usize,
+    /// The horizon is measured per follower (`link.delay = "measured"`, [`crate::delay`]).
+    pub measured_delay: bool,
     /// The leader.
     pub leader: RobotSpec,
     /// The leader's reference.
@@ -733,6 +765,7 @@ struct SharedRobot {
     nominal: NominalParams,
     lambda: [f64; 2],
     gains: StaGains,
+    controller: ControllerKind,
 }
 
 impl SharedRobot {
@@ -753,6 +786,7 @@ impl SharedRobot {
             nominal: self.nominal,
             lambda: self.lambda,
             gains: self.gains,
+            controller: self.controller,
             disturbance: c.disturbance(&format!("{field}.disturbance"), d)?,
             initial: State::from_array(*initial),
         })
@@ -767,11 +801,20 @@ impl ScenarioFile {
         let (delay, delay_steps) = self.check_link(&c, dt, steps)?;
         let shared = self.check_shared_robot(&c)?;
         let reference = self.check_reference(&c)?;
-        let leader = self.check_leader(&c, &shared)?;
-        let (followers, unwired) = match &self.fleet {
+        let mut leader = self.check_leader(&c, &shared)?;
+        let (mut followers, unwired) = match &self.fleet {
             None => (self.check_followers(&c, &shared, leader.system_id)?, None),
             Some(fleet) => self.check_fleet(&c, &shared, fleet, leader.system_id)?,
         };
+        if let Some(kind) = self.leader.controller {
+            leader.vehicle.controller = kind;
+        }
+        // A generated fleet has no `[[followers]]` entries: its robots keep `controller.kind`.
+        for (f, file) in followers.iter_mut().zip(&self.followers) {
+            if let Some(kind) = file.controller {
+                f.robot.vehicle.controller = kind;
+            }
+        }
         let metrics = self.check_metrics(&c)?;
         Ok(Scenario {
             name: self.name.clone(),
@@ -780,6 +823,7 @@ impl ScenarioFile {
             steps,
             delay,
             delay_steps,
+            measured_delay: self.link.measured,
             leader,
             reference,
             followers,
@@ -933,6 +977,7 @@ impl ScenarioFile {
             nominal,
             lambda: ctl.lambda,
             gains,
+            controller: ctl.kind,
         })
     }
 

@@ -26,6 +26,7 @@
 use crate::config::Scenario;
 use crate::formation::FormationSchedule;
 use crate::metrics::TraceRow;
+use crate::chatter::{worst, InputSummary, InputVariation};
 use crate::metrics::{formation_error, prediction_error, FollowerRow, MetricsAccumulator, Summary};
 use crate::plot::{render_png, Figure, Marker, Series};
 use crate::predictor::PredictorKind;
@@ -69,6 +70,8 @@ struct Member {
     schedule: FormationSchedule,
     /// Which of the fleet's shared disturbances it has, if it shares one.
     shared: Option<usize>,
+    /// Its input variation from `metrics.from` on (the chattering measure).
+    input: InputVariation,
 }
 
 /// Most distinct disturbances whose stage values are computed once per step for all the
@@ -133,6 +136,8 @@ impl RunOptions {
 pub struct FleetRun {
     /// The metrics, as the serial world's.
     pub summary: Summary,
+    /// Each follower's chattering measure, in follower order.
+    pub inputs: Vec<InputSummary>,
     /// Samples for the figures.
     pub samples: Vec<PlotSample>,
     /// Indices of the tracked followers.
@@ -179,6 +184,7 @@ pub fn run(
             link: Ring::from_fn(n, |m| zeta0 + station.offset(i, m as f64 * dt)),
             schedule: f.schedule.clone(),
             shared: None,
+            input: InputVariation::default(),
         })
         .collect();
     // Disturbances shared by followers: evaluated once per step for all of them, with the
@@ -240,6 +246,7 @@ pub fn run(
         let stages = &stages;
         let (want_trace, trace_every, plot_every) =
             (csv.is_some(), opts.trace_every.max(1), opts.plot_every);
+        let from = scenario.metrics.from;
         let keep_rows = move |k: usize| {
             (want_trace && k.is_multiple_of(trace_every))
                 || (plot_every > 0 && k.is_multiple_of(plot_every))
@@ -256,7 +263,10 @@ pub fn run(
                             let sent = s.sent + member.schedule.offset(s.t + delay);
                             let target = member.link.shift(sent);
                             let zeta = member.vehicle.zeta();
-                            member.vehicle.control(&target, dt);
+                            let u = member.vehicle.control(&target, dt).input;
+                            if s.t >= from {
+                                member.input.add(s.t, u);
+                            }
                             let offset = member.schedule.offset(s.t);
                             let e = formation_error(&zeta, &s.zeta, &offset);
                             errs[m * BLOCK + j] = e;
@@ -331,8 +341,13 @@ pub fn run(
         }
         k0 += len;
     }
+    let inputs: Vec<InputSummary> = members.iter().map(|m| m.input.summary()).collect();
     Ok(FleetRun {
-        summary: metrics.summary(),
+        summary: Summary {
+            input: worst(&inputs),
+            ..metrics.summary()
+        },
+        inputs,
         samples,
         tracked,
         diverged_at,
@@ -507,7 +522,12 @@ pub fn run_simulate(
         scenario.metrics.switch,
         scenario.followers.len(),
     )?);
-    Ok(SimulateOutput { results, files })
+    let inputs = runs.iter().map(|(k, r)| (*k, r.inputs.clone())).collect();
+    Ok(SimulateOutput {
+        results,
+        inputs,
+        files,
+    })
 }
 
 #[cfg(test)]

@@ -994,6 +994,7 @@ mod tests {
                         formation_max: 0.0,
                         formation_rms_before_switch: 0.0,
                         formation_rms_after_switch: e,
+                        input: Default::default(),
                     },
                     false,
                 );

@@ -26,6 +26,8 @@ pub struct FollowerSample {
     pub sliding: Vector2<f64>,
     /// `|p_i - p_o - L_i(t)|` [m].
     pub formation_error: f64,
+    /// Its actuator input u over this step.
+    pub input: vehicle_sim::Input,
 }
 
 /// What happened at one step; borrowed from the world, valid until the next step.
@@ -130,11 +132,13 @@ impl World {
             let out = follower.control(&target, dt);
             let offset = self.station.offset(i, t);
             let formation_error = self.measure.formation(t, &zeta, &leader_zeta, &offset);
+            self.measure.input(i, t, out.input);
             self.samples[i] = FollowerSample {
                 zeta,
                 target,
                 sliding: out.sliding,
                 formation_error,
+                input: out.input,
             };
         }
 
@@ -168,6 +172,11 @@ impl World {
     /// The metrics so far.
     pub fn summary(&self) -> Summary {
         self.measure.summary()
+    }
+
+    /// Each follower's chattering measure so far ([`crate::chatter`]).
+    pub fn inputs(&self) -> Vec<crate::chatter::InputSummary> {
+        self.measure.inputs()
     }
 }
 

@@ -57,6 +57,13 @@ pub fn window(s: &str) -> Result<String, ValueError> {
     Ok(s.to_string())
 }
 
+/// Value parser of a delay profile (`--delay-profile-down`): checked with
+/// [`crate::profile::DelayProfile::parse`] (a `file:` profile is read), kept as written.
+pub fn delay_profile(s: &str) -> Result<String, ValueError> {
+    crate::profile::DelayProfile::parse(s)?;
+    Ok(s.to_string())
+}
+
 /// `Some` overrides, `None` keeps.
 fn set<T: Clone>(key: &mut Option<T>, flag: &Option<T>) {
     if flag.is_some() {
@@ -86,6 +93,10 @@ macro_rules! fault_flags {
             pub delay_up: Option<f64>,
             #[arg(long, help = "Seed of every fault decision; the same seed and traffic give the same faults; default 1.")]
             pub seed: Option<u64>,
+            #[arg(long, help = "Delay a -> b that moves with time, instead of --delay-down: step:T=D,... | ramp:T=D,... | sine:MEAN,AMPLITUDE,PERIOD[,PHASE] | file:PATH (lines `T D`); T seconds since start, D seconds in [0, 60].", value_parser = delay_profile, value_name = "PROFILE")]
+            pub delay_profile_down: Option<String>,
+            #[arg(long, help = "Delay b -> a that moves with time, instead of --delay-up (forms as --delay-profile-down).", value_parser = delay_profile, value_name = "PROFILE")]
+            pub delay_profile_up: Option<String>,
             $(
                 #[arg(long, help = concat!("Independent loss ", $dir, ", percent (netem `loss`); default 0."), value_parser = spec::parse_percent, value_name = "PERCENT")]
                 pub $loss: Option<f64>,
@@ -118,6 +129,8 @@ macro_rules! fault_flags {
             pub fn apply(&self, spec: &mut LinkSpec) {
                 set(&mut spec.delay_up, &self.delay_up);
                 set(&mut spec.seed, &self.seed);
+                set(&mut spec.delay_profile_down, &self.delay_profile_down);
+                set(&mut spec.delay_profile_up, &self.delay_profile_up);
                 $(
                     set(&mut spec.$loss, &self.$loss);
                     set(&mut spec.$ge, &self.$ge);
@@ -175,6 +188,34 @@ mod tests {
     /// Every key set, both directions different.
     fn file() -> LinkSpec {
         toml::from_str(crate::spec::tests::EVERY_KEY).unwrap()
+    }
+
+    #[test]
+    fn delay_profiles_are_checked_as_parsed_and_land_in_their_keys() {
+        let got = over(
+            &LinkSpec::default(),
+            &[
+                "--delay-profile-down",
+                "step:0=0.4,10=0.8",
+                "--delay-profile-up=sine:0.1,0.05,4",
+            ],
+        );
+        assert_eq!(got.delay_profile_down.as_deref(), Some("step:0=0.4,10=0.8"));
+        assert_eq!(got.delay_profile_up.as_deref(), Some("sine:0.1,0.05,4"));
+        for (value, want) in [
+            ("step:0=0.4,10=-1", "[0, 60]"),
+            ("ramp:0=0.4,5=NaN", "finite"),
+            ("step:5=0.4,1=0.8", "strictly increasing"),
+            ("file:/nonexistent/delays.txt", "/nonexistent/delays.txt:0:"),
+        ] {
+            let e = parse(&["--delay-profile-down", value])
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("--delay-profile-down <PROFILE>") && e.contains(want),
+                "{value}: {e}"
+            );
+        }
     }
 
     #[test]

@@ -278,6 +278,9 @@ pub struct FaultConfig {
     /// generator draws for every frame either way, so decisions inside the window do not
     /// depend on it.
     pub active: Option<Outage>,
+    /// A delay that moves with time (seconds since the line's origin), used instead of the
+    /// line's constant delay when set ([`crate::profile`]).
+    pub delay_profile: Option<crate::profile::DelayProfile>,
 }
 
 /// Why a [`FaultConfig`] is unusable.
@@ -685,7 +688,11 @@ impl FaultyLine {
         } else {
             0
         };
-        let mut ready = shifted(now + self.line.config().delay, offset).max(now);
+        let delay = match &f.delay_profile {
+            Some(p) => Duration::from_secs_f64(p.at(now.as_secs_f64())),
+            None => self.line.config().delay,
+        };
+        let mut ready = shifted(now + delay, offset).max(now);
         // Kept behind any jittered frame before it even outside the active
         // window, so leaving the window never reorders.
         if !f.jitter_reorder {
@@ -945,7 +952,27 @@ mod tests {
                 end: 400 * MS,
             }],
             active: None,
+            delay_profile: None,
         }
+    }
+
+    #[test]
+    fn a_delay_profile_delays_each_frame_by_its_arrival_time_and_keeps_order() {
+        let profile = crate::profile::DelayProfile::parse("step:0=0.4,1=0.8,2=0.1").unwrap();
+        let mut l = faulty(
+            400,
+            FaultConfig {
+                delay_profile: Some(profile),
+                ..FaultConfig::default()
+            },
+            1,
+        );
+        let due = |l: &mut FaultyLine, at_ms: u32| l.push(at_ms * MS, vec![0u8]).due.unwrap();
+        assert_eq!(due(&mut l, 500), 900 * MS);
+        assert_eq!(due(&mut l, 1500), 2300 * MS);
+        // The delay drops to 0.1 s at 2 s: a frame sent then waits behind the one before.
+        assert_eq!(due(&mut l, 2000), 2300 * MS);
+        assert_eq!(due(&mut l, 2500), 2600 * MS);
     }
 
     #[test]

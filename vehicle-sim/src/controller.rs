@@ -88,14 +88,66 @@ impl Default for StaGains {
     }
 }
 
-/// The super-twisting algorithm of eq. (23), discretised with forward Euler on nu:
-/// `Omega_k = -k1 sqrt(|s_k|) sign(s_k) + nu_k`, `nu_{k+1} = nu_k - k2/2 sign(s_k) dt`.
+/// How the super-twisting law of eq. (23) is discretised.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default, Serialize, Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    /// `sta`: explicit (forward) Euler, the paper's implementation: `Omega_k = -k1
+    /// sqrt(|s_k|) sign(s_k) + nu_k`, `nu_{k+1} = nu_k - k2/2 sign(s_k) dt`.
+    #[default]
+    Sta,
+    /// `implicit-sta`: the implicit (backward-Euler) discretization, chattering-free
+    /// ([`crate::implicit`]).
+    ImplicitSta,
+}
+
+impl ControllerKind {
+    /// Every controller, in the order tables list them.
+    pub const ALL: [ControllerKind; 2] = [ControllerKind::Sta, ControllerKind::ImplicitSta];
+
+    /// The name used on command lines, in files and in JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerKind::Sta => "sta",
+            ControllerKind::ImplicitSta => "implicit-sta",
+        }
+    }
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A controller name that is not one of [`ControllerKind::ALL`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown controller `{0}` (allowed: sta, implicit-sta)")]
+pub struct UnknownController(pub String);
+
+impl std::str::FromStr for ControllerKind {
+    type Err = UnknownController;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        ControllerKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| UnknownController(s.to_string()))
+    }
+}
+
+/// The super-twisting algorithm of eq. (23), discretised as `kind` says (default `sta`,
+/// forward Euler on nu: `Omega_k = -k1 sqrt(|s_k|) sign(s_k) + nu_k`,
+/// `nu_{k+1} = nu_k - k2/2 sign(s_k) dt`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SuperTwisting {
     /// The gains.
     pub gains: StaGains,
     /// The integral state nu.
     pub nu: Vector2<f64>,
+    /// The discretization.
+    pub kind: ControllerKind,
 }
 
 /// `sign(0) = 0`, as SCENARIO.md requires (`f64::signum(0.0)` is 1).
@@ -110,17 +162,32 @@ fn sign(v: f64) -> f64 {
 }
 
 impl SuperTwisting {
-    /// A controller with `nu = 0`.
+    /// An explicit (`sta`) controller with `nu = 0`.
     pub fn new(gains: StaGains) -> Self {
+        Self::with_kind(gains, ControllerKind::Sta)
+    }
+
+    /// A controller of `kind` with `nu = 0`.
+    pub fn with_kind(gains: StaGains, kind: ControllerKind) -> Self {
         Self {
             gains,
             nu: Vector2::zeros(),
+            kind,
         }
     }
 
     /// Returns Omega for the sliding variable `s`, then advances nu over `dt`.
     pub fn update(&mut self, s: Vector2<f64>, dt: f64) -> Vector2<f64> {
         let mut omega = Vector2::zeros();
+        if self.kind == ControllerKind::ImplicitSta {
+            for a in 0..2 {
+                let g = &self.gains;
+                let (o, nu) = crate::implicit::step(s[a], self.nu[a], g.k1[a], 0.5 * g.k2[a], dt);
+                omega[a] = o;
+                self.nu[a] = nu;
+            }
+            return omega;
+        }
         for a in 0..2 {
             let sg = sign(s[a]);
             omega[a] = -self.gains.k1[a] * s[a].abs().sqrt() * sg + self.nu[a];
@@ -158,13 +225,23 @@ pub struct Controller {
 }
 
 impl Controller {
-    /// A controller with the given nominal parameters, lambda and gains.
+    /// A controller with the given nominal parameters, lambda and gains (explicit `sta`).
     pub fn new(nominal: NominalParams, lambda: [f64; 2], gains: StaGains) -> Self {
+        Self::with_kind(nominal, lambda, gains, ControllerKind::Sta)
+    }
+
+    /// A controller of `kind` with the given nominal parameters, lambda and gains.
+    pub fn with_kind(
+        nominal: NominalParams,
+        lambda: [f64; 2],
+        gains: StaGains,
+        kind: ControllerKind,
+    ) -> Self {
         Self {
             sliding: SlidingVariable {
                 lambda: Vector2::new(lambda[0], lambda[1]),
             },
-            sta: SuperTwisting::new(gains),
+            sta: SuperTwisting::with_kind(gains, kind),
             feedback: NominalFeedback { params: nominal },
         }
     }
@@ -285,6 +362,62 @@ mod tests {
             "ds/dt left the neighbourhood: {}",
             worst_after.1
         );
+    }
+
+    /// `s' = a(t) + Omega` from s = (2, -1.5) for 6 s: when sliding was reached and the
+    /// largest step-to-step change of Omega after it (t > t0 + 0.5 s).
+    fn sliding_run(kind: ControllerKind) -> (f64, f64, f64) {
+        let dt = 1e-3;
+        let mut sta = SuperTwisting::with_kind(StaGains::default(), kind);
+        let mut s = Vector2::new(2.0, -1.5);
+        let a = |t: f64| Vector2::new(5.0 + (3.0 * t).sin(), -4.0 + 0.5 * (2.0 * t).cos());
+        let (mut reached, mut jump, mut worst_s) = (None, 0.0_f64, 0.0_f64);
+        let mut prev: Option<Vector2<f64>> = None;
+        for k in 0..6000 {
+            let t = k as f64 * dt;
+            let omega = sta.update(s, dt);
+            s += (a(t) + omega) * dt;
+            if reached.is_none() && s.amax() < 1e-2 {
+                reached = Some(t);
+            }
+            if let (Some(t0), Some(p)) = (reached, prev) {
+                if t > t0 + 0.5 {
+                    jump = jump.max((omega - p).amax());
+                    worst_s = worst_s.max(s.amax());
+                }
+            }
+            prev = Some(omega);
+        }
+        (reached.expect("sliding reached"), jump, worst_s)
+    }
+
+    #[test]
+    fn implicit_sta_slides_without_chattering() {
+        let (t_explicit, jump_explicit, _) = sliding_run(ControllerKind::Sta);
+        let (t_implicit, jump_implicit, s_implicit) = sliding_run(ControllerKind::ImplicitSta);
+        assert!(
+            t_implicit < 3.0 && t_explicit < 3.0,
+            "{t_implicit} {t_explicit}"
+        );
+        // Explicit Euler flips Omega by about k1 sqrt(|s|) + k2 dt / 2 each step; the implicit
+        // step follows the perturbation, whose change per step is at most 3e-3.
+        assert!(jump_explicit > 0.1, "explicit {jump_explicit}");
+        assert!(jump_implicit < 1e-2, "implicit {jump_implicit}");
+        // On the sliding set the implicit step cancels s_k without knowing the perturbation,
+        // so s_{k+1} = h a(t_k): |s| <= h max|a| = 6e-3 (O(h), not chattering).
+        assert!(s_implicit <= 6e-3 + 1e-9, "implicit |s| {s_implicit}");
+    }
+
+    #[test]
+    fn controller_names_round_trip_and_unknown_ones_are_refused() {
+        for k in ControllerKind::ALL {
+            assert_eq!(k.name().parse::<ControllerKind>(), Ok(k));
+        }
+        let e = "twisting"
+            .parse::<ControllerKind>()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("sta, implicit-sta"), "{e}");
     }
 
     proptest! {

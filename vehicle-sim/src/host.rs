@@ -125,7 +125,10 @@ pub async fn run_hosted(args: &Args) -> anyhow::Result<()> {
             Some(home) => home,
             None => file.home(path)?.unwrap_or_default(),
         };
-        let vehicle = file.check(path)?;
+        let mut vehicle = file.check(path)?;
+        if let Some(kind) = args.controller {
+            vehicle.controller = kind;
+        }
         let cfg = NodeConfig {
             system_id: *id,
             gcs_system_id: args.gcs_system_id,
