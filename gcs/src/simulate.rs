@@ -188,14 +188,31 @@ pub fn run_simulate_controllers(
     let mut results = Vec::new();
     let mut files = Vec::new();
     let mut inputs = FollowersInput::new();
-    for (i, c) in controllers.iter().enumerate() {
-        let dir = if i == 0 {
-            out.to_path_buf()
-        } else {
-            out.join(c.name())
-        };
-        let o = run_simulate(&c.apply(scenario), kinds, &dir)
-            .with_context(|| format!("controller {}", c.name()))?;
+    // The controllers' runs are independent: one thread each (both cores for the default
+    // pair), joined in order, so the outputs are those of running them one after the other.
+    let runs: Vec<anyhow::Result<SimulateOutput>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = controllers
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let dir = if i == 0 {
+                    out.to_path_buf()
+                } else {
+                    out.join(c.name())
+                };
+                scope.spawn(move || {
+                    run_simulate(&c.apply(scenario), kinds, &dir)
+                        .with_context(|| format!("controller {}", c.name()))
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a simulation thread panicked"))
+            .collect()
+    });
+    for (c, o) in controllers.iter().zip(runs) {
+        let o = o?;
         results.extend(
             o.results
                 .into_iter()
