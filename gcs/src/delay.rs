@@ -34,7 +34,7 @@
 //! would have been) made n ticks ago over the same horizon.
 
 use crate::config::Scenario;
-use crate::predictor::PredictorKind;
+use crate::predictor::{extrapolate, PredictorKind};
 use nalgebra::{Vector2, Vector4};
 use std::collections::VecDeque;
 
@@ -118,16 +118,6 @@ impl DelayMeter {
             0.5 * (v[n / 2 - 1] + v[n / 2])
         })
     }
-}
-
-/// `e^{As} zeta`.
-fn extrapolate(zeta: &Vector4<f64>, s: f64) -> Vector4<f64> {
-    Vector4::new(
-        zeta[0] + s * zeta[2],
-        zeta[1] + s * zeta[3],
-        zeta[2],
-        zeta[3],
-    )
 }
 
 /// The leader predictions of [`crate::predictor`] over any horizon of whole ticks.

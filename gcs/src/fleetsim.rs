@@ -23,10 +23,10 @@
 //! Memory is the vehicles and their delay lines (O(F N)), one block of errors and the plot
 //! samples, whatever the run's length.
 
+use crate::chatter::{worst, InputSummary, InputVariation};
 use crate::config::Scenario;
 use crate::formation::FormationSchedule;
 use crate::metrics::TraceRow;
-use crate::chatter::{worst, InputSummary, InputVariation};
 use crate::metrics::{formation_error, prediction_error, FollowerRow, MetricsAccumulator, Summary};
 use crate::plot::{render_png, Figure, Marker, Series};
 use crate::predictor::PredictorKind;

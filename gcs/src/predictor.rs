@@ -73,7 +73,7 @@ impl FromStr for PredictorKind {
 }
 
 /// `e^{As} zeta`: move the position along the velocity for `s` seconds.
-fn extrapolate(zeta: &Vector4<f64>, s: f64) -> Vector4<f64> {
+pub(crate) fn extrapolate(zeta: &Vector4<f64>, s: f64) -> Vector4<f64> {
     Vector4::new(
         zeta[0] + s * zeta[2],
         zeta[1] + s * zeta[3],

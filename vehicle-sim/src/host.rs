@@ -187,15 +187,7 @@ pub async fn run_hosted(args: &Args) -> anyhow::Result<()> {
                             Err(e) => break Err(e).context("receiving"),
                         };
                         let now = Instant::now().saturating_duration_since(start).as_secs_f64();
-                        let mut g = lock(&n);
-                        let received = g.on_frame(now, &frame, unix_micros_now());
-                        if let (true, Some(addr)) = (received.authentic, from) {
-                            up.answer_to(addr);
-                        }
-                        if let (Some(sysid), Some(addr)) = (received.operator, from) {
-                            up.answer_operator(sysid, addr);
-                        }
-                        up.send_all(&received.replies);
+                        up.deliver(&n, now, &frame, from);
                     }
                 }
             };

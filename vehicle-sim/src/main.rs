@@ -14,6 +14,7 @@ use clap::Parser;
 use proto::address::Endpoint;
 use proto::clock::unix_micros_now;
 use proto::contract::{GCS_SYSTEM_ID, TELEMETRY_RATE_HZ};
+use proto::frame::RawFrame;
 use proto::rover::Home;
 use proto::signing::SigningKey;
 use proto::transport::{Dest, Transport, TransportSender};
@@ -179,6 +180,21 @@ impl Peers {
 }
 
 impl Uplink {
+    /// Hands a received frame to the node at `now` (its clock) and sends its replies. Answers
+    /// only where authentic ground-station or operator frames come from, so a forged frame
+    /// cannot redirect this vehicle's telemetry.
+    fn deliver(&self, node: &SharedNode, now: f64, frame: &RawFrame, from: Option<SocketAddr>) {
+        let mut n = lock(node);
+        let received = n.on_frame(now, frame, unix_micros_now());
+        if let (true, Some(addr)) = (received.authentic, from) {
+            self.answer_to(addr);
+        }
+        if let (Some(sysid), Some(addr)) = (received.operator, from) {
+            self.answer_operator(sysid, addr);
+        }
+        self.send_all(&received.replies);
+    }
+
     fn send_all(&self, frames: &[Vec<u8>]) {
         let peers = self.peers.lock().unwrap_or_else(|e| e.into_inner());
         for f in frames {
@@ -371,19 +387,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
                     Ok(f) => f,
                     Err(e) => break Err(e).context("receiving"),
                 };
-                let now = start.elapsed().as_secs_f64();
-                let mut n = lock(&node);
-                let received = n.on_frame(now, &frame, unix_micros_now());
-                // Answer only where authentic ground-station frames come from, so a forged
-                // frame cannot redirect this vehicle's telemetry.
-                if let (true, Some(addr)) = (received.authentic, from) {
-                    uplink.answer_to(addr);
-                }
-                if let (Some(sysid), Some(addr)) = (received.operator, from) {
-                    uplink.answer_operator(sysid, addr);
-                }
-                uplink.send_all(&received.replies);
-                drop(n);
+                uplink.deliver(&node, start.elapsed().as_secs_f64(), &frame, from);
             }
         }
     };
