@@ -8,7 +8,7 @@
 
 Virtual time: `gcs simulate` of a generated ring of N followers (robust predictor, 30 s
 simulated, the paper's robots and delay) under /usr/bin/time -v: wall time per simulated
-second and peak RSS. Real time: `gcs up` of a generated wedge of N followers switching to a
+second and peak RSS (controller `sta`). Real time: `gcs up` of a generated wedge of N followers switching to a
 line at 15 s (as configs/wedge-100.toml), 30 s: the ground station's own CPU (it reads
 /proc/self/stat and prints it), messages received per second, its tick lateness, the round
 trip beyond the emulated 0.4 s, and the formation error after the switch next to the same
@@ -80,7 +80,7 @@ def virtual(tmp):
     for n in [2, 10, 100, 1000]:
         cfg = os.path.join(tmp, f"ring-{n}.toml")
         open(cfg, "w").write(ring(n))
-        out, _, wall, rss = timed([GCS, "simulate", cfg, "--predictor", "robust", "--json",
+        out, _, wall, rss = timed([GCS, "simulate", cfg, "--predictor", "robust", "--controller", "sta", "--json",
                                    "--out", os.path.join(tmp, f"sim-{n}")])
         after = summary_json(out)["robust"]["formation_rms_after_switch"]
         rows.append(f"| {n} | {wall:.2f} | {wall / 30 * 1000:.1f} | {30 / wall:.1f}x | {rss / 1024:.0f} | {after:.5f} |")
@@ -89,7 +89,7 @@ def virtual(tmp):
 
 
 def real(tmp):
-    rows = ["| N followers | vehicle processes | gcs CPU [% of a core] | gcs CPU per vehicle [%] | msgs/s in | setpoints/s out | late ticks (> 2 periods) | max tick lateness [ms] | round trip beyond 0.4 s p50 / p99 [ms] | lost | degraded | form after, real [m] | form after, virtual --network [m] | ratio |",
+    rows = ["| N followers | vehicle processes | gcs CPU [% of a core] | gcs CPU per vehicle [%] | msgs/s in | setpoints/s out | late ticks (> 2 periods) | tick lateness p50 / p99 / max [ms] | round trip beyond 0.4 s p50 / p99 [ms] | lost | degraded | form after, real [m] | form after, virtual --network [m] | ratio |",
             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for n in [2, 10, 50, 100]:
         cfg = os.path.join(tmp, f"wedge-{n}.toml")
@@ -114,7 +114,7 @@ def real(tmp):
         loop = v["loop"]
         rows.append(
             f"| {n} | {procs} | {100 * cpu_s / cpu_wall:.1f} | {100 * cpu_s / cpu_wall / (n + 1):.3f} | "
-            f"{received / cpu_wall:.0f} | {50 * n} | {loop['late_ticks']} of {loop['ticks']} | {loop['max_lateness'] * 1000:.1f} | "
+            f"{received / cpu_wall:.0f} | {50 * n} | {loop['late_ticks']} of {loop['ticks']} | {loop['lateness_p50'] * 1000:.1f} / {loop['lateness_p99'] * 1000:.1f} / {loop['max_lateness'] * 1000:.1f} | "
             f"{p(0.5):.1f} / {p(0.99):.1f} | {lost} | {'yes' if degraded else 'no'} | {real_after:.5f} | {virt_after:.5f} | {real_after / virt_after:.2f} |")
         print(rows[-1], flush=True)
     return rows
@@ -124,7 +124,7 @@ def main():
     if not os.path.exists(GCS):
         sys.exit("build first: cargo build --release -p gcs -p vehicle-sim -p link-emu")
     with tempfile.TemporaryDirectory(prefix="scale-bench-") as tmp:
-        text = ["Virtual time (`gcs simulate CONFIG --predictor robust`, ring of N, 30 s simulated):", ""]
+        text = ["Virtual time (`gcs simulate CONFIG --predictor robust --controller sta`, ring of N, 30 s simulated):", ""]
         text += virtual(tmp)
         if "--virtual" not in sys.argv:
             text += ["", "Real time (`gcs up CONFIG`, wedge of N switching to a line at 15 s, 30 s):", ""]

@@ -327,6 +327,56 @@ pub struct LoopLoad {
     pub max_lateness: f64,
     /// The most received frames that waited at once (the shell's receive backlog).
     pub max_backlog: u64,
+    /// The median lateness of a tick [s], to [`LATENESS_BUCKET`] (the upper edge of its
+    /// bucket; beyond [`LatenessHistogram`]'s range, the largest lateness).
+    pub lateness_p50: f64,
+    /// The 99th percentile of a tick's lateness [s], likewise.
+    pub lateness_p99: f64,
+    #[serde(skip)]
+    histogram: LatenessHistogram,
+}
+
+/// Width of a bucket of [`LatenessHistogram`] [s].
+pub const LATENESS_BUCKET: f64 = 0.5e-3;
+
+/// How many ticks ran how late: [`LATENESS_BUCKET`]-wide buckets from 0 to 250 ms, then one for
+/// everything later. Fixed size, so it costs the loop the same at any run length.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LatenessHistogram {
+    counts: [u32; 501],
+}
+
+impl Default for LatenessHistogram {
+    fn default() -> Self {
+        Self { counts: [0; 501] }
+    }
+}
+
+impl LatenessHistogram {
+    fn add(&mut self, lateness: f64) {
+        let last = self.counts.len() - 1;
+        // Not late (or a clock that stepped back) counts as 0; NaN lands in bucket 0 too.
+        let i = ((lateness.max(0.0) / LATENESS_BUCKET).ceil() as usize).min(last);
+        self.counts[i] = self.counts[i].saturating_add(1);
+    }
+
+    /// The `q` quantile as its bucket's upper edge, or `beyond` if it falls past the range.
+    fn quantile(&self, q: f64, beyond: f64) -> f64 {
+        let total: u64 = self.counts.iter().map(|&c| u64::from(c)).sum();
+        let rank = (q * total as f64).ceil().max(1.0) as u64;
+        let mut seen = 0;
+        for (i, &c) in self.counts.iter().enumerate() {
+            seen += u64::from(c);
+            if seen >= rank {
+                return if i == self.counts.len() - 1 {
+                    beyond
+                } else {
+                    i as f64 * LATENESS_BUCKET
+                };
+            }
+        }
+        0.0
+    }
 }
 
 impl LoopLoad {
@@ -336,6 +386,9 @@ impl LoopLoad {
             self.late_ticks += 1;
         }
         self.max_lateness = self.max_lateness.max(lateness);
+        self.histogram.add(lateness);
+        self.lateness_p50 = self.histogram.quantile(0.5, self.max_lateness);
+        self.lateness_p99 = self.histogram.quantile(0.99, self.max_lateness);
     }
 
     /// True when the run was degraded by overload: more than 5 % of the ticks ran more than
@@ -935,6 +988,19 @@ mod tests {
     }
 
     #[test]
+    fn tick_lateness_quantiles_to_half_a_millisecond() {
+        let mut load = LoopLoad::default();
+        // 1000 ticks late by 0.0, 0.1, ..., 99.9 ms.
+        for k in 0..1000 {
+            load.tick(f64::from(k) * 1e-4, 0.02);
+        }
+        // Rank 500 is 49.9 ms, in the bucket (49.5, 50] ms; rank 990 is 98.9 ms, in (98.5, 99].
+        assert!((load.lateness_p50 - 0.050).abs() < 1e-12, "{load:?}");
+        assert!((load.lateness_p99 - 0.099).abs() < 1e-12, "{load:?}");
+        assert_eq!(load.late_ticks, 599, "ticks more than 40 ms late");
+    }
+
+    #[test]
     fn late_ticks_and_lagging_telemetry_make_a_run_degraded() {
         let mut g = station();
         for id in [1, 2, 3] {
@@ -953,6 +1019,11 @@ mod tests {
         assert_eq!(load.ticks, 115);
         assert_eq!(load.late_ticks, 13, "ticks more than 40 ms late");
         assert!((load.max_lateness - 0.3).abs() < 1e-9, "{load:?}");
+        // 100 ticks on time, then 15 late by 0.02, 0.04, ... 0.3 s: the median is on time;
+        // the 99th percentile (rank 114 of 115) is 0.28 s, past the histogram's 250 ms, so
+        // it is given as the largest lateness.
+        assert_eq!(load.lateness_p50, 0.0, "{load:?}");
+        assert_eq!(load.lateness_p99, load.max_lateness, "{load:?}");
         assert!(g.degraded(), "13 of 115 ticks late is more than 5 %");
         // Telemetry that falls behind the vehicle's own clock.
         let mut g = station();

@@ -464,9 +464,11 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
     ));
     let load = station.load();
     s.push_str(&format!(
-        "loop: ticks late {}/{}, max lateness {:.1} ms, receive backlog max {}; vehicle lag max {:.1} ms{}\n",
+        "loop: ticks late {}/{}, lateness p50 {:.1} / p99 {:.1} / max {:.1} ms, receive backlog max {}; vehicle lag max {:.1} ms{}\n",
         load.late_ticks,
         load.ticks,
+        load.lateness_p50 * 1e3,
+        load.lateness_p99 * 1e3,
         load.max_lateness * 1e3,
         load.max_backlog,
         station.max_vehicle_lag() * 1e3,
