@@ -62,7 +62,7 @@ pub struct Grid {
 }
 
 /// One point of the grid.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Point {
     /// Its number in the grid's order.
     pub index: usize,
@@ -306,20 +306,9 @@ pub fn check_grid(scenario: &Scenario, grid: &Grid) -> anyhow::Result<()> {
 /// One row of the table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Row {
-    /// The point's number.
-    pub index: usize,
-    /// r [s].
-    pub delay: f64,
-    /// Predictor name.
-    pub predictor: PredictorKind,
-    /// k1.
-    pub k1: f64,
-    /// k2.
-    pub k2: f64,
-    /// Disturbance scale.
-    pub disturbance: f64,
-    /// Seed.
-    pub seed: u64,
+    /// The point (its fields stand in the row itself in JSON).
+    #[serde(flatten)]
+    pub point: Point,
     /// The summary's metrics; null where a window is empty or the run diverged.
     pub prediction_rms: Option<f64>,
     /// See [`Summary`].
@@ -344,13 +333,7 @@ impl Row {
     fn new(p: &Point, s: &Summary, diverged: bool) -> Self {
         let m = |v: f64| if diverged { None } else { finite(v) };
         Self {
-            index: p.index,
-            delay: p.delay,
-            predictor: p.predictor,
-            k1: p.k1,
-            k2: p.k2,
-            disturbance: p.disturbance,
-            seed: p.seed,
+            point: *p,
             prediction_rms: m(s.prediction_rms),
             prediction_max: m(s.prediction_max),
             formation_rms: m(s.formation_rms),
@@ -481,12 +464,13 @@ pub fn margins(
                             let ok = rows
                                 .iter()
                                 .filter(|r| {
-                                    r.predictor == predictor
-                                        && r.delay == d
-                                        && r.k1 == k1
-                                        && r.k2 == k2
-                                        && r.disturbance == disturbance
-                                        && r.seed == seed
+                                    let p = &r.point;
+                                    p.predictor == predictor
+                                        && p.delay == d
+                                        && p.k1 == k1
+                                        && p.k2 == k2
+                                        && p.disturbance == disturbance
+                                        && p.seed == seed
                                 })
                                 .all(passes);
                             if !ok {
@@ -531,13 +515,13 @@ pub fn to_csv(rows: &[Row]) -> String {
     for r in rows {
         s.push_str(&format!(
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            r.index,
-            r.delay,
-            r.predictor.name(),
-            r.k1,
-            r.k2,
-            r.disturbance,
-            r.seed,
+            r.point.index,
+            r.point.delay,
+            r.point.predictor.name(),
+            r.point.k1,
+            r.point.k2,
+            r.point.disturbance,
+            r.point.seed,
             csv_num(r.prediction_rms),
             csv_num(r.prediction_max),
             csv_num(r.formation_rms),
@@ -596,7 +580,7 @@ fn render(doc: &SweepDoc, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let worst = |p: PredictorKind, d: f64, f: &dyn Fn(&Row) -> Option<f64>| {
         doc.rows
             .iter()
-            .filter(|r| r.predictor == p && r.delay == d)
+            .filter(|r| r.point.predictor == p && r.point.delay == d)
             .map(|r| f(r).unwrap_or(f64::INFINITY))
             .fold(f64::NEG_INFINITY, f64::max)
     };
@@ -749,14 +733,18 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> anyhow::Result<(SweepDoc, Vec<Path
             );
         }
         for r in &doc.rows {
-            let slot = rows.get_mut(r.index).with_context(|| {
-                format!("{}: point {} is not in the grid", path.display(), r.index)
+            let slot = rows.get_mut(r.point.index).with_context(|| {
+                format!(
+                    "{}: point {} is not in the grid",
+                    path.display(),
+                    r.point.index
+                )
             })?;
             if slot.is_some() {
                 bail!(
                     "{}: point {} is in more than one shard",
                     path.display(),
-                    r.index
+                    r.point.index
                 );
             }
             *slot = Some(r.clone());

@@ -172,10 +172,7 @@ pub async fn run_hosted(args: &Args) -> anyhow::Result<()> {
             &cfg,
             unix_micros_now(),
         )));
-        let uplink = Uplink {
-            sender: transport.sender(),
-            peers: Arc::default(),
-        };
+        let uplink = Uplink::new(transport.sender());
         let (n, up, mut stop_rx) = (node.clone(), uplink.clone(), stop_rx.clone());
         receivers.push(tokio::spawn(async move {
             let result: anyhow::Result<()> = loop {

@@ -180,6 +180,14 @@ impl Peers {
 }
 
 impl Uplink {
+    /// Frames out through `sender`, answering nobody until an authentic frame arrives.
+    fn new(sender: TransportSender) -> Self {
+        Self {
+            sender,
+            peers: Arc::default(),
+        }
+    }
+
     /// Hands a received frame to the node at `now` (its clock) and sends its replies. Answers
     /// only where authentic ground-station or operator frames come from, so a forged frame
     /// cannot redirect this vehicle's telemetry.
@@ -364,10 +372,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
         &cfg,
         unix_micros_now(),
     )));
-    let uplink = Uplink {
-        sender: transport.sender(),
-        peers: Arc::default(),
-    };
+    let uplink = Uplink::new(transport.sender());
     let stop = Arc::new(AtomicBool::new(false));
     let control = {
         let (node, uplink, stop) = (node.clone(), uplink.clone(), stop.clone());
