@@ -13,6 +13,7 @@ use crate::formation::{FormationSchedule, OffsetChange};
 use crate::predictor::PredictorKind;
 use link_emu::spec::LinkSpec;
 use nalgebra::{Vector2, Vector4};
+use proto::autopilot::Autopilot;
 use proto::rover::Home;
 use serde::Deserialize;
 use std::path::Path;
@@ -365,6 +366,10 @@ pub struct FollowerConfig {
     /// This follower's controller (`sta` or `implicit-sta`; default `controller.kind`).
     #[serde(default)]
     pub controller: Option<ControllerKind>,
+    /// The autopilot it runs: `formation` (our vehicle-sim, the default), `ardupilot-rover`
+    /// or `px4` ([`proto::autopilot::Autopilot`]).
+    #[serde(default)]
+    pub autopilot: Autopilot,
 }
 
 /// Windows over which the summary metrics are taken (SCENARIO.md, Metrics).
@@ -521,6 +526,8 @@ pub struct FollowerSpec {
     pub schedule: FormationSchedule,
     /// Its link's options (the scenario's `[link]` ones unless it has its own), checked.
     pub link: LinkSpec,
+    /// The autopilot it runs (a generated fleet's are all `formation`).
+    pub autopilot: Autopilot,
 }
 
 /// Metric windows, checked.
@@ -888,6 +895,7 @@ impl ScenarioFile {
                 },
                 schedule: g.schedule,
                 link: self.link.emulator.clone(),
+                autopilot: Autopilot::Formation,
             });
         }
         Ok((followers, unwired))
@@ -1076,6 +1084,7 @@ impl ScenarioFile {
                     }
                     None => self.link.emulator.clone(),
                 },
+                autopilot: f.autopilot,
             });
         }
         Ok(followers)

@@ -9,6 +9,7 @@
 //! wall clock, for the shells.
 
 pub mod address;
+pub mod autopilot;
 pub mod clock;
 pub mod contract;
 pub mod frame;

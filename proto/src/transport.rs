@@ -692,8 +692,10 @@ async fn accept_loop(
         let mut table = clients.lock().unwrap_or_else(|e| e.into_inner());
         if table.len() >= MAX_STREAMS {
             drop(table);
-            drop(stream);
+            // Counted before the close, so whoever sees the close sees
+            // the count.
             counters.streams_refused.fetch_add(1, Ordering::Relaxed);
+            drop(stream);
             continue;
         }
         let _ = stream.set_nodelay(true);
