@@ -112,7 +112,10 @@ async fn streams_are_bounded_and_a_client_that_stops_reading_is_cut_off() {
     .unwrap();
     assert!(third.starts_with("HTTP/1.1 503"), "{third}");
     assert_eq!(server.stats().streams_refused.load(Ordering::Relaxed), 1);
-    // Publishing 40 kB snapshots at 200 Hz while both stall: never waits.
+    // Publishing 40 kB snapshots at 200 Hz while both stall: never waits for them. A publish
+    // that waited on a stalled client would wait for its cut-off (the 800 ms idle timeout);
+    // the bound is far below that and far above what a loaded machine's scheduler adds to a
+    // swap.
     let mut worst = Duration::ZERO;
     for seq in 2..400 {
         let start = Instant::now();
@@ -120,7 +123,7 @@ async fn streams_are_bounded_and_a_client_that_stops_reading_is_cut_off() {
         worst = worst.max(start.elapsed());
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    assert!(worst < Duration::from_millis(5), "a publish took {worst:?}");
+    assert!(worst < Duration::from_millis(200), "a publish took {worst:?}");
     // By now both stalled clients moved nothing for longer than the idle timeout: cut off, their
     // slots free again.
     let deadline = Instant::now() + Duration::from_secs(5);
