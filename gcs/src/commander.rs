@@ -233,7 +233,7 @@ impl VehicleCommand {
 }
 
 /// MAV_RESULT by name without its prefix.
-fn result_name(r: MavResult) -> &'static str {
+pub fn result_name(r: MavResult) -> &'static str {
     match r {
         MavResult::MAV_RESULT_ACCEPTED => "ACCEPTED",
         MavResult::MAV_RESULT_TEMPORARILY_REJECTED => "TEMPORARILY_REJECTED",

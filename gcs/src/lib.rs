@@ -13,6 +13,7 @@ pub mod commander;
 pub mod config;
 pub mod delay;
 pub mod driver;
+pub mod external;
 pub mod fleet;
 pub mod fleetsim;
 pub mod formation;

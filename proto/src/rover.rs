@@ -109,6 +109,21 @@ impl Home {
         );
         (lat.to_degrees(), lon.to_degrees())
     }
+
+    /// The local point (north, east) [m] of latitude and longitude `lat`, `lon` [deg] on the
+    /// home's altitude, on WGS84: the inverse of [`Home::to_geodetic`].
+    pub fn to_local(&self, lat: f64, lon: f64) -> (f64, f64) {
+        let (north, east, _down) = map_3d::geodetic2ned(
+            lat.to_radians(),
+            lon.to_radians(),
+            self.alt,
+            self.lat.to_radians(),
+            self.lon.to_radians(),
+            self.alt,
+            map_3d::Ellipsoid::WGS84,
+        );
+        (north, east)
+    }
 }
 
 impl Default for Home {
@@ -437,6 +452,20 @@ mod tests {
                 }
             }
             assert_eq!(decode_lat_lon(&gps_raw_int(&home, &k)), (lat, lon));
+        }
+    }
+
+    #[test]
+    fn to_local_inverts_to_geodetic_to_a_millimetre() {
+        for home in [Home::SITL, Home::new(47.397742, 8.545594, 488.0).unwrap()] {
+            for (n, e) in [(0.0, 0.0), (1.5, -2.25), (-300.0, 1200.0), (2500.0, 40.0)] {
+                let (lat, lon) = home.to_geodetic(n, e);
+                let (n2, e2) = home.to_local(lat, lon);
+                assert!(
+                    (n2 - n).abs() < 1e-3 && (e2 - e).abs() < 1e-3,
+                    "({n}, {e}): ({n2}, {e2})"
+                );
+            }
         }
     }
 

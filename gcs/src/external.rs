@@ -1,0 +1,1110 @@
+//! Vehicles that are not ours, as a pure core: an external leader (any MAVLink vehicle, driven
+//! by a person or by its own autopilot) and stock followers (ArduPilot Rover, PX4) report only
+//! the standard messages, not the four of our contract. [`StandardTelemetry`] turns them into
+//! state samples the ground station can predict from, and [`StreamRequests`] asks each vehicle
+//! for the messages it needs at the rate it needs.
+//!
+//! **Samples.** The position comes from GLOBAL_POSITION_INT, mapped about the scenario's
+//! `home` (x north, y east, [`proto::rover::Home::to_local`]), or from LOCAL_POSITION_NED
+//! (whose origin must then be the scenario's); the heading from ATTITUDE's yaw when one of
+//! about the same instant is at hand, else GLOBAL_POSITION_INT's `hdg`, else the direction of
+//! motion. One sample per position message.
+//!
+//! **Time.** Each sample is put on the ground station's clock by a jitter-correcting estimate
+//! of the offset between the vehicle's `time_boot_ms` and the station's clock:
+//! `arrival - time_boot_ms` is that offset plus the sample's latency, so its smallest value
+//! over the last [`OFFSET_WINDOW`] seconds is the offset plus the fastest latency seen
+//! (the form of ArduPilot's `JitterCorrection`, which `AP_Follow` uses for the same purpose).
+//! The window lets the estimate follow a slow drift between the two clocks (a minimum over all
+//! time could only go down). A sample's station time is `time_boot_ms + offset`, so its
+//! measured age at arrival is how much later than the fastest one it came, and the ground
+//! station extrapolates it over that age plus the link delay. What no one-way estimate can see
+//! is the fixed part of the latency: the horizon counts from the fastest delivery.
+//!
+//! **Gates.** A sample that fails one never reaches the predictor (nor the offset estimate),
+//! and is counted by reason:
+//! - `repeat`: the same `time_boot_ms` as the last sample taken, or a moving vehicle (at least
+//!   [`REPEAT_MOTION`] of travel expected) whose position and velocity did not change at all;
+//! - `backwards`: a `time_boot_ms` before the last sample's;
+//! - `future`: a time more than [`FUTURE_LIMIT`] ahead of its arrival on the station's clock
+//!   (a clock does not run ahead: taking it would make every genuine sample look old);
+//! - `teleport`: a position farther than [`TELEPORT_SLACK`] + a/2 dt² from where the last
+//!   sample's and this one's mean velocity put it (a = [`MAX_ACCEL`]), or a velocity that
+//!   changed by more than [`VELOCITY_SLACK`] + a dt.
+//!
+//! A sample that stops coming is not gated here: the ground station's leader staleness then
+//! withholds the followers' setpoints, so they hold. Gated samples that agree with each other
+//! (each passing the teleport test against the one before) over at least [`REANCHOR_AFTER`] of
+//! their own clock are a new track, not a glitch: a vehicle that restarted (`backwards`) or
+//! whose position estimate was reset (`teleport`). The adapter then starts again from them
+//! (`Anchored`); until then, the followers hold. Times in the future never start a new track.
+//!
+//! **Streams.** [`StreamRequests`] sends `MAV_CMD_SET_MESSAGE_INTERVAL` (COMMAND_LONG) for each
+//! wanted message in turn, one outstanding at a time since a COMMAND_ACK does not say which
+//! message it answers, retried as the commander retries ([`crate::commander::RETRY_BASE`] plus
+//! twice the link delay) until acknowledged. A vehicle that answers UNSUPPORTED, or gives no
+//! answer to [`NO_ANSWER_AFTER`] tries, gets `REQUEST_DATA_STREAM` instead (older ArduPilot),
+//! for the streams that carry the wanted messages, [`FALLBACK_SENDS`] times (it has no answer).
+//!
+//! Time: `now`/`arrival` are seconds on the ground station's clock. Nothing here reads a clock.
+
+use crate::commander::{result_name, NO_ANSWER_AFTER, RETRY_BASE};
+use proto::contract::{VehicleTelemetry, VEHICLE_COMPONENT_ID};
+#[allow(deprecated)] // REQUEST_DATA_STREAM: what older ArduPilot understands
+use proto::dialect::{
+    MavCmd, MavDataStream, MavResult, COMMAND_LONG_DATA, REQUEST_DATA_STREAM_DATA,
+};
+use proto::rover::Home;
+use proto::MavMessage;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, VecDeque};
+
+/// Window of the clock-offset estimate [s]: long enough to hold a sample that came with the
+/// link's fastest latency, short enough to follow a drift of the vehicle's clock (100 ppm is
+/// 1 ms over 10 s).
+pub const OFFSET_WINDOW: f64 = 10.0;
+/// Most entries the offset estimate keeps (its deque holds only increasing offsets, so this
+/// is never reached at sane rates; it bounds memory whatever arrives).
+const OFFSET_ENTRIES: usize = 4096;
+/// A sample dated more than this ahead of its arrival is refused as `future` [s].
+pub const FUTURE_LIMIT: f64 = 1.0;
+/// Position slack of the teleport gate [m]: what an estimator's correction may move a rover
+/// between two samples beyond its velocity.
+pub const TELEPORT_SLACK: f64 = 2.0;
+/// Velocity slack of the teleport gate [m/s].
+pub const VELOCITY_SLACK: f64 = 1.0;
+/// Largest acceleration of a rover the gates allow [m/s^2].
+pub const MAX_ACCEL: f64 = 10.0;
+/// A moving vehicle expected to travel at least this between two samples [m] whose position
+/// and velocity are bit-identical is repeating itself (at a smaller expected travel the
+/// position's quantisation, 1e-7 degree, can legitimately leave it unchanged).
+pub const REPEAT_MOTION: f64 = 0.05;
+/// Gated samples agreeing with each other over this much of their clock are a new track [s].
+pub const REANCHOR_AFTER: f64 = 1.0;
+/// ATTITUDE within this of a position sample gives its heading [ms].
+const HEADING_WITHIN_MS: i64 = 500;
+/// How often REQUEST_DATA_STREAM is sent, having no acknowledgement.
+pub const FALLBACK_SENDS: u32 = 3;
+
+/// Where an external vehicle's position comes from (`[leader] position`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PositionSource {
+    /// GLOBAL_POSITION_INT, mapped about the scenario's `home` (the default).
+    #[default]
+    Global,
+    /// LOCAL_POSITION_NED, whose origin must be the scenario's.
+    Local,
+}
+
+impl PositionSource {
+    /// Its name in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            PositionSource::Global => "global",
+            PositionSource::Local => "local",
+        }
+    }
+
+    /// The MAVLink id of the message it reads.
+    pub fn message_id(self) -> u32 {
+        match self {
+            PositionSource::Global => GLOBAL_POSITION_INT_ID,
+            PositionSource::Local => LOCAL_POSITION_NED_ID,
+        }
+    }
+}
+
+/// ATTITUDE's message id.
+pub const ATTITUDE_ID: u32 = 30;
+/// LOCAL_POSITION_NED's message id.
+pub const LOCAL_POSITION_NED_ID: u32 = 32;
+/// GLOBAL_POSITION_INT's message id.
+pub const GLOBAL_POSITION_INT_ID: u32 = 33;
+
+/// One state sample of a vehicle, on the ground station's clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateSample {
+    /// The vehicle's own time of the sample [ms since boot].
+    pub time_boot_ms: u32,
+    /// When it was taken, on the station's clock [s].
+    pub time: f64,
+    /// When it arrived [s, station clock].
+    pub arrival: f64,
+    /// Position (x north, y east) [m].
+    pub position: [f64; 2],
+    /// Velocity [m/s].
+    pub velocity: [f64; 2],
+    /// Heading [rad] from x (north) toward y (east).
+    pub heading: f64,
+}
+
+impl StateSample {
+    /// How old it was when it arrived [s] (>= 0).
+    pub fn age(&self) -> f64 {
+        self.arrival - self.time
+    }
+
+    /// As the ground station keeps a vehicle's telemetry: position, velocity and heading;
+    /// what only our vehicles report (target, Omega, sliding variable) is zero.
+    pub fn telemetry(&self) -> VehicleTelemetry {
+        VehicleTelemetry {
+            time_boot_ms: self.time_boot_ms,
+            position: self.position,
+            velocity: self.velocity,
+            heading: self.heading,
+            ..VehicleTelemetry::default()
+        }
+    }
+}
+
+/// Why a sample was refused (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Gate {
+    /// A position jump inconsistent with the velocity and the time.
+    Teleport,
+    /// The same time, or a moving vehicle whose sample did not change.
+    Repeat,
+    /// Time went backwards.
+    Backwards,
+    /// Time far in the future.
+    Future,
+}
+
+impl Gate {
+    /// Its name in logs and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Gate::Teleport => "teleport",
+            Gate::Repeat => "repeat",
+            Gate::Backwards => "backwards",
+            Gate::Future => "future",
+        }
+    }
+}
+
+/// What one message did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Intake {
+    /// Not a position message (ATTITUDE is kept for the heading; anything else is ignored).
+    Nothing,
+    /// A sample, taken.
+    Sample(StateSample),
+    /// A sample that starts a track: the first one (`None`), or the end of a run of samples
+    /// gated for this reason that agreed with each other (a restart, a reset of the position
+    /// estimate). The clock offset starts again with a restart.
+    Anchored(StateSample, Option<Gate>),
+    /// A sample refused.
+    Gated(Gate),
+}
+
+/// Samples taken and refused, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct GateCounters {
+    /// Samples taken.
+    pub accepted: u64,
+    /// Refused: position jump.
+    pub teleport: u64,
+    /// Refused: repeated sample.
+    pub repeat: u64,
+    /// Refused: time went backwards.
+    pub backwards: u64,
+    /// Refused: time far in the future.
+    pub future: u64,
+    /// Tracks started again from gated samples that agreed with each other.
+    pub reanchored: u64,
+}
+
+impl GateCounters {
+    fn count(&mut self, gate: Gate) {
+        match gate {
+            Gate::Teleport => self.teleport += 1,
+            Gate::Repeat => self.repeat += 1,
+            Gate::Backwards => self.backwards += 1,
+            Gate::Future => self.future += 1,
+        }
+    }
+}
+
+/// The jitter-correcting estimate of `station time - vehicle time`: the smallest
+/// `arrival - time_boot_ms` over the last [`OFFSET_WINDOW`] seconds of arrivals (a monotonic
+/// deque, so each observation costs O(1) amortised).
+#[derive(Debug, Clone, Default)]
+pub struct ClockOffset {
+    /// (arrival, offset), offsets increasing from front to back; the front is the minimum.
+    entries: VecDeque<(f64, f64)>,
+}
+
+impl ClockOffset {
+    /// Adds the offset `offset` [s] seen at `arrival` [s].
+    pub fn observe(&mut self, arrival: f64, offset: f64) {
+        while self.entries.back().is_some_and(|&(_, o)| o >= offset) {
+            self.entries.pop_back();
+        }
+        self.entries.push_back((arrival, offset));
+        while self
+            .entries
+            .front()
+            .is_some_and(|&(at, _)| at < arrival - OFFSET_WINDOW)
+            || self.entries.len() > OFFSET_ENTRIES
+        {
+            self.entries.pop_front();
+        }
+    }
+
+    /// The estimate [s], once anything was observed.
+    pub fn offset(&self) -> Option<f64> {
+        self.entries.front().map(|&(_, o)| o)
+    }
+
+    /// Forgets everything (the vehicle's clock started again).
+    pub fn reset(&mut self) {
+        self.entries.clear();
+    }
+}
+
+/// A position message's content, before gating.
+#[derive(Debug, Clone, Copy)]
+struct Raw {
+    time_boot_ms: u32,
+    position: [f64; 2],
+    velocity: [f64; 2],
+    /// GLOBAL_POSITION_INT's hdg, if known [rad].
+    hdg: Option<f64>,
+}
+
+/// Gated samples that agree with each other, which may be a new track.
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    gate: Gate,
+    first_ms: u32,
+    last: Raw,
+}
+
+/// The standard-telemetry adapter of one vehicle (module docs).
+#[derive(Debug, Clone)]
+pub struct StandardTelemetry {
+    source: PositionSource,
+    home: Home,
+    offset: ClockOffset,
+    last: Option<StateSample>,
+    attitude: Option<(u32, f64)>,
+    candidate: Option<Candidate>,
+    /// What was taken and refused.
+    pub counters: GateCounters,
+}
+
+impl StandardTelemetry {
+    /// An adapter reading positions from `source`, global ones about `home`.
+    pub fn new(source: PositionSource, home: Home) -> Self {
+        Self {
+            source,
+            home,
+            offset: ClockOffset::default(),
+            last: None,
+            attitude: None,
+            candidate: None,
+            counters: GateCounters::default(),
+        }
+    }
+
+    /// Where it reads positions from.
+    pub fn source(&self) -> PositionSource {
+        self.source
+    }
+
+    /// The last sample taken.
+    pub fn last(&self) -> Option<&StateSample> {
+        self.last.as_ref()
+    }
+
+    /// The current clock-offset estimate [s].
+    pub fn offset(&self) -> Option<f64> {
+        self.offset.offset()
+    }
+
+    /// Takes in `msg`, which arrived at `arrival` [s, station clock].
+    pub fn push(&mut self, arrival: f64, msg: &MavMessage) -> Intake {
+        let raw = match (msg, self.source) {
+            (MavMessage::ATTITUDE(a), _) if a.yaw.is_finite() => {
+                self.attitude = Some((a.time_boot_ms, f64::from(a.yaw)));
+                return Intake::Nothing;
+            }
+            (MavMessage::GLOBAL_POSITION_INT(g), PositionSource::Global) => {
+                let (north, east) = self
+                    .home
+                    .to_local(f64::from(g.lat) * 1e-7, f64::from(g.lon) * 1e-7);
+                Raw {
+                    time_boot_ms: g.time_boot_ms,
+                    position: [north, east],
+                    velocity: [f64::from(g.vx) * 0.01, f64::from(g.vy) * 0.01],
+                    hdg: (g.hdg != u16::MAX).then(|| (f64::from(g.hdg) * 0.01).to_radians()),
+                }
+            }
+            (MavMessage::LOCAL_POSITION_NED(l), PositionSource::Local) => Raw {
+                time_boot_ms: l.time_boot_ms,
+                position: [f64::from(l.x), f64::from(l.y)],
+                velocity: [f64::from(l.vx), f64::from(l.vy)],
+                hdg: None,
+            },
+            _ => return Intake::Nothing,
+        };
+        if !(raw
+            .position
+            .iter()
+            .chain(&raw.velocity)
+            .all(|v| v.is_finite()))
+        {
+            // A NaN is no position; count it with the jumps.
+            self.counters.count(Gate::Teleport);
+            return Intake::Gated(Gate::Teleport);
+        }
+        let Some(last) = self.last else {
+            let s = self.take(arrival, raw);
+            return Intake::Anchored(s, None);
+        };
+        match self.check(arrival, &last, &raw) {
+            None => {
+                self.candidate = None;
+                Intake::Sample(self.take(arrival, raw))
+            }
+            Some(gate) => {
+                if self.new_track(gate, raw) {
+                    if gate == Gate::Backwards {
+                        self.offset.reset();
+                    }
+                    self.candidate = None;
+                    self.counters.reanchored += 1;
+                    let s = self.take(arrival, raw);
+                    return Intake::Anchored(s, Some(gate));
+                }
+                self.counters.count(gate);
+                Intake::Gated(gate)
+            }
+        }
+    }
+
+    /// The gate `raw` fails against the last sample taken, if any.
+    fn check(&self, arrival: f64, last: &StateSample, raw: &Raw) -> Option<Gate> {
+        let dt_ms = i64::from(raw.time_boot_ms) - i64::from(last.time_boot_ms);
+        if dt_ms == 0 {
+            return Some(Gate::Repeat);
+        }
+        if dt_ms < 0 {
+            return Some(Gate::Backwards);
+        }
+        let offset = self.offset.offset().unwrap_or(arrival);
+        if f64::from(raw.time_boot_ms) * 1e-3 + offset - arrival > FUTURE_LIMIT {
+            return Some(Gate::Future);
+        }
+        let dt = dt_ms as f64 * 1e-3;
+        let from = Raw {
+            time_boot_ms: last.time_boot_ms,
+            position: last.position,
+            velocity: last.velocity,
+            hdg: None,
+        };
+        let speed = last.velocity[0].hypot(last.velocity[1]);
+        if raw.position == last.position
+            && raw.velocity == last.velocity
+            && speed * dt >= REPEAT_MOTION
+        {
+            return Some(Gate::Repeat);
+        }
+        (!consistent(&from, raw)).then_some(Gate::Teleport)
+    }
+
+    /// Whether the gated `raw` completes a new track (module docs).
+    fn new_track(&mut self, gate: Gate, raw: Raw) -> bool {
+        if !matches!(gate, Gate::Backwards | Gate::Teleport) {
+            return false;
+        }
+        match &mut self.candidate {
+            Some(c)
+                if c.gate == gate
+                    && raw.time_boot_ms > c.last.time_boot_ms
+                    && consistent(&c.last, &raw) =>
+            {
+                c.last = raw;
+                f64::from(raw.time_boot_ms - c.first_ms) * 1e-3 >= REANCHOR_AFTER
+            }
+            _ => {
+                self.candidate = Some(Candidate {
+                    gate,
+                    first_ms: raw.time_boot_ms,
+                    last: raw,
+                });
+                false
+            }
+        }
+    }
+
+    /// Takes `raw` as the newest sample.
+    fn take(&mut self, arrival: f64, raw: Raw) -> StateSample {
+        let vehicle = f64::from(raw.time_boot_ms) * 1e-3;
+        self.offset.observe(arrival, arrival - vehicle);
+        let offset = self.offset.offset().unwrap_or(arrival - vehicle);
+        let heading = self.heading(&raw);
+        let s = StateSample {
+            time_boot_ms: raw.time_boot_ms,
+            time: (vehicle + offset).min(arrival),
+            arrival,
+            position: raw.position,
+            velocity: raw.velocity,
+            heading,
+        };
+        self.counters.accepted += 1;
+        self.last = Some(s);
+        s
+    }
+
+    /// ATTITUDE's yaw of about the same instant, else `hdg`, else the direction of motion,
+    /// else the last heading.
+    fn heading(&self, raw: &Raw) -> f64 {
+        if let Some((t, yaw)) = self.attitude {
+            if (i64::from(t) - i64::from(raw.time_boot_ms)).abs() <= HEADING_WITHIN_MS {
+                return yaw;
+            }
+        }
+        if let Some(h) = raw.hdg {
+            return h;
+        }
+        if raw.velocity[0].hypot(raw.velocity[1]) > 0.1 {
+            return raw.velocity[1].atan2(raw.velocity[0]);
+        }
+        self.last.map_or(0.0, |s| s.heading)
+    }
+}
+
+/// Whether `to` follows from `from` for a rover (the teleport gate's test).
+fn consistent(from: &Raw, to: &Raw) -> bool {
+    let dt = (f64::from(to.time_boot_ms) - f64::from(from.time_boot_ms)) * 1e-3;
+    let dt = dt.max(0.0);
+    let mean = [
+        0.5 * (from.velocity[0] + to.velocity[0]),
+        0.5 * (from.velocity[1] + to.velocity[1]),
+    ];
+    let miss = (to.position[0] - from.position[0] - mean[0] * dt)
+        .hypot(to.position[1] - from.position[1] - mean[1] * dt);
+    let dv = (to.velocity[0] - from.velocity[0]).hypot(to.velocity[1] - from.velocity[1]);
+    miss <= TELEPORT_SLACK + 0.5 * MAX_ACCEL * dt * dt && dv <= VELOCITY_SLACK + MAX_ACCEL * dt
+}
+
+/// A message a vehicle is asked for, at a rate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Wanted {
+    /// Its MAVLink message id.
+    pub message_id: u32,
+    /// Rate [Hz].
+    pub rate: f64,
+}
+
+/// REQUEST_DATA_STREAM's stream that carries `message_id` on ArduPilot
+/// (`GCS_MAVLINK::stream_entries`): POSITION (6) carries GLOBAL_POSITION_INT and
+/// LOCAL_POSITION_NED, EXTRA1 (10) ATTITUDE.
+#[allow(deprecated)]
+pub fn data_stream_of(message_id: u32) -> Option<MavDataStream> {
+    match message_id {
+        GLOBAL_POSITION_INT_ID | LOCAL_POSITION_NED_ID => {
+            Some(MavDataStream::MAV_DATA_STREAM_POSITION)
+        }
+        ATTITUDE_ID => Some(MavDataStream::MAV_DATA_STREAM_EXTRA1),
+        _ => None,
+    }
+}
+
+/// Where a vehicle's stream requests stand.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StreamPhase {
+    /// No heartbeat yet.
+    Waiting,
+    /// SET_MESSAGE_INTERVAL sent, not every one answered.
+    Requesting,
+    /// Every SET_MESSAGE_INTERVAL answered.
+    Done,
+    /// REQUEST_DATA_STREAM instead (UNSUPPORTED or no answer).
+    Fallback,
+}
+
+/// Something the stream requests want logged.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StreamEvent {
+    /// Every message answered: this many ACCEPTED.
+    Done(u32),
+    /// SET_MESSAGE_INTERVAL for this message refused with this result; the next is asked.
+    Refused(u32, &'static str),
+    /// REQUEST_DATA_STREAM instead, and why (`UNSUPPORTED`, `no answer`).
+    Fallback(&'static str),
+}
+
+/// One vehicle's stream requests.
+#[derive(Debug, Clone, Serialize)]
+pub struct VehicleStreams {
+    /// What it is asked for.
+    pub wanted: Vec<Wanted>,
+    /// Where it stands.
+    pub phase: StreamPhase,
+    /// SET_MESSAGE_INTERVALs acknowledged ACCEPTED.
+    pub accepted: u32,
+    /// COMMAND_LONGs and REQUEST_DATA_STREAMs sent.
+    pub sent: u64,
+    /// The last result it answered, by name.
+    pub last_result: Option<&'static str>,
+    /// Retry period [s].
+    pub retry: f64,
+    #[serde(skip)]
+    next: usize,
+    #[serde(skip)]
+    attempts: u32,
+    #[serde(skip)]
+    answered: bool,
+    #[serde(skip)]
+    next_try: Option<f64>,
+}
+
+impl VehicleStreams {
+    fn set_interval(&self, target: u8, w: Wanted, confirmation: u8) -> MavMessage {
+        let interval_us = (1e6 / w.rate).round().clamp(1.0, 1e9) as f32;
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: w.message_id as f32,
+            param2: interval_us,
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            target_system: target,
+            target_component: VEHICLE_COMPONENT_ID,
+            confirmation,
+        })
+    }
+
+    /// REQUEST_DATA_STREAM for every stream that carries a wanted message, at the highest
+    /// rate wanted of it [Hz, rounded up].
+    #[allow(deprecated)] // REQUEST_DATA_STREAM: what older ArduPilot understands
+    fn data_streams(&self, target: u8) -> Vec<MavMessage> {
+        let mut streams: Vec<(MavDataStream, f64)> = Vec::new();
+        for w in &self.wanted {
+            if let Some(s) = data_stream_of(w.message_id) {
+                match streams.iter_mut().find(|(id, _)| *id == s) {
+                    Some((_, r)) => *r = r.max(w.rate),
+                    None => streams.push((s, w.rate)),
+                }
+            }
+        }
+        streams
+            .into_iter()
+            .map(|(id, rate)| {
+                MavMessage::REQUEST_DATA_STREAM(REQUEST_DATA_STREAM_DATA {
+                    req_message_rate: rate.ceil().clamp(1.0, f64::from(u16::MAX)) as u16,
+                    target_system: target,
+                    target_component: VEHICLE_COMPONENT_ID,
+                    req_stream_id: id,
+                    start_stop: 1,
+                })
+            })
+            .collect()
+    }
+
+    fn fall_back(&mut self, now: f64) {
+        self.phase = StreamPhase::Fallback;
+        self.attempts = 0;
+        self.next_try = Some(now);
+    }
+}
+
+/// The stream requests of every vehicle that needs them (module docs).
+#[derive(Debug, Clone, Default)]
+pub struct StreamRequests {
+    vehicles: BTreeMap<u8, VehicleStreams>,
+    events: Vec<(f64, u8, StreamEvent)>,
+}
+
+impl StreamRequests {
+    /// No vehicle yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Vehicle `id`, whose link delays commands by `delay` [s], is to be asked for `wanted`
+    /// once it is heard ([`StreamRequests::start`]).
+    pub fn add(&mut self, id: u8, delay: f64, wanted: Vec<Wanted>) {
+        self.vehicles.insert(
+            id,
+            VehicleStreams {
+                wanted,
+                phase: StreamPhase::Waiting,
+                accepted: 0,
+                sent: 0,
+                last_result: None,
+                retry: RETRY_BASE + 2.0 * delay.max(0.0),
+                next: 0,
+                attempts: 0,
+                answered: false,
+                next_try: None,
+            },
+        );
+    }
+
+    /// Every vehicle's requests.
+    pub fn vehicles(&self) -> &BTreeMap<u8, VehicleStreams> {
+        &self.vehicles
+    }
+
+    /// Vehicle `id` was heard at `now`: the first time (or after a restart, with `again`) its
+    /// requests begin.
+    pub fn start(&mut self, now: f64, id: u8, again: bool) {
+        if let Some(v) = self.vehicles.get_mut(&id) {
+            if v.phase == StreamPhase::Waiting || again {
+                v.phase = StreamPhase::Requesting;
+                v.next = 0;
+                v.attempts = 0;
+                v.accepted = 0;
+                v.answered = false;
+                v.next_try = Some(now);
+            }
+        }
+    }
+
+    /// A COMMAND_ACK from `id`, addressed to us.
+    pub fn on_ack(&mut self, now: f64, id: u8, command: MavCmd, result: MavResult) {
+        let Some(v) = self.vehicles.get_mut(&id) else {
+            return;
+        };
+        if command != MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+            || v.phase != StreamPhase::Requesting
+            || matches!(
+                result,
+                MavResult::MAV_RESULT_IN_PROGRESS | MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+            )
+        {
+            return;
+        }
+        v.answered = true;
+        v.last_result = Some(result_name(result));
+        match result {
+            MavResult::MAV_RESULT_ACCEPTED => v.accepted += 1,
+            MavResult::MAV_RESULT_UNSUPPORTED => {
+                v.fall_back(now);
+                self.events
+                    .push((now, id, StreamEvent::Fallback("UNSUPPORTED")));
+                return;
+            }
+            other => {
+                let msg = v.wanted[v.next].message_id;
+                self.events
+                    .push((now, id, StreamEvent::Refused(msg, result_name(other))));
+            }
+        }
+        v.next += 1;
+        v.attempts = 0;
+        if v.next >= v.wanted.len() {
+            v.phase = StreamPhase::Done;
+            v.next_try = None;
+            self.events.push((now, id, StreamEvent::Done(v.accepted)));
+        } else {
+            v.next_try = Some(now);
+        }
+    }
+
+    /// Station time of the next request due.
+    pub fn next_deadline(&self) -> f64 {
+        self.vehicles
+            .values()
+            .filter_map(|v| v.next_try)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The requests due at `now`, as (target system id, message).
+    pub fn poll(&mut self, now: f64) -> Vec<(u8, MavMessage)> {
+        let mut out = Vec::new();
+        for (&id, v) in &mut self.vehicles {
+            let Some(at) = v.next_try.filter(|t| *t <= now) else {
+                continue;
+            };
+            v.next_try = Some(at.max(now - v.retry) + v.retry);
+            match v.phase {
+                StreamPhase::Requesting => {
+                    if v.attempts == NO_ANSWER_AFTER && !v.answered {
+                        v.fall_back(now);
+                        self.events
+                            .push((now, id, StreamEvent::Fallback("no answer")));
+                    } else {
+                        let confirmation = u8::try_from(v.attempts).unwrap_or(u8::MAX);
+                        v.attempts += 1;
+                        out.push((id, v.set_interval(id, v.wanted[v.next], confirmation)));
+                        v.sent += 1;
+                        continue;
+                    }
+                }
+                StreamPhase::Fallback => {}
+                StreamPhase::Waiting | StreamPhase::Done => {
+                    v.next_try = None;
+                    continue;
+                }
+            }
+            // Fallback: REQUEST_DATA_STREAM, a bounded number of times.
+            if v.attempts >= FALLBACK_SENDS {
+                v.next_try = None;
+                continue;
+            }
+            v.attempts += 1;
+            for m in v.data_streams(id) {
+                out.push((id, m));
+                v.sent += 1;
+            }
+            v.next_try = (v.attempts < FALLBACK_SENDS).then_some(now + v.retry);
+        }
+        out
+    }
+
+    /// Events since the last call: (station time, system id, event).
+    pub fn take_events(&mut self) -> Vec<(f64, u8, StreamEvent)> {
+        std::mem::take(&mut self.events)
+    }
+}
+
+/// Refuses a predictor that needs more than an external vehicle sends: `standard` and
+/// `robust` integrate the leader's input Omega, which only our vehicles report. `none`,
+/// `kinematic` and `robust-kinematic` need only its states.
+pub fn check_predictor(kind: crate::PredictorKind) -> Result<(), String> {
+    use crate::PredictorKind as K;
+    match kind {
+        K::None | K::Kinematic | K::RobustKinematic => Ok(()),
+        K::Standard | K::Robust => Err(format!(
+            "predictor `{kind}` needs the leader's input Omega, which an external leader does \
+             not send; with `[leader] external = true` use kinematic, robust-kinematic or none"
+        )),
+    }
+}
+
+#[cfg(test)]
+#[allow(deprecated)] // REQUEST_DATA_STREAM
+mod tests {
+    use super::*;
+    use proto::dialect::{ATTITUDE_DATA, GLOBAL_POSITION_INT_DATA, LOCAL_POSITION_NED_DATA};
+    use proto::rover::{global_position_int, Kinematics};
+
+    fn global(ms: u32, p: [f64; 2], v: [f64; 2]) -> MavMessage {
+        global_position_int(
+            &Home::SITL,
+            &Kinematics {
+                time_boot_ms: ms,
+                position: p,
+                velocity: v,
+                heading: 0.3,
+            },
+        )
+    }
+
+    fn local(ms: u32, p: [f64; 2], v: [f64; 2]) -> MavMessage {
+        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms: ms,
+            x: p[0] as f32,
+            y: p[1] as f32,
+            z: 0.0,
+            vx: v[0] as f32,
+            vy: v[1] as f32,
+            vz: 0.0,
+        })
+    }
+
+    fn sample(i: Intake) -> StateSample {
+        match i {
+            Intake::Sample(s) | Intake::Anchored(s, _) => s,
+            other => panic!("not taken: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn global_positions_map_about_home_with_heading_from_attitude_or_hdg() {
+        let mut a = StandardTelemetry::new(PositionSource::Global, Home::SITL);
+        let s = sample(a.push(5.0, &global(1000, [3.0, -4.0], [0.5, 0.25])));
+        assert!((s.position[0] - 3.0).abs() < 0.02 && (s.position[1] + 4.0).abs() < 0.02);
+        assert_eq!(s.velocity, [0.5, 0.25]);
+        assert!((s.heading - 0.3).abs() < 1e-3, "hdg: {}", s.heading);
+        a.push(
+            5.05,
+            &MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: 1050,
+                yaw: -1.0,
+                ..ATTITUDE_DATA::default()
+            }),
+        );
+        let s = sample(a.push(5.1, &global(1100, [3.05, -3.975], [0.5, 0.25])));
+        assert_eq!(s.heading, -1.0, "ATTITUDE of the same instant");
+        // A local position is not read from a global adapter, and vice versa.
+        assert_eq!(
+            a.push(5.2, &local(1200, [0.0; 2], [0.0; 2])),
+            Intake::Nothing
+        );
+        let mut l = StandardTelemetry::new(PositionSource::Local, Home::SITL);
+        assert_eq!(
+            l.push(5.0, &global(1000, [0.0; 2], [0.0; 2])),
+            Intake::Nothing
+        );
+        let s = sample(l.push(5.0, &local(1000, [1.0, 2.0], [0.0, 0.0])));
+        assert_eq!(s.position, [1.0, 2.0]);
+        let g = GLOBAL_POSITION_INT_DATA {
+            hdg: u16::MAX,
+            time_boot_ms: 1,
+            ..GLOBAL_POSITION_INT_DATA::default()
+        };
+        let s = sample(
+            StandardTelemetry::new(PositionSource::Global, Home::SITL)
+                .push(0.0, &MavMessage::GLOBAL_POSITION_INT(g)),
+        );
+        assert_eq!(s.heading, 0.0, "unknown hdg, standing still");
+    }
+
+    #[test]
+    fn the_offset_is_the_fastest_delivery_and_follows_a_drift() {
+        let mut a = StandardTelemetry::new(PositionSource::Local, Home::SITL);
+        // 10 Hz, vehicle clock 100 s behind, latency 20 ms plus 0-50 ms of jitter.
+        let mut ages = Vec::new();
+        for k in 0..200u32 {
+            let jitter = f64::from((k * 37) % 51) * 1e-3;
+            let t = f64::from(k) * 0.1;
+            let arrival = 100.0 + t + 0.020 + jitter;
+            let s = sample(a.push(arrival, &local(k * 100, [0.0; 2], [0.0; 2])));
+            assert!(s.age() >= 0.0);
+            if k > 60 {
+                // The sample's measured age is its jitter above the fastest seen.
+                ages.push((s.age() - jitter).abs());
+            }
+        }
+        assert!(ages.iter().all(|e| *e < 1.5e-3), "{ages:?}");
+        // The vehicle's clock runs 1000 ppm slow from now on: the window follows it.
+        let mut a = StandardTelemetry::new(PositionSource::Local, Home::SITL);
+        let mut last = 0.0;
+        for k in 0..600u32 {
+            let t = f64::from(k) * 0.1;
+            let arrival = t + 0.010 + f64::from((k * 13) % 41) * 1e-3;
+            let vehicle_ms = (t * (1.0 - 1e-3) * 1000.0).round() as u32;
+            let s = sample(a.push(arrival, &local(vehicle_ms, [0.0; 2], [0.0; 2])));
+            last = s.time - t;
+        }
+        // Without the window the minimum would still be the start's; with it, the sample
+        // time is within the window's drift (10 ms) and the jitter grid of the truth + 10 ms.
+        assert!((last - 0.010).abs() < 0.012, "{last}");
+    }
+
+    #[test]
+    fn each_gate_refuses_and_counts_and_a_glitch_does_not_move_the_track() {
+        let mut a = StandardTelemetry::new(PositionSource::Local, Home::SITL);
+        let v = [1.0, 0.0];
+        let mut ms = 0;
+        let push = |a: &mut StandardTelemetry, ms: u32, x: f64, v: [f64; 2]| {
+            a.push(f64::from(ms) * 1e-3, &local(ms, [x, 0.0], v))
+        };
+        for _ in 0..10 {
+            sample(push(&mut a, ms, f64::from(ms) * 1e-3, v));
+            ms += 100;
+        }
+        // Teleport: 50 m off for one sample.
+        assert_eq!(push(&mut a, ms, 50.0, v), Intake::Gated(Gate::Teleport));
+        // Repeat: the same time again.
+        assert_eq!(push(&mut a, ms - 100, 0.9, v), Intake::Gated(Gate::Repeat));
+        // Backwards.
+        assert_eq!(
+            push(&mut a, ms - 300, 0.7, v),
+            Intake::Gated(Gate::Backwards)
+        );
+        // Frozen: moving at 1 m/s, position and velocity unchanged 0.1 s later.
+        assert_eq!(push(&mut a, ms, 0.9, v), Intake::Gated(Gate::Repeat));
+        // Far future: 5 s ahead of its arrival.
+        assert_eq!(
+            a.push(f64::from(ms) * 1e-3, &local(ms + 5000, [1.0, 0.0], v)),
+            Intake::Gated(Gate::Future)
+        );
+        // The track goes on where it was.
+        let s = sample(push(&mut a, ms, 1.0, v));
+        assert_eq!(s.position, [1.0, 0.0]);
+        // A stopped rover repeating its position is not a repeat.
+        sample(push(&mut a, ms + 100, 1.1, [0.0; 2]));
+        sample(push(&mut a, ms + 200, 1.1, [0.0; 2]));
+        let c = a.counters;
+        assert_eq!(
+            (
+                c.accepted,
+                c.teleport,
+                c.repeat,
+                c.backwards,
+                c.future,
+                c.reanchored
+            ),
+            (13, 1, 2, 1, 1, 0)
+        );
+    }
+
+    #[test]
+    fn gated_samples_that_agree_for_a_second_are_a_new_track_but_the_future_never_is() {
+        // A restart: the clock starts again from 0 at the same place.
+        let mut a = StandardTelemetry::new(PositionSource::Local, Home::SITL);
+        for k in 0..50u32 {
+            sample(a.push(
+                f64::from(k) * 0.1,
+                &local(60_000 + k * 100, [2.0, 0.0], [0.0; 2]),
+            ));
+        }
+        let mut anchored = None;
+        for k in 0..20u32 {
+            let now = 5.0 + f64::from(k) * 0.1;
+            match a.push(now, &local(k * 100, [2.0, 0.0], [0.0; 2])) {
+                Intake::Gated(Gate::Backwards) => {}
+                Intake::Anchored(s, Some(Gate::Backwards)) => {
+                    anchored = Some((k, s));
+                    break;
+                }
+                other => panic!("{k}: {other:?}"),
+            }
+        }
+        let (k, s) = anchored.expect("a restart is taken as one");
+        assert_eq!(k, 10, "after a second of its new clock");
+        assert!(
+            s.age().abs() < 1e-9,
+            "the offset started again: {}",
+            s.age()
+        );
+        // A position reset: 30 m away, and staying there.
+        let mut a = StandardTelemetry::new(PositionSource::Local, Home::SITL);
+        sample(a.push(0.0, &local(0, [0.0; 2], [0.0; 2])));
+        let gated = (1..=11u32)
+            .filter(|k| {
+                matches!(
+                    a.push(f64::from(*k) * 0.1, &local(k * 100, [30.0, 0.0], [0.0; 2])),
+                    Intake::Gated(Gate::Teleport)
+                )
+            })
+            .count();
+        assert_eq!((gated, a.counters.reanchored), (10, 1));
+        // A clock 10 s ahead is refused as long as it stays so.
+        let mut a = StandardTelemetry::new(PositionSource::Local, Home::SITL);
+        sample(a.push(0.0, &local(0, [0.0; 2], [0.0; 2])));
+        for k in 1..100u32 {
+            let now = f64::from(k) * 0.1;
+            assert_eq!(
+                a.push(now, &local(10_000 + k * 100, [0.0; 2], [0.0; 2])),
+                Intake::Gated(Gate::Future)
+            );
+        }
+    }
+
+    #[test]
+    fn streams_are_requested_one_at_a_time_and_fall_back_without_an_answer() {
+        let wanted = vec![
+            Wanted {
+                message_id: GLOBAL_POSITION_INT_ID,
+                rate: 50.0,
+            },
+            Wanted {
+                message_id: ATTITUDE_ID,
+                rate: 10.0,
+            },
+        ];
+        let mut r = StreamRequests::new();
+        r.add(1, 0.0, wanted.clone());
+        r.add(2, 0.4, wanted);
+        assert!(r.poll(0.0).is_empty(), "nothing before a heartbeat");
+        r.start(0.0, 1, false);
+        r.start(0.0, 2, false);
+        let out = r.poll(0.0);
+        let params = |m: &MavMessage| match m {
+            MavMessage::COMMAND_LONG(c) => {
+                assert_eq!(c.command, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL);
+                (c.param1, c.param2, c.confirmation)
+            }
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(out.len(), 2);
+        assert_eq!(params(&out[0].1), (33.0, 20_000.0, 0));
+        // Vehicle 1 accepts: the next message is asked at once.
+        r.on_ack(
+            0.01,
+            1,
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            MavResult::MAV_RESULT_ACCEPTED,
+        );
+        let out = r.poll(0.01);
+        assert_eq!(out.len(), 1);
+        assert_eq!(params(&out[0].1), (30.0, 100_000.0, 0));
+        r.on_ack(
+            0.02,
+            1,
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            MavResult::MAV_RESULT_ACCEPTED,
+        );
+        assert_eq!(r.vehicles()[&1].phase, StreamPhase::Done);
+        // Vehicle 2 never answers: five tries at 0.5 + 2 x 0.4 s, then REQUEST_DATA_STREAM
+        // for POSITION and EXTRA1, three times.
+        let mut t = 0.0;
+        let mut sets = 1;
+        let mut fallbacks = Vec::new();
+        while t < 20.0 {
+            t += 0.1;
+            for (id, m) in r.poll(t) {
+                assert_eq!(id, 2);
+                match m {
+                    MavMessage::COMMAND_LONG(_) => sets += 1,
+                    MavMessage::REQUEST_DATA_STREAM(d) => {
+                        fallbacks.push((d.req_stream_id, d.req_message_rate, d.start_stop))
+                    }
+                    other => panic!("{other:?}"),
+                }
+            }
+        }
+        assert_eq!(sets, 5);
+        assert_eq!(
+            fallbacks,
+            [
+                (MavDataStream::MAV_DATA_STREAM_POSITION, 50, 1),
+                (MavDataStream::MAV_DATA_STREAM_EXTRA1, 10, 1)
+            ]
+            .repeat(3)
+        );
+        assert_eq!(r.vehicles()[&2].phase, StreamPhase::Fallback);
+        let events = r.take_events();
+        assert!(events.contains(&(0.02, 1, StreamEvent::Done(2))));
+        assert!(events
+            .iter()
+            .any(|e| e.1 == 2 && e.2 == StreamEvent::Fallback("no answer")));
+        // UNSUPPORTED falls back at once.
+        let mut r = StreamRequests::new();
+        r.add(
+            3,
+            0.0,
+            vec![Wanted {
+                message_id: LOCAL_POSITION_NED_ID,
+                rate: 20.0,
+            }],
+        );
+        r.start(0.0, 3, false);
+        r.poll(0.0);
+        r.on_ack(
+            0.01,
+            3,
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            MavResult::MAV_RESULT_UNSUPPORTED,
+        );
+        let out = r.poll(0.01);
+        assert!(
+            matches!(&out[..], [(3, MavMessage::REQUEST_DATA_STREAM(d))] if d.req_stream_id == MavDataStream::MAV_DATA_STREAM_POSITION && d.req_message_rate == 20),
+            "{out:?}"
+        );
+    }
+
+    #[test]
+    fn only_predictors_of_states_alone_run_an_external_leader() {
+        use crate::PredictorKind as K;
+        for k in [K::None, K::Kinematic, K::RobustKinematic] {
+            assert!(check_predictor(k).is_ok());
+        }
+        for k in [K::Standard, K::Robust] {
+            let m = check_predictor(k).unwrap_err();
+            assert!(m.contains(k.name()) && m.contains("kinematic, robust-kinematic or none"));
+        }
+    }
+}
