@@ -318,11 +318,29 @@ pub struct LeaderConfig {
     /// Input disturbance (default none).
     #[serde(default)]
     pub disturbance: DisturbanceConfig,
-    /// Reference trajectory.
-    pub reference: ReferenceConfig,
+    /// Reference trajectory (required, unless the leader is external).
+    #[serde(default)]
+    pub reference: Option<ReferenceConfig>,
     /// The leader's controller (`sta` or `implicit-sta`; default `controller.kind`).
     #[serde(default)]
     pub controller: Option<ControllerKind>,
+    /// The leader is an external MAVLink vehicle, not ours (default false): no reference, no
+    /// commands, no setpoints; its state comes from its standard telemetry
+    /// ([`crate::external`]), and the predictor must need only states (`kinematic`,
+    /// `robust-kinematic` or `none`; the default is then `kinematic`).
+    #[serde(default)]
+    pub external: bool,
+    /// Where an external leader's position comes from: `global` (GLOBAL_POSITION_INT about
+    /// `home`, the default) or `local` (LOCAL_POSITION_NED, whose origin must be `home`).
+    #[serde(default)]
+    pub position: Option<crate::external::PositionSource>,
+}
+
+/// An external leader, checked (`[leader] external = true`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ExternalLeader {
+    /// Where its position comes from.
+    pub position: crate::external::PositionSource,
 }
 
 fn default_leader_id() -> u8 {
@@ -414,9 +432,10 @@ impl Default for MetricsConfig {
 pub struct ScenarioFile {
     /// Name shown in outputs.
     pub name: String,
-    /// Predictor the networked run uses (default `robust`).
-    #[serde(default = "default_predictor")]
-    pub predictor: PredictorKind,
+    /// Predictor the networked run uses (default `robust`; `kinematic` with an external
+    /// leader).
+    #[serde(default)]
+    pub predictor: Option<PredictorKind>,
     /// Geodetic home of the local frame (x north, y east) for every vehicle's
     /// GLOBAL_POSITION_INT and HOME_POSITION: `[lat, lon]` or `[lat, lon, alt]`, degrees
     /// (WGS84) and metres above mean sea level; latitude in [-90, 90], longitude in
@@ -452,10 +471,6 @@ pub struct ScenarioFile {
     /// five).
     #[serde(default)]
     pub predictors: Option<Vec<PredictorKind>>,
-}
-
-fn default_predictor() -> PredictorKind {
-    PredictorKind::Robust
 }
 
 /// The leader's reference, checked.
@@ -574,6 +589,8 @@ pub struct Scenario {
     pub simulate_predictors: Vec<PredictorKind>,
     /// Why this scenario cannot go on the wire (its followers have no system ids), if so.
     pub unwired: Option<String>,
+    /// The leader is an external vehicle (`[leader] external = true`), if so.
+    pub external: Option<ExternalLeader>,
 }
 
 impl Scenario {
@@ -613,6 +630,30 @@ impl Scenario {
             Some(why) => anyhow::bail!("{why}"),
             None => Ok(()),
         }
+    }
+
+    /// Refuses predictor `kind` for this scenario when it needs what the leader does not send
+    /// (an external leader sends only its states; [`crate::external::check_predictor`]).
+    pub fn check_predictor(&self, kind: PredictorKind) -> anyhow::Result<()> {
+        if self.external.is_some() {
+            crate::external::check_predictor(kind)
+                .map_err(|m| anyhow::anyhow!("scenario `{}`: {m}", self.name))?;
+        }
+        Ok(())
+    }
+
+    /// Refuses a run on virtual time without frames (`gcs simulate` without `--network`): an
+    /// external leader is a vehicle of its own that such a run cannot have.
+    pub fn check_simulated(&self) -> anyhow::Result<()> {
+        if self.external.is_some() {
+            anyhow::bail!(
+                "scenario `{}` has an external leader (`[leader] external = true`): there is no \
+                 leader to simulate without one; run `gcs simulate --network` (a foreign leader \
+                 on a circle stands in for it) or `gcs up`/`gcs run` with the real vehicle",
+                self.name
+            );
+        }
+        Ok(())
     }
 
     /// The leader's zeta at t = 0.
@@ -823,9 +864,22 @@ impl ScenarioFile {
             }
         }
         let metrics = self.check_metrics(&c)?;
+        let external = self.check_external(&c)?;
+        let predictor = match (self.predictor, external) {
+            (Some(p), _) => p,
+            (None, Some(_)) => PredictorKind::Kinematic,
+            (None, None) => PredictorKind::Robust,
+        };
+        if external.is_some() {
+            crate::external::check_predictor(predictor).map_err(|m| c.err("predictor", m))?;
+            for (i, p) in self.predictors.iter().flatten().enumerate() {
+                crate::external::check_predictor(*p)
+                    .map_err(|m| c.err(format!("predictors[{i}]"), m))?;
+            }
+        }
         Ok(Scenario {
             name: self.name.clone(),
-            predictor: self.predictor,
+            predictor,
             dt,
             steps,
             delay,
@@ -838,6 +892,11 @@ impl ScenarioFile {
             link: self.link.emulator.clone(),
             home: self.check_home(&c)?,
             simulate_predictors: match &self.predictors {
+                None if external.is_some() => vec![
+                    PredictorKind::None,
+                    PredictorKind::Kinematic,
+                    PredictorKind::RobustKinematic,
+                ],
                 None => PredictorKind::ALL.to_vec(),
                 Some(list) if list.is_empty() => {
                     return Err(c.err("predictors", "needs at least one predictor"))
@@ -845,7 +904,31 @@ impl ScenarioFile {
                 Some(list) => list.clone(),
             },
             unwired,
+            external,
         })
+    }
+
+    /// `[leader] external` and `position`, and the reference they exclude.
+    fn check_external(&self, c: &Checker<'_>) -> Result<Option<ExternalLeader>, ConfigError> {
+        let l = &self.leader;
+        if !l.external {
+            if l.position.is_some() {
+                return Err(c.err(
+                    "leader.position",
+                    "only an external leader (`external = true`) has a position source",
+                ));
+            }
+            return Ok(None);
+        }
+        if l.reference.is_some() {
+            return Err(c.err(
+                "leader.reference",
+                "an external leader drives itself: remove the reference (or `external = true`)",
+            ));
+        }
+        Ok(Some(ExternalLeader {
+            position: l.position.unwrap_or_default(),
+        }))
     }
 
     /// Followers in the scenario: `[[followers]]` or the fleet's count.
@@ -991,7 +1074,21 @@ impl ScenarioFile {
 
     /// `[leader.reference]`.
     fn check_reference(&self, c: &Checker<'_>) -> Result<Reference, ConfigError> {
-        let reference = match &self.leader.reference {
+        let Some(reference) = &self.leader.reference else {
+            if self.leader.external {
+                // Never followed: an external leader is not commanded.
+                return Ok(Reference::Hold(Vector2::new(
+                    self.leader.initial[0],
+                    self.leader.initial[1],
+                )));
+            }
+            return Err(c.err(
+                "leader.reference",
+                "missing: the leader needs a reference, e.g. { kind = \"circle\", radius = 1.0, \
+                 rate = 0.2 }, unless it is an external vehicle (`external = true`)",
+            ));
+        };
+        let reference = match reference {
             ReferenceConfig::Circle { radius, rate } => Reference::Circle {
                 radius: c.ranged("leader.reference.radius", *radius, RADIUS)?,
                 rate: c.ranged("leader.reference.rate", *rate, REFERENCE_RATE)?,

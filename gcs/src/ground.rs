@@ -12,6 +12,7 @@
 
 use crate::commander::{CommandEvent, Commander};
 use crate::config::Scenario;
+use crate::external::{Gate, Intake, StandardTelemetry, StreamEvent, StreamRequests, Wanted};
 use crate::metrics::{FollowerRow, Measure, Summary, Trace, TraceRow};
 use crate::predictor::PredictorKind;
 use crate::ring::Ring;
@@ -107,13 +108,19 @@ pub struct Drops {
     pub signature: Rejections,
     /// A vehicle's id arriving over a transport that vehicle was not configured on.
     pub wrong_sender: u64,
-    /// Telemetry older than the newest sample already taken.
+    /// Telemetry older than the newest sample already taken (for standard telemetry,
+    /// [`crate::external`]: a time that went backwards).
     pub stale: u64,
     /// Payload does not decode.
     pub undecodable: u64,
     /// Telemetry dated more than [`FUTURE_TELEMETRY`] ahead of the vehicle's clock as its
-    /// last sample showed it.
+    /// last sample showed it (standard telemetry: [`crate::external::FUTURE_LIMIT`] ahead of
+    /// its arrival).
     pub future: u64,
+    /// Standard telemetry whose position jumped ([`crate::external`], `teleport`).
+    pub teleport: u64,
+    /// Standard telemetry that repeated itself ([`crate::external`], `repeat`).
+    pub repeat: u64,
 }
 
 impl Drops {
@@ -125,6 +132,8 @@ impl Drops {
             + self.stale
             + self.undecodable
             + self.future
+            + self.teleport
+            + self.repeat
     }
 
     /// `reason=count` for every non-zero reason, for tables and logs.
@@ -140,6 +149,8 @@ impl Drops {
             ("stale", self.stale),
             ("undecodable", self.undecodable),
             ("future", self.future),
+            ("teleport", self.teleport),
+            ("repeat", self.repeat),
         ];
         let parts: Vec<String> = all
             .iter()
@@ -269,6 +280,15 @@ pub enum StationEvent {
     LeaderFresh,
     /// The command handshake with a vehicle moved on ([`crate::commander`]).
     Command(u8, CommandEvent),
+    /// A vehicle's standard telemetry began to be refused for this reason
+    /// ([`crate::external`]; logged once per run of refusals, every one is counted in its
+    /// drops).
+    Gated(u8, Gate),
+    /// A vehicle's standard telemetry (re)started a track: its first sample, or gated samples
+    /// that agreed with each other for long enough (a restart, a reset of its position).
+    Anchored(u8, Option<Gate>),
+    /// A vehicle's stream requests moved on ([`crate::external::StreamRequests`]).
+    Streams(u8, StreamEvent),
 }
 
 /// A message to send and who it is for (0 = everyone).
@@ -313,6 +333,17 @@ pub struct GroundStation {
     load: LoopLoad,
     /// Arms the vehicles and puts them in FORMATION, and in HOLD on exit.
     commander: Commander,
+    /// Vehicles that report standard telemetry (an external leader, stock followers), by
+    /// system id, and the gate each is refusing samples for, if any.
+    standard: BTreeMap<u8, (StandardTelemetry, Option<Gate>)>,
+    /// What those vehicles are asked to stream.
+    streams: StreamRequests,
+    /// The leader is an external vehicle: not commanded, no setpoint, its state from
+    /// `standard`.
+    external_leader: bool,
+    /// The predictor starts again from the external leader's next state (a new track, or
+    /// fresh after stale).
+    restart_predictor: bool,
 }
 
 /// How well the ground station keeps up: how late its formation ticks ran against their
@@ -437,16 +468,74 @@ impl GroundStation {
             verifier: None,
             leader_fresh: true,
             load: LoopLoad::default(),
-            commander: Commander::new(scenario.robots().map(|r| {
-                let delay = if r.system_id == scenario.leader.system_id {
-                    0.0
-                } else {
-                    scenario.delay
-                };
-                (r.system_id, delay)
-            })),
+            commander: Commander::new(
+                scenario
+                    .robots()
+                    .filter(|r| {
+                        scenario.external.is_none() || r.system_id != scenario.leader.system_id
+                    })
+                    .map(|r| {
+                        let delay = if r.system_id == scenario.leader.system_id {
+                            0.0
+                        } else {
+                            scenario.delay
+                        };
+                        (r.system_id, delay)
+                    }),
+            ),
+            standard: BTreeMap::new(),
+            streams: StreamRequests::new(),
+            external_leader: scenario.external.is_some(),
+            restart_predictor: false,
             scenario: scenario.clone(),
         }
+        .with_standard_telemetry()
+    }
+
+    /// Sets up the standard-telemetry intake ([`crate::external`]) of the external leader and
+    /// of every follower whose autopilot is not ours, and what each is asked to stream: its
+    /// position message at the setpoint rate, ATTITUDE at 10 Hz.
+    fn with_standard_telemetry(mut self) -> Self {
+        use crate::external::{PositionSource, ATTITUDE_ID};
+        let sc = &self.scenario;
+        let mut standard = Vec::new();
+        if let Some(ext) = sc.external {
+            standard.push((sc.leader.system_id, ext.position, 0.0));
+        }
+        for f in &sc.followers {
+            if f.autopilot != proto::autopilot::Autopilot::Formation {
+                standard.push((f.robot.system_id, PositionSource::Global, sc.delay));
+            }
+        }
+        for (id, source, delay) in standard {
+            self.standard
+                .insert(id, (StandardTelemetry::new(source, sc.home), None));
+            self.streams.add(
+                id,
+                delay,
+                vec![
+                    Wanted {
+                        message_id: source.message_id(),
+                        rate: 1.0 / self.cfg.setpoint_period,
+                    },
+                    Wanted {
+                        message_id: ATTITUDE_ID,
+                        rate: 10.0,
+                    },
+                ],
+            );
+        }
+        self
+    }
+
+    /// Vehicles on standard telemetry: each one's gate counters.
+    pub fn standard_telemetry(&self) -> impl Iterator<Item = (u8, &StandardTelemetry)> {
+        self.standard.iter().map(|(id, (a, _))| (*id, a))
+    }
+
+    /// What the vehicles on standard telemetry are asked to stream, and how it went.
+    pub fn stream_requests(&self) -> &StreamRequests {
+        &self.streams
     }
 
     /// How well it keeps up so far.
@@ -507,6 +596,7 @@ impl GroundStation {
         self.next_tick
             .map_or(self.next_heartbeat, |t| t.min(self.next_heartbeat))
             .min(self.commander.next_deadline())
+            .min(self.streams.next_deadline())
     }
 
     /// The command handshake with every vehicle.
@@ -608,6 +698,7 @@ impl GroundStation {
                 if ours && self.vehicles.contains_key(&sysid) {
                     self.commander.on_ack(now, sysid, ack.command, ack.result);
                     self.take_command_events();
+                    self.streams.on_ack(now, sysid, ack.command, ack.result);
                 }
                 self.vehicles.contains_key(&sysid)
             }
@@ -664,6 +755,7 @@ impl GroundStation {
                 }
                 entry.state = LinkState::Up;
                 entry.last_heartbeat = Some(now);
+                self.streams.start(now, sysid, false);
             }
             MavMessage::TIMESYNC(_) => {
                 if let Some(rtt) = timesync_rtt(msg, nanos(now)) {
@@ -673,6 +765,7 @@ impl GroundStation {
                     entry.rtt_count += 1;
                 }
             }
+            _ if self.standard.contains_key(&sysid) => self.standard_intake(now, sysid, msg),
             _ => {
                 if let (Some(t_new), Some((rx, old))) = (telemetry_time_ms(msg), entry.telemetry) {
                     // The vehicle's clock cannot have run ahead of the station's since its
@@ -709,6 +802,53 @@ impl GroundStation {
         }
     }
 
+    /// Standard telemetry from `sysid` (the external leader, a stock follower) that arrived
+    /// at `now`: a sample taken becomes its telemetry, dated on the station's clock when it
+    /// was taken, so the leader's state is extrapolated over its measured age
+    /// ([`VehicleEntry::zeta_at`]); a gated one is counted in its drops and never reaches the
+    /// predictor.
+    fn standard_intake(&mut self, now: f64, sysid: u8, msg: &MavMessage) {
+        let (Some((adapter, gating)), Some(entry)) =
+            (self.standard.get_mut(&sysid), self.vehicles.get_mut(&sysid))
+        else {
+            return;
+        };
+        let sample = match adapter.push(now, msg) {
+            Intake::Nothing => return,
+            Intake::Sample(s) => s,
+            Intake::Anchored(s, why) => {
+                self.events.push((now, StationEvent::Anchored(sysid, why)));
+                if why == Some(Gate::Backwards) {
+                    // Its clock started again: a restart, as with our own vehicles.
+                    entry.lag = TelemetryLag::default();
+                    self.events.push((now, StationEvent::Restarted(sysid)));
+                    self.commander.on_restart(now, sysid);
+                    self.streams.start(now, sysid, true);
+                }
+                if sysid == self.leader_id {
+                    self.restart_predictor = true;
+                }
+                s
+            }
+            Intake::Gated(gate) => {
+                match gate {
+                    Gate::Teleport => entry.drops.teleport += 1,
+                    Gate::Repeat => entry.drops.repeat += 1,
+                    Gate::Backwards => entry.drops.stale += 1,
+                    Gate::Future => entry.drops.future += 1,
+                }
+                if *gating != Some(gate) {
+                    *gating = Some(gate);
+                    self.events.push((now, StationEvent::Gated(sysid, gate)));
+                }
+                return;
+            }
+        };
+        *gating = None;
+        entry.lag.observe(now, sample.time_boot_ms);
+        entry.telemetry = Some((sample.time, sample.telemetry()));
+    }
+
     /// Events since the last call.
     pub fn take_events(&mut self) -> Vec<(f64, StationEvent)> {
         std::mem::take(&mut self.events)
@@ -732,6 +872,18 @@ impl GroundStation {
         }
         out.extend(self.commands(now));
         self.take_command_events();
+        out.extend(
+            self.streams
+                .poll(now)
+                .into_iter()
+                .map(|(target_system, message)| Outgoing {
+                    target_system,
+                    message,
+                }),
+        );
+        for (at, id, e) in self.streams.take_events() {
+            self.events.push((at, StationEvent::Streams(id, e)));
+        }
         while let Some(tick) = self.next_tick.filter(|t| *t <= now) {
             self.load.tick(now - tick, self.cfg.setpoint_period);
             self.tick_index += 1;
@@ -766,10 +918,18 @@ impl GroundStation {
     /// vehicle's setpoint, and the sample measured from telemetry.
     fn tick(&mut self, now: f64, out: &mut Vec<Outgoing>) {
         let t = self.scenario_time(now).expect("ticks run only once begun");
-        let zeta0 = self.scenario.leader_zeta0();
+        let zeta0 = self.start_state(now);
         let leader_zeta = self.vehicles[&self.leader_id].zeta_at(now).unwrap_or(zeta0);
+        let was_fresh = self.leader_fresh;
         let leader_ok = self.check_leader_fresh(now, t);
         let omega_prev = self.take_leader_omega();
+        if self.external_leader && leader_ok && (self.restart_predictor || !was_fresh || t < 0.0) {
+            // An external leader is not at the scenario's initial state: its predictor starts
+            // from where it is, at rest before (SCENARIO.md's convention), and again after a
+            // new track or a stale spell, whose history would be someone else's motion.
+            self.formation.restart_predictor(leader_zeta);
+            self.restart_predictor = false;
+        }
         // Before t = 0 the leader is at rest by definition (SCENARIO.md), so the predictor
         // starts exactly as the simulation world's does.
         let prediction = if t < 0.0 {
@@ -788,6 +948,18 @@ impl GroundStation {
         if t >= 0.0 && t < self.scenario.steps as f64 * self.scenario.dt {
             self.measure(now, t, leader_zeta, arrived);
         }
+    }
+
+    /// The leader's state before t = 0: the scenario's initial one, or for an external leader
+    /// its latest state once it reported one.
+    fn start_state(&self, now: f64) -> Vector4<f64> {
+        let initial = self.scenario.leader_zeta0();
+        if self.external_leader {
+            return self.vehicles[&self.leader_id]
+                .zeta_at(now)
+                .unwrap_or(initial);
+        }
+        initial
     }
 
     /// Whether the leader is up with fresh telemetry at `now`, announcing each change.
@@ -841,7 +1013,8 @@ impl GroundStation {
             }
             .encode(),
         };
-        if t >= 0.0 {
+        // An external leader drives itself: no setpoint.
+        if t >= 0.0 && !self.external_leader {
             out.push(setpoint(
                 self.leader_id,
                 now,
@@ -851,7 +1024,7 @@ impl GroundStation {
         if !leader_ok {
             return;
         }
-        let zeta0 = self.scenario.leader_zeta0();
+        let zeta0 = self.start_state(now);
         let delay = self.formation.delay();
         for (i, &id) in self.follower_ids.iter().enumerate() {
             if let Some(m) = &mut self.measured {
@@ -885,7 +1058,9 @@ impl GroundStation {
             let zeta = v
                 .zeta_at(now)
                 .unwrap_or_else(|| robot.initial.zeta(robot.plant.hand));
-            let target = v.telemetry.map_or(zeta, |(_, tel)| {
+            // A vehicle on standard telemetry reports neither its target nor its input.
+            let standard = self.standard.contains_key(id);
+            let target = v.telemetry.filter(|_| !standard).map_or(zeta, |(_, tel)| {
                 Vector4::new(
                     tel.target_position[0],
                     tel.target_position[1],
@@ -895,7 +1070,7 @@ impl GroundStation {
             });
             let offset = self.formation.offset(i, t);
             let formation_error = self.measure.formation(t, &zeta, &leader_zeta, &offset);
-            if let Some((_, tel)) = v.telemetry {
+            if let Some((_, tel)) = v.telemetry.filter(|_| !standard) {
                 // The chattering measure from what the telemetry reports: the input its
                 // controller computed from Omega and the heading (eq. 10).
                 let feedback = vehicle_sim::controller::NominalFeedback {

@@ -381,8 +381,10 @@ fn net_config(
             scenario.delay
         );
     }
+    let predictor = net.predictor.unwrap_or(scenario.predictor);
+    scenario.check_predictor(predictor)?;
     Ok(NetConfig {
-        predictor: net.predictor.unwrap_or(scenario.predictor),
+        predictor,
         scenario,
         station: StationConfig {
             system_id: net.system_id,
@@ -725,6 +727,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 bail!("the link fault flags act on the message path: they need --network");
             }
             let scenario = load(config.as_deref())?;
+            scenario.check_simulated()?;
             gcs::delay::check_constant(&scenario)?;
             let kinds: Vec<_> = match predictor {
                 Some(k) => vec![k],

@@ -44,6 +44,13 @@ pub struct VehicleReport {
     pub lag: TelemetryLag,
     /// The command handshake: phase, tries, last answer, the exit's HOLD.
     pub command: Option<VehicleCommand>,
+    /// A vehicle on standard telemetry (external leader, stock follower): samples taken and
+    /// refused by reason ([`crate::external`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gates: Option<crate::external::GateCounters>,
+    /// Its stream requests: what it is asked for and how it answered.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub streams: Option<crate::external::VehicleStreams>,
 }
 
 /// What a networked run produced.
@@ -246,6 +253,28 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
             format!("{at:.3} leader stale: followers get no setpoints")
         }
         StationEvent::LeaderFresh => format!("{at:.3} leader fresh again"),
+        StationEvent::Gated(id, gate) => format!(
+            "{at:.3} gate sysid={id} refusing its samples: {} (each counted in its drops)",
+            gate.name()
+        ),
+        StationEvent::Anchored(id, None) => format!("{at:.3} track sysid={id} first sample"),
+        StationEvent::Anchored(id, Some(gate)) => format!(
+            "{at:.3} track sysid={id} started again from samples gated as {} that agree",
+            gate.name()
+        ),
+        StationEvent::Streams(id, e) => {
+            use crate::external::StreamEvent;
+            let what = match e {
+                StreamEvent::Done(n) => format!("SET_MESSAGE_INTERVAL accepted for {n}"),
+                StreamEvent::Refused(msg, result) => {
+                    format!("SET_MESSAGE_INTERVAL for message {msg} refused: {result}")
+                }
+                StreamEvent::Fallback(why) => {
+                    format!("SET_MESSAGE_INTERVAL {why}: REQUEST_DATA_STREAM instead")
+                }
+            };
+            format!("{at:.3} streams sysid={id} {what}")
+        }
         StationEvent::Command(id, e) => {
             let what = match e {
                 CommandEvent::Ready(n) => {
@@ -304,6 +333,11 @@ fn vehicle_reports(
                     drops: v.drops,
                     lag: v.lag,
                     command: station.commander().vehicles().get(id).cloned(),
+                    gates: station
+                        .standard_telemetry()
+                        .find(|(i, _)| i == id)
+                        .map(|(_, a)| a.counters),
+                    streams: station.stream_requests().vehicles().get(id).cloned(),
                 },
             )
         })

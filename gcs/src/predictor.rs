@@ -117,6 +117,11 @@ impl Predictor {
         }
     }
 
+    /// Starts again as [`Predictor::new`] would, for a leader at rest at `zeta0`.
+    pub fn restart(&mut self, zeta0: Vector4<f64>) {
+        *self = Self::new(self.kind, self.dt, self.steps, zeta0);
+    }
+
     /// Which predictor this is.
     pub fn kind(&self) -> PredictorKind {
         self.kind

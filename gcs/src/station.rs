@@ -52,6 +52,14 @@ impl FormationManager {
         self.prediction
     }
 
+    /// Starts the predictor again for a leader at rest at `zeta` (an external leader, whose
+    /// state before the first sample is not the scenario's): as [`FormationManager::new`] does
+    /// with the scenario's initial state.
+    pub fn restart_predictor(&mut self, zeta: Vector4<f64>) {
+        self.predictor.restart(zeta);
+        self.prediction = zeta;
+    }
+
     /// The latest prediction.
     pub fn prediction(&self) -> Vector4<f64> {
         self.prediction
