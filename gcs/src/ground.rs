@@ -1261,6 +1261,66 @@ mod tests {
     }
 
     #[test]
+    fn a_stock_follower_is_measured_from_its_standard_telemetry() {
+        use proto::dialect::MavCmd;
+        let mut sc = Scenario::paper();
+        sc.followers[0].autopilot = proto::autopilot::Autopilot::ArdupilotRover;
+        let mut g = GroundStation::new(&sc, PredictorKind::Robust, StationConfig::default());
+        // Our contract's four messages are not what it reports: not taken from it.
+        for m in telemetry(100, 5.0) {
+            g.handle_message(0.1, 2, &m);
+        }
+        assert!(g.vehicles()[&2].telemetry.is_none());
+        let k = proto::rover::Kinematics {
+            time_boot_ms: 100,
+            position: [-0.5, 0.5],
+            velocity: [0.2, 0.0],
+            heading: 0.0,
+        };
+        g.handle_message(0.15, 2, &proto::rover::global_position_int(&sc.home, &k));
+        let (at, tel) = g.vehicles()[&2].telemetry.unwrap();
+        assert_eq!(at, 0.15, "its first sample sets the clock offset: no age");
+        assert!((tel.position[0] + 0.5).abs() < 0.02 && (tel.position[1] - 0.5).abs() < 0.02);
+        assert_eq!(tel.velocity, [0.2, 0.0]);
+        // Follower 3 is ours: by the contract, as ever.
+        for m in telemetry(100, 1.0) {
+            g.handle_message(0.1, 3, &m);
+        }
+        assert_eq!(g.vehicles()[&3].telemetry.unwrap().1.position, [1.0, 0.0]);
+        // Only the stock follower is asked for streams, once heard.
+        for id in [1, 2, 3] {
+            g.handle_message(0.2, id, &heartbeat());
+        }
+        let asked = |out: &[Outgoing], id: u8| {
+            out.iter().any(|o| {
+                o.target_system == id
+                    && matches!(&o.message, MavMessage::COMMAND_LONG(c)
+                        if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+            })
+        };
+        let out = g.poll(0.2);
+        assert!(asked(&out, 2) && !asked(&out, 3) && !asked(&out, 1));
+        // Its formation error is measured; its target and input, which it does not report,
+        // are not invented.
+        g.begin(0.2);
+        let later = proto::rover::Kinematics {
+            time_boot_ms: 560,
+            position: [-0.408, 0.5],
+            ..k
+        };
+        g.handle_message(
+            0.61,
+            2,
+            &proto::rover::global_position_int(&sc.home, &later),
+        );
+        g.poll(0.61);
+        let row = g.trace().rows.last().expect("a sample at t >= 0").clone();
+        let f = &row.followers[0];
+        assert!(f.formation_error.is_finite());
+        assert_eq!(f.target, f.zeta);
+    }
+
+    #[test]
     fn no_follower_setpoints_while_the_leader_is_stale() {
         let mut g = station();
         for id in [1, 2, 3] {
