@@ -116,6 +116,16 @@ fn an_external_leader_is_followed_as_well_as_our_own() {
         own.prediction_rms,
         s.prediction_rms,
     );
+    // The same leader without timing jitter, for scale.
+    let still = ForeignLeaderConfig {
+        jitter: 0.0,
+        ..ForeignLeaderConfig::default()
+    };
+    let (calm, _, _) = run_external("calm", 30.0, still);
+    println!(
+        "without jitter: formation RMS {:.4} m, prediction RMS {:.4}",
+        calm.summary.formation_rms, calm.summary.prediction_rms
+    );
     assert!(s.formation_rms.is_finite() && s.formation_rms > 0.0);
     assert!(
         s.formation_rms <= 1.5 * own.formation_rms,
