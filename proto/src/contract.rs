@@ -9,6 +9,8 @@
 use std::collections::HashMap;
 use std::time::Duration;
 
+use crate::autopilot::{ardupilot_rover, px4, Autopilot};
+
 use mavlink::dialects::common::{
     MavAutopilot, MavFrame, MavMessage, MavModeFlag, MavState, MavType, PositionTargetTypemask,
     ATTITUDE_DATA, DEBUG_VECT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
@@ -300,6 +302,73 @@ impl VehicleStatus {
     }
 }
 
+/// What a stock autopilot's heartbeat says: its autopilot, its mode number as that autopilot
+/// numbers it (any mode: a pilot may select one the ground station never asks for) and whether
+/// it is armed. ArduPilot Rover's `custom_mode` is its mode number (`Rover/mode.h`); PX4's packs
+/// the main mode in bits 16-23 and the sub mode in bits 24-31 (`px4_custom_mode.h`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct StockStatus {
+    /// ArduPilot Rover or PX4 (never [`Autopilot::Formation`]: ours decode as
+    /// [`Heartbeat::Vehicle`]).
+    pub autopilot: Autopilot,
+    /// HEARTBEAT `custom_mode`.
+    pub custom_mode: u32,
+    /// `base_mode` has SAFETY_ARMED.
+    pub armed: bool,
+}
+
+impl StockStatus {
+    /// In the mode the ground station drives it in: ArduPilot GUIDED, PX4 OFFBOARD.
+    pub fn following(self) -> bool {
+        match self.autopilot {
+            Autopilot::ArdupilotRover => self.custom_mode == ardupilot_rover::GUIDED,
+            Autopilot::Px4 => px4::split(self.custom_mode).0 == px4::MAIN_OFFBOARD,
+            Autopilot::Formation => false,
+        }
+    }
+
+    /// In the mode the ground station parks it in: ArduPilot HOLD, PX4 AUTO.LOITER.
+    pub fn holding(self) -> bool {
+        match self.autopilot {
+            Autopilot::ArdupilotRover => self.custom_mode == ardupilot_rover::HOLD,
+            Autopilot::Px4 => {
+                px4::split(self.custom_mode) == (px4::MAIN_AUTO, px4::SUB_AUTO_LOITER)
+            }
+            Autopilot::Formation => false,
+        }
+    }
+
+    /// The mode's name as that autopilot's tools show it (`GUIDED`, `MANUAL`, `OFFBOARD`,
+    /// `AUTO.LOITER`, ...), or its number.
+    pub fn mode_name(self) -> String {
+        match self.autopilot {
+            Autopilot::ArdupilotRover => match self.custom_mode {
+                ardupilot_rover::MANUAL => "MANUAL".into(),
+                ardupilot_rover::HOLD => "HOLD".into(),
+                ardupilot_rover::GUIDED => "GUIDED".into(),
+                other => format!("mode {other}"),
+            },
+            Autopilot::Px4 => match px4::split(self.custom_mode) {
+                (px4::MAIN_MANUAL, _) => "MANUAL".into(),
+                (px4::MAIN_OFFBOARD, _) => "OFFBOARD".into(),
+                (px4::MAIN_AUTO, px4::SUB_AUTO_LOITER) => "AUTO.LOITER".into(),
+                (main, sub) => format!("mode {main}.{sub}"),
+            },
+            Autopilot::Formation => format!("mode {}", self.custom_mode),
+        }
+    }
+
+    /// `autopilot MODE armed|disarmed`, for status tables and event logs.
+    pub fn label(self) -> String {
+        format!(
+            "{} {} {}",
+            self.autopilot,
+            self.mode_name(),
+            if self.armed { "armed" } else { "disarmed" }
+        )
+    }
+}
+
 /// Who a heartbeat comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Heartbeat {
@@ -307,6 +376,9 @@ pub enum Heartbeat {
     Gcs,
     /// A formation vehicle (MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_GENERIC) and its status.
     Vehicle(VehicleStatus),
+    /// A stock ArduPilot Rover or PX4 rover (MAV_TYPE_GROUND_ROVER or SURFACE_BOAT,
+    /// MAV_AUTOPILOT_ARDUPILOTMEGA or MAV_AUTOPILOT_PX4), in any mode.
+    Stock(StockStatus),
 }
 
 impl Heartbeat {
@@ -334,6 +406,25 @@ impl Heartbeat {
                     system_status,
                 )
             }
+            Heartbeat::Stock(s) => {
+                let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+                let mut system_status = MavState::MAV_STATE_STANDBY;
+                if s.armed {
+                    base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+                    system_status = MavState::MAV_STATE_ACTIVE;
+                }
+                let autopilot = match s.autopilot {
+                    Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+                    _ => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                };
+                (
+                    MavType::MAV_TYPE_GROUND_ROVER,
+                    autopilot,
+                    base_mode,
+                    s.custom_mode,
+                    system_status,
+                )
+            }
         };
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode,
@@ -345,11 +436,31 @@ impl Heartbeat {
         })
     }
 
-    /// From HEARTBEAT; the sender kind comes from its MAV_TYPE.
+    /// From HEARTBEAT; the sender kind comes from its MAV_TYPE, and for a rover from its
+    /// MAV_AUTOPILOT: ArduPilot's and PX4's decode in any mode as [`Heartbeat::Stock`], the
+    /// others as ours ([`Heartbeat::Vehicle`], whose modes are HOLD and FORMATION only).
     pub fn decode(msg: &MavMessage) -> Result<Self, ContractError> {
         let MavMessage::HEARTBEAT(d) = msg else {
             return Err(wrong("HEARTBEAT", msg));
         };
+        let rover = matches!(
+            d.mavtype,
+            MavType::MAV_TYPE_GROUND_ROVER | MavType::MAV_TYPE_SURFACE_BOAT
+        );
+        let stock = match d.autopilot {
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Some(Autopilot::ArdupilotRover),
+            MavAutopilot::MAV_AUTOPILOT_PX4 => Some(Autopilot::Px4),
+            _ => None,
+        };
+        if let (true, Some(autopilot)) = (rover, stock) {
+            return Ok(Heartbeat::Stock(StockStatus {
+                autopilot,
+                custom_mode: d.custom_mode,
+                armed: d
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+            }));
+        }
         match d.mavtype {
             MavType::MAV_TYPE_GCS => Ok(Heartbeat::Gcs),
             MavType::MAV_TYPE_GROUND_ROVER => Ok(Heartbeat::Vehicle(VehicleStatus::from_wire(
@@ -789,6 +900,75 @@ mod tests {
         assert_eq!(
             FlightMode::from_custom_mode(3),
             Err(ContractError::UnknownMode(3))
+        );
+    }
+
+    #[test]
+    fn stock_heartbeats_decode_in_any_mode_and_ours_stay_as_they_were() {
+        use crate::autopilot::{ardupilot_rover as ap, px4};
+        let hb = |autopilot, custom_mode, base_mode: u8| {
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode,
+                mavtype: MavType::MAV_TYPE_GROUND_ROVER,
+                autopilot,
+                base_mode: MavModeFlag::from_bits_truncate(base_mode),
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: MAVLINK_VERSION,
+            })
+        };
+        let ardu = MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA;
+        // MANUAL (0) and any other Rover mode: not an error.
+        for mode in [ap::MANUAL, 1, 3, ap::HOLD, 10, 11, ap::GUIDED] {
+            let Ok(Heartbeat::Stock(s)) = Heartbeat::decode(&hb(ardu, mode, 1 | 128)) else {
+                panic!("mode {mode}")
+            };
+            assert_eq!(
+                (s.autopilot, s.custom_mode, s.armed),
+                (Autopilot::ArdupilotRover, mode, true)
+            );
+            assert_eq!(s.following(), mode == ap::GUIDED);
+            assert_eq!(s.holding(), mode == ap::HOLD);
+        }
+        let manual = Heartbeat::decode(&hb(ardu, ap::MANUAL, 1)).unwrap();
+        let Heartbeat::Stock(m) = manual else {
+            panic!()
+        };
+        assert_eq!(m.label(), "ardupilot-rover MANUAL disarmed");
+        let offboard = px4::custom_mode(px4::MAIN_OFFBOARD, 0);
+        let loiter = px4::custom_mode(px4::MAIN_AUTO, px4::SUB_AUTO_LOITER);
+        let p = |mode| match Heartbeat::decode(&hb(MavAutopilot::MAV_AUTOPILOT_PX4, mode, 129)) {
+            Ok(Heartbeat::Stock(s)) => s,
+            other => panic!("{other:?}"),
+        };
+        assert!(p(offboard).following() && !p(offboard).holding());
+        assert!(p(loiter).holding() && !p(loiter).following());
+        assert_eq!(p(loiter).mode_name(), "AUTO.LOITER");
+        assert_eq!(
+            p(px4::custom_mode(px4::MAIN_MANUAL, 0)).mode_name(),
+            "MANUAL"
+        );
+        assert_eq!(p(px4::custom_mode(2, 0)).mode_name(), "mode 2.0");
+        // Round trips.
+        for s in [m, p(offboard), p(loiter)] {
+            for armed in [false, true] {
+                let s = StockStatus { armed, ..s };
+                assert_eq!(
+                    Heartbeat::decode(&Heartbeat::Stock(s).encode()),
+                    Ok(Heartbeat::Stock(s))
+                );
+            }
+        }
+        // Ours (MAV_AUTOPILOT_GENERIC) keep their two modes; an unknown one is still an error.
+        let ours = MavAutopilot::MAV_AUTOPILOT_GENERIC;
+        assert_eq!(
+            Heartbeat::decode(&hb(ours, ap::MANUAL, 1)),
+            Err(ContractError::UnknownMode(0))
+        );
+        assert_eq!(
+            Heartbeat::decode(&hb(ours, ap::GUIDED, 129)),
+            Ok(Heartbeat::Vehicle(VehicleStatus::formation(
+                VehicleMode::Tracking
+            )))
         );
     }
 
