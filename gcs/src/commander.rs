@@ -5,6 +5,23 @@
 //! silent, leaves alone (and reports) an operator who changes the mode afterwards, and on exit
 //! puts every vehicle in HOLD with a bounded wait for the acknowledgements.
 //!
+//! Stock followers ([`Autopilot::ArdupilotRover`], [`Autopilot::Px4`]) are commanded in their
+//! own autopilot's numbers and order:
+//! - ArduPilot Rover: GUIDED (`DO_SET_MODE` param2 15), then, once that is acknowledged, arm;
+//!   HOLD is param2 4.
+//! - PX4: setpoints must have streamed for [`PX4_PRESTREAM`] (above 2 Hz: no gap longer than
+//!   [`PX4_STREAM_GAP`]) before OFFBOARD is asked for (param1 1, param2 main mode 6), then arm;
+//!   HOLD is AUTO.LOITER (param2 4, param3 3).
+//!
+//! A stock vehicle only gets setpoints ([`Commander::setpoints`]) once it is ready (and a PX4
+//! one during its pre-stream). One that acknowledges a command ACCEPTED but whose heartbeat
+//! does not show it within [`UNCONFIRMED_AFTER`] is reported [`Phase::Unconfirmed`] and no
+//! longer commanded; one that leaves the mode by itself (a pilot takes over) is reported
+//! [`Phase::Operator`]; both get setpoints again once their heartbeat shows them armed in the
+//! mode (handed back). While the leader is lost ([`Commander::leader`]) every stock vehicle
+//! is put in HOLD ([`Phase::Held`]) and back in GUIDED / OFFBOARD when it is fresh again. Our
+//! own vehicles hold by themselves when their setpoints stop, so they get none of this.
+//!
 //! It is fed by [`crate::ground::GroundStation`] (heartbeats, COMMAND_ACKs, restarts seen by
 //! the telemetry clock going back) and hands its commands back to it, which sends them like
 //! its setpoints: framed and signed by the driver on the vehicle's own signing stream.
@@ -12,7 +29,8 @@
 //! Time: `now` is seconds on the ground station's clock. Nothing here reads a clock, so the
 //! network world runs it deterministically on virtual time.
 
-use proto::contract::{FlightMode, VehicleStatus, VEHICLE_COMPONENT_ID};
+use proto::autopilot::{ardupilot_rover, px4, Autopilot};
+use proto::contract::{FlightMode, StockStatus, VehicleStatus, VEHICLE_COMPONENT_ID};
 use proto::dialect::{MavCmd, MavModeFlag, MavResult, COMMAND_LONG_DATA};
 use proto::MavMessage;
 use serde::Serialize;
@@ -27,40 +45,79 @@ pub const RETRY_BASE: f64 = 0.5;
 /// (the station keeps trying: a link that comes back still gets its vehicle armed).
 pub const NO_ANSWER_AFTER: u32 = 5;
 
-/// One of the two commands of the handshake (and the HOLD of the exit).
+/// How long a PX4 vehicle must have received setpoints before OFFBOARD is asked for [s]: PX4
+/// refuses Offboard unless setpoints streamed for a second; 0.2 s more so that a setpoint
+/// delayed by jitter does not make the request early.
+pub const PX4_PRESTREAM: f64 = 1.2;
+
+/// The longest gap between setpoints that still counts as a stream for PX4 [s]: its 2 Hz.
+pub const PX4_STREAM_GAP: f64 = 0.5;
+
+/// A stock vehicle that acknowledged a command ACCEPTED but whose heartbeat does not show it
+/// this long after the acknowledgement (plus its retry period, the round trip) is reported
+/// [`Phase::Unconfirmed`] [s]: three of its 1 Hz heartbeats.
+pub const UNCONFIRMED_AFTER: f64 = 3.0;
+
+/// One of the commands of the handshake (and the HOLD of the exit and of a lost leader).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Order {
     /// `MAV_CMD_DO_SET_MODE` to FORMATION (custom mode 15).
     Formation,
+    /// `MAV_CMD_DO_SET_MODE` to ArduPilot Rover's GUIDED (custom mode 15).
+    Guided,
+    /// `MAV_CMD_DO_SET_MODE` to PX4's OFFBOARD (main mode 6).
+    Offboard,
     /// `MAV_CMD_COMPONENT_ARM_DISARM` 1.
     Arm,
-    /// `MAV_CMD_DO_SET_MODE` to HOLD (custom mode 4), on exit.
+    /// `MAV_CMD_DO_SET_MODE` to HOLD (custom mode 4; PX4 AUTO.LOITER), on exit and, for a
+    /// stock vehicle, while the leader is lost.
     Hold,
 }
 
 impl Order {
-    /// The COMMAND_LONG carrying it to `target`, the `confirmation` byte counting re-sends
-    /// as the command protocol asks.
+    /// The mode order that makes a vehicle of `autopilot` follow setpoints.
+    pub fn follow(autopilot: Autopilot) -> Order {
+        match autopilot {
+            Autopilot::Formation => Order::Formation,
+            Autopilot::ArdupilotRover => Order::Guided,
+            Autopilot::Px4 => Order::Offboard,
+        }
+    }
+
+    /// The COMMAND_LONG carrying it to `target`, one of ours, the `confirmation` byte
+    /// counting re-sends as the command protocol asks.
     pub fn message(self, target: u8, confirmation: u8) -> MavMessage {
+        self.command(Autopilot::Formation, target, confirmation)
+    }
+
+    /// The COMMAND_LONG carrying it to `target`, which runs `autopilot`, in that autopilot's
+    /// mode numbers.
+    pub fn command(self, autopilot: Autopilot, target: u8, confirmation: u8) -> MavMessage {
         let custom = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32;
-        let (command, param1, param2) = match self {
-            Order::Formation => (
-                MavCmd::MAV_CMD_DO_SET_MODE,
+        let mode = MavCmd::MAV_CMD_DO_SET_MODE;
+        let (command, param1, param2, param3) = match (self, autopilot) {
+            (Order::Formation, _) => (
+                mode,
                 custom,
                 FlightMode::Formation.custom_mode() as f32,
+                0.0,
             ),
-            Order::Hold => (
-                MavCmd::MAV_CMD_DO_SET_MODE,
+            (Order::Guided, _) => (mode, custom, ardupilot_rover::GUIDED as f32, 0.0),
+            (Order::Offboard, _) => (mode, custom, f32::from(px4::MAIN_OFFBOARD), 0.0),
+            (Order::Hold, Autopilot::Px4) => (
+                mode,
                 custom,
-                FlightMode::Hold.custom_mode() as f32,
+                f32::from(px4::MAIN_AUTO),
+                f32::from(px4::SUB_AUTO_LOITER),
             ),
-            Order::Arm => (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0),
+            (Order::Hold, _) => (mode, custom, FlightMode::Hold.custom_mode() as f32, 0.0),
+            (Order::Arm, _) => (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, 0.0),
         };
         MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             param1,
             param2,
-            param3: 0.0,
+            param3,
             param4: 0.0,
             param5: 0.0,
             param6: 0.0,
@@ -76,6 +133,8 @@ impl Order {
     pub fn name(self) -> &'static str {
         match self {
             Order::Formation => "mode FORMATION",
+            Order::Guided => "mode GUIDED",
+            Order::Offboard => "mode OFFBOARD",
             Order::Arm => "arm",
             Order::Hold => "mode HOLD",
         }
@@ -97,8 +156,15 @@ pub enum Phase {
     /// [`NO_ANSWER_AFTER`] tries went unanswered; still retrying.
     NoAnswer,
     /// Once ready, someone else (an operator) disarmed it or changed its mode: reported, not
-    /// undone.
+    /// undone. A stock vehicle gets no setpoints until it is back armed in the mode.
     Operator,
+    /// A stock vehicle acknowledged a command ACCEPTED but its heartbeat never showed it
+    /// within [`UNCONFIRMED_AFTER`]: reported, no longer commanded, until its heartbeat shows
+    /// it armed in the mode.
+    Unconfirmed,
+    /// A stock vehicle put in HOLD while the leader is lost; commanded back into the mode
+    /// when the leader is fresh again.
+    Held,
 }
 
 impl Phase {
@@ -111,6 +177,8 @@ impl Phase {
             Phase::Refused => "refused",
             Phase::NoAnswer => "no answer",
             Phase::Operator => "operator",
+            Phase::Unconfirmed => "unconfirmed",
+            Phase::Held => "held",
         }
     }
 }
@@ -138,19 +206,85 @@ pub struct Answer {
     pub result: &'static str,
 }
 
+/// What a vehicle's heartbeat showed: one of ours, or a stock autopilot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    /// One of ours.
+    Formation(VehicleStatus),
+    /// ArduPilot Rover or PX4.
+    Stock(StockStatus),
+}
+
+impl From<VehicleStatus> for Status {
+    fn from(s: VehicleStatus) -> Self {
+        Status::Formation(s)
+    }
+}
+
+impl From<StockStatus> for Status {
+    fn from(s: StockStatus) -> Self {
+        Status::Stock(s)
+    }
+}
+
+impl Status {
+    /// In the mode that follows setpoints (FORMATION, GUIDED, OFFBOARD).
+    pub fn following(self) -> bool {
+        match self {
+            Status::Formation(s) => s.mode == FlightMode::Formation,
+            Status::Stock(s) => s.following(),
+        }
+    }
+
+    /// In HOLD (PX4: AUTO.LOITER).
+    pub fn holding(self) -> bool {
+        match self {
+            Status::Formation(s) => s.mode == FlightMode::Hold,
+            Status::Stock(s) => s.holding(),
+        }
+    }
+
+    /// Armed.
+    pub fn armed(self) -> bool {
+        match self {
+            Status::Formation(s) => s.armed,
+            Status::Stock(s) => s.armed,
+        }
+    }
+
+    /// One word (ours) or `autopilot MODE armed|disarmed` (stock), for tables and logs.
+    pub fn label(self) -> String {
+        match self {
+            Status::Formation(s) => s.label().to_string(),
+            Status::Stock(s) => s.label(),
+        }
+    }
+}
+
 /// Something the commander wants logged.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CommandEvent {
-    /// Armed in FORMATION after this many tries.
+    /// Armed in its mode after this many tries.
     Ready(u32),
     /// A command was refused with this result.
     Refused(Order, &'static str),
     /// This many tries went unanswered.
     NoAnswer(u32),
-    /// Someone else changed its state once it was ready: not undone.
-    Operator(VehicleStatus),
+    /// Someone else changed its state once it was ready: not undone (a stock vehicle gets no
+    /// setpoints until it is handed back).
+    Operator(Status),
     /// Back armed in FORMATION after an operator's change (by the operator's hand).
     Rejoined,
+    /// A stock vehicle is back armed in its mode after a pilot's takeover or an unconfirmed
+    /// command (by someone else's hand): commanded again.
+    HandedBack,
+    /// A stock vehicle acknowledged this command ACCEPTED but its heartbeat did not show it
+    /// within [`UNCONFIRMED_AFTER`]: no longer commanded.
+    Unconfirmed(Order),
+    /// A stock vehicle is put in HOLD: the leader is lost.
+    Held,
+    /// A stock vehicle is commanded back into its mode: the leader is fresh again.
+    Resumed,
     /// The exit's HOLD: acknowledged, refused or unanswered.
     Exit(ExitResult),
 }
@@ -158,6 +292,8 @@ pub enum CommandEvent {
 /// The handshake state of one vehicle.
 #[derive(Debug, Clone, Serialize)]
 pub struct VehicleCommand {
+    /// The autopilot it runs.
+    pub autopilot: Autopilot,
     /// Where it stands.
     pub phase: Phase,
     /// Tries in this session (each sends the commands not yet done).
@@ -176,17 +312,27 @@ pub struct VehicleCommand {
     pub retry: f64,
     #[serde(skip)]
     accepted: [bool; 2],
+    /// When each was acknowledged ACCEPTED (stock vehicles: the unconfirmed timeout).
+    #[serde(skip)]
+    accepted_at: [Option<f64>; 2],
     #[serde(skip)]
     answered: bool,
     #[serde(skip)]
-    status: Option<VehicleStatus>,
+    status: Option<Status>,
     #[serde(skip)]
     next_try: Option<f64>,
+    /// PX4: when the current unbroken stream of setpoints began, and the last one.
+    #[serde(skip)]
+    stream: Option<(f64, f64)>,
+    /// Held: the HOLD was acknowledged ACCEPTED.
+    #[serde(skip)]
+    hold_accepted: bool,
 }
 
 impl VehicleCommand {
-    fn new(retry: f64) -> Self {
+    fn new(retry: f64, autopilot: Autopilot) -> Self {
         Self {
+            autopilot,
             phase: Phase::Waiting,
             attempts: 0,
             sent: 0,
@@ -196,25 +342,88 @@ impl VehicleCommand {
             exit_attempts: 0,
             retry,
             accepted: [false; 2],
+            accepted_at: [None; 2],
             answered: false,
             status: None,
             next_try: None,
+            stream: None,
+            hold_accepted: false,
         }
+    }
+
+    fn stock(&self) -> bool {
+        self.autopilot != Autopilot::Formation
     }
 
     fn start_session(&mut self, now: f64) {
         self.sessions += 1;
         self.attempts = 0;
         self.accepted = [false; 2];
+        self.accepted_at = [None; 2];
         self.answered = false;
         self.phase = Phase::Commanding;
         self.next_try = Some(now);
     }
 
-    /// What the heartbeat shows of each command's effect: [mode FORMATION, armed].
+    /// What the heartbeat shows of each command's effect: [in its mode, armed].
     fn confirmed(&self) -> [bool; 2] {
         self.status
-            .map_or([false; 2], |s| [s.mode == FlightMode::Formation, s.armed])
+            .map_or([false; 2], |s| [s.following(), s.armed()])
+    }
+
+    /// PX4: setpoints have streamed long enough at `now` for OFFBOARD to be asked for.
+    fn streamed(&self, now: f64) -> bool {
+        self.stream.is_some_and(|(since, last)| {
+            now - last <= PX4_STREAM_GAP && now - since >= PX4_PRESTREAM
+        })
+    }
+
+    /// A stock vehicle's next try at `now`: the mode until it is acknowledged, then the arm
+    /// until it is (what the heartbeat then fails to show is [`Phase::Unconfirmed`]); a PX4
+    /// vehicle's mode only once it streamed long enough. Returns the orders to send, or None
+    /// (and schedules the next look) when it must wait for the stream.
+    fn stock_orders(&mut self, now: f64) -> Option<Vec<Order>> {
+        let mut orders = Vec::new();
+        if !self.accepted[0] {
+            if self.autopilot == Autopilot::Px4 && !self.streamed(now) {
+                let at = self.stream.map_or(now + self.retry, |(since, _)| {
+                    (since + PX4_PRESTREAM).max(now + 0.02)
+                });
+                self.next_try = Some(at);
+                return None;
+            }
+            orders.push(Order::follow(self.autopilot));
+        }
+        if self.accepted[0] && !self.accepted[1] {
+            orders.push(Order::Arm);
+        }
+        Some(orders)
+    }
+
+    /// When the first accepted command the heartbeat has not shown yet becomes unconfirmed.
+    fn unconfirmed_deadline(&self) -> Option<f64> {
+        let confirmed = self.confirmed();
+        (0..2)
+            .filter(|&i| !confirmed[i])
+            .filter_map(|i| self.accepted_at[i])
+            .map(|at| at + UNCONFIRMED_AFTER + self.retry)
+            .reduce(f64::min)
+    }
+
+    /// A stock vehicle whose accepted command the heartbeat has not shown for too long.
+    fn unconfirmed(&self, now: f64) -> Option<Order> {
+        let confirmed = self.confirmed();
+        (0..2).find_map(|i| {
+            let late =
+                self.accepted_at[i].is_some_and(|at| now - at >= UNCONFIRMED_AFTER + self.retry);
+            (late && !confirmed[i]).then(|| {
+                if i == 0 {
+                    Order::follow(self.autopilot)
+                } else {
+                    Order::Arm
+                }
+            })
+        })
     }
 
     /// Ready once both commands were accepted and the heartbeat shows their effect.
@@ -256,15 +465,97 @@ pub struct Commander {
 }
 
 impl Commander {
-    /// A commander for `vehicles`: (system id, configured one-way delay to it [s]).
+    /// A commander for `vehicles`, all of them ours: (system id, configured one-way delay to
+    /// it [s]).
     pub fn new(vehicles: impl IntoIterator<Item = (u8, f64)>) -> Self {
+        Self::with_autopilots(
+            vehicles
+                .into_iter()
+                .map(|(id, delay)| (id, delay, Autopilot::Formation)),
+        )
+    }
+
+    /// A commander for `vehicles`: (system id, configured one-way delay to it [s], the
+    /// autopilot it runs).
+    pub fn with_autopilots(vehicles: impl IntoIterator<Item = (u8, f64, Autopilot)>) -> Self {
         Self {
             vehicles: vehicles
                 .into_iter()
-                .map(|(id, delay)| (id, VehicleCommand::new(RETRY_BASE + 2.0 * delay.max(0.0))))
+                .map(|(id, delay, autopilot)| {
+                    let retry = RETRY_BASE + 2.0 * delay.max(0.0);
+                    (id, VehicleCommand::new(retry, autopilot))
+                })
                 .collect(),
             exit_deadline: None,
             events: Vec::new(),
+        }
+    }
+
+    /// Whether vehicle `id` is to get setpoints now. Ours always (they hold by themselves
+    /// when they should not move); a stock vehicle once ready, and a PX4 one also while its
+    /// handshake runs (the stream OFFBOARD needs) and while a pilot has it (PX4 ignores
+    /// setpoints outside Offboard, and refuses to be put back in Offboard without them).
+    pub fn setpoints(&self, id: u8) -> bool {
+        let Some(v) = self.vehicles.get(&id) else {
+            return false;
+        };
+        if self.exit_deadline.is_some() {
+            return !v.stock();
+        }
+        match (v.autopilot, v.phase) {
+            (Autopilot::Formation, _) => true,
+            (_, Phase::Ready) => true,
+            (Autopilot::Px4, Phase::Commanding | Phase::NoAnswer | Phase::Operator) => true,
+            _ => false,
+        }
+    }
+
+    /// A setpoint was sent to `id` at `now` (PX4: the stream OFFBOARD waits for).
+    pub fn on_setpoint(&mut self, now: f64, id: u8) {
+        let Some(v) = self.vehicles.get_mut(&id) else {
+            return;
+        };
+        if v.autopilot != Autopilot::Px4 {
+            return;
+        }
+        let since = match v.stream {
+            Some((since, last)) if now - last <= PX4_STREAM_GAP => since,
+            _ => now,
+        };
+        v.stream = Some((since, now));
+    }
+
+    /// The leader became fresh (`true`) or lost/stale (`false`) at `now`: stock vehicles are
+    /// put in HOLD while it is lost, and back in their mode when it is fresh again.
+    pub fn leader(&mut self, now: f64, fresh: bool) {
+        if self.exit_deadline.is_some() {
+            return;
+        }
+        for (&id, v) in &mut self.vehicles {
+            if !v.stock() {
+                continue;
+            }
+            match (fresh, v.phase) {
+                (false, Phase::Ready | Phase::Commanding | Phase::NoAnswer) => {
+                    v.phase = Phase::Held;
+                    v.attempts = 0;
+                    v.hold_accepted = false;
+                    v.stream = None;
+                    v.next_try = Some(now);
+                    self.events.push((now, id, CommandEvent::Held));
+                }
+                (true, Phase::Held) => {
+                    let armed = v.confirmed()[1];
+                    let sessions = v.sessions;
+                    v.start_session(now);
+                    v.sessions = sessions;
+                    if armed {
+                        v.accepted[1] = true;
+                    }
+                    self.events.push((now, id, CommandEvent::Resumed));
+                }
+                _ => {}
+            }
         }
     }
 
@@ -278,37 +569,51 @@ impl Commander {
         std::mem::take(&mut self.events)
     }
 
-    /// True when no vehicle is still being commanded: each is ready, refused, or in an
-    /// operator's hands. A silent vehicle is not settled (it may still answer).
+    /// True when no vehicle is still being commanded: each is ready, refused, unconfirmed,
+    /// held for the leader, or in an operator's hands. A silent vehicle is not settled (it
+    /// may still answer).
     pub fn settled(&self) -> bool {
-        self.vehicles
-            .values()
-            .all(|v| matches!(v.phase, Phase::Ready | Phase::Refused | Phase::Operator))
+        self.vehicles.values().all(|v| {
+            matches!(
+                v.phase,
+                Phase::Ready | Phase::Refused | Phase::Operator | Phase::Unconfirmed | Phase::Held
+            )
+        })
     }
 
     /// A heartbeat from `id` with `status` at `now`. The first one starts its session; one
     /// that already shows it armed in FORMATION (a ground station that restarted while the
     /// fleet ran) needs no command.
-    pub fn on_heartbeat(&mut self, now: f64, id: u8, status: VehicleStatus) {
+    pub fn on_heartbeat(&mut self, now: f64, id: u8, status: impl Into<Status>) {
+        let status = status.into();
         let Some(v) = self.vehicles.get_mut(&id) else {
             return;
         };
         v.status = Some(status);
         if v.phase == Phase::Waiting && self.exit_deadline.is_none() {
             v.start_session(now);
-            if v.confirmed() == [true; 2] {
+            let c = v.confirmed();
+            if c == [true; 2] {
                 v.accepted = [true; 2];
+            } else if v.stock() && c[1] {
+                // Already armed (a pilot armed it): only the mode to ask for.
+                v.accepted[1] = true;
             }
         }
-        let formed = status.armed && status.mode == FlightMode::Formation;
+        let formed = status.armed() && status.following();
         let event = match v.phase {
             Phase::Ready if !formed && self.exit_deadline.is_none() => {
                 v.phase = Phase::Operator;
                 Some(CommandEvent::Operator(status))
             }
-            Phase::Operator if formed => {
+            Phase::Operator | Phase::Unconfirmed if formed => {
                 v.phase = Phase::Ready;
-                Some(CommandEvent::Rejoined)
+                v.next_try = None;
+                Some(if v.stock() {
+                    CommandEvent::HandedBack
+                } else {
+                    CommandEvent::Rejoined
+                })
             }
             _ => v.check_ready(),
         };
@@ -333,9 +638,10 @@ impl Commander {
         let Some(v) = self.vehicles.get_mut(&id) else {
             return;
         };
-        let order = match (command, self.exit_deadline.is_some()) {
+        let holding = self.exit_deadline.is_some() || v.phase == Phase::Held;
+        let order = match (command, holding) {
             (MavCmd::MAV_CMD_DO_SET_MODE, true) => Order::Hold,
-            (MavCmd::MAV_CMD_DO_SET_MODE, false) => Order::Formation,
+            (MavCmd::MAV_CMD_DO_SET_MODE, false) => Order::follow(v.autopilot),
             (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, false) => Order::Arm,
             _ => return,
         };
@@ -348,7 +654,17 @@ impl Commander {
             result: result_name(result),
         });
         let accepted = result == MavResult::MAV_RESULT_ACCEPTED;
-        let event = if order == Order::Hold {
+        let event = if order == Order::Hold && self.exit_deadline.is_none() {
+            // The HOLD of a lost leader: a refusal is reported, the vehicle stays held (it
+            // gets no setpoints either way).
+            v.hold_accepted |= accepted;
+            if accepted {
+                v.next_try = None;
+                None
+            } else {
+                Some(CommandEvent::Refused(order, result_name(result)))
+            }
+        } else if order == Order::Hold {
             match v.exit {
                 Some(ExitResult::Pending) => {
                     let r = if accepted {
@@ -364,7 +680,15 @@ impl Commander {
         } else if !matches!(v.phase, Phase::Commanding | Phase::NoAnswer) {
             None
         } else if accepted {
-            v.accepted[(order == Order::Arm) as usize] = true;
+            let i = (order == Order::Arm) as usize;
+            if v.stock() && !v.accepted[i] {
+                v.accepted_at[i] = Some(now);
+                if i == 0 {
+                    // The arm follows at once.
+                    v.next_try = Some(now);
+                }
+            }
+            v.accepted[i] = true;
             v.check_ready()
         } else {
             v.phase = Phase::Refused;
@@ -398,23 +722,65 @@ impl Commander {
                 if v.exit == Some(ExitResult::Pending) {
                     let confirmation = u8::try_from(v.exit_attempts).unwrap_or(u8::MAX);
                     v.exit_attempts += 1;
-                    out.push((id, Order::Hold.message(id, confirmation)));
+                    out.push((id, Order::Hold.command(v.autopilot, id, confirmation)));
                     v.sent += 1;
                 } else {
                     v.next_try = None;
                 }
                 continue;
             }
-            let confirmation = u8::try_from(v.attempts).unwrap_or(u8::MAX);
-            v.attempts += 1;
-            // Each command until accepted and seen in the heartbeat: an ACK can be lost, a
-            // heartbeat tells the truth.
-            let confirmed = v.confirmed();
-            for (i, order) in [Order::Formation, Order::Arm].into_iter().enumerate() {
-                if !(v.accepted[i] && confirmed[i]) {
-                    out.push((id, order.message(id, confirmation)));
+            if v.phase == Phase::Held {
+                // Until the HOLD is acknowledged or the heartbeat shows it.
+                if v.hold_accepted || v.status.is_some_and(Status::holding) {
+                    v.next_try = None;
+                } else {
+                    let confirmation = u8::try_from(v.attempts).unwrap_or(u8::MAX);
+                    v.attempts += 1;
+                    out.push((id, Order::Hold.command(v.autopilot, id, confirmation)));
                     v.sent += 1;
                 }
+                continue;
+            }
+            if !matches!(v.phase, Phase::Commanding | Phase::NoAnswer) {
+                v.next_try = None;
+                continue;
+            }
+            if v.stock() {
+                if let Some(order) = v.unconfirmed(now) {
+                    v.phase = Phase::Unconfirmed;
+                    v.next_try = None;
+                    self.events
+                        .push((now, id, CommandEvent::Unconfirmed(order)));
+                    continue;
+                }
+            }
+            let orders = if v.stock() {
+                match v.stock_orders(now) {
+                    Some(o) => o,
+                    None => continue,
+                }
+            } else {
+                // Each command until accepted and seen in the heartbeat: an ACK can be lost,
+                // a heartbeat tells the truth.
+                let confirmed = v.confirmed();
+                [Order::Formation, Order::Arm]
+                    .into_iter()
+                    .enumerate()
+                    .filter(|&(i, _)| !(v.accepted[i] && confirmed[i]))
+                    .map(|(_, o)| o)
+                    .collect()
+            };
+            if let Some(d) = v.unconfirmed_deadline() {
+                v.next_try = v.next_try.map(|t| t.min(d));
+            }
+            if orders.is_empty() {
+                continue;
+            }
+            let confirmation = u8::try_from(v.attempts).unwrap_or(u8::MAX);
+            v.attempts += 1;
+            for order in orders {
+                out.push((id, order.command(v.autopilot, id, confirmation)));
+                v.sent += 1;
             }
             if v.attempts == NO_ANSWER_AFTER && !v.answered {
                 v.phase = Phase::NoAnswer;
@@ -444,6 +810,11 @@ impl Commander {
         }
         self.exit_deadline = Some(now + self.exit_wait());
         for v in self.vehicles.values_mut() {
+            if v.stock() && v.phase == Phase::Operator {
+                // A pilot drives it: a HOLD now would take it from their hands.
+                v.next_try = None;
+                continue;
+            }
             v.exit = Some(ExitResult::Pending);
             v.next_try = Some(now);
         }
@@ -576,7 +947,7 @@ mod tests {
         assert!(c.settled());
         assert!(c
             .take_events()
-            .contains(&(t + 1.0, 2, CommandEvent::Operator(hold))));
+            .contains(&(t + 1.0, 2, CommandEvent::Operator(hold.into()))));
         // A failsafe hold in FORMATION is not an operator's doing.
         c.on_heartbeat(t + 11.0, 2, VehicleStatus::formation(VehicleMode::Holding));
         assert_eq!(c.vehicles()[&2].phase, Phase::Ready);
@@ -633,5 +1004,240 @@ mod tests {
             VehicleStatus::new(FlightMode::Hold, true, VehicleMode::Holding),
         );
         assert_eq!(c.vehicles()[&1].phase, Phase::Ready);
+    }
+
+    fn stock(autopilot: Autopilot, mode: u32, armed: bool) -> StockStatus {
+        StockStatus {
+            autopilot,
+            custom_mode: mode,
+            armed,
+        }
+    }
+
+    const AP: Autopilot = Autopilot::ArdupilotRover;
+    const GUIDED: u32 = ardupilot_rover::GUIDED;
+    const AP_HOLD: u32 = ardupilot_rover::HOLD;
+
+    fn fleet() -> Commander {
+        // 1 ours, 2 and 3 ArduPilot Rover, 4 PX4; 0.4 s links (retry 1.3 s).
+        Commander::with_autopilots([
+            (1, 0.4, Autopilot::Formation),
+            (2, 0.4, AP),
+            (3, 0.4, AP),
+            (4, 0.4, Autopilot::Px4),
+        ])
+    }
+
+    /// Brings ArduPilot vehicle `id` to ready at `t`.
+    fn ready_ardupilot(c: &mut Commander, t: f64, id: u8) {
+        c.on_heartbeat(t, id, stock(AP, AP_HOLD, false));
+        c.poll(t);
+        c.on_ack(t, id, MODE, OK);
+        c.poll(t);
+        c.on_ack(t, id, ARM, OK);
+        c.on_heartbeat(t, id, stock(AP, GUIDED, true));
+        assert_eq!(c.vehicles()[&id].phase, Phase::Ready);
+    }
+
+    #[test]
+    fn ardupilot_is_put_in_guided_then_armed_and_gets_setpoints_only_when_ready() {
+        let mut c = fleet();
+        c.on_heartbeat(0.0, 1, DISARMED_HOLD);
+        c.on_heartbeat(0.0, 2, stock(AP, AP_HOLD, false));
+        // Ours: both at once, as before; ArduPilot: GUIDED (15) alone first.
+        assert_eq!(
+            orders(&c.poll(0.0)),
+            vec![
+                (1, MODE, 1.0, 15.0, 0),
+                (1, ARM, 1.0, 0.0, 0),
+                (2, MODE, 1.0, 15.0, 0)
+            ]
+        );
+        assert!(c.setpoints(1), "ours always get setpoints");
+        assert!(!c.setpoints(2), "not before it is ready");
+        // The ACK sends the arm at once.
+        c.on_ack(0.3, 2, MODE, OK);
+        assert_eq!(c.next_deadline(), 0.3);
+        assert_eq!(orders(&c.poll(0.3)), vec![(2, ARM, 1.0, 0.0, 1)]);
+        c.on_ack(0.6, 2, ARM, OK);
+        assert_eq!(
+            c.vehicles()[&2].phase,
+            Phase::Commanding,
+            "not yet in the heartbeat"
+        );
+        c.on_heartbeat(1.0, 2, stock(AP, GUIDED, true));
+        assert_eq!(c.vehicles()[&2].phase, Phase::Ready);
+        assert!(c.setpoints(2));
+        assert!(c.take_events().contains(&(1.0, 2, CommandEvent::Ready(2))));
+        // Exit: HOLD is mode 4 for ArduPilot too.
+        c.begin_exit(5.0);
+        assert!(orders(&c.poll(5.0)).contains(&(2, MODE, 1.0, 4.0, 0)));
+        assert!(!c.setpoints(2), "no stock setpoints once the exit began");
+    }
+
+    #[test]
+    fn px4_streams_a_second_before_offboard_then_arms_and_holds_in_auto_loiter() {
+        let mut c = Commander::with_autopilots([(4, 0.4, Autopilot::Px4)]);
+        c.on_heartbeat(
+            0.0,
+            4,
+            stock(Autopilot::Px4, px4::custom_mode(px4::MAIN_MANUAL, 0), false),
+        );
+        assert!(c.setpoints(4), "the pre-stream");
+        assert!(c.poll(0.0).is_empty(), "no OFFBOARD before the stream");
+        // Setpoints at 50 Hz from t = 0.1; one gap of 0.6 s (below 2 Hz) at t = 0.5 restarts it.
+        let mut t = 0.1;
+        let mut sent_at = None;
+        while t < 3.0 {
+            if !(0.5..1.1).contains(&t) {
+                c.on_setpoint(t, 4);
+            }
+            for (id, m) in c.poll(t) {
+                assert_eq!(id, 4);
+                if let MavMessage::COMMAND_LONG(d) = m {
+                    if d.command == MODE && sent_at.is_none() {
+                        assert_eq!((d.param1, d.param2, d.param3), (1.0, 6.0, 0.0));
+                        sent_at = Some(t);
+                    }
+                }
+            }
+            t += 0.02;
+        }
+        // The stream restarted at 1.1 s: OFFBOARD at 1.1 + 1.2 s, not at 0.1 + 1.2 s.
+        let at = sent_at.expect("OFFBOARD was asked for");
+        assert!((at - 2.3).abs() < 0.03, "OFFBOARD at {at}");
+        c.on_ack(at + 0.8, 4, MODE, OK);
+        assert_eq!(orders(&c.poll(at + 0.8)), vec![(4, ARM, 1.0, 0.0, 1)]);
+        c.on_ack(at + 1.6, 4, ARM, OK);
+        c.on_heartbeat(
+            at + 1.7,
+            4,
+            stock(Autopilot::Px4, px4::custom_mode(6, 0), true),
+        );
+        assert_eq!(c.vehicles()[&4].phase, Phase::Ready);
+        c.begin_exit(10.0);
+        assert_eq!(orders(&c.poll(10.0)), vec![(4, MODE, 1.0, 4.0, 0)]);
+        let hold = match &c.poll(11.3)[..] {
+            [(_, MavMessage::COMMAND_LONG(d))] => d.param3,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(hold, 3.0, "AUTO.LOITER: main 4, sub 3");
+    }
+
+    #[test]
+    fn a_stock_refusal_is_reported_and_the_others_go_on() {
+        let mut c = fleet();
+        c.on_heartbeat(0.0, 2, stock(AP, AP_HOLD, false));
+        c.on_heartbeat(0.0, 3, stock(AP, AP_HOLD, false));
+        c.poll(0.0);
+        c.on_ack(0.1, 2, MODE, OK);
+        c.on_ack(0.1, 3, MODE, OK);
+        c.poll(0.1);
+        c.on_ack(0.2, 2, ARM, DENIED);
+        c.on_ack(0.2, 3, ARM, OK);
+        c.on_heartbeat(1.0, 2, stock(AP, GUIDED, false));
+        c.on_heartbeat(1.0, 3, stock(AP, GUIDED, true));
+        assert_eq!(c.vehicles()[&2].phase, Phase::Refused);
+        assert_eq!(c.vehicles()[&3].phase, Phase::Ready);
+        assert!(!c.setpoints(2) && c.setpoints(3));
+        assert!(c
+            .take_events()
+            .contains(&(0.2, 2, CommandEvent::Refused(Order::Arm, "DENIED"))));
+        assert!(c.poll(20.0).iter().all(|(id, _)| *id != 2), "not retried");
+    }
+
+    #[test]
+    fn acknowledged_but_never_shown_is_unconfirmed_until_the_heartbeat_shows_it() {
+        let mut c = fleet();
+        c.on_heartbeat(0.0, 2, stock(AP, AP_HOLD, false));
+        c.poll(0.0);
+        c.on_ack(0.1, 2, MODE, OK);
+        // The heartbeat keeps saying HOLD: given up 3 s + the retry period after the ACK.
+        let mut t = 0.1;
+        while t < 6.0 {
+            c.on_heartbeat(t, 2, stock(AP, AP_HOLD, false));
+            for (_, m) in c.poll(t) {
+                if let MavMessage::COMMAND_LONG(d) = m {
+                    if d.command == ARM {
+                        c.on_ack(t, 2, ARM, OK);
+                    }
+                }
+            }
+            t += 0.1;
+        }
+        let v = &c.vehicles()[&2];
+        assert_eq!(v.phase, Phase::Unconfirmed, "{v:?}");
+        assert!(!c.setpoints(2));
+        let events = c.take_events();
+        let at = events
+            .iter()
+            .find_map(|e| (e.2 == CommandEvent::Unconfirmed(Order::Guided)).then_some(e.0))
+            .expect("reported");
+        assert!((4.4..4.6).contains(&at), "reported at {at}");
+        assert!(c.poll(30.0).is_empty(), "no longer commanded");
+        // Someone puts it in GUIDED and arms it: handed back.
+        c.on_heartbeat(31.0, 2, stock(AP, GUIDED, true));
+        assert_eq!(c.vehicles()[&2].phase, Phase::Ready);
+        assert!(c.setpoints(2));
+        assert_eq!(c.take_events(), vec![(31.0, 2, CommandEvent::HandedBack)]);
+    }
+
+    #[test]
+    fn a_pilot_takeover_stops_the_setpoints_until_it_is_handed_back() {
+        let mut c = fleet();
+        ready_ardupilot(&mut c, 0.0, 2);
+        c.take_events();
+        let manual = stock(AP, ardupilot_rover::MANUAL, true);
+        c.on_heartbeat(5.0, 2, manual);
+        assert_eq!(c.vehicles()[&2].phase, Phase::Operator);
+        assert!(!c.setpoints(2));
+        assert!(c.poll(10.0).is_empty(), "not fought");
+        c.on_heartbeat(12.0, 2, stock(AP, GUIDED, true));
+        assert!(c.setpoints(2));
+        assert_eq!(
+            c.take_events(),
+            vec![
+                (5.0, 2, CommandEvent::Operator(manual.into())),
+                (12.0, 2, CommandEvent::HandedBack)
+            ]
+        );
+        // A pilot who has it at the exit keeps it: no HOLD for them.
+        c.on_heartbeat(13.0, 2, manual);
+        c.begin_exit(14.0);
+        assert!(c.poll(14.0).iter().all(|(id, _)| *id != 2));
+        assert_eq!(c.vehicles()[&2].exit, None);
+    }
+
+    #[test]
+    fn a_lost_leader_holds_stock_vehicles_and_a_fresh_one_resumes_them() {
+        let mut c = fleet();
+        c.on_heartbeat(0.0, 1, VehicleStatus::formation(VehicleMode::Tracking));
+        ready_ardupilot(&mut c, 0.0, 2);
+        c.take_events();
+        c.leader(3.0, false);
+        assert_eq!(c.vehicles()[&2].phase, Phase::Held);
+        assert!(!c.setpoints(2));
+        assert!(c.setpoints(1), "ours coast and hold by themselves");
+        assert_eq!(orders(&c.poll(3.0)), vec![(2, MODE, 1.0, 4.0, 0)]);
+        // The HOLD shown by the heartbeat is not a takeover.
+        c.on_heartbeat(3.5, 2, stock(AP, AP_HOLD, true));
+        assert_eq!(c.vehicles()[&2].phase, Phase::Held);
+        c.on_ack(3.6, 2, MODE, OK);
+        assert!(c.poll(10.0).is_empty(), "held: nothing more to send");
+        c.leader(11.0, true);
+        // Still armed: GUIDED only.
+        assert_eq!(orders(&c.poll(11.0)), vec![(2, MODE, 1.0, 15.0, 0)]);
+        c.on_ack(11.2, 2, MODE, OK);
+        c.on_heartbeat(11.5, 2, stock(AP, GUIDED, true));
+        assert_eq!(c.vehicles()[&2].phase, Phase::Ready);
+        let events: Vec<_> = c.take_events().into_iter().map(|e| e.2).collect();
+        assert_eq!(
+            events,
+            vec![
+                CommandEvent::Held,
+                CommandEvent::Resumed,
+                CommandEvent::Ready(1)
+            ]
+        );
     }
 }

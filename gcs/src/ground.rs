@@ -16,9 +16,11 @@ use crate::metrics::{FollowerRow, Measure, Summary, Trace, TraceRow};
 use crate::predictor::PredictorKind;
 use crate::ring::Ring;
 use crate::station::FormationManager;
+use crate::stock::{OwnState, StockEncoder};
 use nalgebra::{Vector2, Vector4};
+use proto::autopilot::Autopilot;
 use proto::contract::{
-    telemetry_time_ms, timesync_request, timesync_rtt, Heartbeat, TargetSetpoint,
+    telemetry_time_ms, timesync_request, timesync_rtt, Heartbeat, StockStatus, TargetSetpoint,
     TelemetryAssembler, VehicleStatus, VehicleTelemetry, GCS_COMPONENT_ID, HEARTBEAT_RATE_HZ,
 };
 use proto::frame::RawFrame;
@@ -163,6 +165,8 @@ pub struct VehicleEntry {
     pub last_heartbeat: Option<f64>,
     /// Mode, arming and controller state its last heartbeat reported.
     pub status: Option<VehicleStatus>,
+    /// A stock autopilot's mode and arming, as its last heartbeat reported.
+    pub stock: Option<StockStatus>,
     /// Newest complete telemetry and when it arrived.
     pub telemetry: Option<(f64, VehicleTelemetry)>,
     /// Latest measured round-trip delay [s] (TIMESYNC).
@@ -217,6 +221,7 @@ impl VehicleEntry {
             role,
             last_heartbeat: None,
             status: None,
+            stock: None,
             telemetry: None,
             rtt: None,
             rtt_sum: 0.0,
@@ -269,6 +274,8 @@ pub enum StationEvent {
     LeaderFresh,
     /// The command handshake with a vehicle moved on ([`crate::commander`]).
     Command(u8, CommandEvent),
+    /// A stock vehicle reported a new mode or arming.
+    StockMode(u8, StockStatus),
 }
 
 /// A message to send and who it is for (0 = everyone).
@@ -313,6 +320,8 @@ pub struct GroundStation {
     load: LoopLoad,
     /// Arms the vehicles and puts them in FORMATION, and in HOLD on exit.
     commander: Commander,
+    /// Stock followers' setpoint encoders by system id ([`crate::stock`]).
+    stock: BTreeMap<u8, StockEncoder>,
 }
 
 /// How well the ground station keeps up: how late its formation ticks ran against their
@@ -437,14 +446,24 @@ impl GroundStation {
             verifier: None,
             leader_fresh: true,
             load: LoopLoad::default(),
-            commander: Commander::new(scenario.robots().map(|r| {
+            commander: Commander::with_autopilots(scenario.robots().map(|r| {
                 let delay = if r.system_id == scenario.leader.system_id {
                     0.0
                 } else {
                     scenario.delay
                 };
-                (r.system_id, delay)
+                (
+                    r.system_id,
+                    delay,
+                    follower_autopilot(scenario, r.system_id),
+                )
             })),
+            stock: scenario
+                .followers
+                .iter()
+                .filter(|f| f.autopilot != Autopilot::Formation)
+                .map(|f| (f.robot.system_id, StockEncoder::default()))
+                .collect(),
             scenario: scenario.clone(),
         }
     }
@@ -638,15 +657,26 @@ impl GroundStation {
         }
         match msg {
             MavMessage::HEARTBEAT(_) => {
-                if let Ok(Heartbeat::Vehicle(status)) = Heartbeat::decode(msg) {
-                    if entry.status != Some(status) {
-                        self.events.push((now, StationEvent::Mode(sysid, status)));
+                match Heartbeat::decode(msg) {
+                    Ok(Heartbeat::Vehicle(status)) => {
+                        if entry.status != Some(status) {
+                            self.events.push((now, StationEvent::Mode(sysid, status)));
+                        }
+                        entry.status = Some(status);
+                        self.commander.on_heartbeat(now, sysid, status);
                     }
-                    entry.status = Some(status);
-                    self.commander.on_heartbeat(now, sysid, status);
-                    for (at, id, e) in self.commander.take_events() {
-                        self.events.push((at, StationEvent::Command(id, e)));
+                    Ok(Heartbeat::Stock(status)) => {
+                        if entry.stock != Some(status) {
+                            self.events
+                                .push((now, StationEvent::StockMode(sysid, status)));
+                        }
+                        entry.stock = Some(status);
+                        self.commander.on_heartbeat(now, sysid, status);
                     }
+                    _ => {}
+                }
+                for (at, id, e) in self.commander.take_events() {
+                    self.events.push((at, StationEvent::Command(id, e)));
                 }
                 match entry.state {
                     LinkState::Waiting => self.events.push((now, StationEvent::Joined(sysid))),
@@ -799,6 +829,9 @@ impl GroundStation {
         let leader_ok = leader.state == LinkState::Up && fresh;
         if leader_ok != self.leader_fresh && t >= 0.0 {
             self.leader_fresh = leader_ok;
+            // Stock followers are put in HOLD while it is lost, and back when it is fresh.
+            self.commander.leader(now, leader_ok);
+            self.take_command_events();
             self.events.push((
                 now,
                 if leader_ok {
@@ -853,15 +886,23 @@ impl GroundStation {
         }
         let zeta0 = self.scenario.leader_zeta0();
         let delay = self.formation.delay();
-        for (i, &id) in self.follower_ids.iter().enumerate() {
-            if let Some(m) = &mut self.measured {
+        for i in 0..self.follower_ids.len() {
+            let id = self.follower_ids[i];
+            let measured = self.measured.as_mut().map(|m| {
                 // The horizon measured for this follower ([`crate::delay`]).
                 let h = m.horizon(id);
                 let prediction = if t < 0.0 { zeta0 } else { m.predict(h) };
                 if i == 0 {
                     m.sent(now + h, prediction);
                 }
+                (h, prediction)
+            });
+            if let Some((h, prediction)) = measured {
                 let target = prediction + self.formation.offset(i, t + h);
+                if let Some(o) = self.stock_setpoint(i, id, now, now + h, target) {
+                    out.extend(o);
+                    continue;
+                }
                 out.push(setpoint(id, now + h, target));
                 continue;
             }
@@ -870,8 +911,62 @@ impl GroundStation {
             } else {
                 self.formation.follower_target(i, t)
             };
+            if let Some(o) = self.stock_setpoint(i, id, now, now + delay, target) {
+                out.extend(o);
+                continue;
+            }
             out.push(setpoint(id, now + delay, target));
         }
+    }
+
+    /// A stock follower's setpoint ([`crate::stock`]) for `target` landing at `landing`, if
+    /// the commander lets it have one now: `Some(None)` when it is to get nothing. `None`
+    /// for ours (they get the [`TargetSetpoint`]).
+    fn stock_setpoint(
+        &mut self,
+        i: usize,
+        id: u8,
+        now: f64,
+        landing: f64,
+        target: Vector4<f64>,
+    ) -> Option<Option<Outgoing>> {
+        let autopilot = self.scenario.followers[i].autopilot;
+        if autopilot == Autopilot::Formation {
+            return None;
+        }
+        if !self.commander.setpoints(id) {
+            return Some(None);
+        }
+        let own = self.stock_own_state(id);
+        let home = self.scenario.home;
+        let message = self.stock.get_mut(&id)?.encode(
+            autopilot,
+            id,
+            now,
+            landing,
+            target,
+            own.as_ref(),
+            &home,
+        )?;
+        self.commander.on_setpoint(now, id);
+        Some(Some(Outgoing {
+            target_system: id,
+            message,
+        }))
+    }
+
+    /// A stock follower's own latest state, with the station time it was sampled at, for the
+    /// ArduPilot correction ([`crate::stock::ardupilot_velocity`]). Read from the telemetry
+    /// the station assembled for it, the sample dated its arrival less the configured
+    /// one-way delay. (The standard-telemetry intake of stock vehicles fills it from
+    /// GLOBAL_POSITION_INT instead.)
+    fn stock_own_state(&self, id: u8) -> Option<OwnState> {
+        let (rx, tel) = self.vehicles.get(&id)?.telemetry?;
+        Some(OwnState {
+            time: rx - self.formation.delay(),
+            position: Vector2::new(tel.position[0], tel.position[1]),
+            velocity: Vector2::new(tel.velocity[0], tel.velocity[1]),
+        })
     }
 
     /// Measures the sample at scenario time `t` from the telemetry at hand and adds it to
@@ -951,6 +1046,15 @@ impl GroundStation {
     pub fn measured(&self) -> Option<&crate::delay::MeasuredHorizons> {
         self.measured.as_ref()
     }
+}
+
+/// The autopilot the follower with system id `id` runs (the leader and unknown ids: ours).
+fn follower_autopilot(scenario: &Scenario, id: u8) -> Autopilot {
+    scenario
+        .followers
+        .iter()
+        .find(|f| f.robot.system_id == id)
+        .map_or(Autopilot::Formation, |f| f.autopilot)
 }
 
 /// Station seconds as TIMESYNC nanoseconds.

@@ -31,6 +31,7 @@ pub mod router;
 pub mod shapes;
 pub mod simulate;
 pub mod station;
+pub mod stock;
 pub mod sweep;
 pub mod view;
 pub mod world;

@@ -242,6 +242,7 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
         StationEvent::Returned(id) => format!("{at:.3} returned sysid={id}"),
         StationEvent::Restarted(id) => format!("{at:.3} restarted sysid={id}"),
         StationEvent::Mode(id, m) => format!("{at:.3} mode sysid={id} {}", m.label()),
+        StationEvent::StockMode(id, m) => format!("{at:.3} mode sysid={id} {}", m.label()),
         StationEvent::LeaderStale => {
             format!("{at:.3} leader stale: followers get no setpoints")
         }
@@ -262,6 +263,15 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
                     s.label()
                 ),
                 CommandEvent::Rejoined => "back armed in FORMATION".to_string(),
+                CommandEvent::HandedBack => {
+                    "handed back: armed in its mode, commanded again".into()
+                }
+                CommandEvent::Unconfirmed(order) => format!(
+                    "UNCONFIRMED {}: acknowledged, never shown by the heartbeat; not commanded",
+                    order.name()
+                ),
+                CommandEvent::Held => "leader lost: commanded HOLD".to_string(),
+                CommandEvent::Resumed => "leader fresh: commanded back into its mode".to_string(),
                 CommandEvent::Exit(ExitResult::Accepted) => "exit HOLD acknowledged".into(),
                 CommandEvent::Exit(ExitResult::Refused) => "exit HOLD REFUSED".into(),
                 CommandEvent::Exit(ExitResult::NoAnswer)
@@ -390,6 +400,8 @@ pub fn mode_cell(label: &str, command: Option<&VehicleCommand>) -> String {
         (None, Phase::Refused) => " REFUSED".to_string(),
         (None, Phase::NoAnswer) => format!(" NO-ANSWER#{}", c.attempts),
         (None, Phase::Operator) => " operator".to_string(),
+        (None, Phase::Unconfirmed) => " UNCONFIRMED".to_string(),
+        (None, Phase::Held) => " held".to_string(),
     };
     format!("{label}{suffix}")
 }
