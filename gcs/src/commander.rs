@@ -502,12 +502,15 @@ impl Commander {
         if self.exit_deadline.is_some() {
             return !v.stock();
         }
-        match (v.autopilot, v.phase) {
-            (Autopilot::Formation, _) => true,
-            (_, Phase::Ready) => true,
-            (Autopilot::Px4, Phase::Commanding | Phase::NoAnswer | Phase::Operator) => true,
-            _ => false,
-        }
+        matches!(
+            (v.autopilot, v.phase),
+            (Autopilot::Formation, _)
+                | (_, Phase::Ready)
+                | (
+                    Autopilot::Px4,
+                    Phase::Commanding | Phase::NoAnswer | Phase::Operator
+                )
+        )
     }
 
     /// A setpoint was sent to `id` at `now` (PX4: the stream OFFBOARD waits for).

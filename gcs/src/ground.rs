@@ -242,6 +242,16 @@ impl VehicleEntry {
         self.state
     }
 
+    /// What its last heartbeat said, for status tables: ours in one word, a stock vehicle
+    /// as `autopilot MODE armed|disarmed`, `-` before any.
+    pub fn mode_label(&self) -> String {
+        match (self.status, self.stock) {
+            (Some(s), _) => s.label().to_string(),
+            (None, Some(s)) => s.label(),
+            (None, None) => "-".to_string(),
+        }
+    }
+
     /// Its zeta estimated at `now`: the last sample moved along its velocity for its age.
     fn zeta_at(&self, now: f64) -> Option<Vector4<f64>> {
         let (rx, tel) = self.telemetry?;

@@ -428,7 +428,7 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
     );
     for (id, v) in station.vehicles() {
         let mode = mode_cell(
-            v.status.map_or("-", |m| m.label()),
+            &v.mode_label(),
             station.commander().vehicles().get(id),
         );
         let rtt = v.rtt.map_or("-".to_string(), |r| format!("{:.1}", r * 1e3));

@@ -273,7 +273,7 @@ impl Publisher {
                 role: role_name(v.role),
                 link: v.state().name().to_string(),
                 mode: mode_cell(
-                    v.status.map_or("-", |m| m.label()),
+                    &v.mode_label(),
                     station.commander().vehicles().get(id),
                 ),
                 rtt_ms: v.rtt.map(|r| r * 1e3),
