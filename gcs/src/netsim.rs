@@ -230,6 +230,7 @@ impl NetWorld {
                 autostart: false,
                 operators: Vec::new(),
                 home: scenario.home,
+                ..NodeConfig::default()
             };
             vehicles.push(SimVehicle {
                 node: Some(VehicleNode::new(

@@ -101,17 +101,27 @@ pub enum ControllerKind {
     /// `implicit-sta`: the implicit (backward-Euler) discretization, chattering-free
     /// ([`crate::implicit`]).
     ImplicitSta,
+    /// `stock-rover`: not a super-twisting law but what a stock ArduPilot Rover in GUIDED
+    /// does with a position and velocity target ([`crate::stock_law`]): target velocity plus
+    /// a proportional position correction, turned into a heading and a speed, tracked by the
+    /// firmware's turn-rate and speed controllers with its limits.
+    StockRover,
 }
 
 impl ControllerKind {
     /// Every controller, in the order tables list them.
-    pub const ALL: [ControllerKind; 2] = [ControllerKind::Sta, ControllerKind::ImplicitSta];
+    pub const ALL: [ControllerKind; 3] = [
+        ControllerKind::Sta,
+        ControllerKind::ImplicitSta,
+        ControllerKind::StockRover,
+    ];
 
     /// The name used on command lines, in files and in JSON.
     pub fn name(self) -> &'static str {
         match self {
             ControllerKind::Sta => "sta",
             ControllerKind::ImplicitSta => "implicit-sta",
+            ControllerKind::StockRover => "stock-rover",
         }
     }
 }
@@ -124,7 +134,7 @@ impl std::fmt::Display for ControllerKind {
 
 /// A controller name that is not one of [`ControllerKind::ALL`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown controller `{0}` (allowed: sta, implicit-sta)")]
+#[error("unknown controller `{0}` (allowed: sta, implicit-sta, stock-rover)")]
 pub struct UnknownController(pub String);
 
 impl std::str::FromStr for ControllerKind {
@@ -222,6 +232,9 @@ pub struct Controller {
     pub sta: SuperTwisting,
     /// eq. (10).
     pub feedback: NominalFeedback,
+    /// The stock Rover law, used instead of the three above when `sta.kind` is
+    /// [`ControllerKind::StockRover`].
+    pub stock: crate::stock_law::StockRoverLaw,
 }
 
 impl Controller {
@@ -243,13 +256,38 @@ impl Controller {
             },
             sta: SuperTwisting::with_kind(gains, kind),
             feedback: NominalFeedback { params: nominal },
+            stock: crate::stock_law::StockRoverLaw::new(nominal),
         }
+    }
+
+    /// Clears the integral states (super-twisting nu, the stock law's integrators and rate
+    /// limiters): what disarming does.
+    pub fn reset(&mut self) {
+        self.sta.nu = Vector2::zeros();
+        self.stock.reset();
     }
 
     /// One control step: the input for state `x` tracking `target`, integral state advanced by
     /// `dt`.
     pub fn step(&mut self, x: &State, target: &Target, dt: f64) -> ControlOutput {
         let error = x.zeta(self.feedback.params.hand) - target;
+        if self.sta.kind == ControllerKind::StockRover {
+            let input = self.stock.step(x, target, dt);
+            // Omega as eq. (10) would have produced this input (beta_hat u), so telemetry and
+            // the predictors that integrate Omega see the same quantity for every controller.
+            let p = &self.feedback.params;
+            let (s, c) = x.th.sin_cos();
+            let omega = Vector2::new(
+                c / p.mass * input.force - p.hand * s / p.inertia * input.torque,
+                s / p.mass * input.force + p.hand * c / p.inertia * input.torque,
+            );
+            return ControlOutput {
+                error,
+                sliding: self.sliding.eval(&error),
+                omega,
+                input,
+            };
+        }
         let sliding = self.sliding.eval(&error);
         let omega = self.sta.update(sliding, dt);
         let input = self.feedback.input(x.th, omega);
@@ -417,7 +455,7 @@ mod tests {
             .parse::<ControllerKind>()
             .unwrap_err()
             .to_string();
-        assert!(e.contains("sta, implicit-sta"), "{e}");
+        assert!(e.contains("sta, implicit-sta, stock-rover"), "{e}");
     }
 
     proptest! {

@@ -74,6 +74,15 @@ pub struct VehicleFile {
     /// (-35.363261, 149.165230, 584). `vehicle-sim --home` overrides it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub home: Option<Vec<f64>>,
+    /// Which autopilot the vehicle behaves as: `formation` (ours, the default),
+    /// `ardupilot-rover` or `px4` (the stock profiles, `vehicle_sim::stock`).
+    /// `vehicle-sim --autopilot` overrides it.
+    #[serde(default, skip_serializing_if = "is_formation")]
+    pub autopilot: proto::autopilot::Autopilot,
+}
+
+fn is_formation(a: &proto::autopilot::Autopilot) -> bool {
+    *a == proto::autopilot::Autopilot::Formation
 }
 
 fn is_sta(kind: &ControllerKind) -> bool {
@@ -91,6 +100,7 @@ impl From<&VehicleConfig> for VehicleFile {
             disturbance: c.disturbance.clone(),
             initial: c.initial.to_array(),
             home: None,
+            autopilot: proto::autopilot::Autopilot::Formation,
         }
     }
 }

@@ -139,6 +139,8 @@ pub async fn run_hosted(args: &Args) -> anyhow::Result<()> {
             clock_skew: args.clock_skew,
             autostart: args.autostart,
             operators: args.operators.clone(),
+            autopilot: args.autopilot_of(Some(&file)),
+            faults: args.faults(),
         };
         let transport = Transport::open(&args.connect)
             .await

@@ -67,6 +67,19 @@ pub enum Command {
     },
     /// A parameter-protocol request.
     Param(Peer, ParamRequest),
+    /// A SET_POSITION_TARGET_LOCAL_NED or _GLOBAL_INT for a stock autopilot profile
+    /// ([`crate::stock`]), for this vehicle, from the ground station; it reads it itself.
+    StockTarget(Box<MavMessage>),
+    /// REQUEST_DATA_STREAM (ArduPilot's older stream protocol).
+    #[allow(deprecated)]
+    DataStream {
+        /// The stream group.
+        stream: proto::dialect::MavDataStream,
+        /// Rate [Hz].
+        rate_hz: u16,
+        /// Start (true) or stop.
+        start: bool,
+    },
     /// Nothing to do, but the frame is authentic and from the ground station (a heartbeat,
     /// say): its source may be answered.
     Nothing,
@@ -125,6 +138,9 @@ pub struct VehicleInbox {
     pub drops: DropCounters,
     /// Setpoints let through.
     pub setpoints: u64,
+    /// A stock autopilot profile: position targets are handed on raw
+    /// ([`Command::StockTarget`]), not decoded as our setpoints.
+    pub stock: bool,
 }
 
 impl VehicleInbox {
@@ -138,6 +154,7 @@ impl VehicleInbox {
             verifier,
             drops: DropCounters::default(),
             setpoints: 0,
+            stock: false,
         }
     }
 
@@ -209,6 +226,35 @@ impl VehicleInbox {
                 self.drops.wrong_sender += 1;
                 return None;
             }
+            MavMessage::SET_POSITION_TARGET_GLOBAL_INT(_) if !ground && self.stock => {
+                self.drops.wrong_sender += 1;
+                return None;
+            }
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) if self.stock => {
+                if d.target_system != self.own_id {
+                    self.drops.not_for_us += 1;
+                    return None;
+                }
+                self.setpoints += 1;
+                (None, Command::StockTarget(Box::new(msg.clone())))
+            }
+            MavMessage::SET_POSITION_TARGET_GLOBAL_INT(d) if self.stock => {
+                if d.target_system != self.own_id {
+                    self.drops.not_for_us += 1;
+                    return None;
+                }
+                self.setpoints += 1;
+                (None, Command::StockTarget(Box::new(msg.clone())))
+            }
+            #[allow(deprecated)]
+            MavMessage::REQUEST_DATA_STREAM(d) => (
+                Some((d.target_system, Some(d.target_component))),
+                Command::DataStream {
+                    stream: d.req_stream_id,
+                    rate_hz: d.req_message_rate,
+                    start: d.start_stop != 0,
+                },
+            ),
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => match TargetSetpoint::decode(&msg) {
                 Ok(sp) if sp.target_system == self.own_id => {
                     self.setpoints += 1;

@@ -15,6 +15,8 @@ pub mod node;
 pub mod params;
 pub mod plant;
 pub mod runtime;
+pub mod stock;
+pub mod stock_law;
 pub mod streams;
 pub mod validity;
 pub mod vehicle;

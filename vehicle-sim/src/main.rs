@@ -12,6 +12,7 @@
 use anyhow::{bail, Context};
 use clap::Parser;
 use proto::address::Endpoint;
+use proto::autopilot::Autopilot;
 use proto::clock::unix_micros_now;
 use proto::contract::{GCS_SYSTEM_ID, TELEMETRY_RATE_HZ};
 use proto::frame::RawFrame;
@@ -25,6 +26,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use vehicle_sim::node::{NodeConfig, VehicleNode, DEFAULT_CLOCK_SKEW};
+use vehicle_sim::stock::{FaultOn, Faults, Takeover};
 use vehicle_sim::{paper_robot, ControllerKind, RuntimeConfig, VehicleConfig, VehicleFile};
 
 mod host;
@@ -97,6 +99,46 @@ struct Args {
     /// `controller`; default the file's, else `sta`.
     #[arg(long, value_parser = parse_controller)]
     controller: Option<ControllerKind>,
+    /// Which autopilot to behave as: `formation` (ours), `ardupilot-rover` (a stock
+    /// ArduPilot Rover in GUIDED) or `px4` (a PX4 rover in Offboard); the stock ones drive with
+    /// the `stock-rover` law (src/stock.rs). Overrides the vehicle file's `autopilot`; default
+    /// the file's, else `formation`.
+    #[arg(long, value_parser = parse_autopilot)]
+    autopilot: Option<Autopilot>,
+    /// For tests: answer DENIED to arming (`arm`) or mode changes (`mode`), changing nothing
+    /// (repeatable).
+    #[arg(long, value_name = "arm|mode")]
+    refuse: Vec<FaultOn>,
+    /// For tests: answer ACCEPTED to arming (`arm`) or mode changes (`mode`) but change
+    /// nothing (repeatable).
+    #[arg(long, value_name = "arm|mode")]
+    ack_only: Vec<FaultOn>,
+    /// For tests: a pilot switches to MANUAL (our own profile: HOLD) at AT seconds of the
+    /// vehicle's clock and, with BACK, back to GUIDED / OFFBOARD (FORMATION) at BACK.
+    #[arg(long, value_name = "AT[:BACK]")]
+    takeover: Option<Takeover>,
+}
+
+fn parse_autopilot(s: &str) -> Result<Autopilot, String> {
+    s.parse::<Autopilot>().map_err(|e| e.to_string())
+}
+
+impl Args {
+    /// The fault flags.
+    fn faults(&self) -> Faults {
+        Faults {
+            refuse: self.refuse.clone(),
+            ack_only: self.ack_only.clone(),
+            takeover: self.takeover,
+        }
+    }
+
+    /// The autopilot: the flag's, else the file's.
+    fn autopilot_of(&self, file: Option<&VehicleFile>) -> Autopilot {
+        self.autopilot
+            .or(file.map(|f| f.autopilot))
+            .unwrap_or_default()
+    }
 }
 
 fn parse_controller(s: &str) -> Result<ControllerKind, String> {
@@ -340,6 +382,11 @@ async fn run(args: Args) -> anyhow::Result<()> {
     check_ids(&args)?;
     let runtime = runtime_config(&args)?;
     let (vehicle, home) = vehicle_config(&args)?;
+    let file = match &args.vehicle {
+        Some(path) => Some(VehicleFile::read(path)?),
+        None => None,
+    };
+    let autopilot = args.autopilot_of(file.as_ref());
     let signing_key = match &args.signing_key {
         Some(path) => Some(SigningKey::load(path).context("loading the signing key")?),
         None => None,
@@ -361,6 +408,8 @@ async fn run(args: Args) -> anyhow::Result<()> {
         },
         autostart: args.autostart,
         operators: args.operators.clone(),
+        autopilot,
+        faults: args.faults(),
     };
     let mut transport = Transport::open(&args.connect)
         .await

@@ -20,20 +20,23 @@
 //! `time_boot_ms` and of its TIMESYNC answers; `unix_micros` only stamps signatures.
 
 use crate::commands::{self, CommandCounters};
+use crate::controller::ControllerKind;
 use crate::inbox::{Command, CommandRequest, DropCounters, VehicleInbox};
 use crate::params::Params;
 use crate::runtime::{RuntimeConfig, SetpointOutcome, VehicleRuntime};
+use crate::stock::{FaultOn, Faults, StockMessage, StockProfile};
 use crate::streams::Streams;
 use crate::validity::{Due, ValidityClock};
 use crate::vehicle::{Vehicle, VehicleConfig};
+use proto::autopilot::Autopilot;
 use proto::contract::{
     timesync_reply, FlightMode, Heartbeat, VehicleMode, VehicleStatus, GCS_SYSTEM_ID,
     HEARTBEAT_RATE_HZ, VEHICLE_COMPONENT_ID,
 };
 use proto::contract::{StationClock, TargetSetpoint};
-use proto::dialect::{MavMessage, MavResult, COMMAND_ACK_DATA};
+use proto::dialect::{MavCmd, MavMessage, MavResult, COMMAND_ACK_DATA};
 use proto::frame::RawFrame;
-use proto::rover::{Home, Kinematics};
+use proto::rover::{self, Home, Kinematics};
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
 
 /// Who a vehicle is and whom it obeys.
@@ -66,6 +69,11 @@ pub struct NodeConfig {
     /// Where its local origin is on Earth, for GLOBAL_POSITION_INT and HOME_POSITION (default
     /// [`Home::SITL`]).
     pub home: Home,
+    /// Which autopilot it behaves as (default ours, `formation`; `ardupilot-rover` and `px4`
+    /// are the stock profiles of [`crate::stock`], which drive with the `stock-rover` law).
+    pub autopilot: Autopilot,
+    /// Fault flags for tests (`--refuse`, `--ack-only`, `--takeover`).
+    pub faults: Faults,
 }
 
 /// Default of [`NodeConfig::clock_skew`] [s].
@@ -85,6 +93,8 @@ impl Default for NodeConfig {
             autostart: false,
             operators: Vec::new(),
             home: Home::SITL,
+            autopilot: Autopilot::Formation,
+            faults: Faults::default(),
         }
     }
 }
@@ -150,6 +160,14 @@ pub struct VehicleNode {
     streams: Streams,
     /// Its local origin on Earth.
     home: Home,
+    /// A stock autopilot profile, when it behaves as one.
+    stock: Option<StockProfile>,
+    /// The fault flags.
+    faults: Faults,
+    /// How far the takeover went: 0 not yet, 1 taken, 2 handed back.
+    takeover_stage: u8,
+    /// A stock profile's mode and arming last reported in its heartbeat.
+    stock_reported: (u32, bool),
 }
 
 impl VehicleNode {
@@ -163,13 +181,23 @@ impl VehicleNode {
             Verifier::new(k, false)
                 .with_replay_window(std::time::Duration::from_secs_f64(MAX_EARLY))
         });
-        let mut runtime = VehicleRuntime::new(vehicle, cfg.runtime);
+        let mut stock = StockProfile::new(cfg.autopilot, cfg.runtime.step);
+        let mut vehicle = vehicle.clone();
+        if stock.is_some() {
+            // A stock firmware drives with its own law.
+            vehicle.controller = ControllerKind::StockRover;
+        }
+        let mut runtime = VehicleRuntime::new(&vehicle, cfg.runtime);
         if !cfg.autostart {
             runtime.set_armed(false);
             runtime.set_flight_mode(FlightMode::Hold);
+        } else if let Some(st) = &mut stock {
+            let follow = st.follow_mode();
+            st.force_mode(follow);
         }
         let mut inbox = VehicleInbox::new(cfg.system_id, cfg.gcs_system_id, verifier)
             .with_operators(&cfg.operators);
+        inbox.stock = stock.is_some();
         let skew = (cfg.clock_skew.max(0.0) * 1e6).min(u64::MAX as f64) as u64;
         inbox.refuse_before(boot_unix_micros.saturating_sub(skew));
         Self {
@@ -191,6 +219,83 @@ impl VehicleNode {
             gcs_restarts: 0,
             streams: Streams::new(cfg.runtime.step, cfg.runtime.telemetry_period),
             home: cfg.home,
+            stock_reported: stock
+                .as_ref()
+                .map_or((0, false), |s| (s.custom_mode(), !cfg.autostart)),
+            stock,
+            faults: cfg.faults.clone(),
+            takeover_stage: 0,
+        }
+    }
+
+    /// Which autopilot it behaves as.
+    pub fn autopilot(&self) -> Autopilot {
+        self.stock
+            .as_ref()
+            .map_or(Autopilot::Formation, |s| s.autopilot())
+    }
+
+    /// Its stock profile, when it behaves as a stock autopilot.
+    pub fn stock(&self) -> Option<&StockProfile> {
+        self.stock.as_ref()
+    }
+
+    /// After a stock profile's mode changed: the runtime follows in GUIDED / OFFBOARD and
+    /// holds otherwise; a new mode starts without a target.
+    fn apply_stock_mode(&mut self) {
+        let Some(st) = &self.stock else { return };
+        let mode = if st.following() {
+            FlightMode::Formation
+        } else {
+            FlightMode::Hold
+        };
+        self.runtime.set_flight_mode(mode);
+        self.runtime.clear_stock_target();
+    }
+
+    /// The pilot of `--takeover`: MANUAL (our own profile: HOLD) at its time, back to GUIDED /
+    /// OFFBOARD (FORMATION) at its second.
+    fn poll_takeover(&mut self, t: f64) {
+        let Some(tk) = self.faults.takeover else {
+            return;
+        };
+        let take = self.takeover_stage == 0 && t >= tk.at;
+        let back = self.takeover_stage == 1 && tk.back.is_some_and(|b| t >= b);
+        if !(take || back) {
+            return;
+        }
+        self.takeover_stage += 1;
+        match &mut self.stock {
+            Some(st) => {
+                let mode = if take {
+                    st.manual_mode()
+                } else {
+                    st.follow_mode()
+                };
+                st.force_mode(mode);
+                self.apply_stock_mode();
+            }
+            None => self.runtime.set_flight_mode(if take {
+                FlightMode::Hold
+            } else {
+                FlightMode::Formation
+            }),
+        }
+    }
+
+    /// The fault flags' answer to a command, when one applies.
+    fn faulted(&self, command: Option<MavCmd>) -> Option<MavResult> {
+        let on = match command? {
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => FaultOn::Arm,
+            MavCmd::MAV_CMD_DO_SET_MODE => FaultOn::Mode,
+            _ => return None,
+        };
+        if self.faults.refuse.contains(&on) {
+            Some(MavResult::MAV_RESULT_DENIED)
+        } else if self.faults.ack_only.contains(&on) {
+            Some(MavResult::MAV_RESULT_ACCEPTED)
+        } else {
+            None
         }
     }
 
@@ -303,15 +408,54 @@ impl VehicleNode {
                     replies.push(self.framer.frame(&m, unix_micros));
                 }
             }
+            Command::SetMode { .. }
+                if self.faulted(Some(MavCmd::MAV_CMD_DO_SET_MODE)).is_some() => {}
             Command::SetMode {
                 base_mode,
                 custom_mode,
-            } => commands::set_mode(
-                &mut self.runtime,
-                base_mode,
-                custom_mode,
-                &mut self.commands,
-            ),
+            } => match &mut self.stock {
+                Some(st) => {
+                    // SET_MODE carries PX4's main and sub mode packed, ArduPilot's number.
+                    let (main, sub) = match st.autopilot() {
+                        Autopilot::Px4 => {
+                            let (m, s) = proto::autopilot::px4::split(custom_mode);
+                            (f32::from(m), f32::from(s))
+                        }
+                        _ => (custom_mode as f32, 0.0),
+                    };
+                    let params = [f32::from(base_mode), main, sub, 0.0, 0.0, 0.0, 0.0];
+                    if st.set_mode(params, now) == MavResult::MAV_RESULT_ACCEPTED {
+                        self.commands.set_mode += 1;
+                        self.apply_stock_mode();
+                    } else {
+                        self.commands.set_mode_refused += 1;
+                    }
+                }
+                None => commands::set_mode(
+                    &mut self.runtime,
+                    base_mode,
+                    custom_mode,
+                    &mut self.commands,
+                ),
+            },
+            Command::StockTarget(msg) => {
+                let z = self.runtime.vehicle().zeta();
+                let heading = self.runtime.vehicle().state().th;
+                if let Some(st) = &mut self.stock {
+                    if let Some(t) = st.take_target(&msg, now, [z[0], z[1]], heading, &self.home) {
+                        self.runtime.on_stock_target(now, t);
+                    }
+                }
+            }
+            Command::DataStream {
+                stream,
+                rate_hz,
+                start,
+            } => {
+                if let Some(st) = &mut self.stock {
+                    st.request_data_stream(stream, rate_hz, start);
+                }
+            }
             Command::Param(from, request) => {
                 for m in self
                     .params
@@ -374,9 +518,30 @@ impl VehicleNode {
     /// right after it. Stream commands go to the telemetry streams ([`Streams::command`]);
     /// the rest to [`commands::execute`].
     fn command(&mut self, request: CommandRequest, unix_micros: u64) -> (Vec<u8>, Vec<MavMessage>) {
-        let streamed = request
-            .command
-            .and_then(|c| self.streams.command(c, request.params));
+        let now = self.runtime.time();
+        let stocked = match (
+            self.faulted(request.command),
+            &mut self.stock,
+            request.command,
+        ) {
+            (Some(result), _, _) => Some(result),
+            (None, Some(st), Some(MavCmd::MAV_CMD_DO_SET_MODE)) => {
+                let result = st.set_mode(request.params, now);
+                if result == MavResult::MAV_RESULT_ACCEPTED {
+                    self.apply_stock_mode();
+                }
+                Some(result)
+            }
+            (None, Some(st), Some(c)) => st.command(c, request.params),
+            _ => None,
+        };
+        let streamed = match stocked {
+            Some(result) => Some((result, Vec::new())),
+            None if self.stock.is_some() => None,
+            None => request
+                .command
+                .and_then(|c| self.streams.command(c, request.params)),
+        };
         let (result, follow) = match streamed {
             Some((result, follow)) => {
                 self.commands.count(result);
@@ -464,6 +629,11 @@ impl VehicleNode {
     /// the step. Appends the frames to send to `out`: the contract's four, the heartbeat, the
     /// rest.
     pub fn step(&mut self, unix_micros: u64, out: &mut Vec<Vec<u8>>) {
+        self.poll_takeover(self.runtime.time());
+        if self.stock.is_some() {
+            self.step_stock(unix_micros, out);
+            return;
+        }
         self.release_due(self.runtime.time());
         let due = self.streams.due(self.runtime.time());
         let contract = if due.sample {
@@ -510,6 +680,60 @@ impl VehicleNode {
         let kinematics = self.kinematics();
         for msg in due.rover_messages(&self.home, &kinematics, self.system_id) {
             out.push(self.framer.frame(&msg, unix_micros));
+        }
+        self.runtime.step();
+    }
+
+    /// [`VehicleNode::step`] of a stock profile: its heartbeat, STATUSTEXTs and streams, then
+    /// the step.
+    fn step_stock(&mut self, unix_micros: u64, out: &mut Vec<Vec<u8>>) {
+        let t = self.runtime.time();
+        let kinematics = self.kinematics();
+        let armed = self.runtime.armed();
+        let st = self.stock.as_mut().expect("a stock profile");
+        if st.poll(t).is_some() {
+            self.apply_stock_mode();
+        }
+        let st = self.stock.as_mut().expect("a stock profile");
+        let (due, heartbeat_requested) = st.due(t);
+        let state = (st.custom_mode(), armed);
+        if heartbeat_requested || t >= self.next_heartbeat || state != self.stock_reported {
+            if t >= self.next_heartbeat {
+                self.next_heartbeat += 1.0 / HEARTBEAT_RATE_HZ;
+            }
+            self.stock_reported = state;
+            out.push(self.framer.frame(&st.heartbeat(armed), unix_micros));
+        }
+        let texts = st.take_texts();
+        for m in texts {
+            out.push(self.framer.frame(&m, unix_micros));
+        }
+        let wants = |m: StockMessage| due.contains(&m);
+        if wants(StockMessage::LocalPositionNed) || wants(StockMessage::Attitude) {
+            let tel = self.runtime.sample().encode();
+            let mut it = tel.into_iter();
+            let (lpn, att) = (it.next(), it.next());
+            if let (true, Some(m)) = (wants(StockMessage::LocalPositionNed), lpn) {
+                out.push(self.framer.frame(&m, unix_micros));
+            }
+            if let (true, Some(m)) = (wants(StockMessage::Attitude), att) {
+                out.push(self.framer.frame(&m, unix_micros));
+            }
+        }
+        for m in &due {
+            let msg = match m {
+                StockMessage::GlobalPositionInt => {
+                    rover::global_position_int(&self.home, &kinematics)
+                }
+                StockMessage::GpsRawInt => rover::gps_raw_int(&self.home, &kinematics),
+                StockMessage::VfrHud => rover::vfr_hud(&self.home, &kinematics),
+                StockMessage::SysStatus => rover::sys_status(),
+                _ => continue,
+            };
+            out.push(self.framer.frame(&msg, unix_micros));
+        }
+        for m in self.params.poll(&self.runtime, &self.streams) {
+            out.push(self.framer.frame(&m, unix_micros));
         }
         self.runtime.step();
     }

@@ -11,6 +11,7 @@
 //! FORMATION (the paper's vehicles); the node disarms it at boot unless told to autostart.
 
 use crate::controller::{Controller, Target};
+use crate::stock::StockTarget;
 use crate::vehicle::{Vehicle, VehicleConfig};
 use nalgebra::{Vector2, Vector4};
 use proto::contract::{
@@ -82,6 +83,9 @@ pub struct VehicleRuntime {
     armed: bool,
     /// The commanded mode.
     flight_mode: FlightMode,
+    /// A stock autopilot's target ([`crate::stock`]) and when it arrived: tracked in place of
+    /// the setpoints while there is one.
+    stock_target: Option<(StockTarget, f64)>,
 }
 
 impl VehicleRuntime {
@@ -103,7 +107,19 @@ impl VehicleRuntime {
             next_telemetry: 0.0,
             armed: true,
             flight_mode: FlightMode::Formation,
+            stock_target: None,
         }
+    }
+
+    /// Takes a stock autopilot's target received at local time `now` ([`crate::stock`]): it
+    /// applies at once, and replaces the last one.
+    pub fn on_stock_target(&mut self, now: f64, target: StockTarget) {
+        self.stock_target = Some((target, now));
+    }
+
+    /// Forgets the stock target (a mode change): the vehicle holds until the next.
+    pub fn clear_stock_target(&mut self) {
+        self.stock_target = None;
     }
 
     /// What its heartbeat reports: commanded mode, arming, and the controller's state.
@@ -213,6 +229,17 @@ impl VehicleRuntime {
 
     /// The target at local time `t` and the mode it implies.
     fn choose_target(&mut self, t: f64) -> (VehicleMode, Target) {
+        if let Some((st, at)) = self.stock_target {
+            let age = t - at;
+            if st.timeout.is_some_and(|limit| age > limit) {
+                return (VehicleMode::Holding, self.hold());
+            }
+            let z = self.vehicle.zeta();
+            return match st.target([z[0], z[1]], age) {
+                Some(target) => (VehicleMode::Tracking, target),
+                None => (VehicleMode::Holding, self.hold()),
+            };
+        }
         let Some(a) = self.active else {
             return (VehicleMode::Holding, self.hold());
         };

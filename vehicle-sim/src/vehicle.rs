@@ -120,6 +120,6 @@ impl Vehicle {
         self.state.w = 0.0;
         self.input = Input::default();
         self.last = ControlOutput::default();
-        self.controller.sta.nu = nalgebra::Vector2::zeros();
+        self.controller.reset();
     }
 }
