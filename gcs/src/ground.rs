@@ -12,6 +12,7 @@
 
 use crate::commander::{CommandEvent, Commander};
 use crate::config::Scenario;
+use crate::external::{Intake, PositionSource, StandardTelemetry};
 use crate::metrics::{FollowerRow, Measure, Summary, Trace, TraceRow};
 use crate::predictor::PredictorKind;
 use crate::ring::Ring;
@@ -332,6 +333,8 @@ pub struct GroundStation {
     commander: Commander,
     /// Stock followers' setpoint encoders by system id ([`crate::stock`]).
     stock: BTreeMap<u8, StockEncoder>,
+    /// Stock followers' GLOBAL_POSITION_INT intake by system id ([`crate::external`]).
+    stock_telemetry: BTreeMap<u8, StandardTelemetry>,
 }
 
 /// How well the ground station keeps up: how late its formation ticks ran against their
@@ -473,6 +476,15 @@ impl GroundStation {
                 .iter()
                 .filter(|f| f.autopilot != Autopilot::Formation)
                 .map(|f| (f.robot.system_id, StockEncoder::default()))
+                .collect(),
+            stock_telemetry: scenario
+                .followers
+                .iter()
+                .filter(|f| f.autopilot != Autopilot::Formation)
+                .map(|f| {
+                    let st = StandardTelemetry::new(PositionSource::Global, scenario.home);
+                    (f.robot.system_id, st)
+                })
                 .collect(),
             scenario: scenario.clone(),
         }
@@ -737,6 +749,15 @@ impl GroundStation {
                         entry.drops.stale += 1;
                     }
                 }
+                // Stand-in intake of a stock follower's standard telemetry (until the
+                // ground station's standard-telemetry intake covers followers).
+                if let Some(st) = self.stock_telemetry.get_mut(&sysid) {
+                    if let Intake::Sample(s) | Intake::Anchored(s, _) = st.push(now, msg) {
+                        entry.lag.observe(now, s.time_boot_ms);
+                        entry.telemetry = Some((now, s.telemetry()));
+                    }
+                    return;
+                }
                 if let Some(tel) = self.assembler.push(sysid, msg) {
                     entry.lag.observe(now, tel.time_boot_ms);
                     entry.telemetry = Some((now, tel));
@@ -966,16 +987,16 @@ impl GroundStation {
     }
 
     /// A stock follower's own latest state, with the station time it was sampled at, for the
-    /// ArduPilot correction ([`crate::stock::ardupilot_velocity`]). Read from the telemetry
-    /// the station assembled for it, the sample dated its arrival less the configured
-    /// one-way delay. (The standard-telemetry intake of stock vehicles fills it from
-    /// GLOBAL_POSITION_INT instead.)
+    /// ArduPilot correction ([`crate::stock::ardupilot_velocity`]): its last GLOBAL_POSITION_INT
+    /// sample at its station time ([`crate::external::StateSample::time`], which counts from
+    /// the fastest delivery). Telemetry is dated as the leader's is: the scenario's delay is
+    /// the setpoints' link, the fixed part of the telemetry's latency is not seen.
     fn stock_own_state(&self, id: u8) -> Option<OwnState> {
-        let (rx, tel) = self.vehicles.get(&id)?.telemetry?;
+        let s = self.stock_telemetry.get(&id)?.last()?;
         Some(OwnState {
-            time: rx - self.formation.delay(),
-            position: Vector2::new(tel.position[0], tel.position[1]),
-            velocity: Vector2::new(tel.velocity[0], tel.velocity[1]),
+            time: s.time,
+            position: Vector2::new(s.position[0], s.position[1]),
+            velocity: Vector2::new(s.velocity[0], s.velocity[1]),
         })
     }
 

@@ -20,6 +20,7 @@ use crate::outputs::{LinkStats, NetOutcome, RunOutputs};
 use crate::router::Dest;
 use anyhow::Context;
 use link_emu::link::{Direction, DirectionConfig, FaultConfig, FaultStats, FaultyLine};
+use proto::autopilot::Autopilot;
 use proto::frame::{FrameParser, ParserStats, RawFrame};
 use proto::transport::TransportStats;
 use serde_json::json;
@@ -230,6 +231,11 @@ impl NetWorld {
                 autostart: false,
                 operators: Vec::new(),
                 home: scenario.home,
+                // The leader is ours; each follower runs the autopilot its scenario declares.
+                autopilot: match i {
+                    0 => Autopilot::Formation,
+                    _ => scenario.followers[i - 1].autopilot,
+                },
                 ..NodeConfig::default()
             };
             vehicles.push(SimVehicle {

@@ -427,10 +427,7 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
         "form err [m]"
     );
     for (id, v) in station.vehicles() {
-        let mode = mode_cell(
-            &v.mode_label(),
-            station.commander().vehicles().get(id),
-        );
+        let mode = mode_cell(&v.mode_label(), station.commander().vehicles().get(id));
         let rtt = v.rtt.map_or("-".to_string(), |r| format!("{:.1}", r * 1e3));
         let err = match v.role {
             Role::Follower(i) => station

@@ -272,10 +272,7 @@ impl Publisher {
                 sysid: *id,
                 role: role_name(v.role),
                 link: v.state().name().to_string(),
-                mode: mode_cell(
-                    &v.mode_label(),
-                    station.commander().vehicles().get(id),
-                ),
+                mode: mode_cell(&v.mode_label(), station.commander().vehicles().get(id)),
                 rtt_ms: v.rtt.map(|r| r * 1e3),
                 rate: v.rate,
                 received: v.received,

@@ -1,0 +1,217 @@
+//! Stock followers in the network world on virtual time: the real ground-station driver
+//! commanding vehicle-sim's stock ArduPilot Rover profile (`--autopilot ardupilot-rover`) over
+//! the paper's 0.4 s links, as it would command a real Rover: GUIDED, then arm, velocity-only
+//! targets with the follow-form correction from the followers' GLOBAL_POSITION_INT.
+
+use gcs::commander::Phase;
+use gcs::driver::DriverConfig;
+use gcs::ground::StationConfig;
+use gcs::netsim::{NetWorld, NetWorldConfig};
+use gcs::{PredictorKind, Scenario};
+use proto::autopilot::Autopilot;
+use std::path::{Path, PathBuf};
+use vehicle_sim::stock::FaultOn;
+use vehicle_sim::RuntimeConfig;
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("formation-stock-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// The paper scenario cut to `duration` seconds, its followers on ArduPilot Rover.
+fn ardupilot_paper(duration: f64) -> Scenario {
+    let mut s = Scenario::paper();
+    s.steps = (duration / s.dt).round() as usize;
+    for f in &mut s.followers {
+        f.autopilot = Autopilot::ArdupilotRover;
+    }
+    s
+}
+
+fn config(name: &str, scenario: Scenario) -> NetWorldConfig {
+    NetWorldConfig {
+        driver: DriverConfig {
+            predictor: PredictorKind::Robust,
+            scenario,
+            station: StationConfig::default(),
+            signing_key: None,
+            wait: 10.0,
+            status: false,
+        },
+        runtime: RuntimeConfig::default(),
+        follower_links: Vec::new(),
+        out: scratch(name),
+    }
+}
+
+/// `(t, [e_f1, e_f2])` for every row of the formation CSV.
+fn formation_rows(dir: &Path) -> Vec<(f64, Vec<f64>)> {
+    let text = std::fs::read_to_string(dir.join("formation.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let cols: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| h.ends_with("_formation_error"))
+        .map(|(i, _)| i)
+        .collect();
+    lines
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            (v[0], cols.iter().map(|&c| v[c]).collect())
+        })
+        .collect()
+}
+
+fn events(dir: &Path) -> String {
+    std::fs::read_to_string(dir.join("events.log")).unwrap()
+}
+
+/// Mean and largest formation error of each follower over `from <= t`.
+fn errors_after(dir: &Path, from: f64) -> Vec<(f64, f64)> {
+    let rows: Vec<_> = formation_rows(dir)
+        .into_iter()
+        .filter(|(t, _)| *t >= from)
+        .collect();
+    assert!(!rows.is_empty());
+    (0..rows[0].1.len())
+        .map(|i| {
+            let e: Vec<f64> = rows.iter().map(|(_, r)| r[i]).collect();
+            (
+                e.iter().sum::<f64>() / e.len() as f64,
+                e.iter().cloned().fold(0.0, f64::max),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn ardupilot_rover_followers_complete_the_handshake_and_hold_the_formation() {
+    let cfg = config("ardupilot", ardupilot_paper(40.0));
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    let dir = &cfg.out;
+    let log = events(dir);
+    for id in [2u8, 3] {
+        let c = o.net.vehicles[&id].command.as_ref().unwrap();
+        assert_eq!(c.phase, Phase::Ready, "{c:?}\n{log}");
+        assert_eq!(c.autopilot, Autopilot::ArdupilotRover);
+        assert!(
+            log.contains(&format!("mode sysid={id} ardupilot-rover GUIDED armed")),
+            "{log}"
+        );
+    }
+    // GUIDED first, then the arm, each acknowledged: 2 tries, 2 commands.
+    let c = o.net.vehicles[&2].command.as_ref().unwrap();
+    assert_eq!((c.attempts, c.sent), (2, 2 + 1), "{c:?}"); // + the exit's HOLD
+    let e = errors_after(dir, 20.0);
+    eprintln!("ardupilot-rover followers, formation error over t >= 20 s (mean, max) [m]: {e:?}");
+    for (mean, max) in &e {
+        assert!(*mean < 0.05 && *max < 0.15, "{e:?}");
+    }
+    assert!(
+        log.contains("command sysid=2 exit HOLD acknowledged"),
+        "{log}"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_follower_that_refuses_to_arm_is_reported_and_the_other_goes_on() {
+    let cfg = config("refuse", ardupilot_paper(30.0));
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.restart_with(3, |n| n.faults.refuse = vec![FaultOn::Arm]);
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    let dir = &cfg.out;
+    let log = events(dir);
+    let c3 = o.net.vehicles[&3].command.as_ref().unwrap();
+    assert_eq!(c3.phase, Phase::Refused, "{c3:?}");
+    // (Its last answer is the exit's HOLD: the refusal is in the log.)
+    assert!(log.contains("command sysid=3 REFUSED arm: DENIED"), "{log}");
+    assert_eq!(
+        o.net.vehicles[&2].command.as_ref().unwrap().phase,
+        Phase::Ready
+    );
+    let e = errors_after(dir, 20.0);
+    eprintln!("with follower 3 refusing, formation error over t >= 20 s (mean, max) [m]: {e:?}");
+    assert!(e[0].0 < 0.05 && e[0].1 < 0.15, "follower 2 went on: {e:?}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn px4_followers_get_offboard_after_the_pre_stream() {
+    let mut s = ardupilot_paper(20.0);
+    for f in &mut s.followers {
+        f.autopilot = Autopilot::Px4;
+    }
+    let cfg = config("px4", s);
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    let dir = &cfg.out;
+    let log = events(dir);
+    for id in [2u8, 3] {
+        let c = o.net.vehicles[&id].command.as_ref().unwrap();
+        assert_eq!(c.phase, Phase::Ready, "{c:?}\n{log}");
+        assert_eq!(c.last_result.map(|a| a.result), Some("ACCEPTED"), "{c:?}");
+        assert!(
+            log.contains(&format!("mode sysid={id} px4 OFFBOARD armed")),
+            "{log}"
+        );
+    }
+    assert!(!log.contains("REFUSED"), "{log}");
+    let e = errors_after(dir, 10.0);
+    eprintln!("px4 followers, formation error over t >= 10 s (mean, max) [m]: {e:?}");
+    for (mean, _) in &e {
+        assert!(*mean < 0.8, "{e:?}");
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_pilot_takeover_is_reported_not_commanded_and_resumed_when_handed_back() {
+    let cfg = config("takeover", ardupilot_paper(30.0));
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.restart_with(2, |n| {
+        n.faults.takeover = Some(vehicle_sim::stock::Takeover {
+            at: 10.0,
+            back: Some(16.0),
+        })
+    });
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    let dir = &cfg.out;
+    let log = events(dir);
+    let line = |what: &str| {
+        log.lines()
+            .find(|l| l.contains(what))
+            .and_then(|l| l.split_whitespace().next()?.parse::<f64>().ok())
+            .unwrap_or_else(|| panic!("no `{what}` in\n{log}"))
+    };
+    let took = line("command sysid=2 changed by an operator to ardupilot-rover MANUAL");
+    let back = line("command sysid=2 handed back");
+    // The pilot acts at 10 s and 16 s of the vehicle's clock; telemetry has no delay here.
+    assert!((10.0..10.5).contains(&took), "{took}");
+    assert!((16.0..16.5).contains(&back), "{back}");
+    assert_eq!(
+        o.net.vehicles[&2].command.as_ref().unwrap().phase,
+        Phase::Ready
+    );
+    // No setpoint reached it between the takeover and the hand-back (its own clock, from
+    // the tlog: SET_POSITION_TARGET_LOCAL_NED to sysid 2).
+    let stamps: Vec<f64> = proto::tlog::TlogReader::open(dir.join("telemetry.tlog"))
+        .unwrap()
+        .map_while(Result::ok)
+        .filter(|r| r.frame.msgid() == 84 && r.frame.target_system() == 2)
+        .map(|r| (r.unix_micros - gcs::netsim::EPOCH_UNIX_MICROS) as f64 * 1e-6)
+        .collect();
+    assert!(stamps.iter().any(|t| *t < took) && stamps.iter().any(|t| *t > back));
+    assert!(
+        !stamps.iter().any(|t| *t > took + 0.05 && *t < back),
+        "setpoints sent while the pilot had it"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
