@@ -264,8 +264,10 @@ impl Status {
 /// Something the commander wants logged.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CommandEvent {
-    /// Armed in its mode after this many tries.
+    /// Armed in FORMATION after this many tries.
     Ready(u32),
+    /// A stock vehicle armed in GUIDED / OFFBOARD after this many tries.
+    Following(u32),
     /// A command was refused with this result.
     Refused(Order, &'static str),
     /// This many tries went unanswered.
@@ -435,7 +437,11 @@ impl VehicleCommand {
         {
             self.phase = Phase::Ready;
             self.next_try = None;
-            return Some(CommandEvent::Ready(self.attempts));
+            return Some(if self.stock() {
+                CommandEvent::Following(self.attempts)
+            } else {
+                CommandEvent::Ready(self.attempts)
+            });
         }
         None
     }
@@ -1071,7 +1077,9 @@ mod tests {
         c.on_heartbeat(1.0, 2, stock(AP, GUIDED, true));
         assert_eq!(c.vehicles()[&2].phase, Phase::Ready);
         assert!(c.setpoints(2));
-        assert!(c.take_events().contains(&(1.0, 2, CommandEvent::Ready(2))));
+        assert!(c
+            .take_events()
+            .contains(&(1.0, 2, CommandEvent::Following(2))));
         // Exit: HOLD is mode 4 for ArduPilot too.
         c.begin_exit(5.0);
         assert!(orders(&c.poll(5.0)).contains(&(2, MODE, 1.0, 4.0, 0)));
@@ -1239,7 +1247,7 @@ mod tests {
             vec![
                 CommandEvent::Held,
                 CommandEvent::Resumed,
-                CommandEvent::Ready(1)
+                CommandEvent::Following(1)
             ]
         );
     }

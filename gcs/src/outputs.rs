@@ -252,6 +252,9 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
                 CommandEvent::Ready(n) => {
                     format!("armed in FORMATION after {n} tries")
                 }
+                CommandEvent::Following(n) => {
+                    format!("armed in its mode (GUIDED / OFFBOARD) after {n} tries")
+                }
                 CommandEvent::Refused(order, result) => {
                     format!("REFUSED {}: {result}", order.name())
                 }

@@ -10,6 +10,7 @@ use gcs::netsim::{NetWorld, NetWorldConfig};
 use gcs::{PredictorKind, Scenario};
 use proto::autopilot::Autopilot;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 use vehicle_sim::stock::FaultOn;
 use vehicle_sim::RuntimeConfig;
 
@@ -212,6 +213,57 @@ fn a_pilot_takeover_is_reported_not_commanded_and_resumed_when_handed_back() {
     assert!(
         !stamps.iter().any(|t| *t > took + 0.05 && *t < back),
         "setpoints sent while the pilot had it"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_lost_leader_puts_stock_followers_in_hold_and_a_fresh_one_resumes_them() {
+    let cfg = config("leader-lost", ardupilot_paper(30.0));
+    let mut world = NetWorld::new(&cfg).unwrap();
+    world.run_until(Duration::from_secs(10)).unwrap();
+    world.kill(1);
+    world.run_until(Duration::from_secs(14)).unwrap();
+    world.restart(1);
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    let dir = &cfg.out;
+    let log = events(dir);
+    let first = |what: &str| {
+        log.lines()
+            .find(|l| l.contains(what))
+            .and_then(|l| l.split_whitespace().next()?.parse::<f64>().ok())
+            .unwrap_or_else(|| panic!("no `{what}` in\n{log}"))
+    };
+    let lost = first("leader stale");
+    let held = first("command sysid=2 leader lost: commanded HOLD");
+    let shown = first("mode sysid=2 ardupilot-rover HOLD armed");
+    let fresh = first("leader fresh again");
+    let resumed = first("command sysid=2 leader fresh: commanded back into its mode");
+    assert!((10.0..11.0).contains(&lost) && held == lost, "{log}");
+    assert!(shown > held && shown < held + 1.0, "{log}");
+    assert!(fresh > 14.0 && resumed == fresh, "{log}");
+    for id in [2u8, 3] {
+        assert_eq!(
+            o.net.vehicles[&id].command.as_ref().unwrap().phase,
+            Phase::Ready,
+            "{log}"
+        );
+    }
+    // No setpoint went to follower 2 while it was held.
+    let stamps: Vec<f64> = proto::tlog::TlogReader::open(dir.join("telemetry.tlog"))
+        .unwrap()
+        .map_while(Result::ok)
+        .filter(|r| r.frame.msgid() == 84 && r.frame.target_system() == 2)
+        .map(|r| (r.unix_micros - gcs::netsim::EPOCH_UNIX_MICROS) as f64 * 1e-6)
+        .collect();
+    assert!(
+        !stamps.iter().any(|t| *t > held + 0.05 && *t < fresh),
+        "setpoints while held"
+    );
+    assert!(
+        stamps.iter().any(|t| *t > fresh + 1.0),
+        "setpoints after the resume"
     );
     let _ = std::fs::remove_dir_all(dir);
 }
