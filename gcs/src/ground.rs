@@ -12,7 +12,7 @@
 
 use crate::commander::{CommandEvent, Commander};
 use crate::config::Scenario;
-use crate::external::{Intake, PositionSource, StandardTelemetry};
+use crate::external::{Gate, Intake, StandardTelemetry, StreamEvent, StreamRequests, Wanted};
 use crate::metrics::{FollowerRow, Measure, Summary, Trace, TraceRow};
 use crate::predictor::PredictorKind;
 use crate::ring::Ring;
@@ -110,13 +110,19 @@ pub struct Drops {
     pub signature: Rejections,
     /// A vehicle's id arriving over a transport that vehicle was not configured on.
     pub wrong_sender: u64,
-    /// Telemetry older than the newest sample already taken.
+    /// Telemetry older than the newest sample already taken (for standard telemetry,
+    /// [`crate::external`]: a time that went backwards).
     pub stale: u64,
     /// Payload does not decode.
     pub undecodable: u64,
     /// Telemetry dated more than [`FUTURE_TELEMETRY`] ahead of the vehicle's clock as its
-    /// last sample showed it.
+    /// last sample showed it (standard telemetry: [`crate::external::FUTURE_LIMIT`] ahead of
+    /// its arrival).
     pub future: u64,
+    /// Standard telemetry whose position jumped ([`crate::external`], `teleport`).
+    pub teleport: u64,
+    /// Standard telemetry that repeated itself ([`crate::external`], `repeat`).
+    pub repeat: u64,
 }
 
 impl Drops {
@@ -128,6 +134,8 @@ impl Drops {
             + self.stale
             + self.undecodable
             + self.future
+            + self.teleport
+            + self.repeat
     }
 
     /// `reason=count` for every non-zero reason, for tables and logs.
@@ -143,6 +151,8 @@ impl Drops {
             ("stale", self.stale),
             ("undecodable", self.undecodable),
             ("future", self.future),
+            ("teleport", self.teleport),
+            ("repeat", self.repeat),
         ];
         let parts: Vec<String> = all
             .iter()
@@ -287,6 +297,15 @@ pub enum StationEvent {
     Command(u8, CommandEvent),
     /// A stock vehicle reported a new mode or arming.
     StockMode(u8, StockStatus),
+    /// A vehicle's standard telemetry began to be refused for this reason
+    /// ([`crate::external`]; logged once per run of refusals, every one is counted in its
+    /// drops).
+    Gated(u8, Gate),
+    /// A vehicle's standard telemetry (re)started a track: its first sample, or gated samples
+    /// that agreed with each other for long enough (a restart, a reset of its position).
+    Anchored(u8, Option<Gate>),
+    /// A vehicle's stream requests moved on ([`crate::external::StreamRequests`]).
+    Streams(u8, StreamEvent),
 }
 
 /// A message to send and who it is for (0 = everyone).
@@ -333,8 +352,17 @@ pub struct GroundStation {
     commander: Commander,
     /// Stock followers' setpoint encoders by system id ([`crate::stock`]).
     stock: BTreeMap<u8, StockEncoder>,
-    /// Stock followers' GLOBAL_POSITION_INT intake by system id ([`crate::external`]).
-    stock_telemetry: BTreeMap<u8, StandardTelemetry>,
+    /// Vehicles that report standard telemetry (an external leader, stock followers), by
+    /// system id, and the gate each is refusing samples for, if any.
+    standard: BTreeMap<u8, (StandardTelemetry, Option<Gate>)>,
+    /// What those vehicles are asked to stream.
+    streams: StreamRequests,
+    /// The leader is an external vehicle: not commanded, no setpoint, its state from
+    /// `standard`.
+    external_leader: bool,
+    /// The predictor starts again from the external leader's next state (a new track, or
+    /// fresh after stale).
+    restart_predictor: bool,
 }
 
 /// How well the ground station keeps up: how late its formation ticks ran against their
@@ -459,35 +487,84 @@ impl GroundStation {
             verifier: None,
             leader_fresh: true,
             load: LoopLoad::default(),
-            commander: Commander::with_autopilots(scenario.robots().map(|r| {
-                let delay = if r.system_id == scenario.leader.system_id {
-                    0.0
-                } else {
-                    scenario.delay
-                };
-                (
-                    r.system_id,
-                    delay,
-                    follower_autopilot(scenario, r.system_id),
-                )
-            })),
+            commander: Commander::with_autopilots(
+                scenario
+                    .robots()
+                    .filter(|r| {
+                        scenario.external.is_none() || r.system_id != scenario.leader.system_id
+                    })
+                    .map(|r| {
+                        let delay = if r.system_id == scenario.leader.system_id {
+                            0.0
+                        } else {
+                            scenario.delay
+                        };
+                        (
+                            r.system_id,
+                            delay,
+                            follower_autopilot(scenario, r.system_id),
+                        )
+                    }),
+            ),
             stock: scenario
                 .followers
                 .iter()
                 .filter(|f| f.autopilot != Autopilot::Formation)
                 .map(|f| (f.robot.system_id, StockEncoder::default()))
                 .collect(),
-            stock_telemetry: scenario
-                .followers
-                .iter()
-                .filter(|f| f.autopilot != Autopilot::Formation)
-                .map(|f| {
-                    let st = StandardTelemetry::new(PositionSource::Global, scenario.home);
-                    (f.robot.system_id, st)
-                })
-                .collect(),
+            standard: BTreeMap::new(),
+            streams: StreamRequests::new(),
+            external_leader: scenario.external.is_some(),
+            restart_predictor: false,
             scenario: scenario.clone(),
         }
+        .with_standard_telemetry()
+    }
+
+    /// Sets up the standard-telemetry intake ([`crate::external`]) of the external leader and
+    /// of every follower whose autopilot is not ours, and what each is asked to stream: its
+    /// position message at the setpoint rate, ATTITUDE at 10 Hz.
+    fn with_standard_telemetry(mut self) -> Self {
+        use crate::external::{PositionSource, ATTITUDE_ID};
+        let sc = &self.scenario;
+        let mut standard = Vec::new();
+        if let Some(ext) = sc.external {
+            standard.push((sc.leader.system_id, ext.position, 0.0));
+        }
+        for f in &sc.followers {
+            if f.autopilot != proto::autopilot::Autopilot::Formation {
+                standard.push((f.robot.system_id, PositionSource::Global, sc.delay));
+            }
+        }
+        for (id, source, delay) in standard {
+            self.standard
+                .insert(id, (StandardTelemetry::new(source, sc.home), None));
+            self.streams.add(
+                id,
+                delay,
+                vec![
+                    Wanted {
+                        message_id: source.message_id(),
+                        rate: 1.0 / self.cfg.setpoint_period,
+                    },
+                    Wanted {
+                        message_id: ATTITUDE_ID,
+                        rate: 10.0,
+                    },
+                ],
+            );
+        }
+        self
+    }
+
+    /// Vehicles on standard telemetry: each one's gate counters.
+    pub fn standard_telemetry(&self) -> impl Iterator<Item = (u8, &StandardTelemetry)> {
+        self.standard.iter().map(|(id, (a, _))| (*id, a))
+    }
+
+    /// What the vehicles on standard telemetry are asked to stream, and how it went.
+    pub fn stream_requests(&self) -> &StreamRequests {
+        &self.streams
     }
 
     /// How well it keeps up so far.
@@ -548,6 +625,7 @@ impl GroundStation {
         self.next_tick
             .map_or(self.next_heartbeat, |t| t.min(self.next_heartbeat))
             .min(self.commander.next_deadline())
+            .min(self.streams.next_deadline())
     }
 
     /// The command handshake with every vehicle.
@@ -649,6 +727,7 @@ impl GroundStation {
                 if ours && self.vehicles.contains_key(&sysid) {
                     self.commander.on_ack(now, sysid, ack.command, ack.result);
                     self.take_command_events();
+                    self.streams.on_ack(now, sysid, ack.command, ack.result);
                 }
                 self.vehicles.contains_key(&sysid)
             }
@@ -716,6 +795,7 @@ impl GroundStation {
                 }
                 entry.state = LinkState::Up;
                 entry.last_heartbeat = Some(now);
+                self.streams.start(now, sysid, false);
             }
             MavMessage::TIMESYNC(_) => {
                 if let Some(rtt) = timesync_rtt(msg, nanos(now)) {
@@ -725,6 +805,7 @@ impl GroundStation {
                     entry.rtt_count += 1;
                 }
             }
+            _ if self.standard.contains_key(&sysid) => self.standard_intake(now, sysid, msg),
             _ => {
                 if let (Some(t_new), Some((rx, old))) = (telemetry_time_ms(msg), entry.telemetry) {
                     // The vehicle's clock cannot have run ahead of the station's since its
@@ -749,15 +830,6 @@ impl GroundStation {
                         entry.drops.stale += 1;
                     }
                 }
-                // Stand-in intake of a stock follower's standard telemetry (until the
-                // ground station's standard-telemetry intake covers followers).
-                if let Some(st) = self.stock_telemetry.get_mut(&sysid) {
-                    if let Intake::Sample(s) | Intake::Anchored(s, _) = st.push(now, msg) {
-                        entry.lag.observe(now, s.time_boot_ms);
-                        entry.telemetry = Some((now, s.telemetry()));
-                    }
-                    return;
-                }
                 if let Some(tel) = self.assembler.push(sysid, msg) {
                     entry.lag.observe(now, tel.time_boot_ms);
                     entry.telemetry = Some((now, tel));
@@ -768,6 +840,53 @@ impl GroundStation {
                 }
             }
         }
+    }
+
+    /// Standard telemetry from `sysid` (the external leader, a stock follower) that arrived
+    /// at `now`: a sample taken becomes its telemetry, dated on the station's clock when it
+    /// was taken, so the leader's state is extrapolated over its measured age
+    /// ([`VehicleEntry::zeta_at`]); a gated one is counted in its drops and never reaches the
+    /// predictor.
+    fn standard_intake(&mut self, now: f64, sysid: u8, msg: &MavMessage) {
+        let (Some((adapter, gating)), Some(entry)) =
+            (self.standard.get_mut(&sysid), self.vehicles.get_mut(&sysid))
+        else {
+            return;
+        };
+        let sample = match adapter.push(now, msg) {
+            Intake::Nothing => return,
+            Intake::Sample(s) => s,
+            Intake::Anchored(s, why) => {
+                self.events.push((now, StationEvent::Anchored(sysid, why)));
+                if why == Some(Gate::Backwards) {
+                    // Its clock started again: a restart, as with our own vehicles.
+                    entry.lag = TelemetryLag::default();
+                    self.events.push((now, StationEvent::Restarted(sysid)));
+                    self.commander.on_restart(now, sysid);
+                    self.streams.start(now, sysid, true);
+                }
+                if sysid == self.leader_id {
+                    self.restart_predictor = true;
+                }
+                s
+            }
+            Intake::Gated(gate) => {
+                match gate {
+                    Gate::Teleport => entry.drops.teleport += 1,
+                    Gate::Repeat => entry.drops.repeat += 1,
+                    Gate::Backwards => entry.drops.stale += 1,
+                    Gate::Future => entry.drops.future += 1,
+                }
+                if *gating != Some(gate) {
+                    *gating = Some(gate);
+                    self.events.push((now, StationEvent::Gated(sysid, gate)));
+                }
+                return;
+            }
+        };
+        *gating = None;
+        entry.lag.observe(now, sample.time_boot_ms);
+        entry.telemetry = Some((sample.time, sample.telemetry()));
     }
 
     /// Events since the last call.
@@ -793,6 +912,18 @@ impl GroundStation {
         }
         out.extend(self.commands(now));
         self.take_command_events();
+        out.extend(
+            self.streams
+                .poll(now)
+                .into_iter()
+                .map(|(target_system, message)| Outgoing {
+                    target_system,
+                    message,
+                }),
+        );
+        for (at, id, e) in self.streams.take_events() {
+            self.events.push((at, StationEvent::Streams(id, e)));
+        }
         while let Some(tick) = self.next_tick.filter(|t| *t <= now) {
             self.load.tick(now - tick, self.cfg.setpoint_period);
             self.tick_index += 1;
@@ -827,10 +958,18 @@ impl GroundStation {
     /// vehicle's setpoint, and the sample measured from telemetry.
     fn tick(&mut self, now: f64, out: &mut Vec<Outgoing>) {
         let t = self.scenario_time(now).expect("ticks run only once begun");
-        let zeta0 = self.scenario.leader_zeta0();
+        let zeta0 = self.start_state(now);
         let leader_zeta = self.vehicles[&self.leader_id].zeta_at(now).unwrap_or(zeta0);
+        let was_fresh = self.leader_fresh;
         let leader_ok = self.check_leader_fresh(now, t);
         let omega_prev = self.take_leader_omega();
+        if self.external_leader && leader_ok && (self.restart_predictor || !was_fresh || t < 0.0) {
+            // An external leader is not at the scenario's initial state: its predictor starts
+            // from where it is, at rest before (SCENARIO.md's convention), and again after a
+            // new track or a stale spell, whose history would be someone else's motion.
+            self.formation.restart_predictor(leader_zeta);
+            self.restart_predictor = false;
+        }
         // Before t = 0 the leader is at rest by definition (SCENARIO.md), so the predictor
         // starts exactly as the simulation world's does.
         let prediction = if t < 0.0 {
@@ -849,6 +988,18 @@ impl GroundStation {
         if t >= 0.0 && t < self.scenario.steps as f64 * self.scenario.dt {
             self.measure(now, t, leader_zeta, arrived);
         }
+    }
+
+    /// The leader's state before t = 0: the scenario's initial one, or for an external leader
+    /// its latest state once it reported one.
+    fn start_state(&self, now: f64) -> Vector4<f64> {
+        let initial = self.scenario.leader_zeta0();
+        if self.external_leader {
+            return self.vehicles[&self.leader_id]
+                .zeta_at(now)
+                .unwrap_or(initial);
+        }
+        initial
     }
 
     /// Whether the leader is up with fresh telemetry at `now`, announcing each change.
@@ -905,7 +1056,8 @@ impl GroundStation {
             }
             .encode(),
         };
-        if t >= 0.0 {
+        // An external leader drives itself: no setpoint.
+        if t >= 0.0 && !self.external_leader {
             out.push(setpoint(
                 self.leader_id,
                 now,
@@ -915,7 +1067,7 @@ impl GroundStation {
         if !leader_ok {
             return;
         }
-        let zeta0 = self.scenario.leader_zeta0();
+        let zeta0 = self.start_state(now);
         let delay = self.formation.delay();
         for i in 0..self.follower_ids.len() {
             let id = self.follower_ids[i];
@@ -992,7 +1144,7 @@ impl GroundStation {
     /// the fastest delivery). Telemetry is dated as the leader's is: the scenario's delay is
     /// the setpoints' link, the fixed part of the telemetry's latency is not seen.
     fn stock_own_state(&self, id: u8) -> Option<OwnState> {
-        let s = self.stock_telemetry.get(&id)?.last()?;
+        let s = self.standard.get(&id)?.0.last()?;
         Some(OwnState {
             time: s.time,
             position: Vector2::new(s.position[0], s.position[1]),
@@ -1011,7 +1163,9 @@ impl GroundStation {
             let zeta = v
                 .zeta_at(now)
                 .unwrap_or_else(|| robot.initial.zeta(robot.plant.hand));
-            let target = v.telemetry.map_or(zeta, |(_, tel)| {
+            // A vehicle on standard telemetry reports neither its target nor its input.
+            let standard = self.standard.contains_key(id);
+            let target = v.telemetry.filter(|_| !standard).map_or(zeta, |(_, tel)| {
                 Vector4::new(
                     tel.target_position[0],
                     tel.target_position[1],
@@ -1021,7 +1175,7 @@ impl GroundStation {
             });
             let offset = self.formation.offset(i, t);
             let formation_error = self.measure.formation(t, &zeta, &leader_zeta, &offset);
-            if let Some((_, tel)) = v.telemetry {
+            if let Some((_, tel)) = v.telemetry.filter(|_| !standard) {
                 // The chattering measure from what the telemetry reports: the input its
                 // controller computed from Omega and the heading (eq. 10).
                 let feedback = vehicle_sim::controller::NominalFeedback {
