@@ -527,6 +527,7 @@ pub fn run_simulate(
         results,
         inputs,
         files,
+        formation: Vec::new(),
     })
 }
 

@@ -106,11 +106,13 @@ enum Command {
         /// Print one JSON object instead of the table.
         #[arg(long)]
         json: bool,
-        /// Without --network: run only this controller on every robot (sta, implicit-sta), or
-        /// each robot's own from the scenario file (scenario); default sta then implicit-sta.
-        /// (With --network, the scenario file's `controller` settings apply.)
-        #[arg(long, value_parser = parse_controller_choice, conflicts_with = "network")]
-        controller: Option<gcs::simulate::ControllerChoice>,
+        /// Run these controllers, comma-separated (sta, implicit-sta, stock-rover; stock-rover
+        /// on the followers only), or each robot's own from the scenario file (scenario);
+        /// default every one without --network. With --network: without this flag the
+        /// scenario file's `controller` settings apply; with it, each controller is run (with
+        /// --predictor or every predictor of the scenario) and one table printed.
+        #[arg(long, alias = "controllers", value_parser = parse_controller_choice, value_delimiter = ',')]
+        controller: Vec<gcs::simulate::ControllerChoice>,
         /// Run the whole message path on virtual time: the ground station, the vehicles and
         /// the link emulator's delay and faults, exchanging real MAVLink frames, with the
         /// outputs of `gcs up` (default output folder `out/simulate-network`).
@@ -709,6 +711,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             network: true,
             signing_key,
             faults,
+            controller,
+        } if !controller.is_empty() => simulate_network_controllers(
+            config,
+            predictor,
+            &controller,
+            out,
+            json,
+            signing_key,
+            &faults,
+        ),
+        Command::Simulate {
+            config,
+            predictor,
+            out,
+            json,
+            network: true,
+            signing_key,
+            faults,
             ..
         } => simulate_network(config, predictor, out, json, signing_key, &faults),
         Command::Simulate {
@@ -730,7 +750,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 Some(k) => vec![k],
                 None => scenario.simulate_predictors.clone(),
             };
-            let controllers = gcs::simulate::controller_choices(controller);
+            let controllers = gcs::simulate::controller_choices(&controller);
             let output =
                 gcs::simulate::run_simulate_controllers(&scenario, &controllers, &kinds, &out)
                     .with_context(|| format!("simulating scenario {}", scenario.name))?;
@@ -821,6 +841,80 @@ fn simulate_network(
     let outcome = NetWorld::simulate(&cfg)
         .with_context(|| format!("simulating scenario {} on the network world", scenario.name))?;
     report(&outcome.net, &scenario.name, predictor, json);
+    Ok(())
+}
+
+/// `gcs simulate --network --controller A,B`: the network world once per controller and
+/// predictor (each run's outputs in OUT/<controller>/<predictor>), one table of them all.
+fn simulate_network_controllers(
+    config: Option<PathBuf>,
+    predictor: Option<PredictorKind>,
+    controllers: &[gcs::simulate::ControllerChoice],
+    out: PathBuf,
+    json: bool,
+    signing_key: Option<PathBuf>,
+    faults: &FaultFlags,
+) -> anyhow::Result<()> {
+    let mut scenario = load(config.as_deref())?;
+    scenario.check_wire()?;
+    for spec in std::iter::once(&mut scenario.link)
+        .chain(scenario.followers.iter_mut().map(|f| &mut f.link))
+    {
+        faults.apply(spec);
+        spec.resolve().context("the link options")?;
+    }
+    let predictors = match predictor {
+        Some(p) => vec![p],
+        None => scenario.simulate_predictors.clone(),
+    };
+    let signing_key = match signing_key {
+        Some(p) => Some(SigningKey::load(&p).context("loading the signing key")?),
+        None => None,
+    };
+    let out = if out == Path::new(DEFAULT_SIMULATE_OUT) {
+        PathBuf::from("out/simulate-network")
+    } else {
+        out
+    };
+    let mut results = Vec::new();
+    for c in controllers {
+        let s = c.apply(&scenario);
+        for &p in &predictors {
+            let driver = DriverConfig {
+                predictor: p,
+                station: StationConfig::default(),
+                signing_key: signing_key.clone(),
+                wait: 10.0,
+                status: false,
+                scenario: s.clone(),
+            };
+            let cfg = NetWorldConfig::for_scenario(driver, out.join(c.name()).join(p.name()))?;
+            let outcome = NetWorld::simulate(&cfg).with_context(|| {
+                format!(
+                    "simulating scenario {} on the network world, controller {}, predictor {}",
+                    scenario.name,
+                    c.name(),
+                    p.name()
+                )
+            })?;
+            if outcome.net.interrupted {
+                tell!("gcs: stopped before the end of the scenario; outputs cover the run so far");
+            }
+            results.push((c.name().to_string(), p, outcome.net.summary));
+        }
+    }
+    if json {
+        say!(
+            "{}",
+            SummaryDoc::with_controllers(&scenario.name, &results).to_json()
+        );
+    } else {
+        say_raw!(
+            "{}",
+            gcs::report::controller_table(&scenario.name, &results)
+        );
+        say!("wrote the runs to {}", out.display());
+    }
     Ok(())
 }
 

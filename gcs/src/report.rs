@@ -75,7 +75,7 @@ impl Trace {
 
     /// `|eps(t)|` of the global formation error vector (eq. 20 stacked over followers), per
     /// sample, as Fig. 5 bottom plots it.
-    fn global_formation_error(&self) -> Vec<(f64, f64)> {
+    pub fn global_formation_error(&self) -> Vec<(f64, f64)> {
         self.rows
             .iter()
             .map(|r| {

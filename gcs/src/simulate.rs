@@ -63,6 +63,9 @@ pub struct SimulateOutput {
     pub inputs: Vec<(PredictorKind, Vec<InputSummary>)>,
     /// Files written.
     pub files: Vec<PathBuf>,
+    /// The formation error over time (followers stacked, as `formation_error.png` draws it)
+    /// per predictor; empty for the streamed large fleets.
+    pub formation: Vec<(PredictorKind, Vec<(f64, f64)>)>,
 }
 
 /// Runs every predictor in `kinds`, writes `trace_<predictor>.csv`, `summary.json` and the
@@ -108,10 +111,15 @@ pub fn run_simulate(
     files.push(path);
     let refs: Vec<_> = traces.iter().map(|(k, t)| (*k, t)).collect();
     files.extend(render_figures(out, &refs, scenario.metrics.switch).context("rendering figures")?);
+    let formation = traces
+        .iter()
+        .map(|(k, t)| (*k, t.global_formation_error()))
+        .collect();
     Ok(SimulateOutput {
         results,
         inputs,
         files,
+        formation,
     })
 }
 
@@ -134,11 +142,15 @@ impl ControllerChoice {
         }
     }
 
-    /// `scenario` with this choice applied to every robot.
+    /// `scenario` with this choice applied to every robot; `stock-rover`, a follower's law,
+    /// to the followers only (the leader keeps its own, so that the comparison changes only
+    /// the followers' controller).
     pub fn apply(self, scenario: &Scenario) -> Scenario {
         let mut s = scenario.clone();
         if let ControllerChoice::All(kind) = self {
-            s.leader.vehicle.controller = kind;
+            if kind != vehicle_sim::ControllerKind::StockRover {
+                s.leader.vehicle.controller = kind;
+            }
             for f in &mut s.followers {
                 f.robot.vehicle.controller = kind;
             }
@@ -155,7 +167,9 @@ impl std::str::FromStr for ControllerChoice {
         }
         s.parse().map(ControllerChoice::All).map_err(
             |_: vehicle_sim::controller::UnknownController| {
-                format!("unknown controller `{s}` (allowed: sta, implicit-sta, scenario)")
+                format!(
+                    "unknown controller `{s}` (allowed: sta, implicit-sta, stock-rover, scenario)"
+                )
             },
         )
     }
@@ -188,6 +202,7 @@ pub fn run_simulate_controllers(
     let mut results = Vec::new();
     let mut files = Vec::new();
     let mut inputs = FollowersInput::new();
+    let mut formation = Vec::new();
     // The controllers' runs are independent: one thread each (both cores for the default
     // pair), joined in order, so the outputs are those of running them one after the other.
     let runs: Vec<anyhow::Result<SimulateOutput>> = std::thread::scope(|scope| {
@@ -225,6 +240,15 @@ pub fn run_simulate_controllers(
                 .insert(k.name().to_string(), f);
         }
         files.extend(o.files);
+        for (k, points) in o.formation {
+            formation.push((format!("{} / {}", c.name(), k.name()), points));
+        }
+    }
+    if controllers.len() > 1 && !formation.is_empty() {
+        let path = out.join("controllers_formation_error.png");
+        render_controllers_figure(&path, &formation, scenario.metrics.switch)
+            .context("rendering the controllers' figure")?;
+        files.push(path);
     }
     let mut doc = SummaryDoc::with_controllers(&scenario.name, &results);
     doc.followers_input = inputs.clone();
@@ -238,14 +262,41 @@ pub fn run_simulate_controllers(
     })
 }
 
-/// The controllers `gcs simulate --controller` asks for: that one, or by default `sta` then
-/// `implicit-sta`.
-pub fn controller_choices(choice: Option<ControllerChoice>) -> Vec<ControllerChoice> {
-    match choice {
-        Some(c) => vec![c],
-        None => vehicle_sim::ControllerKind::ALL
-            .into_iter()
-            .map(ControllerChoice::All)
+/// One figure of every controller's and predictor's formation error over time
+/// (`controllers_formation_error.png`: how much of it the predictor and how much the
+/// controller makes).
+pub fn render_controllers_figure(
+    path: &Path,
+    formation: &[(String, Vec<(f64, f64)>)],
+    switch: f64,
+) -> Result<(), crate::plot::PlotError> {
+    let fig = crate::plot::Figure {
+        title: "Formation error by followers' controller and predictor".to_string(),
+        x_label: "time [s]".to_string(),
+        y_label: "|eps(t)| [m], followers stacked".to_string(),
+        series: formation
+            .iter()
+            .map(|(label, points)| crate::plot::Series {
+                label: label.clone(),
+                points: points.iter().map(|&(x, y)| (x, y.max(1e-6))).collect(),
+            })
             .collect(),
+        vertical_lines: vec![(switch, "formation switch".to_string())],
+        markers: vec![],
+        log_y: true,
+        equal_aspect: false,
+    };
+    crate::plot::render_png(path, &fig, 1400, 800)
+}
+
+/// The controllers `gcs simulate --controller` asks for: those given, or by default every
+/// one (`sta`, `implicit-sta`, `stock-rover`).
+pub fn controller_choices(choice: &[ControllerChoice]) -> Vec<ControllerChoice> {
+    if !choice.is_empty() {
+        return choice.to_vec();
     }
+    vehicle_sim::ControllerKind::ALL
+        .into_iter()
+        .map(ControllerChoice::All)
+        .collect()
 }
