@@ -58,6 +58,11 @@ pub const PX4_STREAM_GAP: f64 = 0.5;
 /// [`Phase::Unconfirmed`] [s]: three of its 1 Hz heartbeats.
 pub const UNCONFIRMED_AFTER: f64 = 3.0;
 
+/// TEMPORARILY_REJECTED answers after which a stock vehicle's command is a refusal (PX4's
+/// commander answers a mode change or an arming it cannot take now with TEMPORARILY_REJECTED;
+/// the earlier ones are retried at the retry period).
+pub const REJECTED_TRIES: u32 = 3;
+
 /// One of the commands of the handshake (and the HOLD of the exit and of a lost leader).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -329,6 +334,9 @@ pub struct VehicleCommand {
     /// Held: the HOLD was acknowledged ACCEPTED.
     #[serde(skip)]
     hold_accepted: bool,
+    /// TEMPORARILY_REJECTED answers in this session (stock vehicles).
+    #[serde(skip)]
+    rejected: u32,
 }
 
 impl VehicleCommand {
@@ -350,6 +358,7 @@ impl VehicleCommand {
             next_try: None,
             stream: None,
             hold_accepted: false,
+            rejected: 0,
         }
     }
 
@@ -363,6 +372,7 @@ impl VehicleCommand {
         self.accepted = [false; 2];
         self.accepted_at = [None; 2];
         self.answered = false;
+        self.rejected = 0;
         self.phase = Phase::Commanding;
         self.next_try = Some(now);
     }
@@ -699,6 +709,14 @@ impl Commander {
             }
             v.accepted[i] = true;
             v.check_ready()
+        } else if v.stock()
+            && result == MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+            && v.rejected + 1 < REJECTED_TRIES
+        {
+            // PX4 answers a mode or an arming it cannot take now so; tried again at the
+            // retry period, a refusal only after REJECTED_TRIES of them.
+            v.rejected += 1;
+            None
         } else {
             v.phase = Phase::Refused;
             v.next_try = None;
@@ -1250,5 +1268,43 @@ mod tests {
                 CommandEvent::Following(1)
             ]
         );
+    }
+
+    #[test]
+    fn a_temporary_rejection_of_a_stock_vehicle_is_retried_then_a_refusal() {
+        use MavResult::MAV_RESULT_TEMPORARILY_REJECTED as LATER;
+        let mut c = fleet();
+        c.on_heartbeat(0.0, 2, stock(AP, AP_HOLD, false));
+        c.on_heartbeat(0.0, 3, stock(AP, AP_HOLD, false));
+        c.poll(0.0);
+        // Vehicle 2: rejected once, accepted on the retry.
+        c.on_ack(0.1, 2, MODE, LATER);
+        assert_eq!(c.vehicles()[&2].phase, Phase::Commanding);
+        assert_eq!(orders(&c.poll(1.3))[0], (2, MODE, 1.0, 15.0, 1));
+        c.on_ack(1.4, 2, MODE, OK);
+        assert_eq!(orders(&c.poll(1.4)), vec![(2, ARM, 1.0, 0.0, 2)]);
+        // Vehicle 3: rejected REJECTED_TRIES times: refused, and reported once.
+        for k in 0..REJECTED_TRIES {
+            c.on_ack(0.1 + f64::from(k), 3, MODE, LATER);
+        }
+        assert_eq!(c.vehicles()[&3].phase, Phase::Refused);
+        let refused: Vec<_> = c
+            .take_events()
+            .into_iter()
+            .filter(|e| matches!(e.2, CommandEvent::Refused(..)))
+            .collect();
+        assert_eq!(
+            refused,
+            vec![(
+                2.1,
+                3,
+                CommandEvent::Refused(Order::Guided, "TEMPORARILY_REJECTED")
+            )]
+        );
+        // Ours keep today's rule: the first one is a refusal.
+        c.on_heartbeat(0.0, 1, DISARMED_HOLD);
+        c.poll(3.0);
+        c.on_ack(3.1, 1, MODE, LATER);
+        assert_eq!(c.vehicles()[&1].phase, Phase::Refused);
     }
 }
