@@ -45,7 +45,8 @@ fn controllers(out: &Path) -> anyhow::Result<()> {
     let mut torque = Vec::new();
     let mut error = Vec::new();
     println!("paper scenario, robust predictor (gcs::world):");
-    for kind in ControllerKind::ALL {
+    // The two discretizations of eq. (23); the stock law has its own comparison (README).
+    for kind in [ControllerKind::Sta, ControllerKind::ImplicitSta] {
         let s = ControllerChoice::All(kind).apply(&paper);
         let (mut u, mut e) = (Vec::new(), Vec::new());
         let summary = World::new(&s, PredictorKind::Robust).run(|v| {
