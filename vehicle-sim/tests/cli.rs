@@ -232,3 +232,55 @@ fn an_operator_needs_an_id_of_its_own() {
         assert!(err.contains(&format!("--operator {id}")), "{err}");
     }
 }
+
+#[test]
+fn unknown_autopilots_and_bad_fault_flags_are_refused_with_what_is_allowed() {
+    let connect = ["--connect", "udpout:127.0.0.1:9"];
+    let cases: [(&[&str], &[&str]); 4] = [
+        (
+            &["--autopilot", "ardupilot"],
+            &["--autopilot", "ardupilot-rover, px4"],
+        ),
+        (&["--refuse", "fly"], &["--refuse", "arm, mode"]),
+        (&["--ack-only", "disarm"], &["--ack-only", "arm, mode"]),
+        (
+            &["--takeover", "8:5"],
+            &["--takeover", "BACK must come after AT"],
+        ),
+    ];
+    for (args, wanted) in cases {
+        let all: Vec<&str> = args.iter().chain(connect.iter()).copied().collect();
+        let (ok, err) = run(&all);
+        assert!(!ok, "{args:?} accepted");
+        for w in wanted {
+            assert!(err.contains(w), "{args:?}: {err}");
+        }
+    }
+}
+
+#[test]
+fn a_vehicle_file_names_its_autopilot() {
+    let dir = std::env::temp_dir().join(format!("vehicle-sim-autopilot-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = vehicle_sim::VehicleFile::from(&vehicle_sim::paper_robot(1).unwrap());
+    let good = dir.join("px4.toml");
+    std::fs::write(&good, format!("autopilot = \"px4\"\n{}", file.to_toml())).unwrap();
+    let read = vehicle_sim::VehicleFile::read(&good).unwrap();
+    assert_eq!(read.autopilot, proto::autopilot::Autopilot::Px4);
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, format!("autopilot = \"apm\"\n{}", file.to_toml())).unwrap();
+    let (ok, err) = run(&[
+        "--vehicle",
+        bad.to_str().unwrap(),
+        "--system-id",
+        "2",
+        "--connect",
+        "udpout:127.0.0.1:9",
+    ]);
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(!ok);
+    assert!(
+        err.contains("bad.toml") && err.contains("autopilot"),
+        "{err}"
+    );
+}
