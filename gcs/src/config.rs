@@ -197,6 +197,14 @@ pub struct ControllerConfig {
     /// (implicit Euler, chattering-free; docs/control.md).
     #[serde(default)]
     pub kind: ControllerKind,
+    /// Follow gain `FOLL_POS_P` of the `stock-rover` law [1/s] (default 0.1, ArduPilot's
+    /// `AP_Follow` default), in [0, 100]; the super-twisting controllers do not use it.
+    #[serde(default = "default_follow_gain")]
+    pub foll_pos_p: f64,
+}
+
+fn default_follow_gain() -> f64 {
+    vehicle_sim::bounds::DEFAULT_FOLLOW_GAIN
 }
 
 fn default_nominal_mass() -> f64 {
@@ -221,6 +229,7 @@ impl Default for ControllerConfig {
             k1: default_gain(),
             k2: default_gain(),
             kind: ControllerKind::default(),
+            foll_pos_p: default_follow_gain(),
         }
     }
 }
@@ -773,6 +782,7 @@ struct SharedRobot {
     lambda: [f64; 2],
     gains: StaGains,
     controller: ControllerKind,
+    follow_gain: f64,
 }
 
 impl SharedRobot {
@@ -794,6 +804,7 @@ impl SharedRobot {
             lambda: self.lambda,
             gains: self.gains,
             controller: self.controller,
+            follow_gain: self.follow_gain,
             disturbance: c.disturbance(&format!("{field}.disturbance"), d)?,
             initial: State::from_array(*initial),
         })
@@ -976,6 +987,7 @@ impl ScenarioFile {
         c.all_ranged("controller.lambda", &ctl.lambda, bounds::GAIN)?;
         c.all_ranged("controller.k1", &ctl.k1, bounds::GAIN)?;
         c.all_ranged("controller.k2", &ctl.k2, bounds::GAIN)?;
+        let follow_gain = c.ranged("controller.foll_pos_p", ctl.foll_pos_p, bounds::FOLLOW_GAIN)?;
         let gains = StaGains {
             k1: ctl.k1,
             k2: ctl.k2,
@@ -986,6 +998,7 @@ impl ScenarioFile {
             lambda: ctl.lambda,
             gains,
             controller: ctl.kind,
+            follow_gain,
         })
     }
 

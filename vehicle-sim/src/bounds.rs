@@ -61,6 +61,10 @@ pub const INERTIA: Range = Range::new(1e-9, 1e6, "kg m^2");
 pub const HAND: Range = Range::new(1e-4, 10.0, "m");
 /// Controller gains lambda [1/s], k1 and k2.
 pub const GAIN: Range = Range::new(1e-6, 1e6, "");
+/// The stock-rover law's follow gain FOLL_POS_P [1/s] (0: velocity only).
+pub const FOLLOW_GAIN: Range = Range::new(0.0, 100.0, "1/s");
+/// Default of the follow gain: ArduPilot's `AP_FOLLOW_POS_P_DEFAULT`.
+pub const DEFAULT_FOLLOW_GAIN: f64 = 0.1;
 /// Positions and offsets, each coordinate [m].
 pub const POSITION: Range = Range::symmetric(1e4, "m");
 /// Initial linear speed [m/s].

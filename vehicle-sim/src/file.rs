@@ -62,6 +62,13 @@ pub struct VehicleFile {
     /// overrides it.
     #[serde(default, skip_serializing_if = "is_sta")]
     pub controller: ControllerKind,
+    /// The `stock-rover` law's follow gain `FOLL_POS_P` [1/s], in [0, 100] (default 0.1,
+    /// ArduPilot's).
+    #[serde(
+        default = "default_follow_gain",
+        skip_serializing_if = "is_default_follow_gain"
+    )]
+    pub foll_pos_p: f64,
     /// Input disturbance.
     pub disturbance: Disturbance,
     /// Initial state [x, y, v, w, th]: |x|, |y| <= 1e4 m, |v| <= 1e3 m/s, |w| <= 1e3 rad/s,
@@ -85,6 +92,14 @@ fn is_formation(a: &proto::autopilot::Autopilot) -> bool {
     *a == proto::autopilot::Autopilot::Formation
 }
 
+fn default_follow_gain() -> f64 {
+    bounds::DEFAULT_FOLLOW_GAIN
+}
+
+fn is_default_follow_gain(v: &f64) -> bool {
+    *v == bounds::DEFAULT_FOLLOW_GAIN
+}
+
 fn is_sta(kind: &ControllerKind) -> bool {
     *kind == ControllerKind::Sta
 }
@@ -97,6 +112,7 @@ impl From<&VehicleConfig> for VehicleFile {
             lambda: c.lambda,
             gains: c.gains,
             controller: c.controller,
+            foll_pos_p: c.follow_gain,
             disturbance: c.disturbance.clone(),
             initial: c.initial.to_array(),
             home: None,
@@ -163,6 +179,7 @@ impl VehicleFile {
             ("gains.k1[1]", self.gains.k1[1], bounds::GAIN),
             ("gains.k2[0]", self.gains.k2[0], bounds::GAIN),
             ("gains.k2[1]", self.gains.k2[1], bounds::GAIN),
+            ("foll_pos_p", self.foll_pos_p, bounds::FOLLOW_GAIN),
         ];
         for (field, v, range) in ranged {
             range.check(v).map_err(|m| invalid(field, m))?;
@@ -181,6 +198,7 @@ impl VehicleFile {
             lambda: self.lambda,
             gains: self.gains,
             controller: self.controller,
+            follow_gain: self.foll_pos_p,
             disturbance: self.disturbance.clone(),
             initial: State::from_array(self.initial),
         })
@@ -203,6 +221,7 @@ pub fn paper_robot(index: usize) -> Option<VehicleConfig> {
         lambda: [1.0, 1.0],
         gains: StaGains::default(),
         controller: ControllerKind::Sta,
+        follow_gain: bounds::DEFAULT_FOLLOW_GAIN,
         disturbance: Disturbance::paper(index),
         initial: State::from_array(initial),
     })

@@ -355,6 +355,7 @@ mod tests {
 
     fn vehicle() -> VehicleConfig {
         VehicleConfig {
+            follow_gain: 0.1,
             plant: PlantParams::default(),
             nominal: NominalParams::default(),
             lambda: [1.0, 1.0],

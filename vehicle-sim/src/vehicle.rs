@@ -21,6 +21,9 @@ pub struct VehicleConfig {
     pub gains: StaGains,
     /// How the super-twisting law is discretised (`sta` or `implicit-sta`).
     pub controller: ControllerKind,
+    /// The `stock-rover` law's follow gain `FOLL_POS_P` [1/s] (ArduPilot's default 0.1;
+    /// unused by the super-twisting controllers).
+    pub follow_gain: f64,
     /// Input disturbance.
     pub disturbance: Disturbance,
     /// State at t = 0.
@@ -41,9 +44,12 @@ pub struct Vehicle {
 impl Vehicle {
     /// A vehicle at its initial state with the controller's integral state at zero.
     pub fn new(cfg: &VehicleConfig) -> Self {
+        let mut controller =
+            Controller::with_kind(cfg.nominal, cfg.lambda, cfg.gains, cfg.controller);
+        controller.stock.params.pos_p = cfg.follow_gain;
         Self {
             plant: Unicycle::new(cfg.plant),
-            controller: Controller::with_kind(cfg.nominal, cfg.lambda, cfg.gains, cfg.controller),
+            controller,
             disturbance: cfg.disturbance.clone(),
             state: cfg.initial,
             input: Input::default(),
