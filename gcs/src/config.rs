@@ -257,16 +257,34 @@ pub enum DisturbanceConfig {
     },
 }
 
+/// [`exact`] for an optional array (with `#[serde(default)]`: absent is `None`).
+fn exact_opt<'de, D: serde::Deserializer<'de>, const N: usize>(
+    d: D,
+) -> Result<Option<[f64; N]>, D::Error> {
+    exact(d).map(Some)
+}
+
 /// The leader's reference trajectory.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum ReferenceConfig {
-    /// `p*(t) = (R sin(w t), R (1 - cos(w t)))`, starting at the origin heading along x.
+    /// `p*(t) = c + (R sin(w t), -R cos(w t))`: with the default centre `c = (0, R)` the
+    /// paper's `(R sin(w t), R (1 - cos(w t)))`, starting at the origin heading along x. It
+    /// starts at `c - (0, R)` (put the leader's `initial` there). Give the rate or the speed,
+    /// not both.
     Circle {
         /// Radius R [m], in [1e-3, 1e4].
         radius: f64,
-        /// Angular rate w [rad/s], |w| <= 100.
-        rate: f64,
+        /// Angular rate w [rad/s], |w| <= 100 (negative: clockwise).
+        #[serde(default)]
+        rate: Option<f64>,
+        /// Speed along the circle [m/s], |speed| <= 100 and |speed| / R <= 100 rad/s
+        /// (negative: clockwise); the rate is speed / R.
+        #[serde(default)]
+        speed: Option<f64>,
+        /// Centre c [m] (default (0, R)), each coordinate |c| <= 1e4.
+        #[serde(default, deserialize_with = "exact_opt")]
+        centre: Option<[f64; 2]>,
     },
     /// A fixed point.
     Hold {
@@ -461,13 +479,8 @@ fn default_predictor() -> PredictorKind {
 /// The leader's reference, checked.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Reference {
-    /// Circle of radius [m] at rate [rad/s].
-    Circle {
-        /// R [m].
-        radius: f64,
-        /// w [rad/s].
-        rate: f64,
-    },
+    /// A circle of radius [m] at a rate [rad/s] about a centre.
+    Circle(crate::reference::Circle),
     /// A fixed point [m].
     Hold(Vector2<f64>),
     /// A straight line from the origin at this velocity [m/s].
@@ -487,15 +500,7 @@ impl Reference {
     /// `[p*(t), v*(t)]`.
     pub fn at(&self, t: f64) -> Vector4<f64> {
         match *self {
-            Reference::Circle { radius, rate } => {
-                let (s, c) = (rate * t).sin_cos();
-                Vector4::new(
-                    radius * s,
-                    radius * (1.0 - c),
-                    radius * rate * c,
-                    radius * rate * s,
-                )
-            }
+            Reference::Circle(ref circle) => circle.at(t),
             Reference::Hold(p) => Vector4::new(p.x, p.y, 0.0, 0.0),
             Reference::Line(v) => Vector4::new(v.x * t, v.y * t, v.x, v.y),
             Reference::FigureEight { size, rate } => {
@@ -992,10 +997,45 @@ impl ScenarioFile {
     /// `[leader.reference]`.
     fn check_reference(&self, c: &Checker<'_>) -> Result<Reference, ConfigError> {
         let reference = match &self.leader.reference {
-            ReferenceConfig::Circle { radius, rate } => Reference::Circle {
-                radius: c.ranged("leader.reference.radius", *radius, RADIUS)?,
-                rate: c.ranged("leader.reference.rate", *rate, REFERENCE_RATE)?,
-            },
+            ReferenceConfig::Circle {
+                radius,
+                rate,
+                speed,
+                centre,
+            } => {
+                let radius = c.ranged("leader.reference.radius", *radius, RADIUS)?;
+                let rate = match (rate, speed) {
+                    (Some(w), None) => c.ranged("leader.reference.rate", *w, REFERENCE_RATE)?,
+                    (None, Some(v)) => {
+                        let v =
+                            c.ranged("leader.reference.speed", *v, crate::reference::CIRCLE_SPEED)?;
+                        REFERENCE_RATE.check(v / radius).map_err(|m| {
+                            c.err(
+                                "leader.reference.speed",
+                                format!("speed / radius {m} (radius {radius} m)"),
+                            )
+                        })?
+                    }
+                    (Some(_), Some(_)) | (None, None) => {
+                        return Err(c.err(
+                            "leader.reference",
+                            "a circle takes exactly one of `rate` [rad/s] and `speed` [m/s]",
+                        ))
+                    }
+                };
+                let centre = match centre {
+                    Some(p) => {
+                        c.all_ranged("leader.reference.centre", p, bounds::POSITION)?;
+                        Vector2::new(p[0], p[1])
+                    }
+                    None => Vector2::new(0.0, radius),
+                };
+                Reference::Circle(crate::reference::Circle {
+                    radius,
+                    rate,
+                    centre,
+                })
+            }
             ReferenceConfig::Hold { position } => {
                 c.all_ranged("leader.reference.position", position, bounds::POSITION)?;
                 Reference::Hold(Vector2::new(position[0], position[1]))
@@ -1217,10 +1257,7 @@ mod tests {
         assert_eq!(s.leader.vehicle.lambda, [1.0, 1.0]);
         assert_eq!(
             s.reference,
-            Reference::Circle {
-                radius: 1.0,
-                rate: 0.2
-            }
+            Reference::Circle(crate::reference::Circle::from_origin(1.0, 0.2))
         );
         assert_eq!(s.leader.vehicle.disturbance, Disturbance::paper(0));
         assert_eq!(s.leader.vehicle.initial, State::default());

@@ -1,6 +1,6 @@
-//! Leader references beyond the circle: the ranges of the straight line and the waypoint
-//! path at a constant speed (the line and the figure eight are closed forms in
-//! [`crate::config::Reference::at`]).
+//! Leader references: the circle (at a rate or a speed, about any centre), the ranges of the
+//! straight line and the waypoint path at a constant speed (the line and the figure eight are
+//! closed forms in [`crate::config::Reference::at`]).
 
 use nalgebra::{Vector2, Vector4};
 use vehicle_sim::bounds::{self, Range};
@@ -17,8 +17,61 @@ pub const HEADING: Range = Range {
     hi: 1e4,
     unit: "rad",
 };
+/// A circle's speed along it [m/s] (its sign is the direction, as the rate's).
+pub const CIRCLE_SPEED: Range = Range {
+    lo: -100.0,
+    hi: 100.0,
+    unit: "m/s",
+};
 /// Most points of a waypoint path.
 pub const MAX_WAYPOINTS: usize = 10_000;
+
+/// A circle of radius R about a centre c at the angular rate w:
+/// `p*(t) = c + (R sin(w t), -R cos(w t))`. It starts at `c - (0, R)` heading along +x (along
+/// -x when w < 0); the default centre `(0, R)` starts it at the origin, the paper's form
+/// `(R sin(w t), R (1 - cos(w t)))`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Circle {
+    /// R [m].
+    pub radius: f64,
+    /// w [rad/s].
+    pub rate: f64,
+    /// c [m].
+    pub centre: Vector2<f64>,
+}
+
+impl Circle {
+    /// The paper's form: about `(0, R)`, starting at the origin.
+    pub fn from_origin(radius: f64, rate: f64) -> Self {
+        Self {
+            radius,
+            rate,
+            centre: Vector2::new(0.0, radius),
+        }
+    }
+
+    /// Where it starts, `c - (0, R)`.
+    pub fn start(&self) -> Vector2<f64> {
+        self.centre - Vector2::new(0.0, self.radius)
+    }
+
+    /// Speed along it, R w [m/s] (negative when clockwise).
+    pub fn speed(&self) -> f64 {
+        self.radius * self.rate
+    }
+
+    /// `[p*(t), v*(t)]`.
+    pub fn at(&self, t: f64) -> Vector4<f64> {
+        let (s, c) = (self.rate * t).sin_cos();
+        let (r, w) = (self.radius, self.rate);
+        Vector4::new(
+            self.centre.x + r * s,
+            self.centre.y - r * c,
+            r * w * c,
+            r * w * s,
+        )
+    }
+}
 
 /// Straight segments between waypoints, run at a constant speed from the first point.
 #[derive(Debug, Clone, PartialEq)]
@@ -125,6 +178,102 @@ mod tests {
             (again - Vector4::new(0.5, 0.0, 0.5, 0.0)).norm() < 1e-9,
             "{again}"
         );
+    }
+
+    #[test]
+    fn circles_start_where_they_say_and_run_at_their_speed() {
+        let paper = Circle::from_origin(1.0, 0.2);
+        assert_eq!(paper.start(), Vector2::zeros());
+        for t in [0.0f64, 1.3, 7.0, 40.0] {
+            let (s, c) = (0.2 * t).sin_cos();
+            let want = Vector4::new(s, 1.0 - c, 0.2 * c, 0.2 * s);
+            assert!((paper.at(t) - want).norm() < 1e-12, "t = {t}");
+        }
+        let moved = Circle {
+            radius: 1.5,
+            rate: -0.2,
+            centre: Vector2::new(3.0, -1.0),
+        };
+        assert_eq!(moved.start(), Vector2::new(3.0, -2.5));
+        let h = 1e-6;
+        for t in [0.0, 2.0, 9.5] {
+            let p = moved.at(t);
+            let on = (Vector2::new(p[0], p[1]) - moved.centre).norm();
+            assert!((on - 1.5).abs() < 1e-12, "off the circle at t = {t}: {on}");
+            let v = Vector2::new(p[2], p[3]);
+            assert!((v.norm() - 0.3).abs() < 1e-12);
+            let fd = (moved.at(t + h) - moved.at(t - h)) / (2.0 * h);
+            assert!((fd[0] - p[2]).abs() < 1e-6 && (fd[1] - p[3]).abs() < 1e-6);
+        }
+        assert!((moved.speed() + 0.3).abs() < 1e-12);
+    }
+
+    /// The paper scenario with its circle replaced by `circle` (the inside of `{ ... }`).
+    fn paper_with_circle(circle: &str) -> Result<crate::Scenario, String> {
+        let paper = crate::config::PAPER_TOML;
+        let old = r#"reference = { kind = "circle", radius = 1.0, rate = 0.2 }"#;
+        assert!(paper.contains(old));
+        let text = paper.replacen(old, &format!("reference = {{ {circle} }}"), 1);
+        crate::Scenario::from_toml_str(&text, std::path::Path::new("c.toml"))
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn circle_config_takes_a_rate_or_a_speed_and_a_centre() {
+        let by_speed = paper_with_circle(r#"kind = "circle", radius = 2.0, speed = 0.4"#).unwrap();
+        assert_eq!(
+            by_speed.reference,
+            Reference::Circle(Circle::from_origin(2.0, 0.2))
+        );
+        let centred = paper_with_circle(
+            r#"kind = "circle", radius = 1.5, speed = -0.3, centre = [1.0, 2.0]"#,
+        )
+        .unwrap();
+        let Reference::Circle(c) = centred.reference else {
+            panic!("{:?}", centred.reference)
+        };
+        assert!((c.rate + 0.2).abs() < 1e-15 && c.centre == Vector2::new(1.0, 2.0));
+        assert_eq!(c.start(), Vector2::new(1.0, 0.5));
+        for (circle, field, says) in [
+            (
+                r#"kind = "circle", radius = 1.0"#,
+                "`leader.reference`",
+                "exactly one of `rate`",
+            ),
+            (
+                r#"kind = "circle", radius = 1.0, rate = 0.2, speed = 0.2"#,
+                "`leader.reference`",
+                "exactly one of `rate`",
+            ),
+            (
+                r#"kind = "circle", radius = 1.0, speed = 1e3"#,
+                "`leader.reference.speed`",
+                "[-100, 100] m/s",
+            ),
+            (
+                r#"kind = "circle", radius = 0.001, speed = 1.0"#,
+                "`leader.reference.speed`",
+                "speed / radius must be a number in [-100, 100] rad/s, got 1000",
+            ),
+            (
+                r#"kind = "circle", radius = 1.0, rate = 0.2, centre = [0.0, 1e5]"#,
+                "`leader.reference.centre[1]`",
+                "[-1e4, 1e4] m",
+            ),
+            (
+                r#"kind = "circle", radius = 1.0, rate = 0.2, centre = [0.0]"#,
+                "c.toml",
+                "exactly 2 numbers",
+            ),
+            (
+                r#"kind = "circle", radius = 1.0, rate = 0.2, start = [0.0, 0.0]"#,
+                "c.toml",
+                "unknown field `start`",
+            ),
+        ] {
+            let m = paper_with_circle(circle).expect_err(circle);
+            assert!(m.contains(field) && m.contains(says), "{circle}: {m}");
+        }
     }
 
     #[test]
