@@ -132,6 +132,12 @@ enum Command {
         /// Output folder (tlog, CSV, summary, figures, child logs).
         #[arg(long, default_value = "out/up")]
         out: PathBuf,
+        /// The leader runs elsewhere (a rover on its own autopilot, a MAVLink process) and
+        /// is reached at this address, e.g. udpin:0.0.0.0:14550: nothing is spawned for it,
+        /// and frames to and from it are routed by its system id. Prints `READY leader=...`
+        /// on stderr once open (with port 0, the port taken).
+        #[arg(long, value_name = "ADDRESS")]
+        leader: Option<Endpoint>,
         #[command(flatten)]
         net: NetArgs,
     },
@@ -153,6 +159,9 @@ enum Command {
         /// address share one transport, routed by system id.
         #[arg(long = "vehicle", value_parser = parse_vehicle, required = true)]
         vehicles: Vec<(u8, Endpoint)>,
+        /// Where the leader is reached: the same as `--vehicle LEADER_ID=ADDRESS`.
+        #[arg(long, value_name = "ADDRESS")]
+        leader: Option<Endpoint>,
         /// Output folder.
         #[arg(long, default_value = "out/run")]
         out: PathBuf,
@@ -456,7 +465,12 @@ fn report(outcome: &NetOutcome, cfg_name: &str, predictor: PredictorKind, json: 
     }
 }
 
-async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow::Result<()> {
+async fn up(
+    config: Option<PathBuf>,
+    out: PathBuf,
+    leader_at: Option<Endpoint>,
+    net_args: NetArgs,
+) -> anyhow::Result<()> {
     let scenario = load(config.as_deref())?;
     scenario.check_wire()?;
     let (wall0, cpu0) = (std::time::Instant::now(), gcs::hosting::cpu_seconds());
@@ -487,6 +501,15 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
         .local_addr()
         .context("gcs socket has no address")?
         .port();
+    // A leader that runs elsewhere gets a transport of its own at the address given.
+    let leader_transport = match &leader_at {
+        Some(ep) => {
+            let t = net::open(ep).await.context("--leader")?;
+            tell!("READY leader={}", t.endpoint());
+            Some(t)
+        }
+        None => None,
+    };
     let files = net::write_vehicle_files(&scenario, &out.join("vehicles"))?;
     let vehicle_bin = sibling_binary("vehicle-sim")?;
     let link_bin = sibling_binary("link-emu")?;
@@ -554,7 +577,7 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
         }
     }
     for (sysid, file) in &files {
-        if hosted && *sysid != leader_id {
+        if (hosted && *sysid != leader_id) || (leader_transport.is_some() && *sysid == leader_id) {
             continue;
         }
         // The leader's own target is not delayed in this setting; followers get theirs through
@@ -589,17 +612,24 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
         fleet.children.push(child);
     }
     tracing::info!(gcs = %gcs_transport.endpoint(), link = %link_b, "fleet started");
-    let ids: Vec<u8> = files.iter().map(|(id, _)| *id).collect();
-    let predictor = cfg.predictor;
-    let outcome = net::run(
-        cfg,
-        vec![Attachment {
+    let mut ids: Vec<u8> = files.iter().map(|(id, _)| *id).collect();
+    let mut attachments = Vec::new();
+    if let Some(transport) = leader_transport {
+        ids.retain(|id| *id != leader_id);
+        attachments.push(Attachment {
+            transport,
+            vehicles: vec![leader_id],
+        });
+    }
+    attachments.insert(
+        0,
+        Attachment {
             transport: gcs_transport,
             vehicles: ids,
-        }],
-        shutdown_signal(),
-    )
-    .await;
+        },
+    );
+    let predictor = cfg.predictor;
+    let outcome = net::run(cfg, attachments, shutdown_signal()).await;
     let (wall, cpu) = (wall0.elapsed().as_secs_f64(), gcs::hosting::cpu_seconds());
     drop(fleet);
     let outcome = outcome?;
@@ -618,7 +648,8 @@ async fn up(config: Option<PathBuf>, out: PathBuf, net_args: NetArgs) -> anyhow:
 
 async fn attach(
     config: Option<PathBuf>,
-    vehicles: Vec<(u8, Endpoint)>,
+    mut vehicles: Vec<(u8, Endpoint)>,
+    leader_at: Option<Endpoint>,
     out: PathBuf,
     wait: f64,
     net_args: NetArgs,
@@ -637,6 +668,13 @@ async fn attach(
     )?;
     let _view = start_view(&net_args, &mut cfg).await?;
     let known: Vec<u8> = scenario.robots().map(|r| r.system_id).collect();
+    let leader_id = scenario.leader.system_id;
+    if let Some(ep) = leader_at {
+        if vehicles.iter().any(|(id, _)| *id == leader_id) {
+            bail!("--leader and --vehicle {leader_id}=... both say where the leader (system id {leader_id}) is; give one");
+        }
+        vehicles.push((leader_id, ep));
+    }
     let mut by_address: BTreeMap<String, (Endpoint, Vec<u8>)> = BTreeMap::new();
     for (id, ep) in vehicles {
         if !known.contains(&id) {
@@ -747,15 +785,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Up { config, out, net } => tokio_runtime()?.block_on(up(config, out, net)),
+        Command::Up {
+            config,
+            out,
+            leader,
+            net,
+        } => tokio_runtime()?.block_on(up(config, out, leader, net)),
         Command::Sweep { merge, args } => sweep(merge, *args),
         Command::Run {
             config,
             vehicles,
+            leader,
             out,
             wait,
             net,
-        } => tokio_runtime()?.block_on(attach(config, vehicles, out, wait, net)),
+        } => tokio_runtime()?.block_on(attach(config, vehicles, leader, out, wait, net)),
         Command::View {
             dir,
             config,
