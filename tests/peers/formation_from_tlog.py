@@ -17,7 +17,8 @@ Usage: formation_from_tlog.py TLOG SCENARIO.toml [--from S] [--to S] [--gcs-id 2
 Prints one JSON object: per follower the RMS, max and number of samples of
 |p_i - p_o - L_i| over from <= t <= to (scenario time), the pooled RMS, and what it used
 (the leader's sample count and rate, the ages of its samples at arrival after the clock
-mapping, the window).
+mapping, the window), and what the ground station addressed to the leader (`to_leader`: count
+by message, COMMAND_LONG by command number).
 """
 
 import argparse
@@ -89,6 +90,7 @@ def main():
     leader = []  # (arrival, time_boot_s, north, east)
     followers = {i: [] for i in scheds}  # (arrival, time_boot_s, x, y)
     first_setpoint = None
+    to_leader = {}  # what the ground station addressed to the leader, by message
     while True:
         msg = conn.recv_match()
         if msg is None:
@@ -99,6 +101,11 @@ def main():
         arrival = msg._timestamp
         src = msg.get_srcSystem()
         if src == a.gcs_id:
+            if getattr(msg, "target_system", None) == leader_id:
+                name = kind
+                if kind == "COMMAND_LONG":
+                    name = "COMMAND_LONG:%d" % msg.command
+                to_leader[name] = to_leader.get(name, 0) + 1
             if (
                 kind in SETPOINT_TYPES
                 and msg.target_system in scheds
@@ -171,6 +178,7 @@ def main():
     }
     end = max(s[0] for s in lead)
     result["window"] = [a.t_from, min(a.t_to, end)]
+    result["to_leader"] = to_leader
     print(json.dumps(result))
 
 

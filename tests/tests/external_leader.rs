@@ -1,0 +1,234 @@
+//! A leader that is not ours leads, in real time: `tests/peers/foreign_leader.py`, a pymavlink
+//! process that publishes only HEARTBEAT (an ArduPilot rover in AUTO), GLOBAL_POSITION_INT and
+//! ATTITUDE of a rover driving a circle, at 10 Hz with 0-50 ms send jitter and its own clock,
+//! is followed by two vehicle-sim followers through a 0.4 s link (`gcs up --leader`: the link
+//! emulator and the followers are spawned, nothing for the leader). The formation error is
+//! computed from the tlog by `tests/peers/formation_from_tlog.py` (pymavlink, apart from the
+//! ground station's own metrics) and must be within 1.5x of the same scenario with our own
+//! leader driving the same circle, computed the same way; both with the kinematic predictor.
+//! Two 25 s runs in real time: about a minute.
+
+mod common;
+
+use common::*;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+/// The circle both leaders drive about the home: radius [m], speed [m/s] (the reference
+/// `kind = "circle"` with its default centre (0, R): it starts at the home heading north).
+const RADIUS: f64 = 1.5;
+const SPEED: f64 = 0.3;
+/// Scenario length [s] and the start of the window the error is taken over (after the
+/// followers have closed on the leader, wherever it was on its circle at t = 0).
+const DURATION: f64 = 25.0;
+const FROM: f64 = 8.0;
+/// The scenario's home (the default, ArduPilot SITL's), which the foreign leader's lat/lon
+/// are about.
+const HOME: &str = "-35.363261,149.165230,584.0";
+
+/// The scenario, the same for both runs but for the leader.
+fn scenario(dir: &Path, name: &str, leader: &str) -> PathBuf {
+    let text = format!(
+        r#"name = "{name}"
+predictor = "kinematic"
+home = [{HOME}]
+
+[time]
+step = 0.001
+duration = {DURATION:.1}
+
+[link]
+delay = 0.4
+
+[plant]
+mass = 0.2
+inertia = 6.89e-5
+hand = 0.045
+
+[controller]
+mass = 0.16
+inertia = 1.2e-4
+lambda = [1.0, 1.0]
+k1 = [100.0, 100.0]
+k2 = [100.0, 100.0]
+
+[metrics]
+from = {FROM:.1}
+switch = {DURATION:.1}
+after_switch_from = {DURATION:.1}
+
+[leader]
+system_id = 1
+{leader}
+
+[[followers]]
+system_id = 2
+initial = [-0.5, 0.5, 0.0, 0.0, 0.0]
+disturbance = {{ kind = "paper", index = 1 }}
+formation = [{{ at = 0.0, offset = [-0.5, 0.5] }}]
+
+[[followers]]
+system_id = 3
+initial = [-0.5, -0.5, 0.0, 0.0, 0.0]
+disturbance = {{ kind = "paper", index = 2 }}
+formation = [{{ at = 0.0, offset = [-0.5, -0.5] }}]
+"#
+    );
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).expect("scenario file");
+    path
+}
+
+/// The formation error from the tlog, computed apart from the ground station.
+fn tlog_formation(out: &Path, scenario: &Path) -> serde_json::Value {
+    let mut cmd = Command::new(python_with_peers());
+    cmd.arg(root().join("tests/peers/formation_from_tlog.py"))
+        .arg(out.join("telemetry.tlog"))
+        .arg(scenario)
+        .args(["--from", &FROM.to_string(), "--to", &DURATION.to_string()]);
+    let o = run_with_timeout(cmd, Duration::from_secs(120));
+    assert!(
+        o.status.success(),
+        "formation_from_tlog.py: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("formation_from_tlog.py prints JSON")
+}
+
+/// The pooled RMS, after checking that both followers were measured over the whole window.
+fn pooled(doc: &serde_json::Value, what: &str) -> f64 {
+    let want = 0.8 * 50.0 * (DURATION - FROM);
+    for id in ["2", "3"] {
+        let f = &doc["followers"][id];
+        let n = f["samples"].as_f64().unwrap_or(0.0);
+        assert!(
+            n >= want,
+            "{what}: follower {id} has {n} samples, want >= {want}: {doc}"
+        );
+    }
+    doc["pooled_rms"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{what}: no pooled_rms: {doc}"))
+}
+
+/// Waits for `gcs up` to finish (bounded) and checks it succeeded.
+fn finished(gcs: &mut Proc, log: &Path, what: &str) {
+    let status = gcs
+        .wait(Duration::from_secs_f64(DURATION + 60.0))
+        .unwrap_or_else(|| panic!("{what} did not finish"));
+    assert!(
+        status.success(),
+        "{what} exited with {status}:\n{}",
+        std::fs::read_to_string(log).unwrap_or_default()
+    );
+}
+
+#[test]
+fn a_leader_that_is_not_ours_leads_as_well_as_our_own() {
+    let dir = scratch("external-leader");
+
+    // Our own leader on the circle, spawned by gcs up as always.
+    let own = scenario(
+        &dir,
+        "own-leader",
+        &format!(r#"reference = {{ kind = "circle", radius = {RADIUS}, speed = {SPEED} }}"#),
+    );
+    let own_log = dir.join("gcs-own.log");
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet", "--json", "--predictor", "kinematic"])
+        .arg(&own)
+        .arg("--out")
+        .arg(dir.join("own"));
+    let mut gcs = Proc::spawn("gcs up (own leader)", cmd, &own_log);
+    finished(&mut gcs, &own_log, "gcs up (own leader)");
+    let own_doc = tlog_formation(&dir.join("own"), &own);
+
+    // The foreign leader: gcs up spawns the link emulator and the followers only, and says
+    // where the leader is to connect.
+    let ext = scenario(
+        &dir,
+        "foreign-leader",
+        "external = true\nposition = \"global\"",
+    );
+    let ext_log = dir.join("gcs-ext.log");
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet", "--json", "--predictor", "kinematic"])
+        .args(["--leader", "udpin:127.0.0.1:0"])
+        .arg(&ext)
+        .arg("--out")
+        .arg(dir.join("ext"));
+    let mut gcs = Proc::spawn("gcs up (foreign leader)", cmd, &ext_log);
+    let ready = wait_for_line_in_file(&ext_log, "READY leader=", Duration::from_secs(20));
+    let port = port_of(&field(&ready, "leader"));
+    let mut cmd = Command::new(python_with_peers());
+    cmd.arg(root().join("tests/peers/foreign_leader.py")).args([
+        "--connect",
+        &format!("udpout:127.0.0.1:{port}"),
+        "--home",
+        HOME,
+        "--radius",
+        &RADIUS.to_string(),
+        "--speed",
+        &SPEED.to_string(),
+        "--rate",
+        "10",
+        "--jitter",
+        "0.05",
+        "--duration",
+        &(DURATION + 60.0).to_string(),
+    ]);
+    let mut leader = Proc::spawn("foreign leader", cmd, &dir.join("foreign-leader.log"));
+    leader.ready_line(Duration::from_secs(20));
+    finished(&mut gcs, &ext_log, "gcs up (foreign leader)");
+    let stats = leader.stop_for_stats();
+    let ext_doc = tlog_formation(&dir.join("ext"), &ext);
+
+    let (own_rms, ext_rms) = (
+        pooled(&own_doc, "own leader"),
+        pooled(&ext_doc, "foreign leader"),
+    );
+    eprintln!("own leader:     {own_doc}");
+    eprintln!("foreign leader: {ext_doc}");
+    eprintln!("foreign leader's own counters: {stats}");
+    eprintln!(
+        "formation rms from the tlogs over {FROM}..{DURATION} s: own leader {own_rms:.4} m, \
+         foreign leader {ext_rms:.4} m, ratio {:.2}",
+        ext_rms / own_rms
+    );
+
+    // The foreign leader was what it should be: 10 Hz, its samples arriving 0-50 ms old.
+    let lead = &ext_doc["leader"];
+    let rate = lead["rate_hz"].as_f64().expect("leader rate");
+    assert!(
+        (9.5..10.5).contains(&rate),
+        "foreign leader at {rate} Hz: {lead}"
+    );
+    let p50 = lead["age_at_arrival_ms_p50"].as_f64().expect("ages");
+    let max = lead["age_at_arrival_ms_max"].as_f64().expect("ages");
+    assert!(
+        (10.0..40.0).contains(&p50) && max < 100.0,
+        "the leader's send jitter is not what was asked: {lead}"
+    );
+    // It got no setpoints and no commands but stream requests (and TIMESYNC, which any
+    // MAVLink node may answer or ignore).
+    for (msg, n) in ext_doc["to_leader"].as_object().expect("to_leader") {
+        assert!(
+            [
+                "COMMAND_LONG:511",
+                "COMMAND_LONG:512",
+                "REQUEST_DATA_STREAM",
+                "TIMESYNC"
+            ]
+            .contains(&msg.as_str()),
+            "the ground station sent the foreign leader {n} {msg}: {ext_doc}"
+        );
+    }
+    assert_eq!(stats["other_commands"], 0, "{stats}");
+
+    assert!(
+        ext_rms <= 1.5 * own_rms,
+        "formation error with the foreign leader {ext_rms} m, with our own {own_rms} m"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
