@@ -124,6 +124,22 @@ fn finished(gcs: &mut Proc, log: &Path, what: &str) {
     );
 }
 
+/// The `READY leader=...` line of a `gcs up --leader`, failing at once if it exited first.
+fn leader_ready(gcs: &mut Proc, log: &Path) -> String {
+    let start = std::time::Instant::now();
+    while start.elapsed() < Duration::from_secs(20) {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if let Some(l) = text.lines().find(|l| l.starts_with("READY leader=")) {
+            return l.to_string();
+        }
+        if let Some(status) = gcs.child.try_wait().expect("try_wait") {
+            panic!("gcs up --leader exited with {status} before READY:\n{text}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("gcs up --leader printed no READY leader= line within 20 s");
+}
+
 #[test]
 fn a_leader_that_is_not_ours_leads_as_well_as_our_own() {
     let dir = scratch("external-leader");
@@ -159,7 +175,7 @@ fn a_leader_that_is_not_ours_leads_as_well_as_our_own() {
         .arg("--out")
         .arg(dir.join("ext"));
     let mut gcs = Proc::spawn("gcs up (foreign leader)", cmd, &ext_log);
-    let ready = wait_for_line_in_file(&ext_log, "READY leader=", Duration::from_secs(20));
+    let ready = leader_ready(&mut gcs, &ext_log);
     let port = port_of(&field(&ready, "leader"));
     let mut cmd = Command::new(python_with_peers());
     cmd.arg(root().join("tests/peers/foreign_leader.py")).args([
