@@ -390,8 +390,10 @@ fn net_config(
             scenario.delay
         );
     }
+    let predictor = net.predictor.unwrap_or(scenario.predictor);
+    scenario.check_predictor(predictor)?;
     Ok(NetConfig {
-        predictor: net.predictor.unwrap_or(scenario.predictor),
+        predictor,
         scenario,
         station: StationConfig {
             system_id: net.system_id,
@@ -473,6 +475,14 @@ async fn up(
 ) -> anyhow::Result<()> {
     let scenario = load(config.as_deref())?;
     scenario.check_wire()?;
+    if scenario.external.is_some() && leader_at.is_none() {
+        bail!(
+            "scenario `{}` has an external leader (`[leader] external = true`): nothing is \
+             spawned for it, so say where it connects with --leader ADDRESS (e.g. \
+             udpin:0.0.0.0:14550, serial:/dev/ttyUSB0:57600)",
+            scenario.name
+        );
+    }
     let (wall0, cpu0) = (std::time::Instant::now(), gcs::hosting::cpu_seconds());
     // One emulator carries every follower's link, with the scenario's `[link]` options.
     if let Some((i, _)) = scenario
@@ -510,7 +520,17 @@ async fn up(
         }
         None => None,
     };
-    let files = net::write_vehicle_files(&scenario, &out.join("vehicles"))?;
+    let mut files = net::write_vehicle_files(&scenario, &out.join("vehicles"))?;
+    if scenario.external.is_some() {
+        // No plant of ours runs for an external leader: no vehicle file either.
+        if let Some(i) = files
+            .iter()
+            .position(|(id, _)| *id == scenario.leader.system_id)
+        {
+            let (_, path) = files.remove(i);
+            let _ = std::fs::remove_file(path);
+        }
+    }
     let vehicle_bin = sibling_binary("vehicle-sim")?;
     let link_bin = sibling_binary("link-emu")?;
     let timeout = Duration::from_secs(10);
@@ -675,6 +695,13 @@ async fn attach(
         }
         vehicles.push((leader_id, ep));
     }
+    if scenario.external.is_some() && !vehicles.iter().any(|(id, _)| *id == leader_id) {
+        bail!(
+            "scenario `{}` has an external leader (`[leader] external = true`): say where it \
+             is with --leader ADDRESS (or --vehicle {leader_id}=ADDRESS)",
+            scenario.name
+        );
+    }
     let mut by_address: BTreeMap<String, (Endpoint, Vec<u8>)> = BTreeMap::new();
     for (id, ep) in vehicles {
         if !known.contains(&id) {
@@ -763,6 +790,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 bail!("the link fault flags act on the message path: they need --network");
             }
             let scenario = load(config.as_deref())?;
+            scenario.check_simulated()?;
             gcs::delay::check_constant(&scenario)?;
             let kinds: Vec<_> = match predictor {
                 Some(k) => vec![k],
