@@ -141,6 +141,48 @@ fn leader_ready(gcs: &mut Proc, log: &Path) -> String {
 }
 
 #[test]
+fn an_external_leader_needs_to_be_told_where_it_connects() {
+    let dir = scratch("external-leader-flags");
+    let ext = scenario(&dir, "foreign", "external = true");
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet"])
+        .arg(&ext)
+        .arg("--out")
+        .arg(dir.join("up"));
+    let o = run_with_timeout(cmd, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("external leader") && err.contains("--leader ADDRESS"),
+        "{err}"
+    );
+    assert!(
+        !dir.join("up/logs/link-emu.log").exists(),
+        "nothing is spawned"
+    );
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["run", "--quiet", "--wait", "0", "--config"])
+        .arg(&ext)
+        .args(["--vehicle", "2=udpin:127.0.0.1:0", "--out"])
+        .arg(dir.join("run"));
+    let o = run_with_timeout(cmd, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("--leader ADDRESS (or --vehicle 1=ADDRESS)"),
+        "{err}"
+    );
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["run", "--quiet", "--wait", "0", "--config"])
+        .arg(&ext)
+        .args(["--vehicle", "1=udpin:127.0.0.1:0"])
+        .args(["--leader", "udpin:127.0.0.1:0", "--out"])
+        .arg(dir.join("run"));
+    let o = run_with_timeout(cmd, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("give one"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn a_leader_that_is_not_ours_leads_as_well_as_our_own() {
     let dir = scratch("external-leader");
 
@@ -181,8 +223,8 @@ fn a_leader_that_is_not_ours_leads_as_well_as_our_own() {
     cmd.arg(root().join("tests/peers/foreign_leader.py")).args([
         "--connect",
         &format!("udpout:127.0.0.1:{port}"),
-        "--home",
-        HOME,
+        // One word: argparse would take a value starting with '-' for an option.
+        &format!("--home={HOME}"),
         "--radius",
         &RADIUS.to_string(),
         "--speed",
@@ -207,6 +249,11 @@ fn a_leader_that_is_not_ours_leads_as_well_as_our_own() {
     eprintln!("own leader:     {own_doc}");
     eprintln!("foreign leader: {ext_doc}");
     eprintln!("foreign leader's own counters: {stats}");
+    for run in ["own", "ext"] {
+        let doc = read_json(&dir.join(run).join("summary.json"));
+        let m = &doc["predictors"]["kinematic"]["formation_rms"];
+        eprintln!("({run}: the ground station's own formation_rms over its window: {m} m)");
+    }
     eprintln!(
         "formation rms from the tlogs over {FROM}..{DURATION} s: own leader {own_rms:.4} m, \
          foreign leader {ext_rms:.4} m, ratio {:.2}",
