@@ -8,7 +8,8 @@ nothing of ours.
 
 Timing: sample k is taken at its nominal tick k / rate of the leader's clock (its state and
 its time_boot_ms are that instant's) and leaves a uniformly random 0..--jitter seconds later
-(seeded), as a busy autopilot's scheduler or a radio's queue would send it. The clock counts
+(seeded), as a busy autopilot's scheduler or a radio's queue would send it, never ahead of
+the sample before it. The clock counts
 from a boot --boot-age seconds before the process started, so it never matches the ground
 station's.
 
@@ -160,6 +161,7 @@ def main():
     period = {MSG_GLOBAL_POSITION_INT: 1.0 / a.rate, MSG_ATTITUDE: 1.0 / a.rate}
     next_sample = {MSG_GLOBAL_POSITION_INT: 0.0, MSG_ATTITUDE: 0.0}
     pending = []  # (send at, sample time, message id)
+    last_at = {MSG_GLOBAL_POSITION_INT: 0.0, MSG_ATTITUDE: 0.0}
 
     def send_delay(ts):
         # The same draw for every message of one instant: they leave together.
@@ -234,11 +236,14 @@ def main():
         for msgid in next_sample:
             while next_sample[msgid] <= now:
                 ts = next_sample[msgid]
-                pending.append((ts + send_delay(ts), ts, msgid))
+                # A queue does not reorder: never before the previous sample of its kind.
+                at = max(ts + send_delay(ts), last_at[msgid])
+                last_at[msgid] = at
+                pending.append((at, ts, msgid))
                 next_sample[msgid] = ts + period[msgid]
         # In order of their send times; a position and the attitude of one instant leave
         # together, the position first.
-        pending.sort(key=lambda p: (p[0], p[2] != MSG_GLOBAL_POSITION_INT))
+        pending.sort(key=lambda p: (p[0], p[1], p[2] != MSG_GLOBAL_POSITION_INT))
         while pending and pending[0][0] <= now:
             at, ts, msgid = pending.pop(0)
             stats["max_send_late_s"] = max(stats["max_send_late_s"], now - at)
