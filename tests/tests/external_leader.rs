@@ -10,7 +10,7 @@
 //!
 //! Measured (debug build, this 2-core machine under load), pooled RMS over 8..25 s from the
 //! tlogs: the foreign leader 0.0350-0.0355 m in every run; our own leader 0.0429-0.0439 m in 7
-//! runs of 9 (ratio 0.81-0.82) and 0.0172-0.0173 m in 2 (ratio 2.04: the test fails). The low
+//! runs of 10 (ratio 0.81-0.82) and 0.0172-0.0173 m in 3 (ratio 2.03-2.04: the test fails). The low
 //! value is what the network world gives for this scenario with our own leader (0.0177 m from
 //! its tlog, `gcs simulate --network`); why a real-time run of our own leader mostly lands at
 //! 0.043 m (a cross-track bias of about 0.041 m instead of 0.017 m) is not known yet.
