@@ -319,7 +319,17 @@ pub fn write_vehicle_files(scenario: &Scenario, dir: &Path) -> anyhow::Result<Ve
     let mut files = Vec::new();
     for r in scenario.robots() {
         let path = dir.join(format!("vehicle-{}.toml", r.system_id));
-        let text = vehicle_sim::VehicleFile::from(&r.vehicle).to_toml();
+        let mut file = vehicle_sim::VehicleFile::from(&r.vehicle);
+        // A stock follower is spawned as `vehicle-sim`'s profile of its autopilot, so the
+        // ground station commands it in the numbers it answers to.
+        if let Some(f) = scenario
+            .followers
+            .iter()
+            .find(|f| f.robot.system_id == r.system_id)
+        {
+            file.autopilot = f.autopilot;
+        }
+        let text = file.to_toml();
         std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
         files.push((r.system_id, path));
     }

@@ -180,7 +180,14 @@ fn within_10_percent(what: &str, page: f64, station: f64) {
 
 /// Every vehicle of the paper scenario is a row: sysids 1-3, leader first.
 fn assert_paper_vehicles(rows: &[std::collections::BTreeMap<String, String>], sysids: bool) {
-    let roles: Vec<&str> = rows.iter().map(|r| r["role"].as_str()).collect();
+    let roles: Vec<&str> = rows
+        .iter()
+        .map(|r| {
+            r.get("role")
+                .map(String::as_str)
+                .unwrap_or_else(|| panic!("a row without its role: {rows:?}"))
+        })
+        .collect();
     assert_eq!(roles, ["leader", "follower1", "follower2"], "{rows:?}");
     if sysids {
         let ids: Vec<&str> = rows.iter().map(|r| r["sysid"].as_str()).collect();
