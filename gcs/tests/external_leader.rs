@@ -4,22 +4,15 @@
 //! ground-station driver; its bad samples are gated, counted and reported, and the followers
 //! hold rather than chase them; predictors that need the leader's input are refused.
 
-use gcs::driver::DriverConfig;
-use gcs::ground::StationConfig;
+mod common;
+use common::{events, formation_rows};
 use gcs::netsim::{ForeignLeaderConfig, NetWorld, NetWorldConfig, SampleFault, StreamAnswer};
 use gcs::outputs::NetOutcome;
 use gcs::{PredictorKind, Scenario};
 use std::path::{Path, PathBuf};
-use vehicle_sim::RuntimeConfig;
 
 const PAPER: &str = gcs::config::PAPER_TOML;
 const REFERENCE: &str = "reference = { kind = \"circle\", radius = 1.0, rate = 0.2 }";
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("formation-ext-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
 
 /// The paper scenario with an external leader in place of ours, `extra` added to `[leader]`.
 fn external_toml(extra: &str) -> String {
@@ -39,19 +32,12 @@ fn external(duration: f64) -> Scenario {
 }
 
 fn config(name: &str, scenario: Scenario, predictor: PredictorKind) -> NetWorldConfig {
-    NetWorldConfig {
-        driver: DriverConfig {
-            predictor,
-            scenario,
-            station: StationConfig::default(),
-            signing_key: None,
-            wait: 10.0,
-            status: false,
-        },
-        runtime: RuntimeConfig::default(),
-        follower_links: Vec::new(),
-        out: scratch(name),
-    }
+    common::net_config(
+        common::scratch("ext", name),
+        scenario,
+        predictor,
+        Vec::new(),
+    )
 }
 
 /// Runs the world with `foreign` as the leader, returning the foreign node's counters too.
@@ -67,35 +53,12 @@ fn run_external(
     (w.finish().unwrap().net, counters, cfg.out)
 }
 
-/// `(t, [e_f1, e_f2])` for every row of the formation CSV.
-fn formation_rows(dir: &Path) -> Vec<(f64, Vec<f64>)> {
-    let text = std::fs::read_to_string(dir.join("formation.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let cols: Vec<usize> = header
-        .iter()
-        .enumerate()
-        .filter(|(_, h)| h.ends_with("_formation_error"))
-        .map(|(i, _)| i)
-        .collect();
-    lines
-        .map(|l| {
-            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
-            (v[0], cols.iter().map(|&c| v[c]).collect())
-        })
-        .collect()
-}
-
 /// The largest formation error of any follower over `[from, to)` [m].
 fn worst_between(rows: &[(f64, Vec<f64>)], from: f64, to: f64) -> f64 {
     rows.iter()
         .filter(|(t, _)| *t >= from && *t < to)
         .flat_map(|(_, e)| e.iter().copied())
         .fold(0.0, f64::max)
-}
-
-fn events(dir: &Path) -> String {
-    std::fs::read_to_string(dir.join("events.log")).unwrap()
 }
 
 #[test]

@@ -4,8 +4,8 @@
 //! lose, burst, jitter, duplicate, reorder, corrupt and cut; a leader that dies; followers
 //! that join late and restart; forged, replayed and foreign frames aimed at a follower.
 
-use gcs::driver::DriverConfig;
-use gcs::ground::StationConfig;
+mod common;
+use common::formation_rows;
 use gcs::netsim::{LinkFaults, NetWorld, NetWorldConfig, NetWorldOutcome, EPOCH_UNIX_MICROS};
 use gcs::{PredictorKind, Scenario};
 use link_emu::link::{FaultConfig, GilbertElliott, Outage};
@@ -15,17 +15,9 @@ use proto::signing::{Signer, SigningKey};
 use proto::tlog::TlogReader;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-use vehicle_sim::RuntimeConfig;
 
 fn secs(s: f64) -> Duration {
     Duration::from_secs_f64(s)
-}
-
-/// A fresh output folder for one test.
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("formation-world-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
 }
 
 /// The paper scenario cut to `duration` seconds.
@@ -36,38 +28,12 @@ fn paper(duration: f64) -> Scenario {
 }
 
 fn config(name: &str, scenario: Scenario, follower_links: Vec<LinkFaults>) -> NetWorldConfig {
-    NetWorldConfig {
-        driver: DriverConfig {
-            predictor: PredictorKind::Robust,
-            scenario,
-            station: StationConfig::default(),
-            signing_key: None,
-            wait: 10.0,
-            status: false,
-        },
-        runtime: RuntimeConfig::default(),
+    common::net_config(
+        common::scratch("world", name),
+        scenario,
+        PredictorKind::Robust,
         follower_links,
-        out: scratch(name),
-    }
-}
-
-/// `(t, [e_f1, e_f2])` for every row of the formation CSV.
-fn formation_rows(dir: &Path) -> Vec<(f64, Vec<f64>)> {
-    let text = std::fs::read_to_string(dir.join("formation.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let cols: Vec<usize> = header
-        .iter()
-        .enumerate()
-        .filter(|(_, h)| h.ends_with("_formation_error"))
-        .map(|(i, _)| i)
-        .collect();
-    lines
-        .map(|l| {
-            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
-            (v[0], cols.iter().map(|&c| v[c]).collect())
-        })
-        .collect()
+    )
 }
 
 /// Station times of the event-log lines that end with `what`.

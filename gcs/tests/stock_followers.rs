@@ -3,22 +3,15 @@
 //! the paper's 0.4 s links, as it would command a real Rover: GUIDED, then arm, velocity-only
 //! targets with the follow-form correction from the followers' GLOBAL_POSITION_INT.
 
+mod common;
+use common::{events, formation_rows};
 use gcs::commander::Phase;
-use gcs::driver::DriverConfig;
-use gcs::ground::StationConfig;
 use gcs::netsim::{NetWorld, NetWorldConfig};
 use gcs::{PredictorKind, Scenario};
 use proto::autopilot::Autopilot;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 use vehicle_sim::stock::FaultOn;
-use vehicle_sim::RuntimeConfig;
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("formation-stock-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
 
 /// The paper scenario cut to `duration` seconds, its followers on ArduPilot Rover.
 fn ardupilot_paper(duration: f64) -> Scenario {
@@ -31,42 +24,12 @@ fn ardupilot_paper(duration: f64) -> Scenario {
 }
 
 fn config(name: &str, scenario: Scenario) -> NetWorldConfig {
-    NetWorldConfig {
-        driver: DriverConfig {
-            predictor: PredictorKind::Robust,
-            scenario,
-            station: StationConfig::default(),
-            signing_key: None,
-            wait: 10.0,
-            status: false,
-        },
-        runtime: RuntimeConfig::default(),
-        follower_links: Vec::new(),
-        out: scratch(name),
-    }
-}
-
-/// `(t, [e_f1, e_f2])` for every row of the formation CSV.
-fn formation_rows(dir: &Path) -> Vec<(f64, Vec<f64>)> {
-    let text = std::fs::read_to_string(dir.join("formation.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let cols: Vec<usize> = header
-        .iter()
-        .enumerate()
-        .filter(|(_, h)| h.ends_with("_formation_error"))
-        .map(|(i, _)| i)
-        .collect();
-    lines
-        .map(|l| {
-            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
-            (v[0], cols.iter().map(|&c| v[c]).collect())
-        })
-        .collect()
-}
-
-fn events(dir: &Path) -> String {
-    std::fs::read_to_string(dir.join("events.log")).unwrap()
+    common::net_config(
+        common::scratch("stock", name),
+        scenario,
+        PredictorKind::Robust,
+        Vec::new(),
+    )
 }
 
 /// Mean and largest formation error of each follower over `from <= t`.

@@ -1,0 +1,65 @@
+//! What the network-world tests share: a scratch folder per test, the world's configuration
+//! and the readers of a run's formation CSV and event log.
+
+#![allow(dead_code)]
+
+use gcs::driver::DriverConfig;
+use gcs::ground::StationConfig;
+use gcs::netsim::{LinkFaults, NetWorldConfig};
+use gcs::{PredictorKind, Scenario};
+use std::path::{Path, PathBuf};
+use vehicle_sim::RuntimeConfig;
+
+/// An empty folder of this process for the test `name` of the suite `suite`.
+pub fn scratch(suite: &str, name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("formation-{suite}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// A network world of `scenario` on `predictor`, the default station and vehicles, with
+/// `follower_links` (none: the scenario's links), writing into `out`.
+pub fn net_config(
+    out: PathBuf,
+    scenario: Scenario,
+    predictor: PredictorKind,
+    follower_links: Vec<LinkFaults>,
+) -> NetWorldConfig {
+    NetWorldConfig {
+        driver: DriverConfig {
+            predictor,
+            scenario,
+            station: StationConfig::default(),
+            signing_key: None,
+            wait: 10.0,
+            status: false,
+        },
+        runtime: RuntimeConfig::default(),
+        follower_links,
+        out,
+    }
+}
+
+/// `(t, [e_f1, e_f2, ...])` for every row of the formation CSV in `dir`.
+pub fn formation_rows(dir: &Path) -> Vec<(f64, Vec<f64>)> {
+    let text = std::fs::read_to_string(dir.join("formation.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let cols: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| h.ends_with("_formation_error"))
+        .map(|(i, _)| i)
+        .collect();
+    lines
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            (v[0], cols.iter().map(|&c| v[c]).collect())
+        })
+        .collect()
+}
+
+/// The run's events.log in `dir`.
+pub fn events(dir: &Path) -> String {
+    std::fs::read_to_string(dir.join("events.log")).unwrap()
+}
