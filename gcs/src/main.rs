@@ -875,14 +875,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
-fn simulate_network(
+/// What `gcs simulate --network` runs on: the scenario with the fault flags applied to its
+/// links, the signing key and the output folder (`out/simulate-network` by default).
+fn network_setup(
     config: Option<PathBuf>,
-    predictor: Option<PredictorKind>,
-    out: PathBuf,
-    json: bool,
     signing_key: Option<PathBuf>,
     faults: &FaultFlags,
-) -> anyhow::Result<()> {
+    out: PathBuf,
+) -> anyhow::Result<(Scenario, Option<SigningKey>, PathBuf)> {
     let mut scenario = load(config.as_deref())?;
     scenario.check_wire()?;
     for spec in std::iter::once(&mut scenario.link)
@@ -891,7 +891,6 @@ fn simulate_network(
         faults.apply(spec);
         spec.resolve().context("the link options")?;
     }
-    let predictor = predictor.unwrap_or(scenario.predictor);
     let signing_key = match signing_key {
         Some(p) => Some(SigningKey::load(&p).context("loading the signing key")?),
         None => None,
@@ -901,6 +900,19 @@ fn simulate_network(
     } else {
         out
     };
+    Ok((scenario, signing_key, out))
+}
+
+fn simulate_network(
+    config: Option<PathBuf>,
+    predictor: Option<PredictorKind>,
+    out: PathBuf,
+    json: bool,
+    signing_key: Option<PathBuf>,
+    faults: &FaultFlags,
+) -> anyhow::Result<()> {
+    let (scenario, signing_key, out) = network_setup(config, signing_key, faults, out)?;
+    let predictor = predictor.unwrap_or(scenario.predictor);
     let driver = DriverConfig {
         predictor,
         station: StationConfig::default(),
@@ -927,26 +939,10 @@ fn simulate_network_controllers(
     signing_key: Option<PathBuf>,
     faults: &FaultFlags,
 ) -> anyhow::Result<()> {
-    let mut scenario = load(config.as_deref())?;
-    scenario.check_wire()?;
-    for spec in std::iter::once(&mut scenario.link)
-        .chain(scenario.followers.iter_mut().map(|f| &mut f.link))
-    {
-        faults.apply(spec);
-        spec.resolve().context("the link options")?;
-    }
+    let (scenario, signing_key, out) = network_setup(config, signing_key, faults, out)?;
     let predictors = match predictor {
         Some(p) => vec![p],
         None => scenario.simulate_predictors.clone(),
-    };
-    let signing_key = match signing_key {
-        Some(p) => Some(SigningKey::load(&p).context("loading the signing key")?),
-        None => None,
-    };
-    let out = if out == Path::new(DEFAULT_SIMULATE_OUT) {
-        PathBuf::from("out/simulate-network")
-    } else {
-        out
     };
     let mut results = Vec::new();
     for c in controllers {
