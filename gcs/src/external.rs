@@ -137,6 +137,11 @@ pub struct StateSample {
     pub velocity: [f64; 2],
     /// Heading [rad] from x (north) toward y (east).
     pub heading: f64,
+    /// How fast its direction of motion turns [rad/s]: ATTITUDE's yawspeed of about the
+    /// same instant, else the change of heading since the last sample, else 0. The ground
+    /// station extrapolates the sample along this turn over its age
+    /// ([`crate::ground`]'s `zeta_at`).
+    pub turn_rate: f64,
 }
 
 impl StateSample {
@@ -153,6 +158,7 @@ impl StateSample {
             position: self.position,
             velocity: self.velocity,
             heading: self.heading,
+            turn_rate: self.turn_rate,
             ..VehicleTelemetry::default()
         }
     }
@@ -289,7 +295,8 @@ pub struct StandardTelemetry {
     home: Home,
     offset: ClockOffset,
     last: Option<StateSample>,
-    attitude: Option<(u32, f64)>,
+    /// The last ATTITUDE: time_boot_ms, yaw [rad], yawspeed [rad/s] (if finite).
+    attitude: Option<(u32, f64, Option<f64>)>,
     candidate: Option<Candidate>,
     /// What was taken and refused.
     pub counters: GateCounters,
@@ -328,7 +335,12 @@ impl StandardTelemetry {
     pub fn push(&mut self, arrival: f64, msg: &MavMessage) -> Intake {
         let raw = match (msg, self.source) {
             (MavMessage::ATTITUDE(a), _) if a.yaw.is_finite() => {
-                self.attitude = Some((a.time_boot_ms, f64::from(a.yaw)));
+                let rate = f64::from(a.yawspeed);
+                self.attitude = Some((
+                    a.time_boot_ms,
+                    f64::from(a.yaw),
+                    rate.is_finite().then_some(rate),
+                ));
                 return Intake::Nothing;
             }
             (MavMessage::GLOBAL_POSITION_INT(g), PositionSource::Global) => {
@@ -446,6 +458,7 @@ impl StandardTelemetry {
         self.offset.observe(arrival, arrival - vehicle);
         let offset = self.offset.offset().unwrap_or(arrival - vehicle);
         let heading = self.heading(&raw);
+        let turn_rate = self.turn_rate(&raw, heading);
         let s = StateSample {
             time_boot_ms: raw.time_boot_ms,
             time: (vehicle + offset).min(arrival),
@@ -453,6 +466,7 @@ impl StandardTelemetry {
             position: raw.position,
             velocity: raw.velocity,
             heading,
+            turn_rate,
         };
         self.counters.accepted += 1;
         self.last = Some(s);
@@ -462,7 +476,7 @@ impl StandardTelemetry {
     /// ATTITUDE's yaw of about the same instant, else `hdg`, else the direction of motion,
     /// else the last heading.
     fn heading(&self, raw: &Raw) -> f64 {
-        if let Some((t, yaw)) = self.attitude {
+        if let Some((t, yaw, _)) = self.attitude {
             if (i64::from(t) - i64::from(raw.time_boot_ms)).abs() <= HEADING_WITHIN_MS {
                 return yaw;
             }
@@ -474,6 +488,27 @@ impl StandardTelemetry {
             return raw.velocity[1].atan2(raw.velocity[0]);
         }
         self.last.map_or(0.0, |s| s.heading)
+    }
+}
+
+impl StandardTelemetry {
+    /// The turn rate of a sample of heading `heading` (see [`StateSample::turn_rate`]). A
+    /// rover that does not slip turns its velocity at its yaw rate; the quantized velocity
+    /// (1 cm/s) is too coarse to measure it from.
+    fn turn_rate(&self, raw: &Raw, heading: f64) -> f64 {
+        if let Some((t, _, Some(rate))) = self.attitude {
+            if (i64::from(t) - i64::from(raw.time_boot_ms)).abs() <= HEADING_WITHIN_MS {
+                return rate;
+            }
+        }
+        match self.last {
+            Some(last) if raw.time_boot_ms > last.time_boot_ms => {
+                let dt = f64::from(raw.time_boot_ms - last.time_boot_ms) * 1e-3;
+                let turn = heading - last.heading;
+                turn.sin().atan2(turn.cos()) / dt
+            }
+            _ => 0.0,
+        }
     }
 }
 
@@ -817,6 +852,43 @@ mod tests {
             Intake::Sample(s) | Intake::Anchored(s, _) => s,
             other => panic!("not taken: {other:?}"),
         }
+    }
+
+    #[test]
+    fn the_turn_rate_is_attitudes_yawspeed_else_the_change_of_heading() {
+        let mut a = StandardTelemetry::new(PositionSource::Global, Home::SITL);
+        let at = |ms: u32, heading: f64| {
+            global_position_int(
+                &Home::SITL,
+                &Kinematics {
+                    time_boot_ms: ms,
+                    position: [0.2 * f64::from(ms - 1000) * 1e-3, 0.0],
+                    velocity: [0.2, 0.0],
+                    heading,
+                },
+            )
+        };
+        let s = sample(a.push(5.0, &at(1000, 0.0)));
+        assert_eq!(s.turn_rate, 0.0, "nothing to measure it from yet");
+        // hdg alone (0.01 deg): the change of heading over the time between the samples.
+        let s = sample(a.push(5.1, &at(1100, 0.02)));
+        assert!((s.turn_rate - 0.2).abs() < 3e-3, "{}", s.turn_rate);
+        a.push(
+            5.15,
+            &MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: 1200,
+                yaw: 0.04,
+                yawspeed: 0.2,
+                ..ATTITUDE_DATA::default()
+            }),
+        );
+        let s = sample(a.push(5.2, &at(1200, 0.04)));
+        assert!(
+            (s.turn_rate - 0.2).abs() < 1e-6,
+            "yawspeed: {}",
+            s.turn_rate
+        );
+        assert!((s.telemetry().turn_rate - 0.2).abs() < 1e-6);
     }
 
     #[test]

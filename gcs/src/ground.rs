@@ -199,6 +199,28 @@ pub struct VehicleEntry {
     /// How late its telemetry comes against its own clock: a vehicle that cannot keep up.
     pub lag: TelemetryLag,
     state: LinkState,
+    /// Whether its state is extrapolated along its turn ([`VehicleEntry::zeta_at`]).
+    turning: bool,
+}
+
+/// `tel`'s zeta `age` seconds on, its velocity turning at `tel.turn_rate` (a constant turn
+/// rate and speed, exact on a circle; a straight line at zero turn rate).
+fn extrapolate(tel: &VehicleTelemetry, age: f64) -> Vector4<f64> {
+    let [vx, vy] = tel.velocity;
+    let a = tel.turn_rate * age;
+    let (s, c) = a.sin_cos();
+    // The integral over [0, age] of the rotation by turn_rate * tau: [[p, -q], [q, p]].
+    let (p, q) = if a.abs() < 1e-9 {
+        (age, 0.0)
+    } else {
+        (s / tel.turn_rate, (1.0 - c) / tel.turn_rate)
+    };
+    Vector4::new(
+        tel.position[0] + p * vx - q * vy,
+        tel.position[1] + q * vx + p * vy,
+        c * vx - s * vy,
+        s * vx + c * vy,
+    )
 }
 
 /// How late a vehicle's telemetry arrives, measured against its own clock: `arrival -
@@ -245,6 +267,7 @@ impl VehicleEntry {
             lag: TelemetryLag::default(),
             drops: Drops::default(),
             state: LinkState::Waiting,
+            turning: false,
         }
     }
 
@@ -263,10 +286,16 @@ impl VehicleEntry {
         }
     }
 
-    /// Its zeta estimated at `now`: the last sample moved along its velocity for its age.
+    /// Its zeta estimated at `now`: the last sample moved along its velocity for its age;
+    /// on standard telemetry (dated when taken, [`crate::external`]) along the turn its
+    /// samples report, so a turning vehicle's velocity is not held while its position moves
+    /// on (see [`extrapolate`]).
     fn zeta_at(&self, now: f64) -> Option<Vector4<f64>> {
         let (rx, tel) = self.telemetry?;
         let age = (now - rx).max(0.0);
+        if self.turning {
+            return Some(extrapolate(&tel, age));
+        }
         Some(Vector4::new(
             tel.position[0] + tel.velocity[0] * age,
             tel.position[1] + tel.velocity[1] * age,
@@ -537,6 +566,9 @@ impl GroundStation {
             }
         }
         for (id, source, delay) in standard {
+            if let Some(v) = self.vehicles.get_mut(&id) {
+                v.turning = true;
+            }
             self.standard
                 .insert(id, (StandardTelemetry::new(source, sc.home), None));
             self.streams.add(
@@ -1432,6 +1464,40 @@ mod tests {
         let f = &row.followers[0];
         assert!(f.formation_error.is_finite());
         assert_eq!(f.target, f.zeta);
+    }
+
+    #[test]
+    fn standard_samples_are_extrapolated_along_their_turn() {
+        // On the circle p = (R sin wt, R (1 - cos wt)) the extrapolation is exact.
+        let (r, w) = (1.0, 0.2);
+        let at = |t: f64| {
+            let (s, c) = (w * t).sin_cos();
+            ([r * s, r * (1.0 - c)], [r * w * c, r * w * s])
+        };
+        let (position, velocity) = at(3.0);
+        let tel = VehicleTelemetry {
+            position,
+            velocity,
+            turn_rate: w,
+            ..VehicleTelemetry::default()
+        };
+        let (p, v) = at(3.15);
+        let z = extrapolate(&tel, 0.15);
+        let want = Vector4::new(p[0], p[1], v[0], v[1]);
+        assert!((z - want).norm() < 1e-12, "{z} vs {want}");
+        // Not turning: a straight line.
+        let straight = VehicleTelemetry {
+            turn_rate: 0.0,
+            ..tel
+        };
+        let z = extrapolate(&straight, 0.15);
+        let want = Vector4::new(
+            position[0] + 0.15 * velocity[0],
+            position[1] + 0.15 * velocity[1],
+            velocity[0],
+            velocity[1],
+        );
+        assert!((z - want).norm() < 1e-15);
     }
 
     #[test]

@@ -123,7 +123,10 @@ async fn streams_are_bounded_and_a_client_that_stops_reading_is_cut_off() {
         worst = worst.max(start.elapsed());
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    assert!(worst < Duration::from_millis(200), "a publish took {worst:?}");
+    assert!(
+        worst < Duration::from_millis(200),
+        "a publish took {worst:?}"
+    );
     // By now both stalled clients moved nothing for longer than the idle timeout: cut off, their
     // slots free again.
     let deadline = Instant::now() + Duration::from_secs(5);
