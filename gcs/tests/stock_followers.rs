@@ -4,7 +4,7 @@
 //! targets with the follow-form correction from the followers' GLOBAL_POSITION_INT.
 
 mod common;
-use common::{events, formation_rows};
+use common::{events, first_event, formation_rows};
 use gcs::commander::Phase;
 use gcs::netsim::{NetWorld, NetWorldConfig};
 use gcs::{PredictorKind, Scenario};
@@ -149,12 +149,7 @@ fn a_pilot_takeover_is_reported_not_commanded_and_resumed_when_handed_back() {
     let o = world.finish().unwrap();
     let dir = &cfg.out;
     let log = events(dir);
-    let line = |what: &str| {
-        log.lines()
-            .find(|l| l.contains(what))
-            .and_then(|l| l.split_whitespace().next()?.parse::<f64>().ok())
-            .unwrap_or_else(|| panic!("no `{what}` in\n{log}"))
-    };
+    let line = |what: &str| first_event(&log, what);
     let took = line("command sysid=2 changed by an operator to ardupilot-rover MANUAL");
     let back = line("command sysid=2 handed back");
     // The pilot acts at 10 s and 16 s of the vehicle's clock; telemetry has no delay here.
@@ -192,12 +187,7 @@ fn a_lost_leader_puts_stock_followers_in_hold_and_a_fresh_one_resumes_them() {
     let o = world.finish().unwrap();
     let dir = &cfg.out;
     let log = events(dir);
-    let first = |what: &str| {
-        log.lines()
-            .find(|l| l.contains(what))
-            .and_then(|l| l.split_whitespace().next()?.parse::<f64>().ok())
-            .unwrap_or_else(|| panic!("no `{what}` in\n{log}"))
-    };
+    let first = |what: &str| first_event(&log, what);
     let lost = first("leader stale");
     let held = first("command sysid=2 leader lost: commanded HOLD");
     let shown = first("mode sysid=2 ardupilot-rover HOLD armed");

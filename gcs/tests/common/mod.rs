@@ -63,3 +63,11 @@ pub fn formation_rows(dir: &Path) -> Vec<(f64, Vec<f64>)> {
 pub fn events(dir: &Path) -> String {
     std::fs::read_to_string(dir.join("events.log")).unwrap()
 }
+
+/// Station time of the first line of `log` (an events.log) that contains `what`.
+pub fn first_event(log: &str, what: &str) -> f64 {
+    log.lines()
+        .find(|l| l.contains(what))
+        .and_then(|l| l.split_whitespace().next()?.parse::<f64>().ok())
+        .unwrap_or_else(|| panic!("no `{what}` in\n{log}"))
+}
