@@ -78,6 +78,9 @@ pub struct VehicleRuntime {
     target: Target,
     omega_sum: Vector2<f64>,
     omega_count: u32,
+    /// Time, hand position and heading at the last [`VehicleRuntime::sample`]: telemetry
+    /// reports the mean hand velocity and turn rate since then ([`VehicleRuntime::peek`]).
+    window_start: Option<(f64, Vector2<f64>, f64)>,
     next_telemetry: f64,
     /// Armed: the controller drives the plant. Disarmed: brakes on, nothing moves.
     armed: bool,
@@ -104,6 +107,7 @@ impl VehicleRuntime {
             target: Vector4::new(z[0], z[1], 0.0, 0.0),
             omega_sum: Vector2::zeros(),
             omega_count: 0,
+            window_start: None,
             next_telemetry: 0.0,
             armed: true,
             flight_mode: FlightMode::Formation,
@@ -319,15 +323,35 @@ impl VehicleRuntime {
         let t = self.peek();
         self.omega_sum = Vector2::zeros();
         self.omega_count = 0;
+        let z = self.vehicle.zeta();
+        self.window_start = Some((self.t, Vector2::new(z[0], z[1]), self.vehicle.state().th));
         t
     }
 
     /// The state at `time()`, the target tracked in the last step and Omega averaged over the
     /// steps since the last [`VehicleRuntime::sample`], without starting the average again
     /// (for a telemetry message requested off its schedule).
+    ///
+    /// The hand velocity and the turn rate are their means since the last sample (the
+    /// displacement and the heading's change over that time), not the state's at `time()`: the
+    /// explicit super-twisting law chatters at the step's Nyquist rate, the turn rate
+    /// alternating between about 0 and twice its mean from one step to the next, with a phase
+    /// that every applied setpoint sets. A sample of the state itself every 20 steps sees one
+    /// extreme, decided by the parity of the steps the setpoints landed on: in real time chance
+    /// (the validity clock's offset from arrivals), on virtual time a constant. The hand
+    /// velocity then came turned by about `hand * w / v` one way or the other (0.03 rad on a
+    /// 1.5 m circle at 0.3 m/s), and the ground station's prediction with it.
     pub fn peek(&self) -> VehicleTelemetry {
         let z = self.vehicle.zeta();
         let s = self.vehicle.state();
+        let (mut velocity, mut turn_rate) = (Vector2::new(z[2], z[3]), s.w);
+        if let Some((t0, p0, th0)) = self.window_start {
+            let span = self.t - t0;
+            if span > 0.5 * self.cfg.step {
+                velocity = (Vector2::new(z[0], z[1]) - p0) / span;
+                turn_rate = (s.th - th0) / span;
+            }
+        }
         let omega = if self.omega_count > 0 {
             self.omega_sum / self.omega_count as f64
         } else {
@@ -337,9 +361,9 @@ impl VehicleRuntime {
         VehicleTelemetry {
             time_boot_ms: (self.t * 1000.0).round() as u32,
             position: [z[0], z[1]],
-            velocity: [z[2], z[3]],
+            velocity: [velocity.x, velocity.y],
             heading: s.th,
-            turn_rate: s.w,
+            turn_rate,
             target_position: [self.target[0], self.target[1]],
             target_velocity: [self.target[2], self.target[3]],
             omega: [omega.x, omega.y],
@@ -463,5 +487,60 @@ mod tests {
             (reports[1].omega[0] - mean.x).abs() < 1e-12
                 && (reports[1].omega[1] - mean.y).abs() < 1e-12
         );
+    }
+
+    /// The hand point on a circle of radius 1.5 m at 0.3 m/s (turn rate 0.2 rad/s), from the
+    /// origin counter-clockwise.
+    fn on_circle(t: f64) -> ([f64; 2], [f64; 2]) {
+        let (r, v) = (1.5, 0.3);
+        let a = v / r * t;
+        ([r * a.sin(), r - r * a.cos()], [v * a.cos(), v * a.sin()])
+    }
+
+    /// Telemetry reports the mean rates, not one extreme of the explicit law's chattering:
+    /// whichever parity of steps the setpoints land on, the same turn rate (0.2 rad/s, where
+    /// the state alternates between about 0 and 0.4 from step to step) and the same angle
+    /// between the hand velocity and the heading (`atan(hand w / v)`, 0.03 rad, less the
+    /// 10 ms of rotation the mean over the period lags).
+    #[test]
+    fn telemetry_rates_do_not_depend_on_the_parity_of_the_setpoint_steps() {
+        use std::f64::consts::PI;
+        let report = |phase: u64| {
+            let mut rt =
+                VehicleRuntime::new(&crate::paper_robot(0).unwrap(), RuntimeConfig::default());
+            let (mut w, mut angle, mut n) = (0.0, 0.0, 0.0);
+            for k in 0..16_000u64 {
+                if k % 20 == phase {
+                    let t = rt.time();
+                    let (p, v) = on_circle(t);
+                    rt.on_setpoint(t, setpoint(k as u32, p, v));
+                }
+                if let Some(tel) = rt.telemetry() {
+                    if k >= 8_000 {
+                        let v = tel.velocity;
+                        let d = v[1].atan2(v[0]) - tel.heading;
+                        angle += (d + PI).rem_euclid(2.0 * PI) - PI;
+                        w += tel.turn_rate;
+                        n += 1.0;
+                    }
+                }
+                rt.step();
+            }
+            (w / n, angle / n)
+        };
+        let (even, odd) = (report(0), report(1));
+        let hand = crate::paper_robot(0).unwrap().plant.hand;
+        let geometry = (hand * 0.2 / 0.3_f64).atan();
+        for (w, angle) in [even, odd] {
+            assert!(
+                (w - 0.2).abs() < 0.002,
+                "turn rate {w}, even {even:?}, odd {odd:?}"
+            );
+            assert!(
+                (angle - geometry).abs() < 0.004,
+                "angle {angle} against {geometry}, even {even:?}, odd {odd:?}"
+            );
+        }
+        assert!((even.1 - odd.1).abs() < 0.001, "even {even:?}, odd {odd:?}");
     }
 }
