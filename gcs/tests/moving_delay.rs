@@ -58,8 +58,8 @@ fn a_measured_horizon_follows_a_delay_step_and_a_fixed_one_does_not() {
     let constant = after_switch("paper.toml", p);
     let measured = after_switch("delay-step-measured.toml", p);
     let fixed = after_switch("delay-step-fixed.toml", p);
-    // Measured (cargo run --release -p gcs -- simulate --network configs/...): 0.016284,
-    // 0.018438 and 0.071523 m.
+    // Measured (cargo run --release -p gcs -- simulate --network configs/...): 0.013803,
+    // 0.016978 and 0.073389 m.
     assert!(
         measured < 1.5 * constant,
         "measured {measured} vs constant {constant}"

@@ -4,16 +4,14 @@
 //! is followed by two vehicle-sim followers through a 0.4 s link (`gcs up --leader`: the link
 //! emulator and the followers are spawned, nothing for the leader). The formation error is
 //! computed from the tlog by `tests/peers/formation_from_tlog.py` (pymavlink, apart from the
-//! ground station's own metrics), with the kinematic predictor. One 25 s run in real time.
+//! ground station's own metrics) and must be within 1.5x of the same scenario with our own
+//! leader driving the same circle, computed the same way; both with the kinematic predictor.
+//! Two 25 s runs in real time: about a minute.
 //!
 //! Measured (debug build, this 2-core machine under load), pooled RMS over 8..25 s from the
-//! tlog: 0.0350-0.0355 m in every one of 10 runs; the bound below is 0.05 m (a tenth of the
-//! 0.5 m offsets). The same scenario with our own leader is not a fair yardstick yet: its
-//! real-time result is bimodal (0.043 m in 7 runs of 10, 0.017 m in 3, the network world's
-//! value), because our vehicle's telemetry samples its chattering turn rate at a fixed phase of
-//! its 1 kHz loop, so the hand velocity it reports is biased by an amount that depends on the
-//! run (a mean yawspeed of 0.39 rad/s on a 0.2 rad/s circle in the network world).
-
+//! tlogs, 4 runs: our own leader 0.0305-0.0308 m, the foreign leader 0.0293-0.0295 m, ratio
+//! 0.95-0.97. Our own leader's result was bimodal (0.017 or 0.043 m) while its telemetry
+//! reported one step of its controller's chattering turn rate (docs/protocol.md, the contract).
 mod common;
 
 use common::*;
@@ -189,8 +187,24 @@ fn an_external_leader_needs_to_be_told_where_it_connects() {
 }
 
 #[test]
-fn a_leader_that_is_not_ours_leads() {
+fn a_leader_that_is_not_ours_leads_as_well_as_our_own() {
     let dir = scratch("external-leader");
+
+    // Our own leader on the circle, spawned by gcs up as always.
+    let own = scenario(
+        &dir,
+        "own-leader",
+        &format!(r#"reference = {{ kind = "circle", radius = {RADIUS}, speed = {SPEED} }}"#),
+    );
+    let own_log = dir.join("gcs-own.log");
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet", "--json", "--predictor", "kinematic"])
+        .arg(&own)
+        .arg("--out")
+        .arg(dir.join("own"));
+    let mut gcs = Proc::spawn("gcs up (own leader)", cmd, &own_log);
+    finished(&mut gcs, &own_log, "gcs up (own leader)");
+    let own_doc = tlog_formation(&dir.join("own"), &own);
 
     // The foreign leader: gcs up spawns the link emulator and the followers only, and says
     // where the leader is to connect.
@@ -232,13 +246,23 @@ fn a_leader_that_is_not_ours_leads() {
     let stats = leader.stop_for_stats();
     let ext_doc = tlog_formation(&dir.join("ext"), &ext);
 
-    let ext_rms = pooled(&ext_doc, "foreign leader");
+    let (own_rms, ext_rms) = (
+        pooled(&own_doc, "own leader"),
+        pooled(&ext_doc, "foreign leader"),
+    );
+    eprintln!("own leader:     {own_doc}");
     eprintln!("foreign leader: {ext_doc}");
     eprintln!("foreign leader's own counters: {stats}");
-    let doc = read_json(&dir.join("ext").join("summary.json"));
-    let m = &doc["predictors"]["kinematic"]["formation_rms"];
-    eprintln!("(the ground station's own formation_rms over its window: {m} m)");
-    eprintln!("formation rms from the tlog over {FROM}..{DURATION} s: {ext_rms:.4} m");
+    for run in ["own", "ext"] {
+        let doc = read_json(&dir.join(run).join("summary.json"));
+        let m = &doc["predictors"]["kinematic"]["formation_rms"];
+        eprintln!("({run}: the ground station's own formation_rms over its window: {m} m)");
+    }
+    eprintln!(
+        "formation rms from the tlogs over {FROM}..{DURATION} s: own leader {own_rms:.4} m, \
+         foreign leader {ext_rms:.4} m, ratio {:.2}",
+        ext_rms / own_rms
+    );
 
     // The foreign leader was what it should be: 10 Hz, its samples arriving 0-50 ms old.
     let lead = &ext_doc["leader"];
@@ -269,6 +293,11 @@ fn a_leader_that_is_not_ours_leads() {
     }
     assert_eq!(stats["other_commands"], 0, "{stats}");
 
+    assert!(
+        ext_rms <= 1.5 * own_rms,
+        "formation error with the foreign leader {ext_rms} m, with our own {own_rms} m"
+    );
+    // And in absolute terms: a tenth of the 0.5 m offsets.
     assert!(
         ext_rms < 0.05,
         "formation error with the foreign leader {ext_rms} m"

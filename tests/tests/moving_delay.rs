@@ -67,7 +67,7 @@ fn gcs_up_measures_a_delay_step_and_holds_the_formation() {
         &dir.join("fixed"),
         "network world (step, horizon fixed at 0.4 s)",
     );
-    // Measured once (release): 0.021017 m live, 0.016284 m constant, 0.071523 m fixed.
+    // Measured once: 0.016913 m live (gcs up), 0.013803 m constant, 0.073389 m fixed.
     assert!(
         live < 1.5 * constant,
         "live measured-horizon run {live} m vs constant-delay run {constant} m"

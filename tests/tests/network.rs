@@ -89,14 +89,14 @@ fn paper_scenario_over_udp_holds_the_formation_and_robust_beats_none() {
         after < 0.05 && before < 0.05,
         "formation not held: {net_robust}"
     );
-    // Same order as the virtual-time run (measured ratio about 1.1; asserted within 2x).
+    // Same order as the virtual-time run (measured ratio 0.95; asserted within 2x).
     let ratio = after / metric(&sim_robust, "formation_rms_after_switch");
     assert!(
         (0.5..2.0).contains(&ratio),
         "network/simulation ratio {ratio}: {net_robust} vs {sim_robust}"
     );
     // The network world on virtual time runs the same message path: it agrees with the
-    // real-time run within 10% (measured: 0.0212 m real time, 0.0200 m network world).
+    // real-time run within 10% (measured: 0.0180 m real time in 2 runs, 0.0181 m network world).
     let ratio = after / metric(&world_robust, "formation_rms_after_switch");
     assert!(
         (0.9..1.1).contains(&ratio),

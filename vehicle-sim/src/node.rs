@@ -739,12 +739,15 @@ impl VehicleNode {
     }
 
     /// The state a map needs, at [`VehicleNode::time`] (the hand point, as LOCAL_POSITION_NED).
+    /// Its velocity is the mean over the last telemetry period, as the contract's
+    /// ([`VehicleRuntime::mean_rates`]).
     fn kinematics(&self) -> Kinematics {
         let z = self.runtime.vehicle().zeta();
+        let (velocity, _) = self.runtime.mean_rates();
         Kinematics {
             time_boot_ms: (self.runtime.time() * 1000.0).round() as u32,
             position: [z[0], z[1]],
-            velocity: [z[2], z[3]],
+            velocity: [velocity.x, velocity.y],
             heading: self.runtime.vehicle().state().th,
         }
     }
@@ -911,6 +914,55 @@ mod tests {
                 ("VFR_HUD", 8),
             ]
         );
+    }
+
+    /// GLOBAL_POSITION_INT (and VFR_HUD, from the same [`Kinematics`]) reports the velocity
+    /// the contract's LOCAL_POSITION_NED does: the mean over the telemetry period, not the
+    /// state's own at that step, which on a turn alternates with the explicit law's chattering
+    /// (the hand velocity turned by about +-0.03 rad here, 0.9 cm/s at 0.3 m/s).
+    #[test]
+    fn map_velocity_is_the_contract_mean_not_one_step_of_the_chattering() {
+        let (r, v) = (1.5, 0.3);
+        for phase in [0u64, 1] {
+            let mut n = node();
+            let (mut worst, mut seen, mut lpn) = (0.0f64, 0, None);
+            let mut out = Vec::new();
+            for k in 0..12_000u64 {
+                if k % 20 == phase {
+                    let t = n.time();
+                    let a = v / r * t;
+                    let sp = TargetSetpoint {
+                        time_of_validity_ms: (t * 1000.0).round() as u32,
+                        target_system: 2,
+                        position: [r * a.sin(), r - r * a.cos()],
+                        velocity: [v * a.cos(), v * a.sin()],
+                    };
+                    n.apply(t, sp);
+                }
+                out.clear();
+                n.step(0, &mut out);
+                for m in decode(&out) {
+                    match m {
+                        MavMessage::LOCAL_POSITION_NED(d) => lpn = Some(d),
+                        MavMessage::GLOBAL_POSITION_INT(g) if k >= 6_000 => {
+                            let d = lpn.as_ref().expect("contract telemetry first");
+                            assert_eq!(d.time_boot_ms, g.time_boot_ms);
+                            let (vx, vy) = (f64::from(g.vx) / 100.0, f64::from(g.vy) / 100.0);
+                            let e = (vx - f64::from(d.vx)).hypot(vy - f64::from(d.vy));
+                            worst = worst.max(e);
+                            seen += 1;
+                        }
+                        _ => {}
+                    }
+                }
+            }
+            assert!(seen >= 50, "{seen} GLOBAL_POSITION_INT");
+            // Within the centimetre-per-second quantisation of GLOBAL_POSITION_INT.
+            assert!(
+                worst <= 0.0071,
+                "setpoints on steps {phase} mod 20: map velocity off by {worst} m/s"
+            );
+        }
     }
 
     #[test]

@@ -17,6 +17,7 @@ use nalgebra::{Vector2, Vector4};
 use proto::contract::{
     FlightMode, TargetSetpoint, VehicleMode, VehicleStatus, VehicleTelemetry, TELEMETRY_RATE_HZ,
 };
+use std::collections::VecDeque;
 
 /// Timing parameters of the runtime.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -78,9 +79,10 @@ pub struct VehicleRuntime {
     target: Target,
     omega_sum: Vector2<f64>,
     omega_count: u32,
-    /// Time, hand position and heading at the last [`VehicleRuntime::sample`]: telemetry
-    /// reports the mean hand velocity and turn rate since then ([`VehicleRuntime::peek`]).
-    window_start: Option<(f64, Vector2<f64>, f64)>,
+    /// Time, hand position and heading after each of the last steps, one telemetry period
+    /// of them: telemetry reports the mean hand velocity and turn rate over that period
+    /// ([`VehicleRuntime::peek`]).
+    history: VecDeque<(f64, Vector2<f64>, f64)>,
     next_telemetry: f64,
     /// Armed: the controller drives the plant. Disarmed: brakes on, nothing moves.
     armed: bool,
@@ -95,7 +97,7 @@ impl VehicleRuntime {
     /// A vehicle at its initial state, holding that position until a setpoint arrives.
     pub fn new(vehicle: &VehicleConfig, cfg: RuntimeConfig) -> Self {
         let v = Vehicle::new(vehicle);
-        let z = v.zeta();
+        let (z, th) = (v.zeta(), v.state().th);
         Self {
             cfg,
             vehicle: v,
@@ -107,7 +109,7 @@ impl VehicleRuntime {
             target: Vector4::new(z[0], z[1], 0.0, 0.0),
             omega_sum: Vector2::zeros(),
             omega_count: 0,
-            window_start: None,
+            history: VecDeque::from([(0.0, Vector2::new(z[0], z[1]), th)]),
             next_telemetry: 0.0,
             armed: true,
             flight_mode: FlightMode::Formation,
@@ -289,6 +291,7 @@ impl VehicleRuntime {
             self.omega_count += 1;
             self.steps += 1;
             self.t = self.steps as f64 * self.cfg.step;
+            self.remember();
             return;
         }
         let (mode, target) = match self.flight_mode {
@@ -304,6 +307,18 @@ impl VehicleRuntime {
         self.steps += 1;
         // Time from the step count, so it never accumulates rounding drift.
         self.t = self.steps as f64 * self.cfg.step;
+        self.remember();
+    }
+
+    /// Keeps the state after this step, and one telemetry period of states before it.
+    fn remember(&mut self) {
+        let z = self.vehicle.zeta();
+        let n = (self.cfg.telemetry_period / self.cfg.step).round().max(1.0) as usize;
+        self.history
+            .push_back((self.t, Vector2::new(z[0], z[1]), self.vehicle.state().th));
+        while self.history.len() > n + 1 {
+            self.history.pop_front();
+        }
     }
 
     /// Telemetry, when a telemetry period has elapsed: the state at `time()`, the target
@@ -323,16 +338,29 @@ impl VehicleRuntime {
         let t = self.peek();
         self.omega_sum = Vector2::zeros();
         self.omega_count = 0;
-        let z = self.vehicle.zeta();
-        self.window_start = Some((self.t, Vector2::new(z[0], z[1]), self.vehicle.state().th));
         t
+    }
+
+    /// The hand velocity and the turn rate, each its mean over the last telemetry period (the
+    /// state's own before the first step): what every telemetry message reports, see
+    /// [`VehicleRuntime::peek`].
+    pub fn mean_rates(&self) -> (Vector2<f64>, f64) {
+        let z = self.vehicle.zeta();
+        let s = self.vehicle.state();
+        match self.history.front() {
+            Some(&(t0, p0, th0)) if self.t - t0 > 0.5 * self.cfg.step => {
+                let span = self.t - t0;
+                ((Vector2::new(z[0], z[1]) - p0) / span, (s.th - th0) / span)
+            }
+            _ => (Vector2::new(z[2], z[3]), s.w),
+        }
     }
 
     /// The state at `time()`, the target tracked in the last step and Omega averaged over the
     /// steps since the last [`VehicleRuntime::sample`], without starting the average again
     /// (for a telemetry message requested off its schedule).
     ///
-    /// The hand velocity and the turn rate are their means since the last sample (the
+    /// The hand velocity and the turn rate are their means over the last telemetry period (the
     /// displacement and the heading's change over that time), not the state's at `time()`: the
     /// explicit super-twisting law chatters at the step's Nyquist rate, the turn rate
     /// alternating between about 0 and twice its mean from one step to the next, with a phase
@@ -344,14 +372,7 @@ impl VehicleRuntime {
     pub fn peek(&self) -> VehicleTelemetry {
         let z = self.vehicle.zeta();
         let s = self.vehicle.state();
-        let (mut velocity, mut turn_rate) = (Vector2::new(z[2], z[3]), s.w);
-        if let Some((t0, p0, th0)) = self.window_start {
-            let span = self.t - t0;
-            if span > 0.5 * self.cfg.step {
-                velocity = (Vector2::new(z[0], z[1]) - p0) / span;
-                turn_rate = (s.th - th0) / span;
-            }
-        }
+        let (velocity, turn_rate) = self.mean_rates();
         let omega = if self.omega_count > 0 {
             self.omega_sum / self.omega_count as f64
         } else {
