@@ -12,6 +12,7 @@
 //! tlogs, 4 runs: our own leader 0.0305-0.0308 m, the foreign leader 0.0293-0.0295 m, ratio
 //! 0.95-0.97. Our own leader's result was bimodal (0.017 or 0.043 m) while its telemetry
 //! reported one step of its controller's chattering turn rate (docs/protocol.md, the contract).
+
 mod common;
 
 use common::*;
