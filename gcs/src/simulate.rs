@@ -142,13 +142,13 @@ impl ControllerChoice {
         }
     }
 
-    /// `scenario` with this choice applied to every robot; `stock-rover`, a follower's law,
-    /// to the followers only (the leader keeps its own, so that the comparison changes only
+    /// `scenario` with this choice applied to every robot; `stock-rover` and `px4-rover`,
+    /// followers' laws, to the followers only (the leader keeps its own, so that the comparison changes only
     /// the followers' controller).
     pub fn apply(self, scenario: &Scenario) -> Scenario {
         let mut s = scenario.clone();
         if let ControllerChoice::All(kind) = self {
-            if kind != vehicle_sim::ControllerKind::StockRover {
+            if !kind.is_stock() {
                 s.leader.vehicle.controller = kind;
             }
             for f in &mut s.followers {
@@ -168,7 +168,7 @@ impl std::str::FromStr for ControllerChoice {
         s.parse().map(ControllerChoice::All).map_err(
             |_: vehicle_sim::controller::UnknownController| {
                 format!(
-                    "unknown controller `{s}` (allowed: sta, implicit-sta, stock-rover, scenario)"
+                    "unknown controller `{s}` (allowed: sta, implicit-sta, stock-rover, px4-rover, scenario)"
                 )
             },
         )
@@ -290,7 +290,7 @@ pub fn render_controllers_figure(
 }
 
 /// The controllers `gcs simulate --controller` asks for: those given, or by default every
-/// one (`sta`, `implicit-sta`, `stock-rover`).
+/// one (`sta`, `implicit-sta`, `stock-rover`, `px4-rover`).
 pub fn controller_choices(choice: &[ControllerChoice]) -> Vec<ControllerChoice> {
     if !choice.is_empty() {
         return choice.to_vec();

@@ -129,8 +129,10 @@ fn px4_followers_get_offboard_after_the_pre_stream() {
     assert!(!log.contains("REFUSED"), "{log}");
     let e = errors_after(dir, 10.0);
     eprintln!("px4 followers, formation error over t >= 10 s (mean, max) [m]: {e:?}");
+    // PX4's rover law drives to the position alone and settles behind the moving target
+    // where its braking curve asks for the target's speed (0.15-0.16 m mean measured).
     for (mean, _) in &e {
-        assert!(*mean < 0.8, "{e:?}");
+        assert!(*mean < 0.3, "{e:?}");
     }
     let _ = std::fs::remove_dir_all(dir);
 }

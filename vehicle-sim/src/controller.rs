@@ -106,15 +106,27 @@ pub enum ControllerKind {
     /// a proportional position correction, turned into a heading and a speed, tracked by the
     /// firmware's turn-rate and speed controllers with its limits.
     StockRover,
+    /// `px4-rover`: not a super-twisting law but what a stock PX4 differential rover in
+    /// Offboard does with a position setpoint ([`crate::px4_law`]): the position alone, driven
+    /// to along the bearing to it at the speed of its braking curve, by the firmware's
+    /// velocity, attitude and rate controllers with its limits.
+    Px4Rover,
 }
 
 impl ControllerKind {
     /// Every controller, in the order tables list them.
-    pub const ALL: [ControllerKind; 3] = [
+    pub const ALL: [ControllerKind; 4] = [
         ControllerKind::Sta,
         ControllerKind::ImplicitSta,
         ControllerKind::StockRover,
+        ControllerKind::Px4Rover,
     ];
+
+    /// True for the stock autopilots' laws (`stock-rover`, `px4-rover`): a follower's law,
+    /// not a super-twisting one.
+    pub fn is_stock(self) -> bool {
+        matches!(self, ControllerKind::StockRover | ControllerKind::Px4Rover)
+    }
 
     /// The name used on command lines, in files and in JSON.
     pub fn name(self) -> &'static str {
@@ -122,6 +134,7 @@ impl ControllerKind {
             ControllerKind::Sta => "sta",
             ControllerKind::ImplicitSta => "implicit-sta",
             ControllerKind::StockRover => "stock-rover",
+            ControllerKind::Px4Rover => "px4-rover",
         }
     }
 }
@@ -134,7 +147,7 @@ impl std::fmt::Display for ControllerKind {
 
 /// A controller name that is not one of [`ControllerKind::ALL`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown controller `{0}` (allowed: sta, implicit-sta, stock-rover)")]
+#[error("unknown controller `{0}` (allowed: sta, implicit-sta, stock-rover, px4-rover)")]
 pub struct UnknownController(pub String);
 
 impl std::str::FromStr for ControllerKind {
@@ -235,6 +248,8 @@ pub struct Controller {
     /// The stock Rover law, used instead of the three above when `sta.kind` is
     /// [`ControllerKind::StockRover`].
     pub stock: crate::stock_law::StockRoverLaw,
+    /// The PX4 rover law, used instead when `sta.kind` is [`ControllerKind::Px4Rover`].
+    pub px4: crate::px4_law::Px4RoverLaw,
 }
 
 impl Controller {
@@ -257,22 +272,28 @@ impl Controller {
             sta: SuperTwisting::with_kind(gains, kind),
             feedback: NominalFeedback { params: nominal },
             stock: crate::stock_law::StockRoverLaw::new(nominal),
+            px4: crate::px4_law::Px4RoverLaw::new(nominal),
         }
     }
 
-    /// Clears the integral states (super-twisting nu, the stock law's integrators and rate
+    /// Clears the integral states (super-twisting nu, the stock laws' integrators and rate
     /// limiters): what disarming does.
     pub fn reset(&mut self) {
         self.sta.nu = Vector2::zeros();
         self.stock.reset();
+        self.px4.reset();
     }
 
     /// One control step: the input for state `x` tracking `target`, integral state advanced by
     /// `dt`.
     pub fn step(&mut self, x: &State, target: &Target, dt: f64) -> ControlOutput {
         let error = x.zeta(self.feedback.params.hand) - target;
-        if self.sta.kind == ControllerKind::StockRover {
-            let input = self.stock.step(x, target, dt);
+        if self.sta.kind.is_stock() {
+            let input = if self.sta.kind == ControllerKind::Px4Rover {
+                self.px4.step(x, target, dt)
+            } else {
+                self.stock.step(x, target, dt)
+            };
             // Omega as eq. (10) would have produced this input (beta_hat u), so telemetry and
             // the predictors that integrate Omega see the same quantity for every controller.
             let p = &self.feedback.params;
@@ -455,7 +476,10 @@ mod tests {
             .parse::<ControllerKind>()
             .unwrap_err()
             .to_string();
-        assert!(e.contains("sta, implicit-sta, stock-rover"), "{e}");
+        assert!(
+            e.contains("sta, implicit-sta, stock-rover, px4-rover"),
+            "{e}"
+        );
     }
 
     proptest! {

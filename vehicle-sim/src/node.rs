@@ -70,7 +70,8 @@ pub struct NodeConfig {
     /// [`Home::SITL`]).
     pub home: Home,
     /// Which autopilot it behaves as (default ours, `formation`; `ardupilot-rover` and `px4`
-    /// are the stock profiles of [`crate::stock`], which drive with the `stock-rover` law).
+    /// are the stock profiles of [`crate::stock`], which drive with their firmware's law,
+    /// `stock-rover` and `px4-rover`).
     pub autopilot: Autopilot,
     /// Fault flags for tests (`--refuse`, `--ack-only`, `--takeover`).
     pub faults: Faults,
@@ -185,7 +186,10 @@ impl VehicleNode {
         let mut vehicle = vehicle.clone();
         if stock.is_some() {
             // A stock firmware drives with its own law.
-            vehicle.controller = ControllerKind::StockRover;
+            vehicle.controller = match cfg.autopilot {
+                Autopilot::Px4 => ControllerKind::Px4Rover,
+                _ => ControllerKind::StockRover,
+            };
         }
         let mut runtime = VehicleRuntime::new(&vehicle, cfg.runtime);
         if !cfg.autostart {

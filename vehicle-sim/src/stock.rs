@@ -1,8 +1,10 @@
 //! The stock autopilot profiles of `vehicle-sim` (`--autopilot ardupilot-rover|px4`): what a
 //! stock ArduPilot Rover in GUIDED, or a PX4 rover in Offboard, shows a ground station and
 //! does with its messages, so that the ground station's stock-follower paths can be tested
-//! against something that keeps to those firmwares' rules. The robot under it drives with the
-//! stock Rover law ([`crate::stock_law`], controller `stock-rover`). Pure: the node
+//! against something that keeps to those firmwares' rules. The robot under it drives with its
+//! firmware's law: the stock Rover law ([`crate::stock_law`], controller `stock-rover`) under
+//! `ardupilot-rover`, the PX4 rover law ([`crate::px4_law`], `px4-rover`) under `px4`. Pure:
+//! the node
 //! ([`crate::node::VehicleNode`]) asks this at each step and for each frame.
 //!
 //! | | ardupilot-rover | px4 |
