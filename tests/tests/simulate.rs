@@ -185,7 +185,7 @@ fn table_lists_every_predictor() {
         "robust",
         "robust-kinematic",
     ] {
-        for controller in ["sta", "implicit-sta", "stock-rover"] {
+        for controller in ["sta", "implicit-sta", "stock-rover", "px4-rover"] {
             assert!(
                 text.lines().any(|l| {
                     let mut w = l.split_whitespace();
