@@ -107,8 +107,8 @@ enum Command {
         #[arg(long)]
         json: bool,
         /// Run these controllers, comma-separated (sta, implicit-sta, stock-rover, px4-rover;
-        /// stock-rover and px4-rover on the followers only), or each robot's own from the scenario file (scenario);
-        /// default every one without --network. With --network: without this flag the
+        /// stock-rover and px4-rover on the followers only), or each robot's own from the
+        /// scenario file (scenario); default every one without --network. With --network: without this flag the
         /// scenario file's `controller` settings apply; with it, each controller is run (with
         /// --predictor or every predictor of the scenario) and one table printed.
         #[arg(long, alias = "controllers", value_parser = parse_controller_choice, value_delimiter = ',')]

@@ -36,8 +36,10 @@ const MAX_MAGNITUDE: f64 = 1e300;
 /// piece of text picks up the embedded font without being told.
 const FONT_FAMILY: &str = "sans-serif";
 
-/// Line colours, one per series in order, repeating after the last. These are
-/// the "tab10" colours: distinct from each other and readable on white.
+/// Line colours, one per series in order. These are the "tab10" colours: distinct
+/// from each other and readable on white. The series after the first ten take them
+/// again half-way to white (as "tab20" pairs them), so that up to twenty lines differ;
+/// see [`series_colour`].
 const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
@@ -50,6 +52,17 @@ const PALETTE: [RGBColor; 10] = [
     RGBColor(188, 189, 34),
     RGBColor(23, 190, 207),
 ];
+
+/// The colour of the `i`-th series: [`PALETTE`] for the first ten, then its colours half-way
+/// to white for the next ten, and so on alternating.
+fn series_colour(i: usize) -> RGBColor {
+    let RGBColor(r, g, b) = PALETTE[i % PALETTE.len()];
+    if (i / PALETTE.len()).is_multiple_of(2) {
+        return RGBColor(r, g, b);
+    }
+    let light = |c: u8| c + (255 - c) / 2;
+    RGBColor(light(r), light(g), light(b))
+}
 
 /// One line of the figure: points joined in the order given.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -467,7 +480,7 @@ where
     let log_y = figure.log_y;
     let mut any_label = false;
     for (i, series) in figure.series.iter().enumerate() {
-        let colour = PALETTE[i % PALETTE.len()];
+        let colour = series_colour(i);
         let style = colour.stroke_width(layout.line_width);
         let pieces = split_and_thin(&series.points, log_y, |p| chart.backend_coord(p));
         let lines = pieces
@@ -715,6 +728,24 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("gcs-plot-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("create scratch dir");
         dir
+    }
+
+    /// Twenty series get twenty different colours; the eleventh is the first's, lighter.
+    #[test]
+    fn twenty_series_get_twenty_colours() {
+        let colours: Vec<(u8, u8, u8)> = (0..20)
+            .map(|i| {
+                let RGBColor(r, g, b) = series_colour(i);
+                (r, g, b)
+            })
+            .collect();
+        let distinct: std::collections::BTreeSet<_> = colours.iter().collect();
+        assert_eq!(distinct.len(), 20, "{colours:?}");
+        let (RGBColor(r0, g0, b0), RGBColor(r1, g1, b1)) = (series_colour(0), series_colour(10));
+        assert!(r1 >= r0 && g1 >= g0 && b1 >= b0 && (r1, g1, b1) != (r0, g0, b0));
+        // Past twenty they come round again.
+        let (RGBColor(r2, g2, b2), RGBColor(r0, g0, b0)) = (series_colour(20), series_colour(0));
+        assert_eq!((r2, g2, b2), (r0, g0, b0));
     }
 
     /// Width and height from a PNG's IHDR chunk, after checking the signature.

@@ -143,8 +143,8 @@ impl ControllerChoice {
     }
 
     /// `scenario` with this choice applied to every robot; `stock-rover` and `px4-rover`,
-    /// followers' laws, to the followers only (the leader keeps its own, so that the comparison changes only
-    /// the followers' controller).
+    /// followers' laws, to the followers only (the leader keeps its own, so that the
+    /// comparison changes only the followers' controller).
     pub fn apply(self, scenario: &Scenario) -> Scenario {
         let mut s = scenario.clone();
         if let ControllerChoice::All(kind) = self {

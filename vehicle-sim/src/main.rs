@@ -101,8 +101,8 @@ struct Args {
     controller: Option<ControllerKind>,
     /// Which autopilot to behave as: `formation` (ours), `ardupilot-rover` (a stock
     /// ArduPilot Rover in GUIDED) or `px4` (a PX4 rover in Offboard); the stock ones drive with
-    /// their firmware's law, `stock-rover` and `px4-rover` (src/stock.rs). Overrides the vehicle file's `autopilot`; default
-    /// the file's, else `formation`.
+    /// their firmware's law, `stock-rover` and `px4-rover` (src/stock.rs). Overrides the
+    /// vehicle file's `autopilot`; default the file's, else `formation`.
     #[arg(long, value_parser = parse_autopilot)]
     autopilot: Option<Autopilot>,
     /// For tests: answer DENIED to arming (`arm`) or mode changes (`mode`), changing nothing

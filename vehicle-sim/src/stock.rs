@@ -4,8 +4,7 @@
 //! against something that keeps to those firmwares' rules. The robot under it drives with its
 //! firmware's law: the stock Rover law ([`crate::stock_law`], controller `stock-rover`) under
 //! `ardupilot-rover`, the PX4 rover law ([`crate::px4_law`], `px4-rover`) under `px4`. Pure:
-//! the node
-//! ([`crate::node::VehicleNode`]) asks this at each step and for each frame.
+//! the node ([`crate::node::VehicleNode`]) asks this at each step and for each frame.
 //!
 //! | | ardupilot-rover | px4 |
 //! | --- | --- | --- |
