@@ -59,6 +59,7 @@
 use crate::controller::{NominalParams, Target};
 use crate::plant::{Input, State};
 pub use crate::stock_law::MOTOR_TIME_CONSTANT;
+use crate::stock_law::{motor_input, wrap_pi};
 use nalgebra::Vector2;
 
 /// The firmware's parameters, at the values of PX4's differential rover airframe (4009, the
@@ -179,16 +180,6 @@ pub struct Px4RoverLaw {
     adjusted_throttle: f64,
     /// The last step's outputs.
     pub last: Px4Output,
-}
-
-fn wrap_pi(a: f64) -> f64 {
-    let two_pi = std::f64::consts::TAU;
-    let r = (a + std::f64::consts::PI).rem_euclid(two_pi) - std::f64::consts::PI;
-    if r.is_finite() {
-        r
-    } else {
-        0.0
-    }
 }
 
 /// `math::trajectory::computeMaxSpeedFromDistance`: the most speed from which a stop at
@@ -403,12 +394,7 @@ impl Px4RoverLaw {
         let p = self.params;
         let v_cmd = 0.5 * (left + right) * p.max_thr_speed;
         let w_cmd = (right - left) * p.max_thr_speed / p.wheel_track;
-        let force = self.nominal.mass / MOTOR_TIME_CONSTANT * (v_cmd - x.v);
-        let torque = self.nominal.inertia / MOTOR_TIME_CONSTANT * (w_cmd - x.w);
-        Input {
-            force: if force.is_finite() { force } else { 0.0 },
-            torque: if torque.is_finite() { torque } else { 0.0 },
-        }
+        motor_input(&self.nominal, v_cmd, w_cmd, x)
     }
 }
 

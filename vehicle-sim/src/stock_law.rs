@@ -104,6 +104,18 @@ impl Default for StockRoverParams {
 /// The motor model's time constant on the nominal plant [s] (ours): 50 ms.
 pub const MOTOR_TIME_CONSTANT: f64 = 0.05;
 
+/// The motor model both stock laws drive our plant through (ours, not a firmware's): force
+/// and torque driving the forward speed towards `v_cmd` and the turn rate towards `w_cmd`, as
+/// DC motors with back-EMF do, with the nominal mass and inertia; zero where not finite.
+pub(crate) fn motor_input(nominal: &NominalParams, v_cmd: f64, w_cmd: f64, x: &State) -> Input {
+    let force = nominal.mass / MOTOR_TIME_CONSTANT * (v_cmd - x.v);
+    let torque = nominal.inertia / MOTOR_TIME_CONSTANT * (w_cmd - x.w);
+    Input {
+        force: if force.is_finite() { force } else { 0.0 },
+        torque: if torque.is_finite() { torque } else { 0.0 },
+    }
+}
+
 /// Below this desired speed [m/s] the heading of the velocity is undefined: the last one is
 /// kept.
 const HEADING_SPEED_MIN: f64 = 1e-6;
@@ -137,7 +149,8 @@ pub struct StockRoverLaw {
     pub last: StockOutput,
 }
 
-fn wrap_pi(a: f64) -> f64 {
+/// `a` in [-pi, pi); 0 where not finite.
+pub(crate) fn wrap_pi(a: f64) -> f64 {
     let two_pi = std::f64::consts::TAU;
     let r = (a + std::f64::consts::PI).rem_euclid(two_pi) - std::f64::consts::PI;
     if r.is_finite() {
@@ -254,12 +267,7 @@ impl StockRoverLaw {
         let p = self.params;
         let v_full = p.cruise_speed / p.cruise_throttle;
         let w_full = 1.0 / p.rate_ff;
-        let force = self.nominal.mass / MOTOR_TIME_CONSTANT * (throttle * v_full - x.v);
-        let torque = self.nominal.inertia / MOTOR_TIME_CONSTANT * (steering * w_full - x.w);
-        Input {
-            force: if force.is_finite() { force } else { 0.0 },
-            torque: if torque.is_finite() { torque } else { 0.0 },
-        }
+        motor_input(&self.nominal, throttle * v_full, steering * w_full, x)
     }
 }
 
