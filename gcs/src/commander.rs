@@ -13,6 +13,16 @@
 //!   [`PX4_STREAM_GAP`]) before OFFBOARD is asked for (param1 1, param2 main mode 6), then arm;
 //!   HOLD is AUTO.LOITER (param2 4, param3 3).
 //!
+//! A stock firmware refuses to arm while its own checks fail (ArduPilot: `MAV_RESULT_FAILED`
+//! with a STATUSTEXT such as `Arm: AHRS: not using configured AHRS type` until its EKF is
+//! active, 40-45 s after a cold boot; PX4: `TEMPORARILY_REJECTED`). Such a "not now" answer puts
+//! the vehicle in [`Phase::PreArm`]: the command is tried again every [`PREARM_RETRY`] (or its
+//! retry period, if longer) for up to the arming timeout ([`ARM_TIMEOUT`] by default,
+//! [`Commander::set_arm_timeout`]), with the firmware's own words ([`Commander::on_text`]) kept
+//! as the reason. A reason that says the check will not pass by waiting
+//! ([`will_not_pass`]: a parameter out of range, a calibration missing) ends it at once as a
+//! refusal; so does the timeout. DENIED and UNSUPPORTED are refusals at once, as before.
+//!
 //! A stock vehicle only gets setpoints ([`Commander::setpoints`]) once it is ready (and a PX4
 //! one during its pre-stream). One that acknowledges a command ACCEPTED but whose heartbeat
 //! does not show it within [`UNCONFIRMED_AFTER`] is reported [`Phase::Unconfirmed`] and no
@@ -58,10 +68,61 @@ pub const PX4_STREAM_GAP: f64 = 0.5;
 /// [`Phase::Unconfirmed`] [s]: three of its 1 Hz heartbeats.
 pub const UNCONFIRMED_AFTER: f64 = 3.0;
 
-/// TEMPORARILY_REJECTED answers after which a stock vehicle's command is a refusal (PX4's
-/// commander answers a mode change or an arming it cannot take now with TEMPORARILY_REJECTED;
-/// the earlier ones are retried at the retry period).
-pub const REJECTED_TRIES: u32 = 3;
+/// How long a stock vehicle's command is tried again while its firmware answers "not now"
+/// (ArduPilot FAILED, PX4 TEMPORARILY_REJECTED) for a reason that will pass [s], by default:
+/// ArduPilot Rover's SITL becomes armable 40-45 s after a cold boot, a real rover's GPS may
+/// take longer.
+pub const ARM_TIMEOUT: f64 = 120.0;
+
+/// The shortest period between tries of a command the firmware answered "not now" [s]: each
+/// try makes ArduPilot run (and report) its arming checks again.
+pub const PREARM_RETRY: f64 = 1.0;
+
+/// The most distinct reasons a vehicle's "not now" phase logs (each once).
+const MAX_REASONS: usize = 16;
+
+/// Whether a stock firmware's reason for refusing a command says that it will not pass by
+/// waiting: a parameter it reports out of range or not allowed, a calibration, a radio or a
+/// battery that needs a person, a frame or firmware that does not fit. Anything else (the EKF,
+/// the AHRS, GPS, a position estimate, a system still initialising, an Offboard stream that
+/// is not there yet) is taken to pass with time.
+pub fn will_not_pass(reason: &str) -> bool {
+    const PERSISTENT: [&str; 14] = [
+        "too low",
+        "too high",
+        "not allowed",
+        "calibrat",
+        "check firmware",
+        "frame_class",
+        "radio min",
+        "radio max",
+        "battery",
+        "windvane",
+        "mode not armable",
+        "parameter",
+        "disabled",
+        "not supported",
+    ];
+    let r = reason.to_ascii_lowercase();
+    PERSISTENT.iter().any(|p| r.contains(p))
+}
+
+/// Whether a STATUSTEXT of `severity` saying `text` gives a reason for a refusal: a warning or
+/// worse, or one of the firmwares' arming-check prefixes.
+pub fn is_reason(severity: proto::dialect::MavSeverity, text: &str) -> bool {
+    use proto::dialect::MavSeverity as S;
+    let t = text.trim_start().to_ascii_lowercase();
+    matches!(
+        severity,
+        S::MAV_SEVERITY_EMERGENCY
+            | S::MAV_SEVERITY_ALERT
+            | S::MAV_SEVERITY_CRITICAL
+            | S::MAV_SEVERITY_ERROR
+            | S::MAV_SEVERITY_WARNING
+    ) || ["prearm", "arm:", "arming", "preflight"]
+        .iter()
+        .any(|p| t.starts_with(p))
+}
 
 /// One of the commands of the handshake (and the HOLD of the exit and of a lost leader).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
@@ -156,7 +217,11 @@ pub enum Phase {
     Commanding,
     /// Armed in FORMATION, acknowledged and confirmed.
     Ready,
-    /// A command was refused (the result is in `last_result`); not retried.
+    /// A stock firmware answered "not now" (its arming checks fail, its EKF is not ready):
+    /// tried again until the arming timeout, the firmware's words in `reason`.
+    PreArm,
+    /// A command was refused (the result is in `last_result`, the firmware's words in
+    /// `reason`); not retried.
     Refused,
     /// [`NO_ANSWER_AFTER`] tries went unanswered; still retrying.
     NoAnswer,
@@ -178,6 +243,7 @@ impl Phase {
         match self {
             Phase::Waiting => "waiting",
             Phase::Commanding => "commanding",
+            Phase::PreArm => "pre-arm",
             Phase::Ready => "ready",
             Phase::Refused => "refused",
             Phase::NoAnswer => "no answer",
@@ -211,6 +277,18 @@ pub struct Answer {
     pub result: &'static str,
 }
 
+/// Whether a stock firmware's refusal passes with time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Refusal {
+    /// Its checks fail for now (pre-arm, EKF not ready): tried again.
+    #[serde(rename = "pre-arm")]
+    PreArm,
+    /// A reason that does not pass by waiting ([`will_not_pass`]), or the arming timeout
+    /// passed: not tried again.
+    #[serde(rename = "will not pass")]
+    WillNotPass,
+}
+
 /// What a vehicle's heartbeat showed: one of ours, or a stock autopilot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Status {
@@ -233,6 +311,11 @@ impl From<StockStatus> for Status {
 }
 
 impl Status {
+    /// A stock firmware still booting ([`StockStatus::initialising`]).
+    pub fn initialising(self) -> bool {
+        matches!(self, Status::Stock(s) if s.initialising())
+    }
+
     /// In the mode that follows setpoints (FORMATION, GUIDED, OFFBOARD).
     pub fn following(self) -> bool {
         match self {
@@ -275,6 +358,16 @@ pub enum CommandEvent {
     Following(u32),
     /// A command was refused with this result.
     Refused(Order, &'static str),
+    /// A stock firmware answered this command "not now" with this result, for this reason
+    /// (its own words, if it gave any): tried again until the arming timeout. Logged when the
+    /// phase begins and whenever the reason changes.
+    NotYet(Order, &'static str, Option<String>),
+    /// A stock firmware refused this command with this result for a reason that will not pass
+    /// by waiting ([`will_not_pass`]): not tried again.
+    WillNotPass(Order, &'static str, String),
+    /// A stock firmware still answered this command "not now" after this many seconds (the
+    /// arming timeout), for this reason: given up.
+    TimedOut(Order, f64, Option<String>),
     /// This many tries went unanswered.
     NoAnswer(u32),
     /// Someone else changed its state once it was ready: not undone (a stock vehicle gets no
@@ -288,6 +381,9 @@ pub enum CommandEvent {
     /// A stock vehicle acknowledged this command ACCEPTED but its heartbeat did not show it
     /// within [`UNCONFIRMED_AFTER`]: no longer commanded.
     Unconfirmed(Order),
+    /// A stock vehicle's heartbeat left the mode it was put in before it was armed (its
+    /// firmware changed it: an RC switch, `INITIAL_MODE` once booted): asked again.
+    ModeLost(Status),
     /// A stock vehicle is put in HOLD: the leader is lost.
     Held,
     /// A stock vehicle is commanded back into its mode: the leader is fresh again.
@@ -311,6 +407,16 @@ pub struct VehicleCommand {
     pub sessions: u32,
     /// The last answer it gave.
     pub last_result: Option<Answer>,
+    /// A stock firmware's own words for why it refused or has not yet taken a command (its
+    /// latest warning or arming-check STATUSTEXT while commanded), this session.
+    pub reason: Option<String>,
+    /// Whether that refusal passes with time (`pre-arm`) or not (`will not pass`), once one
+    /// came.
+    pub refusal: Option<Refusal>,
+    /// Station time its firmware first answered "not now" this session [s].
+    pub not_ready_since: Option<f64>,
+    /// Station time it was last made ready (armed in its mode, confirmed) [s].
+    pub ready_at: Option<f64>,
     /// The exit's HOLD, once the exit began.
     pub exit: Option<ExitResult>,
     /// Tries of the exit's HOLD.
@@ -322,6 +428,9 @@ pub struct VehicleCommand {
     /// When each was acknowledged ACCEPTED (stock vehicles: the unconfirmed timeout).
     #[serde(skip)]
     accepted_at: [Option<f64>; 2],
+    /// Whether the heartbeat showed each accepted command's effect this session.
+    #[serde(skip)]
+    shown: [bool; 2],
     #[serde(skip)]
     answered: bool,
     #[serde(skip)]
@@ -334,9 +443,12 @@ pub struct VehicleCommand {
     /// Held: the HOLD was acknowledged ACCEPTED.
     #[serde(skip)]
     hold_accepted: bool,
-    /// TEMPORARILY_REJECTED answers in this session (stock vehicles).
+    /// "Not now" answers in this session (stock vehicles).
     #[serde(skip)]
     rejected: u32,
+    /// The firmware's reasons already logged this session.
+    #[serde(skip)]
+    reasons_seen: Vec<String>,
 }
 
 impl VehicleCommand {
@@ -348,17 +460,23 @@ impl VehicleCommand {
             sent: 0,
             sessions: 0,
             last_result: None,
+            reason: None,
+            refusal: None,
+            not_ready_since: None,
+            ready_at: None,
             exit: None,
             exit_attempts: 0,
             retry,
             accepted: [false; 2],
             accepted_at: [None; 2],
+            shown: [false; 2],
             answered: false,
             status: None,
             next_try: None,
             stream: None,
             hold_accepted: false,
             rejected: 0,
+            reasons_seen: Vec::new(),
         }
     }
 
@@ -371,8 +489,13 @@ impl VehicleCommand {
         self.attempts = 0;
         self.accepted = [false; 2];
         self.accepted_at = [None; 2];
+        self.shown = [false; 2];
         self.answered = false;
         self.rejected = 0;
+        self.reasons_seen.clear();
+        self.reason = None;
+        self.refusal = None;
+        self.not_ready_since = None;
         self.phase = Phase::Commanding;
         self.next_try = Some(now);
     }
@@ -439,14 +562,17 @@ impl VehicleCommand {
     }
 
     /// Ready once both commands were accepted and the heartbeat shows their effect.
-    fn check_ready(&mut self) -> Option<CommandEvent> {
+    fn check_ready(&mut self, now: f64) -> Option<CommandEvent> {
         let c = self.confirmed();
-        if matches!(self.phase, Phase::Commanding | Phase::NoAnswer)
-            && self.accepted == [true; 2]
+        if matches!(
+            self.phase,
+            Phase::Commanding | Phase::NoAnswer | Phase::PreArm
+        ) && self.accepted == [true; 2]
             && c == [true; 2]
         {
             self.phase = Phase::Ready;
             self.next_try = None;
+            self.ready_at = Some(now);
             return Some(if self.stock() {
                 CommandEvent::Following(self.attempts)
             } else {
@@ -454,6 +580,25 @@ impl VehicleCommand {
             });
         }
         None
+    }
+}
+
+impl VehicleCommand {
+    /// Its handshake needs nothing more for now.
+    fn phase_settled(&self) -> bool {
+        matches!(
+            self.phase,
+            Phase::Ready | Phase::Refused | Phase::Operator | Phase::Unconfirmed | Phase::Held
+        )
+    }
+
+    /// The command a "not now" answer holds up: the mode until it was accepted, then the arm.
+    fn not_now_order(&self) -> Order {
+        if self.accepted[0] {
+            Order::Arm
+        } else {
+            Order::follow(self.autopilot)
+        }
     }
 }
 
@@ -475,6 +620,8 @@ pub fn result_name(r: MavResult) -> &'static str {
 #[derive(Debug, Clone)]
 pub struct Commander {
     vehicles: BTreeMap<u8, VehicleCommand>,
+    /// How long "not now" answers are tried again [s].
+    arm_timeout: f64,
     /// Station time by which the exit's wait ends, once it began.
     exit_deadline: Option<f64>,
     events: Vec<(f64, u8, CommandEvent)>,
@@ -491,6 +638,17 @@ impl Commander {
         )
     }
 
+    /// A commander for `vehicles` (as [`Commander::with_autopilots`]) whose "not now"
+    /// answers are tried again for `arm_timeout` seconds.
+    pub fn with_arm_timeout(
+        arm_timeout: f64,
+        vehicles: impl IntoIterator<Item = (u8, f64, Autopilot)>,
+    ) -> Self {
+        let mut c = Self::with_autopilots(vehicles);
+        c.set_arm_timeout(arm_timeout);
+        c
+    }
+
     /// A commander for `vehicles`: (system id, configured one-way delay to it [s], the
     /// autopilot it runs).
     pub fn with_autopilots(vehicles: impl IntoIterator<Item = (u8, f64, Autopilot)>) -> Self {
@@ -502,6 +660,7 @@ impl Commander {
                     (id, VehicleCommand::new(retry, autopilot))
                 })
                 .collect(),
+            arm_timeout: ARM_TIMEOUT,
             exit_deadline: None,
             events: Vec::new(),
         }
@@ -524,7 +683,7 @@ impl Commander {
                 | (_, Phase::Ready)
                 | (
                     Autopilot::Px4,
-                    Phase::Commanding | Phase::NoAnswer | Phase::Operator
+                    Phase::Commanding | Phase::NoAnswer | Phase::PreArm | Phase::Operator
                 )
         )
     }
@@ -555,7 +714,7 @@ impl Commander {
                 continue;
             }
             match (fresh, v.phase) {
-                (false, Phase::Ready | Phase::Commanding | Phase::NoAnswer) => {
+                (false, Phase::Ready | Phase::Commanding | Phase::NoAnswer | Phase::PreArm) => {
                     v.phase = Phase::Held;
                     v.attempts = 0;
                     v.hold_accepted = false;
@@ -592,12 +751,70 @@ impl Commander {
     /// held for the leader, or in an operator's hands. A silent vehicle is not settled (it
     /// may still answer).
     pub fn settled(&self) -> bool {
-        self.vehicles.values().all(|v| {
-            matches!(
-                v.phase,
-                Phase::Ready | Phase::Refused | Phase::Operator | Phase::Unconfirmed | Phase::Held
-            )
-        })
+        self.vehicles.values().all(|v| v.phase_settled())
+    }
+
+    /// True when no stock vehicle that was heard is still booting or being commanded (ours
+    /// are made ready within a round trip and need no wait; one never heard is the wait for
+    /// vehicles' business): the formation may begin without leaving a stock follower behind.
+    pub fn stock_settled(&self) -> bool {
+        self.vehicles
+            .values()
+            .filter(|v| v.stock() && v.status.is_some())
+            .all(|v| v.phase_settled())
+    }
+
+    /// How long a stock vehicle's "not now" answers are tried again [s].
+    pub fn arm_timeout(&self) -> f64 {
+        self.arm_timeout
+    }
+
+    /// Sets how long a stock vehicle's "not now" answers are tried again [s] (default
+    /// [`ARM_TIMEOUT`]).
+    pub fn set_arm_timeout(&mut self, seconds: f64) {
+        self.arm_timeout = seconds.max(0.0);
+    }
+
+    /// A STATUSTEXT from `id` at `now`: while a stock vehicle is commanded, a warning or an
+    /// arming-check text is the reason it gives ([`is_reason`]); one that will not pass by
+    /// waiting ends a "not now" phase as a refusal.
+    pub fn on_text(&mut self, now: f64, id: u8, severity: proto::dialect::MavSeverity, text: &str) {
+        let Some(v) = self.vehicles.get_mut(&id) else {
+            return;
+        };
+        if !v.stock()
+            || self.exit_deadline.is_some()
+            || !matches!(v.phase, Phase::Commanding | Phase::NoAnswer | Phase::PreArm)
+            || !is_reason(severity, text)
+        {
+            return;
+        }
+        let text = text.trim().to_string();
+        if v.reason.as_deref() == Some(text.as_str()) {
+            return;
+        }
+        v.reason = Some(text.clone());
+        // Each reason is logged once a session: the firmware says it again at every try.
+        if v.phase != Phase::PreArm || v.reasons_seen.contains(&text) {
+            return;
+        }
+        if v.reasons_seen.len() < MAX_REASONS {
+            v.reasons_seen.push(text.clone());
+        }
+        // The command whose "not now" this text explains: the last one so answered.
+        let (order, result) = v
+            .last_result
+            .map_or((v.not_now_order(), "FAILED"), |a| (a.order, a.result));
+        if will_not_pass(&text) {
+            v.phase = Phase::Refused;
+            v.refusal = Some(Refusal::WillNotPass);
+            v.next_try = None;
+            self.events
+                .push((now, id, CommandEvent::WillNotPass(order, result, text)));
+        } else {
+            self.events
+                .push((now, id, CommandEvent::NotYet(order, result, Some(text))));
+        }
     }
 
     /// A heartbeat from `id` with `status` at `now`. The first one starts its session; one
@@ -609,6 +826,10 @@ impl Commander {
             return;
         };
         v.status = Some(status);
+        if v.phase == Phase::Waiting && status.initialising() {
+            // Still booting: a mode set now would not stick. Commanded once it booted.
+            return;
+        }
         if v.phase == Phase::Waiting && self.exit_deadline.is_none() {
             v.start_session(now);
             let c = v.confirmed();
@@ -620,6 +841,29 @@ impl Commander {
             }
         }
         let formed = status.armed() && status.following();
+        let confirmed = v.confirmed();
+        for (i, c) in confirmed.iter().enumerate() {
+            if v.accepted[i] && *c {
+                v.shown[i] = true;
+            }
+        }
+        if v.stock()
+            && self.exit_deadline.is_none()
+            && matches!(v.phase, Phase::Commanding | Phase::NoAnswer | Phase::PreArm)
+            && v.accepted[0]
+            && v.shown[0]
+            && !confirmed[0]
+            && !confirmed[1]
+        {
+            // Accepted and shown, then left before it was armed: the firmware changed its mode
+            // itself (ArduPilot sets its mode from the RC switch or INITIAL_MODE once it
+            // booted). Asked again.
+            v.accepted[0] = false;
+            v.accepted_at[0] = None;
+            v.shown[0] = false;
+            v.next_try = Some(now);
+            self.events.push((now, id, CommandEvent::ModeLost(status)));
+        }
         let event = match v.phase {
             Phase::Ready if !formed && self.exit_deadline.is_none() => {
                 v.phase = Phase::Operator;
@@ -634,7 +878,7 @@ impl Commander {
                     CommandEvent::Rejoined
                 })
             }
-            _ => v.check_ready(),
+            _ => v.check_ready(now),
         };
         if let Some(e) = event {
             self.events.push((now, id, e));
@@ -696,7 +940,7 @@ impl Commander {
                 }
                 _ => None,
             }
-        } else if !matches!(v.phase, Phase::Commanding | Phase::NoAnswer) {
+        } else if !matches!(v.phase, Phase::Commanding | Phase::NoAnswer | Phase::PreArm) {
             None
         } else if accepted {
             let i = (order == Order::Arm) as usize;
@@ -708,15 +952,47 @@ impl Commander {
                 }
             }
             v.accepted[i] = true;
-            v.check_ready()
+            v.check_ready(now)
         } else if v.stock()
-            && result == MavResult::MAV_RESULT_TEMPORARILY_REJECTED
-            && v.rejected + 1 < REJECTED_TRIES
+            && matches!(
+                result,
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED | MavResult::MAV_RESULT_FAILED
+            )
         {
-            // PX4 answers a mode or an arming it cannot take now so; tried again at the
-            // retry period, a refusal only after REJECTED_TRIES of them.
+            // "Not now": ArduPilot answers an arming its checks refuse FAILED (with the
+            // reason in a STATUSTEXT just before), PX4 TEMPORARILY_REJECTED. Tried again
+            // until the arming timeout, unless the reason says it will not pass.
             v.rejected += 1;
-            None
+            let since = *v.not_ready_since.get_or_insert(now);
+            let reason = v.reason.clone();
+            if reason.as_deref().is_some_and(will_not_pass) {
+                v.phase = Phase::Refused;
+                v.refusal = Some(Refusal::WillNotPass);
+                v.next_try = None;
+                Some(CommandEvent::WillNotPass(
+                    order,
+                    result_name(result),
+                    reason.unwrap_or_default(),
+                ))
+            } else if now - since >= self.arm_timeout {
+                v.phase = Phase::Refused;
+                v.refusal = Some(Refusal::WillNotPass);
+                v.next_try = None;
+                Some(CommandEvent::TimedOut(order, now - since, reason))
+            } else {
+                v.refusal = Some(Refusal::PreArm);
+                let first = v.phase != Phase::PreArm;
+                v.phase = Phase::PreArm;
+                if let Some(r) = &reason {
+                    if first && v.reasons_seen.len() < MAX_REASONS {
+                        v.reasons_seen.push(r.clone());
+                    }
+                }
+                if v.next_try.is_none() {
+                    v.next_try = Some(now + v.retry.max(PREARM_RETRY));
+                }
+                first.then(|| CommandEvent::NotYet(order, result_name(result), reason))
+            }
         } else {
             v.phase = Phase::Refused;
             v.next_try = None;
@@ -768,9 +1044,24 @@ impl Commander {
                 }
                 continue;
             }
-            if !matches!(v.phase, Phase::Commanding | Phase::NoAnswer) {
+            if !matches!(v.phase, Phase::Commanding | Phase::NoAnswer | Phase::PreArm) {
                 v.next_try = None;
                 continue;
+            }
+            if v.phase == Phase::PreArm {
+                let since = v.not_ready_since.unwrap_or(now);
+                if now - since >= self.arm_timeout {
+                    v.phase = Phase::Refused;
+                    v.refusal = Some(Refusal::WillNotPass);
+                    v.next_try = None;
+                    let order = v.last_result.map_or(v.not_now_order(), |a| a.order);
+                    let e = CommandEvent::TimedOut(order, now - since, v.reason.clone());
+                    self.events.push((now, id, e));
+                    continue;
+                }
+                // The next try waits at least PREARM_RETRY, whatever the retry period.
+                let wait = v.retry.max(PREARM_RETRY);
+                v.next_try = Some(now + wait);
             }
             if v.stock() {
                 if let Some(order) = v.unconfirmed(now) {
@@ -1271,40 +1562,121 @@ mod tests {
     }
 
     #[test]
-    fn a_temporary_rejection_of_a_stock_vehicle_is_retried_then_a_refusal() {
+    fn a_not_now_answer_is_tried_again_until_the_arming_timeout() {
         use MavResult::MAV_RESULT_TEMPORARILY_REJECTED as LATER;
         let mut c = fleet();
+        c.set_arm_timeout(10.0);
         c.on_heartbeat(0.0, 2, stock(AP, AP_HOLD, false));
         c.on_heartbeat(0.0, 3, stock(AP, AP_HOLD, false));
         c.poll(0.0);
         // Vehicle 2: rejected once, accepted on the retry.
         c.on_ack(0.1, 2, MODE, LATER);
-        assert_eq!(c.vehicles()[&2].phase, Phase::Commanding);
+        assert_eq!(c.vehicles()[&2].phase, Phase::PreArm);
+        assert_eq!(c.vehicles()[&2].refusal, Some(Refusal::PreArm));
         assert_eq!(orders(&c.poll(1.3))[0], (2, MODE, 1.0, 15.0, 1));
         c.on_ack(1.4, 2, MODE, OK);
-        assert_eq!(orders(&c.poll(1.4)), vec![(2, ARM, 1.0, 0.0, 2)]);
-        // Vehicle 3: rejected REJECTED_TRIES times: refused, and reported once.
-        for k in 0..REJECTED_TRIES {
-            c.on_ack(0.1 + f64::from(k), 3, MODE, LATER);
+        assert_eq!(orders(&c.poll(1.41)), vec![(2, ARM, 1.0, 0.0, 2)]);
+        // Vehicle 3: "not now" for longer than the timeout: tried all along, then refused.
+        // (Its tries at 0 and 1.3 s went unanswered: the polls above.)
+        let mut tries = 0;
+        let mut t = 1.5;
+        while t < 14.0 {
+            for (id, m) in c.poll(t) {
+                if let (3, MavMessage::COMMAND_LONG(d)) = (id, m) {
+                    assert_eq!(d.command, MODE);
+                    tries += 1;
+                    c.on_ack(t, 3, MODE, LATER);
+                }
+            }
+            t += 0.05;
         }
         assert_eq!(c.vehicles()[&3].phase, Phase::Refused);
-        let refused: Vec<_> = c
+        assert_eq!(c.vehicles()[&3].refusal, Some(Refusal::WillNotPass));
+        // Every 1.3 s (its retry period) over the 10 s.
+        assert!((7..=9).contains(&tries), "{tries} tries");
+        let events: Vec<_> = c
             .take_events()
             .into_iter()
-            .filter(|e| matches!(e.2, CommandEvent::Refused(..)))
+            .filter(|e| e.1 == 3)
+            .map(|e| e.2)
             .collect();
-        assert_eq!(
-            refused,
-            vec![(
-                2.1,
-                3,
-                CommandEvent::Refused(Order::Guided, "TEMPORARILY_REJECTED")
-            )]
+        assert!(
+            matches!(
+                &events[..],
+                [CommandEvent::NotYet(Order::Guided, "TEMPORARILY_REJECTED", None), CommandEvent::TimedOut(Order::Guided, s, None)] if *s >= 10.0
+            ),
+            "{events:?}"
         );
+        assert!(c.poll(30.0).iter().all(|(id, _)| *id != 3), "not retried");
         // Ours keep today's rule: the first one is a refusal.
         c.on_heartbeat(0.0, 1, DISARMED_HOLD);
         c.poll(3.0);
         c.on_ack(3.1, 1, MODE, LATER);
         assert_eq!(c.vehicles()[&1].phase, Phase::Refused);
+    }
+
+    #[test]
+    fn the_firmwares_reason_is_kept_and_one_that_will_not_pass_ends_the_tries() {
+        use proto::dialect::MavSeverity::{
+            MAV_SEVERITY_CRITICAL as CRIT, MAV_SEVERITY_INFO as INFO,
+        };
+        use MavResult::MAV_RESULT_FAILED as FAILED;
+        let mut c = fleet();
+        for id in [2, 3] {
+            c.on_heartbeat(0.0, id, stock(AP, AP_HOLD, false));
+        }
+        c.poll(0.0);
+        c.on_ack(0.1, 2, MODE, OK);
+        c.on_ack(0.1, 3, MODE, OK);
+        c.poll(0.1);
+        // Vehicle 2: its EKF is not ready; the text comes just before the ACK.
+        let ekf = "Arm: AHRS: not using configured AHRS type";
+        c.on_text(0.2, 2, INFO, "EKF3 IMU0 initialised");
+        assert_eq!(c.vehicles()[&2].reason, None, "not a reason");
+        c.on_text(0.2, 2, CRIT, ekf);
+        c.on_ack(0.2, 2, ARM, FAILED);
+        let v = &c.vehicles()[&2];
+        assert_eq!((v.phase, v.reason.as_deref()), (Phase::PreArm, Some(ekf)));
+        assert_eq!(v.not_ready_since, Some(0.2));
+        assert!(!c.stock_settled(), "still arming");
+        // Vehicle 3: a parameter the firmware will not arm with.
+        let speed = "Arm: WP_SPEED too low";
+        assert!(will_not_pass(speed) && !will_not_pass(ekf));
+        c.on_text(0.2, 3, CRIT, speed);
+        c.on_ack(0.2, 3, ARM, FAILED);
+        let v = &c.vehicles()[&3];
+        assert_eq!(
+            (v.phase, v.refusal),
+            (Phase::Refused, Some(Refusal::WillNotPass))
+        );
+        // Vehicle 2 is tried again after its retry period (the arm went at 0.1, 1.3 s
+        // period); armed once its checks pass.
+        assert!(c.poll(1.3).is_empty());
+        assert_eq!(orders(&c.poll(1.41)), vec![(2, ARM, 1.0, 0.0, 2)]);
+        c.on_ack(1.6, 2, ARM, OK);
+        c.on_heartbeat(1.7, 2, stock(AP, GUIDED, true));
+        assert_eq!(c.vehicles()[&2].phase, Phase::Ready);
+        assert_eq!(c.vehicles()[&2].ready_at, Some(1.7));
+        assert!(c.stock_settled());
+        let events: Vec<_> = c.take_events().into_iter().map(|e| (e.1, e.2)).collect();
+        assert!(events.contains(&(
+            2,
+            CommandEvent::NotYet(Order::Arm, "FAILED", Some(ekf.into()))
+        )));
+        assert!(events.contains(&(
+            3,
+            CommandEvent::WillNotPass(Order::Arm, "FAILED", speed.into())
+        )));
+        assert!(c.poll(20.0).iter().all(|(id, _)| *id != 3), "not retried");
+        // A reason that comes after the ACK (the link reordered them) ends it too.
+        let mut c = fleet();
+        c.on_heartbeat(0.0, 2, stock(AP, AP_HOLD, false));
+        c.poll(0.0);
+        c.on_ack(0.1, 2, MODE, OK);
+        c.poll(0.1);
+        c.on_ack(0.2, 2, ARM, FAILED);
+        assert_eq!(c.vehicles()[&2].phase, Phase::PreArm);
+        c.on_text(0.3, 2, CRIT, "PreArm: 3D Accel calibration needed");
+        assert_eq!(c.vehicles()[&2].phase, Phase::Refused);
     }
 }

@@ -415,6 +415,15 @@ pub struct FollowerConfig {
     /// or `px4` ([`proto::autopilot::Autopilot`]).
     #[serde(default)]
     pub autopilot: Autopilot,
+    /// A `px4` follower's position setpoint is led along its slot's velocity by its braking
+    /// distance ([`crate::stock::Px4Lead`]; default true); false sends the slot itself, which
+    /// the rover then trails by that distance.
+    #[serde(default = "default_px4_lead")]
+    pub px4_lead: bool,
+}
+
+fn default_px4_lead() -> bool {
+    true
 }
 
 /// Windows over which the summary metrics are taken (SCENARIO.md, Metrics).
@@ -557,6 +566,8 @@ pub struct FollowerSpec {
     pub link: LinkSpec,
     /// The autopilot it runs (a generated fleet's are all `formation`).
     pub autopilot: Autopilot,
+    /// A `px4` follower's position is led by its braking distance.
+    pub px4_lead: bool,
 }
 
 /// Metric windows, checked.
@@ -995,6 +1006,7 @@ impl ScenarioFile {
                 schedule: g.schedule,
                 link: self.link.emulator.clone(),
                 autopilot: Autopilot::Formation,
+                px4_lead: true,
             });
         }
         Ok((followers, unwired))
@@ -1235,6 +1247,7 @@ impl ScenarioFile {
                     None => self.link.emulator.clone(),
                 },
                 autopilot: f.autopilot,
+                px4_lead: f.px4_lead,
             });
         }
         Ok(followers)

@@ -169,11 +169,17 @@ impl StationDriver {
     pub fn next_deadline(&self) -> f64 {
         let mut t = self.station.next_deadline().min(self.next_second);
         if !self.station.begun() {
-            // The last vehicle just came up (a frame came in): begin at once.
-            if self.station.all_up() {
+            // The last vehicle just came up, or the last stock follower was armed (a frame
+            // came in): begin at once.
+            if self.station.ready_to_begin() {
                 return 0.0;
             }
-            t = t.min(self.wait);
+            if !self.station.all_up() {
+                t = t.min(self.wait);
+            }
+            if self.station.stock_arming() {
+                t = t.min(self.arming_deadline());
+            }
         }
         t
     }
@@ -333,7 +339,11 @@ impl StationDriver {
         // Every vehicle up means every handshake began: its commands go out in this poll,
         // ahead of the first setpoints on the same ordered link, so those land on a vehicle
         // already armed in FORMATION.
-        if self.station.begun() || !(self.station.all_up() || now >= self.wait) {
+        // Stock followers still arming (a firmware whose EKF is not ready yet) are waited
+        // for, up to the arming timeout after the wait for vehicles.
+        let up = self.station.all_up() || now >= self.wait;
+        let armed = !self.station.stock_arming() || now >= self.arming_deadline();
+        if self.station.begun() || !(up && armed) {
             return Ok(());
         }
         if !self.station.all_up() {
@@ -342,11 +352,24 @@ impl StationDriver {
                 self.wait
             );
         }
+        if self.station.stock_arming() {
+            tracing::warn!("starting with stock followers still arming after {now:.1} s");
+            self.outputs.event(&format!(
+                "{now:.3} starting with stock followers still arming (arming timeout {:.0} s)",
+                self.station.commander().arm_timeout()
+            ))?;
+        }
         self.station.begin(now);
         self.outputs.event(&format!(
             "{now:.3} begin predictor={}",
             self.station.predictor()
         ))
+    }
+
+    /// Station time by which the scenario begins even with stock followers still arming:
+    /// the wait for vehicles plus the arming timeout.
+    fn arming_deadline(&self) -> f64 {
+        self.wait + self.station.commander().arm_timeout()
     }
 
     /// Pushes the files written so far to disk.

@@ -28,6 +28,8 @@
 //! - `backwards`: a `time_boot_ms` before the last sample's;
 //! - `future`: a time more than [`FUTURE_LIMIT`] ahead of its arrival on the station's clock
 //!   (a clock does not run ahead: taking it would make every genuine sample look old);
+//! - `no_fix`: GLOBAL_POSITION_INT at latitude and longitude 0, what ArduPilot sends before its
+//!   GPS and EKF have a position;
 //! - `teleport`: a position farther than [`TELEPORT_SLACK`] + a/2 dt² from where the last
 //!   sample's and this one's mean velocity put it (a = [`MAX_ACCEL`]), or a velocity that
 //!   changed by more than [`VELOCITY_SLACK`] + a dt.
@@ -42,9 +44,18 @@
 //! **Streams.** [`StreamRequests`] sends `MAV_CMD_SET_MESSAGE_INTERVAL` (COMMAND_LONG) for each
 //! wanted message in turn, one outstanding at a time since a COMMAND_ACK does not say which
 //! message it answers, retried as the commander retries ([`crate::commander::RETRY_BASE`] plus
-//! twice the link delay) until acknowledged. A vehicle that answers UNSUPPORTED, or gives no
-//! answer to [`NO_ANSWER_AFTER`] tries, gets `REQUEST_DATA_STREAM` instead (older ArduPilot),
-//! for the streams that carry the wanted messages, [`FALLBACK_SENDS`] times (it has no answer).
+//! twice the link delay) until acknowledged. A rate the vehicle refuses (ArduPilot DENIES an
+//! interval shorter than 0.8 of its scheduler's loop period: "Requested rate for message ID 33
+//! too fast. Increase SCHED_LOOP_RATE"; at Rover's 50 Hz loop, 40 Hz is its fastest) is asked
+//! again at half the rate, down to [`MIN_STREAM_RATE`]; the rate accepted is kept
+//! (`granted`). A vehicle that answers UNSUPPORTED, or gives no answer to [`NO_ANSWER_AFTER`]
+//! tries, gets `REQUEST_DATA_STREAM` instead (older ArduPilot), for the streams that carry the
+//! wanted messages, [`FALLBACK_SENDS`] times (it has no answer).
+//!
+//! What each wanted message actually arrives at is measured ([`StreamRate`]: over the last
+//! [`RATE_WINDOWS`] seconds and over the run), whatever was granted: a firmware can accept a
+//! rate and send less. One that stays below half its granted rate for [`RATE_WINDOWS`] seconds
+//! (a firmware that reset its streams) is asked again, at most [`REREQUESTS`] times.
 //!
 //! Time: `now`/`arrival` are seconds on the ground station's clock. Nothing here reads a clock.
 
@@ -63,6 +74,9 @@ use std::collections::{BTreeMap, VecDeque};
 /// link's fastest latency, short enough to follow a drift of the vehicle's clock (100 ppm is
 /// 1 ms over 10 s).
 pub const OFFSET_WINDOW: f64 = 10.0;
+/// How many half windows' minima the drift is measured across (the slope from the oldest to
+/// the newest: 15 s).
+const DRIFT_SEGMENTS: usize = 4;
 /// Most entries the offset estimate keeps (its deque holds only increasing offsets, so this
 /// is never reached at sane rates; it bounds memory whatever arrives).
 const OFFSET_ENTRIES: usize = 4096;
@@ -85,6 +99,13 @@ pub const REANCHOR_AFTER: f64 = 1.0;
 const HEADING_WITHIN_MS: i64 = 500;
 /// How often REQUEST_DATA_STREAM is sent, having no acknowledgement.
 pub const FALLBACK_SENDS: u32 = 3;
+/// The lowest rate a refused SET_MESSAGE_INTERVAL is asked again at [Hz]: below it the
+/// message is left at the vehicle's own rate.
+pub const MIN_STREAM_RATE: f64 = 1.0;
+/// Seconds (one-second windows) over which a stream's delivered rate is measured.
+pub const RATE_WINDOWS: usize = 5;
+/// How often a vehicle whose streams come at less than half the rate granted is asked again.
+pub const REREQUESTS: u32 = 3;
 
 /// Where an external vehicle's position comes from (`[leader] position`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -176,6 +197,9 @@ pub enum Gate {
     Backwards,
     /// Time far in the future.
     Future,
+    /// GLOBAL_POSITION_INT at latitude and longitude 0: no position yet (ArduPilot sends
+    /// these until its GPS and EKF have a fix).
+    NoFix,
 }
 
 impl Gate {
@@ -186,6 +210,7 @@ impl Gate {
             Gate::Repeat => "repeat",
             Gate::Backwards => "backwards",
             Gate::Future => "future",
+            Gate::NoFix => "no_fix",
         }
     }
 }
@@ -218,6 +243,8 @@ pub struct GateCounters {
     pub backwards: u64,
     /// Refused: time far in the future.
     pub future: u64,
+    /// Refused: no position yet (latitude and longitude 0).
+    pub no_fix: u64,
     /// Tracks started again from gated samples that agreed with each other.
     pub reanchored: u64,
 }
@@ -229,22 +256,62 @@ impl GateCounters {
             Gate::Repeat => self.repeat += 1,
             Gate::Backwards => self.backwards += 1,
             Gate::Future => self.future += 1,
+            Gate::NoFix => self.no_fix += 1,
         }
     }
 }
 
 /// The jitter-correcting estimate of `station time - vehicle time`: the smallest
 /// `arrival - time_boot_ms` over the last [`OFFSET_WINDOW`] seconds of arrivals (a monotonic
-/// deque, so each observation costs O(1) amortised).
+/// deque, so each observation costs O(1) amortised), carried forward along the clocks'
+/// drift. A vehicle clock that runs slow (a SITL under load: 1 % measured on PX4's SIH) makes
+/// the offset grow, so the window's minimum is its oldest sample's, behind by the drift over
+/// the window (10 s at 1 % is 0.1 s, which dates every sample that much early and puts a rover
+/// at 0.6 m/s 6 cm ahead of where it was). The drift is the slope between the minima of
+/// the last few half windows, at most [`crate::ground::VEHICLE_CLOCK_DRIFT`] either way, and
+/// the minimum is moved along it from its arrival to the latest one.
 #[derive(Debug, Clone, Default)]
 pub struct ClockOffset {
     /// (arrival, offset), offsets increasing from front to back; the front is the minimum.
     entries: VecDeque<(f64, f64)>,
+    /// The current half window's start and its smallest (arrival, offset).
+    segment: Option<(f64, (f64, f64))>,
+    /// The last completed half windows' smallest (arrival, offset), oldest first (at most
+    /// [`DRIFT_SEGMENTS`]).
+    previous: VecDeque<(f64, f64)>,
+    /// The drift estimate [s per s].
+    drift: f64,
+    /// The latest arrival [s].
+    latest: f64,
 }
 
 impl ClockOffset {
     /// Adds the offset `offset` [s] seen at `arrival` [s].
     pub fn observe(&mut self, arrival: f64, offset: f64) {
+        self.latest = arrival;
+        match &mut self.segment {
+            Some((start, min)) if arrival - *start < OFFSET_WINDOW / 2.0 => {
+                if offset < min.1 {
+                    *min = (arrival, offset);
+                }
+            }
+            _ => {
+                if let Some((_, done)) = self.segment {
+                    if let Some(first) = self.previous.front() {
+                        let limit = crate::ground::VEHICLE_CLOCK_DRIFT;
+                        let slope = (done.1 - first.1) / (done.0 - first.0).max(1e-3);
+                        if slope.is_finite() {
+                            self.drift = slope.clamp(-limit, limit);
+                        }
+                    }
+                    self.previous.push_back(done);
+                    while self.previous.len() >= DRIFT_SEGMENTS {
+                        self.previous.pop_front();
+                    }
+                }
+                self.segment = Some((arrival, (arrival, offset)));
+            }
+        }
         while self.entries.back().is_some_and(|&(_, o)| o >= offset) {
             self.entries.pop_back();
         }
@@ -261,12 +328,19 @@ impl ClockOffset {
 
     /// The estimate [s], once anything was observed.
     pub fn offset(&self) -> Option<f64> {
-        self.entries.front().map(|&(_, o)| o)
+        self.entries
+            .front()
+            .map(|&(at, o)| o + self.drift * (self.latest - at))
+    }
+
+    /// The drift estimate [s per s]: positive for a vehicle clock that runs slow.
+    pub fn drift(&self) -> f64 {
+        self.drift
     }
 
     /// Forgets everything (the vehicle's clock started again).
     pub fn reset(&mut self) {
-        self.entries.clear();
+        *self = Self::default();
     }
 }
 
@@ -344,6 +418,11 @@ impl StandardTelemetry {
                 return Intake::Nothing;
             }
             (MavMessage::GLOBAL_POSITION_INT(g), PositionSource::Global) => {
+                if g.lat == 0 && g.lon == 0 {
+                    // No fix yet: not a position at all (and never a new track).
+                    self.counters.count(Gate::NoFix);
+                    return Intake::Gated(Gate::NoFix);
+                }
                 let (north, east) = self
                     .home
                     .to_local(f64::from(g.lat) * 1e-7, f64::from(g.lon) * 1e-7);
@@ -563,13 +642,114 @@ pub enum StreamPhase {
     Fallback,
 }
 
+/// The message id of `msg` if it is one the stream requests ask for (and measure).
+pub fn stream_message_id(msg: &MavMessage) -> Option<u32> {
+    match msg {
+        MavMessage::GLOBAL_POSITION_INT(_) => Some(GLOBAL_POSITION_INT_ID),
+        MavMessage::LOCAL_POSITION_NED(_) => Some(LOCAL_POSITION_NED_ID),
+        MavMessage::ATTITUDE(_) => Some(ATTITUDE_ID),
+        _ => None,
+    }
+}
+
+/// A MAVLink message's name, for the messages asked for here (its id otherwise).
+pub fn message_name(id: u32) -> String {
+    match id {
+        GLOBAL_POSITION_INT_ID => "GLOBAL_POSITION_INT".into(),
+        LOCAL_POSITION_NED_ID => "LOCAL_POSITION_NED".into(),
+        ATTITUDE_ID => "ATTITUDE".into(),
+        other => format!("message {other}"),
+    }
+}
+
+/// How fast one wanted message really arrives from a vehicle.
+#[derive(Debug, Clone, Serialize)]
+pub struct StreamRate {
+    /// Its MAVLink message id.
+    pub message_id: u32,
+    /// Its name.
+    pub message: String,
+    /// Received this session.
+    pub received: u64,
+    /// Over the last [`RATE_WINDOWS`] seconds [Hz].
+    pub recent_hz: f64,
+    /// From its first to its latest arrival this session [Hz].
+    pub mean_hz: Option<f64>,
+    #[serde(skip)]
+    first: Option<f64>,
+    #[serde(skip)]
+    last: Option<f64>,
+    /// This second's count.
+    #[serde(skip)]
+    count: u64,
+    /// The last whole seconds' counts and lengths.
+    #[serde(skip)]
+    windows: VecDeque<(u64, f64)>,
+}
+
+impl StreamRate {
+    fn new(message_id: u32) -> Self {
+        Self {
+            message_id,
+            message: message_name(message_id),
+            received: 0,
+            recent_hz: 0.0,
+            mean_hz: None,
+            first: None,
+            last: None,
+            count: 0,
+            windows: VecDeque::new(),
+        }
+    }
+
+    fn arrived(&mut self, now: f64) {
+        self.received += 1;
+        self.count += 1;
+        let first = *self.first.get_or_insert(now);
+        self.last = Some(now);
+        if now > first {
+            self.mean_hz = Some((self.received - 1) as f64 / (now - first));
+        }
+    }
+
+    /// Closes a window of `span` seconds.
+    fn close(&mut self, span: f64) {
+        self.windows.push_back((self.count, span));
+        self.count = 0;
+        while self.windows.len() > RATE_WINDOWS {
+            self.windows.pop_front();
+        }
+        let (n, t) = self
+            .windows
+            .iter()
+            .fold((0, 0.0), |(n, t), (c, s)| (n + c, t + s));
+        self.recent_hz = if t > 0.0 { n as f64 / t } else { 0.0 };
+    }
+
+    /// True once a whole [`RATE_WINDOWS`] seconds were measured.
+    fn measured(&self) -> bool {
+        self.windows.len() >= RATE_WINDOWS
+    }
+
+    fn reset(&mut self) {
+        *self = Self::new(self.message_id);
+    }
+}
+
 /// Something the stream requests want logged.
 #[derive(Debug, Clone, PartialEq)]
 pub enum StreamEvent {
-    /// Every message answered: this many ACCEPTED.
-    Done(u32),
-    /// SET_MESSAGE_INTERVAL for this message refused with this result; the next is asked.
+    /// Every message answered: this many ACCEPTED; each message's granted rate [Hz] (None:
+    /// refused at every rate).
+    Done(u32, Vec<(u32, Option<f64>)>),
+    /// SET_MESSAGE_INTERVAL for this message at this rate [Hz] refused with this result; asked
+    /// again at the second rate.
+    Lowered(u32, f64, f64, &'static str),
+    /// SET_MESSAGE_INTERVAL for this message refused with this result down to
+    /// [`MIN_STREAM_RATE`]; the next is asked.
     Refused(u32, &'static str),
+    /// This message comes at this rate [Hz] against the granted one: asked again.
+    Short(u32, f64, f64),
     /// REQUEST_DATA_STREAM instead, and why (`UNSUPPORTED`, `no answer`).
     Fallback(&'static str),
 }
@@ -589,6 +769,19 @@ pub struct VehicleStreams {
     pub last_result: Option<&'static str>,
     /// Retry period [s].
     pub retry: f64,
+    /// The rate each wanted message was granted at [Hz], in `wanted`'s order: None until
+    /// accepted (or when refused at every rate).
+    pub granted: Vec<Option<f64>>,
+    /// What each wanted message really arrives at, in `wanted`'s order.
+    pub delivered: Vec<StreamRate>,
+    /// Times the requests were made again because the messages came too slowly.
+    pub rerequests: u32,
+    /// The rate now asked for `wanted[next]` [Hz].
+    #[serde(skip)]
+    asking: f64,
+    /// When the requests were last done.
+    #[serde(skip)]
+    done_at: Option<f64>,
     #[serde(skip)]
     next: usize,
     #[serde(skip)]
@@ -600,8 +793,8 @@ pub struct VehicleStreams {
 }
 
 impl VehicleStreams {
-    fn set_interval(&self, target: u8, w: Wanted, confirmation: u8) -> MavMessage {
-        let interval_us = (1e6 / w.rate).round().clamp(1.0, 1e9) as f32;
+    fn set_interval(&self, target: u8, w: Wanted, rate: f64, confirmation: u8) -> MavMessage {
+        let interval_us = (1e6 / rate).round().clamp(1.0, 1e9) as f32;
         MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             param1: w.message_id as f32,
             param2: interval_us,
@@ -670,6 +863,14 @@ impl StreamRequests {
         self.vehicles.insert(
             id,
             VehicleStreams {
+                granted: vec![None; wanted.len()],
+                delivered: wanted
+                    .iter()
+                    .map(|w| StreamRate::new(w.message_id))
+                    .collect(),
+                rerequests: 0,
+                asking: wanted.first().map_or(1.0, |w| w.rate),
+                done_at: None,
                 wanted,
                 phase: StreamPhase::Waiting,
                 accepted: 0,
@@ -700,6 +901,66 @@ impl StreamRequests {
                 v.accepted = 0;
                 v.answered = false;
                 v.next_try = Some(now);
+                v.asking = v.wanted.first().map_or(1.0, |w| w.rate);
+                v.granted = vec![None; v.wanted.len()];
+                v.done_at = None;
+                if again {
+                    // A restarted vehicle: its streams begin again, and so does their measure.
+                    v.rerequests = 0;
+                    v.delivered.iter_mut().for_each(StreamRate::reset);
+                }
+            }
+        }
+    }
+
+    /// A message `message_id` from `id` arrived at `now`: counted for its delivered rate.
+    pub fn on_message(&mut self, now: f64, id: u8, message_id: u32) {
+        if let Some(v) = self.vehicles.get_mut(&id) {
+            for r in v
+                .delivered
+                .iter_mut()
+                .filter(|r| r.message_id == message_id)
+            {
+                r.arrived(now);
+            }
+        }
+    }
+
+    /// Closes a window of `span` seconds of every delivered rate (once a second), and asks
+    /// again a vehicle whose granted streams come at less than half their rate.
+    pub fn close_window(&mut self, now: f64, span: f64) {
+        for (&id, v) in &mut self.vehicles {
+            for r in &mut v.delivered {
+                r.close(span);
+            }
+            if v.phase != StreamPhase::Done
+                || v.rerequests >= REREQUESTS
+                || v.done_at.is_none_or(|d| now - d < RATE_WINDOWS as f64)
+            {
+                continue;
+            }
+            let short = v
+                .granted
+                .iter()
+                .zip(&v.delivered)
+                .find(|(g, r)| r.measured() && g.is_some_and(|g| r.recent_hz < 0.5 * g));
+            if let Some((g, r)) = short {
+                self.events.push((
+                    now,
+                    id,
+                    StreamEvent::Short(r.message_id, r.recent_hz, g.unwrap_or(0.0)),
+                ));
+                v.rerequests += 1;
+                v.phase = StreamPhase::Requesting;
+                v.next = 0;
+                v.attempts = 0;
+                v.accepted = 0;
+                v.answered = false;
+                v.asking = v.wanted.first().map_or(1.0, |w| w.rate);
+                v.next_try = Some(now);
+                for r in &mut v.delivered {
+                    r.windows.clear();
+                }
             }
         }
     }
@@ -720,16 +981,32 @@ impl StreamRequests {
         }
         v.answered = true;
         v.last_result = Some(result_name(result));
+        let msg = v.wanted[v.next].message_id;
         match result {
-            MavResult::MAV_RESULT_ACCEPTED => v.accepted += 1,
+            MavResult::MAV_RESULT_ACCEPTED => {
+                v.accepted += 1;
+                v.granted[v.next] = Some(v.asking);
+            }
             MavResult::MAV_RESULT_UNSUPPORTED => {
                 v.fall_back(now);
                 self.events
                     .push((now, id, StreamEvent::Fallback("UNSUPPORTED")));
                 return;
             }
+            other if v.asking / 2.0 >= MIN_STREAM_RATE => {
+                // Too fast for it: the same message again, at half the rate.
+                let lower = v.asking / 2.0;
+                self.events.push((
+                    now,
+                    id,
+                    StreamEvent::Lowered(msg, v.asking, lower, result_name(other)),
+                ));
+                v.asking = lower;
+                v.attempts = 0;
+                v.next_try = Some(now);
+                return;
+            }
             other => {
-                let msg = v.wanted[v.next].message_id;
                 self.events
                     .push((now, id, StreamEvent::Refused(msg, result_name(other))));
             }
@@ -739,8 +1016,17 @@ impl StreamRequests {
         if v.next >= v.wanted.len() {
             v.phase = StreamPhase::Done;
             v.next_try = None;
-            self.events.push((now, id, StreamEvent::Done(v.accepted)));
+            v.done_at = Some(now);
+            let granted = v
+                .wanted
+                .iter()
+                .zip(&v.granted)
+                .map(|(w, g)| (w.message_id, *g))
+                .collect();
+            self.events
+                .push((now, id, StreamEvent::Done(v.accepted, granted)));
         } else {
+            v.asking = v.wanted[v.next].rate;
             v.next_try = Some(now);
         }
     }
@@ -770,7 +1056,8 @@ impl StreamRequests {
                     } else {
                         let confirmation = u8::try_from(v.attempts).unwrap_or(u8::MAX);
                         v.attempts += 1;
-                        out.push((id, v.set_interval(id, v.wanted[v.next], confirmation)));
+                        let m = v.set_interval(id, v.wanted[v.next], v.asking, confirmation);
+                        out.push((id, m));
                         v.sent += 1;
                         continue;
                     }
@@ -920,16 +1207,29 @@ mod tests {
         );
         let s = sample(l.push(5.0, &local(1000, [1.0, 2.0], [0.0, 0.0])));
         assert_eq!(s.position, [1.0, 2.0]);
+        let (lat, lon) = Home::SITL.to_geodetic(0.0, 0.0);
         let g = GLOBAL_POSITION_INT_DATA {
             hdg: u16::MAX,
             time_boot_ms: 1,
+            lat: (lat * 1e7).round() as i32,
+            lon: (lon * 1e7).round() as i32,
             ..GLOBAL_POSITION_INT_DATA::default()
         };
-        let s = sample(
-            StandardTelemetry::new(PositionSource::Global, Home::SITL)
-                .push(0.0, &MavMessage::GLOBAL_POSITION_INT(g)),
-        );
+        let mut a = StandardTelemetry::new(PositionSource::Global, Home::SITL);
+        let s = sample(a.push(0.0, &MavMessage::GLOBAL_POSITION_INT(g.clone())));
         assert_eq!(s.heading, 0.0, "unknown hdg, standing still");
+        // Latitude and longitude 0: ArduPilot's "no position yet", not a position.
+        let none = GLOBAL_POSITION_INT_DATA {
+            lat: 0,
+            lon: 0,
+            time_boot_ms: 2,
+            ..g
+        };
+        assert_eq!(
+            a.push(0.1, &MavMessage::GLOBAL_POSITION_INT(none)),
+            Intake::Gated(Gate::NoFix)
+        );
+        assert_eq!(a.counters.no_fix, 1);
     }
 
     #[test]
@@ -962,6 +1262,39 @@ mod tests {
         // Without the window the minimum would still be the start's; with it, the sample
         // time is within the window's drift (10 ms) and the jitter grid of the truth + 10 ms.
         assert!((last - 0.010).abs() < 0.012, "{last}");
+    }
+
+    #[test]
+    fn a_vehicle_clock_one_percent_slow_is_followed_along_its_drift() {
+        // PX4's SIH under load: its clock 1 % slow, 50 Hz, latency 5 ms plus 0-20 ms jitter.
+        // A sample's station time should be when it would have come at the fastest latency.
+        let mut c = ClockOffset::default();
+        let mut worst: f64 = 0.0;
+        for k in 0..3000u32 {
+            let t = f64::from(k) * 0.02;
+            let vehicle = t * 0.99;
+            let jitter = f64::from((k * 37) % 21) * 1e-3;
+            let arrival = 3.0 + t + 0.005 + jitter;
+            c.observe(arrival, arrival - vehicle);
+            if t > 2.0 * OFFSET_WINDOW {
+                let dated = vehicle + c.offset().unwrap();
+                worst = worst.max((dated - (3.005 + t)).abs());
+            }
+        }
+        assert!((c.drift() - 0.01).abs() < 1e-3, "{}", c.drift());
+        assert!(worst < 0.004, "{worst}");
+        // Without jitter the estimate is the offset now, not the window's oldest (which is
+        // 10 s x 1 % = 0.1 s behind).
+        let mut d = ClockOffset::default();
+        for k in 0..3000u32 {
+            let t = f64::from(k) * 0.02;
+            d.observe(3.0 + t, 3.0 + t - t * 0.99);
+        }
+        assert!(
+            (d.offset().unwrap() - (3.0 + 59.98 * 0.01)).abs() < 2e-3,
+            "{:?}",
+            d.offset()
+        );
     }
 
     #[test]
@@ -1139,7 +1472,11 @@ mod tests {
         );
         assert_eq!(r.vehicles()[&2].phase, StreamPhase::Fallback);
         let events = r.take_events();
-        assert!(events.contains(&(0.02, 1, StreamEvent::Done(2))));
+        assert!(events.contains(&(
+            0.02,
+            1,
+            StreamEvent::Done(2, vec![(33, Some(50.0)), (30, Some(10.0))])
+        )));
         assert!(events
             .iter()
             .any(|e| e.1 == 2 && e.2 == StreamEvent::Fallback("no answer")));
@@ -1165,6 +1502,136 @@ mod tests {
         assert!(
             matches!(&out[..], [(3, MavMessage::REQUEST_DATA_STREAM(d))] if d.req_stream_id == MavDataStream::MAV_DATA_STREAM_POSITION && d.req_message_rate == 20),
             "{out:?}"
+        );
+    }
+
+    #[test]
+    fn a_rate_refused_as_too_fast_is_asked_again_at_half_until_accepted() {
+        let mut r = StreamRequests::new();
+        r.add(
+            2,
+            0.0,
+            vec![
+                Wanted {
+                    message_id: GLOBAL_POSITION_INT_ID,
+                    rate: 50.0,
+                },
+                Wanted {
+                    message_id: ATTITUDE_ID,
+                    rate: 10.0,
+                },
+            ],
+        );
+        r.start(0.0, 2, false);
+        let interval = |out: &[(u8, MavMessage)]| match out {
+            [(2, MavMessage::COMMAND_LONG(c))] => (c.param1, c.param2),
+            other => panic!("{other:?}"),
+        };
+        let ack = |r: &mut StreamRequests, t: f64, result: MavResult| {
+            r.on_ack(t, 2, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, result)
+        };
+        use MavResult::{MAV_RESULT_ACCEPTED as OK, MAV_RESULT_DENIED as DENIED};
+        // ArduPilot Rover at its 50 Hz loop: 20 ms is too fast, 40 ms is taken.
+        assert_eq!(interval(&r.poll(0.0)), (33.0, 20_000.0));
+        ack(&mut r, 0.1, DENIED);
+        assert_eq!(interval(&r.poll(0.1)), (33.0, 40_000.0));
+        ack(&mut r, 0.2, OK);
+        assert_eq!(interval(&r.poll(0.2)), (30.0, 100_000.0));
+        ack(&mut r, 0.3, OK);
+        let v = &r.vehicles()[&2];
+        assert_eq!(v.phase, StreamPhase::Done);
+        assert_eq!(v.granted, vec![Some(25.0), Some(10.0)]);
+        assert_eq!(
+            r.take_events(),
+            vec![
+                (0.1, 2, StreamEvent::Lowered(33, 50.0, 25.0, "DENIED")),
+                (
+                    0.3,
+                    2,
+                    StreamEvent::Done(2, vec![(33, Some(25.0)), (30, Some(10.0))])
+                )
+            ]
+        );
+        // A vehicle that refuses every rate: 50, 25, 12.5, 6.25, 3.125, 1.5625 Hz, then the
+        // message is left at its own rate.
+        let mut r = StreamRequests::new();
+        r.add(
+            3,
+            0.0,
+            vec![Wanted {
+                message_id: GLOBAL_POSITION_INT_ID,
+                rate: 50.0,
+            }],
+        );
+        r.start(0.0, 3, false);
+        let mut asked = Vec::new();
+        let mut t = 0.0;
+        while r.vehicles()[&3].phase == StreamPhase::Requesting {
+            for (_, m) in r.poll(t) {
+                if let MavMessage::COMMAND_LONG(c) = m {
+                    asked.push(1e6 / f64::from(c.param2));
+                }
+            }
+            r.on_ack(t, 3, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, DENIED);
+            t += 0.1;
+        }
+        assert_eq!(asked, vec![50.0, 25.0, 12.5, 6.25, 3.125, 1.5625]);
+        assert_eq!(r.vehicles()[&3].granted, vec![None]);
+        assert!(r
+            .take_events()
+            .contains(&(0.5, 3, StreamEvent::Refused(33, "DENIED"))));
+    }
+
+    #[test]
+    fn the_delivered_rate_is_measured_and_a_short_stream_asked_again() {
+        let mut r = StreamRequests::new();
+        r.add(
+            2,
+            0.0,
+            vec![Wanted {
+                message_id: GLOBAL_POSITION_INT_ID,
+                rate: 25.0,
+            }],
+        );
+        r.start(0.0, 2, false);
+        r.poll(0.0);
+        r.on_ack(
+            0.0,
+            2,
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            MavResult::MAV_RESULT_ACCEPTED,
+        );
+        r.take_events();
+        // 25 Hz for 6 s: measured as such, nothing asked again.
+        let mut t = 0.0;
+        for second in 1..=6 {
+            while t < f64::from(second) - 1e-9 {
+                r.on_message(t, 2, GLOBAL_POSITION_INT_ID);
+                r.on_message(t, 2, ATTITUDE_ID); // not wanted: not counted
+                t += 0.04;
+            }
+            r.close_window(f64::from(second), 1.0);
+        }
+        let d = &r.vehicles()[&2].delivered[0];
+        assert_eq!(d.message, "GLOBAL_POSITION_INT");
+        assert!((d.recent_hz - 25.0).abs() < 0.5, "{d:?}");
+        assert!((d.mean_hz.unwrap() - 25.0).abs() < 0.1, "{d:?}");
+        assert!(r.take_events().is_empty());
+        assert!(r.poll(6.0).is_empty());
+        // Then 1 Hz (the firmware's default again): once the last five seconds average
+        // below half the granted rate, asked again.
+        for second in 7..=11 {
+            r.on_message(f64::from(second) - 0.5, 2, GLOBAL_POSITION_INT_ID);
+            r.close_window(f64::from(second), 1.0);
+        }
+        let events = r.take_events();
+        assert!(
+            matches!(&events[..], [(9.0, 2, StreamEvent::Short(33, got, granted))] if *got < 12.5 && *granted == 25.0),
+            "{events:?}"
+        );
+        assert_eq!(r.vehicles()[&2].rerequests, 1);
+        assert!(
+            matches!(&r.poll(11.0)[..], [(2, MavMessage::COMMAND_LONG(c))] if c.param2 == 40_000.0)
         );
     }
 

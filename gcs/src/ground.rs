@@ -44,6 +44,13 @@ pub struct StationConfig {
     /// Leader telemetry older than this is stale: followers then get no setpoints, so they
     /// coast and hold instead of chasing an old prediction [s] (default 0.5).
     pub leader_stale_after: f64,
+    /// A stock follower whose firmware keeps refusing to arm for a reason that passes with
+    /// time (pre-arm checks, EKF not ready) is tried this long before it is refused [s]
+    /// (default [`crate::commander::ARM_TIMEOUT`], 120); the formation waits for it as long.
+    pub arm_timeout: f64,
+    /// What the ground station does about the stock followers' own failsafe for a lost
+    /// ground station ([`crate::failsafe`]; default: enable ArduPilot's where it is off).
+    pub failsafe: crate::failsafe::FailsafePolicy,
 }
 
 impl Default for StationConfig {
@@ -54,6 +61,8 @@ impl Default for StationConfig {
             heartbeat_period: 1.0 / HEARTBEAT_RATE_HZ,
             lost_after: 3.0,
             leader_stale_after: 0.5,
+            arm_timeout: crate::commander::ARM_TIMEOUT,
+            failsafe: crate::failsafe::FailsafePolicy::default(),
         }
     }
 }
@@ -62,6 +71,11 @@ impl Default for StationConfig {
 /// vehicle's last sample is refused as `future` [s]: a vehicle's clock does not run ahead, so
 /// such a sample is forged, and taking it would make every genuine one after it look old.
 pub const FUTURE_TELEMETRY: f64 = 1.0;
+
+/// A stock firmware's positions that start again from an earlier clock within this long of
+/// its heartbeat saying it rebooted are that reboot, not a second one [s]: ArduPilot Rover's
+/// SITL has positions again 9 s after a boot.
+pub const REBOOT_SEEN_FOR: f64 = 60.0;
 
 /// A vehicle whose telemetry falls this far behind its own clock could not keep up [s].
 pub const VEHICLE_LAG_LIMIT: f64 = 0.5;
@@ -123,6 +137,8 @@ pub struct Drops {
     pub teleport: u64,
     /// Standard telemetry that repeated itself ([`crate::external`], `repeat`).
     pub repeat: u64,
+    /// Standard telemetry with no position yet (GLOBAL_POSITION_INT at 0, 0).
+    pub no_fix: u64,
 }
 
 impl Drops {
@@ -136,6 +152,7 @@ impl Drops {
             + self.future
             + self.teleport
             + self.repeat
+            + self.no_fix
     }
 
     /// `reason=count` for every non-zero reason, for tables and logs.
@@ -153,6 +170,7 @@ impl Drops {
             ("future", self.future),
             ("teleport", self.teleport),
             ("repeat", self.repeat),
+            ("no_fix", self.no_fix),
         ];
         let parts: Vec<String> = all
             .iter()
@@ -201,6 +219,17 @@ pub struct VehicleEntry {
     state: LinkState,
     /// Whether its state is extrapolated along its turn ([`VehicleEntry::zeta_at`]).
     turning: bool,
+    /// Its latest STATUSTEXT, with the station time it arrived (a long one whole, its chunks
+    /// joined).
+    pub last_text: Option<(f64, String)>,
+    /// A STATUSTEXT whose chunks are still coming: its id and the text so far.
+    text_chunks: Option<(u16, String)>,
+    /// When its heartbeat last said it booted again (a stock firmware's reboot).
+    pub rebooted_at: Option<f64>,
+    /// What its SYS_STATUS says of its own pre-arm checks (`MAV_SYS_STATUS_PREARM_CHECK`
+    /// healthy), once it reported the bit. ArduPilot can set it before arming passes, so the
+    /// arming answer decides; this is shown next to it.
+    pub prearm: Option<bool>,
 }
 
 /// `tel`'s zeta `age` seconds on, its velocity turning at `tel.turn_rate` (a constant turn
@@ -223,15 +252,26 @@ fn extrapolate(tel: &VehicleTelemetry, age: f64) -> Vector4<f64> {
     )
 }
 
+/// How fast a vehicle's clock may run slow against the station's and still count as on time
+/// [s per s]: a SITL whose simulated clock falls 1-3 % behind wall time under load (PX4's SIH
+/// measured 0.987-0.991) is a vehicle with a slow clock, not a ground station that cannot keep
+/// up.
+pub const VEHICLE_CLOCK_DRIFT: f64 = 0.05;
+
 /// How late a vehicle's telemetry arrives, measured against its own clock: `arrival -
 /// time_boot_ms` is the clock offset plus the telemetry's lateness, so its excess over the
 /// smallest value seen is how far the vehicle (its 1 kHz loop, or its link) has fallen behind
-/// [s]. A restart of the vehicle starts the measure again.
+/// [s]. That smallest value follows a vehicle clock that runs slow: it may rise by up to
+/// [`VEHICLE_CLOCK_DRIFT`] per second of the vehicle's clock, so a linear drift of the offset
+/// is not counted as lag, while a stall (the offset jumping) is, and decays at that rate
+/// afterwards. A clock that runs fast lowers the minimum at once. A restart of the vehicle
+/// starts the measure again.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct TelemetryLag {
-    /// Smallest `arrival - time_boot_ms` seen [s].
+    /// Smallest `arrival - time_boot_ms` seen, risen with the drift allowance since, and the
+    /// vehicle time it was at [s].
     #[serde(skip)]
-    base: Option<f64>,
+    base: Option<(f64, f64)>,
     /// Lag of the latest sample [s].
     pub now: f64,
     /// Largest lag seen [s].
@@ -240,9 +280,12 @@ pub struct TelemetryLag {
 
 impl TelemetryLag {
     fn observe(&mut self, arrival: f64, time_boot_ms: u32) {
-        let seen = arrival - f64::from(time_boot_ms) * 1e-3;
-        let base = self.base.map_or(seen, |b| b.min(seen));
-        self.base = Some(base);
+        let vehicle = f64::from(time_boot_ms) * 1e-3;
+        let seen = arrival - vehicle;
+        let base = self.base.map_or(seen, |(b, at)| {
+            (b + VEHICLE_CLOCK_DRIFT * (vehicle - at).max(0.0)).min(seen)
+        });
+        self.base = Some((base, vehicle));
         self.now = seen - base;
         self.max = self.max.max(self.now);
     }
@@ -268,6 +311,10 @@ impl VehicleEntry {
             drops: Drops::default(),
             state: LinkState::Waiting,
             turning: false,
+            last_text: None,
+            text_chunks: None,
+            rebooted_at: None,
+            prearm: None,
         }
     }
 
@@ -283,6 +330,36 @@ impl VehicleEntry {
             (Some(s), _) => s.label().to_string(),
             (None, Some(s)) => s.label(),
             (None, None) => "-".to_string(),
+        }
+    }
+
+    /// A STATUSTEXT's text once it is whole: a text with id 0 at once, one in chunks (id
+    /// non-zero) when its last chunk (shorter than the field) came. Control characters are
+    /// spaces, so that a text is one line of the event log whatever the vehicle sends.
+    fn take_text(&mut self, d: &proto::dialect::STATUSTEXT_DATA) -> Option<String> {
+        let bytes: &[u8] = &d.text[..];
+        let end = bytes.iter().position(|b| *b == 0).unwrap_or(bytes.len());
+        let part: String = String::from_utf8_lossy(&bytes[..end])
+            .chars()
+            .map(|c| if c.is_control() { ' ' } else { c })
+            .collect();
+        if d.id == 0 {
+            self.text_chunks = None;
+            return Some(part.trim_end().to_string());
+        }
+        let mut text = match self.text_chunks.take() {
+            Some((id, t)) if id == d.id => t,
+            _ => String::new(),
+        };
+        // At most a few chunks: 50 characters each, MAVLink's own limit is 255 chunks.
+        if text.len() < 50 * 8 {
+            text.push_str(&part);
+        }
+        if end < bytes.len() {
+            Some(text.trim_end().to_string())
+        } else {
+            self.text_chunks = Some((d.id, text));
+            None
         }
     }
 
@@ -335,6 +412,14 @@ pub enum StationEvent {
     Anchored(u8, Option<Gate>),
     /// A vehicle's stream requests moved on ([`crate::external::StreamRequests`]).
     Streams(u8, StreamEvent),
+    /// A stock follower's failsafe parameters were read, set, left off or not answered
+    /// ([`crate::failsafe`]).
+    Failsafe(u8, crate::failsafe::FailsafeEvent),
+    /// A vehicle's STATUSTEXT: its severity and text (every one is logged).
+    Text(u8, proto::dialect::MavSeverity, String),
+    /// A vehicle on standard telemetry reported its pre-arm checks passing (`true`) or
+    /// failing in SYS_STATUS.
+    PreArm(u8, bool),
 }
 
 /// A message to send and who it is for (0 = everyone).
@@ -361,6 +446,9 @@ pub struct GroundStation {
     /// Station time of scenario t = 0, once begun.
     start: Option<f64>,
     next_tick: Option<f64>,
+    /// Before the scenario begins: station time of the next setpoint to the stock followers
+    /// that take one already (a PX4 vehicle's Offboard pre-stream, one armed early).
+    next_stage: f64,
     tick_index: u64,
     next_heartbeat: f64,
     leader_omega_sum: Vector2<f64>,
@@ -386,6 +474,10 @@ pub struct GroundStation {
     standard: BTreeMap<u8, (StandardTelemetry, Option<Gate>)>,
     /// What those vehicles are asked to stream.
     streams: StreamRequests,
+    /// The stock followers' failsafe parameters ([`crate::failsafe`]).
+    failsafe: crate::failsafe::FailsafeChecks,
+    /// Start of the stream rates' current window [s].
+    streams_window: f64,
     /// The leader is an external vehicle: not commanded, no setpoint, its state from
     /// `standard`.
     external_leader: bool,
@@ -503,6 +595,7 @@ impl GroundStation {
             assembler: TelemetryAssembler::new(),
             start: None,
             next_tick: None,
+            next_stage: 0.0,
             tick_index: 0,
             next_heartbeat: 0.0,
             leader_omega_sum: Vector2::zeros(),
@@ -516,7 +609,8 @@ impl GroundStation {
             verifier: None,
             leader_fresh: true,
             load: LoopLoad::default(),
-            commander: Commander::with_autopilots(
+            commander: Commander::with_arm_timeout(
+                cfg.arm_timeout,
                 scenario
                     .robots()
                     .filter(|r| {
@@ -539,10 +633,12 @@ impl GroundStation {
                 .followers
                 .iter()
                 .filter(|f| f.autopilot != Autopilot::Formation)
-                .map(|f| (f.robot.system_id, StockEncoder::default()))
+                .map(|f| (f.robot.system_id, StockEncoder::with_px4_lead(f.px4_lead)))
                 .collect(),
             standard: BTreeMap::new(),
             streams: StreamRequests::new(),
+            failsafe: crate::failsafe::FailsafeChecks::new(cfg.failsafe),
+            streams_window: 0.0,
             external_leader: scenario.external.is_some(),
             restart_predictor: false,
             scenario: scenario.clone(),
@@ -563,6 +659,7 @@ impl GroundStation {
         for f in &sc.followers {
             if f.autopilot != proto::autopilot::Autopilot::Formation {
                 standard.push((f.robot.system_id, PositionSource::Global, sc.delay));
+                self.failsafe.add(f.robot.system_id, f.autopilot, sc.delay);
             }
         }
         for (id, source, delay) in standard {
@@ -592,6 +689,11 @@ impl GroundStation {
     /// Vehicles on standard telemetry: each one's gate counters.
     pub fn standard_telemetry(&self) -> impl Iterator<Item = (u8, &StandardTelemetry)> {
         self.standard.iter().map(|(id, (a, _))| (*id, a))
+    }
+
+    /// The stock followers' failsafe parameters ([`crate::failsafe`]).
+    pub fn failsafe_checks(&self) -> &crate::failsafe::FailsafeChecks {
+        &self.failsafe
     }
 
     /// What the vehicles on standard telemetry are asked to stream, and how it went.
@@ -654,10 +756,29 @@ impl GroundStation {
     /// Station time of the next thing [`GroundStation::poll`] has to do: a heartbeat or a
     /// formation tick. Nothing changes before it unless a message arrives.
     pub fn next_deadline(&self) -> f64 {
+        let stage = if self.start.is_none() && !self.stock.is_empty() {
+            self.next_stage
+        } else {
+            f64::INFINITY
+        };
         self.next_tick
             .map_or(self.next_heartbeat, |t| t.min(self.next_heartbeat))
             .min(self.commander.next_deadline())
             .min(self.streams.next_deadline())
+            .min(self.failsafe.next_deadline())
+            .min(stage)
+    }
+
+    /// True when the scenario may begin: every vehicle is up and no stock follower is still
+    /// being armed (its firmware's checks may take a while after a cold boot; bounded by the
+    /// arming timeout).
+    pub fn ready_to_begin(&self) -> bool {
+        self.all_up() && self.commander.stock_settled()
+    }
+
+    /// True while a stock follower that was heard is still being put in its mode and armed.
+    pub fn stock_arming(&self) -> bool {
+        !self.commander.stock_settled()
     }
 
     /// The command handshake with every vehicle.
@@ -785,6 +906,9 @@ impl GroundStation {
         };
         entry.received += 1;
         entry.window_count += 1;
+        if let Some(id) = crate::external::stream_message_id(msg) {
+            self.streams.on_message(now, sysid, id);
+        }
         if let Some(m) = &mut self.measured {
             m.on_message(sysid, msg);
         }
@@ -803,7 +927,20 @@ impl GroundStation {
                             self.events
                                 .push((now, StationEvent::StockMode(sysid, status)));
                         }
+                        // A firmware that says it is booting again after it was up has
+                        // restarted (a reboot): its heartbeat tells before its positions do
+                        // (it has none until its GPS has a fix again).
+                        let rebooted =
+                            status.initialising() && entry.stock.is_some_and(|s| !s.initialising());
                         entry.stock = Some(status);
+                        if rebooted {
+                            entry.lag = TelemetryLag::default();
+                            entry.rebooted_at = Some(now);
+                            self.events.push((now, StationEvent::Restarted(sysid)));
+                            self.commander.on_restart(now, sysid);
+                            self.streams.start(now, sysid, true);
+                            self.failsafe.start(now, sysid, true);
+                        }
                         self.commander.on_heartbeat(now, sysid, status);
                     }
                     _ => {}
@@ -828,6 +965,35 @@ impl GroundStation {
                 entry.state = LinkState::Up;
                 entry.last_heartbeat = Some(now);
                 self.streams.start(now, sysid, false);
+                self.failsafe.start(now, sysid, false);
+            }
+            MavMessage::STATUSTEXT(d) => {
+                if let Some(text) = entry.take_text(d) {
+                    entry.last_text = Some((now, text.clone()));
+                    self.commander.on_text(now, sysid, d.severity, &text);
+                    self.events
+                        .push((now, StationEvent::Text(sysid, d.severity, text)));
+                    for (at, id, e) in self.commander.take_events() {
+                        self.events.push((at, StationEvent::Command(id, e)));
+                    }
+                }
+            }
+            MavMessage::PARAM_VALUE(d) => {
+                self.failsafe.on_value(now, sysid, d);
+                for (at, id, e) in self.failsafe.take_events() {
+                    self.events.push((at, StationEvent::Failsafe(id, e)));
+                }
+            }
+            MavMessage::SYS_STATUS(d) => {
+                use proto::dialect::MavSysStatusSensor as S;
+                let bit = S::MAV_SYS_STATUS_PREARM_CHECK;
+                if d.onboard_control_sensors_present.contains(bit) {
+                    let ok = d.onboard_control_sensors_health.contains(bit);
+                    if entry.prearm != Some(ok) && self.standard.contains_key(&sysid) {
+                        self.events.push((now, StationEvent::PreArm(sysid, ok)));
+                    }
+                    entry.prearm = Some(ok);
+                }
             }
             MavMessage::TIMESYNC(_) => {
                 if let Some(rtt) = timesync_rtt(msg, nanos(now)) {
@@ -890,12 +1056,17 @@ impl GroundStation {
             Intake::Sample(s) => s,
             Intake::Anchored(s, why) => {
                 self.events.push((now, StationEvent::Anchored(sysid, why)));
-                if why == Some(Gate::Backwards) {
-                    // Its clock started again: a restart, as with our own vehicles.
+                let seen = entry
+                    .rebooted_at
+                    .is_some_and(|at| now - at < REBOOT_SEEN_FOR);
+                if why == Some(Gate::Backwards) && !seen {
+                    // Its clock started again: a restart, as with our own vehicles (unless
+                    // its heartbeat already said so).
                     entry.lag = TelemetryLag::default();
                     self.events.push((now, StationEvent::Restarted(sysid)));
                     self.commander.on_restart(now, sysid);
                     self.streams.start(now, sysid, true);
+                    self.failsafe.start(now, sysid, true);
                 }
                 if sysid == self.leader_id {
                     self.restart_predictor = true;
@@ -908,6 +1079,7 @@ impl GroundStation {
                     Gate::Repeat => entry.drops.repeat += 1,
                     Gate::Backwards => entry.drops.stale += 1,
                     Gate::Future => entry.drops.future += 1,
+                    Gate::NoFix => entry.drops.no_fix += 1,
                 }
                 if *gating != Some(gate) {
                     *gating = Some(gate);
@@ -956,6 +1128,22 @@ impl GroundStation {
         for (at, id, e) in self.streams.take_events() {
             self.events.push((at, StationEvent::Streams(id, e)));
         }
+        out.extend(
+            self.failsafe
+                .poll(now)
+                .into_iter()
+                .map(|(target_system, message)| Outgoing {
+                    target_system,
+                    message,
+                }),
+        );
+        for (at, id, e) in self.failsafe.take_events() {
+            self.events.push((at, StationEvent::Failsafe(id, e)));
+        }
+        if self.start.is_none() && !self.stock.is_empty() && now >= self.next_stage {
+            self.next_stage = now + self.cfg.setpoint_period;
+            self.stage(now, &mut out);
+        }
         while let Some(tick) = self.next_tick.filter(|t| *t <= now) {
             self.load.tick(now - tick, self.cfg.setpoint_period);
             self.tick_index += 1;
@@ -969,6 +1157,11 @@ impl GroundStation {
     }
 
     fn update_link_states(&mut self, now: f64) {
+        let span = now - self.streams_window;
+        if span > 0.0 {
+            self.streams.close_window(now, span);
+        }
+        self.streams_window = now;
         for (id, v) in &mut self.vehicles {
             let span = now - v.window_start;
             if span > 0.0 {
@@ -1134,6 +1327,22 @@ impl GroundStation {
         }
     }
 
+    /// Before the scenario begins: every stock follower that takes setpoints already (a PX4
+    /// vehicle streaming for Offboard, one armed in its mode while the others still arm) is
+    /// sent its slot at t = 0, about the leader's state at the start, so it forms up there
+    /// and stays in its mode (PX4 leaves Offboard without setpoints).
+    fn stage(&mut self, now: f64, out: &mut Vec<Outgoing>) {
+        let zeta0 = self.start_state(now);
+        let delay = self.formation.delay();
+        for i in 0..self.follower_ids.len() {
+            let id = self.follower_ids[i];
+            let target = zeta0 + self.formation.offset(i, 0.0);
+            if let Some(Some(o)) = self.stock_setpoint(i, id, now, now + delay, target) {
+                out.push(o);
+            }
+        }
+    }
+
     /// A stock follower's setpoint ([`crate::stock`]) for `target` landing at `landing`, if
     /// the commander lets it have one now: `Some(None)` when it is to get nothing. `None`
     /// for ours (they get the [`TargetSetpoint`]).
@@ -1181,6 +1390,8 @@ impl GroundStation {
             time: s.time,
             position: Vector2::new(s.position[0], s.position[1]),
             velocity: Vector2::new(s.velocity[0], s.velocity[1]),
+            heading: s.heading,
+            turn_rate: s.turn_rate,
         })
     }
 
@@ -1357,8 +1568,41 @@ mod tests {
         for m in telemetry(200, 0.0) {
             g.handle_message(0.2 + 0.6, 2, &m);
         }
-        assert!((g.vehicles()[&2].lag.max - 0.6).abs() < 1e-9);
+        // 0.6 s late, less the drift allowed over the 0.02 s of vehicle clock since the last.
+        let lag = g.vehicles()[&2].lag.max;
+        assert!(
+            (lag - (0.6 - VEHICLE_CLOCK_DRIFT * 0.02)).abs() < 1e-9,
+            "{lag}"
+        );
         assert!(g.degraded());
+    }
+
+    #[test]
+    fn a_vehicle_clock_that_runs_slow_is_not_lag() {
+        // A SITL clock 3 % slow: over 60 s its samples arrive 1.8 s later than its clock says
+        // against the first one, with no lateness of their own (and a little jitter).
+        let mut lag = TelemetryLag::default();
+        for k in 0..3000u32 {
+            let vehicle_ms = k * 20;
+            let arrival = 5.0 + f64::from(vehicle_ms) * 1e-3 / 0.97 + 0.002 * f64::from(k % 3);
+            lag.observe(arrival, vehicle_ms);
+        }
+        assert!(lag.max < 0.01, "{lag:?}");
+        // A sample 0.6 s late is lag; the next ones, on time again, are not.
+        lag.observe(5.0 + 60.0 / 0.97 + 0.6, 60_000);
+        assert!(lag.now > 0.55 && lag.max > 0.55, "{lag:?}");
+        for k in 1..=500u32 {
+            let vehicle_ms = 60_000 + k * 20;
+            lag.observe(5.0 + f64::from(vehicle_ms) * 1e-3 / 0.97, vehicle_ms);
+        }
+        assert!(lag.now < 0.01, "{lag:?}");
+        // A clock that runs fast lowers the base at once: never a negative lag.
+        let mut fast = TelemetryLag::default();
+        for k in 0..1000u32 {
+            let vehicle_ms = k * 20;
+            fast.observe(f64::from(vehicle_ms) * 1e-3 / 1.03, vehicle_ms);
+            assert!(fast.now >= 0.0 && fast.now < 1e-9, "{fast:?}");
+        }
     }
 
     #[test]

@@ -14,6 +14,7 @@ pub mod config;
 pub mod delay;
 pub mod driver;
 pub mod external;
+pub mod failsafe;
 pub mod fleet;
 pub mod fleetsim;
 pub mod formation;

@@ -82,6 +82,16 @@ struct NetArgs {
     /// Do not print the status table once a second.
     #[arg(long)]
     quiet: bool,
+    /// How long a stock follower whose firmware refuses to arm for a reason that passes with
+    /// time (pre-arm checks, EKF not ready after a cold boot) is tried again [s]; the formation
+    /// waits for it as long.
+    #[arg(long, default_value_t = gcs::commander::ARM_TIMEOUT, value_name = "S")]
+    arm_timeout: f64,
+    /// The stock followers' own failsafe for a lost ground station, through the parameter
+    /// protocol: `enable` reads it and turns ArduPilot's FS_GCS_ENABLE on where it is off,
+    /// `check` only reads and reports it, `off` leaves it alone.
+    #[arg(long, default_value = "enable", value_name = "enable|check|off")]
+    gcs_failsafe: gcs::failsafe::FailsafePolicy,
     /// MAVLink 2 signing key file: 64 hex digits, or a passphrase hashed with SHA-256 as
     /// MAVProxy does. Everything sent is signed; unsigned, wrongly signed, replayed and
     /// MAVLink 1 frames are dropped and counted. `gcs up` hands the same file to its vehicles.
@@ -377,6 +387,12 @@ fn net_config(
     if !(net.rate.is_finite() && net.rate > 0.0) {
         bail!("--rate must be a finite number > 0, got {}", net.rate);
     }
+    if !(net.arm_timeout.is_finite() && (0.0..=3600.0).contains(&net.arm_timeout)) {
+        bail!(
+            "--arm-timeout must be a number of seconds in [0, 3600], got {}",
+            net.arm_timeout
+        );
+    }
     let robots: Vec<u8> = scenario.robots().map(|r| r.system_id).collect();
     if net.system_id == 0 || robots.contains(&net.system_id) {
         bail!(
@@ -400,6 +416,8 @@ fn net_config(
         station: StationConfig {
             system_id: net.system_id,
             setpoint_period: period,
+            arm_timeout: net.arm_timeout,
+            failsafe: net.gcs_failsafe,
             ..StationConfig::default()
         },
         out,

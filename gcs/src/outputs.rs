@@ -51,6 +51,8 @@ pub struct VehicleReport {
     /// Its stream requests: what it is asked for and how it answered.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub streams: Option<crate::external::VehicleStreams>,
+    /// A stock follower's failsafe parameters, as read and set ([`crate::failsafe`]).
+    pub failsafe: Option<crate::failsafe::VehicleFailsafe>,
 }
 
 /// What a networked run produced.
@@ -263,13 +265,59 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
             "{at:.3} track sysid={id} started again from samples gated as {} that agree",
             gate.name()
         ),
+        StationEvent::Failsafe(id, e) => {
+            use crate::failsafe::FailsafeEvent as F;
+            let what = match e {
+                F::Read(values) => {
+                    let v: Vec<String> = values.iter().map(|(n, x)| format!("{n}={x}")).collect();
+                    format!("read {}", v.join(" "))
+                }
+                F::Set(n, before, after) => {
+                    format!("set {n} {before} -> {after}: the vehicle holds by itself if the station is lost")
+                }
+                F::Disabled(n) => format!(
+                    "WARNING {n} is 0: if the ground station is lost the vehicle does not hold by itself (left so: --gcs-failsafe check)"
+                ),
+                F::NoAnswer(names) => format!("NO ANSWER for {}", names.join(", ")),
+            };
+            format!("{at:.3} failsafe sysid={id} {what}")
+        }
+        StationEvent::Text(id, severity, text) => {
+            let level = format!("{severity:?}");
+            let level = level.strip_prefix("MAV_SEVERITY_").unwrap_or(&level);
+            format!("{at:.3} text sysid={id} {level}: {text}")
+        }
+        StationEvent::PreArm(id, ok) => format!(
+            "{at:.3} prearm sysid={id} SYS_STATUS says its pre-arm checks {}",
+            if *ok { "pass" } else { "fail" }
+        ),
         StationEvent::Streams(id, e) => {
+            use crate::external::message_name;
             use crate::external::StreamEvent;
             let what = match e {
-                StreamEvent::Done(n) => format!("SET_MESSAGE_INTERVAL accepted for {n}"),
-                StreamEvent::Refused(msg, result) => {
-                    format!("SET_MESSAGE_INTERVAL for message {msg} refused: {result}")
+                StreamEvent::Done(n, granted) => {
+                    let rates: Vec<String> = granted
+                        .iter()
+                        .map(|(m, g)| match g {
+                            Some(hz) => format!("{} {hz} Hz", message_name(*m)),
+                            None => format!("{} refused", message_name(*m)),
+                        })
+                        .collect();
+                    format!("SET_MESSAGE_INTERVAL accepted for {n}: {}", rates.join(", "))
                 }
+                StreamEvent::Lowered(msg, from, to, result) => format!(
+                    "SET_MESSAGE_INTERVAL for {} at {from} Hz refused: {result}; asking {to} Hz",
+                    message_name(*msg)
+                ),
+                StreamEvent::Refused(msg, result) => format!(
+                    "SET_MESSAGE_INTERVAL for {} refused: {result} down to {} Hz; left at its own rate",
+                    message_name(*msg),
+                    crate::external::MIN_STREAM_RATE
+                ),
+                StreamEvent::Short(msg, got, granted) => format!(
+                    "{} arrives at {got:.1} Hz, granted {granted} Hz: asking again",
+                    message_name(*msg)
+                ),
                 StreamEvent::Fallback(why) => {
                     format!("SET_MESSAGE_INTERVAL {why}: REQUEST_DATA_STREAM instead")
                 }
@@ -287,6 +335,21 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
                 CommandEvent::Refused(order, result) => {
                     format!("REFUSED {}: {result}", order.name())
                 }
+                CommandEvent::NotYet(order, result, reason) => format!(
+                    "{} not yet: {result}{}; its checks should pass with time, tried again \
+                     for up to the arming timeout",
+                    order.name(),
+                    quoted(reason.as_deref())
+                ),
+                CommandEvent::WillNotPass(order, result, reason) => format!(
+                    "REFUSED {}: {result} \"{reason}\"; will not pass by waiting, not tried again",
+                    order.name()
+                ),
+                CommandEvent::TimedOut(order, secs, reason) => format!(
+                    "REFUSED {}: still not ready after {secs:.1} s{}; not tried again",
+                    order.name(),
+                    quoted(reason.as_deref())
+                ),
                 CommandEvent::NoAnswer(n) => {
                     format!("NO ANSWER to mode/arm after {n} tries (still trying)")
                 }
@@ -302,6 +365,10 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
                     "UNCONFIRMED {}: acknowledged, never shown by the heartbeat; not commanded",
                     order.name()
                 ),
+                CommandEvent::ModeLost(s) => format!(
+                    "left its mode before it was armed (now {}): asked again",
+                    s.label()
+                ),
                 CommandEvent::Held => "leader lost: commanded HOLD".to_string(),
                 CommandEvent::Resumed => "leader fresh: commanded back into its mode".to_string(),
                 CommandEvent::Exit(ExitResult::Accepted) => "exit HOLD acknowledged".into(),
@@ -312,6 +379,11 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
             format!("{at:.3} command sysid={id} {what}")
         }
     }
+}
+
+/// ` "text"` for a firmware's reason, nothing without one.
+fn quoted(reason: Option<&str>) -> String {
+    reason.map_or(String::new(), |r| format!(" \"{r}\""))
 }
 
 /// Per-vehicle figures at station time `now`; a vehicle silent for longer than `lost_after`
@@ -351,6 +423,7 @@ fn vehicle_reports(
                         .find(|(i, _)| i == id)
                         .map(|(_, a)| a.counters),
                     streams: station.stream_requests().vehicles().get(id).cloned(),
+                    failsafe: station.failsafe_checks().vehicles().get(id).cloned(),
                 },
             )
         })
@@ -434,6 +507,7 @@ pub fn mode_cell(label: &str, command: Option<&VehicleCommand>) -> String {
         (Some(ExitResult::NoAnswer), _) => " exit-NO-ANSWER".to_string(),
         (None, Phase::Waiting | Phase::Ready) => String::new(),
         (None, Phase::Commanding) => format!(" arming#{}", c.attempts),
+        (None, Phase::PreArm) => format!(" pre-arm#{}", c.attempts),
         (None, Phase::Refused) => " REFUSED".to_string(),
         (None, Phase::NoAnswer) => format!(" NO-ANSWER#{}", c.attempts),
         (None, Phase::Operator) => " operator".to_string(),
@@ -441,6 +515,39 @@ pub fn mode_cell(label: &str, command: Option<&VehicleCommand>) -> String {
         (None, Phase::Held) => " held".to_string(),
     };
     format!("{label}{suffix}")
+}
+
+/// What the status table's `stock` lines and the web view's note say of vehicle `id` on
+/// standard telemetry: the rate each wanted message really arrives at (and was granted at),
+/// what its SYS_STATUS says of its pre-arm checks, and its firmware's own words for a refusal
+/// or a "not now". Empty for a vehicle that needs no stream requests (ours).
+pub fn vehicle_note(station: &GroundStation, id: u8) -> String {
+    let Some(v) = station.stream_requests().vehicles().get(&id) else {
+        return String::new();
+    };
+    let mut parts: Vec<String> = v
+        .delivered
+        .iter()
+        .zip(&v.granted)
+        .map(|(r, g)| {
+            let granted = g.map_or("-".to_string(), |g| format!("{g}"));
+            format!("{} {:.1} Hz (granted {granted})", r.message, r.recent_hz)
+        })
+        .collect();
+    match station.vehicles().get(&id).and_then(|e| e.prearm) {
+        Some(true) => parts.push("pre-arm checks pass".into()),
+        Some(false) => parts.push("pre-arm checks fail".into()),
+        None => {}
+    }
+    if let Some(c) = station.commander().vehicles().get(&id) {
+        if let Some(r) = &c.reason {
+            parts.push(match c.refusal {
+                Some(crate::commander::Refusal::WillNotPass) => format!("will not pass: {r}"),
+                _ => format!("firmware: {r}"),
+            });
+        }
+    }
+    parts.join("; ")
 }
 
 /// The status table, as printed once a second: per vehicle its link, mode, message rate,
@@ -483,6 +590,9 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
             err,
             v.drops.describe()
         ));
+    }
+    for id in station.stream_requests().vehicles().keys() {
+        s.push_str(&format!("stock {id}: {}\n", vehicle_note(station, *id)));
     }
     for (ep, st) in links {
         let mut extra = String::new();

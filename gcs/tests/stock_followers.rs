@@ -32,6 +32,14 @@ fn config(name: &str, scenario: Scenario) -> NetWorldConfig {
     )
 }
 
+/// The stock followers boot ready at once (`--armable-after 0`), for the tests whose
+/// timeline is not about the firmware's boot.
+fn ready_at_once(world: &mut NetWorld) {
+    for id in [2, 3] {
+        world.restart_with(id, |n| n.armable_after = Some(0.0));
+    }
+}
+
 /// Mean and largest formation error of each follower over `from <= t`.
 fn errors_after(dir: &Path, from: f64) -> Vec<(f64, f64)> {
     let rows: Vec<_> = formation_rows(dir)
@@ -67,9 +75,27 @@ fn ardupilot_rover_followers_complete_the_handshake_and_hold_the_formation() {
             "{log}"
         );
     }
-    // GUIDED first, then the arm, each acknowledged: 2 tries, 2 commands.
+    // The profile boots as the firmware was measured to: its arming checks pass 41.1 s after
+    // boot. GUIDED is taken at once; the arm answered FAILED with the firmware's reason, tried
+    // again every 1.3 s (0.5 s + the 0.8 s round trip), armed within one try of the checks
+    // passing, and the formation began only then.
     let c = o.net.vehicles[&2].command.as_ref().unwrap();
-    assert_eq!((c.attempts, c.sent), (2, 2 + 1), "{c:?}"); // + the exit's HOLD
+    let armable = vehicle_sim::stock::StockBoot::ARDUPILOT.armable;
+    let ready = c.ready_at.expect("ready");
+    assert!(
+        ready > armable && ready <= armable + 1.3 + 0.8 + 0.05,
+        "armed at {ready}: {c:?}"
+    );
+    assert_eq!(
+        c.reason.as_deref(),
+        Some("Arm: AHRS: not using configured AHRS type")
+    );
+    assert!(log.contains("command sysid=2 arm not yet: FAILED \"Arm: AHRS: waiting for home\""));
+    let begin = first_event(&log, "begin predictor");
+    assert!(
+        begin >= ready - 1e-9 && begin < ready + 0.5,
+        "{begin} {ready}"
+    );
     let e = errors_after(dir, 20.0);
     eprintln!("ardupilot-rover followers, formation error over t >= 20 s (mean, max) [m]: {e:?}");
     for (mean, max) in &e {
@@ -86,6 +112,7 @@ fn ardupilot_rover_followers_complete_the_handshake_and_hold_the_formation() {
 fn a_follower_that_refuses_to_arm_is_reported_and_the_other_goes_on() {
     let cfg = config("refuse", ardupilot_paper(30.0));
     let mut world = NetWorld::new(&cfg).unwrap();
+    ready_at_once(&mut world);
     world.restart_with(3, |n| n.faults.refuse = vec![FaultOn::Arm]);
     world.run().unwrap();
     let o = world.finish().unwrap();
@@ -107,32 +134,30 @@ fn a_follower_that_refuses_to_arm_is_reported_and_the_other_goes_on() {
 
 #[test]
 fn px4_followers_get_offboard_after_the_pre_stream() {
-    let mut s = ardupilot_paper(20.0);
-    for f in &mut s.followers {
-        f.autopilot = Autopilot::Px4;
-    }
-    let cfg = config("px4", s);
+    // The PX4 rover of `configs/px4-rover.toml` (PX4's SIH Ackermann rover: 20 kg, it cannot
+    // start below a 0.78 m/s command, so not the paper's 0.2 m/s robot).
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/px4-rover.toml");
+    let cfg = config("px4", Scenario::load(&path).unwrap());
     let mut world = NetWorld::new(&cfg).unwrap();
     world.run().unwrap();
     let o = world.finish().unwrap();
     let dir = &cfg.out;
     let log = events(dir);
-    for id in [2u8, 3] {
-        let c = o.net.vehicles[&id].command.as_ref().unwrap();
-        assert_eq!(c.phase, Phase::Ready, "{c:?}\n{log}");
-        assert_eq!(c.last_result.map(|a| a.result), Some("ACCEPTED"), "{c:?}");
-        assert!(
-            log.contains(&format!("mode sysid={id} px4 OFFBOARD armed")),
-            "{log}"
-        );
-    }
+    let c = o.net.vehicles[&2].command.as_ref().unwrap();
+    assert_eq!(c.phase, Phase::Ready, "{c:?}\n{log}");
+    assert_eq!(c.last_result.map(|a| a.result), Some("ACCEPTED"), "{c:?}");
+    assert!(log.contains("mode sysid=2 px4 OFFBOARD armed"), "{log}");
+    assert!(
+        log.contains("failsafe sysid=2 set COM_OBL_RC_ACT 0 -> 5"),
+        "{log}"
+    );
     assert!(!log.contains("REFUSED"), "{log}");
-    let e = errors_after(dir, 10.0);
-    eprintln!("px4 followers, formation error over t >= 10 s (mean, max) [m]: {e:?}");
-    // PX4's rover law drives to the position alone and settles behind the moving target
-    // where its braking curve asks for the target's speed (0.15-0.16 m mean measured).
+    let e = errors_after(dir, 20.0);
+    eprintln!("px4 follower, formation error over t >= 20 s (mean, max) [m]: {e:?}");
+    // Led by its braking distance, the rover settles on its slot (0.03 m measured; the slot
+    // itself sent, it trails it by its braking distance, 0.4 m).
     for (mean, _) in &e {
-        assert!(*mean < 0.3, "{e:?}");
+        assert!(*mean < 0.1, "{e:?}");
     }
     let _ = std::fs::remove_dir_all(dir);
 }
@@ -141,6 +166,7 @@ fn px4_followers_get_offboard_after_the_pre_stream() {
 fn a_pilot_takeover_is_reported_not_commanded_and_resumed_when_handed_back() {
     let cfg = config("takeover", ardupilot_paper(30.0));
     let mut world = NetWorld::new(&cfg).unwrap();
+    ready_at_once(&mut world);
     world.restart_with(2, |n| {
         n.faults.takeover = Some(vehicle_sim::stock::Takeover {
             at: 10.0,
@@ -181,6 +207,7 @@ fn a_pilot_takeover_is_reported_not_commanded_and_resumed_when_handed_back() {
 fn a_lost_leader_puts_stock_followers_in_hold_and_a_fresh_one_resumes_them() {
     let cfg = config("leader-lost", ardupilot_paper(30.0));
     let mut world = NetWorld::new(&cfg).unwrap();
+    ready_at_once(&mut world);
     world.run_until(Duration::from_secs(10)).unwrap();
     world.kill(1);
     world.run_until(Duration::from_secs(14)).unwrap();
@@ -197,7 +224,7 @@ fn a_lost_leader_puts_stock_followers_in_hold_and_a_fresh_one_resumes_them() {
     let resumed = first("command sysid=2 leader fresh: commanded back into its mode");
     assert!((10.0..11.0).contains(&lost) && held == lost, "{log}");
     assert!(shown > held && shown < held + 1.0, "{log}");
-    assert!(fresh > 14.0 && resumed == fresh, "{log}");
+    assert!(fresh >= 14.0 && resumed == fresh, "{log}");
     for id in [2u8, 3] {
         assert_eq!(
             o.net.vehicles[&id].command.as_ref().unwrap().phase,
@@ -221,4 +248,45 @@ fn a_lost_leader_puts_stock_followers_in_hold_and_a_fresh_one_resumes_them() {
         "setpoints after the resume"
     );
     let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_rebooted_ardupilot_follower_is_seen_at_its_first_heartbeat_and_armed_again() {
+    let cfg = config("reboot", ardupilot_paper(70.0));
+    let mut world = NetWorld::new(&cfg).unwrap();
+    // Armed at about 41.2 s, the scenario begins; follower 2 reboots at 60 s and comes back
+    // as the firmware does: INITIALISING, no position for 8.9 s, not armable for 41.1 s.
+    world.run_until(Duration::from_secs(60)).unwrap();
+    world.restart(2);
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    let log = events(&cfg.out);
+    let restarted = first_event(&log, "restarted sysid=2");
+    assert!((60.0..60.1).contains(&restarted), "{log}");
+    assert_eq!(
+        log.matches("restarted sysid=2").count(),
+        1,
+        "once, not again when its positions come back: {log}"
+    );
+    let armed: Vec<f64> = log
+        .lines()
+        .filter(|l| l.contains("command sysid=2 armed in its mode"))
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect();
+    let armable = vehicle_sim::stock::StockBoot::ARDUPILOT.armable;
+    assert_eq!(armed.len(), 2, "{log}");
+    assert!(
+        armed[1] > 60.0 + armable && armed[1] < 60.0 + armable + 2.2,
+        "{armed:?}"
+    );
+    // Its failsafe was set again (a reboot of a SITL with --wipe forgets it, a real one
+    // keeps it; either way it is read again).
+    assert_eq!(log.matches("failsafe sysid=2 read").count(), 2, "{log}");
+    assert_eq!(o.net.vehicles[&2].command.as_ref().unwrap().sessions, 2);
+    // Follower 3 went on.
+    assert_eq!(
+        o.net.vehicles[&3].command.as_ref().unwrap().phase,
+        Phase::Ready
+    );
+    let _ = std::fs::remove_dir_all(&cfg.out);
 }

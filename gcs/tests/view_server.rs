@@ -21,6 +21,7 @@ fn big_snapshot(seq: u64) -> Snapshot {
         role: format!("follower{i}"),
         link: "up".into(),
         mode: "tracking".into(),
+        note: String::new(),
         rtt_ms: Some(400.123456),
         rate: 220.0,
         received: 12345,

@@ -79,10 +79,24 @@ pub mod ardupilot_rover {
     pub const HOLD: u32 = 4;
     /// GUIDED: follows SET_POSITION_TARGET_* from a ground station.
     pub const GUIDED: u32 = 15;
+    /// AUTO: drives its mission.
+    pub const AUTO: u32 = 10;
+    /// RTL: drives back home.
+    pub const RTL: u32 = 11;
+    /// SMART_RTL: drives back home along its path.
+    pub const SMART_RTL: u32 = 12;
+    /// INITIALISING: the firmware is still booting (its heartbeat says so for the first 2 s
+    /// or so); a mode set now is replaced by `INITIAL_MODE` (MANUAL by default) once booted.
+    pub const INITIALISING: u32 = 16;
 
     /// `type_mask` of a velocity-only target (position, acceleration, yaw and yaw rate
     /// ignored: 0x0DC7), the form Rover's GUIDED turns into a heading and a speed.
     pub const VELOCITY_TYPE_MASK: u16 = 0x0DC7;
+
+    /// `type_mask` of a velocity and yaw-rate target (position, acceleration and yaw ignored:
+    /// 0x05C7), the form Rover's GUIDED takes as a turn rate and a speed: the speed is the
+    /// velocity's length, its sign `vx`'s (negative: backwards).
+    pub const TURN_RATE_TYPE_MASK: u16 = 0x05C7;
 }
 
 /// PX4's numbers (`px4_custom_mode.h`).
@@ -95,6 +109,8 @@ pub mod px4 {
     pub const MAIN_OFFBOARD: u8 = 6;
     /// AUTO's sub mode LOITER (QGroundControl's "Hold").
     pub const SUB_AUTO_LOITER: u8 = 3;
+    /// AUTO's sub mode RTL (Return).
+    pub const SUB_AUTO_RTL: u8 = 5;
 
     /// HEARTBEAT `custom_mode` of a main and sub mode.
     pub fn custom_mode(main: u8, sub: u8) -> u32 {

@@ -327,6 +327,12 @@ impl StockStatus {
         }
     }
 
+    /// Still booting (ArduPilot's INITIALISING): a mode it is put in now does not stick.
+    pub fn initialising(self) -> bool {
+        self.autopilot == Autopilot::ArdupilotRover
+            && self.custom_mode == ardupilot_rover::INITIALISING
+    }
+
     /// In the mode the ground station parks it in: ArduPilot HOLD, PX4 AUTO.LOITER.
     pub fn holding(self) -> bool {
         match self.autopilot {
@@ -346,12 +352,17 @@ impl StockStatus {
                 ardupilot_rover::MANUAL => "MANUAL".into(),
                 ardupilot_rover::HOLD => "HOLD".into(),
                 ardupilot_rover::GUIDED => "GUIDED".into(),
+                ardupilot_rover::AUTO => "AUTO".into(),
+                ardupilot_rover::RTL => "RTL".into(),
+                ardupilot_rover::SMART_RTL => "SMART_RTL".into(),
+                ardupilot_rover::INITIALISING => "INITIALISING".into(),
                 other => format!("mode {other}"),
             },
             Autopilot::Px4 => match px4::split(self.custom_mode) {
                 (px4::MAIN_MANUAL, _) => "MANUAL".into(),
                 (px4::MAIN_OFFBOARD, _) => "OFFBOARD".into(),
                 (px4::MAIN_AUTO, px4::SUB_AUTO_LOITER) => "AUTO.LOITER".into(),
+                (px4::MAIN_AUTO, px4::SUB_AUTO_RTL) => "AUTO.RTL".into(),
                 (main, sub) => format!("mode {main}.{sub}"),
             },
             Autopilot::Formation => format!("mode {}", self.custom_mode),
@@ -943,6 +954,8 @@ mod tests {
         assert!(p(offboard).following() && !p(offboard).holding());
         assert!(p(loiter).holding() && !p(loiter).following());
         assert_eq!(p(loiter).mode_name(), "AUTO.LOITER");
+        let rtl = px4::custom_mode(px4::MAIN_AUTO, px4::SUB_AUTO_RTL);
+        assert_eq!(p(rtl).mode_name(), "AUTO.RTL");
         assert_eq!(
             p(px4::custom_mode(px4::MAIN_MANUAL, 0)).mode_name(),
             "MANUAL"

@@ -166,6 +166,19 @@ pub struct Kinematics {
 }
 
 impl Kinematics {
+    /// As reported by an estimator whose heading is `offset` [rad] clockwise of the truth: the
+    /// heading (within [-pi, pi), [`wrap_pi`]) and the velocity turned by it, the position as
+    /// it is.
+    pub fn estimated(self, offset: f64) -> Self {
+        let (s, c) = offset.sin_cos();
+        let [vn, ve] = self.velocity;
+        Self {
+            velocity: [c * vn - s * ve, s * vn + c * ve],
+            heading: wrap_pi(self.heading + offset),
+            ..self
+        }
+    }
+
     /// Ground speed [m/s].
     pub fn ground_speed(&self) -> f64 {
         self.velocity[0].hypot(self.velocity[1])
@@ -175,6 +188,16 @@ impl Kinematics {
 /// Degrees as MAVLink's degE7 integers.
 fn deg_e7(deg: f64) -> i32 {
     (deg * 1e7).round() as i32
+}
+
+/// `a` [rad] in [-pi, pi); 0 where not finite.
+pub fn wrap_pi(a: f64) -> f64 {
+    let r = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    if r.is_finite() {
+        r
+    } else {
+        0.0
+    }
 }
 
 /// An angle [rad] as centidegrees in 0..=35999 (0 north, clockwise).
@@ -453,6 +476,29 @@ mod tests {
             }
             assert_eq!(decode_lat_lon(&gps_raw_int(&home, &k)), (lat, lon));
         }
+    }
+
+    #[test]
+    fn an_estimators_heading_offset_turns_heading_and_velocity_not_position() {
+        let k = Kinematics {
+            time_boot_ms: 7,
+            position: [1.0, 2.0],
+            velocity: [1.0, 0.0],
+            heading: 3.13,
+        };
+        let e = k.estimated(0.025);
+        assert_eq!((e.time_boot_ms, e.position), (7, [1.0, 2.0]));
+        // Clockwise: a northward velocity gains an eastward part.
+        assert!((e.velocity[0] - 0.025f64.cos()).abs() < 1e-12);
+        assert!((e.velocity[1] - 0.025f64.sin()).abs() < 1e-12);
+        assert!((e.ground_speed() - 1.0).abs() < 1e-12);
+        // Within [-pi, pi): 3.155 rad is -3.128.
+        assert!(
+            (e.heading - (3.155 - std::f64::consts::TAU)).abs() < 1e-12,
+            "{}",
+            e.heading
+        );
+        assert_eq!(k.estimated(0.0).velocity, k.velocity);
     }
 
     #[test]

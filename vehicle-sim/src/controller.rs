@@ -250,6 +250,10 @@ pub struct Controller {
     pub stock: crate::stock_law::StockRoverLaw,
     /// The PX4 rover law, used instead when `sta.kind` is [`ControllerKind::Px4Rover`].
     pub px4: crate::px4_law::Px4RoverLaw,
+    /// PX4's Ackermann rover law on the SIH rover, used instead of [`Controller::px4`] when
+    /// set: the `px4` profile's vehicle ([`crate::px4_ackermann`] says why it is not a
+    /// [`ControllerKind`] of its own).
+    pub px4_ackermann: Option<crate::px4_ackermann::Px4AckermannLaw>,
 }
 
 impl Controller {
@@ -273,6 +277,15 @@ impl Controller {
             feedback: NominalFeedback { params: nominal },
             stock: crate::stock_law::StockRoverLaw::new(nominal),
             px4: crate::px4_law::Px4RoverLaw::new(nominal),
+            px4_ackermann: None,
+        }
+    }
+
+    /// Whether a PX4 vehicle is in an Auto mode (Hold, Return) rather than Offboard
+    /// ([`crate::px4_ackermann::Px4AckermannLaw::set_auto`]); nothing for the other laws.
+    pub fn set_px4_auto(&mut self, auto: bool) {
+        if let Some(law) = &mut self.px4_ackermann {
+            law.set_auto(auto);
         }
     }
 
@@ -282,6 +295,35 @@ impl Controller {
         self.sta.nu = Vector2::zeros();
         self.stock.reset();
         self.px4.reset();
+        if let Some(law) = &mut self.px4_ackermann {
+            law.reset();
+        }
+    }
+
+    /// One control step of the stock Rover law in one of GUIDED's signed-speed forms
+    /// ([`crate::stock_law::StockRoverLaw::step_drive`]): a speed and a turn rate or heading,
+    /// no position target. Omega is reported as for the other stock steps; the tracking error
+    /// and sliding variable are zero (there is no target to err from).
+    pub fn step_drive(
+        &mut self,
+        x: &State,
+        speed: f64,
+        turn: crate::stock_law::DriveTurn,
+        dt: f64,
+    ) -> ControlOutput {
+        let input = self.stock.step_drive(x, speed, turn, dt);
+        let p = &self.feedback.params;
+        let (s, c) = x.th.sin_cos();
+        let omega = Vector2::new(
+            c / p.mass * input.force - p.hand * s / p.inertia * input.torque,
+            s / p.mass * input.force + p.hand * c / p.inertia * input.torque,
+        );
+        ControlOutput {
+            error: Vector4::zeros(),
+            sliding: Vector2::zeros(),
+            omega,
+            input,
+        }
     }
 
     /// One control step: the input for state `x` tracking `target`, integral state advanced by
@@ -290,7 +332,10 @@ impl Controller {
         let error = x.zeta(self.feedback.params.hand) - target;
         if self.sta.kind.is_stock() {
             let input = if self.sta.kind == ControllerKind::Px4Rover {
-                self.px4.step(x, target, dt)
+                match &mut self.px4_ackermann {
+                    Some(law) => law.step(x, target, dt),
+                    None => self.px4.step(x, target, dt),
+                }
             } else {
                 self.stock.step(x, target, dt)
             };

@@ -141,6 +141,7 @@ pub async fn run_hosted(args: &Args) -> anyhow::Result<()> {
             operators: args.operators.clone(),
             autopilot: args.autopilot_of(Some(&file)),
             faults: args.faults(),
+            armable_after: args.armable_after()?,
         };
         let transport = Transport::open(&args.connect)
             .await

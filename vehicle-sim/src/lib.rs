@@ -14,6 +14,7 @@ pub mod inbox;
 pub mod node;
 pub mod params;
 pub mod plant;
+pub mod px4_ackermann;
 pub mod px4_law;
 pub mod runtime;
 pub mod stock;

@@ -117,6 +117,11 @@ struct Args {
     /// vehicle's clock and, with BACK, back to GUIDED / OFFBOARD (FORMATION) at BACK.
     #[arg(long, value_name = "AT[:BACK]")]
     takeover: Option<Takeover>,
+    /// A stock profile: its arming checks pass this many seconds after boot (default: as its
+    /// firmware was measured, 41.1 s for ardupilot-rover, whose boot stages come no later
+    /// than this; 0: at once). Refused arming answers FAILED with the firmware's reason.
+    #[arg(long, value_name = "S")]
+    armable_after: Option<f64>,
 }
 
 fn parse_autopilot(s: &str) -> Result<Autopilot, String> {
@@ -124,6 +129,16 @@ fn parse_autopilot(s: &str) -> Result<Autopilot, String> {
 }
 
 impl Args {
+    /// `--armable-after`, checked.
+    fn armable_after(&self) -> anyhow::Result<Option<f64>> {
+        match self.armable_after {
+            Some(a) if !(a.is_finite() && (0.0..=3600.0).contains(&a)) => {
+                bail!("--armable-after must be a number of seconds in [0, 3600], got {a}")
+            }
+            a => Ok(a),
+        }
+    }
+
     /// The fault flags.
     fn faults(&self) -> Faults {
         Faults {
@@ -410,6 +425,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
         operators: args.operators.clone(),
         autopilot,
         faults: args.faults(),
+        armable_after: args.armable_after()?,
     };
     let mut transport = Transport::open(&args.connect)
         .await

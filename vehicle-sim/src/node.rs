@@ -75,6 +75,9 @@ pub struct NodeConfig {
     pub autopilot: Autopilot,
     /// Fault flags for tests (`--refuse`, `--ack-only`, `--takeover`).
     pub faults: Faults,
+    /// A stock profile: its firmware's arming checks pass this long after boot [s] (None:
+    /// as that firmware was measured, [`crate::stock::StockBoot`]; 0: at once).
+    pub armable_after: Option<f64>,
 }
 
 /// Default of [`NodeConfig::clock_skew`] [s].
@@ -96,6 +99,7 @@ impl Default for NodeConfig {
             home: Home::SITL,
             autopilot: Autopilot::Formation,
             faults: Faults::default(),
+            armable_after: None,
         }
     }
 }
@@ -169,6 +173,8 @@ pub struct VehicleNode {
     takeover_stage: u8,
     /// A stock profile's mode and arming last reported in its heartbeat.
     stock_reported: (u32, bool),
+    /// Where it booted (its reported position then): PX4's home, where RTL drives to.
+    boot_point: [f64; 2],
 }
 
 impl VehicleNode {
@@ -182,7 +188,17 @@ impl VehicleNode {
             Verifier::new(k, false)
                 .with_replay_window(std::time::Duration::from_secs_f64(MAX_EARLY))
         });
-        let mut stock = StockProfile::new(cfg.autopilot, cfg.runtime.step);
+        // Autostart: a vehicle already up (its boot is not waited for).
+        let armable = if cfg.autostart {
+            Some(0.0)
+        } else {
+            cfg.armable_after
+        };
+        let mut stock = StockProfile::with_boot(
+            cfg.autopilot,
+            cfg.runtime.step,
+            crate::stock::StockBoot::armable_after(cfg.autopilot, armable),
+        );
         let mut vehicle = vehicle.clone();
         if stock.is_some() {
             // A stock firmware drives with its own law.
@@ -192,6 +208,20 @@ impl VehicleNode {
             };
         }
         let mut runtime = VehicleRuntime::new(&vehicle, cfg.runtime);
+        if cfg.autopilot == Autopilot::Px4 {
+            // PX4's Ackermann rover law on the SIH rover (airframe 10045), the firmware it
+            // imitates.
+            let controller = runtime.vehicle_mut().controller_mut();
+            let nominal = controller.feedback.params;
+            controller.px4_ackermann = Some(crate::px4_ackermann::Px4AckermannLaw::new(nominal));
+        }
+        if cfg.autopilot == Autopilot::ArdupilotRover {
+            // With the parameters of the SITL rover whose firmware it imitates.
+            let law = &mut runtime.vehicle_mut().controller_mut().stock;
+            let pos_p = law.params.pos_p;
+            law.params = crate::stock_law::StockRoverParams::sitl_skid();
+            law.params.pos_p = pos_p;
+        }
         if !cfg.autostart {
             runtime.set_armed(false);
             runtime.set_flight_mode(FlightMode::Hold);
@@ -199,6 +229,10 @@ impl VehicleNode {
             let follow = st.follow_mode();
             st.force_mode(follow);
         }
+        let boot_point = {
+            let z = runtime.vehicle().zeta();
+            [z[0], z[1]]
+        };
         let mut inbox = VehicleInbox::new(cfg.system_id, cfg.gcs_system_id, verifier)
             .with_operators(&cfg.operators);
         inbox.stock = stock.is_some();
@@ -226,6 +260,7 @@ impl VehicleNode {
             stock_reported: stock
                 .as_ref()
                 .map_or((0, false), |s| (s.custom_mode(), !cfg.autostart)),
+            boot_point,
             stock,
             faults: cfg.faults.clone(),
             takeover_stage: 0,
@@ -248,13 +283,29 @@ impl VehicleNode {
     /// holds otherwise; a new mode starts without a target.
     fn apply_stock_mode(&mut self) {
         let Some(st) = &self.stock else { return };
-        let mode = if st.following() {
+        let (following, returning) = (st.following(), st.returning());
+        let mode = if following || returning {
             FlightMode::Formation
         } else {
             FlightMode::Hold
         };
         self.runtime.set_flight_mode(mode);
         self.runtime.clear_stock_target();
+        // PX4's Auto modes (Hold, Return) leave their acceptance radius to Offboard.
+        self.runtime.controller_mut().set_px4_auto(!following);
+        if returning {
+            // RTL: to where it booted, the target held there.
+            let now = self.runtime.time();
+            self.runtime.on_stock_target(
+                now,
+                crate::stock::StockTarget {
+                    position: Some(self.boot_point),
+                    velocity: None,
+                    drive: None,
+                    timeout: None,
+                },
+            );
+        }
     }
 
     /// The pilot of `--takeover`: MANUAL (our own profile: HOLD) at its time, back to GUIDED /
@@ -377,6 +428,11 @@ impl VehicleNode {
         };
         let mut replies = Vec::new();
         let operator = (frame.sysid() != self.gcs_system_id).then_some(frame.sysid());
+        if frame.msgid() == 0 && operator.is_none() {
+            if let Some(st) = &mut self.stock {
+                st.gcs_heartbeat(now);
+            }
+        }
         match command {
             Command::Setpoint(sp) => match self.validity.due(now, sp.time_of_validity_ms) {
                 Due::Future => self.inbox.drops.future += 1,
@@ -460,6 +516,27 @@ impl VehicleNode {
                     st.request_data_stream(stream, rate_hz, start);
                 }
             }
+            Command::Param(_, ref request)
+                if self.stock.as_mut().is_some_and(|st| match request {
+                    crate::params::ParamRequest::Read { name, .. } => {
+                        st.param(name, None).is_some()
+                    }
+                    crate::params::ParamRequest::Set { name, .. } => st.param(name, None).is_some(),
+                    crate::params::ParamRequest::List => false,
+                }) =>
+            {
+                let st = self.stock.as_mut().expect("checked");
+                let reply = match request {
+                    crate::params::ParamRequest::Read { name, .. } => st.param(name, None),
+                    crate::params::ParamRequest::Set { name, value, .. } => {
+                        st.param(name, Some(*value))
+                    }
+                    crate::params::ParamRequest::List => None,
+                };
+                if let Some(m) = reply {
+                    replies.push(self.framer.frame(&m, unix_micros));
+                }
+            }
             Command::Param(from, request) => {
                 for m in self
                     .params
@@ -535,6 +612,11 @@ impl VehicleNode {
                     self.apply_stock_mode();
                 }
                 Some(result)
+            }
+            (None, Some(st), Some(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM))
+                if request.params[0] == 1.0 && !self.runtime.armed() =>
+            {
+                st.arm_refusal(now)
             }
             (None, Some(st), Some(c)) => st.command(c, request.params),
             _ => None,
@@ -692,14 +774,25 @@ impl VehicleNode {
     /// the step.
     fn step_stock(&mut self, unix_micros: u64, out: &mut Vec<Vec<u8>>) {
         let t = self.runtime.time();
-        let kinematics = self.kinematics();
+        let offset = self.stock.as_ref().map_or(0.0, StockProfile::yaw_offset);
+        let kinematics = self.kinematics().estimated(offset);
         let armed = self.runtime.armed();
         let st = self.stock.as_mut().expect("a stock profile");
+        st.set_armed(armed);
         if st.poll(t).is_some() {
             self.apply_stock_mode();
         }
         let st = self.stock.as_mut().expect("a stock profile");
+        let z = self.runtime.vehicle().zeta();
+        let from_home = (z[0] - self.boot_point[0]).hypot(z[1] - self.boot_point[1]);
+        if st.take_disarm() | st.rtl_landed(t, from_home) {
+            self.runtime.set_armed(false);
+            self.apply_stock_mode();
+        }
+        let armed = self.runtime.armed();
+        let st = self.stock.as_mut().expect("a stock profile");
         let (due, heartbeat_requested) = st.due(t);
+        let (no_fix, prearm_ok) = (st.no_fix(t), st.prearm_healthy(t));
         let state = (st.custom_mode(), armed);
         if heartbeat_requested || t >= self.next_heartbeat || state != self.stock_reported {
             if t >= self.next_heartbeat {
@@ -714,7 +807,15 @@ impl VehicleNode {
         }
         let wants = |m: StockMessage| due.contains(&m);
         if wants(StockMessage::LocalPositionNed) || wants(StockMessage::Attitude) {
-            let tel = self.runtime.sample().encode();
+            let mut sample = self.runtime.sample();
+            let k = Kinematics {
+                velocity: sample.velocity,
+                heading: sample.heading,
+                ..Kinematics::default()
+            }
+            .estimated(offset);
+            (sample.velocity, sample.heading) = (k.velocity, k.heading);
+            let tel = sample.encode();
             let mut it = tel.into_iter();
             let (lpn, att) = (it.next(), it.next());
             if let (true, Some(m)) = (wants(StockMessage::LocalPositionNed), lpn) {
@@ -727,11 +828,27 @@ impl VehicleNode {
         for m in &due {
             let msg = match m {
                 StockMessage::GlobalPositionInt => {
-                    rover::global_position_int(&self.home, &kinematics)
+                    let mut m = rover::global_position_int(&self.home, &kinematics);
+                    if let (true, MavMessage::GLOBAL_POSITION_INT(d)) = (no_fix, &mut m) {
+                        // No GPS fix yet: ArduPilot sends zeros.
+                        d.lat = 0;
+                        d.lon = 0;
+                    }
+                    m
                 }
                 StockMessage::GpsRawInt => rover::gps_raw_int(&self.home, &kinematics),
                 StockMessage::VfrHud => rover::vfr_hud(&self.home, &kinematics),
-                StockMessage::SysStatus => rover::sys_status(),
+                StockMessage::SysStatus => {
+                    let mut m = rover::sys_status();
+                    if let MavMessage::SYS_STATUS(d) = &mut m {
+                        use proto::dialect::MavSysStatusSensor as S;
+                        let bit = S::MAV_SYS_STATUS_PREARM_CHECK;
+                        d.onboard_control_sensors_present |= bit;
+                        d.onboard_control_sensors_enabled |= bit;
+                        d.onboard_control_sensors_health.set(bit, prearm_ok);
+                    }
+                    m
+                }
                 _ => continue,
             };
             out.push(self.framer.frame(&msg, unix_micros));

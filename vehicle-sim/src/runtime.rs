@@ -210,6 +210,11 @@ impl VehicleRuntime {
         &self.vehicle
     }
 
+    /// The robot, to set its controller up.
+    pub fn vehicle_mut(&mut self) -> &mut Vehicle {
+        &mut self.vehicle
+    }
+
     /// Takes a setpoint received at local time `now`, unless it is older than the newest one
     /// already used (by time of validity).
     pub fn on_setpoint(&mut self, now: f64, setpoint: TargetSetpoint) -> SetpointOutcome {
@@ -289,6 +294,29 @@ impl VehicleRuntime {
             self.target = Vector4::new(z[0], z[1], 0.0, 0.0);
             self.vehicle.brake();
             self.omega_count += 1;
+            self.steps += 1;
+            self.t = self.steps as f64 * self.cfg.step;
+            self.remember();
+            return;
+        }
+        // A stock Rover's signed-speed target drives the law directly (no position target).
+        let drive = match (self.flight_mode, self.stock_target) {
+            (FlightMode::Formation, Some((st, at)))
+                if !st.timeout.is_some_and(|limit| t - at > limit) =>
+            {
+                st.drive
+            }
+            _ => None,
+        };
+        if let Some((speed, turn)) = drive {
+            self.mode = VehicleMode::Tracking;
+            let z = self.vehicle.zeta();
+            self.hold_point = Vector2::new(z[0], z[1]);
+            self.target = Vector4::new(z[0], z[1], z[2], z[3]);
+            let out = self.vehicle.control_drive(speed, turn, self.cfg.step);
+            self.omega_sum += out.omega;
+            self.omega_count += 1;
+            self.vehicle.advance(t, self.cfg.step);
             self.steps += 1;
             self.t = self.steps as f64 * self.cfg.step;
             self.remember();

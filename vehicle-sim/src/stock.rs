@@ -9,11 +9,11 @@
 //! | | ardupilot-rover | px4 |
 //! | --- | --- | --- |
 //! | HEARTBEAT | autopilot ARDUPILOTMEGA, type GROUND_ROVER, custom_mode the Rover mode | autopilot PX4, type GROUND_ROVER, custom_mode main mode << 16, sub mode << 24 |
-//! | boots | disarmed in HOLD (4) | disarmed in AUTO.LOITER (HOLD) |
-//! | DO_SET_MODE | param2 = MANUAL 0, HOLD 4, GUIDED 15: ACCEPTED; other numbers DENIED | param2 main, param3 sub: MANUAL, AUTO.LOITER, OFFBOARD; OFFBOARD TEMPORARILY_REJECTED unless setpoints came at > 2 Hz for >= 1 s |
-//! | SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT | only in GUIDED; acceleration not ignored: refused, STATUSTEXT; position given: drive to it (velocity ignored); else velocity: heading and speed, stopped after 3 s without a new one | kept in any mode (the Offboard pre-stream), used in OFFBOARD: position, velocity, both; acceleration taken but not used by the law |
+//! | boots | disarmed, INITIALISING (16) for 1.4 s, then MANUAL (0); no position until 8.9 s; arming FAILED (reason in a STATUSTEXT) until 41.1 s ([`StockBoot`], `--armable-after`) | disarmed in AUTO.LOITER (HOLD) |
+//! | DO_SET_MODE | param2 = MANUAL 0, HOLD 4, GUIDED 15: ACCEPTED (replaced by MANUAL when the boot ends); other numbers DENIED | param2 main, param3 sub: MANUAL, AUTO.LOITER, OFFBOARD; OFFBOARD TEMPORARILY_REJECTED unless setpoints came at > 2 Hz for >= 1 s |
+//! | SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT | only in GUIDED; acceleration not ignored: refused, STATUSTEXT; position given: drive to it (velocity ignored); else velocity alone: heading and speed; velocity with yaw rate: turn rate and signed speed (vx's sign); with yaw: heading and signed speed; stopped after 3 s without a new one | kept in any mode (the Offboard pre-stream), used in OFFBOARD: position, velocity, both; acceleration taken but not used by the law |
 //! | setpoints stop | GUIDED velocity target stale 3 s: stops, stays in GUIDED | OFFBOARD without setpoints for COM_OF_LOSS_T = 1 s: HOLD |
-//! | streams | LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, GPS_RAW_INT, VFR_HUD, SYS_STATUS at 4 Hz; SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_DATA_STREAM | the same |
+//! | streams | LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, GPS_RAW_INT, VFR_HUD, SYS_STATUS at 1 Hz; SET_MESSAGE_INTERVAL (an interval under 25 ms DENIED "too fast"), REQUEST_MESSAGE, REQUEST_DATA_STREAM | at 4 Hz; the same requests |
 //!
 //! No DEBUG_VECT, no POSITION_TARGET_LOCAL_NED of ours, no time of validity: a target applies
 //! on arrival, as both firmwares take it.
@@ -26,11 +26,13 @@
 #![allow(deprecated)] // REQUEST_DATA_STREAM: older ArduPilot ground stations still send it
 
 use crate::controller::Target;
+use crate::stock_law::DriveTurn;
 use nalgebra::Vector4;
 use proto::autopilot::{ardupilot_rover as apr, px4, Autopilot};
 use proto::dialect::{
-    MavAutopilot, MavCmd, MavDataStream, MavFrame, MavModeFlag, MavResult, MavSeverity, MavState,
-    MavType, PositionTargetTypemask, HEARTBEAT_DATA, STATUSTEXT_DATA,
+    MavAutopilot, MavCmd, MavDataStream, MavFrame, MavModeFlag, MavParamType, MavResult,
+    MavSeverity, MavState, MavType, PositionTargetTypemask, HEARTBEAT_DATA, PARAM_VALUE_DATA,
+    STATUSTEXT_DATA,
 };
 use proto::rover::Home;
 use proto::MavMessage;
@@ -100,8 +102,146 @@ pub struct Faults {
     pub takeover: Option<Takeover>,
 }
 
+/// How a stock firmware comes up after a cold boot, on its own clock [s] from its boot (its
+/// first heartbeat). ArduPilot Rover's SITL (`rover-skid`, these machines, docs/rovers.md):
+/// INITIALISING for 1.4 s, then its `INITIAL_MODE` (MANUAL); GLOBAL_POSITION_INT at latitude and
+/// longitude 0 until its GPS has a fix at 8.9 s; SYS_STATUS's pre-arm bit healthy from 23.2 s;
+/// arming refused (`MAV_RESULT_FAILED` with the reason in a STATUSTEXT) until its EKF3 is the
+/// active AHRS at 41.1 s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StockBoot {
+    /// The heartbeat says INITIALISING until then, then the initial mode (ArduPilot).
+    pub initialised: f64,
+    /// No position (latitude and longitude 0) until then.
+    pub fix: f64,
+    /// SYS_STATUS's pre-arm bit healthy from then.
+    pub prearm_healthy: f64,
+    /// Arming is refused until then.
+    pub armable: f64,
+}
+
+impl StockBoot {
+    /// ArduPilot Rover's SITL, measured.
+    pub const ARDUPILOT: StockBoot = StockBoot {
+        initialised: 1.4,
+        fix: 8.9,
+        prearm_healthy: 23.2,
+        armable: 41.1,
+    };
+
+    /// Ready at once (the profile as before: tests that do not wait for a boot).
+    pub const AT_ONCE: StockBoot = StockBoot {
+        initialised: 0.0,
+        fix: 0.0,
+        prearm_healthy: 0.0,
+        armable: 0.0,
+    };
+
+    /// The measured boot of `autopilot`'s firmware with arming possible from `armable` [s]
+    /// instead, the earlier stages no later than that.
+    pub fn armable_after(autopilot: Autopilot, armable: Option<f64>) -> StockBoot {
+        let base = match autopilot {
+            Autopilot::ArdupilotRover => Self::ARDUPILOT,
+            _ => Self::AT_ONCE,
+        };
+        match armable {
+            None => base,
+            Some(a) => {
+                let a = if a.is_finite() { a.max(0.0) } else { 0.0 };
+                StockBoot {
+                    initialised: base.initialised.min(a),
+                    fix: base.fix.min(a),
+                    prearm_healthy: base.prearm_healthy.min(a),
+                    armable: a,
+                }
+            }
+        }
+    }
+}
+
+/// ArduPilot's scheduler loop on Rover (`SCHED_LOOP_RATE` 50 Hz): a SET_MESSAGE_INTERVAL whose
+/// interval in whole milliseconds is below 0.8 of the loop period (under 25 ms) is DENIED,
+/// "too fast" (`GCS_MAVLINK::set_message_interval`, `cap_message_interval`).
+pub const ARDUPILOT_LOOP_PERIOD_US: u32 = 20_000;
+
+/// How far clockwise of its direction of motion ArduPilot Rover's SITL (`rover-skid`) reports
+/// its heading once its EKF3 is active [rad]: ATTITUDE's yaw, GLOBAL_POSITION_INT's `hdg` and
+/// its velocity alike. Measured on the 10 m circle of `configs/rover-circle.toml` against the
+/// chords of its own reported positions over 1 s: 0.0245-0.0249 rad on two rovers in two
+/// runs, steady over 40 s (5 s means 0.021-0.028), the same on both.
+pub const ARDUPILOT_YAW_OFFSET: f64 = 0.025;
+
+/// Default interval of ArduPilot Rover SITL's streams on SERIAL0 [s]: 1 Hz (GLOBAL_POSITION_INT
+/// and ATTITUDE measured).
+pub const ARDUPILOT_STREAM_PERIOD: f64 = 1.0;
+
+/// ArduPilot Rover's failsafe parameters for a lost ground station, with their defaults
+/// (`Rover/Parameters.cpp`): `FS_GCS_ENABLE` 0 (off), `FS_GCS_TIMEOUT` 5 s without the ground
+/// station's heartbeat, `FS_TIMEOUT` 1.5 s more before the action, `FS_ACTION` 2 (Hold).
+pub const ARDUPILOT_FAILSAFE_PARAMS: [(&str, f64, MavParamType); 4] = [
+    ("FS_GCS_ENABLE", 0.0, MavParamType::MAV_PARAM_TYPE_INT8),
+    ("FS_GCS_TIMEOUT", 5.0, MavParamType::MAV_PARAM_TYPE_REAL32),
+    ("FS_TIMEOUT", 1.5, MavParamType::MAV_PARAM_TYPE_REAL32),
+    ("FS_ACTION", 2.0, MavParamType::MAV_PARAM_TYPE_INT8),
+];
+
 /// COM_OF_LOSS_T: PX4 leaves Offboard this long without setpoints [s] (default 1).
 pub const PX4_OFFBOARD_LOSS: f64 = 1.0;
+
+/// PX4's failsafe parameters for a lost Offboard link and data link, with their defaults
+/// (`commander_params.c`, `navigator_params.c`) and the types PX4 sends them as:
+/// `COM_OF_LOSS_T` 1 s, `COM_OBL_RC_ACT` 0 (Position mode, which without RC falls to
+/// `NAV_RCL_ACT`), `NAV_RCL_ACT` 2 (Return), `NAV_DLL_ACT` 0 (none), `COM_DL_LOSS_T` 10 s.
+/// Integers go bytewise (`MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE`): the float's bits
+/// are the integer's.
+pub const PX4_FAILSAFE_PARAMS: [(&str, f64, MavParamType); 5] = [
+    (
+        "COM_OF_LOSS_T",
+        PX4_OFFBOARD_LOSS,
+        MavParamType::MAV_PARAM_TYPE_REAL32,
+    ),
+    ("COM_OBL_RC_ACT", 0.0, MavParamType::MAV_PARAM_TYPE_INT32),
+    ("NAV_RCL_ACT", 2.0, MavParamType::MAV_PARAM_TYPE_INT32),
+    ("NAV_DLL_ACT", 0.0, MavParamType::MAV_PARAM_TYPE_INT32),
+    ("COM_DL_LOSS_T", 10.0, MavParamType::MAV_PARAM_TYPE_INT32),
+];
+
+/// What PX4 does when Offboard is lost, from `COM_OBL_RC_ACT` (and, for the actions that need
+/// an RC, which our profile never has, `NAV_RCL_ACT`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Px4LossAction {
+    /// AUTO.LOITER.
+    Hold,
+    /// AUTO.RTL: back to where it booted, then disarmed once there.
+    Return,
+    /// Disarmed at once (Terminate, Disarm).
+    Disarm,
+}
+
+impl Px4LossAction {
+    /// `COM_OBL_RC_ACT` (0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold,
+    /// 6 Terminate, 7 Disarm) with `NAV_RCL_ACT` (1 Hold, 2 Return, 3 Land, 5 Terminate,
+    /// 6 Disarm) for the first three, no RC being there. A rover's Land is a stop: Hold.
+    pub fn of(obl_rc_act: f64, nav_rcl_act: f64) -> Self {
+        let rc = |a: f64| match a as i64 {
+            2 => Px4LossAction::Return,
+            5 | 6 => Px4LossAction::Disarm,
+            _ => Px4LossAction::Hold,
+        };
+        match obl_rc_act as i64 {
+            0..=2 => rc(nav_rcl_act),
+            3 => Px4LossAction::Return,
+            6 | 7 => Px4LossAction::Disarm,
+            _ => Px4LossAction::Hold,
+        }
+    }
+}
+
+/// PX4's rover counts as landed in RTL within `NAV_ACC_RAD` of home [m] ...
+pub const PX4_RTL_ARRIVED: f64 = 0.5;
+/// ... for the land detector's hysteresis (0.5 s) and then `COM_DISARM_LAND` (2 s), when it
+/// disarms [s].
+pub const PX4_RTL_DISARM_AFTER: f64 = 2.5;
 /// PX4 needs setpoints for this long before it enters Offboard [s].
 pub const PX4_PRESTREAM: f64 = 1.0;
 /// ... at more than 2 Hz: no gap longer than this [s].
@@ -111,6 +251,19 @@ pub const ARDUPILOT_VELOCITY_TIMEOUT: f64 = 3.0;
 /// Default interval of every published stream [s]: 4 Hz.
 pub const DEFAULT_STREAM_PERIOD: f64 = 0.25;
 
+/// PX4 SITL's streams on its ground-station link from boot [s], in the order of the published
+/// streams (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, GPS_RAW_INT, VFR_HUD,
+/// SYS_STATUS): `px4-rc.mavlink` sets the first three to 50 Hz on top of the Normal mode's
+/// GPS_RAW_INT 5 Hz, VFR_HUD 4 Hz, SYS_STATUS 1 Hz (measured on the SIH rover: 49-50, 5, 4,
+/// 1 Hz).
+pub const PX4_STREAM_PERIODS: [f64; 6] = [0.02, 0.02, 0.02, 0.2, 0.25, 1.0];
+
+/// What SET_MESSAGE_INTERVAL 0 (default) gives on PX4: the Normal mode's own rate
+/// (`Mavlink::configure_streams_to_default`: LOCAL_POSITION_NED 1 Hz, ATTITUDE 15 Hz,
+/// GLOBAL_POSITION_INT 5 Hz, GPS_RAW_INT 5 Hz, VFR_HUD 4 Hz, SYS_STATUS 1 Hz; ATTITUDE measured
+/// at 14.4-14.8 Hz).
+pub const PX4_MODE_STREAM_PERIODS: [f64; 6] = [1.0, 1.0 / 15.0, 0.2, 0.2, 0.25, 1.0];
+
 /// What a stock target asks of the robot, in the local frame (x north, y east, about home).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StockTarget {
@@ -118,6 +271,9 @@ pub struct StockTarget {
     pub position: Option<[f64; 2]>,
     /// Velocity [m/s], if given.
     pub velocity: Option<[f64; 2]>,
+    /// ArduPilot GUIDED's signed-speed forms: a speed [m/s] (negative: backwards) with a turn
+    /// rate or a heading; when given, tracked instead of `position` and `velocity`.
+    pub drive: Option<(f64, DriveTurn)>,
     /// Stop (hold) once the target is this old [s].
     pub timeout: Option<f64>,
 }
@@ -157,6 +313,8 @@ pub struct StockCounters {
     pub offboard_lost: u64,
     /// Times a GUIDED velocity target went stale and the rover stopped.
     pub velocity_timeouts: u64,
+    /// Times PX4's Offboard loss disarmed it (`COM_OBL_RC_ACT` Disarm or Terminate).
+    pub loss_disarms: u64,
 }
 
 /// The published streams of a stock profile, by message id.
@@ -208,6 +366,31 @@ pub struct StockProfile {
     /// A GUIDED velocity target whose timeout was not yet reported: its arrival.
     velocity_target: Option<f64>,
     texts: Vec<MavMessage>,
+    /// The id of its last chunked STATUSTEXT.
+    text_id: u16,
+    /// ArduPilot: its failsafe parameters' values, in [`ARDUPILOT_FAILSAFE_PARAMS`]' order.
+    fs: [f64; 4],
+    /// PX4: its failsafe parameters' values, in [`PX4_FAILSAFE_PARAMS`]' order.
+    px4_fs: [f64; 5],
+    /// Armed (the node says so each step): failsafes act only then.
+    armed: bool,
+    /// PX4 in RTL within [`PX4_RTL_ARRIVED`] of home since then [s].
+    arrived_since: Option<f64>,
+    /// A failsafe disarmed it: the node disarms at its next step.
+    disarm_pending: bool,
+    /// PX4: the mode the ground station last chose (what it is back in once a failsafe is
+    /// over: disarmed after RTL, the heartbeat shows OFFBOARD again).
+    chosen: u32,
+    /// When the ground station's last heartbeat came, when its loss began, and whether the
+    /// failsafe acted.
+    last_gcs: Option<f64>,
+    fs_since: Option<f64>,
+    fs_triggered: bool,
+    /// How it comes up after boot.
+    boot: StockBoot,
+    /// Its boot is over (past INITIALISING) and its EKF is active (each reported once).
+    initialised: bool,
+    ekf_reported: bool,
     /// Counters.
     pub counters: StockCounters,
 }
@@ -219,25 +402,256 @@ impl StockProfile {
     /// The profile of `autopilot` on control step `step` [s], booted in HOLD; None for our
     /// own (`formation`).
     pub fn new(autopilot: Autopilot, step: f64) -> Option<Self> {
+        Self::with_boot(autopilot, step, StockBoot::armable_after(autopilot, None))
+    }
+
+    /// [`StockProfile::new`] that comes up as `boot` says.
+    pub fn with_boot(autopilot: Autopilot, step: f64, boot: StockBoot) -> Option<Self> {
         if autopilot == Autopilot::Formation {
             return None;
         }
-        let n = ((DEFAULT_STREAM_PERIOD / step).round() as u64).max(1);
+        let periods = match autopilot {
+            Autopilot::ArdupilotRover => [ARDUPILOT_STREAM_PERIOD; STREAMS.len()],
+            Autopilot::Px4 => PX4_STREAM_PERIODS,
+            _ => [DEFAULT_STREAM_PERIOD; STREAMS.len()],
+        };
+        let intervals = periods.map(|period| Some(((period / step).round() as u64).max(1)));
         let mut p = Self {
             autopilot,
             mode: 0,
             step,
-            intervals: [Some(n); STREAMS.len()],
+            intervals,
             requested: [false; STREAMS.len()],
             heartbeat_requested: false,
             run_start: None,
             last_target: None,
             velocity_target: None,
             texts: Vec::new(),
+            text_id: 0,
+            fs: ARDUPILOT_FAILSAFE_PARAMS.map(|(_, v, _)| v),
+            px4_fs: PX4_FAILSAFE_PARAMS.map(|(_, v, _)| v),
+            armed: false,
+            arrived_since: None,
+            disarm_pending: false,
+            chosen: 0,
+            last_gcs: None,
+            fs_since: None,
+            fs_triggered: false,
+            boot,
+            initialised: false,
+            ekf_reported: false,
             counters: StockCounters::default(),
         };
-        p.mode = p.hold_mode();
+        p.mode = match autopilot {
+            Autopilot::ArdupilotRover if boot.initialised > 0.0 => apr::INITIALISING,
+            Autopilot::ArdupilotRover => apr::MANUAL,
+            _ => p.hold_mode(),
+        };
+        p.initialised = p.mode != apr::INITIALISING || autopilot != Autopilot::ArdupilotRover;
+        p.chosen = p.mode;
         Some(p)
+    }
+
+    /// A HEARTBEAT from the ground station arrived at `now`.
+    pub fn gcs_heartbeat(&mut self, now: f64) {
+        self.last_gcs = Some(now);
+    }
+
+    /// PARAM_REQUEST_READ (`value` None) or PARAM_SET of one of its failsafe parameters
+    /// ([`ARDUPILOT_FAILSAFE_PARAMS`], [`PX4_FAILSAFE_PARAMS`]): the PARAM_VALUE that answers
+    /// it; None for any other name, which our own parameters then answer. PX4's integers
+    /// travel bytewise, both ways.
+    pub fn param(&mut self, name: &str, value: Option<f32>) -> Option<MavMessage> {
+        if self.autopilot == Autopilot::Px4 {
+            return self.px4_param(name, value);
+        }
+        if self.autopilot != Autopilot::ArdupilotRover {
+            return None;
+        }
+        let i = ARDUPILOT_FAILSAFE_PARAMS
+            .iter()
+            .position(|(n, _, _)| *n == name)?;
+        if let Some(v) = value.filter(|v| v.is_finite()) {
+            self.fs[i] = f64::from(v);
+        }
+        let (n, _, ty) = ARDUPILOT_FAILSAFE_PARAMS[i];
+        Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: self.fs[i] as f32,
+            param_count: ARDUPILOT_FAILSAFE_PARAMS.len() as u16,
+            param_index: i as u16,
+            param_id: n.into(),
+            param_type: ty,
+        }))
+    }
+
+    /// [`StockProfile::param`] of PX4.
+    fn px4_param(&mut self, name: &str, value: Option<f32>) -> Option<MavMessage> {
+        let i = PX4_FAILSAFE_PARAMS
+            .iter()
+            .position(|(n, _, _)| *n == name)?;
+        let (n, _, ty) = PX4_FAILSAFE_PARAMS[i];
+        let int = ty != MavParamType::MAV_PARAM_TYPE_REAL32;
+        if let Some(v) = value {
+            let v = if int {
+                f64::from(v.to_bits() as i32)
+            } else {
+                f64::from(v)
+            };
+            if v.is_finite() {
+                self.px4_fs[i] = v;
+            }
+        }
+        let x = self.px4_fs[i];
+        let param_value = if int {
+            f32::from_bits(x as i32 as u32)
+        } else {
+            x as f32
+        };
+        Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value,
+            param_count: PX4_FAILSAFE_PARAMS.len() as u16,
+            param_index: i as u16,
+            param_id: n.into(),
+            param_type: ty,
+        }))
+    }
+
+    /// A PX4 failsafe parameter's value, by name.
+    pub fn px4_value(&self, name: &str) -> Option<f64> {
+        let i = PX4_FAILSAFE_PARAMS
+            .iter()
+            .position(|(n, _, _)| *n == name)?;
+        Some(self.px4_fs[i])
+    }
+
+    /// What PX4 does when Offboard is lost, from its parameters.
+    pub fn px4_loss_action(&self) -> Px4LossAction {
+        Px4LossAction::of(self.px4_fs[1], self.px4_fs[2])
+    }
+
+    /// The node's word on arming, each step.
+    pub fn set_armed(&mut self, armed: bool) {
+        if !armed {
+            self.arrived_since = None;
+        }
+        self.armed = armed;
+    }
+
+    /// RTL's custom_mode (PX4: AUTO.RTL).
+    pub fn rtl_mode(&self) -> u32 {
+        px4::custom_mode(px4::MAIN_AUTO, px4::SUB_AUTO_RTL)
+    }
+
+    /// True in PX4's AUTO.RTL.
+    pub fn returning(&self) -> bool {
+        self.autopilot == Autopilot::Px4 && self.mode == self.rtl_mode()
+    }
+
+    /// PX4 in RTL at `now`, `distance` [m] from home: true when it is to disarm (landed there
+    /// for [`PX4_RTL_DISARM_AFTER`]); its mode is then the one last chosen again.
+    pub fn rtl_landed(&mut self, now: f64, distance: f64) -> bool {
+        if !(self.returning() && self.armed) {
+            self.arrived_since = None;
+            return false;
+        }
+        if distance.is_nan() || distance >= PX4_RTL_ARRIVED {
+            self.arrived_since = None;
+            return false;
+        }
+        let since = *self.arrived_since.get_or_insert(now);
+        if now - since < PX4_RTL_DISARM_AFTER {
+            return false;
+        }
+        self.arrived_since = None;
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Landing detected");
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarmed by landing");
+        let chosen = self.chosen;
+        self.force_mode(chosen);
+        true
+    }
+
+    /// True once after a failsafe disarmed it.
+    pub fn take_disarm(&mut self) -> bool {
+        std::mem::take(&mut self.disarm_pending)
+    }
+
+    /// ArduPilot's GCS failsafe at `now` (`Rover::gcs_failsafe_check`, `failsafe_trigger`):
+    /// enabled and the ground station heard once, its heartbeats missing for
+    /// `FS_GCS_TIMEOUT` and that for `FS_TIMEOUT` more: `FS_ACTION` (here Hold for any action
+    /// but none) and the STATUSTEXT "Radio Failsafe", as the SITL says: the action is taken by
+    /// whichever check first calls `failsafe_trigger` once `FS_TIMEOUT` passed, and that is
+    /// the 50 Hz radio check (`read_radio`), which names itself, before the 10 Hz GCS check; a
+    /// heartbeat again: "GCS Failsafe Cleared".
+    fn gcs_failsafe(&mut self, now: f64) -> Option<ModeChange> {
+        let [enable, gcs_timeout, fs_timeout, action] = self.fs;
+        let last = self.last_gcs?;
+        if self.autopilot != Autopilot::ArdupilotRover || enable == 0.0 {
+            return None;
+        }
+        if now - last < gcs_timeout {
+            self.fs_since = None;
+            if std::mem::take(&mut self.fs_triggered) {
+                self.text(MavSeverity::MAV_SEVERITY_INFO, "GCS Failsafe Cleared");
+            }
+            return None;
+        }
+        let since = *self.fs_since.get_or_insert(now);
+        let hold = self.hold_mode();
+        if self.fs_triggered || now - since <= fs_timeout || self.mode == hold {
+            return None;
+        }
+        self.fs_triggered = true;
+        self.text(MavSeverity::MAV_SEVERITY_WARNING, "Radio Failsafe");
+        if action == 0.0 {
+            return None;
+        }
+        self.force_mode(hold);
+        Some(hold)
+    }
+
+    /// How it comes up after boot.
+    pub fn boot(&self) -> StockBoot {
+        self.boot
+    }
+
+    /// How far clockwise of its true heading its estimator reports its heading and its
+    /// velocity [rad]: [`ARDUPILOT_YAW_OFFSET`] on ArduPilot, none on PX4.
+    pub fn yaw_offset(&self) -> f64 {
+        match self.autopilot {
+            Autopilot::ArdupilotRover => ARDUPILOT_YAW_OFFSET,
+            _ => 0.0,
+        }
+    }
+
+    /// True while it has no position yet (its GPS has no fix: GLOBAL_POSITION_INT at 0, 0).
+    pub fn no_fix(&self, now: f64) -> bool {
+        now < self.boot.fix
+    }
+
+    /// Whether SYS_STATUS says its pre-arm checks pass at `now`.
+    pub fn prearm_healthy(&self, now: f64) -> bool {
+        now >= self.boot.prearm_healthy
+    }
+
+    /// An arming request at `now`: FAILED while its checks fail (before [`StockBoot::armable`]),
+    /// with the firmware's reason as a STATUSTEXT; None once arming may go ahead.
+    pub fn arm_refusal(&mut self, now: f64) -> Option<MavResult> {
+        if now >= self.boot.armable {
+            return None;
+        }
+        let why = match self.autopilot {
+            Autopilot::ArdupilotRover if now < self.boot.initialised => {
+                "Arm: System not initialised"
+            }
+            Autopilot::ArdupilotRover if now < self.boot.fix => "Arm: AHRS: waiting for home",
+            Autopilot::ArdupilotRover => "Arm: AHRS: not using configured AHRS type",
+            _ => "Arming denied: Resolve system health failures first",
+        };
+        self.text(MavSeverity::MAV_SEVERITY_CRITICAL, why);
+        Some(match self.autopilot {
+            Autopilot::Px4 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+            _ => MavResult::MAV_RESULT_FAILED,
+        })
     }
 
     /// Its autopilot.
@@ -325,7 +739,9 @@ impl StockProfile {
                 match (main, sub) {
                     (px4::MAIN_MANUAL, _) => px4::custom_mode(main, 0),
                     (px4::MAIN_OFFBOARD, _) => px4::custom_mode(main, 0),
-                    (px4::MAIN_AUTO, px4::SUB_AUTO_LOITER) => px4::custom_mode(main, sub),
+                    (px4::MAIN_AUTO, px4::SUB_AUTO_LOITER | px4::SUB_AUTO_RTL) => {
+                        px4::custom_mode(main, sub)
+                    }
                     _ => return MavResult::MAV_RESULT_DENIED,
                 }
             }
@@ -347,6 +763,7 @@ impl StockProfile {
             return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
         }
         self.force_mode(mode);
+        self.chosen = mode;
         MavResult::MAV_RESULT_ACCEPTED
     }
 
@@ -360,13 +777,35 @@ impl StockProfile {
         }
     }
 
+    /// Queues a STATUSTEXT: one message for up to 50 bytes; a longer text in 50-byte chunks
+    /// sharing a non-zero id, numbered by `chunk_seq`, the last one shorter than the field (a
+    /// NUL ends it), as ArduPilot sends them.
     fn text(&mut self, severity: MavSeverity, text: &str) {
-        self.texts.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-            severity,
-            text: text.into(),
-            id: 0,
-            chunk_seq: 0,
-        }));
+        let bytes = text.as_bytes();
+        if bytes.len() <= 50 {
+            self.texts.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: text.into(),
+                id: 0,
+                chunk_seq: 0,
+            }));
+            return;
+        }
+        self.text_id = self.text_id.wrapping_add(1).max(1);
+        let mut chunks: Vec<&[u8]> = bytes.chunks(50).collect();
+        if bytes.len().is_multiple_of(50) {
+            chunks.push(&[]);
+        }
+        for (seq, chunk) in chunks.into_iter().enumerate() {
+            let mut field = [0u8; 50];
+            field[..chunk.len()].copy_from_slice(chunk);
+            self.texts.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: field.into(),
+                id: self.text_id,
+                chunk_seq: seq as u8,
+            }));
+        }
     }
 
     /// STATUSTEXTs to send.
@@ -413,7 +852,8 @@ impl StockProfile {
             }
             self.last_target = Some(now);
         }
-        if self.autopilot == Autopilot::ArdupilotRover && !self.following() {
+        if (self.autopilot == Autopilot::ArdupilotRover && !self.following()) || self.returning() {
+            // PX4 in RTL drives home whatever it is sent.
             self.counters.ignored_targets += 1;
             return None;
         }
@@ -471,28 +911,66 @@ impl StockProfile {
         });
         let velocity = (!vel_ignore).then(|| rotate(vel));
         let finite = |v: Option<[f64; 2]>| v.is_none_or(|v| v.iter().all(|x| x.is_finite()));
-        if !(finite(position) && finite(velocity)) || (position.is_none() && velocity.is_none()) {
+        let turns = !mask.contains(
+            M::POSITION_TARGET_TYPEMASK_YAW_IGNORE | M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+        ) && self.autopilot == Autopilot::ArdupilotRover;
+        if !(finite(position) && finite(velocity))
+            || (position.is_none() && velocity.is_none() && !turns)
+        {
             self.counters.refused_targets += 1;
             return None;
         }
         self.counters.targets += 1;
         let target = match self.autopilot {
-            // Rover: a position is driven to alone (velocity ignored); a velocity becomes a
-            // heading and a speed that go stale after 3 s.
+            // Rover (`handle_set_position_target_local_ned`): a position is driven to alone
+            // (velocity ignored); a velocity alone becomes a heading and a speed; a velocity
+            // with a yaw rate a turn rate and a speed, with a yaw a heading and a speed, the
+            // speed the velocity's length signed by vx (backwards when negative), capped at
+            // WP_SPEED; each goes stale after 3 s.
             Autopilot::ArdupilotRover => match position {
                 Some(p) => {
                     self.velocity_target = None;
                     StockTarget {
                         position: Some(p),
                         velocity: None,
+                        drive: None,
                         timeout: None,
                     }
                 }
                 None => {
+                    let yaw_ignore = ignored(M::POSITION_TARGET_TYPEMASK_YAW_IGNORE);
+                    let rate_ignore = ignored(M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE);
+                    let (yaw, rate) = match msg {
+                        MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) => (d.yaw, d.yaw_rate),
+                        MavMessage::SET_POSITION_TARGET_GLOBAL_INT(d) => (d.yaw, d.yaw_rate),
+                        _ => (0.0, 0.0),
+                    };
+                    let turning = !(yaw_ignore && rate_ignore);
+                    let v = velocity.unwrap_or([0.0, 0.0]);
+                    let sign = if turning && v[0] < 0.0 { -1.0 } else { 1.0 };
+                    let speed = sign * v[0].hypot(v[1]);
+                    let yaw = if body {
+                        f64::from(yaw) + heading
+                    } else {
+                        f64::from(yaw)
+                    };
+                    let drive = match (yaw_ignore, rate_ignore) {
+                        (false, _) => Some((speed, DriveTurn::Heading(yaw))),
+                        (true, false) => Some((speed, DriveTurn::Rate(f64::from(rate)))),
+                        (true, true) => None,
+                    };
+                    if drive.is_some_and(|(sp, t)| {
+                        !sp.is_finite()
+                            || !matches!(t, DriveTurn::Rate(x) | DriveTurn::Heading(x) if x.is_finite())
+                    }) {
+                        self.counters.refused_targets += 1;
+                        return None;
+                    }
                     self.velocity_target = Some(now);
                     StockTarget {
                         position: None,
-                        velocity,
+                        velocity: drive.is_none().then_some(v),
+                        drive,
                         timeout: Some(ARDUPILOT_VELOCITY_TIMEOUT),
                     }
                 }
@@ -500,6 +978,7 @@ impl StockProfile {
             _ => StockTarget {
                 position,
                 velocity,
+                drive: None,
                 timeout: None,
             },
         };
@@ -509,6 +988,26 @@ impl StockProfile {
     /// What happens by itself at local time `now`: Offboard loss (PX4), the report of a
     /// stale velocity target (ArduPilot). Returns a mode the profile switched to.
     pub fn poll(&mut self, now: f64) -> Option<ModeChange> {
+        if self.autopilot == Autopilot::ArdupilotRover
+            && !self.ekf_reported
+            && now >= self.boot.armable
+        {
+            self.ekf_reported = true;
+            if self.boot.armable > 0.0 {
+                self.text(MavSeverity::MAV_SEVERITY_INFO, "AHRS: EKF3 active");
+            }
+        }
+        if !self.initialised && now >= self.boot.initialised {
+            // Booted: ArduPilot sets its INITIAL_MODE (MANUAL), whatever was asked meanwhile.
+            self.initialised = true;
+            self.text(MavSeverity::MAV_SEVERITY_INFO, "ArduPilot Ready");
+            let manual = self.manual_mode();
+            self.force_mode(manual);
+            return Some(manual);
+        }
+        if let Some(change) = self.gcs_failsafe(now) {
+            return Some(change);
+        }
         if let Some(at) = self.velocity_target {
             if now - at > ARDUPILOT_VELOCITY_TIMEOUT {
                 self.velocity_target = None;
@@ -519,17 +1018,25 @@ impl StockProfile {
                 );
             }
         }
-        if self.autopilot == Autopilot::Px4 && self.following() {
-            let lost = self.last_target.is_none_or(|t| now - t > PX4_OFFBOARD_LOSS);
+        if self.autopilot == Autopilot::Px4 && self.following() && self.armed {
+            let limit = self.px4_fs[0];
+            let lost = self.last_target.is_none_or(|t| now - t > limit);
             if lost {
                 self.counters.offboard_lost += 1;
-                self.text(
-                    MavSeverity::MAV_SEVERITY_CRITICAL,
-                    "Failsafe: Offboard lost, Hold",
-                );
-                let hold = self.hold_mode();
-                self.force_mode(hold);
-                return Some(hold);
+                let action = self.px4_loss_action();
+                let (text, mut mode) = match action {
+                    Px4LossAction::Hold => ("Failsafe: Offboard lost, Hold", self.hold_mode()),
+                    Px4LossAction::Return => ("Failsafe: Offboard lost, Return", self.rtl_mode()),
+                    Px4LossAction::Disarm => ("Failsafe: Offboard lost, Disarm", self.mode),
+                };
+                self.text(MavSeverity::MAV_SEVERITY_CRITICAL, text);
+                if action == Px4LossAction::Disarm {
+                    self.counters.loss_disarms += 1;
+                    self.disarm_pending = true;
+                    mode = self.hold_mode();
+                }
+                self.force_mode(mode);
+                return Some(mode);
             }
         }
         None
@@ -560,8 +1067,20 @@ impl StockProfile {
         ((seconds / self.step).round() as u64).clamp(1, (60.0 / self.step) as u64)
     }
 
-    /// SET_MESSAGE_INTERVAL and REQUEST_MESSAGE; None for any other command.
+    /// SET_MESSAGE_INTERVAL and REQUEST_MESSAGE; None for any other command. What ArduPilot
+    /// refuses with DENIED, PX4 answers FAILED (measured: an unknown message, HEARTBEAT, a
+    /// response target in param7).
     pub fn command(&mut self, command: MavCmd, params: [f32; 7]) -> Option<MavResult> {
+        let result = self.stream_command(command, params);
+        match (self.autopilot, result) {
+            (Autopilot::Px4, Some(MavResult::MAV_RESULT_DENIED)) => {
+                Some(MavResult::MAV_RESULT_FAILED)
+            }
+            _ => result,
+        }
+    }
+
+    fn stream_command(&mut self, command: MavCmd, params: [f32; 7]) -> Option<MavResult> {
         let id = |v: f32| (v.is_finite() && v >= 0.0 && v.fract() == 0.0).then_some(v as u32);
         match command {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
@@ -569,6 +1088,9 @@ impl StockProfile {
                     return Some(MavResult::MAV_RESULT_DENIED);
                 };
                 let us = params[1];
+                if msg == 0 && self.autopilot == Autopilot::Px4 {
+                    return Some(MavResult::MAV_RESULT_DENIED);
+                }
                 if msg == 0 {
                     return Some(if us == 0.0 || us == 1e6 {
                         MavResult::MAV_RESULT_ACCEPTED
@@ -579,10 +1101,32 @@ impl StockProfile {
                 let Some(i) = STREAMS.iter().position(|s| *s == msg) else {
                     return Some(MavResult::MAV_RESULT_DENIED);
                 };
+                if self.autopilot == Autopilot::Px4 && params[6] != 0.0 {
+                    // PX4 takes no response target (param7).
+                    return Some(MavResult::MAV_RESULT_DENIED);
+                }
+                if self.autopilot == Autopilot::ArdupilotRover && us > 0.0 && us.is_finite() {
+                    // Whole milliseconds (at least 1), against 0.8 of the loop period.
+                    let ms = ((us as f64 / 1000.0).floor() as u32).max(1);
+                    if ms.saturating_mul(800) < ARDUPILOT_LOOP_PERIOD_US {
+                        self.text(
+                            MavSeverity::MAV_SEVERITY_INFO,
+                            &format!(
+                                "Requested rate for message ID {msg} too fast. Increase SCHED_LOOP_RATE"
+                            ),
+                        );
+                        return Some(MavResult::MAV_RESULT_DENIED);
+                    }
+                }
+                let default_period = match self.autopilot {
+                    Autopilot::ArdupilotRover => ARDUPILOT_STREAM_PERIOD,
+                    Autopilot::Px4 => PX4_MODE_STREAM_PERIODS[i],
+                    _ => DEFAULT_STREAM_PERIOD,
+                };
                 self.intervals[i] = if us == -1.0 {
                     None
                 } else if us == 0.0 {
-                    Some(self.steps(DEFAULT_STREAM_PERIOD))
+                    Some(self.steps(default_period))
                 } else if us.is_finite() && us > 0.0 {
                     Some(self.steps(us as f64 * 1e-6))
                 } else {
@@ -612,8 +1156,12 @@ impl StockProfile {
 
     /// REQUEST_DATA_STREAM, as ArduPilot groups its streams: ALL, EXTENDED_STATUS
     /// (SYS_STATUS, GPS_RAW_INT), POSITION (GLOBAL_POSITION_INT, LOCAL_POSITION_NED), EXTRA1
-    /// (ATTITUDE), EXTRA2 (VFR_HUD); rate [Hz], 0 or stop: off.
+    /// (ATTITUDE), EXTRA2 (VFR_HUD); rate [Hz], 0 or stop: off. PX4 ignores it (measured: no
+    /// rate changed).
     pub fn request_data_stream(&mut self, stream: MavDataStream, rate_hz: u16, start: bool) {
+        if self.autopilot == Autopilot::Px4 {
+            return;
+        }
         let ids: &[u32] = match stream {
             MavDataStream::MAV_DATA_STREAM_ALL => &STREAMS,
             MavDataStream::MAV_DATA_STREAM_EXTENDED_STATUS => &[1, 24],

@@ -32,7 +32,8 @@
 //!
 //! Simplified: the controllers' input filters (`_FILT`, 10 Hz) and slew limiters are left out;
 //! the law runs at every control step (1 kHz) where the firmware runs at its loop rate
-//! (400 Hz by default); no pivot turns, no reversing, no speed nudge.
+//! (400 Hz by default); no pivot turns, no speed nudge. Backwards only in GUIDED's signed-speed
+//! forms ([`StockRoverLaw::step_drive`]): the follow form drives forward.
 
 use crate::controller::{NominalParams, Target};
 use crate::plant::{Input, State};
@@ -76,6 +77,11 @@ pub struct StockRoverParams {
     pub rate_i: f64,
     /// `ATC_STR_RAT_IMAX` [steering]: 1.0 (default).
     pub rate_imax: f64,
+    /// The motor model's speed time constant [s] (ours, not a parameter of the firmware's):
+    /// [`MOTOR_TIME_CONSTANT`].
+    pub speed_lag: f64,
+    /// The motor model's turn-rate time constant [s] (ours): [`MOTOR_TIME_CONSTANT`].
+    pub rate_lag: f64,
 }
 
 impl Default for StockRoverParams {
@@ -97,6 +103,31 @@ impl Default for StockRoverParams {
             rate_p: 0.2,
             rate_i: 0.2,
             rate_imax: 1.0,
+            speed_lag: MOTOR_TIME_CONSTANT,
+            rate_lag: MOTOR_TIME_CONSTANT,
+        }
+    }
+}
+
+impl StockRoverParams {
+    /// ArduPilot Rover's SITL skid-steered rover as its own launcher sets it up
+    /// (`Tools/autotest/default_params/rover.parm` then `rover-skid.parm`), what
+    /// `vehicle-sim --autopilot ardupilot-rover` imitates: `CRUISE_SPEED` 3 m/s at
+    /// `CRUISE_THROTTLE` 75 %, `WP_SPEED` 3 m/s, `ATC_SPEED_P` 0.1, `ATC_STR_RAT_FF` 0.75, the
+    /// rest at the firmware's defaults. The motor model is the SITL's own rover physics
+    /// (`libraries/SITL/SIM_Rover.cpp`, skid steering): the speed approaches throttle x 4 m/s
+    /// at 14 m/s^2 per 4 m/s of shortfall (a 0.29 s time constant), the turn rate follows the
+    /// motors at once (here within 20 ms).
+    pub fn sitl_skid() -> Self {
+        Self {
+            speed_max: 3.0,
+            cruise_speed: 3.0,
+            cruise_throttle: 0.75,
+            speed_p: 0.1,
+            rate_ff: 0.75,
+            speed_lag: 4.0 / 14.0,
+            rate_lag: 0.02,
+            ..Self::default()
         }
     }
 }
@@ -108,8 +139,25 @@ pub const MOTOR_TIME_CONSTANT: f64 = 0.05;
 /// and torque driving the forward speed towards `v_cmd` and the turn rate towards `w_cmd`, as
 /// DC motors with back-EMF do, with the nominal mass and inertia; zero where not finite.
 pub(crate) fn motor_input(nominal: &NominalParams, v_cmd: f64, w_cmd: f64, x: &State) -> Input {
-    let force = nominal.mass / MOTOR_TIME_CONSTANT * (v_cmd - x.v);
-    let torque = nominal.inertia / MOTOR_TIME_CONSTANT * (w_cmd - x.w);
+    motor_lag_input(
+        nominal,
+        v_cmd,
+        w_cmd,
+        (MOTOR_TIME_CONSTANT, MOTOR_TIME_CONSTANT),
+        x,
+    )
+}
+
+/// [`motor_input`] with time constants of its own for the speed and the turn rate [s].
+pub(crate) fn motor_lag_input(
+    nominal: &NominalParams,
+    v_cmd: f64,
+    w_cmd: f64,
+    (speed_lag, rate_lag): (f64, f64),
+    x: &State,
+) -> Input {
+    let force = nominal.mass / speed_lag * (v_cmd - x.v);
+    let torque = nominal.inertia / rate_lag * (w_cmd - x.w);
     Input {
         force: if force.is_finite() { force } else { 0.0 },
         torque: if torque.is_finite() { torque } else { 0.0 },
@@ -149,16 +197,7 @@ pub struct StockRoverLaw {
     pub last: StockOutput,
 }
 
-/// `a` in [-pi, pi); 0 where not finite.
-pub(crate) fn wrap_pi(a: f64) -> f64 {
-    let two_pi = std::f64::consts::TAU;
-    let r = (a + std::f64::consts::PI).rem_euclid(two_pi) - std::f64::consts::PI;
-    if r.is_finite() {
-        r
-    } else {
-        0.0
-    }
-}
+pub(crate) use proto::rover::wrap_pi;
 
 impl StockRoverLaw {
     /// The law at the firmware's defaults ([`StockRoverParams::default`]) for a plant of these
@@ -219,6 +258,41 @@ impl StockRoverLaw {
         self.motors(throttle, steering, x)
     }
 
+    /// One control step of GUIDED's *turn rate and speed* form (`ModeGuided`'s
+    /// `TurnRateAndSpeed`: `get_steering_out_rate` for the turn rate, `calc_throttle` for the
+    /// signed speed, capped at `WP_SPEED` and `ATC_STR_RAT_MAX`), or of its *heading and
+    /// speed* form with a signed speed (`heading` Some: the steering to that heading).
+    pub fn step_drive(&mut self, x: &State, speed: f64, turn: DriveTurn, dt: f64) -> Input {
+        let p = self.params;
+        let speed = if speed.is_finite() {
+            speed.clamp(-p.speed_max, p.speed_max)
+        } else {
+            0.0
+        };
+        let throttle = self.throttle(speed, x.v, dt);
+        let (heading, steering) = match turn {
+            DriveTurn::Rate(rate) => {
+                let rate = if rate.is_finite() {
+                    rate.clamp(-p.rate_max, p.rate_max)
+                } else {
+                    0.0
+                };
+                (x.th, self.steering_rate(rate, x, dt))
+            }
+            DriveTurn::Heading(h) => {
+                let h = if h.is_finite() { h } else { x.th };
+                (h, self.steering(h, x, dt))
+            }
+        };
+        self.last = StockOutput {
+            heading,
+            speed,
+            throttle,
+            steering,
+        };
+        self.motors(throttle, steering, x)
+    }
+
     /// `get_throttle_out_speed`: the throttle for a desired speed, at forward speed `v`.
     fn throttle(&mut self, desired: f64, v: f64, dt: f64) -> f64 {
         let p = self.params;
@@ -246,6 +320,13 @@ impl StockRoverLaw {
     fn steering(&mut self, heading: f64, x: &State, dt: f64) -> f64 {
         let p = self.params;
         let desired_rate = (p.steer_ang_p * wrap_pi(heading - x.th)).clamp(-p.rate_max, p.rate_max);
+        self.steering_rate(desired_rate, x, dt)
+    }
+
+    /// `get_steering_out_rate`: the steering for a turn rate, its change limited by
+    /// `ATC_STR_ACC_MAX`, feed-forward plus PI on the rate error.
+    fn steering_rate(&mut self, desired_rate: f64, x: &State, dt: f64) -> f64 {
+        let p = self.params;
         let step = p.rate_accel_max * dt;
         self.rate_target += (desired_rate - self.rate_target).clamp(-step, step);
         let err = self.rate_target - x.w;
@@ -267,8 +348,23 @@ impl StockRoverLaw {
         let p = self.params;
         let v_full = p.cruise_speed / p.cruise_throttle;
         let w_full = 1.0 / p.rate_ff;
-        motor_input(&self.nominal, throttle * v_full, steering * w_full, x)
+        motor_lag_input(
+            &self.nominal,
+            throttle * v_full,
+            steering * w_full,
+            (p.speed_lag, p.rate_lag),
+            x,
+        )
     }
+}
+
+/// How GUIDED's signed-speed forms turn ([`StockRoverLaw::step_drive`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DriveTurn {
+    /// A turn rate [rad/s].
+    Rate(f64),
+    /// A heading to face [rad].
+    Heading(f64),
 }
 
 #[cfg(test)]

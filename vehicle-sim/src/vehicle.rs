@@ -65,6 +65,19 @@ impl Vehicle {
         self.last
     }
 
+    /// [`Self::control`] for one of GUIDED's signed-speed forms (a stock Rover profile's speed
+    /// and turn rate or heading, [`Controller::step_drive`]).
+    pub fn control_drive(
+        &mut self,
+        speed: f64,
+        turn: crate::stock_law::DriveTurn,
+        dt: f64,
+    ) -> ControlOutput {
+        self.last = self.controller.step_drive(&self.state, speed, turn, dt);
+        self.input = self.last.input;
+        self.last
+    }
+
     /// Advances the plant from `t` to `t + dt` with the held input (one RK4 step).
     pub fn advance(&mut self, t: f64, dt: f64) {
         self.state = self

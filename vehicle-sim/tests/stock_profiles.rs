@@ -14,11 +14,18 @@ use vehicle_sim::stock::{FaultOn, Faults, Takeover};
 
 const GCS: u8 = 255;
 
+/// A stock profile ready at once (`--armable-after 0`): the tests of what it does once up.
 fn node(autopilot: Autopilot, faults: Faults) -> VehicleNode {
+    node_booting(autopilot, faults, Some(0.0))
+}
+
+/// A stock profile that boots as `armable_after` says (None: as its firmware was measured).
+fn node_booting(autopilot: Autopilot, faults: Faults, armable_after: Option<f64>) -> VehicleNode {
     let cfg = NodeConfig {
         system_id: 2,
         autopilot,
         faults,
+        armable_after,
         ..NodeConfig::default()
     };
     VehicleNode::new(&paper_robot(1).unwrap(), &cfg, 0)
@@ -131,13 +138,27 @@ fn last_heartbeat(msgs: &[(f64, MavMessage)]) -> (MavAutopilot, MavType, u32, bo
         .expect("a heartbeat")
 }
 
+/// Every STATUSTEXT's text, chunks (a shared non-zero id) joined.
 fn texts(msgs: &[(f64, MavMessage)]) -> Vec<(f64, String)> {
-    msgs.iter()
-        .filter_map(|(t, m)| match m {
-            MavMessage::STATUSTEXT(s) => Some((*t, s.text.to_str().unwrap_or("").to_string())),
-            _ => None,
-        })
-        .collect()
+    let mut out: Vec<(f64, String)> = Vec::new();
+    let mut open: Option<u16> = None;
+    for (t, m) in msgs {
+        if let MavMessage::STATUSTEXT(s) = m {
+            let part = s.text.to_str().unwrap_or("").to_string();
+            match (s.id, open) {
+                (0, _) => {
+                    open = None;
+                    out.push((*t, part));
+                }
+                (id, Some(o)) if id == o => out.last_mut().unwrap().1.push_str(&part),
+                (id, _) => {
+                    open = Some(id);
+                    out.push((*t, part));
+                }
+            }
+        }
+    }
+    out
 }
 
 fn count(msgs: &[(f64, MavMessage)], id: u32) -> usize {
@@ -157,21 +178,91 @@ fn count(msgs: &[(f64, MavMessage)], id: u32) -> usize {
 }
 
 #[test]
-fn ardupilot_rover_boots_disarmed_in_hold_and_takes_guided_then_arming() {
+fn ardupilot_rover_boots_as_its_sitl_was_measured_to() {
+    let mut n = node_booting(Autopilot::ArdupilotRover, Faults::default(), None);
+    let boot = vehicle_sim::stock::StockBoot::ARDUPILOT;
+    let mut arms = Vec::new();
+    let msgs = run(&mut n, 43.0, |n, t| {
+        // An arming request every second, as a ground station retries.
+        if (t * 1000.0).round() as u64 % 1000 == 500 {
+            arms.push((t, ack(&send(n, &arm()))));
+        }
+    });
+    let modes: Vec<(f64, u32)> = msgs
+        .iter()
+        .filter_map(|(t, m)| match m {
+            MavMessage::HEARTBEAT(h) => Some((*t, h.custom_mode)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(modes[0], (0.0, apr::INITIALISING));
+    let manual = modes.iter().find(|(_, m)| *m == apr::MANUAL).unwrap().0;
+    assert!((manual - boot.initialised).abs() < 0.01, "{modes:?}");
+    // No position before the GPS fix: latitude and longitude 0.
+    let fix = msgs
+        .iter()
+        .find_map(|(t, m)| match m {
+            MavMessage::GLOBAL_POSITION_INT(g) if g.lat != 0 => Some(*t),
+            _ => None,
+        })
+        .unwrap();
+    assert!(fix >= boot.fix && fix < boot.fix + 1.01, "{fix}");
+    // Arming refused with the firmware's words until its EKF is active, then taken.
+    for (t, result) in &arms {
+        let want = if *t < boot.armable {
+            MavResult::MAV_RESULT_FAILED
+        } else {
+            MavResult::MAV_RESULT_ACCEPTED
+        };
+        assert_eq!(*result, want, "at {t}");
+    }
+    let said = texts(&msgs);
+    let first = |s: &str| said.iter().find(|(_, x)| x == s).map(|(t, _)| *t);
+    assert!(first("Arm: AHRS: waiting for home").unwrap() < boot.fix);
+    assert!(first("Arm: AHRS: not using configured AHRS type").unwrap() > boot.fix);
+    assert!((first("AHRS: EKF3 active").unwrap() - boot.armable).abs() < 0.01);
+    // SYS_STATUS's pre-arm bit passes earlier than arming does, as on the firmware.
+    let prearm = msgs
+        .iter()
+        .find_map(|(t, m)| match m {
+            MavMessage::SYS_STATUS(d)
+                if d.onboard_control_sensors_health
+                    .contains(proto::dialect::MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK) =>
+            {
+                Some(*t)
+            }
+            _ => None,
+        })
+        .unwrap();
+    assert!(
+        prearm >= boot.prearm_healthy && prearm < boot.armable,
+        "{prearm}"
+    );
+    // A mode set while INITIALISING is replaced by MANUAL when the boot ends.
+    let mut n = node_booting(Autopilot::ArdupilotRover, Faults::default(), None);
+    assert_eq!(
+        ack(&send(&mut n, &set_mode(apr::GUIDED as f32, 0.0))),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(last_heartbeat(&run(&mut n, 2.0, |_, _| {})).2, apr::MANUAL);
+}
+
+#[test]
+fn ardupilot_rover_once_up_takes_guided_then_arming() {
     let mut n = node(Autopilot::ArdupilotRover, Faults::default());
-    let boot = run(&mut n, 1.0, |_, _| {});
+    let boot = run(&mut n, 3.0, |_, _| {});
     assert_eq!(
         last_heartbeat(&boot),
         (
             MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
             MavType::MAV_TYPE_GROUND_ROVER,
-            apr::HOLD,
+            apr::MANUAL,
             false
         )
     );
-    // Its streams at 4 Hz, none of our own contract's extra messages.
-    assert!((3..=5).contains(&count(&boot, 33)), "GLOBAL_POSITION_INT");
-    assert!((3..=5).contains(&count(&boot, 30)), "ATTITUDE");
+    // Its streams at the SITL's 1 Hz, none of our own contract's extra messages.
+    assert!((2..=4).contains(&count(&boot, 33)), "GLOBAL_POSITION_INT");
+    assert!((2..=4).contains(&count(&boot, 30)), "ATTITUDE");
     assert_eq!(
         count(&boot, 250) + count(&boot, 85),
         0,
@@ -297,6 +388,12 @@ fn px4_refuses_offboard_before_the_stream_and_leaves_it_when_setpoints_stop() {
         ack(&send(&mut n, &offboard)),
         MavResult::MAV_RESULT_ACCEPTED
     );
+    // Its Offboard-loss action set to Hold, as the ground station does (an INT32, bytewise).
+    let set = send(&mut n, &param_set("COM_OBL_RC_ACT", 5));
+    assert_eq!(
+        param_values(&set),
+        vec![("COM_OBL_RC_ACT".to_string(), 5.0)]
+    );
     assert_eq!(ack(&send(&mut n, &arm())), MavResult::MAV_RESULT_ACCEPTED);
     let on = run(&mut n, 0.5, &mut stream);
     assert_eq!(
@@ -319,6 +416,187 @@ fn px4_refuses_offboard_before_the_stream_and_leaves_it_when_setpoints_stop() {
         left - last_sp
     );
     assert_eq!(n.stock().unwrap().counters.offboard_lost, 1);
+    assert!(n.runtime().armed(), "Hold stays armed");
+}
+
+fn param_read(name: &str) -> MavMessage {
+    let mut id = [0u8; 16];
+    id[..name.len()].copy_from_slice(name.as_bytes());
+    MavMessage::PARAM_REQUEST_READ(proto::dialect::PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: 2,
+        target_component: 1,
+        param_id: id.into(),
+    })
+}
+
+/// PARAM_SET of a PX4 INT32, its bits in the float.
+fn param_set(name: &str, value: i32) -> MavMessage {
+    let mut id = [0u8; 16];
+    id[..name.len()].copy_from_slice(name.as_bytes());
+    MavMessage::PARAM_SET(proto::dialect::PARAM_SET_DATA {
+        param_value: f32::from_bits(value as u32),
+        target_system: 2,
+        target_component: 1,
+        param_id: id.into(),
+        param_type: proto::dialect::MavParamType::MAV_PARAM_TYPE_INT32,
+    })
+}
+
+/// The PARAM_VALUEs among `msgs`, PX4's integers read bytewise.
+fn param_values(msgs: &[MavMessage]) -> Vec<(String, f64)> {
+    use proto::dialect::MavParamType as T;
+    msgs.iter()
+        .filter_map(|m| match m {
+            MavMessage::PARAM_VALUE(d) => {
+                let name: String = d
+                    .param_id
+                    .iter()
+                    .take_while(|b| **b != 0)
+                    .map(|b| *b as char)
+                    .collect();
+                let v = match d.param_type {
+                    T::MAV_PARAM_TYPE_REAL32 => f64::from(d.param_value),
+                    _ => f64::from(d.param_value.to_bits() as i32),
+                };
+                Some((name, v))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn px4_answers_its_failsafe_parameters_and_streams_as_its_sitl() {
+    let mut n = node(Autopilot::Px4, Faults::default());
+    // COM_OF_LOSS_T, COM_OBL_RC_ACT, NAV_RCL_ACT, NAV_DLL_ACT, COM_DL_LOSS_T: PX4's defaults.
+    let mut read = Vec::new();
+    for name in [
+        "COM_OF_LOSS_T",
+        "COM_OBL_RC_ACT",
+        "NAV_RCL_ACT",
+        "NAV_DLL_ACT",
+        "COM_DL_LOSS_T",
+    ] {
+        read.extend(param_values(&send(&mut n, &param_read(name))));
+    }
+    let want: Vec<(String, f64)> = [
+        ("COM_OF_LOSS_T", 1.0),
+        ("COM_OBL_RC_ACT", 0.0),
+        ("NAV_RCL_ACT", 2.0),
+        ("NAV_DLL_ACT", 0.0),
+        ("COM_DL_LOSS_T", 10.0),
+    ]
+    .iter()
+    .map(|(n, v)| (n.to_string(), *v))
+    .collect();
+    assert_eq!(read, want);
+    // GLOBAL_POSITION_INT, LOCAL_POSITION_NED, ATTITUDE at 50 Hz from boot, as PX4 SITL's
+    // ground-station link.
+    let boot = run(&mut n, 1.0, |_, _| {});
+    for id in [33, 32, 30] {
+        assert_eq!(count(&boot, id), 50, "message {id}");
+    }
+    // An interval of 0 is the mode's default (ATTITUDE 15 Hz); what it cannot do is FAILED.
+    let r = send(
+        &mut n,
+        &command(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [30.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+    );
+    assert_eq!(ack(&r), MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(count(&run(&mut n, 1.0, |_, _| {}), 30), 15);
+    for p in [
+        [250.0, 50_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [0.0, 1e6, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [33.0, 50_000.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+    ] {
+        let r = send(&mut n, &command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p));
+        assert_eq!(ack(&r), MavResult::MAV_RESULT_FAILED, "{p:?}");
+    }
+    // REQUEST_DATA_STREAM changes nothing.
+    #[allow(deprecated)]
+    let stop = MavMessage::REQUEST_DATA_STREAM(proto::dialect::REQUEST_DATA_STREAM_DATA {
+        req_message_rate: 0,
+        target_system: 2,
+        target_component: 1,
+        req_stream_id: proto::dialect::MavDataStream::MAV_DATA_STREAM_ALL,
+        start_stop: 0,
+    });
+    send(&mut n, &stop);
+    assert_eq!(count(&run(&mut n, 1.0, |_, _| {}), 33), 50);
+}
+
+#[test]
+fn px4_with_its_default_failsafe_returns_home_and_disarms_when_offboard_is_lost() {
+    let mut n = node(Autopilot::Px4, Faults::default());
+    let home = n.runtime().vehicle().zeta();
+    // A target 3 m ahead: Offboard drives there.
+    let sp = target(
+        px4::POS_VEL_ACC_TYPE_MASK,
+        [home[0] as f32 + 3.0, home[1] as f32],
+        [0.0, 0.0],
+    );
+    let mut next = n.time();
+    let mut stream = |n: &mut VehicleNode, t: f64| {
+        if t >= next {
+            send(n, &sp);
+            next += 0.02;
+        }
+    };
+    run(&mut n, 1.2, &mut stream);
+    assert_eq!(
+        ack(&send(&mut n, &set_mode(px4::MAIN_OFFBOARD as f32, 0.0))),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(ack(&send(&mut n, &arm())), MavResult::MAV_RESULT_ACCEPTED);
+    run(&mut n, 4.0, &mut stream);
+    let away = n.runtime().vehicle().zeta();
+    assert!(
+        away[0] - home[0] > 1.5,
+        "drove towards the target: {away:?}"
+    );
+    // Setpoints stop: COM_OBL_RC_ACT 0 without an RC falls to NAV_RCL_ACT 2, Return: AUTO.RTL
+    // after COM_OF_LOSS_T, back to where it booted, disarmed 2.5 s after it got there, the
+    // heartbeat in the mode it was in before (OFFBOARD, as the SIH rover showed).
+    let rtl = px4::custom_mode(px4::MAIN_AUTO, px4::SUB_AUTO_RTL);
+    let after = run(&mut n, 20.0, |_, _| {});
+    let modes: Vec<(f64, u32, bool)> = after
+        .iter()
+        .filter_map(|(t, m)| match m {
+            MavMessage::HEARTBEAT(h) => Some((
+                *t,
+                h.custom_mode,
+                h.base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+            )),
+            _ => None,
+        })
+        .collect();
+    let returned = modes.iter().find(|(_, m, _)| *m == rtl).expect("AUTO.RTL");
+    let last_sp = next - 0.02;
+    assert!(
+        (1.0..1.1).contains(&(returned.0 - last_sp)),
+        "{modes:?} after {last_sp}"
+    );
+    let disarmed = modes.iter().find(|(_, _, a)| !a).expect("disarmed");
+    assert_eq!(
+        disarmed.1,
+        px4::custom_mode(px4::MAIN_OFFBOARD, 0),
+        "{modes:?}"
+    );
+    assert!(disarmed.0 - returned.0 > 2.5, "{modes:?}");
+    let z = n.runtime().vehicle().zeta();
+    let from_home = (z[0] - home[0]).hypot(z[1] - home[1]);
+    assert!(from_home < 0.6, "{from_home} m from home");
+    let said = texts(&after);
+    assert!(
+        said.iter()
+            .any(|(_, s)| s == "Failsafe: Offboard lost, Return"),
+        "{said:?}"
+    );
+    assert!(!n.runtime().armed());
 }
 
 #[test]
@@ -339,7 +617,7 @@ fn fault_flags_refuse_ack_only_and_take_over() {
         ack(&send(&mut n, &set_mode(apr::GUIDED as f32, 0.0))),
         MavResult::MAV_RESULT_ACCEPTED
     );
-    assert_eq!(last_heartbeat(&run(&mut n, 1.1, |_, _| {})).2, apr::HOLD);
+    assert_eq!(last_heartbeat(&run(&mut n, 1.1, |_, _| {})).2, apr::MANUAL);
     let takeover = Faults {
         takeover: Some(Takeover {
             at: 1.0,
@@ -391,6 +669,32 @@ fn stream_rates_follow_set_message_interval_and_request_data_stream() {
     );
     let fast = run(&mut n, 1.0, |_, _| {});
     assert_eq!(count(&fast, 33), 20);
+    // Faster than 0.8 of ArduPilot Rover's 50 Hz loop period is refused, as the firmware
+    // does, with its words; 25 ms is the fastest taken.
+    let r = send(
+        &mut n,
+        &command(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [33.0, 24_999.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+    );
+    assert_eq!(ack(&r), MavResult::MAV_RESULT_DENIED);
+    let said = texts(&run(&mut n, 0.01, |_, _| {}));
+    assert!(
+        said.iter().any(
+            |(_, s)| s == "Requested rate for message ID 33 too fast. Increase SCHED_LOOP_RATE"
+        ),
+        "{said:?}"
+    );
+    let r = send(
+        &mut n,
+        &command(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [33.0, 25_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+    );
+    assert_eq!(ack(&r), MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(count(&run(&mut n, 1.0, |_, _| {}), 33), 40);
     #[allow(deprecated)]
     let stop = MavMessage::REQUEST_DATA_STREAM(proto::dialect::REQUEST_DATA_STREAM_DATA {
         req_message_rate: 0,
@@ -400,7 +704,53 @@ fn stream_rates_follow_set_message_interval_and_request_data_stream() {
         start_stop: 0,
     });
     send(&mut n, &stop);
-    let quiet = run(&mut n, 1.0, |_, _| {});
+    let quiet = run(&mut n, 3.0, |_, _| {});
     assert_eq!(count(&quiet, 33) + count(&quiet, 32), 0);
-    assert!(count(&quiet, 30) >= 3, "ATTITUDE is another group");
+    assert!(count(&quiet, 30) >= 2, "ATTITUDE is another group");
+}
+
+fn drive(speed: f32, rate: f32) -> MavMessage {
+    let mut m = target(apr::TURN_RATE_TYPE_MASK, [0.0; 2], [speed, 0.0]);
+    if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut m {
+        d.yaw_rate = rate;
+    }
+    m
+}
+
+#[test]
+fn ardupilot_turn_rate_and_speed_drive_forward_backward_and_turn() {
+    let mut n = node(Autopilot::ArdupilotRover, Faults::default());
+    send(&mut n, &set_mode(apr::GUIDED as f32, 0.0));
+    send(&mut n, &arm());
+    let every = |n: &mut VehicleNode, t: f64, next: &mut f64, m: &MavMessage| {
+        if t >= *next {
+            send(n, m);
+            *next += 0.02;
+        }
+    };
+    // 0.2 m/s and 0.2 rad/s for 4 s: the firmware's speed and turn-rate loops track both.
+    let mut next = 0.0;
+    let forward = drive(0.2, 0.2);
+    run(&mut n, 4.0, |n, t| every(n, t, &mut next, &forward));
+    let s = *n.vehicle().state();
+    assert!(
+        (s.v - 0.2).abs() < 0.02 && (s.w - 0.2).abs() < 0.02,
+        "{s:?}"
+    );
+    // Backwards: vx's sign.
+    let back = drive(-0.3, 0.0);
+    run(&mut n, 3.0, |n, t| every(n, t, &mut next, &back));
+    // (The firmware's own step to -0.3 m/s overshot to -0.33 m/s.)
+    let s = *n.vehicle().state();
+    assert!((s.v + 0.3).abs() < 0.06 && s.w.abs() < 0.02, "{s:?}");
+    assert_eq!(n.stock().unwrap().counters.refused_targets, 0);
+    // Then nothing: stopped after 3 s, as with a velocity target (to a creep against the
+    // disturbance: the SITL's speed loop, ATC_SPEED_P 0.1, left the firmware itself creeping
+    // at 0.02 m/s after a stop).
+    run(&mut n, 5.0, |_, _| {});
+    assert!(
+        n.vehicle().state().v.abs() < 0.05,
+        "{:?}",
+        n.vehicle().state()
+    );
 }

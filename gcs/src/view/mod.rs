@@ -91,6 +91,10 @@ pub struct VehicleView {
     pub link: String,
     /// The status table's mode cell.
     pub mode: String,
+    /// A vehicle on standard telemetry: the rate its position really arrives at, what its
+    /// SYS_STATUS says of its pre-arm checks, and its firmware's own words for a refusal
+    /// (empty for ours).
+    pub note: String,
     /// Latest round trip [ms] (TIMESYNC).
     pub rtt_ms: Option<f64>,
     /// Messages per second.
@@ -273,6 +277,7 @@ impl Publisher {
                 role: role_name(v.role),
                 link: v.state().name().to_string(),
                 mode: mode_cell(&v.mode_label(), station.commander().vehicles().get(id)),
+                note: crate::outputs::vehicle_note(station, *id),
                 rtt_ms: v.rtt.map(|r| r * 1e3),
                 rate: v.rate,
                 received: v.received,

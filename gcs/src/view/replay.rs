@@ -70,6 +70,9 @@ pub struct VehicleRow {
     pub link: Option<String>,
     /// The command handshake's phase at the end.
     pub mode: Option<String>,
+    /// A stock vehicle's firmware's own words for a refusal, and its position's delivered
+    /// rate, at the end.
+    pub note: Option<String>,
     /// Mean round trip [ms].
     pub rtt_ms: Option<f64>,
     /// Messages per second at the end.
@@ -307,6 +310,21 @@ fn total(v: &Value) -> u64 {
     }
 }
 
+/// A stock vehicle's note from its `vehicles.json` entry: each stream's mean delivered rate
+/// and its firmware's words for a refusal.
+fn replay_note(v: &Value) -> Option<String> {
+    let mut parts = Vec::new();
+    for r in v["streams"]["delivered"].as_array().into_iter().flatten() {
+        if let (Some(m), Some(hz)) = (r["message"].as_str(), r["mean_hz"].as_f64()) {
+            parts.push(format!("{m} {hz:.1} Hz"));
+        }
+    }
+    if let Some(r) = v["command"]["reason"].as_str() {
+        parts.push(format!("firmware: {r}"));
+    }
+    (!parts.is_empty()).then(|| parts.join("; "))
+}
+
 /// The table: from `vehicles.json` when there, else the roles the trace implies.
 fn vehicle_rows(doc: Option<&Value>, followers: usize) -> Vec<VehicleRow> {
     let mut rows: Vec<VehicleRow> = std::iter::once("leader".to_string())
@@ -326,6 +344,7 @@ fn vehicle_rows(doc: Option<&Value>, followers: usize) -> Vec<VehicleRow> {
         row.sysid = id.parse().ok();
         row.link = v["link"].as_str().map(str::to_string);
         row.mode = v["command"]["phase"].as_str().map(str::to_string);
+        row.note = replay_note(v);
         row.rtt_ms = v["rtt_mean"].as_f64().map(|r| r * 1e3);
         row.rate = v["rate"].as_f64();
         row.received = v["received"].as_u64();

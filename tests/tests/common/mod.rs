@@ -3,6 +3,9 @@
 
 #![allow(dead_code)]
 
+pub mod px4;
+pub mod sitl;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::sync::OnceLock;
