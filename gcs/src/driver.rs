@@ -115,8 +115,28 @@ impl StationDriver {
             self.station.count_wrong_sender(sysid);
             return Ok(());
         }
+        // A second source for a live route is neither believed nor routed to.
+        let vouched = self.station.verifying();
+        if let Some((live, other, first)) = self.router.conflict(sysid, link, from, now, vouched) {
+            let leader = sysid == self.vehicle_ids.first().copied().unwrap_or(0);
+            if first {
+                tracing::warn!(sysid, %live, %other, leader, "a second source speaks for a live vehicle");
+            }
+            self.station.note_route_conflict(
+                now,
+                sysid,
+                live.to_string(),
+                other.to_string(),
+                first,
+            );
+            return Ok(());
+        }
         if self.station.handle_frame(now, frame, unix_micros) {
-            self.router.learn(sysid, link, from);
+            if let Some(old) = self.router.learn(sysid, link, from, now) {
+                let to = crate::router::Route::at(link, from);
+                self.station
+                    .note_route_moved(now, sysid, old.to_string(), to.to_string());
+            }
         }
         Ok(())
     }

@@ -124,6 +124,9 @@ pub struct Drops {
     pub signature: Rejections,
     /// A vehicle's id arriving over a transport that vehicle was not configured on.
     pub wrong_sender: u64,
+    /// A vehicle's id arriving from a second address while its own was live (heard within
+    /// [`proto::route::ROUTE_SILENCE`]): someone else speaking in its name.
+    pub route_conflict: u64,
     /// Telemetry older than the newest sample already taken (for standard telemetry,
     /// [`crate::external`]: a time that went backwards).
     pub stale: u64,
@@ -147,6 +150,7 @@ impl Drops {
         self.unknown_id
             + self.signature.total()
             + self.wrong_sender
+            + self.route_conflict
             + self.stale
             + self.undecodable
             + self.future
@@ -165,6 +169,7 @@ impl Drops {
             ("replay", self.signature.replay),
             ("too_old", self.signature.too_old),
             ("wrong_sender", self.wrong_sender),
+            ("route_conflict", self.route_conflict),
             ("stale", self.stale),
             ("undecodable", self.undecodable),
             ("future", self.future),
@@ -212,6 +217,8 @@ pub struct VehicleEntry {
     window_start: f64,
     /// Times it came back after being lost.
     pub reconnects: u64,
+    /// Times its route moved to a new address after the old one fell silent.
+    pub route_moves: u64,
     /// Frames claiming its id that were dropped, by reason.
     pub drops: Drops,
     /// How late its telemetry comes against its own clock: a vehicle that cannot keep up.
@@ -307,6 +314,7 @@ impl VehicleEntry {
             window_count: 0,
             window_start: 0.0,
             reconnects: 0,
+            route_moves: 0,
             lag: TelemetryLag::default(),
             drops: Drops::default(),
             state: LinkState::Waiting,
@@ -420,6 +428,14 @@ pub enum StationEvent {
     /// A vehicle on standard telemetry reported its pre-arm checks passing (`true`) or
     /// failing in SYS_STATUS.
     PreArm(u8, bool),
+    /// A follower's formation error went past the bound the scenario implies (error, bound
+    /// [m]): the run has diverged (logged once).
+    Diverged(u8, f64, f64),
+    /// A vehicle's route moved (from, to) after its old address fell silent.
+    RouteMoved(u8, String, String),
+    /// A second source spoke for a vehicle whose route was live (live, other): its frames
+    /// are dropped; for the leader, the followers are held while it lasts.
+    RouteConflict(u8, String, String),
 }
 
 /// A message to send and who it is for (0 = everyone).
@@ -463,6 +479,12 @@ pub struct GroundStation {
     pub unattributed: Drops,
     verifier: Option<Verifier>,
     leader_fresh: bool,
+    /// Until when a second source for the leader's id holds the followers [station clock].
+    leader_contested_until: f64,
+    /// The formation error past which the run has diverged ([`crate::metrics::divergence_bound`]).
+    divergence_bound: Option<f64>,
+    /// The first follower past it: (scenario time, system id, error).
+    diverged: Option<(f64, u8, f64)>,
     /// How late the ticks ran.
     load: LoopLoad,
     /// Arms the vehicles and puts them in FORMATION, and in HOLD on exit.
@@ -608,6 +630,9 @@ impl GroundStation {
             unattributed: Drops::default(),
             verifier: None,
             leader_fresh: true,
+            leader_contested_until: f64::NEG_INFINITY,
+            divergence_bound: crate::metrics::divergence_bound(scenario),
+            diverged: None,
             load: LoopLoad::default(),
             commander: Commander::with_arm_timeout(
                 cfg.arm_timeout,
@@ -716,6 +741,12 @@ impl GroundStation {
     /// [`VEHICLE_LAG_LIMIT`] behind its own clock.
     pub fn degraded(&self) -> bool {
         self.load.degraded() || self.max_vehicle_lag() > VEHICLE_LAG_LIMIT
+    }
+
+    /// The first follower whose formation error went past the bound the scenario implies:
+    /// (scenario time [s], system id, error [m]); and the bound.
+    pub fn diverged(&self) -> Option<((f64, u8, f64), f64)> {
+        self.diverged.zip(self.divergence_bound)
     }
 
     /// The largest lag any vehicle's telemetry showed so far [s].
@@ -850,6 +881,43 @@ impl GroundStation {
     /// Counts a frame dropped before it reached the core (e.g. by the shell's routing checks).
     pub fn count_wrong_sender(&mut self, sysid: u8) {
         self.drops_for(sysid).wrong_sender += 1;
+    }
+
+    /// Whether every frame the core takes in has had its signature checked: a signed frame is
+    /// then enough to move a vehicle's route.
+    pub fn verifying(&self) -> bool {
+        self.verifier.is_some()
+    }
+
+    /// A frame claiming `sysid` came at `now` from `other` while its route `live` was live:
+    /// counted and dropped by the shell, named in an event when `first`. While the leader's id
+    /// is contested the followers get no setpoints: neither source is believed until one of
+    /// them has been silent for [`proto::route::ROUTE_SILENCE`].
+    pub fn note_route_conflict(
+        &mut self,
+        now: f64,
+        sysid: u8,
+        live: String,
+        other: String,
+        first: bool,
+    ) {
+        self.drops_for(sysid).route_conflict += 1;
+        if sysid == self.leader_id && self.vehicles.contains_key(&sysid) {
+            self.leader_contested_until = now + proto::route::ROUTE_SILENCE;
+        }
+        if first {
+            self.events
+                .push((now, StationEvent::RouteConflict(sysid, live, other)));
+        }
+    }
+
+    /// A vehicle's route moved at `now` from `from` to `to` (its old address fell silent).
+    pub fn note_route_moved(&mut self, now: f64, sysid: u8, from: String, to: String) {
+        if let Some(v) = self.vehicles.get_mut(&sysid) {
+            v.route_moves += 1;
+        }
+        self.events
+            .push((now, StationEvent::RouteMoved(sysid, from, to)));
     }
 
     /// The whole receive path for one frame that arrived at `now` (station clock) and
@@ -1233,7 +1301,8 @@ impl GroundStation {
         let fresh = leader
             .telemetry
             .is_some_and(|(rx, _)| now - rx <= self.cfg.leader_stale_after);
-        let leader_ok = leader.state == LinkState::Up && fresh;
+        let contested = now < self.leader_contested_until;
+        let leader_ok = leader.state == LinkState::Up && fresh && !contested;
         if leader_ok != self.leader_fresh && t >= 0.0 {
             self.leader_fresh = leader_ok;
             // Stock followers are put in HOLD while it is lost, and back when it is fresh.
@@ -1418,6 +1487,15 @@ impl GroundStation {
             });
             let offset = self.formation.offset(i, t);
             let formation_error = self.measure.formation(t, &zeta, &leader_zeta, &offset);
+            if let Some(bound) = self.divergence_bound {
+                // NaN counts as past the bound.
+                if self.diverged.is_none() && (formation_error > bound || formation_error.is_nan())
+                {
+                    self.diverged = Some((t, *id, formation_error));
+                    self.events
+                        .push((now, StationEvent::Diverged(*id, formation_error, bound)));
+                }
+            }
             if let Some((_, tel)) = v.telemetry.filter(|_| !standard) {
                 // The chattering measure from what the telemetry reports: the input its
                 // controller computed from Omega and the heading (eq. 10).

@@ -755,6 +755,15 @@ async fn attach(
 /// README): its outputs are complete, its numbers not to be trusted.
 const EXIT_DEGRADED: u8 = 3;
 
+/// A run whose formation diverged: a follower's formation error went past the bound its
+/// scenario implies (`gcs::metrics::divergence_bound`). Its outputs are complete.
+#[derive(Debug, thiserror::Error)]
+#[error("the formation diverged: {0}")]
+struct Diverged(String);
+
+/// Exit code of a run whose formation diverged ([`Diverged`]).
+const EXIT_DIVERGED: u8 = 4;
+
 /// Why a finished run exits non-zero without a failure of its own.
 #[derive(Debug, thiserror::Error)]
 #[error(
@@ -769,6 +778,16 @@ struct Degraded {
 }
 
 fn overload_verdict(outcome: &NetOutcome) -> anyhow::Result<()> {
+    if let Some(what) = &outcome.diverged {
+        return Err(Diverged(format!("{what} (see events.log and vehicles.json)")).into());
+    }
+    if !outcome.stopped_files.is_empty() {
+        bail!(
+            "the run went on, but these files stopped being written: {} (every vehicle was \
+             put in HOLD at the end; summary.json and vehicles.json were written)",
+            outcome.stopped_files.join("; ")
+        );
+    }
     if outcome.degraded {
         return Err(Degraded {
             late: outcome.load.late_ticks,
@@ -848,6 +867,23 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     gcs::report::controller_table(&scenario.name, &output.results)
                 );
                 say!("wrote {} files to {}", output.files.len(), out.display());
+            }
+            // A formation past the bound its scenario implies has diverged, whatever the
+            // parameters allowed: the files are written, the exit says so.
+            if let Some(bound) = gcs::metrics::divergence_bound(&scenario) {
+                let worst = output
+                    .results
+                    .iter()
+                    .filter(|(_, _, m)| m.formation_max > bound || m.formation_max.is_nan())
+                    .map(|(c, k, m)| format!("{c}/{}: {:.3e} m", k.name(), m.formation_max))
+                    .collect::<Vec<_>>();
+                if !worst.is_empty() {
+                    return Err(Diverged(format!(
+                        "formation error past the {bound:.1} m this scenario allows: {}",
+                        worst.join(", ")
+                    ))
+                    .into());
+                }
             }
             Ok(())
         }
@@ -1024,6 +1060,10 @@ fn main() -> ExitCode {
         Err(e) if e.downcast_ref::<Degraded>().is_some() => {
             tell!("gcs: warning: {e:#}");
             ExitCode::from(EXIT_DEGRADED)
+        }
+        Err(e) if e.downcast_ref::<Diverged>().is_some() => {
+            tell!("gcs: error: {e:#}");
+            ExitCode::from(EXIT_DIVERGED)
         }
         Err(e) => {
             tell!("gcs: error: {e:#}");

@@ -117,6 +117,46 @@ impl Measure {
     }
 }
 
+/// The smallest formation error that means a follower is lost for good [m]: added to the
+/// scenario's own extent in [`divergence_bound`].
+pub const DIVERGED_FLOOR: f64 = 10.0;
+
+/// The formation error beyond which a run has diverged [m]: what the scenario implies, three
+/// times its extent (how far its reference takes the leader from its start, plus its largest
+/// formation offset, plus the farthest follower's start from the leader's) plus
+/// [`DIVERGED_FLOOR`]. A follower that stood still the whole run would stay under it; one past it
+/// has run away. None for an external leader, whose path the scenario does not give.
+pub fn divergence_bound(scenario: &crate::config::Scenario) -> Option<f64> {
+    if scenario.external.is_some() {
+        return None;
+    }
+    let end = scenario.steps as f64 * scenario.dt;
+    let p0 = scenario.reference.at(0.0);
+    let mut path = 0.0f64;
+    let mut offset = 0.0f64;
+    let n = (end.ceil() as usize).max(1);
+    for k in 0..=n {
+        let t = (k as f64).min(end);
+        let p = scenario.reference.at(t);
+        path = path.max((p[0] - p0[0]).hypot(p[1] - p0[1]));
+        for f in &scenario.followers {
+            let l = f.schedule.offset(t);
+            offset = offset.max(l[0].hypot(l[1]));
+        }
+    }
+    let z0 = scenario.leader_zeta0();
+    let start = scenario
+        .followers
+        .iter()
+        .map(|f| {
+            let z = f.robot.vehicle.initial.zeta(f.robot.vehicle.plant.hand);
+            (z[0] - z0[0]).hypot(z[1] - z0[1])
+        })
+        .fold(0.0, f64::max);
+    let bound = DIVERGED_FLOOR + 3.0 * (path + offset + start);
+    bound.is_finite().then_some(bound)
+}
+
 /// The reduced metrics of one run, with the keys SCENARIO.md defines.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Summary {

@@ -102,8 +102,17 @@ impl Receivers {
             .map(|(i, mut transport)| {
                 let (tx, st) = (tx.clone(), stats[i].clone());
                 tokio::spawn(async move {
+                    // The counters are also taken twice a second without a frame: a socket
+                    // that only strangers write to returns none, yet counts them (`foreign`).
+                    let mut refresh = tokio::time::interval(Duration::from_millis(500));
                     loop {
-                        let r = transport.recv().await;
+                        let r = tokio::select! {
+                            r = transport.recv() => r,
+                            _ = refresh.tick() => {
+                                *st.lock().unwrap_or_else(|e| e.into_inner()) = transport.stats();
+                                continue;
+                            }
+                        };
                         *st.lock().unwrap_or_else(|e| e.into_inner()) = transport.stats();
                         match r {
                             Ok((frame, from)) => {
@@ -251,22 +260,26 @@ pub async fn run(
         }
     }
     .await;
-    // The run is over: every vehicle is put in HOLD, with a bounded wait for the answers.
-    let result = match result {
-        Ok(()) => hold_on_exit(&mut driver, &senders, &mut receivers, vehicle_links, clock).await,
-        Err(e) => Err(e),
-    };
+    // The run is over, however it ended: every vehicle is put in HOLD, with a bounded wait
+    // for the answers. An error that ended the loop does not skip this.
+    if let Err(e) = &result {
+        tracing::error!("the run failed ({e:#}): holding every vehicle before exiting");
+    }
+    let held = hold_on_exit(&mut driver, &senders, &mut receivers, vehicle_links, clock).await;
+    let result = result.and(held);
     if let Some(mut v) = view.take() {
         v.finish(secs(Instant::now()), driver.station());
     }
-    // Whatever happened above, the logs are flushed before anything else can fail.
+    // Whatever happened above, the logs are flushed and the reports attempted before the
+    // error (if any) is returned: an error exit keeps what can be kept.
     let flushed = driver.flush();
-    result?;
-    flushed?;
     let stats = receivers.link_stats();
     drop(receivers);
     let now = secs(Instant::now());
-    driver.finish(now, &stats, serde_json::Map::new(), interrupted)
+    let finished = driver.finish(now, &stats, serde_json::Map::new(), interrupted);
+    result?;
+    flushed?;
+    finished
 }
 
 /// The exit: HOLD to every vehicle, retried, taking in the answers, until each answered or

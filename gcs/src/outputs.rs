@@ -38,6 +38,8 @@ pub struct VehicleReport {
     pub rtt_samples: u64,
     /// Times it came back after being lost.
     pub reconnects: u64,
+    /// Times its route moved to a new address after the old one fell silent.
+    pub route_moves: u64,
     /// Frames claiming its id that were dropped, by reason.
     pub drops: Drops,
     /// How far its telemetry fell behind its own clock [s].
@@ -70,6 +72,12 @@ pub struct NetOutcome {
     pub degraded: bool,
     /// Files written.
     pub files: Vec<PathBuf>,
+    /// Files that stopped being written during the run, with why (a full disk): the run went
+    /// on without them.
+    pub stopped_files: Vec<String>,
+    /// Whether a follower's formation error went past the bound the scenario implies, and
+    /// which, how far, when ([`GroundStation::diverged`]).
+    pub diverged: Option<String>,
 }
 
 /// A link's counters as the reports show them: its name (the endpoint) and its stats.
@@ -78,7 +86,10 @@ pub type LinkStats = (String, TransportStats);
 /// Called with every frame logged (e.g. to forward the whole stream to another tool).
 pub type FrameTap = Box<dyn FnMut(&[u8]) + Send>;
 
-/// The files written while a run goes.
+/// The files written while a run goes. A file whose write fails (a full disk, a device
+/// error) is stopped, not the run: the failure is logged once (in `events.log` when that still
+/// takes lines), the control goes on, and the end-of-run reports are still attempted
+/// ([`RunOutputs::stopped`]).
 pub struct RunOutputs {
     dir: PathBuf,
     tlog: TlogWriter<File>,
@@ -87,6 +98,26 @@ pub struct RunOutputs {
     tap: Option<FrameTap>,
     written_rows: usize,
     logged_drops: String,
+    /// Why each stopped file stopped, by [`Sink`].
+    stopped: [Option<String>; 3],
+}
+
+/// The files [`RunOutputs`] writes as the run goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Sink {
+    Tlog = 0,
+    Csv = 1,
+    Events = 2,
+}
+
+impl Sink {
+    fn file(self) -> &'static str {
+        match self {
+            Sink::Tlog => "telemetry.tlog",
+            Sink::Csv => "formation.csv",
+            Sink::Events => "events.log",
+        }
+    }
 }
 
 impl std::fmt::Debug for RunOutputs {
@@ -118,9 +149,35 @@ impl RunOutputs {
             tap: None,
             written_rows: 0,
             logged_drops: String::new(),
+            stopped: [None, None, None],
         };
         write_csv_header(&mut out.csv, followers)?;
         Ok(out)
+    }
+
+    fn live(&self, sink: Sink) -> bool {
+        self.stopped[sink as usize].is_none()
+    }
+
+    /// Takes the outcome of a write to `sink`: a failure stops that file, once, with an event.
+    fn check(&mut self, sink: Sink, r: std::io::Result<()>) {
+        let Err(e) = r else { return };
+        if !self.live(sink) {
+            return;
+        }
+        let why = format!("{}: {e}", sink.file());
+        tracing::error!("{why}: the file is stopped, the run goes on");
+        self.stopped[sink as usize] = Some(why.clone());
+        if sink != Sink::Events {
+            let r = writeln!(self.events, "STOPPED {why}; the run goes on without it")
+                .and_then(|()| self.events.flush());
+            self.check(Sink::Events, r);
+        }
+    }
+
+    /// The files stopped so far, each with why.
+    pub fn stopped(&self) -> Vec<String> {
+        self.stopped.iter().flatten().cloned().collect()
     }
 
     /// Hands every logged frame to `tap` too.
@@ -130,9 +187,7 @@ impl RunOutputs {
 
     /// Logs one frame, sent or received, at `unix_micros`.
     pub fn frame(&mut self, unix_micros: u64, bytes: &[u8]) -> anyhow::Result<()> {
-        self.tlog
-            .write(unix_micros, bytes)
-            .context("writing the tlog")?;
+        self.log_frame(unix_micros, bytes)?;
         if let Some(tap) = &mut self.tap {
             tap(bytes);
         }
@@ -141,14 +196,20 @@ impl RunOutputs {
 
     /// Logs one frame in the tlog only, not handing it to the tap.
     pub fn log_frame(&mut self, unix_micros: u64, bytes: &[u8]) -> anyhow::Result<()> {
-        self.tlog
-            .write(unix_micros, bytes)
-            .context("writing the tlog")
+        if self.live(Sink::Tlog) {
+            let r = self.tlog.write(unix_micros, bytes);
+            self.check(Sink::Tlog, r);
+        }
+        Ok(())
     }
 
     /// One line of the event log.
     pub fn event(&mut self, line: &str) -> anyhow::Result<()> {
-        writeln!(self.events, "{line}").context("writing the event log")
+        if self.live(Sink::Events) {
+            let r = writeln!(self.events, "{line}");
+            self.check(Sink::Events, r);
+        }
+        Ok(())
     }
 
     /// Logs the station's new events and appends its new trace rows to the CSV.
@@ -159,9 +220,15 @@ impl RunOutputs {
             self.event(&line)?;
         }
         let rows = &station.trace().rows;
-        for r in &rows[self.written_rows..] {
-            r.write_csv(&mut self.csv)
-                .context("writing the formation CSV")?;
+        if self.live(Sink::Csv) {
+            let mut r = Ok(());
+            for row in &rows[self.written_rows..] {
+                r = row.write_csv(&mut self.csv);
+                if r.is_err() {
+                    break;
+                }
+            }
+            self.check(Sink::Csv, r);
         }
         self.written_rows = rows.len();
         Ok(())
@@ -183,11 +250,20 @@ impl RunOutputs {
         Ok(())
     }
 
-    /// Pushes everything written so far to the files.
+    /// Pushes everything written so far to the files (those still written).
     pub fn flush(&mut self) -> anyhow::Result<()> {
-        self.tlog.flush().context("flushing the tlog")?;
-        self.csv.flush().context("flushing the formation CSV")?;
-        self.events.flush().context("flushing the event log")?;
+        if self.live(Sink::Tlog) {
+            let r = self.tlog.flush();
+            self.check(Sink::Tlog, r);
+        }
+        if self.live(Sink::Csv) {
+            let r = self.csv.flush();
+            self.check(Sink::Csv, r);
+        }
+        if self.live(Sink::Events) {
+            let r = self.events.flush();
+            self.check(Sink::Events, r);
+        }
         Ok(())
     }
 
@@ -221,6 +297,7 @@ impl RunOutputs {
         files.push(path);
         let mut doc = vehicles_doc(station, &vehicles, links);
         doc.extend(extra);
+        doc.insert("stopped_files".into(), serde_json::json!(self.stopped()));
         let path = dir.join("vehicles.json");
         std::fs::write(&path, serde_json::to_string_pretty(&doc)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
@@ -239,8 +316,17 @@ impl RunOutputs {
             load: station.load(),
             degraded: station.degraded(),
             files,
+            stopped_files: self.stopped(),
+            diverged: diverged_note(station),
         })
     }
+}
+
+/// One sentence on the run's divergence, if it diverged.
+fn diverged_note(station: &GroundStation) -> Option<String> {
+    station.diverged().map(|((t, id, e), bound)| {
+        format!("sysid {id} at t = {t:.2} s: formation error {e:.3e} m, bound {bound:.1} m")
+    })
 }
 
 /// The event log's line for `ev` at station time `at`.
@@ -287,6 +373,17 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
             let level = level.strip_prefix("MAV_SEVERITY_").unwrap_or(&level);
             format!("{at:.3} text sysid={id} {level}: {text}")
         }
+        StationEvent::Diverged(id, error, bound) => format!(
+            "{at:.3} DIVERGED sysid={id}: formation error {error:.3e} m, past the {bound:.1} m \
+             this scenario allows; the run is marked diverged"
+        ),
+        StationEvent::RouteMoved(id, from, to) => {
+            format!("{at:.3} route sysid={id} moved from {from} to {to} (the old fell silent)")
+        }
+        StationEvent::RouteConflict(id, live, other) => format!(
+            "{at:.3} route sysid={id} CONFLICT: {other} speaks for it while {live} is live; \
+             its frames are dropped (each counted as route_conflict)"
+        ),
         StationEvent::PreArm(id, ok) => format!(
             "{at:.3} prearm sysid={id} SYS_STATUS says its pre-arm checks {}",
             if *ok { "pass" } else { "fail" }
@@ -415,6 +512,7 @@ fn vehicle_reports(
                     rtt_mean: (v.rtt_count > 0).then(|| v.rtt_sum / v.rtt_count as f64),
                     rtt_samples: v.rtt_count,
                     reconnects: v.reconnects,
+                    route_moves: v.route_moves,
                     drops: v.drops,
                     lag: v.lag,
                     command: station.commander().vehicles().get(id).cloned(),
@@ -440,6 +538,7 @@ fn vehicles_doc(
         "vehicles": vehicles,
         "loop": station.load(),
         "degraded": station.degraded(),
+        "diverged": diverged_note(station),
         "unattributed_drops": station.unattributed,
         "bad_crc": links.iter().map(|(_, s)| s.parser.bad_crc).sum::<u64>(),
         "frames_received": links.iter().map(|(_, s)| s.parser.frames_ok).sum::<u64>(),
@@ -455,6 +554,7 @@ fn vehicles_doc(
             "streams_refused": s.streams_refused,
             "streams_expired": s.streams_expired,
             "kernel_drops": s.kernel_drops,
+            "foreign": s.foreign,
         })).collect::<Vec<_>>(),
     });
     match doc {
@@ -604,6 +704,9 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
         }
         if st.kernel_drops > 0 {
             extra += &format!(" kernel_drops {}", st.kernel_drops);
+        }
+        if st.foreign > 0 {
+            extra += &format!(" foreign {}", st.foreign);
         }
         s.push_str(&format!(
             "link {ep}: frames {} bad_crc {} discarded bytes {} no_route {} queue_full {}{extra}\n",

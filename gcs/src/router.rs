@@ -106,7 +106,7 @@ pub enum Dest {
 }
 
 /// One frame's destination: a link and where on it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub struct Route {
     /// Index of the link.
     pub link: usize,
@@ -114,13 +114,38 @@ pub struct Route {
     pub dest: Dest,
 }
 
+impl Route {
+    /// Where a frame received on `link` from `from` came from.
+    pub fn at(link: usize, from: Option<SocketAddr>) -> Self {
+        Route {
+            link,
+            dest: from.map_or(Dest::Remote, Dest::Peer),
+        }
+    }
+}
+
+impl std::fmt::Display for Route {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.dest {
+            Dest::Remote => write!(f, "link {}", self.link),
+            Dest::Peer(a) => write!(f, "link {} peer {a}", self.link),
+        }
+    }
+}
+
+/// Conflicting sources named so far, at most: each (system, address) is named once.
+const NAMED_CONFLICTS: usize = 1024;
+
 /// Routing by system id over a fixed set of links.
 #[derive(Debug, Clone)]
 pub struct Router {
     links: usize,
     configured: BTreeMap<u8, usize>,
-    /// Learnt from accepted frames: the link, and the peer address when the link told one.
-    learnt: BTreeMap<u8, Route>,
+    /// Learnt from accepted frames: the link, and the peer address when the link told one,
+    /// and when it last spoke [s, station clock].
+    learnt: BTreeMap<u8, (Route, f64)>,
+    /// Second sources already named in an event.
+    named: std::collections::BTreeSet<(u8, Route)>,
 }
 
 impl Router {
@@ -136,6 +161,7 @@ impl Router {
             links: links.len(),
             configured,
             learnt: BTreeMap::new(),
+            named: Default::default(),
         }
     }
 
@@ -145,11 +171,38 @@ impl Router {
         self.configured.get(&sysid).is_none_or(|&c| c == link)
     }
 
+    /// Whether a frame of `sysid` on `link` from `from` at `now` is a second source: its
+    /// route is live (heard within [`proto::route::ROUTE_SILENCE`]) elsewhere, and the frame
+    /// is not vouched for (signed and checked). Then the live route is returned, with whether
+    /// this source is named for the first time, and the frame must not be believed.
+    pub fn conflict(
+        &mut self,
+        sysid: u8,
+        link: usize,
+        from: Option<SocketAddr>,
+        now: f64,
+        vouched: bool,
+    ) -> Option<(Route, Route, bool)> {
+        let new = Route::at(link, from);
+        let live =
+            proto::route::decide(self.learnt.get(&sysid).copied(), new, now, vouched).err()?;
+        let first = self.named.len() < NAMED_CONFLICTS && self.named.insert((sysid, new));
+        Some((live, new, first))
+    }
+
     /// Learns from a frame of `sysid` that the core accepted, received on `link` from `from`
-    /// (the peer address on a shared socket, `None` on a point-to-point link).
-    pub fn learn(&mut self, sysid: u8, link: usize, from: Option<SocketAddr>) {
-        let dest = from.map_or(Dest::Remote, Dest::Peer);
-        self.learnt.insert(sysid, Route { link, dest });
+    /// (the peer address on a shared socket, `None` on a point-to-point link) at `now`, after
+    /// [`Router::conflict`] let it through. Returns the route it had when it moved.
+    pub fn learn(
+        &mut self,
+        sysid: u8,
+        link: usize,
+        from: Option<SocketAddr>,
+        now: f64,
+    ) -> Option<Route> {
+        let new = Route::at(link, from);
+        let old = self.learnt.insert(sysid, (new, now)).map(|(r, _)| r);
+        old.filter(|r| *r != new)
     }
 
     /// Where a frame for `target_system` goes. Broadcast (0) goes once to every distinct
@@ -158,7 +211,7 @@ impl Router {
     /// over its configured link's fixed peer, or, unconfigured, over every link's.
     pub fn routes(&self, target_system: u8) -> Vec<Route> {
         if target_system != 0 {
-            if let Some(r) = self.learnt.get(&target_system) {
+            if let Some((r, _)) = self.learnt.get(&target_system) {
                 return vec![*r];
             }
             let links: Vec<usize> = match self.configured.get(&target_system) {
@@ -178,8 +231,8 @@ impl Router {
             let mut dests: Vec<Dest> = self
                 .learnt
                 .values()
-                .filter(|r| r.link == link)
-                .map(|r| r.dest)
+                .filter(|(r, _)| r.link == link)
+                .map(|(r, _)| r.dest)
                 .collect();
             dests.sort();
             dests.dedup();
@@ -288,12 +341,34 @@ mod tests {
                 dest: Dest::Remote
             }]
         );
-        r.learn(2, 0, Some(addr(5000)));
-        r.learn(3, 0, Some(addr(5000)));
-        r.learn(1, 0, Some(addr(6000)));
+        r.learn(2, 0, Some(addr(5000)), 0.0);
+        r.learn(3, 0, Some(addr(5000)), 0.0);
+        r.learn(1, 0, Some(addr(6000)), 0.0);
         assert_eq!(r.routes(2)[0].dest, Dest::Peer(addr(5000)));
-        // A vehicle that restarts from a new port is followed there.
-        r.learn(2, 0, Some(addr(5001)));
+        // Someone else speaking for 2 while it is live: a conflict, named once, no new route.
+        let (live, other, first) = r.conflict(2, 0, Some(addr(7000)), 1.0, false).unwrap();
+        assert_eq!(
+            (live, other, first),
+            (
+                Route::at(0, Some(addr(5000))),
+                Route::at(0, Some(addr(7000))),
+                true
+            )
+        );
+        assert!(!r.conflict(2, 0, Some(addr(7000)), 1.1, false).unwrap().2);
+        assert!(
+            r.conflict(2, 0, Some(addr(7000)), 1.1, true).is_none(),
+            "a signed frame may move it"
+        );
+        assert_eq!(r.routes(2)[0].dest, Dest::Peer(addr(5000)));
+        // A vehicle that restarts from a new port is followed there once the old is silent.
+        let at = proto::route::ROUTE_SILENCE;
+        assert!(r.conflict(2, 0, Some(addr(5001)), at, false).is_none());
+        assert_eq!(
+            r.learn(2, 0, Some(addr(5001)), at),
+            Some(Route::at(0, Some(addr(5000))))
+        );
+        assert_eq!(r.learn(2, 0, Some(addr(5001)), at + 0.1), None);
         assert_eq!(r.routes(2)[0].dest, Dest::Peer(addr(5001)));
         let broadcast: Vec<Dest> = r.routes(0).into_iter().map(|r| r.dest).collect();
         assert_eq!(
@@ -311,7 +386,7 @@ mod tests {
     fn broadcast_reaches_every_link_even_before_any_peer_is_known() {
         let mut r = Router::new(&[vec![1], vec![2]]);
         assert_eq!(r.routes(0).len(), 2);
-        r.learn(2, 1, None);
+        r.learn(2, 1, None, 0.0);
         assert_eq!(
             r.routes(0),
             vec![

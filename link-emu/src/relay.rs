@@ -26,7 +26,7 @@ use crate::link::{
     Direction, DirectionConfig, FaultConfig, FaultError, FaultStats, FaultyLine, Packet,
 };
 use proto::address::Endpoint;
-use proto::route::PeerTable;
+use proto::route::{Learnt, PeerTable};
 use proto::transport::{Dest, Transport, TransportError, TransportSender};
 
 /// How long before a deadline the release thread stops sleeping and starts
@@ -100,6 +100,15 @@ pub struct DirectionStats {
     /// the emulator read them (its buffer was full): losses that are not the
     /// emulated faults' (UDP on Linux; see `TransportStats::kernel_drops`).
     pub kernel_drops: u64,
+    /// Datagrams the receiving `udpout` dropped unread because they came from an address
+    /// other than its peer (see `TransportStats::foreign`).
+    pub foreign: u64,
+    /// Frames dropped unrelayed because they spoke for a system whose address on this side
+    /// was still live from another address (a stranger claiming its id; see
+    /// `proto::route::Learnt::Conflict`).
+    pub conflicts: u64,
+    /// Systems whose address on this side moved after the old one fell silent.
+    pub moves: u64,
     /// What the faults did; `faults.released == released`.
     pub faults: FaultStats,
     /// How late each release was against its due time, in nanoseconds (the
@@ -122,7 +131,8 @@ pub struct RelayStats {
 impl RelayStats {
     /// The line `link-emu` prints on stopping: `STATS ` and one JSON object,
     /// `{"down":{..},"up":{..}}`, each with the keys `received`,
-    /// `released`, `undelivered`, `pending`, `kernel_drops`, `dropped_random`,
+    /// `released`, `undelivered`, `pending`, `kernel_drops`, `foreign`, `conflicts`,
+    /// `moves`, `dropped_random`,
     /// `dropped_burst`, `dropped_outage`, `duplicated`, `reordered`,
     /// `corrupted`, `jittered` (integers). Written by hand because the
     /// shape is fixed and small.
@@ -134,6 +144,9 @@ impl RelayStats {
                 ("undelivered", d.undelivered),
                 ("pending", d.pending),
                 ("kernel_drops", d.kernel_drops),
+                ("foreign", d.foreign),
+                ("conflicts", d.conflicts),
+                ("moves", d.moves),
             ];
             f.extend(d.faults.fields().into_iter().skip(2));
             let body: Vec<String> = f.iter().map(|(k, v)| format!("\"{k}\":{v}")).collect();
@@ -339,22 +352,48 @@ async fn receive(
     origin: Instant,
     stats: Arc<Mutex<DirectionStats>>,
 ) {
-    let mut kernel_drops = 0;
+    let (mut kernel_drops, mut foreign) = (0, 0);
+    // Each stranger is named once per system it claims, not once per frame.
+    let mut named = std::collections::HashSet::new();
     loop {
         match t.recv().await {
             Ok((frame, from)) => {
                 // Stamp first: the delay counts from arrival.
                 let now = origin.elapsed();
-                let k = t.stats().kernel_drops;
-                if k != kernel_drops {
-                    kernel_drops = k;
-                    stats.lock().unwrap_or_else(|e| e.into_inner()).kernel_drops = k;
+                let ts = t.stats();
+                if (ts.kernel_drops, ts.foreign) != (kernel_drops, foreign) {
+                    (kernel_drops, foreign) = (ts.kernel_drops, ts.foreign);
+                    let mut s = stats.lock().unwrap_or_else(|e| e.into_inner());
+                    (s.kernel_drops, s.foreign) = (kernel_drops, foreign);
                 }
                 if let Some(addr) = from {
-                    peers
-                        .lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .learn(frame.sysid(), addr);
+                    let sysid = frame.sysid();
+                    let learnt = peers.lock().unwrap_or_else(|e| e.into_inner()).learn(
+                        sysid,
+                        addr,
+                        now.as_secs_f64(),
+                    );
+                    match learnt {
+                        Learnt::Conflict { live } => {
+                            stats.lock().unwrap_or_else(|e| e.into_inner()).conflicts += 1;
+                            if named.len() < 1024 && named.insert((sysid, addr)) {
+                                tracing::warn!(
+                                    side,
+                                    sysid,
+                                    %addr,
+                                    %live,
+                                    "a second address speaks for a live system: its frames \
+                                     are dropped"
+                                );
+                            }
+                            continue;
+                        }
+                        Learnt::Moved { from } => {
+                            stats.lock().unwrap_or_else(|e| e.into_inner()).moves += 1;
+                            tracing::info!(side, sysid, %from, to = %addr, "system moved");
+                        }
+                        Learnt::New | Learnt::Same => {}
+                    }
                 }
                 tracing::trace!(
                     side,
@@ -512,10 +551,10 @@ mod tests {
         assert_eq!(
             st.stats_line(),
             "STATS {\"down\":{\"received\":9,\"released\":7,\"undelivered\":0,\"pending\":0,\
-             \"kernel_drops\":0,\"dropped_random\":2,\"dropped_burst\":0,\"dropped_outage\":0,\"duplicated\":0,\
+             \"kernel_drops\":0,\"foreign\":0,\"conflicts\":0,\"moves\":0,\"dropped_random\":2,\"dropped_burst\":0,\"dropped_outage\":0,\"duplicated\":0,\
              \"reordered\":0,\"corrupted\":0,\"jittered\":0},\
              \"up\":{\"received\":0,\"released\":0,\"undelivered\":0,\"pending\":1,\
-             \"kernel_drops\":0,\"dropped_random\":0,\"dropped_burst\":0,\"dropped_outage\":0,\"duplicated\":0,\
+             \"kernel_drops\":0,\"foreign\":0,\"conflicts\":0,\"moves\":0,\"dropped_random\":0,\"dropped_burst\":0,\"dropped_outage\":0,\"duplicated\":0,\
              \"reordered\":0,\"corrupted\":3,\"jittered\":0}}"
         );
     }
@@ -561,6 +600,10 @@ mod tests {
         let to = std::net::SocketAddr::from(([127, 0, 0, 1], port));
         // 3000 sources, each its own port, with system ids wrapping round.
         let n = 3000u64;
+        let seen = |r: &Relay| {
+            let d = r.down_stats();
+            d.faults.received + d.conflicts
+        };
         for i in 0..n {
             let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
             let hb = proto::contract::Heartbeat::Gcs.encode();
@@ -569,18 +612,22 @@ mod tests {
             if i % 64 == 63 {
                 // Let the relay keep up so the kernel drops nothing.
                 let waited = Instant::now();
-                while relay.down_stats().faults.received < i + 1 {
+                while seen(&relay) < i + 1 {
                     assert!(waited.elapsed() < Duration::from_secs(5), "relay stalled");
                     tokio::time::sleep(Duration::from_millis(1)).await;
                 }
             }
         }
         let waited = Instant::now();
-        while relay.down_stats().faults.received < n {
+        while seen(&relay) < n {
             assert!(waited.elapsed() < Duration::from_secs(5), "relay stalled");
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
         assert_eq!(relay.known_peers(), (256, 0));
+        // The first speaker of each id keeps it: the other 2744, each claiming an id whose
+        // address is live, are conflicts, dropped unrelayed.
+        let d = relay.down_stats();
+        assert_eq!((d.faults.received, d.conflicts), (256, n - 256));
         relay.shutdown();
     }
 

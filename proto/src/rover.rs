@@ -190,6 +190,44 @@ fn deg_e7(deg: f64) -> i32 {
     (deg * 1e7).round() as i32
 }
 
+/// `text` as STATUSTEXT: one message for up to 50 bytes; a longer text in 50-byte chunks
+/// sharing the non-zero `id`, numbered by `chunk_seq`, the last one shorter than the field (a
+/// NUL ends it), as ArduPilot sends them.
+pub fn statustext(
+    severity: mavlink::dialects::common::MavSeverity,
+    text: &str,
+    id: u16,
+) -> Vec<MavMessage> {
+    use mavlink::dialects::common::STATUSTEXT_DATA;
+    let bytes = text.as_bytes();
+    if bytes.len() <= 50 {
+        return vec![MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: text.into(),
+            id: 0,
+            chunk_seq: 0,
+        })];
+    }
+    let mut chunks: Vec<&[u8]> = bytes.chunks(50).collect();
+    if bytes.len().is_multiple_of(50) {
+        chunks.push(&[]);
+    }
+    chunks
+        .into_iter()
+        .enumerate()
+        .map(|(seq, chunk)| {
+            let mut field = [0u8; 50];
+            field[..chunk.len()].copy_from_slice(chunk);
+            MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: field.into(),
+                id: id.max(1),
+                chunk_seq: seq as u8,
+            })
+        })
+        .collect()
+}
+
 /// `a` [rad] in [-pi, pi); 0 where not finite.
 pub fn wrap_pi(a: f64) -> f64 {
     let r = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;

@@ -8,6 +8,9 @@
 //! the rest), so a [`TransportSender`] can be used from a timing thread
 //! outside the runtime.
 //!
+//! A `udpout` is bound to loopback when its peer is there, and takes datagrams from that
+//! peer only: a stranger's are dropped unread and counted ([`TransportStats::foreign`]).
+//!
 //! A transport does not route. `udpout`, `tcpout` and serial have one fixed
 //! peer; on `udpin` and `tcpin` the caller says which peers get each frame
 //! ([`Dest`]), usually from a [`PeerTable`](crate::route::PeerTable) it
@@ -120,6 +123,9 @@ pub struct TransportStats {
     /// the socket's receive buffer was full (UDP on Linux, from
     /// `SO_RXQ_OVFL`; the count is known when the next datagram is read).
     pub kernel_drops: u64,
+    /// Datagrams a `udpout` dropped unread because they came from an address other than
+    /// the one peer it sends to: a stranger on the machine or the network.
+    pub foreign: u64,
 }
 
 #[derive(Debug, Default)]
@@ -367,7 +373,8 @@ async fn udp_recv(
 
 /// Where received bytes come from.
 enum Rx {
-    Udp(UdpSocket),
+    /// A UDP socket and, for `udpout`, the one peer datagrams are taken from.
+    Udp(UdpSocket, Option<SocketAddr>),
     /// Chunks from reader tasks or threads, tagged with the source address
     /// (`None` for serial).
     Chunks(mpsc::UnboundedReceiver<(Vec<u8>, Option<SocketAddr>)>),
@@ -393,6 +400,8 @@ pub struct Transport {
     buf: Vec<u8>,
     /// The kernel's drop count on a UDP socket, as last reported.
     kernel_drops: u64,
+    /// Datagrams a `udpout` took from no one but its peer.
+    foreign: u64,
 }
 
 impl std::fmt::Debug for Transport {
@@ -402,6 +411,20 @@ impl std::fmt::Debug for Transport {
             .field("local_addr", &self.local_addr)
             .finish_non_exhaustive()
     }
+}
+
+/// Where a `udpout` to `peer` binds: the loopback interface when the peer is on it (nothing
+/// off the machine can then reach the socket at all), every interface otherwise, on an
+/// ephemeral port either way. What it then takes in is only what its peer sends
+/// ([`TransportStats::foreign`]).
+fn udpout_bind(peer: SocketAddr) -> SocketAddr {
+    let ip: std::net::IpAddr = match (peer.ip().is_loopback(), peer.is_ipv4()) {
+        (true, true) => std::net::Ipv4Addr::LOCALHOST.into(),
+        (true, false) => std::net::Ipv6Addr::LOCALHOST.into(),
+        (false, true) => std::net::Ipv4Addr::UNSPECIFIED.into(),
+        (false, false) => std::net::Ipv6Addr::UNSPECIFIED.into(),
+    };
+    (ip, 0).into()
 }
 
 async fn resolve(host: &str, port: u16) -> Result<SocketAddr> {
@@ -434,12 +457,7 @@ impl Transport {
                 let (bind, fixed) = if matches!(endpoint, Endpoint::UdpIn { .. }) {
                     (addr, None)
                 } else {
-                    let any: SocketAddr = if addr.is_ipv4() {
-                        ([0, 0, 0, 0], 0).into()
-                    } else {
-                        (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
-                    };
-                    (any, Some(addr))
+                    (udpout_bind(addr), Some(addr))
                 };
                 let sock = std::net::UdpSocket::bind(bind).map_err(open_err)?;
                 sock.set_nonblocking(true).map_err(open_err)?;
@@ -448,7 +466,7 @@ impl Transport {
                 let recv =
                     UdpSocket::from_std(sock.try_clone().map_err(open_err)?).map_err(open_err)?;
                 let local = sock.local_addr().map_err(open_err)?;
-                (Tx::Udp { sock, fixed }, Rx::Udp(recv), Some(local))
+                (Tx::Udp { sock, fixed }, Rx::Udp(recv, fixed), Some(local))
             }
             Endpoint::TcpOut { host, port } => {
                 let addr = resolve(host, *port).await?;
@@ -499,6 +517,7 @@ impl Transport {
             stop,
             buf: vec![0u8; 65536],
             kernel_drops: 0,
+            foreign: 0,
         })
     }
 
@@ -538,12 +557,18 @@ impl Transport {
                 return Ok(item);
             }
             match &mut self.rx {
-                Rx::Udp(sock) => {
+                Rx::Udp(sock, peer) => {
                     let (n, from, drops) = udp_recv(sock, &mut self.buf).await?;
                     if let Some(d) = drops {
                         // The kernel's counter is per socket and only grows
                         // (modulo 2^32).
                         self.kernel_drops = self.kernel_drops.max(u64::from(d));
+                    }
+                    // A `udpout` talks to one peer: whatever else reaches its
+                    // port is a stranger's, and is not even parsed.
+                    if peer.is_some_and(|p| p != from) {
+                        self.foreign += 1;
+                        continue;
                     }
                     // A frame never spans datagrams: nothing of one is kept
                     // for the next, whichever source sends it.
@@ -608,6 +633,7 @@ impl Transport {
             streams_refused: c.streams_refused.load(Ordering::Relaxed),
             streams_expired: c.streams_expired.load(Ordering::Relaxed),
             kernel_drops: self.kernel_drops,
+            foreign: self.foreign,
         }
     }
 }
@@ -821,7 +847,8 @@ mod tests {
         assert_eq!(client.send_to(&dgram, Dest::Remote).unwrap(), 1);
         let (f, from) = timeout(T, server.recv()).await.unwrap().unwrap();
         assert_eq!(f.bytes(), &frame(1, 6)[..]);
-        // udpout binds the wildcard address; the server sees loopback.
+        // udpout to a loopback peer binds loopback; the server sees it there.
+        assert!(client.local_addr().unwrap().ip().is_loopback());
         let port = client.local_addr().unwrap().port();
         let from = from.unwrap();
         assert_eq!(from, SocketAddr::from(([127, 0, 0, 1], port)));
@@ -850,6 +877,41 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn a_udpout_takes_datagrams_from_its_peer_only() {
+        let mut server = udpin().await;
+        let mut client = udpout_to(&server).await;
+        let to_client = client.local_addr().unwrap();
+        // Its peer's frames come through, wherever the stranger's went.
+        client.send_to(&frame(1, 1), Dest::Remote).unwrap();
+        let (_, from) = timeout(T, server.recv()).await.unwrap().unwrap();
+        let stranger = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        for i in 0..3 {
+            stranger.send_to(&frame(255, 100 + i), to_client).unwrap();
+        }
+        server
+            .send_to(&frame(255, 2), Dest::peer(&from.unwrap()))
+            .unwrap();
+        let (f, from) = timeout(T, client.recv()).await.unwrap().unwrap();
+        assert_eq!(
+            f.bytes(),
+            &frame(255, 2)[..],
+            "the stranger's frames were dropped"
+        );
+        assert_eq!(from, Some(server.local_addr().unwrap()));
+        let s = client.stats();
+        assert_eq!((s.foreign, s.parser.frames_ok), (3, 1));
+    }
+
+    #[test]
+    fn a_udpout_binds_loopback_for_a_loopback_peer_only() {
+        let v4 = |a: [u8; 4]| SocketAddr::from((a, 14550));
+        assert_eq!(udpout_bind(v4([127, 0, 0, 1])).to_string(), "127.0.0.1:0");
+        assert_eq!(udpout_bind(v4([192, 168, 1, 9])).to_string(), "0.0.0.0:0");
+        let v6: SocketAddr = "[::1]:14550".parse().unwrap();
+        assert_eq!(udpout_bind(v6).to_string(), "[::1]:0");
+    }
+
+    #[tokio::test]
     async fn udpin_writes_to_the_peers_the_caller_routes_to() {
         let mut server = udpin().await;
         let mut v1 = udpout_to(&server).await;
@@ -860,7 +922,7 @@ mod tests {
         let mut table = PeerTable::new();
         for _ in 0..2 {
             let (f, from) = timeout(T, server.recv()).await.unwrap().unwrap();
-            table.learn(f.sysid(), from.unwrap());
+            table.learn(f.sysid(), from.unwrap(), 0.0);
         }
         assert_eq!(table.len(), 2);
         let send =

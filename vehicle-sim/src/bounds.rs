@@ -81,8 +81,9 @@ pub const DISTURBANCE_RATE: Range = Range::symmetric(1e4, "rad/s");
 pub const PHASE: Range = Range::symmetric(1e4, "rad");
 /// Failsafe times: coasting after, holding after [s] (the parameters FS_COAST, FS_HOLD).
 pub const FAILSAFE_TIME: Range = Range::new(1e-3, 1e3, "s");
-/// Telemetry rate [Hz] (the parameter TELEM_RATE): at most one report per 1 ms step.
-pub const TELEMETRY_RATE: Range = Range::new(0.1, 1000.0, "Hz");
+/// Telemetry rate [Hz] (the parameter TELEM_RATE): at most 100 Hz
+/// ([`crate::streams::MIN_INTERVAL_US`]), twice the default.
+pub const TELEMETRY_RATE: Range = Range::new(0.1, 100.0, "Hz");
 /// Terms per channel of a sinusoid disturbance.
 pub const MAX_SINUSOIDS: usize = 64;
 /// The paper disturbance's robot index (SCENARIO.md defines robots 0, 1 and 2).

@@ -175,7 +175,7 @@ pub async fn run_hosted(args: &Args) -> anyhow::Result<()> {
             &cfg,
             unix_micros_now(),
         )));
-        let uplink = Uplink::new(transport.sender());
+        let uplink = Uplink::new(transport.sender(), cfg.signing_key.is_some());
         let (n, up, mut stop_rx) = (node.clone(), uplink.clone(), stop_rx.clone());
         receivers.push(tokio::spawn(async move {
             let result: anyhow::Result<()> = loop {

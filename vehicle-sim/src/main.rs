@@ -218,16 +218,24 @@ struct Uplink {
 }
 
 /// The addresses answered: the ground station's first, then the operators' by system id.
+/// The ground station's address moves only once the old one has been silent for
+/// [`proto::route::ROUTE_SILENCE`], or for a signed frame: a stranger sending in its name
+/// alongside it does not take the vehicle's telemetry.
 #[derive(Default)]
 struct Peers {
-    ground: Option<SocketAddr>,
+    /// The ground station's address and when it last spoke [s, the vehicle's clock].
+    ground: Option<(SocketAddr, f64)>,
+    /// Whether the vehicle checks signatures (every authentic frame is then signed).
+    signed: bool,
+    /// Frames from a second ground-station address while the first was live.
+    conflicts: u64,
     operators: std::collections::BTreeMap<u8, SocketAddr>,
     all: Vec<SocketAddr>,
 }
 
 impl Peers {
     fn rebuild(&mut self) {
-        self.all = self.ground.iter().copied().collect();
+        self.all = self.ground.iter().map(|(a, _)| *a).collect();
         for a in self.operators.values() {
             if !self.all.contains(a) {
                 self.all.push(*a);
@@ -237,11 +245,15 @@ impl Peers {
 }
 
 impl Uplink {
-    /// Frames out through `sender`, answering nobody until an authentic frame arrives.
-    fn new(sender: TransportSender) -> Self {
+    /// Frames out through `sender`, answering nobody until an authentic frame arrives;
+    /// `signed` when the vehicle checks signatures.
+    fn new(sender: TransportSender, signed: bool) -> Self {
         Self {
             sender,
-            peers: Arc::default(),
+            peers: Arc::new(Mutex::new(Peers {
+                signed,
+                ..Peers::default()
+            })),
         }
     }
 
@@ -252,7 +264,7 @@ impl Uplink {
         let mut n = lock(node);
         let received = n.on_frame(now, frame, unix_micros_now());
         if let (true, Some(addr)) = (received.authentic, from) {
-            self.answer_to(addr);
+            self.answer_to(addr, now);
         }
         if let (Some(sysid), Some(addr)) = (received.operator, from) {
             self.answer_operator(sysid, addr);
@@ -269,11 +281,21 @@ impl Uplink {
         }
     }
 
-    fn answer_to(&self, addr: SocketAddr) {
+    fn answer_to(&self, addr: SocketAddr, now: f64) {
         let mut peers = self.peers.lock().unwrap_or_else(|e| e.into_inner());
-        if peers.ground != Some(addr) {
-            peers.ground = Some(addr);
-            peers.rebuild();
+        match proto::route::decide(peers.ground, addr, now, peers.signed) {
+            Err(live) => {
+                peers.conflicts += 1;
+                if peers.conflicts == 1 {
+                    tracing::warn!(%addr, %live, "a second address speaks as the ground station while its own is live: not answered");
+                }
+            }
+            Ok(old) => {
+                peers.ground = Some((addr, now));
+                if old != Some(addr) {
+                    peers.rebuild();
+                }
+            }
         }
     }
 
@@ -437,7 +459,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
         &cfg,
         unix_micros_now(),
     )));
-    let uplink = Uplink::new(transport.sender());
+    let uplink = Uplink::new(transport.sender(), args.signing_key.is_some());
     let stop = Arc::new(AtomicBool::new(false));
     let control = {
         let (node, uplink, stop) = (node.clone(), uplink.clone(), stop.clone());

@@ -34,7 +34,7 @@ use proto::contract::{
     HEARTBEAT_RATE_HZ, VEHICLE_COMPONENT_ID,
 };
 use proto::contract::{StationClock, TargetSetpoint};
-use proto::dialect::{MavCmd, MavMessage, MavResult, COMMAND_ACK_DATA};
+use proto::dialect::{MavCmd, MavMessage, MavResult, MavSeverity, COMMAND_ACK_DATA};
 use proto::frame::RawFrame;
 use proto::rover::{self, Home, Kinematics};
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
@@ -768,6 +768,15 @@ impl VehicleNode {
             out.push(self.framer.frame(&msg, unix_micros));
         }
         self.runtime.step();
+        // A controller that ran away is braked and held by the runtime; it says so once, as
+        // a CRITICAL STATUSTEXT (its heartbeat says CRITICAL from the next step on).
+        if let Some(why) = self.runtime.take_divergence() {
+            let text = format!("Diverged ({why}): braking and holding");
+            tracing::error!(sysid = self.system_id, "{text}");
+            for msg in proto::rover::statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &text, 1) {
+                out.push(self.framer.frame(&msg, unix_micros));
+            }
+        }
     }
 
     /// [`VehicleNode::step`] of a stock profile: its heartbeat, STATUSTEXTs and streams, then

@@ -91,7 +91,21 @@ pub struct VehicleRuntime {
     /// A stock autopilot's target ([`crate::stock`]) and when it arrived: tracked in place of
     /// the setpoints while there is one.
     stock_target: Option<(StockTarget, f64)>,
+    /// Why the vehicle ran away, once it did ([`RUNAWAY_SPEED`]): it then brakes and holds
+    /// until it is disarmed or commanded HOLD, whatever it is sent.
+    diverged: Option<String>,
+    /// The divergence not yet announced.
+    unannounced: Option<String>,
 }
+
+/// A hand speed no rover of this kind reaches [m/s]: beyond it (or with a state that is not
+/// finite, or a turn rate beyond [`RUNAWAY_TURN_RATE`]) the controller has run away, whatever
+/// its gains, and the vehicle brakes and holds rather than carry on.
+pub const RUNAWAY_SPEED: f64 = 25.0;
+/// A turn rate no rover of this kind reaches [rad/s].
+pub const RUNAWAY_TURN_RATE: f64 = 100.0;
+/// A tracking error no formation asks for [m]: the hand this far from its target has lost it.
+pub const RUNAWAY_ERROR: f64 = 1000.0;
 
 impl VehicleRuntime {
     /// A vehicle at its initial state, holding that position until a setpoint arrives.
@@ -114,7 +128,41 @@ impl VehicleRuntime {
             armed: true,
             flight_mode: FlightMode::Formation,
             stock_target: None,
+            diverged: None,
+            unannounced: None,
         }
+    }
+
+    /// Why the vehicle ran away, while it holds for it.
+    pub fn diverged(&self) -> Option<&str> {
+        self.diverged.as_deref()
+    }
+
+    /// The divergence to announce (a STATUSTEXT), once.
+    pub fn take_divergence(&mut self) -> Option<String> {
+        self.unannounced.take()
+    }
+
+    /// After a controlled step: whether the state has run away from anything a rover does.
+    fn check_runaway(&mut self) {
+        let st = *self.vehicle.state();
+        let z = self.vehicle.zeta();
+        let speed = z[2].hypot(z[3]);
+        let error = (z[0] - self.target[0]).hypot(z[1] - self.target[1]);
+        let finite = z.iter().all(|v| v.is_finite()) && st.th.is_finite() && st.w.is_finite();
+        let why = if !finite {
+            "its state is not finite".to_string()
+        } else if speed > RUNAWAY_SPEED {
+            format!("speed {speed:.3e} m/s")
+        } else if st.w.abs() > RUNAWAY_TURN_RATE {
+            format!("turn rate {:.3e} rad/s", st.w)
+        } else if error > RUNAWAY_ERROR {
+            format!("tracking error {error:.3e} m")
+        } else {
+            return;
+        };
+        self.diverged = Some(why.clone());
+        self.unannounced = Some(why);
     }
 
     /// Takes a stock autopilot's target received at local time `now` ([`crate::stock`]): it
@@ -147,6 +195,9 @@ impl VehicleRuntime {
     /// in HOLD, or following the setpoints in FORMATION) or disarms (brakes on at the next
     /// step). Arming an armed vehicle, or disarming a disarmed one, changes nothing.
     pub fn set_armed(&mut self, armed: bool) {
+        if !armed {
+            self.diverged = None;
+        }
         if armed == self.armed {
             return;
         }
@@ -161,6 +212,9 @@ impl VehicleRuntime {
 
     /// Switches the commanded mode; HOLD holds where the vehicle is when it takes effect.
     pub fn set_flight_mode(&mut self, mode: FlightMode) {
+        if mode == FlightMode::Hold {
+            self.diverged = None;
+        }
         self.flight_mode = mode;
     }
 
@@ -286,7 +340,7 @@ impl VehicleRuntime {
     /// Runs one internal step from `time()`.
     pub fn step(&mut self) {
         let t = self.t;
-        if !self.armed {
+        if !self.armed || self.diverged.is_some() {
             // Brakes on: the plant stands where it is, whatever the input or the disturbance.
             let z = self.vehicle.zeta();
             self.hold_point = Vector2::new(z[0], z[1]);
@@ -331,7 +385,18 @@ impl VehicleRuntime {
         let out = self.vehicle.control(&target, self.cfg.step);
         self.omega_sum += out.omega;
         self.omega_count += 1;
+        let before = *self.vehicle.state();
         self.vehicle.advance(t, self.cfg.step);
+        self.check_runaway();
+        if self.diverged.is_some() {
+            // The step that ran away does not happen: the motors are cut before it, and the
+            // brakes hold the vehicle where it was.
+            self.vehicle.restore(before);
+            self.vehicle.brake();
+            self.mode = VehicleMode::Holding;
+            let z = self.vehicle.zeta();
+            self.hold_point = Vector2::new(z[0], z[1]);
+        }
         self.steps += 1;
         // Time from the step count, so it never accumulates rounding drift.
         self.t = self.steps as f64 * self.cfg.step;

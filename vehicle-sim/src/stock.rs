@@ -32,7 +32,6 @@ use proto::autopilot::{ardupilot_rover as apr, px4, Autopilot};
 use proto::dialect::{
     MavAutopilot, MavCmd, MavDataStream, MavFrame, MavModeFlag, MavParamType, MavResult,
     MavSeverity, MavState, MavType, PositionTargetTypemask, HEARTBEAT_DATA, PARAM_VALUE_DATA,
-    STATUSTEXT_DATA,
 };
 use proto::rover::Home;
 use proto::MavMessage;
@@ -781,31 +780,11 @@ impl StockProfile {
     /// sharing a non-zero id, numbered by `chunk_seq`, the last one shorter than the field (a
     /// NUL ends it), as ArduPilot sends them.
     fn text(&mut self, severity: MavSeverity, text: &str) {
-        let bytes = text.as_bytes();
-        if bytes.len() <= 50 {
-            self.texts.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-                severity,
-                text: text.into(),
-                id: 0,
-                chunk_seq: 0,
-            }));
-            return;
+        if text.len() > 50 {
+            self.text_id = self.text_id.wrapping_add(1).max(1);
         }
-        self.text_id = self.text_id.wrapping_add(1).max(1);
-        let mut chunks: Vec<&[u8]> = bytes.chunks(50).collect();
-        if bytes.len().is_multiple_of(50) {
-            chunks.push(&[]);
-        }
-        for (seq, chunk) in chunks.into_iter().enumerate() {
-            let mut field = [0u8; 50];
-            field[..chunk.len()].copy_from_slice(chunk);
-            self.texts.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-                severity,
-                text: field.into(),
-                id: self.text_id,
-                chunk_seq: seq as u8,
-            }));
-        }
+        self.texts
+            .extend(proto::rover::statustext(severity, text, self.text_id));
     }
 
     /// STATUSTEXTs to send.

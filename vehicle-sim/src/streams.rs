@@ -118,6 +118,12 @@ const SLOTS: usize = PUBLISHED.len() - 3;
 /// Longest interval a stream can be set to [µs]; longer requests get this (as ArduPilot does).
 pub const MAX_INTERVAL_US: f64 = 60e6;
 
+/// The shortest interval a stream may be given [µs]: 100 Hz, twice the contract's default
+/// rate. A shorter one is DENIED "too fast" (with a STATUSTEXT saying so), as ArduPilot denies
+/// what its scheduler cannot bear; TELEM_RATE has the same ceiling. What a tool can make the
+/// vehicle send is so bounded: its ten streams at most 100 Hz each.
+pub const MIN_INTERVAL_US: f64 = 10_000.0;
+
 /// What to send at one step.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Due {
@@ -241,10 +247,11 @@ impl Streams {
     ///
     /// Results (docs/protocol.md, "Streams"):
     /// - SET_MESSAGE_INTERVAL (511): param1 message id, param2 interval [µs] (> 0; 0 the
-    ///   default; -1 off). ACCEPTED for a published message (intervals shorter than a step get
-    ///   one step, longer than 60 s get 60 s, others the nearest step: GET tells what was
-    ///   set); DENIED for an id the vehicle does not publish, an interval below -1, NaN or
-    ///   infinite parameters, and for HEARTBEAT other than its default (1 Hz, fixed).
+    ///   default; -1 off). ACCEPTED for a published message (longer than 60 s get 60 s,
+    ///   others the nearest step: GET tells what was set); DENIED for an interval under
+    ///   [`MIN_INTERVAL_US`] (10 ms, with a STATUSTEXT "too fast"), an id the vehicle does not
+    ///   publish, an interval below -1, NaN or infinite parameters, and for HEARTBEAT other
+    ///   than its default (1 Hz, fixed).
     /// - GET_MESSAGE_INTERVAL (510): ACCEPTED and MESSAGE_INTERVAL with the interval [µs], -1
     ///   when off, 0 for a message the vehicle does not publish; DENIED for a bad id.
     /// - REQUEST_MESSAGE (512): param1 a published message, HEARTBEAT, HOME_POSITION or
@@ -281,7 +288,17 @@ impl Streams {
                 self.intervals[slot] = match us {
                     -1.0 => None,
                     0.0 => self.defaults[slot],
-                    us if us > 0.0 => Some(self.steps(us)),
+                    us if us >= MIN_INTERVAL_US => Some(self.steps(us)),
+                    us if us > 0.0 => {
+                        let text = format!("Requested rate for message ID {id} too fast");
+                        let said = MavMessage::STATUSTEXT(proto::dialect::STATUSTEXT_DATA {
+                            severity: proto::dialect::MavSeverity::MAV_SEVERITY_WARNING,
+                            text: text.as_str().into(),
+                            id: 0,
+                            chunk_seq: 0,
+                        });
+                        return Some((MavResult::MAV_RESULT_DENIED, vec![said]));
+                    }
                     _ => return denied,
                 };
                 accepted(Vec::new())
@@ -357,9 +374,13 @@ impl Streams {
         self.intervals[0].map_or(0.0, |n| 1.0 / (n as f64 * self.step))
     }
 
-    /// Rates [`Streams::set_telemetry_rate`] takes [Hz]: one sample a minute to one per step.
+    /// Rates [`Streams::set_telemetry_rate`] takes [Hz]: one sample a minute to one per
+    /// [`MIN_INTERVAL_US`] (or per step, on a coarser step).
     pub fn telemetry_rate_range(&self) -> (f64, f64) {
-        (1e6 / MAX_INTERVAL_US, 1.0 / self.step)
+        (
+            1e6 / MAX_INTERVAL_US,
+            (1.0 / self.step).min(1e6 / MIN_INTERVAL_US),
+        )
     }
 }
 
@@ -484,10 +505,13 @@ mod tests {
     #[test]
     fn intervals_snap_to_the_step_grid() {
         let mut s = streams();
-        // Faster than the step: one step, as ArduPilot gives 1 ms; GET tells.
-        assert_eq!(set(&mut s, 24, 10.0), ACCEPTED);
-        assert_eq!(get(&mut s, 24.0), (ACCEPTED, Some((24, 1000))));
-        assert_eq!(run(&mut s, 50)[5].len(), 50);
+        // Faster than 100 Hz: DENIED, and the stream keeps its interval.
+        assert_eq!(set(&mut s, 24, 10_000.0), ACCEPTED);
+        assert_eq!(run(&mut s, 50)[5].len(), 5);
+        for us in [1.0, 10.0, 9_999.0] {
+            assert_eq!(set(&mut s, 24, us), DENIED, "{us} us");
+        }
+        assert_eq!(get(&mut s, 24.0), (ACCEPTED, Some((24, 10_000))));
         // 30 Hz is 33 ms.
         assert_eq!(set(&mut s, 24, 33_333.0), ACCEPTED);
         assert_eq!(get(&mut s, 24.0), (ACCEPTED, Some((24, 33_000))));
@@ -496,8 +520,8 @@ mod tests {
         assert_eq!(get(&mut s, 24.0), (ACCEPTED, Some((24, 60_000_000))));
         // A coarser control step is the grid.
         let mut coarse = Streams::new(0.004, 0.02);
-        assert_eq!(set(&mut coarse, 74, 1000.0), ACCEPTED);
-        assert_eq!(get(&mut coarse, 74.0), (ACCEPTED, Some((74, 4000))));
+        assert_eq!(set(&mut coarse, 74, 13_000.0), ACCEPTED);
+        assert_eq!(get(&mut coarse, 74.0), (ACCEPTED, Some((74, 12_000))));
         assert_eq!(get(&mut coarse, 1.0), (ACCEPTED, Some((1, 1_000_000))));
     }
 
@@ -604,11 +628,11 @@ mod tests {
         assert_eq!(get(&mut s, 32.0).1, Some((32, 40_000)));
         assert_eq!(s.set_telemetry_rate(30.0), Ok(()));
         assert!((s.telemetry_rate() - 1000.0 / 33.0).abs() < 1e-9);
-        assert_eq!(s.set_telemetry_rate(1000.0), Ok(()));
-        for bad in [0.0, -5.0, f64::NAN, f64::INFINITY, 1000.5, 1e-3] {
+        assert_eq!(s.set_telemetry_rate(100.0), Ok(()));
+        for bad in [0.0, -5.0, f64::NAN, f64::INFINITY, 100.5, 1000.0, 1e-3] {
             assert_eq!(s.set_telemetry_rate(bad), Err(()), "{bad}");
         }
-        assert_eq!(s.telemetry_rate(), 1000.0);
+        assert_eq!(s.telemetry_rate(), 100.0);
         assert_eq!(set(&mut s, 250, -1.0), ACCEPTED);
         assert_eq!(s.telemetry_rate(), 0.0);
     }

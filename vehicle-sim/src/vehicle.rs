@@ -130,6 +130,12 @@ impl Vehicle {
         &mut self.controller
     }
 
+    /// Puts the plant back in state `s` (a step the runtime refused, see
+    /// `VehicleRuntime::step`).
+    pub fn restore(&mut self, s: State) {
+        self.state = s;
+    }
+
     /// Disarmed: zero input and the brakes on. Speed and turn rate drop to zero and the plant
     /// is not advanced, so neither the input nor the disturbance can move it (a braked robot
     /// standing on its wheels). The controller's integral state is cleared, so that arming

@@ -392,3 +392,65 @@ fn stream_commands_get_one_ack_then_their_answer() {
     }
     assert_eq!(n.commands().accepted, 1);
 }
+
+#[test]
+fn a_parameter_that_makes_the_controller_run_away_brakes_and_holds_and_says_so() {
+    use proto::contract::{Heartbeat, VehicleStatus};
+    use proto::dialect::MavSeverity;
+    let sp = TargetSetpoint {
+        time_of_validity_ms: 0,
+        target_system: 2,
+        position: [0.0, 2.0],
+        velocity: [0.0, 0.0],
+    };
+    for (name, value) in [
+        ("STA_K1_1", 1e6),
+        ("STA_LAMBDA_1", 1e6),
+        ("NOM_MASS", 1e6),
+        ("NOM_INERTIA", 1e6),
+    ] {
+        let mut n = node();
+        // In range, so taken (PARAM_VALUE, no PARAM_ERROR).
+        assert_eq!(send(&mut n, &real(name, value), 190).len(), 1, "{name}");
+        let mut said = Vec::new();
+        let mut last_heartbeat = None;
+        // Setpoints at 50 Hz for 3 s, as the ground station sends them.
+        for i in 0..3000 {
+            if i % 20 == 0 {
+                let f = RawFrame::parse(&encode_v2(&sp.encode(), 255, 190, 0)).unwrap();
+                n.on_frame(n.time(), &f, 0);
+            }
+            for m in steps(&mut n, 1).into_iter().flatten() {
+                match &m {
+                    MavMessage::STATUSTEXT(d) => {
+                        said.push((d.severity, d.text.to_str().unwrap().to_string()))
+                    }
+                    MavMessage::HEARTBEAT(_) => {
+                        last_heartbeat = Some(Heartbeat::decode(&m).unwrap())
+                    }
+                    _ => {}
+                }
+            }
+        }
+        let why = n.runtime().diverged().map(str::to_string);
+        assert!(why.is_some(), "{name} = {value}: not caught");
+        let z = n.vehicle().zeta();
+        let far = z[0].hypot(z[1]);
+        // The step that ran away never happened: it stands near its start (1.41 m out) and
+        // its 2 m setpoint, not kilometres off.
+        assert!(far < 3.0, "{name}: braked only at {far:.3e} m");
+        assert_eq!((z[2], z[3]), (0.0, 0.0), "{name}: braked");
+        assert_eq!(said.len(), 1, "{name}: said once: {said:?}");
+        assert_eq!(said[0].0, MavSeverity::MAV_SEVERITY_CRITICAL);
+        assert!(said[0].1.starts_with("Diverged ("), "{said:?}");
+        // The heartbeat: a failsafe hold (HOLD, CRITICAL), which the ground station reports.
+        assert_eq!(
+            last_heartbeat,
+            Some(Heartbeat::Vehicle(VehicleStatus::formation(
+                VehicleMode::Holding
+            ))),
+            "{name}"
+        );
+        println!("{name} = {value:e}: {} at {far:.3} m", why.unwrap());
+    }
+}

@@ -1,0 +1,307 @@
+//! Attacks on a running `gcs up` fleet, made as a hostile user on the same machine makes them:
+//! find the run's UDP ports in /proc and send it forged MAVLink from fresh sockets. Each attack
+//! is refused and reported, and the attacked followers hold the formation as well as in a
+//! clean run of the same scenario side by side (within 1.5x). Real processes, real sockets,
+//! every wait bounded.
+
+mod common;
+
+use common::*;
+use proto::contract::{FlightMode, Heartbeat, VehicleMode, VehicleStatus};
+use proto::dialect::{MavCmd, COMMAND_LONG_DATA};
+use proto::frame::encode_v2;
+use proto::MavMessage;
+use std::net::UdpSocket;
+use std::path::Path;
+use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// The paper's 30 s plus start-up and reports.
+const RUN_LIMIT: Duration = Duration::from_secs(120);
+
+/// Where the paper's formation error after the switch is measured from [s] (SCENARIO.md).
+const AFTER_SWITCH: f64 = 17.0;
+
+/// The processes whose command line contains `needle`, and their children (the link
+/// emulator's command line does not name the run's folder).
+fn pids_of(needle: &str) -> Vec<std::path::PathBuf> {
+    let procs: Vec<(std::path::PathBuf, String, bool)> = std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .chars()
+                .all(|c| c.is_ascii_digit())
+        })
+        .filter_map(|e| {
+            let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
+            // The parent's pid: the field after the parenthesised name and the state.
+            let stat = std::fs::read_to_string(e.path().join("stat")).ok()?;
+            let ppid = stat
+                .rsplit_once(')')?
+                .1
+                .split_whitespace()
+                .nth(1)?
+                .to_string();
+            let hit = String::from_utf8_lossy(&cmdline).contains(needle);
+            Some((e.path(), ppid, hit))
+        })
+        .collect();
+    let parents: Vec<String> = procs
+        .iter()
+        .filter(|(_, _, hit)| *hit)
+        .filter_map(|(p, _, _)| Some(p.file_name()?.to_string_lossy().to_string()))
+        .collect();
+    procs
+        .into_iter()
+        .filter(|(_, ppid, hit)| *hit || parents.contains(ppid))
+        .map(|(p, _, _)| p)
+        .collect()
+}
+
+/// Socket inodes the processes of [`pids_of`] hold.
+fn socket_inodes(needle: &str) -> Vec<u64> {
+    let mut inodes = Vec::new();
+    for pid in pids_of(needle) {
+        let Ok(fds) = std::fs::read_dir(pid.join("fd")) else {
+            continue;
+        };
+        for fd in fds.flatten() {
+            let Ok(target) = std::fs::read_link(fd.path()) else {
+                continue;
+            };
+            let t = target.to_string_lossy();
+            if let Some(n) = t.strip_prefix("socket:[").and_then(|s| s.strip_suffix(']')) {
+                inodes.extend(n.parse::<u64>());
+            }
+        }
+    }
+    inodes
+}
+
+/// The UDP ports on 127.0.0.1 that the run whose command lines contain `needle` listens on,
+/// read from /proc/net/udp as `ss -lunp` would show them.
+fn udp_ports_of(needle: &str) -> Vec<u16> {
+    let inodes = socket_inodes(needle);
+    let table = std::fs::read_to_string("/proc/net/udp").unwrap();
+    let mut ports: Vec<u16> = table
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            let (local, inode) = (f.get(1)?, f.get(9)?.parse::<u64>().ok()?);
+            let (ip, port) = local.split_once(':')?;
+            (ip == "0100007F" && inodes.contains(&inode))
+                .then(|| u16::from_str_radix(port, 16).ok())?
+        })
+        .collect();
+    ports.sort();
+    ports.dedup();
+    ports
+}
+
+/// What the attacker sends to every port, again and again: DISARM and HOLD for both
+/// followers from a ground station's id, heartbeats claiming to be follower 2 and 3 (to take
+/// their routes), and a ground station's heartbeat (to take the vehicles' replies).
+fn forgeries() -> Vec<Vec<u8>> {
+    let command = |target: u8, command: MavCmd, p1: f32, p2: f32| {
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            command,
+            param1: p1,
+            param2: p2,
+            target_system: target,
+            target_component: 1,
+            ..COMMAND_LONG_DATA::default()
+        })
+    };
+    let vehicle = Heartbeat::Vehicle(VehicleStatus::new(
+        FlightMode::Formation,
+        true,
+        VehicleMode::Tracking,
+    ))
+    .encode();
+    let mut out = Vec::new();
+    for target in [2u8, 3] {
+        let disarm = command(target, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0);
+        let hold = command(target, MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 4.0);
+        out.push(encode_v2(&disarm, 255, 190, 0));
+        out.push(encode_v2(&hold, 255, 190, 0));
+        out.push(encode_v2(&vehicle, target, 1, 0));
+    }
+    out.push(encode_v2(&Heartbeat::Gcs.encode(), 255, 190, 0));
+    out
+}
+
+/// Per-follower RMS formation error over t >= [`AFTER_SWITCH`] from a run's CSV.
+fn rms_after_switch(csv: &Path) -> Vec<f64> {
+    let rows: Vec<_> = formation_rows(csv)
+        .into_iter()
+        .filter(|(t, _)| *t >= AFTER_SWITCH)
+        .collect();
+    assert!(rows.len() > 100, "{}: {} rows", csv.display(), rows.len());
+    let n = rows[0].1.len();
+    (0..n)
+        .map(|i| (rows.iter().map(|(_, e)| e[i] * e[i]).sum::<f64>() / rows.len() as f64).sqrt())
+        .collect()
+}
+
+fn gcs_up(out: &Path, extra: &[String], log: &Path) -> Proc {
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet", "--out"]).arg(out).args(extra);
+    Proc::spawn("gcs up", cmd, log)
+}
+
+#[test]
+fn strangers_on_the_machine_can_neither_stop_nor_reroute_an_unsigned_fleet() {
+    let dir = scratch("security-strangers");
+    let (clean_out, attacked_out) = (dir.join("clean"), dir.join("attacked"));
+    // The tool on --forward: it only listens (MAVProxy's `--master udpin:` would).
+    let tool = UdpSocket::bind("127.0.0.1:0").unwrap();
+    tool.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let forward = format!("udpout:{}", tool.local_addr().unwrap());
+    let mut clean = gcs_up(&clean_out, &[], &dir.join("clean.log"));
+    let mut attacked = gcs_up(
+        &attacked_out,
+        &["--forward".into(), forward],
+        &dir.join("attacked.log"),
+    );
+    // The tool drains what it is sent, so its socket never fills.
+    let stop = Arc::new(AtomicBool::new(false));
+    let tool_frames = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 2048];
+            let mut n = 0u64;
+            while !stop.load(Ordering::Relaxed) {
+                if tool.recv_from(&mut buf).is_ok() {
+                    n += 1;
+                }
+            }
+            n
+        })
+    };
+    wait_for_scenario_time(&attacked_out.join("formation.csv"), 2.0, RUN_LIMIT);
+    let needle = attacked_out.to_str().unwrap().to_string();
+    let ports = udp_ports_of(&needle);
+    // The station, the link emulator's two sides, three vehicles, the forward socket.
+    assert!(ports.len() >= 6, "run's UDP ports: {ports:?}");
+    let attacker = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let attacker_addr = attacker.local_addr().unwrap().to_string();
+    let frames = forgeries();
+    let mut sent = 0u64;
+    let deadline = Instant::now() + RUN_LIMIT;
+    // Until the attacked run's end: 20 rounds a second to every port.
+    while attacked.wait(Duration::from_millis(50)).is_none() {
+        assert!(Instant::now() < deadline, "attacked gcs up did not end");
+        for p in &ports {
+            for f in &frames {
+                if attacker.send_to(f, ("127.0.0.1", *p)).is_ok() {
+                    sent += 1;
+                }
+            }
+        }
+    }
+    let attacked_status = attacked.wait(Duration::from_secs(1)).unwrap();
+    let clean_status = clean.wait(RUN_LIMIT).expect("clean gcs up ends");
+    stop.store(true, Ordering::Relaxed);
+    let tool_frames = tool_frames.join().unwrap();
+    assert!(attacked_status.success() && clean_status.success());
+
+    let (c, a) = (
+        rms_after_switch(&clean_out.join("formation.csv")),
+        rms_after_switch(&attacked_out.join("formation.csv")),
+    );
+    println!(
+        "{sent} forged frames to {} ports; error after the switch, clean {c:.4?} m, attacked {a:.4?} m",
+        ports.len()
+    );
+    for (i, (c, a)) in c.iter().zip(&a).enumerate() {
+        assert!(
+            *a <= 1.5 * c,
+            "follower {}: {a:.4} m attacked against {c:.4} m clean",
+            i + 2
+        );
+    }
+    // Refused and reported: the forged heartbeats are route conflicts named with the
+    // attacker's address, the forward endpoint took nothing from it, the tool still got the
+    // whole stream.
+    let vehicles = read_json(&attacked_out.join("vehicles.json"));
+    for id in ["2", "3"] {
+        let conflicts = vehicles["vehicles"][id]["drops"]["route_conflict"]
+            .as_u64()
+            .unwrap();
+        assert!(conflicts > 0, "sysid {id}: {}", vehicles["vehicles"][id]);
+        assert_eq!(vehicles["vehicles"][id]["route_moves"], 0);
+    }
+    assert_eq!(vehicles["tools"]["relayed"], 0, "{}", vehicles["tools"]);
+    let foreign: u64 = vehicles["transports"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["foreign"].as_u64().unwrap())
+        .sum();
+    assert!(foreign > 0, "{}", vehicles["transports"]);
+    assert!(tool_frames > 1000, "the tool got {tool_frames} frames");
+    let events = std::fs::read_to_string(attacked_out.join("events.log")).unwrap();
+    let conflict = events
+        .lines()
+        .find(|l| l.contains("route sysid=2 CONFLICT"))
+        .unwrap_or_else(|| panic!("no conflict event:\n{events}"));
+    assert!(conflict.contains(&attacker_addr), "{conflict}");
+    assert!(
+        !events.contains("by an operator"),
+        "a vehicle was stopped:\n{events}"
+    );
+    // The vehicles and the link emulator dropped what reached them unread.
+    let link_log = std::fs::read_to_string(attacked_out.join("logs/link-emu.log")).unwrap();
+    assert!(link_log.contains("a second address speaks"), "{link_log}");
+}
+
+#[test]
+fn a_full_disk_stops_the_tlog_not_the_formation_and_every_vehicle_is_held_at_the_exit() {
+    let dir = scratch("security-disk-full");
+    let out = dir.join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    // Every write to the tlog fails as on a full disk (ENOSPC); the other files are fine.
+    std::os::unix::fs::symlink("/dev/full", out.join("telemetry.tlog")).unwrap();
+    let config = paper_with_duration(&dir, 20.0);
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&out);
+    let done = run_with_timeout(cmd, RUN_LIMIT);
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("telemetry.tlog") && stderr.contains("No space left on device"),
+        "{stderr}"
+    );
+    let events = std::fs::read_to_string(out.join("events.log")).unwrap();
+    assert!(
+        events.contains("STOPPED telemetry.tlog"),
+        "no event for the stopped tlog:\n{events}"
+    );
+    // The formation ran to the scenario's end and was measured.
+    let rows = formation_rows(&out.join("formation.csv"));
+    let last = rows.last().map_or(0.0, |r| r.0);
+    assert!(last >= 19.9, "the formation stopped at t = {last}");
+    let summary = read_json(&out.join("summary.json"));
+    let rms = summary["predictors"]
+        .as_object()
+        .and_then(|m| m.values().next())
+        .and_then(|p| p["formation_rms_after_switch"].as_f64())
+        .unwrap_or_else(|| panic!("{summary}"));
+    assert!(rms.is_finite() && rms < 0.1, "{summary}");
+    // Every vehicle was put in HOLD at the exit, and said so.
+    let vehicles = read_json(&out.join("vehicles.json"));
+    assert_eq!(vehicles["stopped_files"].as_array().unwrap().len(), 1);
+    for id in ["1", "2", "3"] {
+        let exit = &vehicles["vehicles"][id]["command"]["exit"];
+        assert_eq!(exit, "accepted", "sysid {id}: {}", vehicles["vehicles"][id]);
+    }
+}
