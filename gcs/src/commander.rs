@@ -421,6 +421,10 @@ pub struct VehicleCommand {
     pub exit: Option<ExitResult>,
     /// Tries of the exit's HOLD.
     pub exit_attempts: u32,
+    /// Whether its heartbeat showed HOLD already when the exit began (then only an answer
+    /// tells that the exit's HOLD was heard).
+    #[serde(skip)]
+    held_before_exit: bool,
     /// Retry period [s]: [`RETRY_BASE`] plus twice its configured delay.
     pub retry: f64,
     #[serde(skip)]
@@ -466,6 +470,7 @@ impl VehicleCommand {
             ready_at: None,
             exit: None,
             exit_attempts: 0,
+            held_before_exit: false,
             retry,
             accepted: [false; 2],
             accepted_at: [None; 2],
@@ -842,6 +847,26 @@ impl Commander {
         }
         let formed = status.armed() && status.following();
         let confirmed = v.confirmed();
+        if self.exit_deadline.is_some()
+            && v.exit == Some(ExitResult::Pending)
+            && status.holding()
+            && !v.held_before_exit
+        {
+            // The exit's HOLD took, whatever became of its answer (lost, or an ACK with
+            // another command id): the heartbeat shows the change.
+            v.exit = Some(ExitResult::Accepted);
+            v.next_try = None;
+            self.events
+                .push((now, id, CommandEvent::Exit(ExitResult::Accepted)));
+        }
+        if self.exit_deadline.is_none()
+            && confirmed == [true; 2]
+            && matches!(v.phase, Phase::Commanding | Phase::NoAnswer | Phase::PreArm)
+        {
+            // Armed in the mode asked for, as the heartbeat shows: done, whatever became of
+            // the ACKs (a firmware that answers with another command id, or an ACK lost).
+            v.accepted = [true; 2];
+        }
         for (i, c) in confirmed.iter().enumerate() {
             if v.accepted[i] && *c {
                 v.shown[i] = true;
@@ -993,6 +1018,10 @@ impl Commander {
                 }
                 first.then(|| CommandEvent::NotYet(order, result_name(result), reason))
             }
+        } else if v.accepted[(order == Order::Arm) as usize] {
+            // A refusal of what was already accepted: a stray or late answer (a retry's,
+            // another tool's), not this session's verdict. Kept as the last answer only.
+            None
         } else {
             v.phase = Phase::Refused;
             v.next_try = None;
@@ -1134,6 +1163,7 @@ impl Commander {
                 continue;
             }
             v.exit = Some(ExitResult::Pending);
+            v.held_before_exit = v.status.is_some_and(|s| s.holding());
             v.next_try = Some(now);
         }
     }
@@ -1221,6 +1251,56 @@ mod tests {
         assert_eq!(c.next_deadline(), f64::INFINITY, "nothing more to send");
         assert_eq!(c.take_events(), vec![(2.8, 2, CommandEvent::Ready(3))]);
         assert!(!c.settled(), "vehicle 1 never heard");
+    }
+
+    #[test]
+    fn what_the_heartbeat_shows_settles_a_command_whatever_became_of_its_answer() {
+        let mut c = commander();
+        c.on_heartbeat(0.0, 2, DISARMED_HOLD);
+        c.poll(0.0);
+        // ACKs for another command id (a firmware's quirk) are not this one's answer...
+        c.on_ack(0.1, 2, MavCmd::MAV_CMD_REQUEST_MESSAGE, OK);
+        assert_eq!(c.vehicles()[&2].phase, Phase::Commanding);
+        // ...but the heartbeat showing it armed in FORMATION is: ready.
+        c.on_heartbeat(0.5, 2, VehicleStatus::formation(VehicleMode::Tracking));
+        assert_eq!(c.vehicles()[&2].phase, Phase::Ready);
+        // A stray DENIED for what was accepted does not undo it.
+        c.on_ack(0.6, 2, MODE, DENIED);
+        assert_eq!(c.vehicles()[&2].phase, Phase::Ready);
+        // The exit's HOLD unanswered but shown in the heartbeat: accepted, not NO ANSWER.
+        c.take_events();
+        c.begin_exit(10.0);
+        c.poll(10.0);
+        c.on_heartbeat(
+            10.3,
+            2,
+            VehicleStatus::new(FlightMode::Hold, true, VehicleMode::Holding),
+        );
+        assert_eq!(c.vehicles()[&2].exit, Some(ExitResult::Accepted));
+        assert!(c
+            .take_events()
+            .contains(&(10.3, 2, CommandEvent::Exit(ExitResult::Accepted))));
+    }
+
+    #[test]
+    fn a_stray_refusal_while_commanding_something_else_accepted_is_kept_as_an_answer_only() {
+        let mut c = commander();
+        c.on_heartbeat(0.0, 2, DISARMED_HOLD);
+        c.poll(0.0);
+        c.on_ack(0.1, 2, MODE, OK);
+        c.on_ack(0.2, 2, MODE, DENIED);
+        let v = &c.vehicles()[&2];
+        assert_eq!(v.phase, Phase::Commanding, "not refused for the session");
+        assert_eq!(
+            v.last_result,
+            Some(Answer {
+                order: Order::Formation,
+                result: "DENIED"
+            })
+        );
+        // A refusal of what was not yet accepted is still a refusal.
+        c.on_ack(0.3, 2, ARM, DENIED);
+        assert_eq!(c.vehicles()[&2].phase, Phase::Refused);
     }
 
     #[test]

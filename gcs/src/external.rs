@@ -38,8 +38,9 @@
 //! withholds the followers' setpoints, so they hold. Gated samples that agree with each other
 //! (each passing the teleport test against the one before) over at least [`REANCHOR_AFTER`] of
 //! their own clock are a new track, not a glitch: a vehicle that restarted (`backwards`) or
-//! whose position estimate was reset (`teleport`). The adapter then starts again from them
-//! (`Anchored`); until then, the followers hold. Times in the future never start a new track.
+//! whose position estimate was reset (`teleport`), or whose clock stepped forward (`future`,
+//! provided it then runs at the station's rate, [`CLOCK_AGREE`]). The adapter then starts
+//! again from them (`Anchored`); until then, the followers hold.
 //!
 //! **Streams.** [`StreamRequests`] sends `MAV_CMD_SET_MESSAGE_INTERVAL` (COMMAND_LONG) for each
 //! wanted message in turn, one outstanding at a time since a COMMAND_ACK does not say which
@@ -359,8 +360,17 @@ struct Raw {
 struct Candidate {
     gate: Gate,
     first_ms: u32,
+    /// When the first arrived [s, station clock].
+    first_arrival: f64,
     last: Raw,
 }
+
+/// A clock that jumped forward is followed only if it then runs at the station's rate: its
+/// time over a new track's [`REANCHOR_AFTER`] may differ from the arrivals' by this fraction
+/// (plus [`CLOCK_AGREE_SLACK`] of arrival jitter).
+pub const CLOCK_AGREE: f64 = 0.2;
+/// Arrival jitter allowed on top of [`CLOCK_AGREE`] [s].
+pub const CLOCK_AGREE_SLACK: f64 = 0.2;
 
 /// The standard-telemetry adapter of one vehicle (module docs).
 #[derive(Debug, Clone)]
@@ -461,8 +471,8 @@ impl StandardTelemetry {
                 Intake::Sample(self.take(arrival, raw))
             }
             Some(gate) => {
-                if self.new_track(gate, raw) {
-                    if gate == Gate::Backwards {
+                if self.new_track(gate, raw, arrival) {
+                    if matches!(gate, Gate::Backwards | Gate::Future) {
                         self.offset.reset();
                     }
                     self.candidate = None;
@@ -506,9 +516,9 @@ impl StandardTelemetry {
         (!consistent(&from, raw)).then_some(Gate::Teleport)
     }
 
-    /// Whether the gated `raw` completes a new track (module docs).
-    fn new_track(&mut self, gate: Gate, raw: Raw) -> bool {
-        if !matches!(gate, Gate::Backwards | Gate::Teleport) {
+    /// Whether the gated `raw`, arrived at `arrival`, completes a new track (module docs).
+    fn new_track(&mut self, gate: Gate, raw: Raw, arrival: f64) -> bool {
+        if !matches!(gate, Gate::Backwards | Gate::Teleport | Gate::Future) {
             return false;
         }
         match &mut self.candidate {
@@ -518,12 +528,23 @@ impl StandardTelemetry {
                     && consistent(&c.last, &raw) =>
             {
                 c.last = raw;
-                f64::from(raw.time_boot_ms - c.first_ms) * 1e-3 >= REANCHOR_AFTER
+                let clock = f64::from(raw.time_boot_ms - c.first_ms) * 1e-3;
+                let elapsed = arrival - c.first_arrival;
+                // A clock ahead must also run as the station's does: one that races or
+                // crawls is no clock, whatever it claims.
+                let runs_true = gate != Gate::Future
+                    || (clock - elapsed).abs() <= CLOCK_AGREE * elapsed + CLOCK_AGREE_SLACK;
+                if !runs_true {
+                    self.candidate = None;
+                    return false;
+                }
+                clock >= REANCHOR_AFTER
             }
             _ => {
                 self.candidate = Some(Candidate {
                     gate,
                     first_ms: raw.time_boot_ms,
+                    first_arrival: arrival,
                     last: raw,
                 });
                 false
@@ -1346,7 +1367,8 @@ mod tests {
     }
 
     #[test]
-    fn gated_samples_that_agree_for_a_second_are_a_new_track_but_the_future_never_is() {
+    fn gated_samples_that_agree_for_a_second_are_a_new_track_and_a_clock_ahead_only_if_it_runs_true(
+    ) {
         // A restart: the clock starts again from 0 at the same place.
         let mut a = StandardTelemetry::new(PositionSource::Local, Home::SITL);
         for k in 0..50u32 {
@@ -1386,13 +1408,39 @@ mod tests {
             })
             .count();
         assert_eq!((gated, a.counters.reanchored), (10, 1));
-        // A clock 10 s ahead is refused as long as it stays so.
+        // A clock that steps 100 s forward and then runs as the station's: a new track after
+        // a second of it, its samples then taken as fresh.
+        let mut a = StandardTelemetry::new(PositionSource::Local, Home::SITL);
+        sample(a.push(0.0, &local(0, [0.0; 2], [0.0; 2])));
+        let mut anchored = None;
+        for k in 1..30u32 {
+            let now = f64::from(k) * 0.1;
+            match a.push(now, &local(100_000 + k * 100, [0.0; 2], [0.0; 2])) {
+                Intake::Gated(Gate::Future) => {}
+                Intake::Anchored(s, Some(Gate::Future)) => {
+                    anchored = Some((k, s));
+                    break;
+                }
+                other => panic!("{k}: {other:?}"),
+            }
+        }
+        let (k, s) = anchored.expect("a clock step forward is followed");
+        assert_eq!(k, 11, "after a second of the new clock");
+        assert!(
+            s.age().abs() < 1e-9,
+            "the offset started again: {}",
+            s.age()
+        );
+        let next = a.push(3.0, &local(100_000 + 30 * 100, [0.0; 2], [0.0; 2]));
+        assert!(matches!(next, Intake::Sample(_)), "{next:?}");
+        // A clock 10 s ahead that runs twice as fast as the station's is refused as long as
+        // it stays so.
         let mut a = StandardTelemetry::new(PositionSource::Local, Home::SITL);
         sample(a.push(0.0, &local(0, [0.0; 2], [0.0; 2])));
         for k in 1..100u32 {
             let now = f64::from(k) * 0.1;
             assert_eq!(
-                a.push(now, &local(10_000 + k * 100, [0.0; 2], [0.0; 2])),
+                a.push(now, &local(10_000 + k * 200, [0.0; 2], [0.0; 2])),
                 Intake::Gated(Gate::Future)
             );
         }

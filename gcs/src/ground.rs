@@ -111,6 +111,28 @@ impl LinkState {
     }
 }
 
+/// Gate events of one vehicle are logged at most this often [s] ([`StationEvent::Gated`]).
+pub const GATE_LOG_EVERY: f64 = 1.0;
+
+/// How a vehicle's gate refusals are logged: the run of refusals it is in, when the last line
+/// was written, and the refusals since then not logged.
+#[derive(Debug, Clone, Copy)]
+struct GateLog {
+    gate: Option<Gate>,
+    logged_at: f64,
+    unlogged: u64,
+}
+
+impl Default for GateLog {
+    fn default() -> Self {
+        Self {
+            gate: None,
+            logged_at: f64::NEG_INFINITY,
+            unlogged: 0,
+        }
+    }
+}
+
 /// Frames dropped on receipt, by reason. Kept per vehicle (by the system id the frame claims)
 /// and once more for frames that name no vehicle of the scenario. Frames with a bad checksum
 /// never get this far: the parser counts them per transport, since their system id byte
@@ -219,6 +241,8 @@ pub struct VehicleEntry {
     pub reconnects: u64,
     /// Times its route moved to a new address after the old one fell silent.
     pub route_moves: u64,
+    /// Its heartbeat named another autopilot than its scenario does (reported once).
+    pub wrong_autopilot: bool,
     /// Frames claiming its id that were dropped, by reason.
     pub drops: Drops,
     /// How late its telemetry comes against its own clock: a vehicle that cannot keep up.
@@ -315,6 +339,7 @@ impl VehicleEntry {
             window_start: 0.0,
             reconnects: 0,
             route_moves: 0,
+            wrong_autopilot: false,
             lag: TelemetryLag::default(),
             drops: Drops::default(),
             state: LinkState::Waiting,
@@ -412,9 +437,9 @@ pub enum StationEvent {
     /// A stock vehicle reported a new mode or arming.
     StockMode(u8, StockStatus),
     /// A vehicle's standard telemetry began to be refused for this reason
-    /// ([`crate::external`]; logged once per run of refusals, every one is counted in its
-    /// drops).
-    Gated(u8, Gate),
+    /// ([`crate::external`]; logged once per run of refusals and at most once a second, with
+    /// the refusals not logged since the last line; every one is counted in its drops).
+    Gated(u8, Gate, u64),
     /// A vehicle's standard telemetry (re)started a track: its first sample, or gated samples
     /// that agreed with each other for long enough (a restart, a reset of its position).
     Anchored(u8, Option<Gate>),
@@ -431,6 +456,8 @@ pub enum StationEvent {
     /// A follower's formation error went past the bound the scenario implies (error, bound
     /// [m]): the run has diverged (logged once).
     Diverged(u8, f64, f64),
+    /// A follower's heartbeat is another autopilot's (said, the scenario's): not taken.
+    WrongAutopilot(u8, Autopilot, Autopilot),
     /// A vehicle's route moved (from, to) after its old address fell silent.
     RouteMoved(u8, String, String),
     /// A second source spoke for a vehicle whose route was live (live, other): its frames
@@ -484,7 +511,7 @@ pub struct GroundStation {
     /// The formation error past which the run has diverged ([`crate::metrics::divergence_bound`]).
     divergence_bound: Option<f64>,
     /// The first follower past it: (scenario time, system id, error).
-    diverged: Option<(f64, u8, f64)>,
+    diverged: Option<String>,
     /// How late the ticks ran.
     load: LoopLoad,
     /// Arms the vehicles and puts them in FORMATION, and in HOLD on exit.
@@ -493,7 +520,7 @@ pub struct GroundStation {
     stock: BTreeMap<u8, StockEncoder>,
     /// Vehicles that report standard telemetry (an external leader, stock followers), by
     /// system id, and the gate each is refusing samples for, if any.
-    standard: BTreeMap<u8, (StandardTelemetry, Option<Gate>)>,
+    standard: BTreeMap<u8, (StandardTelemetry, GateLog)>,
     /// What those vehicles are asked to stream.
     streams: StreamRequests,
     /// The stock followers' failsafe parameters ([`crate::failsafe`]).
@@ -691,8 +718,10 @@ impl GroundStation {
             if let Some(v) = self.vehicles.get_mut(&id) {
                 v.turning = true;
             }
-            self.standard
-                .insert(id, (StandardTelemetry::new(source, sc.home), None));
+            self.standard.insert(
+                id,
+                (StandardTelemetry::new(source, sc.home), GateLog::default()),
+            );
             self.streams.add(
                 id,
                 delay,
@@ -743,10 +772,11 @@ impl GroundStation {
         self.load.degraded() || self.max_vehicle_lag() > VEHICLE_LAG_LIMIT
     }
 
-    /// The first follower whose formation error went past the bound the scenario implies:
-    /// (scenario time [s], system id, error [m]); and the bound.
-    pub fn diverged(&self) -> Option<((f64, u8, f64), f64)> {
-        self.diverged.zip(self.divergence_bound)
+    /// Why the run diverged, if it did: the first follower whose formation error went past
+    /// the bound the scenario implies, or the first of our vehicles that reported its
+    /// controller ran away (its CRITICAL `Diverged (...)` STATUSTEXT).
+    pub fn diverged(&self) -> Option<&str> {
+        self.diverged.as_deref()
     }
 
     /// The largest lag any vehicle's telemetry showed so far [s].
@@ -990,6 +1020,25 @@ impl GroundStation {
                         entry.status = Some(status);
                         self.commander.on_heartbeat(now, sysid, status);
                     }
+                    Ok(Heartbeat::Stock(status))
+                        if self.follower_ids.contains(&sysid)
+                            && follower_autopilot(&self.scenario, sysid) != status.autopilot =>
+                    {
+                        // A follower whose heartbeat is another autopilot's than its scenario
+                        // says: its modes would be read in the wrong numbers. Not taken, said
+                        // once.
+                        let first = !std::mem::replace(&mut entry.wrong_autopilot, true);
+                        if first {
+                            self.events.push((
+                                now,
+                                StationEvent::WrongAutopilot(
+                                    sysid,
+                                    status.autopilot,
+                                    follower_autopilot(&self.scenario, sysid),
+                                ),
+                            ));
+                        }
+                    }
                     Ok(Heartbeat::Stock(status)) => {
                         if entry.stock != Some(status) {
                             self.events
@@ -1038,6 +1087,16 @@ impl GroundStation {
             MavMessage::STATUSTEXT(d) => {
                 if let Some(text) = entry.take_text(d) {
                     entry.last_text = Some((now, text.clone()));
+                    // Our own vehicle's runaway failsafe (vehicle-sim's runtime) diverged the
+                    // run, even though it held the vehicle well inside any bound.
+                    let ours = follower_autopilot(&self.scenario, sysid) == Autopilot::Formation;
+                    if ours
+                        && self.diverged.is_none()
+                        && d.severity == proto::dialect::MavSeverity::MAV_SEVERITY_CRITICAL
+                        && text.starts_with("Diverged (")
+                    {
+                        self.diverged = Some(format!("sysid {sysid} said: {text}"));
+                    }
                     self.commander.on_text(now, sysid, d.severity, &text);
                     self.events
                         .push((now, StationEvent::Text(sysid, d.severity, text)));
@@ -1149,14 +1208,23 @@ impl GroundStation {
                     Gate::Future => entry.drops.future += 1,
                     Gate::NoFix => entry.drops.no_fix += 1,
                 }
-                if *gating != Some(gate) {
-                    *gating = Some(gate);
-                    self.events.push((now, StationEvent::Gated(sysid, gate)));
+                if gating.gate != Some(gate) {
+                    gating.gate = Some(gate);
+                    // At most a line a second per vehicle, whatever the refusals' pattern:
+                    // the ones in between are counted on the next line (and all in drops).
+                    if now - gating.logged_at >= GATE_LOG_EVERY {
+                        gating.logged_at = now;
+                        let unlogged = std::mem::take(&mut gating.unlogged);
+                        self.events
+                            .push((now, StationEvent::Gated(sysid, gate, unlogged)));
+                        return;
+                    }
                 }
+                gating.unlogged += 1;
                 return;
             }
         };
-        *gating = None;
+        gating.gate = None;
         entry.lag.observe(now, sample.time_boot_ms);
         entry.telemetry = Some((sample.time, sample.telemetry()));
     }
@@ -1491,7 +1559,10 @@ impl GroundStation {
                 // NaN counts as past the bound.
                 if self.diverged.is_none() && (formation_error > bound || formation_error.is_nan())
                 {
-                    self.diverged = Some((t, *id, formation_error));
+                    self.diverged = Some(format!(
+                        "sysid {id} at t = {t:.2} s: formation error {formation_error:.3e} m, \
+                         bound {bound:.1} m"
+                    ));
                     self.events
                         .push((now, StationEvent::Diverged(*id, formation_error, bound)));
                 }

@@ -455,6 +455,42 @@ async fn start_view(
     Ok(Some(server))
 }
 
+/// True when `e` listens on or sends to an address off this machine (a host name other than
+/// `localhost` counts as off it).
+fn off_machine(e: &Endpoint) -> bool {
+    let Some((host, _)) = e.host_port() else {
+        return false;
+    };
+    let h = host.trim_start_matches('[').trim_end_matches(']');
+    match h.parse::<std::net::IpAddr>() {
+        Ok(ip) => !ip.is_loopback(),
+        Err(_) => !h.eq_ignore_ascii_case("localhost"),
+    }
+}
+
+/// An unsigned run on an address off this machine is warned about, at start and on the
+/// status screen: anyone who reaches it can command the fleet (docs/security.md).
+fn warn_if_exposed<'a>(endpoints: impl IntoIterator<Item = &'a Endpoint>, signed: bool) {
+    if signed {
+        return;
+    }
+    let exposed: Vec<String> = endpoints
+        .into_iter()
+        .filter(|e| off_machine(e))
+        .map(|e| e.to_string())
+        .collect();
+    if exposed.is_empty() {
+        return;
+    }
+    let line = format!(
+        "WARNING: unsigned MAVLink off loopback ({}): anyone who can reach it can command, \
+         re-route or mislead the fleet; give --signing-key (docs/security.md)",
+        exposed.join(", ")
+    );
+    tell!("gcs: {line}");
+    gcs::view::tty::set_note(line);
+}
+
 fn report(outcome: &NetOutcome, cfg_name: &str, predictor: PredictorKind, json: bool) {
     if outcome.interrupted {
         tell!("gcs: stopped before the end of the scenario; outputs cover the run so far");
@@ -503,6 +539,10 @@ async fn up(
             scenario.name
         );
     }
+    warn_if_exposed(
+        leader_at.iter().chain(&net_args.forward),
+        net_args.signing_key.is_some(),
+    );
     let (wall0, cpu0) = (std::time::Instant::now(), gcs::hosting::cpu_seconds());
     // One emulator carries every follower's link, with the scenario's `[link]` options.
     if let Some((i, _)) = scenario
@@ -699,6 +739,14 @@ async fn attach(
     if !(wait.is_finite() && wait >= 0.0) {
         bail!("--wait must be a number of seconds >= 0, got {wait}");
     }
+    warn_if_exposed(
+        vehicles
+            .iter()
+            .map(|(_, e)| e)
+            .chain(&leader_at)
+            .chain(&net_args.forward),
+        net_args.signing_key.is_some(),
+    );
     // Every option is checked before a transport opens or READY is printed.
     let mut cfg = net_config(
         scenario.clone(),
@@ -869,12 +917,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 say!("wrote {} files to {}", output.files.len(), out.display());
             }
             // A formation past the bound its scenario implies has diverged, whatever the
-            // parameters allowed: the files are written, the exit says so.
+            // parameters allowed: the files are written, the exit says so. (A NaN maximum is
+            // a run too short to measure; a state that is not finite was refused above.)
             if let Some(bound) = gcs::metrics::divergence_bound(&scenario) {
                 let worst = output
                     .results
                     .iter()
-                    .filter(|(_, _, m)| m.formation_max > bound || m.formation_max.is_nan())
+                    .filter(|(_, _, m)| m.formation_max > bound)
                     .map(|(c, k, m)| format!("{c}/{}: {:.3e} m", k.name(), m.formation_max))
                     .collect::<Vec<_>>();
                 if !worst.is_empty() {
@@ -979,6 +1028,9 @@ fn simulate_network(
     let outcome = NetWorld::simulate(&cfg)
         .with_context(|| format!("simulating scenario {} on the network world", scenario.name))?;
     report(&outcome.net, &scenario.name, predictor, json);
+    if let Some(what) = &outcome.net.diverged {
+        return Err(Diverged(format!("{what} (see events.log and vehicles.json)")).into());
+    }
     Ok(())
 }
 
@@ -999,6 +1051,7 @@ fn simulate_network_controllers(
         None => scenario.simulate_predictors.clone(),
     };
     let mut results = Vec::new();
+    let mut diverged = Vec::new();
     for c in controllers {
         let s = c.apply(&scenario);
         for &p in &predictors {
@@ -1022,6 +1075,9 @@ fn simulate_network_controllers(
             if outcome.net.interrupted {
                 tell!("gcs: stopped before the end of the scenario; outputs cover the run so far");
             }
+            if let Some(what) = &outcome.net.diverged {
+                diverged.push(format!("{}/{}: {what}", c.name(), p.name()));
+            }
             results.push((c.name().to_string(), p, outcome.net.summary));
         }
     }
@@ -1036,6 +1092,9 @@ fn simulate_network_controllers(
             gcs::report::controller_table(&scenario.name, &results)
         );
         say!("wrote the runs to {}", out.display());
+    }
+    if !diverged.is_empty() {
+        return Err(Diverged(diverged.join("; ")).into());
     }
     Ok(())
 }

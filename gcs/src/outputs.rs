@@ -324,9 +324,7 @@ impl RunOutputs {
 
 /// One sentence on the run's divergence, if it diverged.
 fn diverged_note(station: &GroundStation) -> Option<String> {
-    station.diverged().map(|((t, id, e), bound)| {
-        format!("sysid {id} at t = {t:.2} s: formation error {e:.3e} m, bound {bound:.1} m")
-    })
+    station.diverged().map(str::to_string)
 }
 
 /// The event log's line for `ev` at station time `at`.
@@ -342,9 +340,14 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
             format!("{at:.3} leader stale: followers get no setpoints")
         }
         StationEvent::LeaderFresh => format!("{at:.3} leader fresh again"),
-        StationEvent::Gated(id, gate) => format!(
-            "{at:.3} gate sysid={id} refusing its samples: {} (each counted in its drops)",
-            gate.name()
+        StationEvent::Gated(id, gate, unlogged) => format!(
+            "{at:.3} gate sysid={id} refusing its samples: {} (each counted in its drops){}",
+            gate.name(),
+            if *unlogged > 0 {
+                format!("; {unlogged} refused since the last gate line")
+            } else {
+                String::new()
+            }
         ),
         StationEvent::Anchored(id, None) => format!("{at:.3} track sysid={id} first sample"),
         StationEvent::Anchored(id, Some(gate)) => format!(
@@ -376,6 +379,12 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
         StationEvent::Diverged(id, error, bound) => format!(
             "{at:.3} DIVERGED sysid={id}: formation error {error:.3e} m, past the {bound:.1} m \
              this scenario allows; the run is marked diverged"
+        ),
+        StationEvent::WrongAutopilot(id, said, want) => format!(
+            "{at:.3} heartbeat sysid={id} is {}'s, but the scenario has it as {}: its \
+             heartbeats are not taken (check `autopilot` in the scenario)",
+            said.name(),
+            want.name()
         ),
         StationEvent::RouteMoved(id, from, to) => {
             format!("{at:.3} route sysid={id} moved from {from} to {to} (the old fell silent)")

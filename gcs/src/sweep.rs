@@ -368,6 +368,10 @@ pub struct Margin {
 pub struct SweepDoc {
     /// Scenario name.
     pub scenario: String,
+    /// SHA-256 of the scenario's content ([`scenario_digest`]): shards of different scenarios
+    /// that share a name are told apart by it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenario_digest: Option<String>,
     /// The grid.
     pub grid: Grid,
     /// Points in the whole grid.
@@ -652,10 +656,25 @@ fn render(doc: &SweepDoc, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
 }
 
 /// A whole sweep's document from all its rows.
-fn whole(scenario: &str, grid: &Grid, threshold: f64, rows: Vec<Row>) -> SweepDoc {
+/// The SHA-256 (hex) of everything `scenario` holds, as parsed and checked: two scenario files
+/// that differ in any number, however they share a name, differ here.
+pub fn scenario_digest(scenario: &Scenario) -> String {
+    use sha2::{Digest, Sha256};
+    let digest = Sha256::digest(format!("{scenario:?}").as_bytes());
+    digest.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn whole(
+    scenario: &str,
+    digest: Option<String>,
+    grid: &Grid,
+    threshold: f64,
+    rows: Vec<Row>,
+) -> SweepDoc {
     let (margins, margin) = margins(grid, &rows, threshold);
     SweepDoc {
         scenario: scenario.to_string(),
+        scenario_digest: digest,
         grid: grid.clone(),
         points: grid.len(),
         shard: None,
@@ -680,10 +699,12 @@ pub fn run_sweep(
         Some((k, n)) => all.into_iter().filter(|p| p.index % n == k - 1).collect(),
     };
     let rows = run_points(scenario, &points, req.grid.jitter, req.threads);
+    let digest = Some(scenario_digest(scenario));
     let doc = match req.shard {
-        None => whole(&scenario.name, &req.grid, req.threshold, rows),
+        None => whole(&scenario.name, digest, &req.grid, req.threshold, rows),
         Some((k, n)) => SweepDoc {
             scenario: scenario.name.clone(),
+            scenario_digest: digest,
             grid: req.grid.clone(),
             points: req.grid.len(),
             shard: Some(format!("{k}/{n}")),
@@ -710,6 +731,16 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> anyhow::Result<(SweepDoc, Vec<Path
     if dirs.is_empty() {
         bail!("sweep merge: give the shards' output folders");
     }
+    // Writing into a shard's own folder would overwrite that shard's files.
+    if let Ok(o) = out.canonicalize() {
+        if let Some(d) = dirs.iter().find(|d| d.canonicalize().is_ok_and(|d| d == o)) {
+            bail!(
+                "sweep merge: --out {} is one of the shards' folders ({}); give a folder of its own",
+                out.display(),
+                d.display()
+            );
+        }
+    }
     let mut docs = Vec::new();
     for d in dirs {
         let path = d.join("sweep.json");
@@ -723,11 +754,13 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> anyhow::Result<(SweepDoc, Vec<Path
     let mut rows: Vec<Option<Row>> = vec![None; first.points];
     for (path, doc) in &docs {
         if doc.scenario != first.scenario
+            || doc.scenario_digest != first.scenario_digest
             || doc.grid != first.grid
             || doc.threshold != first.threshold
         {
             bail!(
-                "{} is from another sweep than {} (scenario, grid or threshold differ)",
+                "{} is from another sweep than {} (scenario, its content, grid or threshold \
+                 differ)",
                 path.display(),
                 first_path.display()
             );
@@ -764,7 +797,13 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> anyhow::Result<(SweepDoc, Vec<Path
         );
     }
     let rows = rows.into_iter().map(|r| r.expect("checked")).collect();
-    let doc = whole(&first.scenario, &first.grid, first.threshold, rows);
+    let doc = whole(
+        &first.scenario,
+        first.scenario_digest.clone(),
+        &first.grid,
+        first.threshold,
+        rows,
+    );
     let files = write_outputs(&doc, out)?;
     Ok((doc, files))
 }
@@ -954,6 +993,18 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("more than one shard"), "{e}");
+        // A shard of another scenario with the same name is refused by its content.
+        let mut other = s.clone();
+        other.delay += other.dt;
+        run_sweep(&other, &req(Some((3, 3))), &base.join("other3")).unwrap();
+        let mixed = [dirs[0].clone(), dirs[1].clone(), base.join("other3")];
+        let e = merge(&mixed, &base.join("bad")).unwrap_err().to_string();
+        assert!(e.contains("another sweep"), "{e}");
+        // An --out among the inputs would overwrite a shard: refused, the shard intact.
+        let before = std::fs::read(dirs[0].join("sweep.json")).unwrap();
+        let e = merge(&dirs, &dirs[0]).unwrap_err().to_string();
+        assert!(e.contains("one of the shards' folders"), "{e}");
+        assert_eq!(std::fs::read(dirs[0].join("sweep.json")).unwrap(), before);
         std::fs::remove_dir_all(&base).ok();
     }
 

@@ -128,3 +128,122 @@ fn os_errors_are_printed_once() {
         assert_eq!(err.matches("os error 2").count(), 1, "{args:?}: {err}");
     }
 }
+
+#[test]
+fn a_gain_in_range_that_makes_the_formation_run_away_exits_4_and_says_why() {
+    // STA_K1 = 1e6 is within the allowed gains, and sends the paper's robots kilometres off
+    // on virtual time; on the message path each vehicle's runaway failsafe holds it instead.
+    let dir = std::env::temp_dir().join(format!("gcs-cli-diverged-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let paper = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/paper.toml"
+    ))
+    .unwrap();
+    assert!(paper.contains("k1 = [100.0, 100.0]"));
+    let config = dir.join("k1.toml");
+    std::fs::write(
+        &config,
+        paper.replacen("k1 = [100.0, 100.0]", "k1 = [1e6, 100.0]", 1),
+    )
+    .unwrap();
+    let config = config.to_str().unwrap();
+    let gcs = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_gcs"))
+            .args(args)
+            .stdin(Stdio::null())
+            .output()
+            .expect("gcs runs")
+    };
+    let out = dir.join("virtual");
+    let done = gcs(&[
+        "simulate",
+        config,
+        "--controller",
+        "sta",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(4), "{err}");
+    assert!(
+        err.contains("diverged") && err.contains("this scenario allows"),
+        "{err}"
+    );
+    assert!(
+        out.join("summary.json").exists(),
+        "the files are written all the same"
+    );
+    let out = dir.join("network");
+    let done = gcs(&[
+        "simulate",
+        config,
+        "--network",
+        "--predictor",
+        "robust",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(4), "{err}");
+    assert!(err.contains("said: Diverged ("), "{err}");
+    let events = std::fs::read_to_string(out.join("events.log")).unwrap();
+    assert!(
+        events.contains("text sysid=2 CRITICAL: Diverged ("),
+        "{events}"
+    );
+    let vehicles: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("vehicles.json")).unwrap()).unwrap();
+    assert!(vehicles["diverged"].is_string(), "{}", vehicles["diverged"]);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn an_unsigned_run_off_loopback_is_warned_about_at_start() {
+    use std::io::{BufRead, BufReader};
+    let dir = std::env::temp_dir().join(format!("gcs-cli-exposed-{}", std::process::id()));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_gcs"))
+        .args([
+            "run",
+            "--vehicle",
+            "1=udpin:0.0.0.0:0",
+            "--vehicle",
+            "2=udpin:127.0.0.1:0",
+            "--vehicle",
+            "3=udpin:127.0.0.1:0",
+            "--out",
+        ])
+        .arg(&dir)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("gcs runs");
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    let mut seen = Vec::new();
+    let warning = loop {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        match rx.recv_timeout(left) {
+            Ok(l) if l.contains("WARNING: unsigned MAVLink off loopback") => break Some(l),
+            Ok(l) => seen.push(l),
+            Err(_) => break None,
+        }
+    };
+    let _ = child.kill();
+    let _ = child.wait();
+    std::fs::remove_dir_all(&dir).ok();
+    let warning = warning.unwrap_or_else(|| panic!("no warning: {seen:?}"));
+    assert!(
+        warning.contains("udpin:0.0.0.0:0") && !warning.contains("127.0.0.1"),
+        "{warning}"
+    );
+}

@@ -290,3 +290,35 @@ fn a_rebooted_ardupilot_follower_is_seen_at_its_first_heartbeat_and_armed_again(
     );
     let _ = std::fs::remove_dir_all(&cfg.out);
 }
+
+#[test]
+fn a_follower_whose_heartbeat_is_another_autopilots_is_reported_and_not_taken() {
+    // Follower 3 is an ArduPilot Rover in the scenario, but a PX4 answers in its name: its
+    // mode numbers mean other modes, so its heartbeats are not taken, and that is said once.
+    let cfg = config("wrong-autopilot", ardupilot_paper(12.0));
+    let mut world = NetWorld::new(&cfg).unwrap();
+    ready_at_once(&mut world);
+    world.restart_with(3, |n| n.autopilot = Autopilot::Px4);
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    let log = events(&cfg.out);
+    let said: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("heartbeat sysid=3 is px4's"))
+        .collect();
+    assert_eq!(said.len(), 1, "{log}");
+    assert!(
+        said[0].contains("the scenario has it as ardupilot-rover"),
+        "{log}"
+    );
+    assert!(
+        !log.contains("mode sysid=3 px4"),
+        "a PX4 mode was read:\n{log}"
+    );
+    // The genuine ArduPilot follower went on.
+    assert_eq!(
+        o.net.vehicles[&2].command.as_ref().unwrap().phase,
+        Phase::Ready
+    );
+    let _ = std::fs::remove_dir_all(&cfg.out);
+}

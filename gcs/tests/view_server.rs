@@ -60,7 +60,7 @@ fn connect(server: &Server) -> TcpStream {
 }
 
 fn get(path: &str) -> Vec<u8> {
-    format!("GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").into_bytes()
+    format!("GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n").into_bytes()
 }
 
 /// True once `read` on `s` ends (EOF or error) within `timeout`.
@@ -183,24 +183,51 @@ async fn bad_requests_get_clear_answers_and_the_server_keeps_serving() {
         let st = server.status(b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03garbage\r\n\r\n");
         assert!(st.starts_with("HTTP/1.1 400"), "{st:?}");
         // A head larger than the limit.
-        let mut huge = b"GET / HTTP/1.1\r\nHost: x\r\nX-Big: ".to_vec();
+        let mut huge = b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: ".to_vec();
         huge.extend(std::iter::repeat_n(b'a', 64 * 1024));
         huge.extend_from_slice(b"\r\n\r\n");
         let st = server.status(&huge);
         assert!(st.starts_with("HTTP/1.1 431"), "{st:?}");
         // Read-only: anything but GET and HEAD is refused, bodies and all.
-        let st =
-            server.status(b"POST /api/info HTTP/1.1\r\nHost: x\r\nContent-Length: 5\r\n\r\nhello");
+        let st = server.status(
+            b"POST /api/info HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 5\r\n\r\nhello",
+        );
         assert!(st.starts_with("HTTP/1.1 405"), "{st:?}");
-        let st = server.status(b"PUT / HTTP/1.1\r\nHost: x\r\nContent-Length: 0\r\n\r\n");
+        let st = server.status(b"PUT / HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 0\r\n\r\n");
         assert!(st.starts_with("HTTP/1.1 405"), "{st:?}");
         let st = server.status(&get("/no/such/thing"));
         assert!(st.starts_with("HTTP/1.1 404"), "{st:?}");
+        // A page whose own name was rebound to 127.0.0.1 sends its name: refused. The
+        // loopback names, with this port or none, are served.
+        for host in [
+            "evil.example",
+            "evil.example:80",
+            "127.0.0.1.evil.example",
+            "127.0.0.1:1",
+        ] {
+            let req =
+                format!("GET /api/info HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n");
+            let st = server.status(req.as_bytes());
+            assert!(st.starts_with("HTTP/1.1 403"), "{host}: {st:?}");
+        }
+        let st = server.status(b"GET /api/info HTTP/1.1\r\nConnection: close\r\n\r\n");
+        assert!(st.starts_with("HTTP/1.1 403"), "no Host: {st:?}");
+        for host in [
+            "localhost".to_string(),
+            format!("localhost:{}", addr.port()),
+            format!("127.0.0.1:{}", addr.port()),
+        ] {
+            let req =
+                format!("GET /api/info HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n");
+            let st = server.status(req.as_bytes());
+            assert!(st.starts_with("HTTP/1.1 200"), "{host}: {st:?}");
+        }
         // A head that never completes is closed after the head timeout.
         let mut slow = TcpStream::connect(addr).unwrap();
         slow.set_read_timeout(Some(Duration::from_millis(200)))
             .unwrap();
-        slow.write_all(b"GET / HTTP/1.1\r\nHost: x\r\n").unwrap();
+        slow.write_all(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+            .unwrap();
         let start = Instant::now();
         assert!(closed_within(&mut slow, Duration::from_secs(5)));
         assert!(
@@ -392,4 +419,66 @@ async fn the_live_page_keeps_up_with_a_hundred_followers() {
     );
     assert!(dom.contains("data-role=\"follower100\""));
     assert!(dom.contains("data-formation-error=\"0.0123456789\""));
+}
+
+/// This process's resident memory [bytes].
+fn resident() -> u64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap();
+    let kb: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS");
+    kb * 1024
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_crowd_of_clients_that_never_read_a_large_replay_shares_one_copy() {
+    // A 24 MB replay, 100 clients that ask for it and read nothing: a copy each would be
+    // 2.4 GB; shared, the server holds the one document and what the sockets buffer.
+    let doc = format!("[{}0]", "1234567,".repeat(3 << 20));
+    let size = doc.len() as u64;
+    let server = serve_replay(
+        "127.0.0.1:0".parse().unwrap(),
+        &info(),
+        doc,
+        Limits {
+            max_connections: 128,
+            ..Limits::default()
+        },
+    )
+    .await
+    .unwrap();
+    let addr = server.addr();
+    let before = resident();
+    let clients = tokio::task::spawn_blocking(move || {
+        let mut clients = Vec::new();
+        for _ in 0..100 {
+            let mut s = TcpStream::connect(addr).unwrap();
+            s.write_all(&get("/api/replay")).unwrap();
+            clients.push(s);
+        }
+        // Every one of them answered (its head and the first of the body), none read further.
+        for s in &mut clients {
+            s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            let mut head = [0u8; 64];
+            let n = s.read(&mut head).unwrap();
+            assert!(head[..n].starts_with(b"HTTP/1.1 200"));
+        }
+        std::thread::sleep(Duration::from_millis(500));
+        clients
+    })
+    .await
+    .unwrap();
+    let grown = resident().saturating_sub(before);
+    println!(
+        "100 clients of a {:.1} MB replay: the process grew {:.1} MB",
+        size as f64 / 1e6,
+        grown as f64 / 1e6
+    );
+    assert!(
+        grown < 4 * size,
+        "grew {grown} bytes for a {size}-byte replay: copied per client"
+    );
+    drop(clients);
 }

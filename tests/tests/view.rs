@@ -453,7 +453,7 @@ fn bad_clients_during_a_run_leave_its_loop_on_time() {
     let stalled: Vec<TcpStream> = (0..100)
         .map(|_| {
             let mut s = TcpStream::connect(&addr).expect("connect");
-            s.write_all(b"GET /api/stream HTTP/1.1\r\nHost: x\r\n\r\n")
+            s.write_all(b"GET /api/stream HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
                 .unwrap();
             s
         })
@@ -461,30 +461,52 @@ fn bad_clients_during_a_run_leave_its_loop_on_time() {
     // Garbage, a huge head, a write attempt: each gets its answer.
     let garbage = answer(&addr, b"\x00\x01\x02\xffnot http at all\r\n\r\n");
     assert!(garbage.starts_with("HTTP/1.1 400"), "{garbage:?}");
-    let mut huge = b"GET / HTTP/1.1\r\nHost: x\r\nCookie: ".to_vec();
+    let mut huge = b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nCookie: ".to_vec();
     huge.extend(std::iter::repeat_n(b'x', 64 * 1024));
     huge.extend_from_slice(b"\r\n\r\n");
     let big = answer(&addr, &huge);
     assert!(big.starts_with("HTTP/1.1 431"), "{big:?}");
     let post = answer(
         &addr,
-        b"POST /api/stream HTTP/1.1\r\nHost: x\r\nContent-Length: 3\r\n\r\narm",
+        b"POST /api/stream HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 3\r\n\r\narm",
     );
     assert!(post.starts_with("HTTP/1.1 405"), "{post:?}");
     // The stream slots are all taken by the stalled clients: a new one is told so...
-    let busy = answer(&addr, b"GET /api/stream HTTP/1.1\r\nHost: x\r\n\r\n");
+    let busy = answer(
+        &addr,
+        b"GET /api/stream HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n",
+    );
     assert!(busy.starts_with("HTTP/1.1 503"), "{busy:?}");
     // ...and everything else still answers, at once.
     for _ in 0..20 {
         let t = Instant::now();
         let ok = answer(
             &addr,
-            b"GET /api/snapshot HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n",
+            b"GET /api/snapshot HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n",
         );
         assert!(ok.starts_with("HTTP/1.1 200"), "{ok:?}");
         assert!(t.elapsed() < Duration::from_secs(1), "{:?}", t.elapsed());
         std::thread::sleep(Duration::from_millis(100));
     }
+    // Two waves of 150 clients that ask for the whole history and read none of it.
+    for _ in 0..2 {
+        let wave: Vec<TcpStream> = (0..150)
+            .filter_map(|_| {
+                let mut s = TcpStream::connect(&addr).ok()?;
+                s.write_all(b"GET /api/history HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+                    .ok()?;
+                Some(s)
+            })
+            .collect();
+        std::thread::sleep(Duration::from_millis(700));
+        drop(wave);
+    }
+    // A page from elsewhere whose name was rebound to 127.0.0.1 is refused.
+    let rebound = answer(
+        &addr,
+        b"GET /api/snapshot HTTP/1.1\r\nHost: evil.example\r\nConnection: close\r\n\r\n",
+    );
+    assert!(rebound.starts_with("HTTP/1.1 403"), "{rebound:?}");
     let rss_after = rss_kib(gcs.child.id());
     assert!(
         rss_after < rss_before + 64 * 1024,
@@ -506,6 +528,10 @@ fn bad_clients_during_a_run_leave_its_loop_on_time() {
         v["loop"]["ticks"].as_u64().unwrap(),
     );
     assert!(ticks > 300, "{v}");
+    println!(
+        "loaded view: {late} of {ticks} ticks late, largest lateness {} s",
+        v["loop"]["max_lateness"]
+    );
     assert!(
         late * 100 <= ticks,
         "{late} of {ticks} ticks late: {}",
@@ -607,7 +633,7 @@ fn fetch(addr: &str, path: &str) -> String {
     s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
     write!(
         s,
-        "GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"
+        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
     )
     .unwrap();
     let mut text = String::new();
@@ -637,7 +663,7 @@ fn gcs_run_serves_the_view_of_vehicles_it_waits_for() {
     assert!(v.iter().all(|v| v["link"] == "waiting"), "{snap}");
     let info = answer(
         &addr,
-        b"GET /api/info HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n",
+        b"GET /api/info HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n",
     );
     assert!(info.contains("\"mode\":\"live\""), "{info}");
     gcs.signal(libc::SIGTERM);

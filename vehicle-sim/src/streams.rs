@@ -432,7 +432,13 @@ mod tests {
                 [id as f32, us, 0.0, 0.0, 0.0, 0.0, 0.0],
             )
             .unwrap();
-        assert!(replies.is_empty());
+        // Only a "too fast" refusal says why, in a STATUSTEXT.
+        assert!(
+            replies.is_empty()
+                || (r == MavResult::MAV_RESULT_DENIED
+                    && matches!(&replies[..], [MavMessage::STATUSTEXT(_)])),
+            "{replies:?}"
+        );
         r
     }
 
@@ -510,6 +516,19 @@ mod tests {
         assert_eq!(run(&mut s, 50)[5].len(), 5);
         for us in [1.0, 10.0, 9_999.0] {
             assert_eq!(set(&mut s, 24, us), DENIED, "{us} us");
+        }
+        let (_, said) = s
+            .command(
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [33.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            )
+            .unwrap();
+        match &said[..] {
+            [MavMessage::STATUSTEXT(d)] => assert_eq!(
+                d.text.to_str().unwrap(),
+                "Requested rate for message ID 33 too fast"
+            ),
+            other => panic!("{other:?}"),
         }
         assert_eq!(get(&mut s, 24.0), (ACCEPTED, Some((24, 10_000))));
         // 30 Hz is 33 ms.

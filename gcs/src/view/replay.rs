@@ -144,8 +144,7 @@ pub fn load(dir: &Path, scenario: Option<&Scenario>) -> anyhow::Result<(RunInfo,
     let from = scenario.map_or(Scenario::paper().metrics.from, |s| s.metrics.from);
     let mut runs = Vec::new();
     for (name, path) in &csvs {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let text = read_regular(path)?;
         let mut run = parse_trace(&text, from, scenario)
             .with_context(|| format!("reading {}", path.display()))?;
         run.predictor = name.clone();
@@ -198,14 +197,50 @@ pub fn load(dir: &Path, scenario: Option<&Scenario>) -> anyhow::Result<(RunInfo,
     Ok((info, replay))
 }
 
-fn read_json(path: &Path) -> anyhow::Result<Option<Value>> {
-    match std::fs::read_to_string(path) {
-        Ok(text) => Ok(Some(
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?,
-        )),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
+/// The largest file `gcs view` reads [bytes]: a 1000-follower run's trace is about 100 MB.
+pub const MAX_FILE_BYTES: u64 = 1 << 30;
+
+/// Reads `path` as text if it is a regular file (after symlinks) of at most
+/// [`MAX_FILE_BYTES`]: a FIFO, a device such as `/dev/zero` or a file that grows past the
+/// limit while read is refused with its name, never read until memory runs out.
+pub fn read_regular(path: &Path) -> anyhow::Result<String> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path).with_context(|| format!("reading {}", path.display()))?;
+    if !meta.is_file() {
+        bail!(
+            "{}: not a regular file; gcs view reads only files",
+            path.display()
+        );
     }
+    if meta.len() > MAX_FILE_BYTES {
+        bail!(
+            "{}: {} bytes, more than the {MAX_FILE_BYTES} gcs view reads",
+            path.display(),
+            meta.len()
+        );
+    }
+    let file = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut text = String::new();
+    file.take(MAX_FILE_BYTES + 1)
+        .read_to_string(&mut text)
+        .with_context(|| format!("reading {}", path.display()))?;
+    if text.len() as u64 > MAX_FILE_BYTES {
+        bail!(
+            "{}: grew past {MAX_FILE_BYTES} bytes while read",
+            path.display()
+        );
+    }
+    Ok(text)
+}
+
+fn read_json(path: &Path) -> anyhow::Result<Option<Value>> {
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = read_regular(path)?;
+    Ok(Some(
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?,
+    ))
 }
 
 /// Parses a trace CSV (the layout of [`crate::report::write_csv_header`]).
@@ -383,6 +418,31 @@ mod tests {
         let bad = CSV.replacen("2.05,1", "2.05,x", 1);
         let e = parse_trace(&bad, 2.0, None).unwrap_err().to_string();
         assert!(e.contains("row 4"), "{e}");
+    }
+
+    #[test]
+    fn only_regular_files_are_read_so_a_device_or_a_fifo_cannot_hang_or_fill_it() {
+        let dir = std::env::temp_dir().join(format!("gcs-view-special-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // A trace that links to /dev/zero would be read until memory ran out.
+        let zero = dir.join("trace_robust.csv");
+        let _ = std::fs::remove_file(&zero);
+        std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+        let e = format!("{:#}", load(&dir, None).unwrap_err());
+        assert!(e.contains("not a regular file"), "{e}");
+        // A FIFO nobody writes to would block the read for ever.
+        std::fs::remove_file(&zero).unwrap();
+        let made = std::process::Command::new("mkfifo")
+            .arg(&zero)
+            .status()
+            .unwrap();
+        assert!(made.success());
+        let e = format!("{:#}", load(&dir, None).unwrap_err());
+        assert!(e.contains("not a regular file"), "{e}");
+        std::fs::remove_file(&zero).unwrap();
+        std::fs::write(&zero, CSV).unwrap();
+        assert!(load(&dir, None).is_ok());
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

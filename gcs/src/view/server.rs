@@ -41,6 +41,9 @@ use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{watch, Semaphore};
 use tokio::time::{Instant, Sleep};
 
+/// How old a served `/api/history` may be.
+pub const HISTORY_REFRESH: Duration = Duration::from_millis(250);
+
 /// The page, served as it is.
 pub const PAGE: &str = include_str!("page.html");
 
@@ -128,6 +131,9 @@ impl History {
     }
 }
 
+/// A document as serialized, and when.
+type Serialized = (Instant, Arc<str>);
+
 /// The shared state of the handlers.
 #[derive(Clone)]
 struct AppState {
@@ -135,16 +141,21 @@ struct AppState {
     /// The latest snapshot as JSON; `None` once the run is over and the last was sent.
     latest: watch::Receiver<Option<Arc<str>>>,
     history: Arc<Mutex<History>>,
+    /// `/api/history` as last serialized and when: rebuilt at most every
+    /// [`HISTORY_REFRESH`], so a crowd of clients costs one serialization, not one each.
+    history_json: Arc<Mutex<Option<Serialized>>>,
     replay: Option<Arc<str>>,
     streams: Arc<Semaphore>,
     stats: Arc<ServerStats>,
 }
 
-/// A running server; dropping it stops accepting.
+/// A running server; dropping it stops it. It runs on a thread of its own with a runtime of
+/// its own, at a lower scheduling priority (nice 10), so that no load on the HTTP side (a
+/// crowd of clients, large documents) takes the control loop's runtime or its CPU.
 pub struct Server {
     addr: SocketAddr,
-    accept: tokio::task::JoinHandle<()>,
-    serializer: Option<tokio::task::JoinHandle<()>>,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
     stats: Arc<ServerStats>,
 }
 
@@ -167,12 +178,17 @@ impl Server {
 
 impl Drop for Server {
     fn drop(&mut self) {
-        self.accept.abort();
-        if let Some(s) = &self.serializer {
-            s.abort();
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
         }
     }
 }
+
+/// Work the server's own runtime runs besides accepting (the live view's serializer).
+type Background = Pin<Box<dyn Future<Output = ()> + Send>>;
 
 /// Serves the live view of `snapshots` (the control loop's [`super::LiveView`]) on `addr`.
 /// Each new snapshot is serialized once, here, off the control loop.
@@ -185,7 +201,7 @@ pub async fn serve_live(
     let (latest_tx, latest) = watch::channel::<Option<Arc<str>>>(None);
     let history = Arc::new(Mutex::new(History::default()));
     let hist = history.clone();
-    let serializer = tokio::spawn(async move {
+    let serializer: Background = Box::pin(async move {
         // Until the publisher is gone: the run is over.
         while snapshots.changed().await.is_ok() {
             let snap = snapshots.borrow_and_update().clone();
@@ -206,13 +222,12 @@ pub async fn serve_live(
         info: serde_json::to_string(info)?.into(),
         latest,
         history,
+        history_json: Arc::default(),
         replay: None,
         streams: Arc::new(Semaphore::new(limits.max_streams)),
         stats: Arc::default(),
     };
-    let mut server = start(addr, state, limits).await?;
-    server.serializer = Some(serializer);
-    Ok(server)
+    start(addr, state, limits, Some(serializer))
 }
 
 /// Serves a finished run: `info` and the whole run as JSON (`/api/replay`).
@@ -227,15 +242,45 @@ pub async fn serve_replay(
         info: serde_json::to_string(info)?.into(),
         latest,
         history: Arc::default(),
+        history_json: Arc::default(),
         replay: Some(replay_json.into()),
         streams: Arc::new(Semaphore::new(limits.max_streams)),
         stats: Arc::default(),
     };
-    start(addr, state, limits).await
+    start(addr, state, limits, None)
 }
 
-fn router(state: AppState) -> Router {
-    Router::new()
+/// Whether a request's `Host` names this loopback server (`127.0.0.1`, `localhost` or
+/// `[::1]`, with `port` or none): a page from elsewhere that rebinds its own name to 127.0.0.1
+/// sends its own name, and is refused, so it cannot read the fleet's positions.
+pub fn loopback_host(host: Option<&str>, port: u16) -> bool {
+    let Some(h) = host else { return false };
+    // `[v6]:port`, `name:port` or a bare name.
+    let (name, rest) = if h.starts_with('[') {
+        match h.find(']') {
+            Some(i) => h.split_at(i + 1),
+            None => return false,
+        }
+    } else {
+        match h.find(':') {
+            Some(i) => h.split_at(i),
+            None => (h, ""),
+        }
+    };
+    let port_ok = match rest.strip_prefix(':') {
+        Some(p) => p.parse::<u16>() == Ok(port),
+        None => rest.is_empty(),
+    };
+    port_ok
+        && matches!(
+            name.to_ascii_lowercase().as_str(),
+            "127.0.0.1" | "localhost" | "[::1]"
+        )
+}
+
+/// The routes; on a loopback address (`loopback_port`), only requests whose `Host` names it.
+fn router(state: AppState, loopback_port: Option<u16>) -> Router {
+    let app = Router::new()
         .route("/", get(page))
         .route("/index.html", get(page))
         .route("/api/info", get(info))
@@ -244,63 +289,125 @@ fn router(state: AppState) -> Router {
         .route("/api/stream", get(stream))
         .route("/api/replay", get(replay))
         .fallback(not_found)
-        .with_state(state)
+        .with_state(state);
+    match loopback_port {
+        None => app,
+        Some(port) => app.layer(axum::middleware::from_fn(
+            move |req: axum::extract::Request, next: axum::middleware::Next| async move {
+                let host = req
+                    .headers()
+                    .get(header::HOST)
+                    .and_then(|h| h.to_str().ok());
+                if loopback_host(host, port) {
+                    next.run(req).await
+                } else {
+                    (
+                        StatusCode::FORBIDDEN,
+                        "this view answers only requests for 127.0.0.1, localhost or [::1]\n",
+                    )
+                        .into_response()
+                }
+            },
+        )),
+    }
 }
 
-async fn start(addr: SocketAddr, state: AppState, limits: Limits) -> anyhow::Result<Server> {
-    let listener = TcpListener::bind(addr)
-        .await
+/// Binds `addr` and runs the server (and `background`) on a thread of its own.
+fn start(
+    addr: SocketAddr,
+    state: AppState,
+    limits: Limits,
+    background: Option<Background>,
+) -> anyhow::Result<Server> {
+    let listener = std::net::TcpListener::bind(addr)
         .map_err(|e| anyhow::anyhow!("--http {addr}: cannot listen: {e}"))?;
+    listener.set_nonblocking(true)?;
     let addr = listener.local_addr()?;
     let stats = state.stats.clone();
-    let app = router(state);
-    let connections = Arc::new(Semaphore::new(limits.max_connections));
+    let app = router(state, addr.ip().is_loopback().then_some(addr.port()));
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let accept_stats = stats.clone();
-    let accept = tokio::spawn(async move {
-        loop {
-            let (tcp, _) = match listener.accept().await {
-                Ok(c) => c,
-                Err(e) => {
-                    // Out of descriptors and the like: wait a little rather than spin.
-                    tracing::warn!("view: accept failed: {e}");
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                    continue;
-                }
-            };
-            let Ok(permit) = connections.clone().try_acquire_owned() else {
-                accept_stats
-                    .connections_refused
-                    .fetch_add(1, Ordering::Relaxed);
-                drop(tcp);
-                continue;
-            };
-            accept_stats.connections.fetch_add(1, Ordering::Relaxed);
-            let _ = tcp.set_nodelay(true);
-            let service = TowerToHyperService::new(app.clone());
-            let stats = accept_stats.clone();
-            tokio::spawn(async move {
-                let io = TokioIo::new(Watchdog::new(tcp, limits.idle_timeout));
-                let served = hyper::server::conn::http1::Builder::new()
-                    .timer(TokioTimer::new())
-                    .header_read_timeout(limits.head_timeout)
-                    .max_buf_size(limits.max_head_bytes.max(8192))
-                    .serve_connection(io, service)
-                    .await;
-                if let Err(e) = served {
-                    if is_idle(&e) {
-                        stats.idle_closed.fetch_add(1, Ordering::Relaxed);
+    let thread = std::thread::Builder::new()
+        .name("view".into())
+        .spawn(move || {
+            // Below the control loop: when the machine is short of CPU, the view waits.
+            // SAFETY: setpriority on this thread's own id has no memory effects.
+            unsafe {
+                libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, 10);
+            }
+            runtime.block_on(async move {
+                let listener = match TcpListener::from_std(listener) {
+                    Ok(l) => l,
+                    Err(e) => {
+                        tracing::warn!("view: cannot serve: {e}");
+                        return;
                     }
+                };
+                if let Some(bg) = background {
+                    tokio::spawn(bg);
                 }
-                drop(permit);
+                tokio::select! {
+                    _ = accept_loop(listener, app, limits, accept_stats) => {}
+                    _ = stopped => {}
+                }
             });
-        }
-    });
+        })?;
     Ok(Server {
         addr,
-        accept,
-        serializer: None,
+        stop: Some(stop),
+        thread: Some(thread),
         stats,
     })
+}
+
+/// Accepts connections for ever, each served on a task of its own.
+async fn accept_loop(
+    listener: TcpListener,
+    app: Router,
+    limits: Limits,
+    accept_stats: Arc<ServerStats>,
+) {
+    let connections = Arc::new(Semaphore::new(limits.max_connections));
+    loop {
+        let (tcp, _) = match listener.accept().await {
+            Ok(c) => c,
+            Err(e) => {
+                // Out of descriptors and the like: wait a little rather than spin.
+                tracing::warn!("view: accept failed: {e}");
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            }
+        };
+        let Ok(permit) = connections.clone().try_acquire_owned() else {
+            accept_stats
+                .connections_refused
+                .fetch_add(1, Ordering::Relaxed);
+            drop(tcp);
+            continue;
+        };
+        accept_stats.connections.fetch_add(1, Ordering::Relaxed);
+        let _ = tcp.set_nodelay(true);
+        let service = TowerToHyperService::new(app.clone());
+        let stats = accept_stats.clone();
+        tokio::spawn(async move {
+            let io = TokioIo::new(Watchdog::new(tcp, limits.idle_timeout));
+            let served = hyper::server::conn::http1::Builder::new()
+                .timer(TokioTimer::new())
+                .header_read_timeout(limits.head_timeout)
+                .max_buf_size(limits.max_head_bytes.max(8192))
+                .serve_connection(io, service)
+                .await;
+            if let Err(e) = served {
+                if is_idle(&e) {
+                    stats.idle_closed.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            drop(permit);
+        });
+    }
 }
 
 /// True when a connection ended because the watchdog found it idle.
@@ -327,8 +434,19 @@ fn with_type(body: impl IntoResponse, content_type: &'static str) -> Response {
     r
 }
 
+/// Shared text as a response body, without a copy: a large document (a replay of tens of
+/// megabytes) is one allocation however many clients read it.
+struct SharedText(Arc<str>);
+
+impl AsRef<[u8]> for SharedText {
+    fn as_ref(&self) -> &[u8] {
+        self.0.as_bytes()
+    }
+}
+
 fn json(text: Arc<str>) -> Response {
-    with_type(text.to_string(), "application/json")
+    let body = axum::body::Bytes::from_owner(SharedText(text));
+    with_type(axum::body::Body::from(body), "application/json")
 }
 
 async fn page() -> Response {
@@ -363,9 +481,19 @@ async fn snapshot(State(s): State<AppState>) -> Response {
 }
 
 async fn history(State(s): State<AppState>) -> Response {
-    let text = serde_json::to_string(&*s.history.lock().unwrap_or_else(|e| e.into_inner()))
-        .unwrap_or_else(|_| "null".into());
-    json(text.into())
+    let mut cached = s.history_json.lock().unwrap_or_else(|e| e.into_inner());
+    let now = Instant::now();
+    match &*cached {
+        Some((at, text)) if now.duration_since(*at) < HISTORY_REFRESH => json(text.clone()),
+        _ => {
+            let text: Arc<str> =
+                serde_json::to_string(&*s.history.lock().unwrap_or_else(|e| e.into_inner()))
+                    .unwrap_or_else(|_| "null".into())
+                    .into();
+            *cached = Some((now, text.clone()));
+            json(text)
+        }
+    }
 }
 
 async fn replay(State(s): State<AppState>) -> Response {

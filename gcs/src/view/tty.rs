@@ -38,13 +38,14 @@ impl StatusScreen {
     }
 }
 
-/// A line the in-place screen keeps under its title (the live view's URL), since whatever
-/// was printed before is cleared at each redraw.
-static NOTE: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+/// Lines the in-place screen keeps under its title (the live view's URL, a warning that the
+/// run is unsigned off loopback), since whatever was printed before is cleared at each
+/// redraw.
+static NOTES: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
 
-/// Sets the line the screen keeps under its title; the first call wins.
+/// Adds a line the screen keeps under its title.
 pub fn set_note(line: String) {
-    let _ = NOTE.set(line);
+    NOTES.lock().unwrap_or_else(|e| e.into_inner()).push(line);
 }
 
 /// The scenario's progress at `now` as `[#####.....]  41 %`, `width` cells wide.
@@ -77,7 +78,12 @@ fn screen(station: &GroundStation, now: f64, table: &str) -> String {
     let time = t.map_or("waiting for vehicles".into(), |t| {
         format!("{:.1} / {total:.1} s", t.max(0.0))
     });
-    let note = NOTE.get().map_or(String::new(), |n| format!("{n}\n"));
+    let note: String = NOTES
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .iter()
+        .map(|n| format!("{n}\n"))
+        .collect();
     // Clear to the end of the screen after the text, so a shorter table leaves no residue.
     format!(
         "\x1b[H\x1b[2J{} {}  {bar}  {time}\n{note}{table}\x1b[J",
