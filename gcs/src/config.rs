@@ -177,19 +177,19 @@ impl<'de> Deserialize<'de> for LinkConfig {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
-    /// Nominal mass m_hat [kg] (default 0.16), in [1e-6, 1e6].
+    /// Nominal mass m_hat [kg] (default 0.16), in [1e-3, 1e4].
     #[serde(default = "default_nominal_mass")]
     pub mass: f64,
-    /// Nominal inertia I_hat [kg m^2] (default 1.2e-4), in [1e-9, 1e6].
+    /// Nominal inertia I_hat [kg m^2] (default 1.2e-4), in [1e-7, 1e4].
     #[serde(default = "default_nominal_inertia")]
     pub inertia: f64,
-    /// Sliding gain lambda per axis [1/s] (default [1, 1]), each in [1e-6, 1e6].
+    /// Sliding gain lambda per axis [1/s] (default [1, 1]), each in [1e-3, 1e4].
     #[serde(default = "default_lambda", deserialize_with = "exact")]
     pub lambda: [f64; 2],
-    /// Super-twisting gain k1 per axis (default [100, 100]), each in [1e-6, 1e6].
+    /// Super-twisting gain k1 per axis (default [100, 100]), each in [1e-3, 1e4].
     #[serde(default = "default_gain", deserialize_with = "exact")]
     pub k1: [f64; 2],
-    /// Super-twisting gain k2 per axis (default [100, 100]), each in [1e-6, 1e6].
+    /// Super-twisting gain k2 per axis (default [100, 100]), each in [1e-3, 1e4].
     #[serde(default = "default_gain", deserialize_with = "exact")]
     pub k2: [f64; 2],
     /// Discretization of the super-twisting law every robot runs unless its own `controller`
@@ -1506,9 +1506,9 @@ mod tests {
                 "k1 = [100.0, 100.0]",
                 "k1 = [1e308, 100.0]",
                 "controller.k1[0]",
-                "[1e-6, 1e6]",
+                "[1e-3, 1e4]",
             ),
-            ("mass = 0.2", "mass = 1e300", "plant.mass", "[1e-6, 1e6]"),
+            ("mass = 0.2", "mass = 1e300", "plant.mass", "[1e-3, 1e4]"),
             ("hand = 0.045", "hand = 1e-300", "plant.hand", "[1e-4, 10]"),
             (
                 "radius = 1.0",

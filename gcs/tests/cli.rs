@@ -131,7 +131,7 @@ fn os_errors_are_printed_once() {
 
 #[test]
 fn a_gain_in_range_that_makes_the_formation_run_away_exits_4_and_says_why() {
-    // STA_K1 = 1e6 is within the allowed gains, and sends the paper's robots kilometres off
+    // k1 = 1e4 is within the allowed gains, and sends the paper's robots tens of metres off
     // on virtual time; on the message path each vehicle's runaway failsafe holds it instead.
     let dir = std::env::temp_dir().join(format!("gcs-cli-diverged-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -144,7 +144,7 @@ fn a_gain_in_range_that_makes_the_formation_run_away_exits_4_and_says_why() {
     let config = dir.join("k1.toml");
     std::fs::write(
         &config,
-        paper.replacen("k1 = [100.0, 100.0]", "k1 = [1e6, 100.0]", 1),
+        paper.replacen("k1 = [100.0, 100.0]", "k1 = [1e4, 100.0]", 1),
     )
     .unwrap();
     let config = config.to_str().unwrap();

@@ -188,6 +188,18 @@ async fn bad_requests_get_clear_answers_and_the_server_keeps_serving() {
         huge.extend_from_slice(b"\r\n\r\n");
         let st = server.status(&huge);
         assert!(st.starts_with("HTTP/1.1 431"), "{st:?}");
+        // Many small headers within the size limit are served (1.3 KB, 150 headers).
+        let mut many = b"GET /api/info HTTP/1.1\r\nHost: 127.0.0.1\r\n".to_vec();
+        for i in 0..150 {
+            many.extend_from_slice(format!("X-{i}: a\r\n").as_bytes());
+        }
+        many.extend_from_slice(b"Connection: close\r\n\r\n");
+        let st = server.status(&many);
+        assert!(
+            st.starts_with("HTTP/1.1 200"),
+            "{} bytes: {st:?}",
+            many.len()
+        );
         // Read-only: anything but GET and HEAD is refused, bodies and all.
         let st = server.status(
             b"POST /api/info HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 5\r\n\r\nhello",

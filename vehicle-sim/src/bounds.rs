@@ -53,14 +53,18 @@ fn number(v: f64) -> String {
     }
 }
 
-/// Masses, true and nominal [kg].
-pub const MASS: Range = Range::new(1e-6, 1e6, "kg");
+/// Masses, true and nominal [kg]: from a 1 g toy to a 10 t vehicle, what a rover can be.
+pub const MASS: Range = Range::new(1e-3, 1e4, "kg");
 /// Moments of inertia, true and nominal [kg m^2].
-pub const INERTIA: Range = Range::new(1e-9, 1e6, "kg m^2");
+pub const INERTIA: Range = Range::new(1e-7, 1e4, "kg m^2");
 /// Hand distance l [m].
 pub const HAND: Range = Range::new(1e-4, 10.0, "m");
 /// Controller gains lambda [1/s], k1 and k2.
-pub const GAIN: Range = Range::new(1e-6, 1e6, "");
+///
+/// Real rovers' gains are within [1e-3, 1e4]; some of those still make the loop diverge
+/// (k1 = 1e4 does at the paper's 1 ms step), which the vehicle's runaway failsafe catches
+/// (`crate::runtime::RUNAWAY_SPEED`).
+pub const GAIN: Range = Range::new(1e-3, 1e4, "");
 /// The stock-rover law's follow gain FOLL_POS_P [1/s] (0: velocity only).
 pub const FOLLOW_GAIN: Range = Range::new(0.0, 100.0, "1/s");
 /// Default of the follow gain: ArduPilot's `AP_FOLLOW_POS_P_DEFAULT`.
@@ -111,7 +115,7 @@ mod tests {
         assert_eq!(MASS.check(0.2), Ok(0.2));
         for v in [f64::NAN, f64::INFINITY, 0.0, 1e308, -1.0] {
             let e = MASS.check(v).unwrap_err();
-            assert!(e.contains("[1e-6, 1e6] kg"), "{e}");
+            assert!(e.contains("[1e-3, 1e4] kg"), "{e}");
         }
         assert!(POSITION.check(-1e4).is_ok() && POSITION.check(1.0001e4).is_err());
     }

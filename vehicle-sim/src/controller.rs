@@ -71,10 +71,10 @@ impl SlidingVariable {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StaGains {
-    /// k1 per axis (paper: 100), each in [1e-6, 1e6].
+    /// k1 per axis (paper: 100), each in [1e-3, 1e4].
     #[serde(deserialize_with = "crate::bounds::exact")]
     pub k1: [f64; 2],
-    /// k2 per axis (paper: 100), each in [1e-6, 1e6].
+    /// k2 per axis (paper: 100), each in [1e-3, 1e4].
     #[serde(deserialize_with = "crate::bounds::exact")]
     pub k2: [f64; 2],
 }

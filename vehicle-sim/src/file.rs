@@ -52,7 +52,7 @@ pub struct VehicleFile {
     pub plant: PlantParams,
     /// What the controller assumes (`hand` must equal the plant's: l is known exactly).
     pub nominal: NominalParams,
-    /// Sliding gain lambda per axis [1/s], each in [1e-6, 1e6].
+    /// Sliding gain lambda per axis [1/s], each in [1e-3, 1e4].
     #[serde(deserialize_with = "crate::bounds::exact")]
     pub lambda: [f64; 2],
     /// Super-twisting gains.
@@ -272,7 +272,7 @@ mod tests {
         f.gains.k1[0] = 1e308;
         let e = f.check(Path::new("v.toml")).unwrap_err().to_string();
         assert!(
-            e.contains("gains.k1[0]") && e.contains("[1e-6, 1e6]"),
+            e.contains("gains.k1[0]") && e.contains("[1e-3, 1e4]"),
             "{e}"
         );
         let mut f = good.clone();

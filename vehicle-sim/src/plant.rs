@@ -12,9 +12,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlantParams {
-    /// Mass m [kg] (paper Table I: 0.2), in [1e-6, 1e6].
+    /// Mass m [kg] (paper Table I: 0.2), in [1e-3, 1e4].
     pub mass: f64,
-    /// Moment of inertia I [kg m^2] (paper Table I: 6.89e-5), in [1e-9, 1e6].
+    /// Moment of inertia I [kg m^2] (paper Table I: 6.89e-5), in [1e-7, 1e4].
     pub inertia: f64,
     /// Distance l from the wheel axle to the hand point [m] (paper Table I: 0.045), in
     /// [1e-4, 10].

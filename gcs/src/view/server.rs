@@ -398,6 +398,8 @@ async fn accept_loop(
                 .timer(TokioTimer::new())
                 .header_read_timeout(limits.head_timeout)
                 .max_buf_size(limits.max_head_bytes.max(8192))
+                // The head's size is the bound: as many headers as fit in it.
+                .max_headers(limits.max_head_bytes / 4)
                 .serve_connection(io, service)
                 .await;
             if let Err(e) = served {

@@ -404,10 +404,10 @@ fn a_parameter_that_makes_the_controller_run_away_brakes_and_holds_and_says_so()
         velocity: [0.0, 0.0],
     };
     for (name, value) in [
-        ("STA_K1_1", 1e6),
-        ("STA_LAMBDA_1", 1e6),
-        ("NOM_MASS", 1e6),
-        ("NOM_INERTIA", 1e6),
+        ("STA_K1_1", 1e4),
+        ("STA_LAMBDA_1", 1e4),
+        ("NOM_MASS", 1e4),
+        ("NOM_INERTIA", 1e4),
     ] {
         let mut n = node();
         // In range, so taken (PARAM_VALUE, no PARAM_ERROR).
@@ -440,9 +440,15 @@ fn a_parameter_that_makes_the_controller_run_away_brakes_and_holds_and_says_so()
         // its 2 m setpoint, not kilometres off.
         assert!(far < 3.0, "{name}: braked only at {far:.3e} m");
         assert_eq!((z[2], z[3]), (0.0, 0.0), "{name}: braked");
-        assert_eq!(said.len(), 1, "{name}: said once: {said:?}");
-        assert_eq!(said[0].0, MavSeverity::MAV_SEVERITY_CRITICAL);
-        assert!(said[0].1.starts_with("Diverged ("), "{said:?}");
+        // Said once (in 50-byte chunks when longer, as ArduPilot sends them), CRITICAL.
+        let text: String = said.iter().map(|(_, t)| t.as_str()).collect();
+        assert!(
+            said.iter()
+                .all(|(sev, _)| *sev == MavSeverity::MAV_SEVERITY_CRITICAL),
+            "{said:?}"
+        );
+        assert_eq!(text.matches("Diverged (").count(), 1, "{name}: {said:?}");
+        assert!(text.ends_with("): braking and holding"), "{text}");
         // The heartbeat: a failsafe hold (HOLD, CRITICAL), which the ground station reports.
         assert_eq!(
             last_heartbeat,
