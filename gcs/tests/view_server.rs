@@ -494,3 +494,48 @@ async fn a_crowd_of_clients_that_never_read_a_large_replay_shares_one_copy() {
     );
     drop(clients);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_keep_alives_cannot_lock_a_new_client_out() {
+    let live = LiveView::new(info());
+    // Idle keep-alives closed only after 5 s (the head timeout) or 15 s, as by default: the
+    // slots stay taken unless someone makes room.
+    let server = serve_live(
+        "127.0.0.1:0".parse().unwrap(),
+        live.info(),
+        live.subscribe(),
+        Limits {
+            head_timeout: Duration::from_secs(5),
+            idle_timeout: Duration::from_secs(15),
+            ..limits()
+        },
+    )
+    .await
+    .unwrap();
+    let addr = server.addr();
+    tokio::task::spawn_blocking(move || {
+        // Every slot held by a keep-alive that asked once and then went quiet.
+        let idle: Vec<TcpStream> = (0..16)
+            .map(|_| {
+                let mut s = TcpStream::connect(addr).unwrap();
+                s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+                s.write_all(b"GET /api/info HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+                    .unwrap();
+                let mut buf = [0u8; 4096];
+                let n = s.read(&mut buf).unwrap();
+                assert!(buf[..n].starts_with(b"HTTP/1.1 200"));
+                s
+            })
+            .collect();
+        std::thread::sleep(Duration::from_millis(1300));
+        // A new client is served: the one idle longest made room.
+        for _ in 0..3 {
+            let st = ServerAddr(addr).status(&get("/api/info"));
+            assert!(st.starts_with("HTTP/1.1 200"), "{st:?}");
+        }
+        drop(idle);
+    })
+    .await
+    .unwrap();
+    assert!(server.stats().evicted.load(Ordering::Relaxed) >= 1);
+}

@@ -88,6 +88,46 @@ pub struct ServerStats {
     pub streams_refused: AtomicU64,
     /// Connections closed for idleness (or a client that stopped reading).
     pub idle_closed: AtomicU64,
+    /// Connections closed to make room for a new one while every slot was taken: the one
+    /// idle longest, if idle at least [`EVICT_IDLE`].
+    pub evicted: AtomicU64,
+}
+
+/// With every connection slot taken, the connection idle longest is closed for a new client
+/// once it has been idle this long: idle keep-alives cannot lock other clients out.
+pub const EVICT_IDLE: Duration = Duration::from_secs(1);
+
+/// What the accept loop sees of a connection: when a byte last moved, and the flag (with
+/// its waker) that closes it.
+#[derive(Default)]
+struct ConnState {
+    /// Milliseconds since the server started.
+    last: AtomicU64,
+    evict: std::sync::atomic::AtomicBool,
+    waker: futures_util::task::AtomicWaker,
+}
+
+/// The open connections, by number.
+type Registry = Arc<Mutex<std::collections::HashMap<u64, Arc<ConnState>>>>;
+
+/// Closes the connection idle longest if it has been idle at least `idle` (at `now_ms`):
+/// whether one was.
+fn evict_idlest(registry: &Registry, now_ms: u64, idle: Duration) -> bool {
+    let conns = registry.lock().unwrap_or_else(|e| e.into_inner());
+    let idlest = conns
+        .values()
+        .filter(|c| !c.evict.load(Ordering::Relaxed))
+        .min_by_key(|c| c.last.load(Ordering::Relaxed));
+    match idlest {
+        Some(c)
+            if now_ms.saturating_sub(c.last.load(Ordering::Relaxed)) >= idle.as_millis() as u64 =>
+        {
+            c.evict.store(true, Ordering::Relaxed);
+            c.waker.wake();
+            true
+        }
+        _ => false,
+    }
 }
 
 /// The position samples `/api/history` serves: the trails and time series of a page opened
@@ -371,6 +411,9 @@ async fn accept_loop(
     accept_stats: Arc<ServerStats>,
 ) {
     let connections = Arc::new(Semaphore::new(limits.max_connections));
+    let registry: Registry = Arc::default();
+    let origin = Instant::now();
+    let mut next_id = 0u64;
     loop {
         let (tcp, _) = match listener.accept().await {
             Ok(c) => c,
@@ -381,7 +424,23 @@ async fn accept_loop(
                 continue;
             }
         };
-        let Ok(permit) = connections.clone().try_acquire_owned() else {
+        let now_ms = origin.elapsed().as_millis() as u64;
+        let permit = match connections.clone().try_acquire_owned() {
+            Ok(p) => Some(p),
+            // Every slot taken: the connection idle longest makes room, if it is idle.
+            Err(_) if evict_idlest(&registry, now_ms, EVICT_IDLE) => {
+                accept_stats.evicted.fetch_add(1, Ordering::Relaxed);
+                tokio::time::timeout(
+                    Duration::from_millis(500),
+                    connections.clone().acquire_owned(),
+                )
+                .await
+                .ok()
+                .and_then(Result::ok)
+            }
+            Err(_) => None,
+        };
+        let Some(permit) = permit else {
             accept_stats
                 .connections_refused
                 .fetch_add(1, Ordering::Relaxed);
@@ -392,8 +451,17 @@ async fn accept_loop(
         let _ = tcp.set_nodelay(true);
         let service = TowerToHyperService::new(app.clone());
         let stats = accept_stats.clone();
+        let state = Arc::new(ConnState::default());
+        state.last.store(now_ms, Ordering::Relaxed);
+        let id = next_id;
+        next_id += 1;
+        registry
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(id, state.clone());
+        let registry = registry.clone();
         tokio::spawn(async move {
-            let io = TokioIo::new(Watchdog::new(tcp, limits.idle_timeout));
+            let io = TokioIo::new(Watchdog::new(tcp, limits.idle_timeout, state, origin));
             let served = hyper::server::conn::http1::Builder::new()
                 .timer(TokioTimer::new())
                 .header_read_timeout(limits.head_timeout)
@@ -407,6 +475,10 @@ async fn accept_loop(
                     stats.idle_closed.fetch_add(1, Ordering::Relaxed);
                 }
             }
+            registry
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .remove(&id);
             drop(permit);
         });
     }
@@ -555,28 +627,45 @@ async fn stream(State(s): State<AppState>) -> Response {
 
 /// A connection that closes itself when no byte moved either way for `idle`: an idle
 /// keep-alive, or a client that stopped reading while the server has more to write.
+/// The accept loop may also close it to make room ([`EVICT_IDLE`]).
 struct Watchdog {
     inner: TcpStream,
     idle: Duration,
     deadline: Pin<Box<Sleep>>,
+    state: Arc<ConnState>,
+    origin: Instant,
 }
 
 impl Watchdog {
-    fn new(inner: TcpStream, idle: Duration) -> Self {
+    fn new(inner: TcpStream, idle: Duration, state: Arc<ConnState>, origin: Instant) -> Self {
         Self {
             inner,
             idle,
             deadline: Box::pin(tokio::time::sleep(idle)),
+            state,
+            origin,
         }
     }
 
     fn moved(&mut self) {
-        let at = Instant::now() + self.idle;
-        self.deadline.as_mut().reset(at);
+        let now = Instant::now();
+        self.deadline.as_mut().reset(now + self.idle);
+        self.state.last.store(
+            now.duration_since(self.origin).as_millis() as u64,
+            Ordering::Relaxed,
+        );
     }
 
-    /// Pending I/O: still pending, or an error once the connection has been idle too long.
+    /// Pending I/O: still pending, or an error once the connection has been idle too long
+    /// or was chosen to make room.
     fn pending<T>(&mut self, cx: &mut Context<'_>) -> Poll<std::io::Result<T>> {
+        self.state.waker.register(cx.waker());
+        if self.state.evict.load(Ordering::Relaxed) {
+            return Poll::Ready(Err(std::io::Error::new(
+                std::io::ErrorKind::TimedOut,
+                "connection closed to make room",
+            )));
+        }
         match self.deadline.as_mut().poll(cx) {
             Poll::Ready(()) => Poll::Ready(Err(std::io::Error::new(
                 std::io::ErrorKind::TimedOut,
