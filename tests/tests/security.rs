@@ -437,3 +437,86 @@ formation = [{ at = 0.0, offset = [-0.5, -0.5] }]
         "a follower was dragged {farthest:.2} m east"
     );
 }
+
+#[test]
+fn a_tool_cannot_make_the_fleet_flood_the_log() {
+    use proto::dialect::{MavParamType, PARAM_SET_DATA};
+    let dir = scratch("security-rates");
+    let out = dir.join("out");
+    let tool = UdpSocket::bind("127.0.0.1:0").unwrap();
+    tool.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let forward = format!("udpout:{}", tool.local_addr().unwrap());
+    let mut gcs = gcs_up(&out, &["--forward".into(), forward], &dir.join("gcs.log"));
+    // Where the station's forward socket is: the source of what it sends the tool.
+    let mut buf = [0u8; 2048];
+    let (_, station) = tool.recv_from(&mut buf).expect("the forward stream");
+    let drain = |secs: f64| {
+        let mut buf = [0u8; 2048];
+        let end = Instant::now() + Duration::from_secs_f64(secs);
+        while Instant::now() < end {
+            let _ = tool.recv_from(&mut buf);
+        }
+    };
+    let tlog = out.join("telemetry.tlog");
+    let size = || std::fs::metadata(&tlog).map(|m| m.len()).unwrap_or(0);
+    wait_for_scenario_time(&out.join("formation.csv"), 3.0, RUN_LIMIT);
+    let rate = |drain: &dyn Fn(f64)| {
+        let (s0, t0) = (size(), Instant::now());
+        drain(4.0);
+        (size() - s0) as f64 / t0.elapsed().as_secs_f64()
+    };
+    let before = rate(&drain);
+    // What the red team sent: every stream at 1 us, TELEM_RATE 1000, to every vehicle.
+    let interval = |msgid: u32| {
+        encode_v2(
+            &MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                param1: msgid as f32,
+                param2: 1.0,
+                target_system: 0,
+                target_component: 0,
+                ..COMMAND_LONG_DATA::default()
+            }),
+            255,
+            190,
+            0,
+        )
+    };
+    let mut frames: Vec<Vec<u8>> = [32u32, 30, 85, 250, 33, 24, 74]
+        .iter()
+        .map(|m| interval(*m))
+        .collect();
+    frames.push(encode_v2(
+        &MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 1000.0,
+            target_system: 0,
+            target_component: 0,
+            param_id: "TELEM_RATE".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }),
+        255,
+        190,
+        0,
+    ));
+    for f in &frames {
+        tool.send_to(f, station).unwrap();
+    }
+    drain(1.0);
+    let after = rate(&drain);
+    let status = gcs.wait(RUN_LIMIT).expect("gcs up ends");
+    assert!(status.success());
+    let vehicles = read_json(&out.join("vehicles.json"));
+    println!(
+        "tlog growth before {:.0} B/s, after the tool's 8 frames {:.0} B/s ({:.2}x); tools {}",
+        before,
+        after,
+        after / before,
+        vehicles["tools"]
+    );
+    assert!(
+        vehicles["tools"]["relayed"].as_u64().unwrap() >= 8,
+        "{}",
+        vehicles["tools"]
+    );
+    assert!(after < 1.5 * before, "{before} -> {after} B/s");
+}
