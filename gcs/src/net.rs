@@ -13,6 +13,7 @@ use crate::outputs::{LinkStats, RunOutputs};
 use crate::predictor::PredictorKind;
 use crate::router::Dest as RouteDest;
 use anyhow::Context;
+use futures_util::FutureExt;
 use proto::address::Endpoint;
 use proto::clock::unix_micros_now;
 use proto::frame::RawFrame;
@@ -220,7 +221,8 @@ pub async fn run(
     let secs = |at: Instant| at.saturating_duration_since(clock).as_secs_f64();
     tokio::pin!(shutdown);
     let mut interrupted = false;
-    let result: anyhow::Result<()> = async {
+    // A panic in the loop is caught here, so that the exit HOLD below still goes out.
+    let looped = std::panic::AssertUnwindSafe(async {
         loop {
             let now = secs(Instant::now());
             if driver.finished(now) {
@@ -258,8 +260,17 @@ pub async fn run(
                 }
             }
         }
-    }
+    })
+    .catch_unwind()
     .await;
+    let result: anyhow::Result<()> = looped.unwrap_or_else(|panic| {
+        let what = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "?".into());
+        Err(anyhow::anyhow!("the control loop panicked: {what}"))
+    });
     // The run is over, however it ended: every vehicle is put in HOLD, with a bounded wait
     // for the answers. An error that ended the loop does not skip this.
     if let Err(e) = &result {
