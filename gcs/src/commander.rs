@@ -425,6 +425,10 @@ pub struct VehicleCommand {
     /// tells that the exit's HOLD was heard).
     #[serde(skip)]
     held_before_exit: bool,
+    /// The last "not now" answer (FAILED, TEMPORARILY_REJECTED): the one a firmware's reason
+    /// (its STATUSTEXT) explains, whatever was answered after it.
+    #[serde(skip)]
+    last_not_now: Option<Answer>,
     /// Retry period [s]: [`RETRY_BASE`] plus twice its configured delay.
     pub retry: f64,
     #[serde(skip)]
@@ -471,6 +475,7 @@ impl VehicleCommand {
             exit: None,
             exit_attempts: 0,
             held_before_exit: false,
+            last_not_now: None,
             retry,
             accepted: [false; 2],
             accepted_at: [None; 2],
@@ -497,6 +502,7 @@ impl VehicleCommand {
         self.shown = [false; 2];
         self.answered = false;
         self.rejected = 0;
+        self.last_not_now = None;
         self.reasons_seen.clear();
         self.reason = None;
         self.refusal = None;
@@ -806,9 +812,10 @@ impl Commander {
         if v.reasons_seen.len() < MAX_REASONS {
             v.reasons_seen.push(text.clone());
         }
-        // The command whose "not now" this text explains: the last one so answered.
+        // The command whose "not now" this text explains: the last one so answered (not an
+        // ACCEPTED that came in between, for the other command of the pair).
         let (order, result) = v
-            .last_result
+            .last_not_now
             .map_or((v.not_now_order(), "FAILED"), |a| (a.order, a.result));
         if will_not_pass(&text) {
             v.phase = Phase::Refused;
@@ -988,6 +995,7 @@ impl Commander {
             // reason in a STATUSTEXT just before), PX4 TEMPORARILY_REJECTED. Tried again
             // until the arming timeout, unless the reason says it will not pass.
             v.rejected += 1;
+            v.last_not_now = v.last_result;
             let since = *v.not_ready_since.get_or_insert(now);
             let reason = v.reason.clone();
             if reason.as_deref().is_some_and(will_not_pass) {
@@ -1280,6 +1288,39 @@ mod tests {
         assert!(c
             .take_events()
             .contains(&(10.3, 2, CommandEvent::Exit(ExitResult::Accepted))));
+    }
+
+    #[test]
+    fn a_firmwares_reason_explains_its_last_not_now_not_an_acceptance_in_between() {
+        // ArduPilot: the arm FAILED, then the mode asked again ACCEPTED, then the reason.
+        let mut c = Commander::with_autopilots([(2, 0.0, Autopilot::ArdupilotRover)]);
+        let manual = StockStatus {
+            autopilot: Autopilot::ArdupilotRover,
+            custom_mode: 0,
+            armed: false,
+        };
+        c.on_heartbeat(0.0, 2, manual);
+        c.poll(0.0);
+        c.on_ack(0.05, 2, MODE, OK);
+        c.poll(0.05);
+        c.on_ack(0.1, 2, ARM, MavResult::MAV_RESULT_FAILED);
+        c.on_ack(0.1, 2, MODE, OK);
+        c.on_text(
+            0.1,
+            2,
+            proto::dialect::MavSeverity::MAV_SEVERITY_CRITICAL,
+            "Arm: WP_SPEED too low",
+        );
+        let events = c.take_events();
+        assert!(
+            events.contains(&(
+                0.1,
+                2,
+                CommandEvent::WillNotPass(Order::Arm, "FAILED", "Arm: WP_SPEED too low".into())
+            )),
+            "{events:?}"
+        );
+        assert_eq!(c.vehicles()[&2].phase, Phase::Refused);
     }
 
     #[test]
