@@ -1366,6 +1366,25 @@ mod tests {
         );
     }
 
+    /// Pushes `sample(k)` (arrival, message) for each `k` of `ks`, every one refused by `gate`
+    /// until the first that starts a new track after it: that `k` and its sample.
+    fn first_anchor(
+        a: &mut StandardTelemetry,
+        ks: std::ops::Range<u32>,
+        gate: Gate,
+        sample: impl Fn(u32) -> (f64, MavMessage),
+    ) -> Option<(u32, StateSample)> {
+        for k in ks {
+            let (now, msg) = sample(k);
+            match a.push(now, &msg) {
+                Intake::Gated(g) if g == gate => {}
+                Intake::Anchored(s, Some(g)) if g == gate => return Some((k, s)),
+                other => panic!("{k}: {other:?}"),
+            }
+        }
+        None
+    }
+
     #[test]
     fn gated_samples_that_agree_for_a_second_are_a_new_track_and_a_clock_ahead_only_if_it_runs_true(
     ) {
@@ -1377,19 +1396,13 @@ mod tests {
                 &local(60_000 + k * 100, [2.0, 0.0], [0.0; 2]),
             ));
         }
-        let mut anchored = None;
-        for k in 0..20u32 {
-            let now = 5.0 + f64::from(k) * 0.1;
-            match a.push(now, &local(k * 100, [2.0, 0.0], [0.0; 2])) {
-                Intake::Gated(Gate::Backwards) => {}
-                Intake::Anchored(s, Some(Gate::Backwards)) => {
-                    anchored = Some((k, s));
-                    break;
-                }
-                other => panic!("{k}: {other:?}"),
-            }
-        }
-        let (k, s) = anchored.expect("a restart is taken as one");
+        let (k, s) = first_anchor(&mut a, 0..20, Gate::Backwards, |k| {
+            (
+                5.0 + f64::from(k) * 0.1,
+                local(k * 100, [2.0, 0.0], [0.0; 2]),
+            )
+        })
+        .expect("a restart is taken as one");
         assert_eq!(k, 10, "after a second of its new clock");
         assert!(
             s.age().abs() < 1e-9,
@@ -1412,19 +1425,13 @@ mod tests {
         // a second of it, its samples then taken as fresh.
         let mut a = StandardTelemetry::new(PositionSource::Local, Home::SITL);
         sample(a.push(0.0, &local(0, [0.0; 2], [0.0; 2])));
-        let mut anchored = None;
-        for k in 1..30u32 {
-            let now = f64::from(k) * 0.1;
-            match a.push(now, &local(100_000 + k * 100, [0.0; 2], [0.0; 2])) {
-                Intake::Gated(Gate::Future) => {}
-                Intake::Anchored(s, Some(Gate::Future)) => {
-                    anchored = Some((k, s));
-                    break;
-                }
-                other => panic!("{k}: {other:?}"),
-            }
-        }
-        let (k, s) = anchored.expect("a clock step forward is followed");
+        let (k, s) = first_anchor(&mut a, 1..30, Gate::Future, |k| {
+            (
+                f64::from(k) * 0.1,
+                local(100_000 + k * 100, [0.0; 2], [0.0; 2]),
+            )
+        })
+        .expect("a clock step forward is followed");
         assert_eq!(k, 11, "after a second of the new clock");
         assert!(
             s.age().abs() < 1e-9,

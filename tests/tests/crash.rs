@@ -33,17 +33,9 @@ fn sigkill_of_the_ground_station_loses_at_most_the_last_second() {
     let needle = out.to_str().unwrap().to_string();
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
-        let left = std::fs::read_dir("/proc")
-            .unwrap()
-            .flatten()
-            .filter(|e| {
-                e.file_name()
-                    .to_string_lossy()
-                    .chars()
-                    .all(|c| c.is_ascii_digit())
-            })
-            .filter_map(|e| std::fs::read(e.path().join("cmdline")).ok())
-            .filter(|c| String::from_utf8_lossy(c).contains(&needle))
+        let left = processes()
+            .iter()
+            .filter(|p| p.cmdline.contains(&needle))
             .count();
         if left == 0 {
             break;

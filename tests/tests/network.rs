@@ -306,20 +306,11 @@ fn one_follower_on_a_serial_link_holds_the_formation() {
 
 /// Processes whose command line mentions `needle` (our scratch folder is unique per test).
 fn processes_mentioning(needle: &str) -> Vec<String> {
-    let mut found = Vec::new();
-    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let name = entry.file_name().to_string_lossy().into_owned();
-        if !name.chars().all(|c| c.is_ascii_digit()) {
-            continue;
-        }
-        if let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) {
-            let cmdline = String::from_utf8_lossy(&cmdline).replace('\0', " ");
-            if cmdline.contains(needle) {
-                found.push(format!("{name}: {cmdline}"));
-            }
-        }
-    }
-    found
+    processes()
+        .into_iter()
+        .filter(|p| p.cmdline.contains(needle))
+        .map(|p| format!("{}: {}", p.pid, p.cmdline))
+        .collect()
 }
 
 #[test]

@@ -27,38 +27,16 @@ const AFTER_SWITCH: f64 = 17.0;
 /// The processes whose command line contains `needle`, and their children (the link
 /// emulator's command line does not name the run's folder).
 fn pids_of(needle: &str) -> Vec<std::path::PathBuf> {
-    let procs: Vec<(std::path::PathBuf, String, bool)> = std::fs::read_dir("/proc")
-        .unwrap()
-        .flatten()
-        .filter(|e| {
-            e.file_name()
-                .to_string_lossy()
-                .chars()
-                .all(|c| c.is_ascii_digit())
-        })
-        .filter_map(|e| {
-            let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
-            // The parent's pid: the field after the parenthesised name and the state.
-            let stat = std::fs::read_to_string(e.path().join("stat")).ok()?;
-            let ppid = stat
-                .rsplit_once(')')?
-                .1
-                .split_whitespace()
-                .nth(1)?
-                .to_string();
-            let hit = String::from_utf8_lossy(&cmdline).contains(needle);
-            Some((e.path(), ppid, hit))
-        })
-        .collect();
-    let parents: Vec<String> = procs
+    let procs = processes();
+    let parents: Vec<&str> = procs
         .iter()
-        .filter(|(_, _, hit)| *hit)
-        .filter_map(|(p, _, _)| Some(p.file_name()?.to_string_lossy().to_string()))
+        .filter(|p| p.cmdline.contains(needle))
+        .map(|p| p.pid.as_str())
         .collect();
     procs
-        .into_iter()
-        .filter(|(_, ppid, hit)| *hit || parents.contains(ppid))
-        .map(|(p, _, _)| p)
+        .iter()
+        .filter(|p| p.cmdline.contains(needle) || parents.contains(&p.ppid.as_str()))
+        .map(|p| p.dir.clone())
         .collect()
 }
 

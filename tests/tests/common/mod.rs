@@ -370,6 +370,47 @@ fn parse_formation_rows(text: &str) -> Vec<(f64, Vec<f64>)> {
         .collect()
 }
 
+/// One running process as /proc shows it.
+pub struct ProcInfo {
+    /// Its /proc folder.
+    pub dir: PathBuf,
+    /// Its pid.
+    pub pid: String,
+    /// Its parent's pid.
+    pub ppid: String,
+    /// Its command line, the arguments joined by spaces.
+    pub cmdline: String,
+}
+
+/// Every process this user can see (the ones that vanish while read are skipped).
+pub fn processes() -> Vec<ProcInfo> {
+    std::fs::read_dir("/proc")
+        .expect("/proc")
+        .flatten()
+        .filter_map(|e| {
+            let pid = e.file_name().to_string_lossy().into_owned();
+            if !pid.chars().all(|c| c.is_ascii_digit()) {
+                return None;
+            }
+            let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
+            // The parent's pid: the field after the parenthesised name and the state.
+            let stat = std::fs::read_to_string(e.path().join("stat")).ok()?;
+            let ppid = stat
+                .rsplit_once(')')?
+                .1
+                .split_whitespace()
+                .nth(1)?
+                .to_string();
+            Some(ProcInfo {
+                dir: e.path(),
+                pid,
+                ppid,
+                cmdline: String::from_utf8_lossy(&cmdline).replace('\0', " "),
+            })
+        })
+        .collect()
+}
+
 /// Starts a `vehicle-sim` (it boots disarmed in HOLD; the ground station arms it) and waits
 /// for its READY line.
 pub fn vehicle(sysid: u8, connect: &str, dir: &Path, extra: &[&str]) -> Proc {
