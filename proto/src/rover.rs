@@ -165,16 +165,35 @@ pub struct Kinematics {
     pub heading: f64,
 }
 
+/// How a vehicle's estimator reports its motion against the truth: what a firmware's
+/// navigation filter shows a ground station besides the position itself.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimator {
+    /// Its heading, and the direction of its velocity, this far clockwise of the truth [rad].
+    pub yaw_offset: f64,
+    /// Its velocity's magnitude over the true one.
+    pub speed_scale: f64,
+}
+
+impl Estimator {
+    /// An estimator that reports the truth.
+    pub const EXACT: Estimator = Estimator {
+        yaw_offset: 0.0,
+        speed_scale: 1.0,
+    };
+}
+
 impl Kinematics {
-    /// As reported by an estimator whose heading is `offset` [rad] clockwise of the truth: the
-    /// heading (within [-pi, pi), [`wrap_pi`]) and the velocity turned by it, the position as
+    /// As reported by `estimator`: the heading turned by its offset (within [-pi, pi),
+    /// [`wrap_pi`]), the velocity turned by it and scaled by its speed scale, the position as
     /// it is.
-    pub fn estimated(self, offset: f64) -> Self {
-        let (s, c) = offset.sin_cos();
+    pub fn estimated(self, estimator: &Estimator) -> Self {
+        let (s, c) = estimator.yaw_offset.sin_cos();
+        let k = estimator.speed_scale;
         let [vn, ve] = self.velocity;
         Self {
-            velocity: [c * vn - s * ve, s * vn + c * ve],
-            heading: wrap_pi(self.heading + offset),
+            velocity: [k * (c * vn - s * ve), k * (s * vn + c * ve)],
+            heading: wrap_pi(self.heading + estimator.yaw_offset),
             ..self
         }
     }
@@ -524,7 +543,11 @@ mod tests {
             velocity: [1.0, 0.0],
             heading: 3.13,
         };
-        let e = k.estimated(0.025);
+        let turned = Estimator {
+            yaw_offset: 0.025,
+            speed_scale: 1.0,
+        };
+        let e = k.estimated(&turned);
         assert_eq!((e.time_boot_ms, e.position), (7, [1.0, 2.0]));
         // Clockwise: a northward velocity gains an eastward part.
         assert!((e.velocity[0] - 0.025f64.cos()).abs() < 1e-12);
@@ -536,7 +559,15 @@ mod tests {
             "{}",
             e.heading
         );
-        assert_eq!(k.estimated(0.0).velocity, k.velocity);
+        assert_eq!(k.estimated(&Estimator::EXACT).velocity, k.velocity);
+        // A slow estimator: the same direction, a shorter velocity.
+        let slow = Estimator {
+            yaw_offset: 0.0,
+            speed_scale: 0.99,
+        };
+        let e = k.estimated(&slow);
+        assert_eq!((e.heading, e.position), (k.heading, k.position));
+        assert!((e.ground_speed() - 0.99).abs() < 1e-12);
     }
 
     #[test]

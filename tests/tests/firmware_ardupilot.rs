@@ -342,10 +342,6 @@ fn two_ardupilot_followers_from_a_cold_boot_hold_the_paper_formation_and_hold_wh
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Below this formation RMS [m] the rover-sized circle's firmware and profile are compared by
-/// difference (within half of it), not by ratio.
-const FLOOR: f64 = 0.02;
-
 #[test]
 fn on_a_rover_sized_circle_the_firmware_shows_what_prediction_buys_and_the_profile_predicts_it() {
     let Some(firmware) = ardurover_or_skip("the ArduPilot rover-sized circle test") else {
@@ -390,15 +386,12 @@ fn on_a_rover_sized_circle_the_firmware_shows_what_prediction_buys_and_the_profi
             .all(|&id| ran_in_real_time(&tlog, id, &format!("rover circle, {p}")));
         table.push((*p, fw, net, real_time));
     }
-    // Within 1.2x; at the centimetre, by difference: GLOBAL_POSITION_INT's 1e-7 deg are
-    // 1.1 cm steps here, and the firmware's yaw wanders by a few milliradians over seconds
-    // (its heading against its track, measured), a centimetre-level residual of its own that
-    // the profile does not draw.
+    // Within 1.2x for every predictor, down to the centimetre of `robust-kinematic`, where
+    // the profile draws what the firmware's estimator does (docs/rovers.md).
     for (p, fw, net, _) in table.iter().filter(|t| t.3) {
         let ratio = fw / net;
-        let at_resolution = fw.max(*net) < FLOOR && (fw - net).abs() < FLOOR / 2.0;
         assert!(
-            (1.0 / 1.2..=1.2).contains(&ratio) || at_resolution,
+            (1.0 / 1.2..=1.2).contains(&ratio),
             "{p}: ratio {ratio} ({table:?})"
         );
     }

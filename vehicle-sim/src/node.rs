@@ -36,7 +36,7 @@ use proto::contract::{
 use proto::contract::{StationClock, TargetSetpoint};
 use proto::dialect::{MavCmd, MavMessage, MavResult, MavSeverity, COMMAND_ACK_DATA};
 use proto::frame::RawFrame;
-use proto::rover::{self, Home, Kinematics};
+use proto::rover::{self, Estimator, Home, Kinematics};
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
 
 /// Who a vehicle is and whom it obeys.
@@ -199,6 +199,9 @@ impl VehicleNode {
             cfg.runtime.step,
             crate::stock::StockBoot::armable_after(cfg.autopilot, armable),
         );
+        if let Some(st) = &mut stock {
+            st.seed(u64::from(cfg.system_id));
+        }
         let mut vehicle = vehicle.clone();
         if stock.is_some() {
             // A stock firmware drives with its own law.
@@ -783,8 +786,11 @@ impl VehicleNode {
     /// the step.
     fn step_stock(&mut self, unix_micros: u64, out: &mut Vec<Vec<u8>>) {
         let t = self.runtime.time();
-        let offset = self.stock.as_ref().map_or(0.0, StockProfile::yaw_offset);
-        let kinematics = self.kinematics().estimated(offset);
+        let estimator = self
+            .stock
+            .as_mut()
+            .map_or(Estimator::EXACT, |st| st.estimator(t));
+        let kinematics = self.kinematics().estimated(&estimator);
         let armed = self.runtime.armed();
         let st = self.stock.as_mut().expect("a stock profile");
         st.set_armed(armed);
@@ -822,7 +828,7 @@ impl VehicleNode {
                 heading: sample.heading,
                 ..Kinematics::default()
             }
-            .estimated(offset);
+            .estimated(&estimator);
             (sample.velocity, sample.heading) = (k.velocity, k.heading);
             let tel = sample.encode();
             let mut it = tel.into_iter();

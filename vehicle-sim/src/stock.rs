@@ -13,6 +13,7 @@
 //! | DO_SET_MODE | param2 = MANUAL 0, HOLD 4, GUIDED 15: ACCEPTED (replaced by MANUAL when the boot ends); other numbers DENIED | param2 main, param3 sub: MANUAL, AUTO.LOITER, OFFBOARD; OFFBOARD TEMPORARILY_REJECTED unless setpoints came at > 2 Hz for >= 1 s |
 //! | SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT | only in GUIDED; acceleration not ignored: refused, STATUSTEXT; position given: drive to it (velocity ignored); else velocity alone: heading and speed; velocity with yaw rate: turn rate and signed speed (vx's sign); with yaw: heading and signed speed; stopped after 3 s without a new one | kept in any mode (the Offboard pre-stream), used in OFFBOARD: position, velocity, both; acceleration taken but not used by the law |
 //! | setpoints stop | GUIDED velocity target stale 3 s: stops, stays in GUIDED | OFFBOARD without setpoints for COM_OF_LOSS_T = 1 s: HOLD |
+//! | estimator ([`StockProfile::estimator`]) | heading and velocity [`ARDUPILOT_YAW_OFFSET`] clockwise of the truth, wandering about it by [`ARDUPILOT_YAW_WANDER`]; speed [`ARDUPILOT_SPEED_SCALE`] of the truth, and its speed loop runs on that | the truth |
 //! | streams | LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, GPS_RAW_INT, VFR_HUD, SYS_STATUS at 1 Hz; SET_MESSAGE_INTERVAL (an interval under 25 ms DENIED "too fast"), REQUEST_MESSAGE, REQUEST_DATA_STREAM | at 4 Hz; the same requests |
 //!
 //! No DEBUG_VECT, no POSITION_TARGET_LOCAL_NED of ours, no time of validity: a target applies
@@ -33,8 +34,10 @@ use proto::dialect::{
     MavAutopilot, MavCmd, MavDataStream, MavFrame, MavModeFlag, MavParamType, MavResult,
     MavSeverity, MavState, MavType, PositionTargetTypemask, HEARTBEAT_DATA, PARAM_VALUE_DATA,
 };
-use proto::rover::Home;
+use proto::rover::{Estimator, Home};
 use proto::MavMessage;
+use rand::{RngExt, SeedableRng};
+use rand_xorshift::XorShiftRng;
 use serde::Serialize;
 use std::str::FromStr;
 
@@ -169,6 +172,22 @@ pub const ARDUPILOT_LOOP_PERIOD_US: u32 = 20_000;
 /// chords of its own reported positions over 1 s: 0.0245-0.0249 rad on two rovers in two
 /// runs, steady over 40 s (5 s means 0.021-0.028), the same on both.
 pub const ARDUPILOT_YAW_OFFSET: f64 = 0.025;
+
+/// How far ArduPilot Rover SITL's heading estimate wanders about [`ARDUPILOT_YAW_OFFSET`]
+/// [rad, standard deviation], and how long the wander stays correlated [s]: its reported
+/// heading (GLOBAL_POSITION_INT `hdg`) against the direction of its own positions over 2 s,
+/// taken in 1 s means on the 10 m circle, varied by 3.9-4.0 mrad on two rovers (the velocity's
+/// direction by 4.4-4.9), where the same measure of our profile, which has no wander, gives
+/// 1.6 mrad (the positions' 1e-7 deg steps): 3.6-4.6 mrad of the firmware's own, correlated
+/// over about a second. The profile draws a first-order Gauss-Markov process of these two
+/// figures, the same for the heading and the velocity's direction, seeded by the system id.
+pub const ARDUPILOT_YAW_WANDER: (f64, f64) = (0.004, 1.0);
+
+/// What ArduPilot Rover's SITL reports of its speed over its true speed
+/// ([`crate::stock_law::SITL_SPEED_ESTIMATE`]): through the station's prediction of where the
+/// rover will be when a setpoint lands, this puts the rover a few millimetres ahead of its
+/// slot.
+pub const ARDUPILOT_SPEED_SCALE: f64 = crate::stock_law::SITL_SPEED_ESTIMATE;
 
 /// Default interval of ArduPilot Rover SITL's streams on SERIAL0 [s]: 1 Hz (GLOBAL_POSITION_INT
 /// and ATTITUDE measured).
@@ -390,8 +409,57 @@ pub struct StockProfile {
     /// Its boot is over (past INITIALISING) and its EKF is active (each reported once).
     initialised: bool,
     ekf_reported: bool,
+    /// Its estimator's heading wander (ArduPilot).
+    wander: Wander,
     /// Counters.
     pub counters: StockCounters,
+}
+
+/// A first-order Gauss-Markov process on a fixed step: stationary, with standard deviation
+/// `sigma` and correlation time `tau`, drawn exactly at each step
+/// (`x' = a x + sigma sqrt(1 - a^2) n`, `a = exp(-step / tau)`), from a seeded generator.
+#[derive(Debug, Clone)]
+struct Wander {
+    sigma: f64,
+    a: f64,
+    step: f64,
+    /// Its value, and the time it is the value of [s].
+    x: f64,
+    t: f64,
+    rng: XorShiftRng,
+}
+
+impl Wander {
+    fn new((sigma, tau): (f64, f64), step: f64, seed: u64) -> Self {
+        let mut w = Self {
+            sigma,
+            a: (-step / tau).exp(),
+            step,
+            x: 0.0,
+            t: 0.0,
+            rng: XorShiftRng::seed_from_u64(seed),
+        };
+        // Started from its stationary distribution.
+        w.x = sigma * w.normal();
+        w
+    }
+
+    /// A standard normal draw (Box-Muller).
+    fn normal(&mut self) -> f64 {
+        let u1: f64 = 1.0 - self.rng.random::<f64>();
+        let u2: f64 = self.rng.random::<f64>();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    /// Its value at `t` [s]: stepped on from the last time asked (never back).
+    fn at(&mut self, t: f64) -> f64 {
+        let root = (1.0 - self.a * self.a).sqrt();
+        while self.t + 0.5 * self.step <= t {
+            self.x = self.a * self.x + self.sigma * root * self.normal();
+            self.t += self.step;
+        }
+        self.x
+    }
 }
 
 /// A mode change the profile made by itself (Offboard loss, a pilot).
@@ -439,6 +507,7 @@ impl StockProfile {
             boot,
             initialised: false,
             ekf_reported: false,
+            wander: Wander::new(ARDUPILOT_YAW_WANDER, step, 0),
             counters: StockCounters::default(),
         };
         p.mode = match autopilot {
@@ -613,13 +682,23 @@ impl StockProfile {
         self.boot
     }
 
-    /// How far clockwise of its true heading its estimator reports its heading and its
-    /// velocity [rad]: [`ARDUPILOT_YAW_OFFSET`] on ArduPilot, none on PX4.
-    pub fn yaw_offset(&self) -> f64 {
+    /// How its estimator reports its heading and velocity at `t` [s]: on ArduPilot
+    /// [`ARDUPILOT_YAW_OFFSET`] clockwise of the truth, wandering about it by
+    /// [`ARDUPILOT_YAW_WANDER`], and [`ARDUPILOT_SPEED_SCALE`] of the speed; the truth on PX4.
+    pub fn estimator(&mut self, t: f64) -> Estimator {
         match self.autopilot {
-            Autopilot::ArdupilotRover => ARDUPILOT_YAW_OFFSET,
-            _ => 0.0,
+            Autopilot::ArdupilotRover => Estimator {
+                yaw_offset: ARDUPILOT_YAW_OFFSET + self.wander.at(t),
+                speed_scale: ARDUPILOT_SPEED_SCALE,
+            },
+            _ => Estimator::EXACT,
         }
+    }
+
+    /// Seeds its estimator's wander (by the vehicle's system id, so that two vehicles do not
+    /// wander alike and a run is the same each time).
+    pub fn seed(&mut self, seed: u64) {
+        self.wander = Wander::new(ARDUPILOT_YAW_WANDER, self.step, seed);
     }
 
     /// True while it has no position yet (its GPS has no fix: GLOBAL_POSITION_INT at 0, 0).
@@ -1185,6 +1264,52 @@ mod tests {
             let (n2, e2) = local_of(&home, lat, lon);
             assert!((n2 - n).abs() < 1e-3 && (e2 - e).abs() < 1e-3, "{n2} {e2}");
         }
+    }
+
+    #[test]
+    fn an_ardupilot_estimator_wanders_as_measured_and_the_same_each_time() {
+        let (sigma, tau) = ARDUPILOT_YAW_WANDER;
+        let step = 0.01;
+        let mut p = StockProfile::new(Autopilot::ArdupilotRover, step).unwrap();
+        p.seed(2);
+        let n = 400_000; // 4000 s, 4000 correlation times
+        let xs: Vec<f64> = (0..n)
+            .map(|k| p.estimator(k as f64 * step).yaw_offset - ARDUPILOT_YAW_OFFSET)
+            .collect();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+        assert!(mean.abs() < 0.1 * sigma, "mean {mean}");
+        assert!((var.sqrt() / sigma - 1.0).abs() < 0.05, "sd {}", var.sqrt());
+        // Correlated over tau: the autocorrelation at tau is 1/e.
+        let lag = (tau / step).round() as usize;
+        let cov = (0..n - lag)
+            .map(|k| (xs[k] - mean) * (xs[k + lag] - mean))
+            .sum::<f64>()
+            / (n - lag) as f64;
+        assert!((cov / var - (-1f64).exp()).abs() < 0.05, "{}", cov / var);
+        // Seeded: the same each time, another vehicle's differs; its speed scale and PX4's
+        // exact estimator.
+        let again = |seed: u64| {
+            let mut p = StockProfile::new(Autopilot::ArdupilotRover, step).unwrap();
+            p.seed(seed);
+            (0..100)
+                .map(|k| p.estimator(k as f64 * step).yaw_offset)
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(
+            again(2),
+            xs[..100]
+                .iter()
+                .map(|x| x + ARDUPILOT_YAW_OFFSET)
+                .collect::<Vec<_>>()
+        );
+        assert_ne!(again(2), again(3));
+        assert_eq!(
+            p.estimator(n as f64 * step).speed_scale,
+            ARDUPILOT_SPEED_SCALE
+        );
+        let mut px4 = StockProfile::new(Autopilot::Px4, step).unwrap();
+        assert_eq!(px4.estimator(1.0), Estimator::EXACT);
     }
 
     #[test]

@@ -82,7 +82,25 @@ pub struct StockRoverParams {
     pub speed_lag: f64,
     /// The motor model's turn-rate time constant [s] (ours): [`MOTOR_TIME_CONSTANT`].
     pub rate_lag: f64,
+    /// The speed the firmware's estimator gives its speed loop, over the true speed: 1 (the
+    /// truth), or the SITL's [`SITL_SPEED_ESTIMATE`].
+    pub speed_estimate: f64,
+    /// What its speed loop holds that estimate at, over the speed asked for: 1, or the
+    /// SITL's [`SITL_SPEED_HELD`].
+    pub speed_held: f64,
 }
+
+/// ArduPilot Rover's SITL (`rover-skid`) reports its speed short of how fast its own
+/// reported positions move: GLOBAL_POSITION_INT's velocity is 0.991 of the positions'
+/// central difference over 1 s (7-10 mm/s short at 1 m/s on the 10 m circle of
+/// `configs/rover-circle.toml`, in every quarter of the circle, on two rovers alike). Its
+/// speed loop runs on that estimate, and what the station sees of its velocity is it too.
+pub const SITL_SPEED_ESTIMATE: f64 = 0.991;
+
+/// ... and holds that estimate 6.5 mm/s short of the speed GUIDED is asked for at 1 m/s
+/// (two rovers, the mean over 25 s of following), so that it truly drives 2.8-3.5 mm/s
+/// faster than asked (from its positions: 0.9935 / 0.991 = 1.0025).
+pub const SITL_SPEED_HELD: f64 = 0.9935;
 
 impl Default for StockRoverParams {
     fn default() -> Self {
@@ -105,6 +123,8 @@ impl Default for StockRoverParams {
             rate_imax: 1.0,
             speed_lag: MOTOR_TIME_CONSTANT,
             rate_lag: MOTOR_TIME_CONSTANT,
+            speed_estimate: 1.0,
+            speed_held: 1.0,
         }
     }
 }
@@ -127,6 +147,8 @@ impl StockRoverParams {
             rate_ff: 0.75,
             speed_lag: 4.0 / 14.0,
             rate_lag: 0.02,
+            speed_estimate: SITL_SPEED_ESTIMATE,
+            speed_held: SITL_SPEED_HELD,
             ..Self::default()
         }
     }
@@ -293,9 +315,12 @@ impl StockRoverLaw {
         self.motors(throttle, steering, x)
     }
 
-    /// `get_throttle_out_speed`: the throttle for a desired speed, at forward speed `v`.
+    /// `get_throttle_out_speed`: the throttle for a desired speed, at forward speed `v` (the
+    /// truth; the loop sees it as its estimator gives it, and holds it where the firmware
+    /// does).
     fn throttle(&mut self, desired: f64, v: f64, dt: f64) -> f64 {
         let p = self.params;
+        let (desired, v) = (desired * p.speed_held, v * p.speed_estimate);
         let step = p.accel_max * dt;
         self.speed_target += (desired - self.speed_target).clamp(-step, step);
         if self.speed_target == 0.0 && v.abs() < p.stop_speed {
@@ -428,6 +453,42 @@ mod tests {
         // Without any position correction the velocity alone cannot undo the start's offset.
         let e_open = circle_run(PlantParams::default(), &Disturbance::paper(1), 0.0, 60.0);
         assert!(e_open > 0.15, "open loop {e_open}");
+    }
+
+    #[test]
+    fn the_sitl_rover_runs_its_speed_loop_on_its_estimate_as_the_firmware_does() {
+        // Straight ahead at 1 m/s on the nominal plant: the exact rover drives at the speed
+        // asked for; the SITL's drives 0.9935 / 0.991 of it, and its estimate (what it
+        // reports) is 0.9935 of it.
+        let speed_after = |params: StockRoverParams| {
+            let nominal = NominalParams::default();
+            let u = Unicycle::new(PlantParams {
+                mass: nominal.mass,
+                inertia: nominal.inertia,
+                hand: nominal.hand,
+            });
+            let mut law = StockRoverLaw::new(nominal);
+            law.params = params;
+            let mut x = State::default();
+            let dt = 1e-3;
+            for k in 0..30_000 {
+                let input = law.step_drive(&x, 1.0, DriveTurn::Rate(0.0), dt);
+                x = u.rk4_step(&x, input, &Disturbance::Zero, k as f64 * dt, dt);
+            }
+            x.v
+        };
+        let exact = StockRoverParams {
+            speed_estimate: 1.0,
+            speed_held: 1.0,
+            ..StockRoverParams::sitl_skid()
+        };
+        assert!((speed_after(exact) - 1.0).abs() < 1e-4);
+        let v = speed_after(StockRoverParams::sitl_skid());
+        assert!(
+            (v - SITL_SPEED_HELD / SITL_SPEED_ESTIMATE).abs() < 1e-4,
+            "{v}"
+        );
+        assert!((v * SITL_SPEED_ESTIMATE - 0.9935).abs() < 1e-4, "{v}");
     }
 
     #[test]
