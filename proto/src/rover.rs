@@ -169,8 +169,10 @@ pub struct Kinematics {
 /// navigation filter shows a ground station besides the position itself.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimator {
-    /// Its heading, and the direction of its velocity, this far clockwise of the truth [rad].
-    pub yaw_offset: f64,
+    /// Its heading this far clockwise of the truth [rad].
+    pub heading_offset: f64,
+    /// The direction of its velocity this far clockwise of the truth [rad].
+    pub velocity_offset: f64,
     /// Its velocity's magnitude over the true one.
     pub speed_scale: f64,
 }
@@ -178,22 +180,23 @@ pub struct Estimator {
 impl Estimator {
     /// An estimator that reports the truth.
     pub const EXACT: Estimator = Estimator {
-        yaw_offset: 0.0,
+        heading_offset: 0.0,
+        velocity_offset: 0.0,
         speed_scale: 1.0,
     };
 }
 
 impl Kinematics {
-    /// As reported by `estimator`: the heading turned by its offset (within [-pi, pi),
-    /// [`wrap_pi`]), the velocity turned by it and scaled by its speed scale, the position as
-    /// it is.
+    /// As reported by `estimator`: the heading turned by its heading offset (within
+    /// [-pi, pi), [`wrap_pi`]), the velocity turned by its velocity offset and scaled by its
+    /// speed scale, the position as it is.
     pub fn estimated(self, estimator: &Estimator) -> Self {
-        let (s, c) = estimator.yaw_offset.sin_cos();
+        let (s, c) = estimator.velocity_offset.sin_cos();
         let k = estimator.speed_scale;
         let [vn, ve] = self.velocity;
         Self {
             velocity: [k * (c * vn - s * ve), k * (s * vn + c * ve)],
-            heading: wrap_pi(self.heading + estimator.yaw_offset),
+            heading: wrap_pi(self.heading + estimator.heading_offset),
             ..self
         }
     }
@@ -544,7 +547,8 @@ mod tests {
             heading: 3.13,
         };
         let turned = Estimator {
-            yaw_offset: 0.025,
+            heading_offset: 0.025,
+            velocity_offset: 0.025,
             speed_scale: 1.0,
         };
         let e = k.estimated(&turned);
@@ -562,12 +566,20 @@ mod tests {
         assert_eq!(k.estimated(&Estimator::EXACT).velocity, k.velocity);
         // A slow estimator: the same direction, a shorter velocity.
         let slow = Estimator {
-            yaw_offset: 0.0,
             speed_scale: 0.99,
+            ..Estimator::EXACT
         };
         let e = k.estimated(&slow);
         assert_eq!((e.heading, e.position), (k.heading, k.position));
         assert!((e.ground_speed() - 0.99).abs() < 1e-12);
+        // The heading alone turned: the velocity as it is.
+        let heading_only = Estimator {
+            heading_offset: -0.2,
+            ..Estimator::EXACT
+        };
+        let e = k.estimated(&heading_only);
+        assert_eq!(e.velocity, k.velocity);
+        assert!((e.heading - 2.93).abs() < 1e-12, "{}", e.heading);
     }
 
     #[test]

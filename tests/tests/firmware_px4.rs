@@ -12,13 +12,14 @@
 //!    world (`gcs simulate --network`, the `px4` profile of `vehicle-sim`) gives on the same
 //!    file.
 //! 2. **The lead, then the failsafe**: `configs/px4-rover.toml` as it is, the position led by
-//!    the braking distance: the error is printed with the profile's and must be well under the
-//!    first part's; then the station is killed (SIGKILL) and, read on the port the station
-//!    used, the rover's heartbeat must show AUTO.LOITER (Hold) within COM_OF_LOSS_T, the link's
-//!    delay and a bound, and it must stay armed there. With the lead the firmware's error is
-//!    that of its SIH estimator (measured: a heading estimate 8 deg off while driving, its
-//!    position estimate 0.19 m RMS from the truth), which the profile does not model: the two
-//!    are not compared within 1.2x.
+//!    the braking distance: the error must be well under the first part's and within 1.2x of
+//!    the profile's for one of the seeds of its heading estimate's wander (the firmware's
+//!    heading estimate, which its law steers by, is 0.13 rad off its track on average and
+//!    wanders by 0.15 rad, differently in every run: so does its error, 0.059-0.083 m in the
+//!    runs measured; `vehicle-sim`'s `PX4_YAW_BIAS`, `PX4_YAW_WANDER`); then the station is killed
+//!    (SIGKILL) and, read on the port the station used, the rover's heartbeat must show
+//!    AUTO.LOITER (Hold) within COM_OF_LOSS_T, the link's delay and a bound, and it must stay
+//!    armed there.
 
 mod common;
 
@@ -143,6 +144,27 @@ fn profile(config: &Path, out: &Path) -> f64 {
     after_switch(&serde_json::from_slice(&run.stdout).expect("summary JSON"))
 }
 
+/// The profile's heading wander is drawn from a generator seeded by the follower's system
+/// id: these ids give the spread of what the profile predicts.
+const SEEDS: [u8; 6] = [2, 3, 4, 5, 6, 7];
+
+/// [`profile`] of `text` with its follower's system id set to each of [`SEEDS`] in turn (the
+/// first is the scenario's own), in `dir`: the formation RMS after the switch of each.
+fn profile_spread(text: &str, dir: &Path) -> Vec<f64> {
+    let runs: Vec<f64> = SEEDS
+        .iter()
+        .map(|id| {
+            let config = dir.join(format!("seed-{id}.toml"));
+            let seeded = text.replacen("system_id = 2\n", &format!("system_id = {id}\n"), 1);
+            assert!(seeded.contains(&format!("system_id = {id}\n")));
+            std::fs::write(&config, seeded).expect("seeded scenario");
+            profile(&config, &dir.join(format!("simulate-seed-{id}")))
+        })
+        .collect();
+    eprintln!("the px4 profile over system ids {SEEDS:?}: {runs:.3?}");
+    runs
+}
+
 /// The pooled formation RMS of the rows at or after `from` in `dir/out/formation.csv`.
 fn rms_from_csv(dir: &Path, from: f64) -> f64 {
     let rows = common::formation_rows_if_any(&dir.join("out/formation.csv"));
@@ -183,7 +205,10 @@ fn px4_sih_rover_follows_in_offboard_and_holds_when_the_station_dies() {
     )
     .expect("scenario without the lead");
     let profile_plain = profile(&plain_config, &dir.join("simulate-no-lead"));
-    let profile_led = profile(&config, &dir.join("simulate"));
+    let spread = profile_spread(&text, &dir);
+    let profile_led = spread[0];
+    let led_lo = spread.iter().copied().fold(f64::INFINITY, f64::min);
+    let led_hi = spread.iter().copied().fold(0.0, f64::max);
 
     // Part 1: the law, the slot itself sent.
     let run1 = dir.join("no-lead");
@@ -254,8 +279,8 @@ fn px4_sih_rover_follows_in_offboard_and_holds_when_the_station_dies() {
     let firmware_led = rms_from_csv(&run2, 20.0);
     eprintln!(
         "PX4 SIH rover, position led by its braking distance: formation RMS after the switch \
-         {firmware_led:.3} m, the px4 profile {profile_led:.3} m (ratio {:.2}; without the \
-         lead {firmware_plain:.3} m)",
+         {firmware_led:.3} m, the px4 profile {profile_led:.3} m (ratio {:.2}; over its seeds \
+         {led_lo:.3}-{led_hi:.3} m; without the lead {firmware_plain:.3} m)",
         firmware_led / profile_led
     );
     assert!(
@@ -266,6 +291,14 @@ fn px4_sih_rover_follows_in_offboard_and_holds_when_the_station_dies() {
         assert!(
             firmware_led < 0.5 * firmware_plain,
             "the lead does not hold the slot on the firmware: {firmware_led:.3} m"
+        );
+        // The firmware's error is its estimator's heading, which differs from run to run
+        // (0.059-0.083 m over the runs measured), and so does the profile's draw of it: the
+        // firmware's run must be within 1.2x of what the profile gives for one of its seeds.
+        assert!(
+            (led_lo / 1.2..=led_hi * 1.2).contains(&firmware_led),
+            "formation error {firmware_led:.3} m on the firmware, {led_lo:.3}-{led_hi:.3} m \
+             on the profile over its seeds: not within 1.2x"
         );
     }
     run.gcs.signal(libc::SIGKILL);

@@ -791,6 +791,10 @@ impl VehicleNode {
             .as_mut()
             .map_or(Estimator::EXACT, |st| st.estimator(t));
         let kinematics = self.kinematics().estimated(&estimator);
+        if let Some(law) = &mut self.runtime.vehicle_mut().controller_mut().px4_ackermann {
+            // PX4's law steers by the heading its estimator gives it.
+            law.heading_error = estimator.heading_offset;
+        }
         let armed = self.runtime.armed();
         let st = self.stock.as_mut().expect("a stock profile");
         st.set_armed(armed);

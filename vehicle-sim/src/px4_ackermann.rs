@@ -276,6 +276,9 @@ pub struct Px4AckermannLaw {
     actuators: [f64; 2],
     /// The last cycle's outputs.
     pub last: Px4AckermannOutput,
+    /// How far clockwise of the truth its estimator puts its heading [rad]: the law steers
+    /// by that heading.
+    pub heading_error: f64,
 }
 
 impl Px4AckermannLaw {
@@ -295,6 +298,7 @@ impl Px4AckermannLaw {
             since_cycle: None,
             actuators: [0.0; 2],
             last: Px4AckermannOutput::default(),
+            heading_error: 0.0,
         }
     }
 
@@ -381,6 +385,11 @@ impl Px4AckermannLaw {
     /// One firmware cycle of length `dt`.
     fn cycle(&mut self, x: &State, target: &Target, dt: f64) {
         let p = self.params;
+        let estimated = State {
+            th: x.th + self.heading_error,
+            ..*x
+        };
+        let x = &estimated;
         if self.holding {
             self.acceptance_radius = p.nav_acc_rad;
         }
@@ -586,10 +595,21 @@ mod tests {
 
     /// Runs the law on the exact plant behind a target on a 3 m circle at 0.2 rad/s,
     /// optionally led by `lead(v)` along its velocity, for `t_end` seconds; the mean along-track
-    /// and cross-track errors and the RMS error over the last 20 s.
+    /// and cross-track (positive: to the right, inside the circle) errors and the RMS error
+    /// over the last 20 s.
     fn circle(lead: impl Fn(f64) -> f64, t_end: f64) -> (f64, f64, f64) {
+        circle_steered_by(lead, 0.0, t_end)
+    }
+
+    /// [`circle`] with the law steering by a heading `heading_error` clockwise of the truth.
+    fn circle_steered_by(
+        lead: impl Fn(f64) -> f64,
+        heading_error: f64,
+        t_end: f64,
+    ) -> (f64, f64, f64) {
         let (u, nominal) = exact_plant();
         let mut law = Px4AckermannLaw::new(nominal);
+        law.heading_error = heading_error;
         let (r, w) = (3.0, 0.2);
         let mut x = State::default();
         let dt = 1e-3;
@@ -637,6 +657,20 @@ mod tests {
             along.abs() < 0.05 && cross.abs() < 0.08 && rms < 0.08,
             "{along} {cross} {rms}"
         );
+    }
+
+    #[test]
+    fn it_steers_by_its_estimated_heading() {
+        // Led onto the slot, a heading estimate 0.13 rad anticlockwise of the truth (PX4's SIH
+        // rover, vehicle-sim's PX4_YAW_BIAS) turns the rover that much clockwise of where it
+        // aims: it drives inside the circle, by about the lead (0.42 m) times the angle.
+        let lead = |v: f64| (v * v + 3.6 * v) / 6.0;
+        let (_, cross0, _) = circle(lead, 60.0);
+        let (along, cross, rms) = circle_steered_by(lead, -0.13, 60.0);
+        eprintln!("steered by -0.13 rad: along {along:.3} m, cross {cross:.3} m, RMS {rms:.3} m");
+        let shift = cross - cross0;
+        assert!((0.03..0.08).contains(&shift), "{cross0} -> {cross}");
+        assert!(rms < 0.12, "{rms}");
     }
 
     #[test]

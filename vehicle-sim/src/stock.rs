@@ -13,7 +13,7 @@
 //! | DO_SET_MODE | param2 = MANUAL 0, HOLD 4, GUIDED 15: ACCEPTED (replaced by MANUAL when the boot ends); other numbers DENIED | param2 main, param3 sub: MANUAL, AUTO.LOITER, OFFBOARD; OFFBOARD TEMPORARILY_REJECTED unless setpoints came at > 2 Hz for >= 1 s |
 //! | SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT | only in GUIDED; acceleration not ignored: refused, STATUSTEXT; position given: drive to it (velocity ignored); else velocity alone: heading and speed; velocity with yaw rate: turn rate and signed speed (vx's sign); with yaw: heading and signed speed; stopped after 3 s without a new one | kept in any mode (the Offboard pre-stream), used in OFFBOARD: position, velocity, both; acceleration taken but not used by the law |
 //! | setpoints stop | GUIDED velocity target stale 3 s: stops, stays in GUIDED | OFFBOARD without setpoints for COM_OF_LOSS_T = 1 s: HOLD |
-//! | estimator ([`StockProfile::estimator`]) | heading and velocity [`ARDUPILOT_YAW_OFFSET`] clockwise of the truth, wandering about it by [`ARDUPILOT_YAW_WANDER`]; speed [`ARDUPILOT_SPEED_SCALE`] of the truth, and its speed loop runs on that | the truth |
+//! | estimator ([`StockProfile::estimator`]) | heading and velocity [`ARDUPILOT_YAW_OFFSET`] clockwise of the truth, wandering about it by [`ARDUPILOT_YAW_WANDER`]; speed [`ARDUPILOT_SPEED_SCALE`] of the truth, and its speed loop runs on that | heading [`PX4_YAW_BIAS`] off the truth, wandering by [`PX4_YAW_WANDER`], and its law steers by it; velocity as it is |
 //! | streams | LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, GPS_RAW_INT, VFR_HUD, SYS_STATUS at 1 Hz; SET_MESSAGE_INTERVAL (an interval under 25 ms DENIED "too fast"), REQUEST_MESSAGE, REQUEST_DATA_STREAM | at 4 Hz; the same requests |
 //!
 //! No DEBUG_VECT, no POSITION_TARGET_LOCAL_NED of ours, no time of validity: a target applies
@@ -202,6 +202,20 @@ pub const ARDUPILOT_FAILSAFE_PARAMS: [(&str, f64, MavParamType); 4] = [
     ("FS_TIMEOUT", 1.5, MavParamType::MAV_PARAM_TYPE_REAL32),
     ("FS_ACTION", 2.0, MavParamType::MAV_PARAM_TYPE_INT8),
 ];
+
+/// How far clockwise of its track PX4's SIH Ackermann rover (airframe 10045) puts its heading
+/// while it follows [rad]: GLOBAL_POSITION_INT's `hdg` against the direction of its own
+/// reported positions over 0.5 s, in 1 s means over the last 18 s of four runs on
+/// `configs/px4-rover.toml` (two with the lead, two without): run means -0.255, -0.110,
+/// +0.055, -0.223; their mean. The rover does not slip sideways at this speed (0.12 m/s^2 of
+/// lateral acceleration on 500 N/rad of cornering stiffness: 5 mrad), so this is its
+/// estimator's heading against the truth, and its law steers by it.
+pub const PX4_YAW_BIAS: f64 = -0.133;
+
+/// ... and how it wanders about that within a run [rad, standard deviation; s]: the 1 s means'
+/// standard deviation was 0.130-0.183 rad in the four runs, their autocorrelation 0.69-0.83 at
+/// 1 s and 0.23-0.61 at 2 s: a first-order Gauss-Markov process of 0.15 rad and 2 s.
+pub const PX4_YAW_WANDER: (f64, f64) = (0.15, 2.0);
 
 /// COM_OF_LOSS_T: PX4 leaves Offboard this long without setpoints [s] (default 1).
 pub const PX4_OFFBOARD_LOSS: f64 = 1.0;
@@ -682,14 +696,25 @@ impl StockProfile {
         self.boot
     }
 
-    /// How its estimator reports its heading and velocity at `t` [s]: on ArduPilot
+    /// How its estimator gives its heading and velocity at `t` [s]. ArduPilot: both
     /// [`ARDUPILOT_YAW_OFFSET`] clockwise of the truth, wandering about it by
-    /// [`ARDUPILOT_YAW_WANDER`], and [`ARDUPILOT_SPEED_SCALE`] of the speed; the truth on PX4.
+    /// [`ARDUPILOT_YAW_WANDER`], the speed [`ARDUPILOT_SPEED_SCALE`] of the truth. PX4: the
+    /// heading [`PX4_YAW_BIAS`] off the truth, wandering by [`PX4_YAW_WANDER`] (its law steers
+    /// by it), the velocity as it is (the SIH's own disagrees with its positions in ways
+    /// nothing here uses: docs/rovers.md).
     pub fn estimator(&mut self, t: f64) -> Estimator {
         match self.autopilot {
-            Autopilot::ArdupilotRover => Estimator {
-                yaw_offset: ARDUPILOT_YAW_OFFSET + self.wander.at(t),
-                speed_scale: ARDUPILOT_SPEED_SCALE,
+            Autopilot::ArdupilotRover => {
+                let yaw = ARDUPILOT_YAW_OFFSET + self.wander.at(t);
+                Estimator {
+                    heading_offset: yaw,
+                    velocity_offset: yaw,
+                    speed_scale: ARDUPILOT_SPEED_SCALE,
+                }
+            }
+            Autopilot::Px4 => Estimator {
+                heading_offset: PX4_YAW_BIAS + self.wander.at(t),
+                ..Estimator::EXACT
             },
             _ => Estimator::EXACT,
         }
@@ -698,7 +723,11 @@ impl StockProfile {
     /// Seeds its estimator's wander (by the vehicle's system id, so that two vehicles do not
     /// wander alike and a run is the same each time).
     pub fn seed(&mut self, seed: u64) {
-        self.wander = Wander::new(ARDUPILOT_YAW_WANDER, self.step, seed);
+        let wander = match self.autopilot {
+            Autopilot::Px4 => PX4_YAW_WANDER,
+            _ => ARDUPILOT_YAW_WANDER,
+        };
+        self.wander = Wander::new(wander, self.step, seed);
     }
 
     /// True while it has no position yet (its GPS has no fix: GLOBAL_POSITION_INT at 0, 0).
@@ -1267,14 +1296,14 @@ mod tests {
     }
 
     #[test]
-    fn an_ardupilot_estimator_wanders_as_measured_and_the_same_each_time() {
+    fn stock_estimators_wander_as_measured_and_the_same_each_time() {
         let (sigma, tau) = ARDUPILOT_YAW_WANDER;
         let step = 0.01;
         let mut p = StockProfile::new(Autopilot::ArdupilotRover, step).unwrap();
         p.seed(2);
         let n = 400_000; // 4000 s, 4000 correlation times
         let xs: Vec<f64> = (0..n)
-            .map(|k| p.estimator(k as f64 * step).yaw_offset - ARDUPILOT_YAW_OFFSET)
+            .map(|k| p.estimator(k as f64 * step).heading_offset - ARDUPILOT_YAW_OFFSET)
             .collect();
         let mean = xs.iter().sum::<f64>() / n as f64;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
@@ -1293,7 +1322,7 @@ mod tests {
             let mut p = StockProfile::new(Autopilot::ArdupilotRover, step).unwrap();
             p.seed(seed);
             (0..100)
-                .map(|k| p.estimator(k as f64 * step).yaw_offset)
+                .map(|k| p.estimator(k as f64 * step).heading_offset)
                 .collect::<Vec<_>>()
         };
         assert_eq!(
@@ -1304,12 +1333,26 @@ mod tests {
                 .collect::<Vec<_>>()
         );
         assert_ne!(again(2), again(3));
-        assert_eq!(
-            p.estimator(n as f64 * step).speed_scale,
-            ARDUPILOT_SPEED_SCALE
-        );
+        let e = p.estimator(n as f64 * step);
+        assert_eq!(e.speed_scale, ARDUPILOT_SPEED_SCALE);
+        assert_eq!(e.velocity_offset, e.heading_offset);
+        // PX4: its heading about its own bias, with its own wander; its velocity as it is.
+        let (sigma, _) = PX4_YAW_WANDER;
         let mut px4 = StockProfile::new(Autopilot::Px4, step).unwrap();
-        assert_eq!(px4.estimator(1.0), Estimator::EXACT);
+        px4.seed(2);
+        let hs: Vec<Estimator> = (0..n).map(|k| px4.estimator(k as f64 * step)).collect();
+        let mean = hs.iter().map(|e| e.heading_offset).sum::<f64>() / n as f64;
+        let sd = (hs
+            .iter()
+            .map(|e| (e.heading_offset - mean).powi(2))
+            .sum::<f64>()
+            / n as f64)
+            .sqrt();
+        assert!((mean - PX4_YAW_BIAS).abs() < 0.1 * sigma, "mean {mean}");
+        assert!((sd / sigma - 1.0).abs() < 0.05, "sd {sd}");
+        assert!(hs
+            .iter()
+            .all(|e| e.velocity_offset == 0.0 && e.speed_scale == 1.0));
     }
 
     #[test]
