@@ -423,7 +423,7 @@ pub struct StockProfile {
     /// Its boot is over (past INITIALISING) and its EKF is active (each reported once).
     initialised: bool,
     ekf_reported: bool,
-    /// Its estimator's heading wander (ArduPilot).
+    /// Its estimator's heading wander ([`ARDUPILOT_YAW_WANDER`], [`PX4_YAW_WANDER`]).
     wander: Wander,
     /// Counters.
     pub counters: StockCounters,
@@ -476,6 +476,14 @@ impl Wander {
     }
 }
 
+/// The heading wander of `autopilot`'s estimator (sd [rad], correlation time [s]).
+fn yaw_wander(autopilot: Autopilot) -> (f64, f64) {
+    match autopilot {
+        Autopilot::Px4 => PX4_YAW_WANDER,
+        _ => ARDUPILOT_YAW_WANDER,
+    }
+}
+
 /// A mode change the profile made by itself (Offboard loss, a pilot).
 pub type ModeChange = u32;
 
@@ -521,7 +529,7 @@ impl StockProfile {
             boot,
             initialised: false,
             ekf_reported: false,
-            wander: Wander::new(ARDUPILOT_YAW_WANDER, step, 0),
+            wander: Wander::new(yaw_wander(autopilot), step, 0),
             counters: StockCounters::default(),
         };
         p.mode = match autopilot {
@@ -723,11 +731,7 @@ impl StockProfile {
     /// Seeds its estimator's wander (by the vehicle's system id, so that two vehicles do not
     /// wander alike and a run is the same each time).
     pub fn seed(&mut self, seed: u64) {
-        let wander = match self.autopilot {
-            Autopilot::Px4 => PX4_YAW_WANDER,
-            _ => ARDUPILOT_YAW_WANDER,
-        };
-        self.wander = Wander::new(wander, self.step, seed);
+        self.wander = Wander::new(yaw_wander(self.autopilot), self.step, seed);
     }
 
     /// True while it has no position yet (its GPS has no fix: GLOBAL_POSITION_INT at 0, 0).
@@ -1316,8 +1320,7 @@ mod tests {
             .sum::<f64>()
             / (n - lag) as f64;
         assert!((cov / var - (-1f64).exp()).abs() < 0.05, "{}", cov / var);
-        // Seeded: the same each time, another vehicle's differs; its speed scale and PX4's
-        // exact estimator.
+        // Seeded: the same each time, another vehicle's differs.
         let again = |seed: u64| {
             let mut p = StockProfile::new(Autopilot::ArdupilotRover, step).unwrap();
             p.seed(seed);
@@ -1336,10 +1339,10 @@ mod tests {
         let e = p.estimator(n as f64 * step);
         assert_eq!(e.speed_scale, ARDUPILOT_SPEED_SCALE);
         assert_eq!(e.velocity_offset, e.heading_offset);
-        // PX4: its heading about its own bias, with its own wander; its velocity as it is.
+        // PX4: its heading about its own bias, with its own wander (seeded or not); its
+        // velocity as it is.
         let (sigma, _) = PX4_YAW_WANDER;
         let mut px4 = StockProfile::new(Autopilot::Px4, step).unwrap();
-        px4.seed(2);
         let hs: Vec<Estimator> = (0..n).map(|k| px4.estimator(k as f64 * step)).collect();
         let mean = hs.iter().map(|e| e.heading_offset).sum::<f64>() / n as f64;
         let sd = (hs
