@@ -15,74 +15,24 @@
 
 mod common;
 
+use common::foreign::*;
 use common::*;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-/// The circle both leaders drive about the home: radius [m], speed [m/s] (the reference
-/// `kind = "circle"` with its default centre (0, R): it starts at the home heading north).
-const RADIUS: f64 = 1.5;
-const SPEED: f64 = 0.3;
+// Both leaders drive the foreign leader's circle ([`RADIUS`] at [`SPEED`] about the home):
+// ours by the reference `kind = "circle"` with its default centre (0, R), from the home
+// heading north.
+
 /// Scenario length [s] and the start of the window the error is taken over (after the
 /// followers have closed on the leader, wherever it was on its circle at t = 0).
 const DURATION: f64 = 25.0;
 const FROM: f64 = 8.0;
-/// The scenario's home (the default, ArduPilot SITL's), which the foreign leader's lat/lon
-/// are about.
-const HOME: &str = "-35.363261,149.165230,584.0";
 
 /// The scenario, the same for both runs but for the leader.
 fn scenario(dir: &Path, name: &str, leader: &str) -> PathBuf {
-    let text = format!(
-        r#"name = "{name}"
-predictor = "kinematic"
-home = [{HOME}]
-
-[time]
-step = 0.001
-duration = {DURATION:.1}
-
-[link]
-delay = 0.4
-
-[plant]
-mass = 0.2
-inertia = 6.89e-5
-hand = 0.045
-
-[controller]
-mass = 0.16
-inertia = 1.2e-4
-lambda = [1.0, 1.0]
-k1 = [100.0, 100.0]
-k2 = [100.0, 100.0]
-
-[metrics]
-from = {FROM:.1}
-switch = {DURATION:.1}
-after_switch_from = {DURATION:.1}
-
-[leader]
-system_id = 1
-{leader}
-
-[[followers]]
-system_id = 2
-initial = [-0.5, 0.5, 0.0, 0.0, 0.0]
-disturbance = {{ kind = "paper", index = 1 }}
-formation = [{{ at = 0.0, offset = [-0.5, 0.5] }}]
-
-[[followers]]
-system_id = 3
-initial = [-0.5, -0.5, 0.0, 0.0, 0.0]
-disturbance = {{ kind = "paper", index = 2 }}
-formation = [{{ at = 0.0, offset = [-0.5, -0.5] }}]
-"#
-    );
-    let path = dir.join(format!("{name}.toml"));
-    std::fs::write(&path, text).expect("scenario file");
-    path
+    external_scenario(dir, name, DURATION, FROM, leader)
 }
 
 /// The formation error from the tlog, computed apart from the ground station.
@@ -224,25 +174,13 @@ fn a_leader_that_is_not_ours_leads_as_well_as_our_own() {
     let mut gcs = Proc::spawn("gcs up (foreign leader)", cmd, &ext_log);
     let ready = leader_ready(&mut gcs, &ext_log);
     let port = port_of(&field(&ready, "leader"));
-    let mut cmd = Command::new(python_with_peers());
-    cmd.arg(root().join("tests/peers/foreign_leader.py")).args([
-        "--connect",
-        &format!("udpout:127.0.0.1:{port}"),
-        // One word: argparse would take a value starting with '-' for an option.
-        &format!("--home={HOME}"),
-        "--radius",
-        &RADIUS.to_string(),
-        "--speed",
-        &SPEED.to_string(),
-        "--rate",
-        "10",
-        "--jitter",
-        "0.05",
-        "--duration",
-        &(DURATION + 60.0).to_string(),
-    ]);
-    let mut leader = Proc::spawn("foreign leader", cmd, &dir.join("foreign-leader.log"));
-    leader.ready_line(Duration::from_secs(20));
+    let mut leader = foreign_leader(
+        port,
+        &format!("0,{RADIUS}"),
+        DURATION + 60.0,
+        &dir,
+        "foreign-leader",
+    );
     finished(&mut gcs, &ext_log, "gcs up (foreign leader)");
     let stats = leader.stop_for_stats();
     let ext_doc = tlog_formation(&dir.join("ext"), &ext);

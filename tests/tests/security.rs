@@ -6,6 +6,7 @@
 
 mod common;
 
+use common::foreign::{external_scenario, foreign_leader};
 use common::*;
 use proto::contract::{FlightMode, Heartbeat, VehicleMode, VehicleStatus};
 use proto::dialect::{MavCmd, COMMAND_LONG_DATA};
@@ -284,81 +285,18 @@ fn a_full_disk_stops_the_tlog_not_the_formation_and_every_vehicle_is_held_at_the
     }
 }
 
-/// A foreign leader (`tests/peers/foreign_leader.py`) on `port`: a rover on a 1.5 m circle
-/// about `centre` [m north, east of the home], 10 Hz, as system 1.
-fn foreign_leader(port: u16, centre: &str, dir: &Path, name: &str) -> Proc {
-    let mut cmd = Command::new(python_with_peers());
-    cmd.arg(root().join("tests/peers/foreign_leader.py")).args([
-        "--connect",
-        &format!("udpout:127.0.0.1:{port}"),
-        "--home=-35.363261,149.165230,584.0",
-        &format!("--centre={centre}"),
-        "--radius",
-        "1.5",
-        "--speed",
-        "0.3",
-        "--rate",
-        "10",
-        "--duration",
-        "90",
-    ]);
-    let mut p = Proc::spawn(name, cmd, &dir.join(format!("{name}.log")));
-    p.ready_line(Duration::from_secs(20));
-    p
-}
-
 #[test]
 fn a_second_source_for_the_external_leader_holds_the_followers_and_is_named() {
     let dir = scratch("security-leader");
-    let config = dir.join("external.toml");
     // The paper's robots and offsets, 20 s, the leader external (positions from
     // GLOBAL_POSITION_INT), the kinematic predictor.
-    std::fs::write(
-        &config,
-        r#"name = "external-leader-contested"
-predictor = "kinematic"
-
-[time]
-step = 0.001
-duration = 20.0
-
-[link]
-delay = 0.4
-
-[plant]
-mass = 0.2
-inertia = 6.89e-5
-hand = 0.045
-
-[controller]
-mass = 0.16
-inertia = 1.2e-4
-lambda = [1.0, 1.0]
-k1 = [100.0, 100.0]
-k2 = [100.0, 100.0]
-
-[metrics]
-from = 5.0
-switch = 20.0
-after_switch_from = 20.0
-
-[leader]
-system_id = 1
-external = true
-position = "global"
-
-[[followers]]
-system_id = 2
-initial = [-0.5, 0.5, 0.0, 0.0, 0.0]
-formation = [{ at = 0.0, offset = [-0.5, 0.5] }]
-
-[[followers]]
-system_id = 3
-initial = [-0.5, -0.5, 0.0, 0.0, 0.0]
-formation = [{ at = 0.0, offset = [-0.5, -0.5] }]
-"#,
-    )
-    .unwrap();
+    let config = external_scenario(
+        &dir,
+        "external-leader-contested",
+        20.0,
+        5.0,
+        "external = true\nposition = \"global\"",
+    );
     let out = dir.join("out");
     let log = dir.join("gcs.log");
     let mut cmd = Command::new(bin("gcs"));
@@ -370,10 +308,10 @@ formation = [{ at = 0.0, offset = [-0.5, -0.5] }]
     let mut gcs = Proc::spawn("gcs up --leader", cmd, &log);
     let ready = wait_for_line_in_file(&log, "READY leader=", Duration::from_secs(20));
     let port = port_of(&field(&ready, "leader"));
-    let _genuine = foreign_leader(port, "0,1.5", &dir, "genuine");
+    let _genuine = foreign_leader(port, "0,1.5", 90.0, &dir, "genuine");
     wait_for_scenario_time(&out.join("formation.csv"), 3.0, RUN_LIMIT);
     // The impostor: the same system id, its circle 12 m east.
-    let impostor = foreign_leader(port, "0,13.5", &dir, "impostor");
+    let impostor = foreign_leader(port, "0,13.5", 90.0, &dir, "impostor");
     let status = gcs.wait(RUN_LIMIT).expect("gcs up ends");
     drop(impostor);
     let events = std::fs::read_to_string(out.join("events.log")).unwrap();

@@ -3,6 +3,7 @@
 
 #![allow(dead_code)]
 
+pub mod foreign;
 pub mod px4;
 pub mod sitl;
 
