@@ -5,7 +5,7 @@
 //! to the true plant, the drift term alpha (eq. 8) and the disturbance all end up in the
 //! perturbation p (eq. 12) that the super-twisting loop rejects.
 
-use crate::plant::{Input, State};
+use crate::plant::{Input, PlantParams, State};
 use nalgebra::{Vector2, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -27,6 +27,18 @@ impl Default for NominalParams {
             mass: 0.16,
             inertia: 1.2e-4,
             hand: 0.045,
+        }
+    }
+}
+
+impl NominalParams {
+    /// The plant these parameters describe exactly: a robot whose true mass and inertia are
+    /// what its controller assumes.
+    pub fn exact_plant(&self) -> PlantParams {
+        PlantParams {
+            mass: self.mass,
+            inertia: self.inertia,
+            hand: self.hand,
         }
     }
 }

@@ -541,7 +541,7 @@ fn pi_step(integral: &mut f64, p: f64, i: f64, err: f64, dt: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plant::{PlantParams, Unicycle};
+    use crate::plant::Unicycle;
     use crate::Disturbance;
     use nalgebra::Vector4;
 
@@ -551,11 +551,7 @@ mod tests {
             inertia: 6.89e-5,
             ..NominalParams::default()
         };
-        let plant = PlantParams {
-            mass: nominal.mass,
-            inertia: nominal.inertia,
-            hand: nominal.hand,
-        };
+        let plant = nominal.exact_plant();
         (Unicycle::new(plant), nominal)
     }
 

@@ -446,11 +446,7 @@ mod tests {
     #[test]
     fn follows_a_moving_target_behind_it_on_the_nominal_plant() {
         let nominal = NominalParams::default();
-        let plant = PlantParams {
-            mass: nominal.mass,
-            inertia: nominal.inertia,
-            hand: nominal.hand,
-        };
+        let plant = nominal.exact_plant();
         // Position alone: the rover drives at the speed of its braking curve, so it settles
         // where that speed is the target's, 0.143 m behind at 0.2 m/s (RO_DECEL_LIM 2,
         // RO_JERK_LIM 6). The error is that lag less the chord's shortening on the 1 m circle
@@ -534,11 +530,7 @@ mod tests {
     #[test]
     fn spot_turns_then_drives_to_a_target_behind() {
         let nominal = NominalParams::default();
-        let u = Unicycle::new(PlantParams {
-            mass: nominal.mass,
-            inertia: nominal.inertia,
-            hand: nominal.hand,
-        });
+        let u = Unicycle::new(nominal.exact_plant());
         let mut law = Px4RoverLaw::new(nominal);
         let mut x = State::default();
         let target = Vector4::new(-1.0, 0.0, 0.0, 0.0);

@@ -430,11 +430,7 @@ mod tests {
     #[test]
     fn tracks_a_moving_target_on_the_nominal_plant() {
         let nominal = NominalParams::default();
-        let plant = PlantParams {
-            mass: nominal.mass,
-            inertia: nominal.inertia,
-            hand: nominal.hand,
-        };
+        let plant = nominal.exact_plant();
         // With the firmware's FOLL_POS_P (0.1/s) the start's error decays with a 10 s time
         // constant; what remains after 60 s (about 5 cm) is the steady error of the follow
         // form: the loops' lag and the hand point's sideways motion in a turn (l w = 9 mm/s)
@@ -462,11 +458,7 @@ mod tests {
         // reports) is 0.9935 of it.
         let speed_after = |params: StockRoverParams| {
             let nominal = NominalParams::default();
-            let u = Unicycle::new(PlantParams {
-                mass: nominal.mass,
-                inertia: nominal.inertia,
-                hand: nominal.hand,
-            });
+            let u = Unicycle::new(nominal.exact_plant());
             let mut law = StockRoverLaw::new(nominal);
             law.params = params;
             let mut x = State::default();
