@@ -1,5 +1,7 @@
 //! `gcs` refuses bad command lines with a message that says what is allowed.
 
+mod common;
+
 use std::process::{Command, Stdio};
 
 fn run(args: &[&str]) -> (bool, String) {
@@ -52,13 +54,9 @@ fn link_fault_flags_need_the_network_world_and_valid_values() {
 
 #[test]
 fn gcs_up_refuses_a_follower_link_table_it_cannot_emulate() {
-    let dir = std::env::temp_dir().join(format!("formation-cli-{}", std::process::id()));
+    let dir = common::scratch("cli", "own-link");
     std::fs::create_dir_all(&dir).unwrap();
-    let paper = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../configs/paper.toml"
-    ))
-    .unwrap();
+    let paper = common::paper_text();
     let config = dir.join("own-link.toml");
     let text = paper.replacen(
         "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]",
@@ -133,13 +131,9 @@ fn os_errors_are_printed_once() {
 fn a_gain_in_range_that_makes_the_formation_run_away_exits_4_and_says_why() {
     // k1 = 1e4 is within the allowed gains, and sends the paper's robots tens of metres off
     // on virtual time; on the message path each vehicle's runaway failsafe holds it instead.
-    let dir = std::env::temp_dir().join(format!("gcs-cli-diverged-{}", std::process::id()));
+    let dir = common::scratch("cli", "diverged");
     std::fs::create_dir_all(&dir).unwrap();
-    let paper = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../configs/paper.toml"
-    ))
-    .unwrap();
+    let paper = common::paper_text();
     assert!(paper.contains("k1 = [100.0, 100.0]"));
     let config = dir.join("k1.toml");
     std::fs::write(
@@ -201,7 +195,7 @@ fn a_gain_in_range_that_makes_the_formation_run_away_exits_4_and_says_why() {
 #[test]
 fn an_unsigned_run_off_loopback_is_warned_about_at_start() {
     use std::io::{BufRead, BufReader};
-    let dir = std::env::temp_dir().join(format!("gcs-cli-exposed-{}", std::process::id()));
+    let dir = common::scratch("cli", "exposed");
     let mut child = Command::new(env!("CARGO_BIN_EXE_gcs"))
         .args([
             "run",

@@ -1,13 +1,11 @@
 //! Scenario files choose each robot's controller and a measured delay.
 
+mod common;
+
+use common::paper_text;
 use gcs::Scenario;
 use std::path::Path;
 use vehicle_sim::ControllerKind;
-
-fn paper_text() -> String {
-    std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml"))
-        .unwrap()
-}
 
 fn parse(text: &str) -> Result<Scenario, String> {
     Scenario::from_toml_str(text, Path::new("s.toml")).map_err(|e| e.to_string())

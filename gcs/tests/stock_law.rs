@@ -2,6 +2,8 @@
 //! scenario, put on the followers only by `gcs simulate --controller stock-rover`, and run in
 //! the simulation world and the network world.
 
+mod common;
+
 use gcs::simulate::ControllerChoice;
 use gcs::world::World;
 use gcs::{PredictorKind, Scenario};
@@ -15,10 +17,7 @@ fn kinds(s: &Scenario) -> Vec<ControllerKind> {
 #[test]
 fn stock_rover_is_a_scenario_controller_and_a_followers_choice() {
     use ControllerKind::{Sta, StockRover};
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml"),
-    )
-    .unwrap();
+    let text = common::paper_text();
     let one = text.replacen(
         "system_id = 3\n",
         "system_id = 3\ncontroller = \"stock-rover\"\n",

@@ -17,6 +17,12 @@ pub fn scratch(suite: &str, name: &str) -> PathBuf {
     dir
 }
 
+/// The text of `configs/paper.toml`, the paper's scenario.
+pub fn paper_text() -> String {
+    std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml"))
+        .expect("configs/paper.toml")
+}
+
 /// A network world of `scenario` on `predictor`, the default station and vehicles, with
 /// `follower_links` (none: the scenario's links), writing into `out`.
 pub fn net_config(
