@@ -327,20 +327,17 @@ fn a_second_source_for_the_external_leader_holds_the_followers_and_is_named() {
     // Neither source led them while both spoke: no follower went east towards the impostor's
     // circle (12..15 m east); the genuine one's slots are within 3 m of the home.
     let text = std::fs::read_to_string(out.join("formation.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let east: Vec<usize> = header
+    let east = formation_columns(&text, |h| {
+        h.starts_with('f') && h.ends_with("_y") && !h.contains("target")
+    });
+    assert!(
+        !east.is_empty() && east.iter().all(|(_, y)| y.len() == 2),
+        "two followers' columns in every row: {:?}",
+        east.first()
+    );
+    let farthest = east
         .iter()
-        .enumerate()
-        .filter(|(_, h)| h.starts_with('f') && h.ends_with("_y") && !h.contains("target"))
-        .map(|(i, _)| i)
-        .collect();
-    assert_eq!(east.len(), 2, "{header:?}");
-    let farthest = lines
-        .filter_map(|l| {
-            let f: Vec<f64> = l.split(',').filter_map(|v| v.parse().ok()).collect();
-            (f.len() == header.len()).then(|| east.iter().map(|&i| f[i]).fold(f64::MIN, f64::max))
-        })
+        .flat_map(|(_, y)| y.iter().copied())
         .fold(f64::MIN, f64::max);
     let vehicles = read_json(&out.join("vehicles.json"));
     let conflicts = vehicles["vehicles"]["1"]["drops"]["route_conflict"]

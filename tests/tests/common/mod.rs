@@ -354,19 +354,25 @@ pub fn formation_rows(path: &Path) -> Vec<(f64, Vec<f64>)> {
 
 /// [`formation_rows`] of CSV text.
 fn parse_formation_rows(text: &str) -> Vec<(f64, Vec<f64>)> {
+    formation_columns(text, |h| h.ends_with("_formation_error"))
+}
+
+/// The rows of a formation CSV's text: each row's time and its values in the columns whose
+/// header `pick` takes, in order.
+pub fn formation_columns(text: &str, pick: impl Fn(&str) -> bool) -> Vec<(f64, Vec<f64>)> {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().expect("header").split(',').collect();
-    let err_cols: Vec<usize> = header
+    let cols: Vec<usize> = header
         .iter()
         .enumerate()
-        .filter(|(_, h)| h.ends_with("_formation_error"))
+        .filter(|(_, h)| pick(h))
         .map(|(i, _)| i)
         .collect();
     lines
         .filter(|l| !l.is_empty())
         .map(|l| {
             let f: Vec<f64> = l.split(',').map(|v| v.parse().expect("number")).collect();
-            (f[0], err_cols.iter().map(|&i| f[i]).collect())
+            (f[0], cols.iter().map(|&i| f[i]).collect())
         })
         .collect()
 }
