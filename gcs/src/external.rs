@@ -61,6 +61,7 @@
 //! Time: `now`/`arrival` are seconds on the ground station's clock. Nothing here reads a clock.
 
 use crate::commander::{result_name, NO_ANSWER_AFTER, RETRY_BASE};
+use crate::schema::{PositionSource, ATTITUDE_ID, GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID};
 use proto::contract::{VehicleTelemetry, VEHICLE_COMPONENT_ID};
 #[allow(deprecated)] // REQUEST_DATA_STREAM: what older ArduPilot understands
 use proto::dialect::{
@@ -68,7 +69,7 @@ use proto::dialect::{
 };
 use proto::rover::Home;
 use proto::MavMessage;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
 
 /// Window of the clock-offset estimate [s]: long enough to hold a sample that came with the
@@ -108,41 +109,11 @@ pub const RATE_WINDOWS: usize = 5;
 /// How often a vehicle whose streams come at less than half the rate granted is asked again.
 pub const REREQUESTS: u32 = 3;
 
-/// Where an external vehicle's position comes from (`[leader] position`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum PositionSource {
-    /// GLOBAL_POSITION_INT, mapped about the scenario's `home` (the default).
-    #[default]
-    Global,
-    /// LOCAL_POSITION_NED, whose origin must be the scenario's.
-    Local,
-}
-
-impl PositionSource {
-    /// Its name in configs.
-    pub fn name(self) -> &'static str {
-        match self {
-            PositionSource::Global => "global",
-            PositionSource::Local => "local",
-        }
-    }
-
-    /// The MAVLink id of the message it reads.
-    pub fn message_id(self) -> u32 {
-        match self {
-            PositionSource::Global => GLOBAL_POSITION_INT_ID,
-            PositionSource::Local => LOCAL_POSITION_NED_ID,
-        }
-    }
-}
-
-/// ATTITUDE's message id.
-pub const ATTITUDE_ID: u32 = 30;
-/// LOCAL_POSITION_NED's message id.
-pub const LOCAL_POSITION_NED_ID: u32 = 32;
-/// GLOBAL_POSITION_INT's message id.
-pub const GLOBAL_POSITION_INT_ID: u32 = 33;
+/// How fast a vehicle's clock may run slow against the station's and still count as on time
+/// [s per s]: a SITL whose simulated clock falls 1-3 % behind wall time under load (PX4's SIH
+/// measured 0.987-0.991) is a vehicle with a slow clock, not a ground station that cannot keep
+/// up.
+pub const VEHICLE_CLOCK_DRIFT: f64 = 0.05;
 
 /// One state sample of a vehicle, on the ground station's clock.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -269,7 +240,7 @@ impl GateCounters {
 /// the offset grow, so the window's minimum is its oldest sample's, behind by the drift over
 /// the window (10 s at 1 % is 0.1 s, which dates every sample that much early and puts a rover
 /// at 0.6 m/s 6 cm ahead of where it was). The drift is the slope between the minima of
-/// the last few half windows, at most [`crate::ground::VEHICLE_CLOCK_DRIFT`] either way, and
+/// the last few half windows, at most [`VEHICLE_CLOCK_DRIFT`] either way, and
 /// the minimum is moved along it from its arrival to the latest one.
 #[derive(Debug, Clone, Default)]
 pub struct ClockOffset {
@@ -299,7 +270,7 @@ impl ClockOffset {
             _ => {
                 if let Some((_, done)) = self.segment {
                     if let Some(first) = self.previous.front() {
-                        let limit = crate::ground::VEHICLE_CLOCK_DRIFT;
+                        let limit = VEHICLE_CLOCK_DRIFT;
                         let slope = (done.1 - first.1) / (done.0 - first.0).max(1e-3);
                         if slope.is_finite() {
                             self.drift = slope.clamp(-limit, limit);
@@ -1110,20 +1081,6 @@ impl StreamRequests {
     }
 }
 
-/// Refuses a predictor that needs more than an external vehicle sends: `standard` and
-/// `robust` integrate the leader's input Omega, which only our vehicles report. `none`,
-/// `kinematic` and `robust-kinematic` need only its states.
-pub fn check_predictor(kind: crate::PredictorKind) -> Result<(), String> {
-    use crate::PredictorKind as K;
-    match kind {
-        K::None | K::Kinematic | K::RobustKinematic => Ok(()),
-        K::Standard | K::Robust => Err(format!(
-            "predictor `{kind}` needs the leader's input Omega, which an external leader does \
-             not send; with `[leader] external = true` use kinematic, robust-kinematic or none"
-        )),
-    }
-}
-
 #[cfg(test)]
 #[allow(deprecated)] // REQUEST_DATA_STREAM
 mod tests {
@@ -1694,10 +1651,10 @@ mod tests {
     fn only_predictors_of_states_alone_run_an_external_leader() {
         use crate::PredictorKind as K;
         for k in [K::None, K::Kinematic, K::RobustKinematic] {
-            assert!(check_predictor(k).is_ok());
+            assert!(crate::config::check_predictor(k).is_ok());
         }
         for k in [K::Standard, K::Robust] {
-            let m = check_predictor(k).unwrap_err();
+            let m = crate::config::check_predictor(k).unwrap_err();
             assert!(m.contains(k.name()) && m.contains("kinematic, robust-kinematic or none"));
         }
     }

@@ -30,9 +30,8 @@ use crate::metrics::TraceRow;
 use crate::metrics::{formation_error, prediction_error, FollowerRow, MetricsAccumulator, Summary};
 use crate::plot::{render_png, Figure, Marker, Series};
 use crate::predictor::PredictorKind;
-use crate::report::{write_csv_header, SummaryDoc};
+use crate::report::{write_csv_header, SimulateOutput, SummaryDoc};
 use crate::ring::Ring;
-use crate::simulate::SimulateOutput;
 use crate::station::FormationManager;
 use anyhow::Context;
 use nalgebra::{Vector2, Vector4};
@@ -40,8 +39,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use vehicle_sim::{Disturbance, Input, Unicycle, Vehicle};
 
-/// Scenarios with more followers than this are simulated by this module.
-pub const STREAMED_ABOVE: usize = 10;
+pub use crate::config::STREAMED_ABOVE;
 /// Steps per block.
 pub const BLOCK: usize = 500;
 /// Most samples per run kept for the figures.

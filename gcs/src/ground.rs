@@ -12,7 +12,9 @@
 
 use crate::commander::{CommandEvent, Commander};
 use crate::config::Scenario;
-use crate::external::{Gate, Intake, StandardTelemetry, StreamEvent, StreamRequests, Wanted};
+use crate::external::{
+    Gate, Intake, StandardTelemetry, StreamEvent, StreamRequests, Wanted, VEHICLE_CLOCK_DRIFT,
+};
 use crate::metrics::{FollowerRow, Measure, Summary, Trace, TraceRow};
 use crate::predictor::PredictorKind;
 use crate::ring::Ring;
@@ -282,12 +284,6 @@ fn extrapolate(tel: &VehicleTelemetry, age: f64) -> Vector4<f64> {
         s * vx + c * vy,
     )
 }
-
-/// How fast a vehicle's clock may run slow against the station's and still count as on time
-/// [s per s]: a SITL whose simulated clock falls 1-3 % behind wall time under load (PX4's SIH
-/// measured 0.987-0.991) is a vehicle with a slow clock, not a ground station that cannot keep
-/// up.
-pub const VEHICLE_CLOCK_DRIFT: f64 = 0.05;
 
 /// How late a vehicle's telemetry arrives, measured against its own clock: `arrival -
 /// time_boot_ms` is the clock offset plus the telemetry's lateness, so its excess over the
@@ -702,7 +698,7 @@ impl GroundStation {
     /// of every follower whose autopilot is not ours, and what each is asked to stream: its
     /// position message at the setpoint rate, ATTITUDE at 10 Hz.
     fn with_standard_telemetry(mut self) -> Self {
-        use crate::external::{PositionSource, ATTITUDE_ID};
+        use crate::schema::{PositionSource, ATTITUDE_ID};
         let sc = &self.scenario;
         let mut standard = Vec::new();
         if let Some(ext) = sc.external {

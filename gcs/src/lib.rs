@@ -30,6 +30,7 @@ pub mod reference;
 pub mod report;
 mod ring;
 pub mod router;
+pub mod schema;
 pub mod shapes;
 pub mod simulate;
 pub mod station;

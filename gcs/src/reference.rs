@@ -1,9 +1,46 @@
 //! Leader references: the circle (at a rate or a speed, about any centre), the ranges of the
 //! straight line and the waypoint path at a constant speed (the line and the figure eight are
-//! closed forms in [`crate::config::Reference::at`]).
+//! closed forms in [`Reference::at`]).
 
 use nalgebra::{Vector2, Vector4};
 use vehicle_sim::bounds::{self, Range};
+
+/// The leader's reference, checked.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Reference {
+    /// A circle of radius [m] at a rate [rad/s] about a centre.
+    Circle(Circle),
+    /// A fixed point [m].
+    Hold(Vector2<f64>),
+    /// A straight line from the origin at this velocity [m/s].
+    Line(Vector2<f64>),
+    /// A figure eight of half-width `size` [m] at `rate` [rad/s].
+    FigureEight {
+        /// A [m].
+        size: f64,
+        /// w [rad/s].
+        rate: f64,
+    },
+    /// Waypoints at a constant speed.
+    Waypoints(WaypointPath),
+}
+
+impl Reference {
+    /// `[p*(t), v*(t)]`.
+    pub fn at(&self, t: f64) -> Vector4<f64> {
+        match *self {
+            Reference::Circle(ref circle) => circle.at(t),
+            Reference::Hold(p) => Vector4::new(p.x, p.y, 0.0, 0.0),
+            Reference::Line(v) => Vector4::new(v.x * t, v.y * t, v.x, v.y),
+            Reference::FigureEight { size, rate } => {
+                let (s, c) = (rate * t).sin_cos();
+                let (s2, c2) = (2.0 * rate * t).sin_cos();
+                Vector4::new(size * s, 0.5 * size * s2, size * rate * c, size * rate * c2)
+            }
+            Reference::Waypoints(ref path) => path.at(t),
+        }
+    }
+}
 
 /// A line's or a path's speed [m/s].
 pub const LINE_SPEED: Range = Range {

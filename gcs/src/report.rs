@@ -2,6 +2,7 @@
 //! summary as JSON and as a table, and the paper's figures as PNG (Fig. 5 top and bottom, Figs. 6-7). Used by `gcs simulate` and, from
 //! received telemetry, by the networked runtime.
 
+use crate::chatter::InputSummary;
 use crate::metrics::{Summary, Trace, TraceRow};
 use crate::plot::{render_png, Figure, Marker, PlotError, Series};
 use crate::predictor::PredictorKind;
@@ -9,6 +10,20 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
+
+/// What `gcs simulate` produced.
+#[derive(Debug)]
+pub struct SimulateOutput {
+    /// Metrics per predictor, in run order.
+    pub results: Vec<(PredictorKind, Summary)>,
+    /// Each follower's chattering measure per predictor, in run order.
+    pub inputs: Vec<(PredictorKind, Vec<InputSummary>)>,
+    /// Files written.
+    pub files: Vec<PathBuf>,
+    /// The formation error over time (followers stacked, as `formation_error.png` draws it)
+    /// per predictor; empty for the streamed large fleets.
+    pub formation: Vec<(PredictorKind, Vec<(f64, f64)>)>,
+}
 
 /// Writes the CSV header for `followers` followers (see [`Trace::write_csv`]).
 pub fn write_csv_header(out: &mut impl Write, followers: usize) -> io::Result<()> {
@@ -106,7 +121,7 @@ pub struct SummaryDoc {
     /// With several controllers (`gcs simulate`): each follower's chattering measure, in
     /// follower order, per controller and predictor name.
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
-    pub followers_input: BTreeMap<String, BTreeMap<String, Vec<crate::chatter::InputSummary>>>,
+    pub followers_input: BTreeMap<String, BTreeMap<String, Vec<InputSummary>>>,
 }
 
 impl SummaryDoc {

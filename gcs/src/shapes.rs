@@ -28,8 +28,8 @@
 //! follower disturbances cycled: follower j gets the paper's `index = 1 + (j - 1) mod 2`
 //! (odd followers that of the paper's follower 1, even ones that of its follower 2).
 
-use crate::config::{DisturbanceConfig, MAX_DURATION};
 use crate::formation::{FormationSchedule, OffsetChange};
+use crate::schema::{DisturbanceConfig, MAX_DURATION};
 use nalgebra::Vector2;
 use serde::Deserialize;
 use vehicle_sim::bounds::{self, exact, Range};

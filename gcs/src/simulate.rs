@@ -5,7 +5,7 @@ use crate::chatter::InputSummary;
 use crate::config::Scenario;
 use crate::metrics::{FollowerRow, Summary, Trace, TraceRow};
 use crate::predictor::PredictorKind;
-use crate::report::{render_figures, SummaryDoc};
+use crate::report::{render_figures, SimulateOutput, SummaryDoc};
 use crate::world::World;
 use anyhow::Context;
 use std::path::{Path, PathBuf};
@@ -52,20 +52,6 @@ fn row_is_finite(row: &TraceRow) -> bool {
             .followers
             .iter()
             .all(|f| f.zeta.iter().chain(f.target.iter()).all(|v| v.is_finite()))
-}
-
-/// What `gcs simulate` produced.
-#[derive(Debug)]
-pub struct SimulateOutput {
-    /// Metrics per predictor, in run order.
-    pub results: Vec<(PredictorKind, Summary)>,
-    /// Each follower's chattering measure per predictor, in run order.
-    pub inputs: Vec<(PredictorKind, Vec<InputSummary>)>,
-    /// Files written.
-    pub files: Vec<PathBuf>,
-    /// The formation error over time (followers stacked, as `formation_error.png` draws it)
-    /// per predictor; empty for the streamed large fleets.
-    pub formation: Vec<(PredictorKind, Vec<(f64, f64)>)>,
 }
 
 /// Runs every predictor in `kinds`, writes `trace_<predictor>.csv`, `summary.json` and the

@@ -307,7 +307,7 @@ fn predictors_that_need_the_leaders_input_are_refused() {
         .unwrap();
     assert_eq!(
         s.external.unwrap().position,
-        gcs::external::PositionSource::Local
+        gcs::schema::PositionSource::Local
     );
     // No virtual simulation of a leader that is not there.
     let e = external(1.0).check_simulated().unwrap_err().to_string();

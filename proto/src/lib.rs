@@ -17,6 +17,7 @@ pub mod route;
 pub mod rover;
 pub mod signing;
 pub mod tlog;
+#[cfg(feature = "transport")]
 pub mod transport;
 
 /// The MAVLink dialect every part of the system speaks.

@@ -5,43 +5,11 @@
 //! to the true plant, the drift term alpha (eq. 8) and the disturbance all end up in the
 //! perturbation p (eq. 12) that the super-twisting loop rejects.
 
-use crate::plant::{Input, PlantParams, State};
+use crate::input::Input;
+pub use crate::nominal::{NominalParams, Target};
+use crate::plant::State;
 use nalgebra::{Vector2, Vector4};
 use serde::{Deserialize, Serialize};
-
-/// Parameters the controller believes the plant has.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct NominalParams {
-    /// Nominal mass m_hat [kg] (paper Table II: 0.16).
-    pub mass: f64,
-    /// Nominal inertia I_hat [kg m^2] (paper Table II: 1.2e-4).
-    pub inertia: f64,
-    /// Hand distance l [m], known exactly (0.045).
-    pub hand: f64,
-}
-
-impl Default for NominalParams {
-    fn default() -> Self {
-        Self {
-            mass: 0.16,
-            inertia: 1.2e-4,
-            hand: 0.045,
-        }
-    }
-}
-
-impl NominalParams {
-    /// The plant these parameters describe exactly: a robot whose true mass and inertia are
-    /// what its controller assumes.
-    pub fn exact_plant(&self) -> PlantParams {
-        PlantParams {
-            mass: self.mass,
-            inertia: self.inertia,
-            hand: self.hand,
-        }
-    }
-}
 
 /// `u = beta_hat(th)^-1 Omega`, eq. (10), with
 /// `beta_hat = [[cos th / m_hat, -l sin th / I_hat], [sin th / m_hat, l cos th / I_hat]]`.
@@ -231,9 +199,6 @@ impl SuperTwisting {
         omega
     }
 }
-
-/// What a robot tracks: a 4-vector `[p*, v*]` (position [m], velocity [m/s]).
-pub type Target = Vector4<f64>;
 
 /// One control step's outputs, kept for telemetry and logs.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

@@ -2,7 +2,7 @@
 //! time: sums of sinusoids (the paper scenario), constants, or nothing.
 
 use crate::bounds;
-use crate::plant::Input;
+use crate::input::Input;
 use serde::{Deserialize, Serialize};
 
 /// One term `amplitude * sin(rate * t + phase)` (or `cos`).

@@ -6,9 +6,8 @@
 //! drop much of it silently. What the accepted frames ask is carried out by
 //! [`crate::node::VehicleNode`] ([`crate::commands`], [`crate::params`]).
 
-use crate::params::ParamRequest;
 use proto::contract::{StationClock, TargetSetpoint};
-use proto::dialect::MavCmd;
+use proto::dialect::{MavCmd, MavParamType, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA};
 use proto::frame::RawFrame;
 use proto::signing::{Rejections, Verifier};
 use proto::MavMessage;
@@ -83,6 +82,57 @@ pub enum Command {
     /// Nothing to do, but the frame is authentic and from the ground station (a heartbeat,
     /// say): its source may be answered.
     Nothing,
+}
+
+/// What a parameter message asks.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ParamRequest {
+    /// PARAM_REQUEST_LIST: every value.
+    List,
+    /// PARAM_REQUEST_READ by index (when `index >= 0`) or else by name.
+    Read {
+        /// The name sent (ignored when `index >= 0`).
+        name: String,
+        /// The index sent, -1 for by name.
+        index: i16,
+    },
+    /// PARAM_SET.
+    Set {
+        /// The name.
+        name: String,
+        /// The value.
+        value: f32,
+        /// The type the sender says the value has.
+        kind: MavParamType,
+    },
+}
+
+/// A param_id as text: up to the first NUL (all 16 bytes when there is none); not UTF-8
+/// gives a name that matches nothing.
+fn name_of(id: &[u8; 16]) -> String {
+    let end = id.iter().position(|&b| b == 0).unwrap_or(id.len());
+    std::str::from_utf8(&id[..end])
+        .map(str::to_string)
+        .unwrap_or_else(|_| "\u{fffd}".to_string())
+}
+
+impl ParamRequest {
+    /// From PARAM_REQUEST_READ.
+    pub fn read(d: &PARAM_REQUEST_READ_DATA) -> Self {
+        ParamRequest::Read {
+            name: name_of(&d.param_id),
+            index: d.param_index,
+        }
+    }
+
+    /// From PARAM_SET.
+    pub fn set(d: &PARAM_SET_DATA) -> Self {
+        ParamRequest::Set {
+            name: name_of(&d.param_id),
+            value: d.param_value,
+            kind: d.param_type,
+        }
+    }
 }
 
 /// Who sent a frame: where answers are addressed.

@@ -521,20 +521,18 @@ impl VehicleNode {
             }
             Command::Param(_, ref request)
                 if self.stock.as_mut().is_some_and(|st| match request {
-                    crate::params::ParamRequest::Read { name, .. } => {
-                        st.param(name, None).is_some()
-                    }
-                    crate::params::ParamRequest::Set { name, .. } => st.param(name, None).is_some(),
-                    crate::params::ParamRequest::List => false,
+                    crate::inbox::ParamRequest::Read { name, .. } => st.param(name, None).is_some(),
+                    crate::inbox::ParamRequest::Set { name, .. } => st.param(name, None).is_some(),
+                    crate::inbox::ParamRequest::List => false,
                 }) =>
             {
                 let st = self.stock.as_mut().expect("checked");
                 let reply = match request {
-                    crate::params::ParamRequest::Read { name, .. } => st.param(name, None),
-                    crate::params::ParamRequest::Set { name, value, .. } => {
+                    crate::inbox::ParamRequest::Read { name, .. } => st.param(name, None),
+                    crate::inbox::ParamRequest::Set { name, value, .. } => {
                         st.param(name, Some(*value))
                     }
-                    crate::params::ParamRequest::List => None,
+                    crate::inbox::ParamRequest::List => None,
                 };
                 if let Some(m) = reply {
                     replies.push(self.framer.frame(&m, unix_micros));

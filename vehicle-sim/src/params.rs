@@ -18,13 +18,10 @@
 //! each value once.
 
 use crate::bounds::{self, Range};
-use crate::inbox::Peer;
+use crate::inbox::{ParamRequest, Peer};
 use crate::runtime::{OutOfRange, VehicleRuntime};
 use crate::streams::Streams;
-use proto::dialect::{
-    MavMessage, MavParamError, MavParamType, PARAM_ERROR_DATA, PARAM_REQUEST_READ_DATA,
-    PARAM_SET_DATA, PARAM_VALUE_DATA,
-};
+use proto::dialect::{MavMessage, MavParamError, MavParamType, PARAM_ERROR_DATA, PARAM_VALUE_DATA};
 use serde::Serialize;
 
 /// One parameter: its name, meaning, unit and range (as docs/protocol.md lists them).
@@ -99,57 +96,6 @@ pub const PARAMS: [ParamInfo; 11] = [
 
 /// Lists in flight at most; a request beyond is refused (counted), the requester retries.
 pub const MAX_LISTS: usize = 8;
-
-/// What a parameter message asks.
-#[derive(Debug, Clone, PartialEq)]
-pub enum ParamRequest {
-    /// PARAM_REQUEST_LIST: every value.
-    List,
-    /// PARAM_REQUEST_READ by index (when `index >= 0`) or else by name.
-    Read {
-        /// The name sent (ignored when `index >= 0`).
-        name: String,
-        /// The index sent, -1 for by name.
-        index: i16,
-    },
-    /// PARAM_SET.
-    Set {
-        /// The name.
-        name: String,
-        /// The value.
-        value: f32,
-        /// The type the sender says the value has.
-        kind: MavParamType,
-    },
-}
-
-/// A param_id as text: up to the first NUL (all 16 bytes when there is none); not UTF-8
-/// gives a name that matches nothing.
-fn name_of(id: &[u8; 16]) -> String {
-    let end = id.iter().position(|&b| b == 0).unwrap_or(id.len());
-    std::str::from_utf8(&id[..end])
-        .map(str::to_string)
-        .unwrap_or_else(|_| "\u{fffd}".to_string())
-}
-
-impl ParamRequest {
-    /// From PARAM_REQUEST_READ.
-    pub fn read(d: &PARAM_REQUEST_READ_DATA) -> Self {
-        ParamRequest::Read {
-            name: name_of(&d.param_id),
-            index: d.param_index,
-        }
-    }
-
-    /// From PARAM_SET.
-    pub fn set(d: &PARAM_SET_DATA) -> Self {
-        ParamRequest::Set {
-            name: name_of(&d.param_id),
-            value: d.param_value,
-            kind: d.param_type,
-        }
-    }
-}
 
 /// What the parameter protocol did.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]

@@ -5,6 +5,7 @@
 //! input `u = [F, tau]` and the disturbance come in as arguments, the time too.
 
 use crate::disturbance::Disturbance;
+pub use crate::input::Input;
 use nalgebra::{Vector2, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -98,15 +99,6 @@ impl State {
     pub fn is_finite(&self) -> bool {
         self.to_array().iter().all(|v| v.is_finite())
     }
-}
-
-/// Actuator input `u = [F, tau]`: translational force [N] and torque [N m].
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Input {
-    /// Force F [N].
-    pub force: f64,
-    /// Torque tau [N m].
-    pub torque: f64,
 }
 
 /// One robot's dynamics with its true parameters.

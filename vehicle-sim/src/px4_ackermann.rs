@@ -63,8 +63,9 @@
 //! `--autopilot px4` drives with, as `--autopilot ardupilot-rover` drives with the SITL skid
 //! rover's parameters, and `px4-rover` stays the differential law it was.
 
-use crate::controller::{NominalParams, Target};
-use crate::plant::{Input, State};
+use crate::input::Input;
+use crate::nominal::{NominalParams, Target};
+use crate::plant::State;
 use crate::px4_law::max_speed_from_distance;
 use crate::stock_law::wrap_pi;
 use nalgebra::Vector2;

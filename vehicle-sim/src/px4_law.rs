@@ -56,8 +56,9 @@
 //! forward driving only (Offboard sets no negative cruising speed); the yaw setpoint's slew
 //! starts from 0 at arming as the firmware's does.
 
-use crate::controller::{NominalParams, Target};
-use crate::plant::{Input, State};
+use crate::input::Input;
+use crate::nominal::{NominalParams, Target};
+use crate::plant::State;
 pub use crate::stock_law::MOTOR_TIME_CONSTANT;
 use crate::stock_law::{motor_input, wrap_pi};
 use nalgebra::Vector2;

@@ -35,8 +35,9 @@
 //! (400 Hz by default); no pivot turns, no speed nudge. Backwards only in GUIDED's signed-speed
 //! forms ([`StockRoverLaw::step_drive`]): the follow form drives forward.
 
-use crate::controller::{NominalParams, Target};
-use crate::plant::{Input, State};
+use crate::input::Input;
+use crate::nominal::{NominalParams, Target};
+use crate::plant::State;
 use nalgebra::Vector2;
 
 /// The firmware's parameters, at ArduPilot Rover's defaults except where our vehicle's scale
