@@ -13,8 +13,8 @@
 mod common;
 
 use common::{for_each_frame, Header, Rng, BASE_UNIX_MICROS};
-use gcs::ground::{GroundStation, StationConfig};
-use gcs::{PredictorKind, Scenario};
+use station::ground::{GroundStation, StationConfig};
+use station::{PredictorKind, Scenario};
 use libfuzzer_sys::fuzz_target;
 use std::sync::OnceLock;
 

@@ -5,10 +5,11 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use gcs::driver::DriverConfig;
-use gcs::ground::StationConfig;
 use gcs::netsim::{NetWorld, NetWorldConfig};
-use gcs::{Predictor, PredictorKind, Scenario, World};
+use gcs::World;
 use nalgebra::{Vector2, Vector4};
+use station::ground::StationConfig;
+use station::{Predictor, PredictorKind, Scenario};
 use std::hint::black_box;
 
 fn predictor_update(c: &mut Criterion) {

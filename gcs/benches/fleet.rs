@@ -5,12 +5,12 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use gcs::fleetsim::{run, RunOptions};
-use gcs::{PredictorKind, Scenario};
+use station::{PredictorKind, Scenario};
 use std::hint::black_box;
 use std::path::Path;
 
 fn ring(n: usize) -> Scenario {
-    let head = gcs::config::PAPER_TOML
+    let head = station::config::PAPER_TOML
         .split("[[followers]]")
         .next()
         .expect("paper.toml has followers")

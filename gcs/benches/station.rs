@@ -3,11 +3,11 @@
 //! assembly) and write it to a `.tlog`, as the networked shell does for every received frame.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use gcs::ground::{GroundStation, StationConfig};
-use gcs::{PredictorKind, Scenario};
 use proto::contract::VehicleTelemetry;
 use proto::frame::{FrameEncoder, FrameParser};
 use proto::tlog::TlogWriter;
+use station::ground::{GroundStation, StationConfig};
+use station::{PredictorKind, Scenario};
 use std::hint::black_box;
 
 fn telemetry_frames(n: usize) -> Vec<u8> {

@@ -12,13 +12,13 @@
 //!    horizon against the link's delay.
 
 use gcs::driver::DriverConfig;
-use gcs::ground::StationConfig;
 use gcs::netsim::{NetWorld, NetWorldConfig};
 use gcs::plot::{render_png, Figure, Series};
 use gcs::simulate::ControllerChoice;
 use gcs::world::World;
-use gcs::{PredictorKind, Scenario};
 use link_emu::profile::DelayProfile;
+use station::ground::StationConfig;
+use station::{PredictorKind, Scenario};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 use vehicle_sim::ControllerKind;

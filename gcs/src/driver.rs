@@ -8,16 +8,16 @@
 //! Time: `now` is seconds on the ground station's clock (from the run's start), `unix_micros`
 //! the wall clock that stamps the tlog and signatures; in the network world both are virtual.
 
-use crate::config::Scenario;
-use crate::ground::{GroundStation, Outgoing, StationConfig};
 use crate::outputs::{status_table, LinkStats, NetOutcome, RunOutputs};
-use crate::predictor::PredictorKind;
-use crate::router::{tool_relay, Dest, Router, ToolRelayStats};
 use crate::view::tty::StatusScreen;
 use proto::contract::{StationClock, GCS_COMPONENT_ID};
 use proto::frame::RawFrame;
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
 use proto::MavMessage;
+use station::config::Scenario;
+use station::ground::{GroundStation, Outgoing, StationConfig};
+use station::predictor::PredictorKind;
+use station::router::{tool_relay, Dest, Router, ToolRelayStats};
 use std::net::SocketAddr;
 
 /// How the ground station of a run is set up.
@@ -133,7 +133,7 @@ impl StationDriver {
         }
         if self.station.handle_frame(now, frame, unix_micros) {
             if let Some(old) = self.router.learn(sysid, link, from, now) {
-                let to = crate::router::Route::at(link, from);
+                let to = station::router::Route::at(link, from);
                 self.station
                     .note_route_moved(now, sysid, old.to_string(), to.to_string());
             }

@@ -23,23 +23,26 @@
 //! Memory is the vehicles and their delay lines (O(F N)), one block of errors and the plot
 //! samples, whatever the run's length.
 
-use crate::chatter::{worst, InputSummary, InputVariation};
-use crate::config::Scenario;
-use crate::formation::FormationSchedule;
-use crate::metrics::TraceRow;
-use crate::metrics::{formation_error, prediction_error, FollowerRow, MetricsAccumulator, Summary};
 use crate::plot::{render_png, Figure, Marker, Series};
-use crate::predictor::PredictorKind;
-use crate::report::{write_csv_header, SimulateOutput, SummaryDoc};
-use crate::ring::Ring;
-use crate::station::FormationManager;
+use crate::report::{SimulateOutput, SummaryDoc};
 use anyhow::Context;
 use nalgebra::{Vector2, Vector4};
+use station::chatter::{worst, InputSummary, InputVariation};
+use station::config::Scenario;
+use station::formation::FormationSchedule;
+use station::manager::FormationManager;
+use station::metrics::write_csv_header;
+use station::metrics::TraceRow;
+use station::metrics::{
+    formation_error, prediction_error, FollowerRow, MetricsAccumulator, Summary,
+};
+use station::predictor::PredictorKind;
+use station::ring::Ring;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use vehicle_sim::{Disturbance, Input, Unicycle, Vehicle};
 
-pub use crate::config::STREAMED_ABOVE;
+pub use station::config::STREAMED_ABOVE;
 /// Steps per block.
 pub const BLOCK: usize = 500;
 /// Most samples per run kept for the figures.
@@ -537,7 +540,7 @@ mod tests {
 
     /// A 50-follower ring (3 s) in fleet syntax.
     pub(crate) fn ring(count: usize, duration: f64) -> Scenario {
-        let text = crate::config::PAPER_TOML
+        let text = station::config::PAPER_TOML
             .split("[[followers]]")
             .next()
             .unwrap()

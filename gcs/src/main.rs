@@ -9,15 +9,15 @@ use anyhow::{bail, Context};
 use clap::{Args, Parser, Subcommand};
 use gcs::driver::DriverConfig;
 use gcs::fleet::{ready_field, sibling_binary, spawn_ready, Fleet};
-use gcs::ground::StationConfig;
 use gcs::net::{self, Attachment, NetConfig, NetOutcome};
 use gcs::netsim::{NetWorld, NetWorldConfig};
 use gcs::report::{summary_table, SummaryDoc};
-use gcs::{PredictorKind, Scenario};
 use link_emu::cli::FaultFlags;
 use proto::address::Endpoint;
 use proto::contract::{GCS_SYSTEM_ID, TARGET_RATE_HZ};
 use proto::signing::SigningKey;
+use station::ground::StationConfig;
+use station::{PredictorKind, Scenario};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -85,13 +85,13 @@ struct NetArgs {
     /// How long a stock follower whose firmware refuses to arm for a reason that passes with
     /// time (pre-arm checks, EKF not ready after a cold boot) is tried again [s]; the formation
     /// waits for it as long.
-    #[arg(long, default_value_t = gcs::commander::ARM_TIMEOUT, value_name = "S")]
+    #[arg(long, default_value_t = station::commander::ARM_TIMEOUT, value_name = "S")]
     arm_timeout: f64,
     /// The stock followers' own failsafe for a lost ground station, through the parameter
     /// protocol: `enable` reads it and turns ArduPilot's FS_GCS_ENABLE on where it is off,
     /// `check` only reads and reports it, `off` leaves it alone.
     #[arg(long, default_value = "enable", value_name = "enable|check|off")]
-    gcs_failsafe: gcs::failsafe::FailsafePolicy,
+    gcs_failsafe: station::failsafe::FailsafePolicy,
     /// MAVLink 2 signing key file: 64 hex digits, or a passphrase hashed with SHA-256 as
     /// MAVProxy does. Everything sent is signed; unsigned, wrongly signed, replayed and
     /// MAVLink 1 frames are dropped and counted. `gcs up` hands the same file to its vehicles.
@@ -804,7 +804,7 @@ async fn attach(
 const EXIT_DEGRADED: u8 = 3;
 
 /// A run whose formation diverged: a follower's formation error went past the bound its
-/// scenario implies (`gcs::metrics::divergence_bound`). Its outputs are complete.
+/// scenario implies (`station::metrics::divergence_bound`). Its outputs are complete.
 #[derive(Debug, thiserror::Error)]
 #[error("the formation diverged: {0}")]
 struct Diverged(String);
@@ -896,7 +896,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             let scenario = load(config.as_deref())?;
             scenario.check_simulated()?;
-            gcs::delay::check_constant(&scenario)?;
+            station::delay::check_constant(&scenario)?;
             let kinds: Vec<_> = match predictor {
                 Some(k) => vec![k],
                 None => scenario.simulate_predictors.clone(),
@@ -919,7 +919,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             // A formation past the bound its scenario implies has diverged, whatever the
             // parameters allowed: the files are written, the exit says so. (A NaN maximum is
             // a run too short to measure; a state that is not finite was refused above.)
-            if let Some(bound) = gcs::metrics::divergence_bound(&scenario) {
+            if let Some(bound) = station::metrics::divergence_bound(&scenario) {
                 let worst = output
                     .results
                     .iter()

@@ -5,13 +5,9 @@
 //! next frame), and writes the reports. Everything it decides comes from the driver and the
 //! core; it only moves bytes, keeps time and writes files.
 
-use crate::config::Scenario;
 use crate::driver::{DriverConfig, Outbound, StationDriver};
-use crate::ground::StationConfig;
 pub use crate::outputs::{status_table, NetOutcome, VehicleReport};
 use crate::outputs::{LinkStats, RunOutputs};
-use crate::predictor::PredictorKind;
-use crate::router::Dest as RouteDest;
 use anyhow::Context;
 use futures_util::FutureExt;
 use proto::address::Endpoint;
@@ -19,6 +15,10 @@ use proto::clock::unix_micros_now;
 use proto::frame::RawFrame;
 use proto::signing::SigningKey;
 use proto::transport::{Dest, Transport, TransportSender, TransportStats};
+use station::config::Scenario;
+use station::ground::StationConfig;
+use station::predictor::PredictorKind;
+use station::router::Dest as RouteDest;
 use std::future::Future;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};

@@ -17,13 +17,13 @@
 
 use crate::driver::{DriverConfig, StationDriver};
 use crate::outputs::{LinkStats, NetOutcome, RunOutputs};
-use crate::router::Dest;
 use anyhow::Context;
 use link_emu::link::{Direction, DirectionConfig, FaultConfig, FaultStats, FaultyLine};
 use proto::autopilot::Autopilot;
 use proto::frame::{FrameParser, ParserStats, RawFrame};
 use proto::transport::TransportStats;
 use serde_json::json;
+use station::router::Dest;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;

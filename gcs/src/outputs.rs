@@ -4,16 +4,19 @@
 //! end `summary.json`, `vehicles.json` and the figures. Also the once-a-second status table.
 //! Times come in from the caller: the tlog's timestamps are whatever clock the shell runs on.
 
-use crate::commander::{CommandEvent, ExitResult, Phase, VehicleCommand};
-use crate::config::Scenario;
-use crate::ground::{Drops, GroundStation, LinkState, LoopLoad, Role, StationEvent, TelemetryLag};
-use crate::metrics::Summary;
-use crate::predictor::PredictorKind;
-use crate::report::{render_figures, write_csv_header, SummaryDoc};
+use crate::report::{render_figures, SummaryDoc};
 use anyhow::Context;
 use proto::tlog::TlogWriter;
 use proto::transport::TransportStats;
 use serde::Serialize;
+use station::commander::{CommandEvent, ExitResult, Phase, VehicleCommand};
+use station::config::Scenario;
+use station::ground::{
+    Drops, GroundStation, LinkState, LoopLoad, Role, StationEvent, TelemetryLag,
+};
+use station::metrics::write_csv_header;
+use station::metrics::Summary;
+use station::predictor::PredictorKind;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -47,14 +50,14 @@ pub struct VehicleReport {
     /// The command handshake: phase, tries, last answer, the exit's HOLD.
     pub command: Option<VehicleCommand>,
     /// A vehicle on standard telemetry (external leader, stock follower): samples taken and
-    /// refused by reason ([`crate::external`]).
+    /// refused by reason ([`station::external`]).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub gates: Option<crate::external::GateCounters>,
+    pub gates: Option<station::external::GateCounters>,
     /// Its stream requests: what it is asked for and how it answered.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub streams: Option<crate::external::VehicleStreams>,
-    /// A stock follower's failsafe parameters, as read and set ([`crate::failsafe`]).
-    pub failsafe: Option<crate::failsafe::VehicleFailsafe>,
+    pub streams: Option<station::external::VehicleStreams>,
+    /// A stock follower's failsafe parameters, as read and set ([`station::failsafe`]).
+    pub failsafe: Option<station::failsafe::VehicleFailsafe>,
 }
 
 /// What a networked run produced.
@@ -355,7 +358,7 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
             gate.name()
         ),
         StationEvent::Failsafe(id, e) => {
-            use crate::failsafe::FailsafeEvent as F;
+            use station::failsafe::FailsafeEvent as F;
             let what = match e {
                 F::Read(values) => {
                     let v: Vec<String> = values.iter().map(|(n, x)| format!("{n}={x}")).collect();
@@ -398,8 +401,8 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
             if *ok { "pass" } else { "fail" }
         ),
         StationEvent::Streams(id, e) => {
-            use crate::external::message_name;
-            use crate::external::StreamEvent;
+            use station::external::message_name;
+            use station::external::StreamEvent;
             let what = match e {
                 StreamEvent::Done(n, granted) => {
                     let rates: Vec<String> = granted
@@ -418,7 +421,7 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
                 StreamEvent::Refused(msg, result) => format!(
                     "SET_MESSAGE_INTERVAL for {} refused: {result} down to {} Hz; left at its own rate",
                     message_name(*msg),
-                    crate::external::MIN_STREAM_RATE
+                    station::external::MIN_STREAM_RATE
                 ),
                 StreamEvent::Short(msg, got, granted) => format!(
                     "{} arrives at {got:.1} Hz, granted {granted} Hz: asking again",
@@ -651,7 +654,7 @@ pub fn vehicle_note(station: &GroundStation, id: u8) -> String {
     if let Some(c) = station.commander().vehicles().get(&id) {
         if let Some(r) = &c.reason {
             parts.push(match c.refusal {
-                Some(crate::commander::Refusal::WillNotPass) => format!("will not pass: {r}"),
+                Some(station::commander::Refusal::WillNotPass) => format!("will not pass: {r}"),
                 _ => format!("firmware: {r}"),
             });
         }

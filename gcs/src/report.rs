@@ -1,14 +1,13 @@
-//! What a run leaves behind: the per-step trace ([`crate::metrics::Trace`]) as CSV, the
+//! What a run leaves behind: the per-step trace ([`station::metrics::Trace`]) as CSV, the
 //! summary as JSON and as a table, and the paper's figures as PNG (Fig. 5 top and bottom, Figs. 6-7). Used by `gcs simulate` and, from
 //! received telemetry, by the networked runtime.
 
-use crate::chatter::InputSummary;
-use crate::metrics::{Summary, Trace, TraceRow};
 use crate::plot::{render_png, Figure, Marker, PlotError, Series};
-use crate::predictor::PredictorKind;
 use serde::Serialize;
+use station::chatter::InputSummary;
+use station::metrics::{Summary, Trace};
+use station::predictor::PredictorKind;
 use std::collections::BTreeMap;
-use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 
 /// What `gcs simulate` produced.
@@ -23,88 +22,6 @@ pub struct SimulateOutput {
     /// The formation error over time (followers stacked, as `formation_error.png` draws it)
     /// per predictor; empty for the streamed large fleets.
     pub formation: Vec<(PredictorKind, Vec<(f64, f64)>)>,
-}
-
-/// Writes the CSV header for `followers` followers (see [`Trace::write_csv`]).
-pub fn write_csv_header(out: &mut impl Write, followers: usize) -> io::Result<()> {
-    let mut header = String::from(
-        "t,leader_x,leader_y,leader_vx,leader_vy,pred_x,pred_y,pred_vx,pred_vy,prediction_error",
-    );
-    for i in 1..=followers {
-        for col in [
-            "x",
-            "y",
-            "vx",
-            "vy",
-            "target_x",
-            "target_y",
-            "formation_error",
-        ] {
-            header.push_str(&format!(",f{i}_{col}"));
-        }
-    }
-    writeln!(out, "{header}")
-}
-
-impl TraceRow {
-    /// Writes this sample as one CSV line (see [`Trace::write_csv`]).
-    pub fn write_csv(&self, out: &mut impl Write) -> io::Result<()> {
-        let (l, p) = (&self.leader, &self.prediction);
-        write!(
-            out,
-            "{},{},{},{},{},{},{},{},{},{}",
-            self.t, l[0], l[1], l[2], l[3], p[0], p[1], p[2], p[3], self.prediction_error
-        )?;
-        for f in &self.followers {
-            let (z, g) = (&f.zeta, &f.target);
-            write!(
-                out,
-                ",{},{},{},{},{},{},{}",
-                z[0], z[1], z[2], z[3], g[0], g[1], f.formation_error
-            )?;
-        }
-        writeln!(out)
-    }
-}
-
-impl Trace {
-    /// Writes the trace as CSV: one row per sample, `t` then the leader, the arrived
-    /// prediction, the prediction error, then per follower i (1-based) its position, velocity,
-    /// target position and formation error. Floats use the shortest text that reads back to the
-    /// same value, so equal traces give equal bytes.
-    pub fn write_csv(&self, out: &mut impl Write) -> io::Result<()> {
-        let n = self.rows.first().map_or(0, |r| r.followers.len());
-        write_csv_header(out, n)?;
-        for r in &self.rows {
-            r.write_csv(out)?;
-        }
-        Ok(())
-    }
-
-    /// Writes the CSV to `path`.
-    pub fn save_csv(&self, path: &Path) -> io::Result<()> {
-        let mut w = io::BufWriter::new(std::fs::File::create(path)?);
-        self.write_csv(&mut w)?;
-        w.flush()
-    }
-
-    /// `|eps(t)|` of the global formation error vector (eq. 20 stacked over followers), per
-    /// sample, as Fig. 5 bottom plots it.
-    pub fn global_formation_error(&self) -> Vec<(f64, f64)> {
-        self.rows
-            .iter()
-            .map(|r| {
-                (
-                    r.t,
-                    r.followers
-                        .iter()
-                        .map(|f| f.formation_error.powi(2))
-                        .sum::<f64>()
-                        .sqrt(),
-                )
-            })
-            .collect()
-    }
 }
 
 /// The JSON document `gcs simulate --json` prints and every run writes as `summary.json`.

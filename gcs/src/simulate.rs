@@ -1,13 +1,13 @@
 //! `gcs simulate`: runs a scenario on virtual time for one or every predictor and writes the
 //! trace CSVs, the summary and the figures into an output folder.
 
-use crate::chatter::InputSummary;
-use crate::config::Scenario;
-use crate::metrics::{FollowerRow, Summary, Trace, TraceRow};
-use crate::predictor::PredictorKind;
 use crate::report::{render_figures, SimulateOutput, SummaryDoc};
 use crate::world::World;
 use anyhow::Context;
+use station::chatter::InputSummary;
+use station::config::Scenario;
+use station::metrics::{FollowerRow, Summary, Trace, TraceRow};
+use station::predictor::PredictorKind;
 use std::path::{Path, PathBuf};
 
 /// Runs `scenario` with `kind` and records every step.

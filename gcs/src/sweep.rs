@@ -25,13 +25,13 @@
 //! figures an unsharded run writes (byte for byte). The sweep itself is a job array on any
 //! scheduler: `gcs sweep --shard $((SLURM_ARRAY_TASK_ID + 1))/$SLURM_ARRAY_TASK_COUNT ...`.
 
-use crate::config::Scenario;
 use crate::fleetsim::{self, RunOptions};
-use crate::metrics::Summary;
 use crate::plot::{render_png, Figure, Series};
-use crate::predictor::PredictorKind;
 use anyhow::{bail, Context};
 use serde::{Deserialize, Serialize};
+use station::config::Scenario;
+use station::metrics::Summary;
+use station::predictor::PredictorKind;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -262,10 +262,10 @@ pub fn scenario_at(base: &Scenario, p: &Point, jitter: f64) -> Scenario {
 pub fn check_grid(scenario: &Scenario, grid: &Grid) -> anyhow::Result<()> {
     let duration = scenario.steps as f64 * scenario.dt;
     for &r in &grid.delay {
-        if !(0.0..=crate::config::MAX_DELAY).contains(&r) || r > duration + 1e-9 {
+        if !(0.0..=station::config::MAX_DELAY).contains(&r) || r > duration + 1e-9 {
             bail!(
                 "--delay: {r} s must be in [0, {}] s and at most the scenario's duration {duration} s",
-                crate::config::MAX_DELAY
+                station::config::MAX_DELAY
             );
         }
         let n = r / scenario.dt;
@@ -830,7 +830,7 @@ mod tests {
     use super::*;
 
     fn short_paper() -> Scenario {
-        let text = crate::config::PAPER_TOML
+        let text = station::config::PAPER_TOML
             .replacen("duration = 30.0", "duration = 4.0", 1)
             .replacen("switch = 15.0", "switch = 2.0", 1)
             .replacen("from = 2.0", "from = 1.0", 1)

@@ -7,12 +7,12 @@
 //! updates its predictor with the leader's zeta and the input held over the previous step and
 //! sends each follower's new target into the delay line; every plant advances one RK4 step.
 
-use crate::config::Scenario;
-use crate::metrics::{Measure, Summary};
-use crate::predictor::PredictorKind;
-use crate::ring::Ring;
-use crate::station::FormationManager;
 use nalgebra::{Vector2, Vector4};
+use station::config::Scenario;
+use station::manager::FormationManager;
+use station::metrics::{Measure, Summary};
+use station::predictor::PredictorKind;
+use station::ring::Ring;
 use vehicle_sim::Vehicle;
 
 /// One follower at one step.
@@ -174,8 +174,8 @@ impl World {
         self.measure.summary()
     }
 
-    /// Each follower's chattering measure so far ([`crate::chatter`]).
-    pub fn inputs(&self) -> Vec<crate::chatter::InputSummary> {
+    /// Each follower's chattering measure so far ([`station::chatter`]).
+    pub fn inputs(&self) -> Vec<station::chatter::InputSummary> {
         self.measure.inputs()
     }
 }

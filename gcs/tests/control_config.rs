@@ -3,7 +3,7 @@
 mod common;
 
 use common::paper_text;
-use gcs::Scenario;
+use station::Scenario;
 use std::path::Path;
 use vehicle_sim::ControllerKind;
 
@@ -62,7 +62,7 @@ fn a_measured_delay_is_a_word_and_nothing_else() {
 fn implicit_sta_cuts_every_followers_input_variation_tenfold_at_the_same_formation() {
     use gcs::simulate::ControllerChoice;
     use gcs::world::World;
-    use gcs::PredictorKind;
+    use station::PredictorKind;
     let paper = Scenario::paper();
     let run = |kind| {
         let mut w = World::new(

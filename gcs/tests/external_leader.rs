@@ -8,10 +8,10 @@ mod common;
 use common::{events, formation_rows};
 use gcs::netsim::{ForeignLeaderConfig, NetWorld, NetWorldConfig, SampleFault, StreamAnswer};
 use gcs::outputs::NetOutcome;
-use gcs::{PredictorKind, Scenario};
+use station::{PredictorKind, Scenario};
 use std::path::{Path, PathBuf};
 
-const PAPER: &str = gcs::config::PAPER_TOML;
+const PAPER: &str = station::config::PAPER_TOML;
 const REFERENCE: &str = "reference = { kind = \"circle\", radius = 1.0, rate = 0.2 }";
 
 /// The paper scenario with an external leader in place of ours, `extra` added to `[leader]`.
@@ -127,7 +127,7 @@ fn an_external_leader_is_followed_as_well_as_our_own() {
     // The followers are ours, commanded as ever.
     for id in [2, 3] {
         let c = ext.vehicles[&id].command.as_ref().unwrap();
-        assert_eq!(c.phase, gcs::commander::Phase::Ready, "{id}: {c:?}");
+        assert_eq!(c.phase, station::commander::Phase::Ready, "{id}: {c:?}");
     }
 }
 
@@ -307,7 +307,7 @@ fn predictors_that_need_the_leaders_input_are_refused() {
         .unwrap();
     assert_eq!(
         s.external.unwrap().position,
-        gcs::schema::PositionSource::Local
+        station::schema::PositionSource::Local
     );
     // No virtual simulation of a leader that is not there.
     let e = external(1.0).check_simulated().unwrap_err().to_string();

@@ -4,9 +4,9 @@
 //! falls behind. And bad delay profiles are refused with the file and line or the field.
 
 use gcs::driver::DriverConfig;
-use gcs::ground::StationConfig;
 use gcs::netsim::{NetWorld, NetWorldConfig};
-use gcs::{PredictorKind, Scenario};
+use station::ground::StationConfig;
+use station::{PredictorKind, Scenario};
 use std::path::{Path, PathBuf};
 
 fn scratch(name: &str) -> PathBuf {

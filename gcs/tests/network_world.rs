@@ -7,12 +7,12 @@
 mod common;
 use common::formation_rows;
 use gcs::netsim::{LinkFaults, NetWorld, NetWorldConfig, NetWorldOutcome, EPOCH_UNIX_MICROS};
-use gcs::{PredictorKind, Scenario};
 use link_emu::link::{FaultConfig, GilbertElliott, Outage};
 use proto::contract::{TargetSetpoint, VehicleMode, VehicleTelemetry};
 use proto::frame::encode_v2;
 use proto::signing::{Signer, SigningKey};
 use proto::tlog::TlogReader;
+use station::{PredictorKind, Scenario};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -865,7 +865,7 @@ fn the_station_arms_the_fleet_in_formation_and_holds_it_on_finish() {
         assert_eq!(last_mode(dir, id), "hold", "vehicle {id}");
         assert_eq!(
             o.net.vehicles[&id].command.as_ref().unwrap().exit,
-            Some(gcs::commander::ExitResult::Accepted)
+            Some(station::commander::ExitResult::Accepted)
         );
     }
     let _ = std::fs::remove_dir_all(dir);
@@ -917,11 +917,11 @@ fn an_operator_who_puts_a_follower_in_hold_is_reported_and_not_fought() {
     assert_eq!(commands_to_2, vec![230], "only the operator's command");
     let o = world.finish().unwrap();
     let c = o.net.vehicles[&2].command.as_ref().unwrap();
-    assert_eq!(c.phase, gcs::commander::Phase::Operator);
+    assert_eq!(c.phase, station::commander::Phase::Operator);
     // Follower 3 was not disturbed.
     assert_eq!(
         o.net.vehicles[&3].command.as_ref().unwrap().phase,
-        gcs::commander::Phase::Ready
+        station::commander::Phase::Ready
     );
     let _ = std::fs::remove_dir_all(dir);
 }
@@ -935,7 +935,7 @@ fn a_follower_obeying_another_ground_station_is_reported_as_not_answering() {
     let o = world.finish().unwrap();
     let dir = &cfg.out;
     let c = o.net.vehicles[&3].command.as_ref().unwrap();
-    assert_eq!(c.phase, gcs::commander::Phase::NoAnswer, "{c:?}");
+    assert_eq!(c.phase, station::commander::Phase::NoAnswer, "{c:?}");
     assert!(c.attempts >= 5 && c.last_result.is_none(), "{c:?}");
     let silent = events_with(dir, "command sysid=3 NO ANSWER to mode/arm after 5 tries");
     // Five tries 1.3 s apart, the first at once.
@@ -947,7 +947,7 @@ fn a_follower_obeying_another_ground_station_is_reported_as_not_answering() {
     assert_eq!(last_mode(dir, 3), "disarmed");
     assert_eq!(
         o.net.vehicles[&2].command.as_ref().unwrap().phase,
-        gcs::commander::Phase::Ready
+        station::commander::Phase::Ready
     );
     assert!(o.vehicles[&3].drops.wrong_sender > 0);
     assert!(events_with(dir, "command sysid=3 exit HOLD NO ANSWER").len() == 1);
@@ -973,12 +973,12 @@ fn with_signing_a_tool_must_sign_with_the_fleet_key() {
     let phase = |id: u8| o.net.vehicles[&id].command.as_ref().unwrap().phase;
     assert_eq!(
         phase(2),
-        gcs::commander::Phase::Ready,
+        station::commander::Phase::Ready,
         "the unsigned HOLD was refused"
     );
     assert_eq!(
         phase(3),
-        gcs::commander::Phase::Operator,
+        station::commander::Phase::Operator,
         "the signed HOLD was obeyed"
     );
     let _ = std::fs::remove_dir_all(&cfg.out);

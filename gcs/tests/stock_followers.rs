@@ -5,10 +5,10 @@
 
 mod common;
 use common::{events, first_event, formation_rows};
-use gcs::commander::Phase;
 use gcs::netsim::{NetWorld, NetWorldConfig};
-use gcs::{PredictorKind, Scenario};
 use proto::autopilot::Autopilot;
+use station::commander::Phase;
+use station::{PredictorKind, Scenario};
 use std::path::Path;
 use std::time::Duration;
 use vehicle_sim::stock::FaultOn;

@@ -6,7 +6,7 @@ mod common;
 
 use gcs::simulate::ControllerChoice;
 use gcs::world::World;
-use gcs::{PredictorKind, Scenario};
+use station::{PredictorKind, Scenario};
 use std::path::Path;
 use vehicle_sim::ControllerKind;
 
@@ -66,8 +66,8 @@ fn followers_on_the_stock_law_follow_but_far_less_closely_than_on_sta() {
 #[test]
 fn the_stock_law_runs_in_the_network_world() {
     use gcs::driver::DriverConfig;
-    use gcs::ground::StationConfig;
     use gcs::netsim::{NetWorld, NetWorldConfig};
+    use station::ground::StationConfig;
     let scenario = ControllerChoice::All(ControllerKind::StockRover).apply(&Scenario::paper());
     let dir = std::env::temp_dir().join(format!("formation-stock-law-{}", std::process::id()));
     let driver = DriverConfig {

@@ -11,7 +11,7 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 fn info() -> RunInfo {
-    RunInfo::live(&gcs::Scenario::paper(), gcs::PredictorKind::Robust)
+    RunInfo::live(&station::Scenario::paper(), station::PredictorKind::Robust)
 }
 
 /// A snapshot of 100 followers, about 40 kB of JSON.

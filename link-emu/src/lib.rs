@@ -17,5 +17,6 @@
 pub mod cli;
 pub mod link;
 pub mod profile;
+#[cfg(feature = "relay")]
 pub mod relay;
 pub mod spec;

@@ -17,7 +17,9 @@ use std::time::Duration;
 use serde::Deserialize;
 
 use crate::link::{Direction, FaultConfig, GilbertElliott, Outage};
+#[cfg(feature = "relay")]
 use crate::relay::RelayConfig;
+#[cfg(feature = "relay")]
 use proto::address::Endpoint;
 
 /// Why one option value is unusable. The messages read well after
@@ -238,6 +240,7 @@ pub struct ResolvedLink {
     pub faults_up: FaultConfig,
 }
 
+#[cfg(feature = "relay")]
 impl ResolvedLink {
     /// The relay between `a` and `b` with this link.
     pub fn relay_config(self, a: Endpoint, b: Endpoint) -> RelayConfig {

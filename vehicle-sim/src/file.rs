@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// Why a TOML file was refused: a vehicle file here, a scenario file in the ground station
-/// (`gcs::config::ConfigError` is this type). Every message starts with the file's path.
+/// (`station::config::ConfigError` is this type). Every message starts with the file's path.
 #[derive(Debug, thiserror::Error)]
 pub enum FileError {
     /// The file could not be read.

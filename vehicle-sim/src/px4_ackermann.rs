@@ -645,7 +645,7 @@ mod tests {
         eprintln!("position alone: along {along:.3} m, cross {cross:.3} m, RMS {rms:.3} m");
         assert!((-0.46..-0.38).contains(&along), "{along}");
         assert!((0.38..0.48).contains(&rms), "{rms}");
-        // Led by the braking distance at the slot's speed (gcs::stock::Px4Lead): on the slot
+        // Led by the braking distance at the slot's speed (station::setpoint::Px4Lead): on the slot
         // within a few centimetres (the SIH rover: 0.055 m RMS).
         let lead = |v: f64| (v * v + 3.6 * v) / 6.0;
         let (along, cross, rms) = circle(lead, 60.0);

@@ -15,12 +15,12 @@ pub mod replay;
 pub mod server;
 pub mod tty;
 
-use crate::ground::{GroundStation, Role};
-use crate::metrics::Summary;
 use crate::outputs::{mode_cell, role_name};
-use crate::predictor::PredictorKind;
-use crate::Scenario;
 use serde::Serialize;
+use station::ground::{GroundStation, Role};
+use station::metrics::Summary;
+use station::predictor::PredictorKind;
+use station::Scenario;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use tokio::sync::watch;

@@ -5,10 +5,10 @@
 //! thinned to [`REPLAY_RATE`] for the page; the per-vehicle RMS is computed from every row.
 
 use super::RunInfo;
-use crate::config::Scenario;
 use anyhow::{bail, Context};
 use serde::Serialize;
 use serde_json::Value;
+use station::config::Scenario;
 use std::path::{Path, PathBuf};
 
 /// Samples per second kept for the page at most.
@@ -243,7 +243,7 @@ fn read_json(path: &Path) -> anyhow::Result<Option<Value>> {
     ))
 }
 
-/// Parses a trace CSV (the layout of [`crate::report::write_csv_header`]).
+/// Parses a trace CSV (the layout of [`station::metrics::write_csv_header`]).
 fn parse_trace(text: &str, from: f64, scenario: Option<&Scenario>) -> anyhow::Result<RunTrack> {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().context("empty file")?.split(',').collect();

@@ -3,7 +3,7 @@
 //! length and the full status table; anywhere else (a pipe, a file, CI) one compact line per
 //! second, so logs stay short and greppable.
 
-use crate::ground::{GroundStation, Role};
+use station::ground::{GroundStation, Role};
 use std::io::{IsTerminal, Write};
 
 /// Where the status goes and how.
@@ -147,8 +147,8 @@ pub fn compact_line(station: &GroundStation, now: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ground::StationConfig;
-    use crate::{PredictorKind, Scenario};
+    use station::ground::StationConfig;
+    use station::{PredictorKind, Scenario};
 
     #[test]
     fn progress_bar_fills_with_the_run() {

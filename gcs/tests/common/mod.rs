@@ -4,9 +4,9 @@
 #![allow(dead_code)]
 
 use gcs::driver::DriverConfig;
-use gcs::ground::StationConfig;
 use gcs::netsim::{LinkFaults, NetWorldConfig};
-use gcs::{PredictorKind, Scenario};
+use station::ground::StationConfig;
+use station::{PredictorKind, Scenario};
 use std::path::{Path, PathBuf};
 use vehicle_sim::RuntimeConfig;
 

@@ -3,7 +3,7 @@
 //! loop at the setpoint rate (leader estimate, prediction, one setpoint per vehicle), and the
 //! metrics and trace of the run, computed from telemetry as it arrives. Messages come in with
 //! the time they arrived (`handle_message(now, ..)`), outgoing messages come back from
-//! `poll(now)`; the runtime in [`crate::net`] only moves bytes.
+//! `poll(now)`; the runtime (`gcs::net`) only moves bytes.
 //!
 //! Time: `now` is seconds on the ground station's own clock (from its start). The scenario
 //! clock `t = now - start` begins at `t = -r` once [`GroundStation::begin`] is called, so that
@@ -15,11 +15,11 @@ use crate::config::Scenario;
 use crate::external::{
     Gate, Intake, StandardTelemetry, StreamEvent, StreamRequests, Wanted, VEHICLE_CLOCK_DRIFT,
 };
+use crate::manager::FormationManager;
 use crate::metrics::{FollowerRow, Measure, Summary, Trace, TraceRow};
 use crate::predictor::PredictorKind;
 use crate::ring::Ring;
-use crate::station::FormationManager;
-use crate::stock::{OwnState, StockEncoder};
+use crate::setpoint::{OwnState, StockEncoder};
 use nalgebra::{Vector2, Vector4};
 use proto::autopilot::Autopilot;
 use proto::contract::{
@@ -512,7 +512,7 @@ pub struct GroundStation {
     load: LoopLoad,
     /// Arms the vehicles and puts them in FORMATION, and in HOLD on exit.
     commander: Commander,
-    /// Stock followers' setpoint encoders by system id ([`crate::stock`]).
+    /// Stock followers' setpoint encoders by system id ([`crate::setpoint`]).
     stock: BTreeMap<u8, StockEncoder>,
     /// Vehicles that report standard telemetry (an external leader, stock followers), by
     /// system id, and the gate each is refusing samples for, if any.
@@ -1476,7 +1476,7 @@ impl GroundStation {
         }
     }
 
-    /// A stock follower's setpoint ([`crate::stock`]) for `target` landing at `landing`, if
+    /// A stock follower's setpoint ([`crate::setpoint`]) for `target` landing at `landing`, if
     /// the commander lets it have one now: `Some(None)` when it is to get nothing. `None`
     /// for ours (they get the [`TargetSetpoint`]).
     fn stock_setpoint(
@@ -1513,7 +1513,7 @@ impl GroundStation {
     }
 
     /// A stock follower's own latest state, with the station time it was sampled at, for the
-    /// ArduPilot correction ([`crate::stock::ardupilot_velocity`]): its last GLOBAL_POSITION_INT
+    /// ArduPilot correction ([`crate::setpoint::ardupilot_velocity`]): its last GLOBAL_POSITION_INT
     /// sample at its station time ([`crate::external::StateSample::time`], which counts from
     /// the fastest delivery). Telemetry is dated as the leader's is: the scenario's delay is
     /// the setpoints' link, the fixed part of the telemetry's latency is not seen.

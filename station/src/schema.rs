@@ -399,7 +399,7 @@ pub struct FollowerConfig {
     #[serde(default)]
     pub autopilot: Autopilot,
     /// A `px4` follower's position setpoint is led along its slot's velocity by its braking
-    /// distance ([`crate::stock::Px4Lead`]; default true); false sends the slot itself, which
+    /// distance ([`crate::setpoint::Px4Lead`]; default true); false sends the slot itself, which
     /// the rover then trails by that distance.
     #[serde(default = "default_px4_lead")]
     pub px4_lead: bool,
