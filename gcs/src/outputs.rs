@@ -11,12 +11,12 @@ use proto::transport::TransportStats;
 use serde::Serialize;
 use station::commander::{CommandEvent, ExitResult, Phase, VehicleCommand};
 use station::config::Scenario;
-use station::ground::{
-    Drops, GroundStation, LinkState, LoopLoad, Role, StationEvent, TelemetryLag,
-};
+use station::ground::{GroundStation, StationEvent};
+use station::load::LoopLoad;
 use station::metrics::write_csv_header;
 use station::metrics::Summary;
 use station::predictor::PredictorKind;
+use station::vehicles::{Drops, LinkState, Role, TelemetryLag};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};

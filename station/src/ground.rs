@@ -12,24 +12,26 @@
 
 use crate::commander::{CommandEvent, Commander};
 use crate::config::Scenario;
-use crate::external::{
-    Gate, Intake, StandardTelemetry, StreamEvent, StreamRequests, Wanted, VEHICLE_CLOCK_DRIFT,
-};
+use crate::external::{Gate, Intake, StandardTelemetry, StreamEvent, StreamRequests, Wanted};
+use crate::load::LoopLoad;
 use crate::manager::FormationManager;
-use crate::metrics::{FollowerRow, Measure, Summary, Trace, TraceRow};
+use crate::metrics::{Measure, Summary, Trace};
 use crate::predictor::PredictorKind;
 use crate::ring::Ring;
-use crate::setpoint::{OwnState, StockEncoder};
+use crate::setpoint::StockEncoder;
+use crate::vehicles::{
+    Drops, GateLog, LinkState, Role, TelemetryLag, VehicleEntry, FUTURE_TELEMETRY, GATE_LOG_EVERY,
+    REBOOT_SEEN_FOR, VEHICLE_LAG_LIMIT,
+};
 use nalgebra::{Vector2, Vector4};
 use proto::autopilot::Autopilot;
 use proto::contract::{
-    telemetry_time_ms, timesync_request, timesync_rtt, Heartbeat, StockStatus, TargetSetpoint,
-    TelemetryAssembler, VehicleStatus, VehicleTelemetry, GCS_COMPONENT_ID, HEARTBEAT_RATE_HZ,
+    telemetry_time_ms, timesync_request, timesync_rtt, Heartbeat, StockStatus, TelemetryAssembler,
+    VehicleStatus, GCS_COMPONENT_ID, HEARTBEAT_RATE_HZ,
 };
 use proto::frame::RawFrame;
-use proto::signing::{Rejections, Verifier};
+use proto::signing::Verifier;
 use proto::MavMessage;
-use serde::Serialize;
 use std::collections::BTreeMap;
 
 /// Timing and identity of the ground station.
@@ -66,348 +68,6 @@ impl Default for StationConfig {
             arm_timeout: crate::commander::ARM_TIMEOUT,
             failsafe: crate::failsafe::FailsafePolicy::default(),
         }
-    }
-}
-
-/// Telemetry whose `time_boot_ms` advanced this much more than the station's clock since the
-/// vehicle's last sample is refused as `future` [s]: a vehicle's clock does not run ahead, so
-/// such a sample is forged, and taking it would make every genuine one after it look old.
-pub const FUTURE_TELEMETRY: f64 = 1.0;
-
-/// A stock firmware's positions that start again from an earlier clock within this long of
-/// its heartbeat saying it rebooted are that reboot, not a second one [s]: ArduPilot Rover's
-/// SITL has positions again 9 s after a boot.
-pub const REBOOT_SEEN_FOR: f64 = 60.0;
-
-/// A vehicle whose telemetry falls this far behind its own clock could not keep up [s].
-pub const VEHICLE_LAG_LIMIT: f64 = 0.5;
-
-/// What a vehicle is in the formation.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Role {
-    /// The leader.
-    Leader,
-    /// Follower with this index in the scenario.
-    Follower(usize),
-}
-
-/// Link state of one vehicle, as the status table shows it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LinkState {
-    /// Nothing heard yet.
-    Waiting,
-    /// Heartbeats arriving.
-    Up,
-    /// Heartbeats stopped for longer than `lost_after`.
-    Lost,
-}
-
-impl LinkState {
-    /// Short name for tables and logs.
-    pub fn name(self) -> &'static str {
-        match self {
-            LinkState::Waiting => "waiting",
-            LinkState::Up => "up",
-            LinkState::Lost => "lost",
-        }
-    }
-}
-
-/// Gate events of one vehicle are logged at most this often [s] ([`StationEvent::Gated`]).
-pub const GATE_LOG_EVERY: f64 = 1.0;
-
-/// How a vehicle's gate refusals are logged: the run of refusals it is in, when the last line
-/// was written, and the refusals since then not logged.
-#[derive(Debug, Clone, Copy)]
-struct GateLog {
-    gate: Option<Gate>,
-    logged_at: f64,
-    unlogged: u64,
-}
-
-impl Default for GateLog {
-    fn default() -> Self {
-        Self {
-            gate: None,
-            logged_at: f64::NEG_INFINITY,
-            unlogged: 0,
-        }
-    }
-}
-
-/// Frames dropped on receipt, by reason. Kept per vehicle (by the system id the frame claims)
-/// and once more for frames that name no vehicle of the scenario. Frames with a bad checksum
-/// never get this far: the parser counts them per transport, since their system id byte
-/// cannot be trusted.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-pub struct Drops {
-    /// From a system id that is not in the scenario.
-    pub unknown_id: u64,
-    /// Refused by the signature check (unsigned, MAVLink 1, bad signature, replay, too old).
-    #[serde(flatten)]
-    pub signature: Rejections,
-    /// A vehicle's id arriving over a transport that vehicle was not configured on.
-    pub wrong_sender: u64,
-    /// A vehicle's id arriving from a second address while its own was live (heard within
-    /// [`proto::route::ROUTE_SILENCE`]): someone else speaking in its name.
-    pub route_conflict: u64,
-    /// Telemetry older than the newest sample already taken (for standard telemetry,
-    /// [`crate::external`]: a time that went backwards).
-    pub stale: u64,
-    /// Payload does not decode.
-    pub undecodable: u64,
-    /// Telemetry dated more than [`FUTURE_TELEMETRY`] ahead of the vehicle's clock as its
-    /// last sample showed it (standard telemetry: [`crate::external::FUTURE_LIMIT`] ahead of
-    /// its arrival).
-    pub future: u64,
-    /// Standard telemetry whose position jumped ([`crate::external`], `teleport`).
-    pub teleport: u64,
-    /// Standard telemetry that repeated itself ([`crate::external`], `repeat`).
-    pub repeat: u64,
-    /// Standard telemetry with no position yet (GLOBAL_POSITION_INT at 0, 0).
-    pub no_fix: u64,
-}
-
-impl Drops {
-    /// Sum over every reason.
-    pub fn total(&self) -> u64 {
-        self.unknown_id
-            + self.signature.total()
-            + self.wrong_sender
-            + self.route_conflict
-            + self.stale
-            + self.undecodable
-            + self.future
-            + self.teleport
-            + self.repeat
-            + self.no_fix
-    }
-
-    /// `reason=count` for every non-zero reason, for tables and logs.
-    pub fn describe(&self) -> String {
-        let all = [
-            ("unknown_id", self.unknown_id),
-            ("unsigned", self.signature.unsigned),
-            ("mavlink1", self.signature.mavlink1),
-            ("bad_signature", self.signature.bad_signature),
-            ("replay", self.signature.replay),
-            ("too_old", self.signature.too_old),
-            ("wrong_sender", self.wrong_sender),
-            ("route_conflict", self.route_conflict),
-            ("stale", self.stale),
-            ("undecodable", self.undecodable),
-            ("future", self.future),
-            ("teleport", self.teleport),
-            ("repeat", self.repeat),
-            ("no_fix", self.no_fix),
-        ];
-        let parts: Vec<String> = all
-            .iter()
-            .filter(|(_, n)| *n > 0)
-            .map(|(k, n)| format!("{k}={n}"))
-            .collect();
-        if parts.is_empty() {
-            "none".to_string()
-        } else {
-            parts.join(" ")
-        }
-    }
-}
-
-/// Everything the ground station knows about one vehicle.
-#[derive(Debug, Clone)]
-pub struct VehicleEntry {
-    /// Its role.
-    pub role: Role,
-    /// When its last heartbeat arrived [s, station clock].
-    pub last_heartbeat: Option<f64>,
-    /// Mode, arming and controller state its last heartbeat reported.
-    pub status: Option<VehicleStatus>,
-    /// A stock autopilot's mode and arming, as its last heartbeat reported.
-    pub stock: Option<StockStatus>,
-    /// Newest complete telemetry and when it arrived.
-    pub telemetry: Option<(f64, VehicleTelemetry)>,
-    /// Latest measured round-trip delay [s] (TIMESYNC).
-    pub rtt: Option<f64>,
-    /// Sum of every round-trip measurement [s].
-    pub rtt_sum: f64,
-    /// Number of round-trip measurements.
-    pub rtt_count: u64,
-    /// Messages received from it in total.
-    pub received: u64,
-    /// Messages received in the last whole second (the rate).
-    pub rate: f64,
-    window_count: u64,
-    window_start: f64,
-    /// Times it came back after being lost.
-    pub reconnects: u64,
-    /// Times its route moved to a new address after the old one fell silent.
-    pub route_moves: u64,
-    /// Its heartbeat named another autopilot than its scenario does (reported once).
-    pub wrong_autopilot: bool,
-    /// Frames claiming its id that were dropped, by reason.
-    pub drops: Drops,
-    /// How late its telemetry comes against its own clock: a vehicle that cannot keep up.
-    pub lag: TelemetryLag,
-    state: LinkState,
-    /// Whether its state is extrapolated along its turn ([`VehicleEntry::zeta_at`]).
-    turning: bool,
-    /// Its latest STATUSTEXT, with the station time it arrived (a long one whole, its chunks
-    /// joined).
-    pub last_text: Option<(f64, String)>,
-    /// A STATUSTEXT whose chunks are still coming: its id and the text so far.
-    text_chunks: Option<(u16, String)>,
-    /// When its heartbeat last said it booted again (a stock firmware's reboot).
-    pub rebooted_at: Option<f64>,
-    /// What its SYS_STATUS says of its own pre-arm checks (`MAV_SYS_STATUS_PREARM_CHECK`
-    /// healthy), once it reported the bit. ArduPilot can set it before arming passes, so the
-    /// arming answer decides; this is shown next to it.
-    pub prearm: Option<bool>,
-}
-
-/// `tel`'s zeta `age` seconds on, its velocity turning at `tel.turn_rate` (a constant turn
-/// rate and speed, exact on a circle; a straight line at zero turn rate).
-fn extrapolate(tel: &VehicleTelemetry, age: f64) -> Vector4<f64> {
-    let [vx, vy] = tel.velocity;
-    let a = tel.turn_rate * age;
-    let (s, c) = a.sin_cos();
-    // The integral over [0, age] of the rotation by turn_rate * tau: [[p, -q], [q, p]].
-    let (p, q) = if a.abs() < 1e-9 {
-        (age, 0.0)
-    } else {
-        (s / tel.turn_rate, (1.0 - c) / tel.turn_rate)
-    };
-    Vector4::new(
-        tel.position[0] + p * vx - q * vy,
-        tel.position[1] + q * vx + p * vy,
-        c * vx - s * vy,
-        s * vx + c * vy,
-    )
-}
-
-/// How late a vehicle's telemetry arrives, measured against its own clock: `arrival -
-/// time_boot_ms` is the clock offset plus the telemetry's lateness, so its excess over the
-/// smallest value seen is how far the vehicle (its 1 kHz loop, or its link) has fallen behind
-/// [s]. That smallest value follows a vehicle clock that runs slow: it may rise by up to
-/// [`VEHICLE_CLOCK_DRIFT`] per second of the vehicle's clock, so a linear drift of the offset
-/// is not counted as lag, while a stall (the offset jumping) is, and decays at that rate
-/// afterwards. A clock that runs fast lowers the minimum at once. A restart of the vehicle
-/// starts the measure again.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
-pub struct TelemetryLag {
-    /// Smallest `arrival - time_boot_ms` seen, risen with the drift allowance since, and the
-    /// vehicle time it was at [s].
-    #[serde(skip)]
-    base: Option<(f64, f64)>,
-    /// Lag of the latest sample [s].
-    pub now: f64,
-    /// Largest lag seen [s].
-    pub max: f64,
-}
-
-impl TelemetryLag {
-    fn observe(&mut self, arrival: f64, time_boot_ms: u32) {
-        let vehicle = f64::from(time_boot_ms) * 1e-3;
-        let seen = arrival - vehicle;
-        let base = self.base.map_or(seen, |(b, at)| {
-            (b + VEHICLE_CLOCK_DRIFT * (vehicle - at).max(0.0)).min(seen)
-        });
-        self.base = Some((base, vehicle));
-        self.now = seen - base;
-        self.max = self.max.max(self.now);
-    }
-}
-
-impl VehicleEntry {
-    fn new(role: Role) -> Self {
-        Self {
-            role,
-            last_heartbeat: None,
-            status: None,
-            stock: None,
-            telemetry: None,
-            rtt: None,
-            rtt_sum: 0.0,
-            rtt_count: 0,
-            received: 0,
-            rate: 0.0,
-            window_count: 0,
-            window_start: 0.0,
-            reconnects: 0,
-            route_moves: 0,
-            wrong_autopilot: false,
-            lag: TelemetryLag::default(),
-            drops: Drops::default(),
-            state: LinkState::Waiting,
-            turning: false,
-            last_text: None,
-            text_chunks: None,
-            rebooted_at: None,
-            prearm: None,
-        }
-    }
-
-    /// Its link state.
-    pub fn state(&self) -> LinkState {
-        self.state
-    }
-
-    /// What its last heartbeat said, for status tables: ours in one word, a stock vehicle
-    /// as `autopilot MODE armed|disarmed`, `-` before any.
-    pub fn mode_label(&self) -> String {
-        match (self.status, self.stock) {
-            (Some(s), _) => s.label().to_string(),
-            (None, Some(s)) => s.label(),
-            (None, None) => "-".to_string(),
-        }
-    }
-
-    /// A STATUSTEXT's text once it is whole: a text with id 0 at once, one in chunks (id
-    /// non-zero) when its last chunk (shorter than the field) came. Control characters are
-    /// spaces, so that a text is one line of the event log whatever the vehicle sends.
-    fn take_text(&mut self, d: &proto::dialect::STATUSTEXT_DATA) -> Option<String> {
-        let bytes: &[u8] = &d.text[..];
-        let end = bytes.iter().position(|b| *b == 0).unwrap_or(bytes.len());
-        let part: String = String::from_utf8_lossy(&bytes[..end])
-            .chars()
-            .map(|c| if c.is_control() { ' ' } else { c })
-            .collect();
-        if d.id == 0 {
-            self.text_chunks = None;
-            return Some(part.trim_end().to_string());
-        }
-        let mut text = match self.text_chunks.take() {
-            Some((id, t)) if id == d.id => t,
-            _ => String::new(),
-        };
-        // At most a few chunks: 50 characters each, MAVLink's own limit is 255 chunks.
-        if text.len() < 50 * 8 {
-            text.push_str(&part);
-        }
-        if end < bytes.len() {
-            Some(text.trim_end().to_string())
-        } else {
-            self.text_chunks = Some((d.id, text));
-            None
-        }
-    }
-
-    /// Its zeta estimated at `now`: the last sample moved along its velocity for its age;
-    /// on standard telemetry (dated when taken, [`crate::external`]) along the turn its
-    /// samples report, so a turning vehicle's velocity is not held while its position moves
-    /// on (see [`extrapolate`]).
-    fn zeta_at(&self, now: f64) -> Option<Vector4<f64>> {
-        let (rx, tel) = self.telemetry?;
-        let age = (now - rx).max(0.0);
-        if self.turning {
-            return Some(extrapolate(&tel, age));
-        }
-        Some(Vector4::new(
-            tel.position[0] + tel.velocity[0] * age,
-            tel.position[1] + tel.velocity[1] * age,
-            tel.velocity[0],
-            tel.velocity[1],
-        ))
     }
 }
 
@@ -473,145 +133,62 @@ pub struct Outgoing {
 /// The ground station core.
 #[derive(Debug)]
 pub struct GroundStation {
-    cfg: StationConfig,
+    pub(crate) cfg: StationConfig,
     /// With `link.delay = "measured"`: each follower's measured horizon ([`crate::delay`]).
-    measured: Option<crate::delay::MeasuredHorizons>,
-    scenario: Scenario,
-    formation: FormationManager,
-    leader_id: u8,
-    follower_ids: Vec<u8>,
-    vehicles: BTreeMap<u8, VehicleEntry>,
-    assembler: TelemetryAssembler,
+    pub(crate) measured: Option<crate::delay::MeasuredHorizons>,
+    pub(crate) scenario: Scenario,
+    pub(crate) formation: FormationManager,
+    pub(crate) leader_id: u8,
+    pub(crate) follower_ids: Vec<u8>,
+    pub(crate) vehicles: BTreeMap<u8, VehicleEntry>,
+    pub(crate) assembler: TelemetryAssembler,
     /// Station time of scenario t = 0, once begun.
-    start: Option<f64>,
-    next_tick: Option<f64>,
+    pub(crate) start: Option<f64>,
+    pub(crate) next_tick: Option<f64>,
     /// Before the scenario begins: station time of the next setpoint to the stock followers
     /// that take one already (a PX4 vehicle's Offboard pre-stream, one armed early).
-    next_stage: f64,
-    tick_index: u64,
-    next_heartbeat: f64,
-    leader_omega_sum: Vector2<f64>,
-    leader_omega_count: u32,
-    leader_omega_last: Vector2<f64>,
+    pub(crate) next_stage: f64,
+    pub(crate) tick_index: u64,
+    pub(crate) next_heartbeat: f64,
+    pub(crate) leader_omega_sum: Vector2<f64>,
+    pub(crate) leader_omega_count: u32,
+    pub(crate) leader_omega_last: Vector2<f64>,
     /// Predictions in flight, one per tick, to measure the prediction error on arrival.
-    predictions: Ring<Vector4<f64>>,
-    measure: Measure,
-    trace: Trace,
-    events: Vec<(f64, StationEvent)>,
+    pub(crate) predictions: Ring<Vector4<f64>>,
+    pub(crate) measure: Measure,
+    pub(crate) trace: Trace,
+    pub(crate) events: Vec<(f64, StationEvent)>,
     /// Frames dropped that name no vehicle of the scenario.
     pub unattributed: Drops,
-    verifier: Option<Verifier>,
-    leader_fresh: bool,
+    pub(crate) verifier: Option<Verifier>,
+    pub(crate) leader_fresh: bool,
     /// Until when a second source for the leader's id holds the followers [station clock].
-    leader_contested_until: f64,
+    pub(crate) leader_contested_until: f64,
     /// The formation error past which the run has diverged ([`crate::metrics::divergence_bound`]).
-    divergence_bound: Option<f64>,
+    pub(crate) divergence_bound: Option<f64>,
     /// The first follower past it: (scenario time, system id, error).
-    diverged: Option<String>,
+    pub(crate) diverged: Option<String>,
     /// How late the ticks ran.
-    load: LoopLoad,
+    pub(crate) load: LoopLoad,
     /// Arms the vehicles and puts them in FORMATION, and in HOLD on exit.
-    commander: Commander,
+    pub(crate) commander: Commander,
     /// Stock followers' setpoint encoders by system id ([`crate::setpoint`]).
-    stock: BTreeMap<u8, StockEncoder>,
+    pub(crate) stock: BTreeMap<u8, StockEncoder>,
     /// Vehicles that report standard telemetry (an external leader, stock followers), by
     /// system id, and the gate each is refusing samples for, if any.
-    standard: BTreeMap<u8, (StandardTelemetry, GateLog)>,
+    pub(crate) standard: BTreeMap<u8, (StandardTelemetry, GateLog)>,
     /// What those vehicles are asked to stream.
-    streams: StreamRequests,
+    pub(crate) streams: StreamRequests,
     /// The stock followers' failsafe parameters ([`crate::failsafe`]).
-    failsafe: crate::failsafe::FailsafeChecks,
+    pub(crate) failsafe: crate::failsafe::FailsafeChecks,
     /// Start of the stream rates' current window [s].
-    streams_window: f64,
+    pub(crate) streams_window: f64,
     /// The leader is an external vehicle: not commanded, no setpoint, its state from
     /// `standard`.
-    external_leader: bool,
+    pub(crate) external_leader: bool,
     /// The predictor starts again from the external leader's next state (a new track, or
     /// fresh after stale).
-    restart_predictor: bool,
-}
-
-/// How well the ground station keeps up: how late its formation ticks ran against their
-/// schedule, and the largest batch of frames that waited to be taken in.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
-pub struct LoopLoad {
-    /// Ticks run.
-    pub ticks: u64,
-    /// Ticks that ran more than two setpoint periods late.
-    pub late_ticks: u64,
-    /// The largest lateness of a tick [s].
-    pub max_lateness: f64,
-    /// The most received frames that waited at once (the shell's receive backlog).
-    pub max_backlog: u64,
-    /// The median lateness of a tick [s], to [`LATENESS_BUCKET`] (the upper edge of its
-    /// bucket; beyond [`LatenessHistogram`]'s range, the largest lateness).
-    pub lateness_p50: f64,
-    /// The 99th percentile of a tick's lateness [s], likewise.
-    pub lateness_p99: f64,
-    #[serde(skip)]
-    histogram: LatenessHistogram,
-}
-
-/// Width of a bucket of [`LatenessHistogram`] [s].
-pub const LATENESS_BUCKET: f64 = 0.5e-3;
-
-/// How many ticks ran how late: [`LATENESS_BUCKET`]-wide buckets from 0 to 250 ms, then one for
-/// everything later. Fixed size, so it costs the loop the same at any run length.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct LatenessHistogram {
-    counts: [u32; 501],
-}
-
-impl Default for LatenessHistogram {
-    fn default() -> Self {
-        Self { counts: [0; 501] }
-    }
-}
-
-impl LatenessHistogram {
-    fn add(&mut self, lateness: f64) {
-        let last = self.counts.len() - 1;
-        // Not late (or a clock that stepped back) counts as 0; NaN lands in bucket 0 too.
-        let i = ((lateness.max(0.0) / LATENESS_BUCKET).ceil() as usize).min(last);
-        self.counts[i] = self.counts[i].saturating_add(1);
-    }
-
-    /// The `q` quantile as its bucket's upper edge, or `beyond` if it falls past the range.
-    fn quantile(&self, q: f64, beyond: f64) -> f64 {
-        let total: u64 = self.counts.iter().map(|&c| u64::from(c)).sum();
-        let rank = (q * total as f64).ceil().max(1.0) as u64;
-        let mut seen = 0;
-        for (i, &c) in self.counts.iter().enumerate() {
-            seen += u64::from(c);
-            if seen >= rank {
-                return if i == self.counts.len() - 1 {
-                    beyond
-                } else {
-                    i as f64 * LATENESS_BUCKET
-                };
-            }
-        }
-        0.0
-    }
-}
-
-impl LoopLoad {
-    fn tick(&mut self, lateness: f64, period: f64) {
-        self.ticks += 1;
-        if lateness > 2.0 * period {
-            self.late_ticks += 1;
-        }
-        self.max_lateness = self.max_lateness.max(lateness);
-        self.histogram.add(lateness);
-        self.lateness_p50 = self.histogram.quantile(0.5, self.max_lateness);
-        self.lateness_p99 = self.histogram.quantile(0.99, self.max_lateness);
-    }
-
-    /// True when the run was degraded by overload: more than 5 % of the ticks ran more than
-    /// two setpoint periods late.
-    pub fn degraded(&self) -> bool {
-        self.late_ticks * 20 > self.ticks
-    }
+    pub(crate) restart_predictor: bool,
 }
 
 impl GroundStation {
@@ -874,7 +451,7 @@ impl GroundStation {
             .collect()
     }
 
-    fn take_command_events(&mut self) {
+    pub(crate) fn take_command_events(&mut self) {
         for (at, id, e) in self.commander.take_events() {
             self.events.push((at, StationEvent::Command(id, e)));
         }
@@ -1311,282 +888,6 @@ impl GroundStation {
         }
     }
 
-    /// One formation tick at station time `now`: the leader's state, the prediction, every
-    /// vehicle's setpoint, and the sample measured from telemetry.
-    fn tick(&mut self, now: f64, out: &mut Vec<Outgoing>) {
-        let t = self.scenario_time(now).expect("ticks run only once begun");
-        let zeta0 = self.start_state(now);
-        let leader_zeta = self.vehicles[&self.leader_id].zeta_at(now).unwrap_or(zeta0);
-        let was_fresh = self.leader_fresh;
-        let leader_ok = self.check_leader_fresh(now, t);
-        let omega_prev = self.take_leader_omega();
-        if self.external_leader && leader_ok && (self.restart_predictor || !was_fresh || t < 0.0) {
-            // An external leader is not at the scenario's initial state: its predictor starts
-            // from where it is, at rest before (SCENARIO.md's convention), and again after a
-            // new track or a stale spell, whose history would be someone else's motion.
-            self.formation.restart_predictor(leader_zeta);
-            self.restart_predictor = false;
-        }
-        // Before t = 0 the leader is at rest by definition (SCENARIO.md), so the predictor
-        // starts exactly as the simulation world's does.
-        let prediction = if t < 0.0 {
-            zeta0
-        } else {
-            if let Some(m) = &mut self.measured {
-                m.update(leader_zeta, omega_prev);
-            }
-            self.formation.on_leader_state(leader_zeta, omega_prev)
-        };
-        let mut arrived = self.predictions.shift(prediction);
-        if let Some(m) = &mut self.measured {
-            arrived = m.landed(now).unwrap_or(zeta0);
-        }
-        self.send_setpoints(now, t, leader_ok, out);
-        if t >= 0.0 && t < self.scenario.steps as f64 * self.scenario.dt {
-            self.measure(now, t, leader_zeta, arrived);
-        }
-    }
-
-    /// The leader's state before t = 0: the scenario's initial one, or for an external leader
-    /// its latest state once it reported one.
-    fn start_state(&self, now: f64) -> Vector4<f64> {
-        let initial = self.scenario.leader_zeta0();
-        if self.external_leader {
-            return self.vehicles[&self.leader_id]
-                .zeta_at(now)
-                .unwrap_or(initial);
-        }
-        initial
-    }
-
-    /// Whether the leader is up with fresh telemetry at `now`, announcing each change.
-    fn check_leader_fresh(&mut self, now: f64, t: f64) -> bool {
-        let leader = &self.vehicles[&self.leader_id];
-        let fresh = leader
-            .telemetry
-            .is_some_and(|(rx, _)| now - rx <= self.cfg.leader_stale_after);
-        let contested = now < self.leader_contested_until;
-        let leader_ok = leader.state == LinkState::Up && fresh && !contested;
-        if leader_ok != self.leader_fresh && t >= 0.0 {
-            self.leader_fresh = leader_ok;
-            // Stock followers are put in HOLD while it is lost, and back when it is fresh.
-            self.commander.leader(now, leader_ok);
-            self.take_command_events();
-            self.events.push((
-                now,
-                if leader_ok {
-                    StationEvent::LeaderFresh
-                } else {
-                    StationEvent::LeaderStale
-                },
-            ));
-        }
-        leader_ok
-    }
-
-    /// The leader's input held over the last tick: the mean of the Omega its telemetry
-    /// reported since, or the previous tick's when none arrived.
-    fn take_leader_omega(&mut self) -> Vector2<f64> {
-        let omega = if self.leader_omega_count > 0 {
-            self.leader_omega_sum / self.leader_omega_count as f64
-        } else {
-            self.leader_omega_last
-        };
-        self.leader_omega_last = omega;
-        self.leader_omega_sum = Vector2::zeros();
-        self.leader_omega_count = 0;
-        omega
-    }
-
-    /// The leader's target (from t = 0) and, while the leader is fresh, every follower's,
-    /// stamped with the time it is valid: a follower's lands r after it is sent. A lost
-    /// leader's last state is stale: followers are then left without setpoints, so they
-    /// coast and then hold rather than chase it.
-    fn send_setpoints(&mut self, now: f64, t: f64, leader_ok: bool, out: &mut Vec<Outgoing>) {
-        let valid_ms = |s: f64| (s * 1000.0).round().max(0.0) as u32;
-        let setpoint = |id: u8, valid: f64, target: Vector4<f64>| Outgoing {
-            target_system: id,
-            message: TargetSetpoint {
-                time_of_validity_ms: valid_ms(valid),
-                target_system: id,
-                position: [target[0], target[1]],
-                velocity: [target[2], target[3]],
-            }
-            .encode(),
-        };
-        // An external leader drives itself: no setpoint.
-        if t >= 0.0 && !self.external_leader {
-            out.push(setpoint(
-                self.leader_id,
-                now,
-                self.formation.leader_target(t),
-            ));
-        }
-        if !leader_ok {
-            return;
-        }
-        let zeta0 = self.start_state(now);
-        let delay = self.formation.delay();
-        for i in 0..self.follower_ids.len() {
-            let id = self.follower_ids[i];
-            let measured = self.measured.as_mut().map(|m| {
-                // The horizon measured for this follower ([`crate::delay`]).
-                let h = m.horizon(id);
-                let prediction = if t < 0.0 { zeta0 } else { m.predict(h) };
-                if i == 0 {
-                    m.sent(now + h, prediction);
-                }
-                (h, prediction)
-            });
-            if let Some((h, prediction)) = measured {
-                let target = prediction + self.formation.offset(i, t + h);
-                if let Some(o) = self.stock_setpoint(i, id, now, now + h, target) {
-                    out.extend(o);
-                    continue;
-                }
-                out.push(setpoint(id, now + h, target));
-                continue;
-            }
-            let target = if t < 0.0 {
-                zeta0 + self.formation.offset(i, t + delay)
-            } else {
-                self.formation.follower_target(i, t)
-            };
-            if let Some(o) = self.stock_setpoint(i, id, now, now + delay, target) {
-                out.extend(o);
-                continue;
-            }
-            out.push(setpoint(id, now + delay, target));
-        }
-    }
-
-    /// Before the scenario begins: every stock follower that takes setpoints already (a PX4
-    /// vehicle streaming for Offboard, one armed in its mode while the others still arm) is
-    /// sent its slot at t = 0, about the leader's state at the start, so it forms up there
-    /// and stays in its mode (PX4 leaves Offboard without setpoints).
-    fn stage(&mut self, now: f64, out: &mut Vec<Outgoing>) {
-        let zeta0 = self.start_state(now);
-        let delay = self.formation.delay();
-        for i in 0..self.follower_ids.len() {
-            let id = self.follower_ids[i];
-            let target = zeta0 + self.formation.offset(i, 0.0);
-            if let Some(Some(o)) = self.stock_setpoint(i, id, now, now + delay, target) {
-                out.push(o);
-            }
-        }
-    }
-
-    /// A stock follower's setpoint ([`crate::setpoint`]) for `target` landing at `landing`, if
-    /// the commander lets it have one now: `Some(None)` when it is to get nothing. `None`
-    /// for ours (they get the [`TargetSetpoint`]).
-    fn stock_setpoint(
-        &mut self,
-        i: usize,
-        id: u8,
-        now: f64,
-        landing: f64,
-        target: Vector4<f64>,
-    ) -> Option<Option<Outgoing>> {
-        let autopilot = self.scenario.followers[i].autopilot;
-        if autopilot == Autopilot::Formation {
-            return None;
-        }
-        if !self.commander.setpoints(id) {
-            return Some(None);
-        }
-        let own = self.stock_own_state(id);
-        let home = self.scenario.home;
-        let message = self.stock.get_mut(&id)?.encode(
-            autopilot,
-            id,
-            now,
-            landing,
-            target,
-            own.as_ref(),
-            &home,
-        )?;
-        self.commander.on_setpoint(now, id);
-        Some(Some(Outgoing {
-            target_system: id,
-            message,
-        }))
-    }
-
-    /// A stock follower's own latest state, with the station time it was sampled at, for the
-    /// ArduPilot correction ([`crate::setpoint::ardupilot_velocity`]): its last GLOBAL_POSITION_INT
-    /// sample at its station time ([`crate::external::StateSample::time`], which counts from
-    /// the fastest delivery). Telemetry is dated as the leader's is: the scenario's delay is
-    /// the setpoints' link, the fixed part of the telemetry's latency is not seen.
-    fn stock_own_state(&self, id: u8) -> Option<OwnState> {
-        let s = self.standard.get(&id)?.0.last()?;
-        Some(OwnState {
-            time: s.time,
-            position: Vector2::new(s.position[0], s.position[1]),
-            velocity: Vector2::new(s.velocity[0], s.velocity[1]),
-            heading: s.heading,
-            turn_rate: s.turn_rate,
-        })
-    }
-
-    /// Measures the sample at scenario time `t` from the telemetry at hand and adds it to
-    /// the trace.
-    fn measure(&mut self, now: f64, t: f64, leader_zeta: Vector4<f64>, arrived: Vector4<f64>) {
-        let prediction_error = self.measure.prediction(t, &leader_zeta, &arrived);
-        let mut followers = Vec::with_capacity(self.follower_ids.len());
-        for (i, id) in self.follower_ids.iter().enumerate() {
-            let v = &self.vehicles[id];
-            let robot = &self.scenario.followers[i].robot.vehicle;
-            let zeta = v
-                .zeta_at(now)
-                .unwrap_or_else(|| robot.initial.zeta(robot.plant.hand));
-            // A vehicle on standard telemetry reports neither its target nor its input.
-            let standard = self.standard.contains_key(id);
-            let target = v.telemetry.filter(|_| !standard).map_or(zeta, |(_, tel)| {
-                Vector4::new(
-                    tel.target_position[0],
-                    tel.target_position[1],
-                    tel.target_velocity[0],
-                    tel.target_velocity[1],
-                )
-            });
-            let offset = self.formation.offset(i, t);
-            let formation_error = self.measure.formation(t, &zeta, &leader_zeta, &offset);
-            if let Some(bound) = self.divergence_bound {
-                // NaN counts as past the bound.
-                if self.diverged.is_none() && (formation_error > bound || formation_error.is_nan())
-                {
-                    self.diverged = Some(format!(
-                        "sysid {id} at t = {t:.2} s: formation error {formation_error:.3e} m, \
-                         bound {bound:.1} m"
-                    ));
-                    self.events
-                        .push((now, StationEvent::Diverged(*id, formation_error, bound)));
-                }
-            }
-            if let Some((_, tel)) = v.telemetry.filter(|_| !standard) {
-                // The chattering measure from what the telemetry reports: the input its
-                // controller computed from Omega and the heading (eq. 10).
-                let feedback = vehicle_sim::controller::NominalFeedback {
-                    params: robot.nominal,
-                };
-                let omega = Vector2::new(tel.omega[0], tel.omega[1]);
-                self.measure.input(i, t, feedback.input(tel.heading, omega));
-            }
-            followers.push(FollowerRow {
-                zeta,
-                target,
-                formation_error,
-            });
-        }
-        self.trace.rows.push(TraceRow {
-            t,
-            leader: leader_zeta,
-            prediction: arrived,
-            prediction_error,
-            followers,
-        });
-    }
-
     /// The metrics so far.
     pub fn summary(&self) -> Summary {
         self.measure.summary()
@@ -1638,7 +939,10 @@ fn nanos(now: f64) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::external::VEHICLE_CLOCK_DRIFT;
+    use crate::vehicles::extrapolate;
     use proptest::prelude::*;
+    use proto::contract::VehicleTelemetry;
     use proto::contract::{VehicleMode, VehicleStatus};
     use proto::frame::{encode_v2, FrameParser};
     use proto::signing::{Signer, SigningKey};

@@ -23,6 +23,7 @@ pub mod external;
 pub mod failsafe;
 pub mod formation;
 pub mod ground;
+pub mod load;
 pub mod manager;
 pub mod metrics;
 pub mod predictor;
@@ -32,6 +33,8 @@ pub mod router;
 pub mod schema;
 pub mod setpoint;
 pub mod shapes;
+mod tick;
+pub mod vehicles;
 
 pub use config::{ConfigError, Scenario};
 pub use manager::FormationManager;

@@ -17,9 +17,10 @@ pub mod tty;
 
 use crate::outputs::{mode_cell, role_name};
 use serde::Serialize;
-use station::ground::{GroundStation, Role};
+use station::ground::GroundStation;
 use station::metrics::Summary;
 use station::predictor::PredictorKind;
+use station::vehicles::Role;
 use station::Scenario;
 use std::net::SocketAddr;
 use std::sync::Arc;

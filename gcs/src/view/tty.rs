@@ -3,7 +3,9 @@
 //! length and the full status table; anywhere else (a pipe, a file, CI) one compact line per
 //! second, so logs stay short and greppable.
 
-use station::ground::{GroundStation, Role};
+use station::ground::GroundStation;
+
+use station::vehicles::Role;
 use std::io::{IsTerminal, Write};
 
 /// Where the status goes and how.
