@@ -26,6 +26,7 @@ pub mod ground;
 pub mod load;
 pub mod manager;
 pub mod metrics;
+pub mod order;
 pub mod predictor;
 pub mod reference;
 pub mod ring;
