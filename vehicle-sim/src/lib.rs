@@ -9,6 +9,7 @@ pub mod commands;
 pub mod controller;
 pub mod disturbance;
 pub mod file;
+pub mod firmware;
 pub mod implicit;
 pub mod inbox;
 pub mod input;
@@ -20,10 +21,12 @@ pub mod px4_ackermann;
 pub mod px4_law;
 pub mod runtime;
 pub mod stock;
+pub mod stock_faults;
 pub mod stock_law;
 pub mod streams;
 pub mod validity;
 pub mod vehicle;
+mod wander;
 
 pub use controller::{
     ControlOutput, Controller, ControllerKind, NominalParams, StaGains, SuperTwisting, Target,
