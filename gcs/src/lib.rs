@@ -13,6 +13,7 @@
 pub mod driver;
 pub mod fleet;
 pub mod fleetsim;
+pub mod foreign;
 pub mod hosting;
 pub mod net;
 pub mod netsim;
