@@ -26,21 +26,19 @@
 use crate::plot::{render_png, Figure, Marker, Series};
 use crate::report::{SimulateOutput, SummaryDoc};
 use anyhow::Context;
-use nalgebra::{Vector2, Vector4};
+use nalgebra::Vector2;
 use station::chatter::{worst, InputSummary, InputVariation};
 use station::config::Scenario;
-use station::formation::FormationSchedule;
-use station::manager::FormationManager;
+use station::kernel::{FollowerLane, LeaderLane, LeaderStep};
 use station::metrics::write_csv_header;
 use station::metrics::TraceRow;
 use station::metrics::{
     formation_error, prediction_error, FollowerRow, MetricsAccumulator, Summary,
 };
 use station::predictor::PredictorKind;
-use station::ring::Ring;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use vehicle_sim::{Disturbance, Input, Unicycle, Vehicle};
+use vehicle_sim::{Disturbance, Input, Unicycle};
 
 pub use station::config::STREAMED_ABOVE;
 /// Steps per block.
@@ -66,9 +64,7 @@ pub fn threads() -> usize {
 
 /// One follower: its vehicle, the targets in flight to it and its schedule.
 struct Member {
-    vehicle: Vehicle,
-    link: Ring<Vector4<f64>>,
-    schedule: FormationSchedule,
+    lane: FollowerLane,
     /// Which of the fleet's shared disturbances it has, if it shares one.
     shared: Option<usize>,
     /// Its input variation from `metrics.from` on (the chattering measure).
@@ -78,16 +74,6 @@ struct Member {
 /// Most distinct disturbances whose stage values are computed once per step for all the
 /// followers that share them (a generated fleet has one or two).
 const SHARED_DISTURBANCES: usize = 16;
-
-/// The leader side of one step.
-#[derive(Clone, Copy)]
-struct LeaderStep {
-    t: f64,
-    zeta: Vector4<f64>,
-    sent: Vector4<f64>,
-    arrived: Vector4<f64>,
-    prediction_error: f64,
-}
 
 /// What the figures need from one sample.
 #[derive(Debug, Clone, Default)]
@@ -170,20 +156,11 @@ pub fn run(
     opts: &RunOptions,
     mut csv: Option<&mut dyn Write>,
 ) -> std::io::Result<FleetRun> {
-    let (dt, n) = (scenario.dt, scenario.delay_steps);
-    let zeta0 = scenario.leader_zeta0();
-    let mut station = FormationManager::new(scenario, kind, dt);
-    let mut leader = Vehicle::new(&scenario.leader.vehicle);
-    let delay = scenario.delay;
-    let mut members: Vec<Member> = scenario
-        .followers
-        .iter()
-        .enumerate()
-        .map(|(i, f)| Member {
-            vehicle: Vehicle::new(&f.robot.vehicle),
-            // As World::new: the targets in flight before t = 0.
-            link: Ring::from_fn(n, |m| zeta0 + station.offset(i, m as f64 * dt)),
-            schedule: f.schedule.clone(),
+    let dt = scenario.dt;
+    let mut leader = LeaderLane::new(scenario, kind);
+    let mut members: Vec<Member> = (0..scenario.followers.len())
+        .map(|i| Member {
+            lane: FollowerLane::new(scenario, leader.manager(), i),
             shared: None,
             input: InputVariation::default(),
         })
@@ -192,7 +169,7 @@ pub fn run(
     // same arithmetic as each vehicle's own (Unicycle::stage_disturbances).
     let mut shared: Vec<Disturbance> = Vec::new();
     for m in &mut members {
-        let d = m.vehicle.disturbance();
+        let d = m.lane.vehicle.disturbance();
         m.shared = match shared.iter().position(|s| s == d) {
             Some(i) => Some(i),
             None if shared.len() < SHARED_DISTURBANCES => {
@@ -204,8 +181,6 @@ pub fn run(
     }
     let mut stages: Vec<[Input; 3]> = vec![[Input::default(); 3]; shared.len() * BLOCK];
     let count = members.len();
-    let mut predictions = Ring::filled(n, zeta0);
-    let mut omega_prev = Vector2::zeros();
     let mut metrics = MetricsAccumulator::new(scenario.metrics);
     let tracked = tracked(count);
     let threads = opts.threads.clamp(1, count.max(1));
@@ -215,7 +190,7 @@ pub fn run(
     if let Some(w) = csv.as_mut() {
         write_csv_header(w, count)?;
     }
-    let mut leader_steps: Vec<LeaderStep> = Vec::with_capacity(BLOCK);
+    let mut leader_steps: Vec<(LeaderStep, f64)> = Vec::with_capacity(BLOCK);
     // errors[i * block + j]: follower i at the block's step j; rows likewise for trace rows.
     let mut errors = vec![0.0; count * BLOCK];
     let mut rows = vec![FollowerRow::default(); count * BLOCK];
@@ -225,26 +200,15 @@ pub fn run(
         leader_steps.clear();
         for k in k0..k0 + len {
             let t = k as f64 * dt;
-            let target = station.leader_target(t);
-            let zeta = leader.zeta();
-            let omega = leader.control(&target, dt).omega;
-            let sent = station.on_leader_state(zeta, omega_prev);
-            omega_prev = omega;
-            let arrived = predictions.shift(sent);
-            leader_steps.push(LeaderStep {
-                t,
-                zeta,
-                sent,
-                arrived,
-                prediction_error: prediction_error(&zeta, &arrived),
-            });
-            leader.advance(t, dt);
+            let s = leader.step(t, dt);
+            leader_steps.push((s, prediction_error(&s.zeta, &s.arrived)));
             for (i, d) in shared.iter().enumerate() {
                 stages[i * BLOCK + (k - k0)] = Unicycle::stage_disturbances(d, t, dt);
             }
         }
         let steps = &leader_steps;
         let stages = &stages;
+        let manager = leader.manager();
         let (want_trace, trace_every, plot_every) =
             (csv.is_some(), opts.trace_every.max(1), opts.plot_every);
         let from = scenario.metrics.from;
@@ -257,18 +221,17 @@ pub fn run(
                 .chunks_mut(chunk)
                 .zip(errors.chunks_mut(chunk * BLOCK))
                 .zip(rows.chunks_mut(chunk * BLOCK));
-            for ((group, errs), rws) in work {
+            for (c, ((group, errs), rws)) in work.enumerate() {
                 let mut job = move || {
                     for (m, member) in group.iter_mut().enumerate() {
-                        for (j, s) in steps.iter().enumerate() {
-                            let sent = s.sent + member.schedule.offset(s.t + delay);
-                            let target = member.link.shift(sent);
-                            let zeta = member.vehicle.zeta();
-                            let u = member.vehicle.control(&target, dt).input;
+                        let i = c * chunk + m;
+                        for (j, (s, _)) in steps.iter().enumerate() {
+                            let sent = manager.target_from(i, s.sent, s.t);
+                            let (zeta, target, out) = member.lane.control(sent, dt);
                             if s.t >= from {
-                                member.input.add(s.t, u);
+                                member.input.add(s.t, out.input);
                             }
-                            let offset = member.schedule.offset(s.t);
+                            let offset = manager.offset(i, s.t);
                             let e = formation_error(&zeta, &s.zeta, &offset);
                             errs[m * BLOCK + j] = e;
                             if keep_rows(k0 + j) {
@@ -278,9 +241,10 @@ pub fn run(
                                     formation_error: e,
                                 };
                             }
+                            let vehicle = &mut member.lane.vehicle;
                             match member.shared {
-                                Some(d) => member.vehicle.advance_with(stages[d * BLOCK + j], dt),
-                                None => member.vehicle.advance(s.t, dt),
+                                Some(d) => vehicle.advance_with(stages[d * BLOCK + j], dt),
+                                None => vehicle.advance(s.t, dt),
                             }
                         }
                     }
@@ -293,9 +257,9 @@ pub fn run(
             }
         });
         let mut sorted = Vec::new();
-        for (j, s) in leader_steps.iter().enumerate() {
+        for (j, (s, prediction_error)) in leader_steps.iter().enumerate() {
             let k = k0 + j;
-            metrics.add_prediction(s.t, s.prediction_error);
+            metrics.add_prediction(s.t, *prediction_error);
             for i in 0..count {
                 metrics.add_formation(s.t, errors[i * BLOCK + j]);
             }
@@ -311,7 +275,7 @@ pub fn run(
                         t: s.t,
                         leader: s.zeta,
                         prediction: s.arrived,
-                        prediction_error: s.prediction_error,
+                        prediction_error: *prediction_error,
                         followers: (0..count).map(|i| rows[i * BLOCK + j]).collect(),
                     }
                     .write_csv(w)?;
@@ -324,7 +288,7 @@ pub fn run(
                 sorted.sort_by(f64::total_cmp);
                 samples.push(PlotSample {
                     t: s.t,
-                    prediction_error: s.prediction_error,
+                    prediction_error: *prediction_error,
                     stacked,
                     p50: percentile(&sorted, 0.5),
                     p90: percentile(&sorted, 0.9),

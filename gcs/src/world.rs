@@ -9,11 +9,9 @@
 
 use nalgebra::{Vector2, Vector4};
 use station::config::Scenario;
-use station::manager::FormationManager;
+use station::kernel::{FollowerLane, LeaderLane};
 use station::metrics::{Measure, Summary};
 use station::predictor::PredictorKind;
-use station::ring::Ring;
-use vehicle_sim::Vehicle;
 
 /// One follower at one step.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -53,20 +51,15 @@ pub struct StepView<'a> {
     pub followers: &'a [FollowerSample],
 }
 
-/// The whole closed loop on virtual time.
+/// The whole closed loop on virtual time: the kernel's lanes ([`station::kernel`]) stepped
+/// one after the other, every follower measured.
 #[derive(Debug, Clone)]
 pub struct World {
     dt: f64,
     steps: usize,
     k: usize,
-    station: FormationManager,
-    leader: Vehicle,
-    followers: Vec<Vehicle>,
-    /// Targets in flight to each follower.
-    links: Vec<Ring<Vector4<f64>>>,
-    /// Predictions in flight, kept to measure the prediction error on arrival.
-    predictions: Ring<Vector4<f64>>,
-    leader_omega_prev: Vector2<f64>,
+    leader: LeaderLane,
+    followers: Vec<FollowerLane>,
     samples: Vec<FollowerSample>,
     measure: Measure,
 }
@@ -74,31 +67,18 @@ pub struct World {
 impl World {
     /// The world at t = 0 for `scenario` with the ground station running `kind`.
     pub fn new(scenario: &Scenario, kind: PredictorKind) -> Self {
-        let n = scenario.delay_steps;
-        let dt = scenario.dt;
-        let zeta0 = scenario.leader_zeta0();
-        let station = FormationManager::new(scenario, kind, dt);
-        // Before t = 0 the leader was at rest at zeta0: every target in flight is zeta0 plus
-        // the offset that applies when it lands at t_m = m dt, m = 0 .. N-1.
-        let links = (0..scenario.followers.len())
-            .map(|i| Ring::from_fn(n, |m| zeta0 + station.offset(i, m as f64 * dt)))
+        let leader = LeaderLane::new(scenario, kind);
+        let followers = (0..scenario.followers.len())
+            .map(|i| FollowerLane::new(scenario, leader.manager(), i))
             .collect();
         Self {
-            dt,
+            dt: scenario.dt,
             steps: scenario.steps,
             k: 0,
-            leader: Vehicle::new(&scenario.leader.vehicle),
-            followers: scenario
-                .followers
-                .iter()
-                .map(|f| Vehicle::new(&f.robot.vehicle))
-                .collect(),
-            links,
-            predictions: Ring::filled(n, zeta0),
-            leader_omega_prev: Vector2::zeros(),
+            leader,
+            followers,
             samples: vec![FollowerSample::default(); scenario.followers.len()],
             measure: Measure::new(scenario.metrics),
-            station,
         }
     }
 
@@ -111,27 +91,13 @@ impl World {
     pub fn step(&mut self) -> StepView<'_> {
         let (k, dt) = (self.k, self.dt);
         let t = k as f64 * dt;
-
-        let leader_target = self.station.leader_target(t);
-        let leader_zeta = self.leader.zeta();
-        let leader_omega = self.leader.control(&leader_target, dt).omega;
-
-        let prediction_sent = self
-            .station
-            .on_leader_state(leader_zeta, self.leader_omega_prev);
-        self.leader_omega_prev = leader_omega;
-        let prediction_arrived = self.predictions.shift(prediction_sent);
-        let prediction_error = self
-            .measure
-            .prediction(t, &leader_zeta, &prediction_arrived);
-
+        let l = self.leader.step(t, dt);
+        let prediction_error = self.measure.prediction(t, &l.zeta, &l.arrived);
+        let manager = self.leader.manager();
         for (i, follower) in self.followers.iter_mut().enumerate() {
-            let sent = self.station.follower_target(i, t);
-            let target = self.links[i].shift(sent);
-            let zeta = follower.zeta();
-            let out = follower.control(&target, dt);
-            let offset = self.station.offset(i, t);
-            let formation_error = self.measure.formation(t, &zeta, &leader_zeta, &offset);
+            let (zeta, target, out) = follower.control(manager.follower_target(i, t), dt);
+            let offset = manager.offset(i, t);
+            let formation_error = self.measure.formation(t, &zeta, &l.zeta, &offset);
             self.measure.input(i, t, out.input);
             self.samples[i] = FollowerSample {
                 zeta,
@@ -140,21 +106,17 @@ impl World {
                 formation_error,
                 input: out.input,
             };
-        }
-
-        self.leader.advance(t, dt);
-        for f in &mut self.followers {
-            f.advance(t, dt);
+            follower.vehicle.advance(t, dt);
         }
         self.k += 1;
         StepView {
             k,
             t,
-            leader_zeta,
-            leader_target,
-            leader_omega,
-            prediction_sent,
-            prediction_arrived,
+            leader_zeta: l.zeta,
+            leader_target: l.target,
+            leader_omega: l.omega,
+            prediction_sent: l.sent,
+            prediction_arrived: l.arrived,
             prediction_error,
             followers: &self.samples,
         }

@@ -223,7 +223,7 @@ impl GroundStation {
             leader_omega_sum: Vector2::zeros(),
             leader_omega_count: 0,
             leader_omega_last: Vector2::zeros(),
-            predictions: Ring::filled(n, scenario.leader_zeta0()),
+            predictions: FormationManager::predictions_in_flight(n, scenario.leader_zeta0()),
             measure: Measure::new(scenario.metrics),
             trace: Trace::default(),
             events: Vec::new(),

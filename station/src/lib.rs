@@ -23,6 +23,7 @@ pub mod external;
 pub mod failsafe;
 pub mod formation;
 pub mod ground;
+pub mod kernel;
 pub mod load;
 pub mod manager;
 pub mod metrics;

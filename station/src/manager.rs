@@ -5,6 +5,7 @@
 use crate::config::{Reference, Scenario};
 use crate::formation::FormationSchedule;
 use crate::predictor::{Predictor, PredictorKind};
+use crate::ring::Ring;
 use nalgebra::{Vector2, Vector4};
 
 /// The formation side of the ground station: pure, time passed in.
@@ -68,7 +69,37 @@ impl FormationManager {
     /// Follower `i`'s target, sent at `t_send`: the prediction plus the offset that applies
     /// when it lands, `L_i(t_send + r)` (eq. 20).
     pub fn follower_target(&self, i: usize, t_send: f64) -> Vector4<f64> {
-        self.prediction + self.schedules[i].offset(t_send + self.delay)
+        self.target_from(i, self.prediction, t_send)
+    }
+
+    /// Follower `i`'s target from `prediction`, sent at `t_send` (as [`Self::follower_target`]).
+    pub fn target_from(&self, i: usize, prediction: Vector4<f64>, t_send: f64) -> Vector4<f64> {
+        prediction + self.schedules[i].offset(t_send + self.delay)
+    }
+
+    /// What is in flight to follower `i` before t = 0, landing at `landing`: before t = 0 the
+    /// leader is at rest at `zeta0` (SCENARIO.md), so a target is `zeta0` plus the offset that
+    /// applies when it lands. The one place for this rule: the simulators' delay lines start
+    /// with it ([`Self::in_flight`]), and the ground station sends it during `[-r, 0)`.
+    pub fn resting_target(&self, i: usize, zeta0: Vector4<f64>, landing: f64) -> Vector4<f64> {
+        zeta0 + self.offset(i, landing)
+    }
+
+    /// The `n` targets in flight to follower `i` at t = 0 on a step `dt`, landing at
+    /// `0, dt, .., (n - 1) dt` ([`Self::resting_target`]).
+    pub fn in_flight(
+        &self,
+        i: usize,
+        zeta0: Vector4<f64>,
+        n: usize,
+        dt: f64,
+    ) -> Ring<Vector4<f64>> {
+        Ring::from_fn(n, |m| self.resting_target(i, zeta0, m as f64 * dt))
+    }
+
+    /// The `n` predictions in flight at t = 0: the leader at rest at `zeta0`.
+    pub fn predictions_in_flight(n: usize, zeta0: Vector4<f64>) -> Ring<Vector4<f64>> {
+        Ring::filled(n, zeta0)
     }
 
     /// Follower `i`'s offset at `t`.

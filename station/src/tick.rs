@@ -145,7 +145,11 @@ impl GroundStation {
                 (h, prediction)
             });
             if let Some((h, prediction)) = measured {
-                let target = prediction + self.formation.offset(i, t + h);
+                let target = if t < 0.0 {
+                    self.formation.resting_target(i, zeta0, t + h)
+                } else {
+                    prediction + self.formation.offset(i, t + h)
+                };
                 if let Some(o) = self.stock_setpoint(i, id, now, now + h, target) {
                     out.extend(o);
                     continue;
@@ -154,7 +158,7 @@ impl GroundStation {
                 continue;
             }
             let target = if t < 0.0 {
-                zeta0 + self.formation.offset(i, t + delay)
+                self.formation.resting_target(i, zeta0, t + delay)
             } else {
                 self.formation.follower_target(i, t)
             };
@@ -175,7 +179,7 @@ impl GroundStation {
         let delay = self.formation.delay();
         for i in 0..self.follower_ids.len() {
             let id = self.follower_ids[i];
-            let target = zeta0 + self.formation.offset(i, 0.0);
+            let target = self.formation.resting_target(i, zeta0, 0.0);
             if let Some(Some(o)) = self.stock_setpoint(i, id, now, now + delay, target) {
                 out.push(o);
             }
