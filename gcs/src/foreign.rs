@@ -3,6 +3,8 @@
 //! configured, and sends the bad samples it is told to ([`ForeignLeaderConfig`]).
 
 use proto::frame::FrameParser;
+use rand_xoshiro::rand_core::{Rng, SeedableRng};
+use rand_xoshiro::SplitMix64;
 
 /// How a [`ForeignLeader`] answers stream requests.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -134,7 +136,7 @@ pub struct ForeignLeader {
     queued: std::collections::VecDeque<(f64, Vec<Vec<u8>>)>,
     next_heartbeat: f64,
     seq: u8,
-    rng: u64,
+    rng: SplitMix64,
     repeat: Option<(proto::MavMessage, proto::MavMessage)>,
     parser: FrameParser,
     /// What it received.
@@ -146,7 +148,7 @@ impl ForeignLeader {
     pub fn new(cfg: ForeignLeaderConfig, system_id: u8, home: proto::rover::Home) -> Self {
         Self {
             interval: 1.0 / cfg.rate,
-            rng: cfg.seed ^ 0x9E37_79B9_7F4A_7C15,
+            rng: SplitMix64::seed_from_u64(cfg.seed ^ 0x9E37_79B9_7F4A_7C15),
             cfg,
             system_id,
             home,
@@ -161,13 +163,9 @@ impl ForeignLeader {
         }
     }
 
-    /// Uniform in [0, 1), splitmix64.
+    /// Uniform in [0, 1), from the top 53 bits of a SplitMix64 draw.
     fn random(&mut self) -> f64 {
-        self.rng = self.rng.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.rng;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        (self.rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
 
     /// Its state at its clock `t` [s]: position, velocity, heading.

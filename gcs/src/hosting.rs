@@ -24,19 +24,12 @@ pub fn host_groups(followers: &[(u8, PathBuf)]) -> Vec<Vec<String>> {
         .collect()
 }
 
-/// This process's CPU time so far, user plus system [s] (from /proc/self/stat; None where
-/// that is not readable).
+/// This process's CPU time so far, user plus system [s] (getrusage; None where it fails).
 pub fn cpu_seconds() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // Fields after the command name, which is in parentheses and may contain spaces.
-    let rest = &stat[stat.rfind(')')? + 2..];
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    // utime and stime are fields 14 and 15 of stat(5), 12 and 13 after the name and state.
-    let utime: f64 = fields.get(11)?.parse().ok()?;
-    let stime: f64 = fields.get(12)?.parse().ok()?;
-    // SAFETY: sysconf has no preconditions.
-    let ticks = unsafe { nix::libc::sysconf(nix::libc::_SC_CLK_TCK) };
-    (ticks > 0).then(|| (utime + stime) / ticks as f64)
+    use nix::sys::resource::{getrusage, UsageWho};
+    let u = getrusage(UsageWho::RUSAGE_SELF).ok()?;
+    let secs = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 * 1e-6;
+    Some(secs(u.user_time()) + secs(u.system_time()))
 }
 
 #[cfg(test)]
@@ -44,7 +37,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn groups_chunk_the_followers_and_cpu_time_is_read() {
+    fn groups_chunk_the_followers_and_cpu_time_grows_with_work() {
         let f: Vec<(u8, PathBuf)> = (2..=201u8)
             .map(|id| (id, PathBuf::from(format!("v{id}.toml"))))
             .collect();
@@ -52,12 +45,18 @@ mod tests {
         assert_eq!(g.len(), 2);
         assert_eq!(g[0].len(), 2 * HOST_CHUNK);
         assert_eq!(g[0][0..2], ["--host".to_string(), "2=v2.toml".to_string()]);
-        let t0 = cpu_seconds().expect("linux");
+        // Work until this process has used 50 ms more CPU: a reader that does not move (or
+        // cannot read) fails by the deadline.
+        let (t0, wall) = (cpu_seconds().expect("getrusage"), std::time::Instant::now());
         let mut x = 0u64;
-        for i in 0..20_000_000u64 {
-            x = x.wrapping_mul(31).wrapping_add(i);
+        while cpu_seconds().expect("getrusage") - t0 < 0.05 {
+            for i in 0..1_000_000u64 {
+                x = std::hint::black_box(x.wrapping_mul(31).wrapping_add(i));
+            }
+            assert!(
+                wall.elapsed() < std::time::Duration::from_secs(30),
+                "CPU time stayed at {t0} s for 30 s of work"
+            );
         }
-        assert!(x != 1);
-        assert!(cpu_seconds().unwrap() >= t0);
     }
 }

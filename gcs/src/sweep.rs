@@ -28,6 +28,8 @@
 use crate::fleetsim::{self, RunOptions};
 use crate::plot::{render_png, Figure, Series};
 use anyhow::{bail, Context};
+use rand_xoshiro::rand_core::{Rng, SeedableRng};
+use rand_xoshiro::SplitMix64;
 use serde::{Deserialize, Serialize};
 use station::config::Scenario;
 use station::metrics::Summary;
@@ -193,12 +195,9 @@ pub fn parse_shard(text: &str) -> anyhow::Result<(usize, usize)> {
     Ok((k, n))
 }
 
-/// SplitMix64: the seeds' deterministic draws.
-fn splitmix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
+/// SplitMix64's first output from state `x`: the seeds' deterministic draws.
+fn splitmix(x: u64) -> u64 {
+    SplitMix64::seed_from_u64(x).next_u64()
 }
 
 /// A draw in [-1, 1) from (seed, follower, channel).

@@ -16,6 +16,7 @@
 //! fault configured it behaves exactly as the bare `DelayLine`.
 //! `docs/faults.md` is the user-facing description.
 
+use rand_xoshiro::rand_core::{Rng, SeedableRng};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::time::Duration;
@@ -425,41 +426,9 @@ pub struct Decision {
     pub due: Option<Duration>,
 }
 
-/// xoshiro256** (Blackman and Vigna), seeded through SplitMix64 as its
-/// authors recommend: small, fast, and good enough for fault decisions.
-#[derive(Debug, Clone)]
-struct Xoshiro256 {
-    s: [u64; 4],
-}
-
-impl Xoshiro256 {
-    fn new(seed: u64) -> Self {
-        let mut x = seed;
-        let mut splitmix = || {
-            x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-            let mut z = x;
-            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-            z ^ (z >> 31)
-        };
-        Xoshiro256 {
-            s: [splitmix(), splitmix(), splitmix(), splitmix()],
-        }
-    }
-
-    fn next_u64(&mut self) -> u64 {
-        let s = &mut self.s;
-        let out = s[1].wrapping_mul(5).rotate_left(7).wrapping_mul(9);
-        let t = s[1] << 17;
-        s[2] ^= s[0];
-        s[3] ^= s[1];
-        s[1] ^= s[2];
-        s[0] ^= s[3];
-        s[2] ^= t;
-        s[3] = s[3].rotate_left(45);
-        out
-    }
-}
+/// xoshiro256** (Blackman and Vigna), seeded through SplitMix64 as its authors recommend
+/// (`seed_from_u64`): small, fast, and good enough for fault decisions.
+type Xoshiro256 = rand_xoshiro::Xoshiro256StarStar;
 
 /// True with probability `pct` percent for a uniform `x`: the top 53 bits
 /// as a fraction in [0, 1), so 0 % never and 100 % always hits.
@@ -537,7 +506,7 @@ impl FaultyLine {
         Ok(FaultyLine {
             line: DelayLine::new(config),
             faults,
-            rng: Xoshiro256::new(seed),
+            rng: Xoshiro256::seed_from_u64(seed),
             ge_bad: false,
             last_ready: Duration::ZERO,
             stats: FaultStats::default(),
@@ -1337,7 +1306,7 @@ mod tests {
             };
             let mut plain = DelayLine::new(cfg);
             let mut f = FaultyLine::new(cfg, FaultConfig::default(), 99).unwrap();
-            let mut rng = Xoshiro256::new(4);
+            let mut rng = Xoshiro256::seed_from_u64(4);
             let mut now = Duration::ZERO;
             for i in 0..5000u32 {
                 now += Duration::from_micros(below(rng.next_u64(), 3000));
