@@ -23,3 +23,5 @@ pub mod transport;
 /// The MAVLink dialect every part of the system speaks.
 pub use mavlink::dialects::common as dialect;
 pub use mavlink::dialects::common::MavMessage;
+/// Every message's id and name (`ATTITUDE_DATA::ID`), for matching raw frames.
+pub use mavlink::MessageData;

@@ -9,6 +9,8 @@
 
 use link_emu::spec::LinkSpec;
 use proto::autopilot::Autopilot;
+use proto::dialect::{ATTITUDE_DATA, GLOBAL_POSITION_INT_DATA, LOCAL_POSITION_NED_DATA};
+use proto::MessageData;
 use serde::{Deserialize, Serialize};
 use vehicle_sim::bounds::{exact, Range};
 use vehicle_sim::ControllerKind;
@@ -475,8 +477,8 @@ impl PositionSource {
 }
 
 /// ATTITUDE's message id.
-pub const ATTITUDE_ID: u32 = 30;
+pub const ATTITUDE_ID: u32 = ATTITUDE_DATA::ID;
 /// LOCAL_POSITION_NED's message id.
-pub const LOCAL_POSITION_NED_ID: u32 = 32;
+pub const LOCAL_POSITION_NED_ID: u32 = LOCAL_POSITION_NED_DATA::ID;
 /// GLOBAL_POSITION_INT's message id.
-pub const GLOBAL_POSITION_INT_ID: u32 = 33;
+pub const GLOBAL_POSITION_INT_ID: u32 = GLOBAL_POSITION_INT_DATA::ID;

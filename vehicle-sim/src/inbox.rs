@@ -8,15 +8,17 @@
 
 use proto::contract::{StationClock, TargetSetpoint};
 use proto::dialect::{MavCmd, MavParamType, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA};
+use proto::dialect::{COMMAND_INT_DATA, COMMAND_LONG_DATA};
 use proto::frame::RawFrame;
 use proto::signing::{Rejections, Verifier};
 use proto::MavMessage;
+use proto::MessageData;
 use serde::Serialize;
 
 /// Message id of COMMAND_INT.
-const COMMAND_INT_ID: u32 = 75;
+const COMMAND_INT_ID: u32 = COMMAND_INT_DATA::ID;
 /// Message id of COMMAND_LONG.
-const COMMAND_LONG_ID: u32 = 76;
+const COMMAND_LONG_ID: u32 = COMMAND_LONG_DATA::ID;
 
 /// Frames dropped on receipt, by reason.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]

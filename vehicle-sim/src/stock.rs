@@ -43,8 +43,13 @@ use proto::dialect::{
     MavAutopilot, MavCmd, MavDataStream, MavFrame, MavModeFlag, MavParamType, MavResult,
     MavSeverity, MavState, MavType, PositionTargetTypemask, HEARTBEAT_DATA, PARAM_VALUE_DATA,
 };
+use proto::dialect::{
+    ATTITUDE_DATA, GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA, LOCAL_POSITION_NED_DATA,
+    SYS_STATUS_DATA, VFR_HUD_DATA,
+};
 use proto::rover::{Estimator, Home};
 use proto::MavMessage;
+use proto::MessageData;
 use serde::Serialize;
 
 /// What a stock target asks of the robot, in the local frame (x north, y east, about home).
@@ -101,7 +106,14 @@ pub struct StockCounters {
 }
 
 /// The published streams of a stock profile, by message id.
-const STREAMS: [u32; 6] = [32, 30, 33, 24, 74, 1];
+const STREAMS: [u32; 6] = [
+    LOCAL_POSITION_NED_DATA::ID,
+    ATTITUDE_DATA::ID,
+    GLOBAL_POSITION_INT_DATA::ID,
+    GPS_RAW_INT_DATA::ID,
+    VFR_HUD_DATA::ID,
+    SYS_STATUS_DATA::ID,
+];
 
 /// A stream message of the stock profiles.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

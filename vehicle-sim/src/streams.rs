@@ -19,8 +19,10 @@
 
 use proto::contract::{HEARTBEAT_RATE_HZ, TELEMETRY_MESSAGES};
 use proto::dialect::{MavCmd, MavResult};
+use proto::dialect::{HEARTBEAT_DATA, MESSAGE_INTERVAL_DATA};
 use proto::rover::{self, Home, Kinematics};
 use proto::MavMessage;
+use proto::MessageData;
 
 /// A message the vehicle publishes on its schedule (the heartbeat aside: its 1 Hz and its
 /// announcements of mode changes are the heartbeat protocol's, `crate::node`).
@@ -63,9 +65,9 @@ pub const PUBLISHED: [Published; 10] = [
 ];
 
 /// MAVLink message id of HEARTBEAT.
-pub const HEARTBEAT_ID: u32 = 0;
+pub const HEARTBEAT_ID: u32 = HEARTBEAT_DATA::ID;
 /// MAVLink message id of MESSAGE_INTERVAL.
-pub const MESSAGE_INTERVAL_ID: u32 = 244;
+pub const MESSAGE_INTERVAL_ID: u32 = MESSAGE_INTERVAL_DATA::ID;
 
 impl Published {
     /// Its MAVLink message id.
