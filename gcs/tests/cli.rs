@@ -2,24 +2,45 @@
 
 mod common;
 
-use std::process::{Command, Stdio};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
 
-fn run(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_gcs"))
+/// `gcs ARGS`, run to its end with no input.
+fn gcs(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_gcs"))
         .args(args)
         .stdin(Stdio::null())
         .output()
-        .expect("gcs runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+        .expect("gcs runs")
+}
+
+/// The stderr of `gcs ARGS`, which must fail.
+#[track_caller]
+fn refused(args: &[&str]) -> String {
+    let out = gcs(args);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        !out.status.success(),
+        "`gcs {}` succeeded: {err}",
+        args.join(" ")
+    );
+    err
+}
+
+/// `configs/paper.toml` with its first `from` (which it must have) replaced by `to`, written
+/// as `name` into `dir`.
+fn paper_with(dir: &Path, name: &str, from: &str, to: &str) -> PathBuf {
+    let paper = common::paper_text();
+    assert!(paper.contains(from), "configs/paper.toml has no {from:?}");
+    std::fs::create_dir_all(dir).unwrap();
+    let path = dir.join(name);
+    std::fs::write(&path, paper.replacen(from, to, 1)).unwrap();
+    path
 }
 
 #[test]
 fn run_refuses_vehicles_the_scenario_does_not_have() {
-    let (ok, err) = run(&["run", "--vehicle", "7=udpin:127.0.0.1:0"]);
-    assert!(!ok);
+    let err = refused(&["run", "--vehicle", "7=udpin:127.0.0.1:0"]);
     assert!(
         err.contains("system id 7") && err.contains("[1, 2, 3]"),
         "{err}"
@@ -28,26 +49,25 @@ fn run_refuses_vehicles_the_scenario_does_not_have() {
 
 #[test]
 fn run_refuses_the_broadcast_id_and_bad_addresses() {
-    let (ok, err) = run(&["run", "--vehicle", "0=udpin:127.0.0.1:0"]);
-    assert!(!ok && err.contains("broadcast"), "{err}");
-    let (ok, err) = run(&["run", "--vehicle", "2=udp:1.2.3.4"]);
-    assert!(!ok && err.contains("udpout:HOST:PORT"), "{err}");
+    let err = refused(&["run", "--vehicle", "0=udpin:127.0.0.1:0"]);
+    assert!(err.contains("broadcast"), "{err}");
+    let err = refused(&["run", "--vehicle", "2=udp:1.2.3.4"]);
+    assert!(err.contains("udpout:HOST:PORT"), "{err}");
 }
 
 #[test]
 fn a_rate_that_does_not_divide_the_delay_is_refused() {
-    let (ok, err) = run(&["run", "--rate", "33", "--vehicle", "1=udpin:127.0.0.1:0"]);
-    assert!(!ok);
+    let err = refused(&["run", "--rate", "33", "--vehicle", "1=udpin:127.0.0.1:0"]);
     assert!(err.contains("whole number of setpoint periods"), "{err}");
 }
 
 #[test]
 fn link_fault_flags_need_the_network_world_and_valid_values() {
-    let (ok, err) = run(&["simulate", "--loss-down", "3"]);
-    assert!(!ok && err.contains("need --network"), "{err}");
-    let (ok, err) = run(&["simulate", "--network", "--loss-down", "300"]);
+    let err = refused(&["simulate", "--loss-down", "3"]);
+    assert!(err.contains("need --network"), "{err}");
+    let err = refused(&["simulate", "--network", "--loss-down", "300"]);
     assert!(
-        !ok && err.contains("--loss-down") && err.contains("0..=100"),
+        err.contains("--loss-down") && err.contains("0..=100"),
         "{err}"
     );
 }
@@ -55,24 +75,20 @@ fn link_fault_flags_need_the_network_world_and_valid_values() {
 #[test]
 fn gcs_up_refuses_a_follower_link_table_it_cannot_emulate() {
     let dir = common::scratch("cli", "own-link");
-    std::fs::create_dir_all(&dir).unwrap();
-    let paper = common::paper_text();
-    let config = dir.join("own-link.toml");
-    let text = paper.replacen(
+    let config = paper_with(
+        &dir,
+        "own-link.toml",
         "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]",
         "initial = [-1.0, 1.0, 0.0, 0.0, 0.3]\nlink = { loss-down = 5 }",
-        1,
     );
-    assert_ne!(text, paper);
-    std::fs::write(&config, text).unwrap();
-    let (ok, err) = run(&[
+    let err = refused(&[
         "up",
         config.to_str().unwrap(),
         "--out",
         dir.join("out").to_str().unwrap(),
     ]);
     assert!(
-        !ok && err.contains("followers[0] has a link table of its own"),
+        err.contains("followers[0] has a link table of its own"),
         "{err}"
     );
     let _ = std::fs::remove_dir_all(dir);
@@ -87,13 +103,12 @@ fn run_checks_its_options_before_it_prints_ready() {
     ] {
         let mut all = vec!["run", "--vehicle", "1=udpin:127.0.0.1:0"];
         all.extend(&args);
-        let (ok, err) = run(&all);
-        assert!(!ok, "{args:?}: {err}");
+        let err = refused(&all);
         assert!(!err.contains("READY"), "{args:?}: {err}");
     }
-    let (_, err) = run(&["run", "--rate", "0", "--vehicle", "1=udpin:127.0.0.1:0"]);
+    let err = refused(&["run", "--rate", "0", "--vehicle", "1=udpin:127.0.0.1:0"]);
     assert!(err.contains("--rate"), "{err}");
-    let (_, err) = run(&[
+    let err = refused(&[
         "run",
         "--system-id",
         "2",
@@ -121,8 +136,8 @@ fn os_errors_are_printed_once() {
             "1=udpin:127.0.0.1:0",
         ],
     ] {
-        let (ok, err) = run(&args);
-        assert!(!ok && err.contains("/nonexistent/"), "{args:?}: {err}");
+        let err = refused(&args);
+        assert!(err.contains("/nonexistent/"), "{args:?}: {err}");
         assert_eq!(err.matches("os error 2").count(), 1, "{args:?}: {err}");
     }
 }
@@ -132,34 +147,19 @@ fn a_gain_in_range_that_makes_the_formation_run_away_exits_4_and_says_why() {
     // k1 = 1e4 is within the allowed gains, and sends the paper's robots tens of metres off
     // on virtual time; on the message path each vehicle's runaway failsafe holds it instead.
     let dir = common::scratch("cli", "diverged");
-    std::fs::create_dir_all(&dir).unwrap();
-    let paper = common::paper_text();
-    assert!(paper.contains("k1 = [100.0, 100.0]"));
-    let config = dir.join("k1.toml");
-    std::fs::write(
-        &config,
-        paper.replacen("k1 = [100.0, 100.0]", "k1 = [1e4, 100.0]", 1),
-    )
-    .unwrap();
-    let config = config.to_str().unwrap();
-    let gcs = |args: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_gcs"))
-            .args(args)
-            .stdin(Stdio::null())
-            .output()
-            .expect("gcs runs")
+    let config = paper_with(&dir, "k1.toml", "k1 = [100.0, 100.0]", "k1 = [1e4, 100.0]");
+    // `gcs simulate` of it with `args`, into `dir/name`: it must exit 4. Its folder and stderr.
+    let diverged = |name: &str, args: &[&str]| {
+        let out = dir.join(name);
+        let mut all = vec!["simulate", config.to_str().unwrap()];
+        all.extend(args);
+        all.extend(["--out", out.to_str().unwrap()]);
+        let done = gcs(&all);
+        let err = String::from_utf8_lossy(&done.stderr).into_owned();
+        assert_eq!(done.status.code(), Some(4), "{err}");
+        (out, err)
     };
-    let out = dir.join("virtual");
-    let done = gcs(&[
-        "simulate",
-        config,
-        "--controller",
-        "sta",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    let err = String::from_utf8_lossy(&done.stderr);
-    assert_eq!(done.status.code(), Some(4), "{err}");
+    let (out, err) = diverged("virtual", &["--controller", "sta"]);
     assert!(
         err.contains("diverged") && err.contains("this scenario allows"),
         "{err}"
@@ -168,20 +168,9 @@ fn a_gain_in_range_that_makes_the_formation_run_away_exits_4_and_says_why() {
         out.join("summary.json").exists(),
         "the files are written all the same"
     );
-    let out = dir.join("network");
-    let done = gcs(&[
-        "simulate",
-        config,
-        "--network",
-        "--predictor",
-        "robust",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    let err = String::from_utf8_lossy(&done.stderr);
-    assert_eq!(done.status.code(), Some(4), "{err}");
+    let (out, err) = diverged("network", &["--network", "--predictor", "robust"]);
     assert!(err.contains("said: Diverged ("), "{err}");
-    let events = std::fs::read_to_string(out.join("events.log")).unwrap();
+    let events = common::events(&out);
     assert!(
         events.contains("text sysid=2 CRITICAL: Diverged ("),
         "{events}"

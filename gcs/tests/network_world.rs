@@ -5,7 +5,7 @@
 //! that join late and restart; forged, replayed and foreign frames aimed at a follower.
 
 mod common;
-use common::formation_rows;
+use common::{command, formation_rows};
 use gcs::netsim::{LinkFaults, NetWorld, NetWorldConfig, NetWorldOutcome, EPOCH_UNIX_MICROS};
 use link_emu::link::{FaultConfig, GilbertElliott, Outage};
 use proto::contract::{TargetSetpoint, VehicleMode, VehicleTelemetry};
@@ -18,6 +18,13 @@ use std::time::Duration;
 
 fn secs(s: f64) -> Duration {
     Duration::from_secs_f64(s)
+}
+
+/// A world of `cfg` run to `t` seconds of virtual time.
+fn world_at(cfg: &NetWorldConfig, t: f64) -> NetWorld {
+    let mut world = NetWorld::new(cfg).unwrap();
+    world.run_until(secs(t)).unwrap();
+    world
 }
 
 /// The paper scenario cut to `duration` seconds.
@@ -38,12 +45,22 @@ fn config(name: &str, scenario: Scenario, follower_links: Vec<LinkFaults>) -> Ne
 
 /// Station times of the event-log lines that end with `what`.
 fn event_times(dir: &Path, what: &str) -> Vec<f64> {
-    std::fs::read_to_string(dir.join("events.log"))
-        .unwrap()
-        .lines()
-        .filter(|l| l.ends_with(what))
-        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
-        .collect()
+    common::event_times(dir, |l| l.ends_with(what))
+}
+
+/// Station times of the event-log lines that contain `what`.
+fn events_with(dir: &Path, what: &str) -> Vec<f64> {
+    common::event_times(dir, |l| l.contains(what))
+}
+
+/// Each follower's worst formation error over `from <= t`, and over how many rows.
+fn worst_since(dir: &Path, from: f64) -> ([f64; 2], usize) {
+    let rows: Vec<_> = formation_rows(dir)
+        .into_iter()
+        .filter(|(t, _)| *t >= from)
+        .collect();
+    let worst = |i: usize| rows.iter().map(|(_, e)| e[i]).fold(0.0, f64::max);
+    ([worst(0), worst(1)], rows.len())
 }
 
 /// The scenario time of station time `now` (the run begins at station time 0, t = -r).
@@ -288,22 +305,21 @@ fn fault_matrix() {
 
     // The outage: follower 3 coasts, holds still after 1 s without setpoints, then rejoins.
     let dir = &table[8].4;
-    let at =
-        |what: &str| -> Vec<f64> { event_times(dir, what).into_iter().map(scenario_t).collect() };
-    let coast = at("mode sysid=3 coasting");
-    let c = *coast.first().expect("no coasting");
-    let h = at("mode sysid=3 holding")
-        .into_iter()
-        .find(|t| *t > c)
-        .expect("no holding after coasting");
+    // The scenario time of the first `what` after `since` (None: none after).
+    let first_after = |what: &str, since: f64| {
+        event_times(dir, what)
+            .into_iter()
+            .map(scenario_t)
+            .find(|t| *t > since)
+    };
+    let c = first_after("mode sysid=3 coasting", f64::NEG_INFINITY).expect("no coasting");
+    let h = first_after("mode sysid=3 holding", c).expect("no holding after coasting");
     assert!(
         (0.8..1.1).contains(&(h - c)),
         "holding {h} should follow coasting {c} by 0.9 s"
     );
-    let resumed = at("mode sysid=3 tracking")
-        .into_iter()
-        .find(|t| *t > h)
-        .expect("follower 3 never resumed tracking");
+    let resumed =
+        first_after("mode sysid=3 tracking", h).expect("follower 3 never resumed tracking");
     assert!(
         (1.0..3.0).contains(&(resumed - h)),
         "outage hold lasted {} s",
@@ -366,8 +382,7 @@ fn same_seed_same_bytes_other_seed_other_faults() {
 #[test]
 fn followers_hold_when_the_leader_dies() {
     let cfg = config("leader-dies", paper(16.0), Vec::new());
-    let mut world = NetWorld::new(&cfg).unwrap();
-    world.run_until(secs(6.4)).unwrap();
+    let mut world = world_at(&cfg, 6.4);
     world.kill(1);
     world.run().unwrap();
     world.finish().unwrap();
@@ -437,12 +452,10 @@ fn late_and_restarted_followers_are_picked_up() {
     let frames = reader.by_ref().map_while(Result::ok).count();
     assert!(!reader.truncated() && frames > 10_000, "{frames} frames");
     // Both rejoin: over the last 3 s both sit in their slots.
-    let rows = formation_rows(dir);
-    let end: Vec<_> = rows.iter().filter(|(t, _)| *t >= 21.0).collect();
-    assert!(end.len() > 100);
-    for i in 0..2 {
-        let worst = end.iter().map(|(_, e)| e[i]).fold(0.0, f64::max);
-        assert!(worst < 0.08, "follower {} not back: {worst} m", i + 1);
+    let (worst, rows) = worst_since(dir, 21.0);
+    assert!(rows > 100);
+    for (i, worst) in worst.iter().enumerate() {
+        assert!(*worst < 0.08, "follower {} not back: {worst} m", i + 1);
     }
     let _ = std::fs::remove_dir_all(dir);
 }
@@ -474,8 +487,7 @@ fn signed_follower_refuses_and_counts_every_forged_setpoint() {
     let key = SigningKey::from_passphrase("formation attack test");
     let mut cfg = config("attack-signed", paper(20.0), Vec::new());
     cfg.driver.signing_key = Some(key.clone());
-    let mut world = NetWorld::new(&cfg).unwrap();
-    world.run_until(secs(4.5)).unwrap();
+    let mut world = world_at(&cfg, 4.5);
     let t0 = EPOCH_UNIX_MICROS + world.now().as_micros() as u64;
     let mut wrong = Signer::new(SigningKey::from_passphrase("attacker"), 0);
     for i in 0..ATTACK {
@@ -542,8 +554,7 @@ fn mavlink_v1(msg: &proto::MavMessage, seq: u8) -> Vec<u8> {
 #[test]
 fn unsigned_follower_refuses_setpoints_from_another_system_id() {
     let cfg = config("attack-wrongid", paper(20.0), Vec::new());
-    let mut world = NetWorld::new(&cfg).unwrap();
-    world.run_until(secs(4.5)).unwrap();
+    let mut world = world_at(&cfg, 4.5);
     for i in 0..ATTACK {
         world.deliver_to_vehicle(2, &encode_v2(&lure(), 254, 190, i as u8));
         world
@@ -617,62 +628,75 @@ fn holds_as_in_the_clean_run(attacked: &Path, clean: &Path) {
     let _ = std::fs::remove_dir_all(clean);
 }
 
+/// A signed 14 s run attacked by [`resend_to_follower_2`], and the same run clean.
+struct Resent {
+    /// The frames the attacker handed over.
+    sent: usize,
+    attacked: NetWorldOutcome,
+    clean: NetWorldOutcome,
+    attacked_dir: PathBuf,
+    clean_dir: PathBuf,
+}
+
+/// The signed 14 s run `name`, clean and attacked by [`resend_to_follower_2`] with `every`
+/// and `keep`.
+fn resent(name: &str, every: f64, keep: impl Fn(u8) -> bool) -> Resent {
+    let clean_cfg = signed(&format!("{name}-clean"), 14.0);
+    let clean = NetWorld::simulate(&clean_cfg).unwrap();
+    let cfg = signed(name, 14.0);
+    let mut world = NetWorld::new(&cfg).unwrap();
+    let sent = resend_to_follower_2(&mut world, &cfg.out, every, keep);
+    world.run().unwrap();
+    Resent {
+        sent,
+        attacked: world.finish().unwrap(),
+        clean,
+        attacked_dir: cfg.out,
+        clean_dir: clean_cfg.out,
+    }
+}
+
 #[test]
 fn genuine_frames_for_others_replayed_early_do_not_lock_a_follower_out() {
-    let clean_cfg = signed("poison-clean", 14.0);
-    let clean = NetWorld::simulate(&clean_cfg).unwrap();
-
     // From 5 s to 10 s, every 100 ms, the attacker resends to follower 2 everything the
     // ground station signed in the last 100 ms for the others (their setpoints and their
     // copies of the broadcasts): newer than follower 2's own setpoints, which are still
     // 0.4 s on their way.
-    let cfg = signed("poison", 14.0);
-    let mut world = NetWorld::new(&cfg).unwrap();
-    let sent = resend_to_follower_2(&mut world, &cfg.out, 0.1, |link| link != 2);
-    world.run().unwrap();
-    let o = world.finish().unwrap();
-    assert!(sent > 500, "only {sent} frames replayed");
-    let d = o.vehicles[&2].drops;
+    let r = resent("poison", 0.1, |link| link != 2);
+    assert!(r.sent > 500, "only {} frames replayed", r.sent);
+    let d = r.attacked.vehicles[&2].drops;
     assert!(d.not_for_us > 300, "{d:?}");
     // No genuine setpoint of its own was refused: it took exactly as many as without the
     // attack, and holds its slot as well.
     assert_eq!(
-        o.vehicles[&2].setpoints, clean.vehicles[&2].setpoints,
+        r.attacked.vehicles[&2].setpoints, r.clean.vehicles[&2].setpoints,
         "{d:?}"
     );
     assert_eq!(d.stale, 0, "{d:?}");
-    holds_as_in_the_clean_run(&cfg.out, &clean_cfg.out);
+    holds_as_in_the_clean_run(&r.attacked_dir, &r.clean_dir);
 }
 
 #[test]
 fn a_followers_own_frames_resent_early_wait_until_they_are_due() {
-    let clean_cfg = signed("early-own-clean", 14.0);
-    let clean = NetWorld::simulate(&clean_cfg).unwrap();
-
     // From 5 s to 10 s the attacker, on the ground station's side of the delayed link, hands
     // follower 2 each of its own signed frames as soon as it is sent: 0.4 s ahead of the
     // genuine copy. Taken on arrival, they would put it 0.4 s ahead of its slot.
-    let cfg = signed("early-own", 14.0);
-    let mut world = NetWorld::new(&cfg).unwrap();
-    let sent = resend_to_follower_2(&mut world, &cfg.out, 0.01, |link| link == 2);
-    world.run().unwrap();
-    let o = world.finish().unwrap();
-    assert!(sent > 250, "only {sent} frames resent");
-    let v = &o.vehicles[&2];
+    let r = resent("early-own", 0.01, |link| link == 2);
+    assert!(r.sent > 250, "only {} frames resent", r.sent);
+    let v = &r.attacked.vehicles[&2];
     // The early copies waited for their time; the genuine frames that came after them are
     // their duplicates. Every setpoint was taken once, none refused as stale.
     assert!(v.early > 200, "early {}", v.early);
     assert!(v.drops.signature.replay > 200, "{:?}", v.drops);
-    assert_eq!(v.setpoints, clean.vehicles[&2].setpoints, "{:?}", v.drops);
+    assert_eq!(v.setpoints, r.clean.vehicles[&2].setpoints, "{:?}", v.drops);
     assert_eq!(v.drops.stale, 0, "{:?}", v.drops);
-    holds_as_in_the_clean_run(&cfg.out, &clean_cfg.out);
+    holds_as_in_the_clean_run(&r.attacked_dir, &r.clean_dir);
 }
 
 #[test]
 fn a_restarted_follower_refuses_frames_recorded_before_it_started() {
     let cfg = signed("restart-replay", 20.0);
-    let mut world = NetWorld::new(&cfg).unwrap();
-    world.run_until(secs(12.0)).unwrap();
+    let mut world = world_at(&cfg, 12.0);
     // Its own genuine setpoints from 8-10 s ago, as a recorded tlog holds them.
     let old: Vec<_> = captured(&mut world, &cfg.out, 2.0, 4.0)
         .into_iter()
@@ -689,11 +713,7 @@ fn a_restarted_follower_refuses_frames_recorded_before_it_started() {
     // The genuine ones that follow are taken: it is back in its slot by the end.
     world.run().unwrap();
     world.finish().unwrap();
-    let end = formation_rows(&cfg.out)
-        .into_iter()
-        .filter(|(t, _)| *t >= 17.0)
-        .map(|(_, e)| e[0])
-        .fold(0.0, f64::max);
+    let end = worst_since(&cfg.out, 17.0).0[0];
     assert!(end < 0.08, "follower 2 not back in its slot: {end} m");
     let _ = std::fs::remove_dir_all(&cfg.out);
 }
@@ -703,8 +723,7 @@ fn one_setpoint_from_the_far_future_cannot_pin_a_follower() {
     let clean_cfg = config("future-clean", paper(14.0), Vec::new());
     NetWorld::simulate(&clean_cfg).unwrap();
     let cfg = config("future", paper(14.0), Vec::new());
-    let mut world = NetWorld::new(&cfg).unwrap();
-    world.run_until(secs(5.0)).unwrap();
+    let mut world = world_at(&cfg, 5.0);
     // Unsigned, from the ground station's id, dated 4e9 ms: it would drive follower 2 to
     // (5, -5) and make every genuine setpoint after it look stale.
     world.deliver_to_vehicle(2, &encode_v2(&lure(), 255, 190, 0));
@@ -718,8 +737,7 @@ fn one_setpoint_from_the_far_future_cannot_pin_a_follower() {
 #[test]
 fn after_a_ground_station_restart_every_vehicle_tracks_again_within_a_second() {
     let cfg = signed("gcs-restart", 30.0);
-    let mut world = NetWorld::new(&cfg).unwrap();
-    world.run_until(secs(12.0)).unwrap();
+    let mut world = world_at(&cfg, 12.0);
     // kill -9 and a new process at once: its clock starts from zero, 12 s behind the old one.
     let out = cfg.out.join("restarted");
     world.restart_station(&out).unwrap();
@@ -749,14 +767,10 @@ fn after_a_ground_station_restart_every_vehicle_tracks_again_within_a_second() {
         let d = o.vehicles[&id].drops;
         assert_eq!(d.stale, 0, "vehicle {id}: {d:?}");
     }
-    let end: Vec<_> = formation_rows(&out)
-        .into_iter()
-        .filter(|(t, _)| *t >= 5.0)
-        .collect();
-    assert!(end.len() > 100);
-    for i in 0..2 {
-        let worst = end.iter().map(|(_, e)| e[i]).fold(0.0, f64::max);
-        assert!(worst < 0.1, "follower {} not back: {worst} m", i + 1);
+    let (worst, rows) = worst_since(&out, 5.0);
+    assert!(rows > 100);
+    for (i, worst) in worst.iter().enumerate() {
+        assert!(*worst < 0.1, "follower {} not back: {worst} m", i + 1);
     }
     let _ = std::fs::remove_dir_all(&cfg.out);
 }
@@ -767,8 +781,7 @@ fn one_leader_sample_from_the_far_future_moves_no_prediction() {
     // would be the leader's last word for the half second until its telemetry counts stale.
     let run = |name: &str, spoof: bool| {
         let cfg = config(name, paper(10.0), Vec::new());
-        let mut world = NetWorld::new(&cfg).unwrap();
-        world.run_until(secs(6.0)).unwrap();
+        let mut world = world_at(&cfg, 6.0);
         if spoof {
             // Far from the leader and dated 4e9 ms: taken, it would move the prediction
             // and make every genuine sample after it look old.
@@ -797,21 +810,10 @@ fn one_leader_sample_from_the_far_future_moves_no_prediction() {
     assert!(a.prediction_max < 1.5 * c.prediction_max, "{a:?} vs {c:?}");
 }
 
-/// Station times of the event-log lines that contain `what`.
-fn events_with(dir: &Path, what: &str) -> Vec<f64> {
-    std::fs::read_to_string(dir.join("events.log"))
-        .unwrap()
-        .lines()
-        .filter(|l| l.contains(what))
-        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
-        .collect()
-}
-
 /// The label of the last `mode sysid=N` event.
 fn last_mode(dir: &Path, id: u8) -> String {
     let needle = format!(" mode sysid={id} ");
-    std::fs::read_to_string(dir.join("events.log"))
-        .unwrap()
+    common::events(dir)
         .lines()
         .rev()
         .find_map(|l| l.split_once(&needle).map(|(_, m)| m.to_string()))
@@ -832,7 +834,7 @@ fn the_station_arms_the_fleet_in_formation_and_holds_it_on_finish() {
         );
         assert_eq!(ready.len(), 1, "vehicle {id}");
         assert!(ready[0] < bound, "vehicle {id} armed at {} s", ready[0]);
-        let c = o.net.vehicles[&id].command.as_ref().unwrap();
+        let c = command(&o, id);
         assert_eq!((c.sessions, c.attempts), (1, 1), "vehicle {id}: {c:?}");
     }
     // The formation begins once the fleet is up; the commands go ahead of the first setpoints
@@ -864,7 +866,7 @@ fn the_station_arms_the_fleet_in_formation_and_holds_it_on_finish() {
         );
         assert_eq!(last_mode(dir, id), "hold", "vehicle {id}");
         assert_eq!(
-            o.net.vehicles[&id].command.as_ref().unwrap().exit,
+            command(&o, id).exit,
             Some(station::commander::ExitResult::Accepted)
         );
     }
@@ -892,8 +894,7 @@ fn hold_command(target: u8) -> proto::MavMessage {
 #[test]
 fn an_operator_who_puts_a_follower_in_hold_is_reported_and_not_fought() {
     let cfg = config("operator", paper(14.0), Vec::new());
-    let mut world = NetWorld::new(&cfg).unwrap();
-    world.run_until(secs(6.0)).unwrap();
+    let mut world = world_at(&cfg, 6.0);
     world.deliver_from_tool(&operator_hold(2)).unwrap();
     // A setpoint from the tool goes nowhere.
     world
@@ -916,13 +917,10 @@ fn an_operator_who_puts_a_follower_in_hold_is_reported_and_not_fought() {
         .collect::<Vec<_>>();
     assert_eq!(commands_to_2, vec![230], "only the operator's command");
     let o = world.finish().unwrap();
-    let c = o.net.vehicles[&2].command.as_ref().unwrap();
+    let c = command(&o, 2);
     assert_eq!(c.phase, station::commander::Phase::Operator);
     // Follower 3 was not disturbed.
-    assert_eq!(
-        o.net.vehicles[&3].command.as_ref().unwrap().phase,
-        station::commander::Phase::Ready
-    );
+    assert_eq!(command(&o, 3).phase, station::commander::Phase::Ready);
     let _ = std::fs::remove_dir_all(dir);
 }
 
@@ -934,7 +932,7 @@ fn a_follower_obeying_another_ground_station_is_reported_as_not_answering() {
     world.run().unwrap();
     let o = world.finish().unwrap();
     let dir = &cfg.out;
-    let c = o.net.vehicles[&3].command.as_ref().unwrap();
+    let c = command(&o, 3);
     assert_eq!(c.phase, station::commander::Phase::NoAnswer, "{c:?}");
     assert!(c.attempts >= 5 && c.last_result.is_none(), "{c:?}");
     let silent = events_with(dir, "command sysid=3 NO ANSWER to mode/arm after 5 tries");
@@ -945,10 +943,7 @@ fn a_follower_obeying_another_ground_station_is_reported_as_not_answering() {
     );
     // The others were not held up: they are in formation, it stayed disarmed.
     assert_eq!(last_mode(dir, 3), "disarmed");
-    assert_eq!(
-        o.net.vehicles[&2].command.as_ref().unwrap().phase,
-        station::commander::Phase::Ready
-    );
+    assert_eq!(command(&o, 2).phase, station::commander::Phase::Ready);
     assert!(o.vehicles[&3].drops.wrong_sender > 0);
     assert!(events_with(dir, "command sysid=3 exit HOLD NO ANSWER").len() == 1);
     let _ = std::fs::remove_dir_all(dir);
@@ -957,8 +952,7 @@ fn a_follower_obeying_another_ground_station_is_reported_as_not_answering() {
 #[test]
 fn with_signing_a_tool_must_sign_with_the_fleet_key() {
     let cfg = signed("tool-signing", 10.0);
-    let mut world = NetWorld::new(&cfg).unwrap();
-    world.run_until(secs(5.0)).unwrap();
+    let mut world = world_at(&cfg, 5.0);
     // Unsigned, as MAVProxy sends without `signing setup`: relayed, refused by the vehicle.
     world.deliver_from_tool(&operator_hold(2)).unwrap();
     // Signed with the fleet's key on a stream of the tool's own: obeyed.
@@ -970,7 +964,7 @@ fn with_signing_a_tool_must_sign_with_the_fleet_key() {
     world.run().unwrap();
     let o = world.finish().unwrap();
     assert_eq!(o.vehicles[&2].drops.signature.unsigned, 1);
-    let phase = |id: u8| o.net.vehicles[&id].command.as_ref().unwrap().phase;
+    let phase = |id: u8| command(&o, id).phase;
     assert_eq!(
         phase(2),
         station::commander::Phase::Ready,

@@ -4,12 +4,12 @@
 //! targets with the follow-form correction from the followers' GLOBAL_POSITION_INT.
 
 mod common;
-use common::{events, first_event, formation_rows};
-use gcs::netsim::{NetWorld, NetWorldConfig};
+use common::{command, events, first_event, formation_rows};
+use gcs::netsim::{NetWorld, NetWorldConfig, NetWorldOutcome};
 use proto::autopilot::Autopilot;
-use station::commander::Phase;
+use station::commander::{Phase, VehicleCommand};
 use station::{PredictorKind, Scenario};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 use vehicle_sim::stock::FaultOn;
 
@@ -40,6 +40,60 @@ fn ready_at_once(world: &mut NetWorld) {
     }
 }
 
+/// A run to its end: its outcome, folder and event log. The folder is removed once the test
+/// is done with it, unless the test failed.
+struct Run {
+    o: NetWorldOutcome,
+    dir: PathBuf,
+    log: String,
+}
+
+/// Runs `scenario` as the test `name` to its end, after `setup` (faults, restarts, a first
+/// part of the run) on the world.
+fn run(name: &str, scenario: Scenario, setup: impl FnOnce(&mut NetWorld)) -> Run {
+    let cfg = config(name, scenario);
+    let mut world = NetWorld::new(&cfg).unwrap();
+    setup(&mut world);
+    world.run().unwrap();
+    let o = world.finish().unwrap();
+    let log = events(&cfg.out);
+    Run {
+        o,
+        dir: cfg.out,
+        log,
+    }
+}
+
+impl Run {
+    fn command(&self, id: u8) -> &VehicleCommand {
+        command(&self.o, id)
+    }
+
+    /// Station time of the log's first line that contains `what`.
+    fn first(&self, what: &str) -> f64 {
+        first_event(&self.log, what)
+    }
+
+    /// The tlog's times of the SET_POSITION_TARGET_LOCAL_NED frames to `target` [s of the
+    /// run].
+    fn setpoint_times(&self, target: u8) -> Vec<f64> {
+        proto::tlog::TlogReader::open(self.dir.join("telemetry.tlog"))
+            .unwrap()
+            .map_while(Result::ok)
+            .filter(|r| r.frame.msgid() == 84 && r.frame.target_system() == target)
+            .map(|r| (r.unix_micros - gcs::netsim::EPOCH_UNIX_MICROS) as f64 * 1e-6)
+            .collect()
+    }
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
 /// Mean and largest formation error of each follower over `from <= t`.
 fn errors_after(dir: &Path, from: f64) -> Vec<(f64, f64)> {
     let rows: Vec<_> = formation_rows(dir)
@@ -60,14 +114,10 @@ fn errors_after(dir: &Path, from: f64) -> Vec<(f64, f64)> {
 
 #[test]
 fn ardupilot_rover_followers_complete_the_handshake_and_hold_the_formation() {
-    let cfg = config("ardupilot", ardupilot_paper(40.0));
-    let mut world = NetWorld::new(&cfg).unwrap();
-    world.run().unwrap();
-    let o = world.finish().unwrap();
-    let dir = &cfg.out;
-    let log = events(dir);
+    let r = run("ardupilot", ardupilot_paper(40.0), |_| {});
+    let log = &r.log;
     for id in [2u8, 3] {
-        let c = o.net.vehicles[&id].command.as_ref().unwrap();
+        let c = r.command(id);
         assert_eq!(c.phase, Phase::Ready, "{c:?}\n{log}");
         assert_eq!(c.autopilot, Autopilot::ArdupilotRover);
         assert!(
@@ -79,7 +129,7 @@ fn ardupilot_rover_followers_complete_the_handshake_and_hold_the_formation() {
     // boot. GUIDED is taken at once; the arm answered FAILED with the firmware's reason, tried
     // again every 1.3 s (0.5 s + the 0.8 s round trip), armed within one try of the checks
     // passing, and the formation began only then.
-    let c = o.net.vehicles[&2].command.as_ref().unwrap();
+    let c = r.command(2);
     let armable = vehicle_sim::stock::StockBoot::ARDUPILOT.armable;
     let ready = c.ready_at.expect("ready");
     assert!(
@@ -91,12 +141,12 @@ fn ardupilot_rover_followers_complete_the_handshake_and_hold_the_formation() {
         Some("Arm: AHRS: not using configured AHRS type")
     );
     assert!(log.contains("command sysid=2 arm not yet: FAILED \"Arm: AHRS: waiting for home\""));
-    let begin = first_event(&log, "begin predictor");
+    let begin = r.first("begin predictor");
     assert!(
         begin >= ready - 1e-9 && begin < ready + 0.5,
         "{begin} {ready}"
     );
-    let e = errors_after(dir, 20.0);
+    let e = errors_after(&r.dir, 20.0);
     eprintln!("ardupilot-rover followers, formation error over t >= 20 s (mean, max) [m]: {e:?}");
     for (mean, max) in &e {
         assert!(*mean < 0.05 && *max < 0.15, "{e:?}");
@@ -105,31 +155,26 @@ fn ardupilot_rover_followers_complete_the_handshake_and_hold_the_formation() {
         log.contains("command sysid=2 exit HOLD acknowledged"),
         "{log}"
     );
-    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
 fn a_follower_that_refuses_to_arm_is_reported_and_the_other_goes_on() {
-    let cfg = config("refuse", ardupilot_paper(30.0));
-    let mut world = NetWorld::new(&cfg).unwrap();
-    ready_at_once(&mut world);
-    world.restart_with(3, |n| n.faults.refuse = vec![FaultOn::Arm]);
-    world.run().unwrap();
-    let o = world.finish().unwrap();
-    let dir = &cfg.out;
-    let log = events(dir);
-    let c3 = o.net.vehicles[&3].command.as_ref().unwrap();
+    let r = run("refuse", ardupilot_paper(30.0), |world| {
+        ready_at_once(world);
+        world.restart_with(3, |n| n.faults.refuse = vec![FaultOn::Arm]);
+    });
+    let c3 = r.command(3);
     assert_eq!(c3.phase, Phase::Refused, "{c3:?}");
     // (Its last answer is the exit's HOLD: the refusal is in the log.)
-    assert!(log.contains("command sysid=3 REFUSED arm: DENIED"), "{log}");
-    assert_eq!(
-        o.net.vehicles[&2].command.as_ref().unwrap().phase,
-        Phase::Ready
+    assert!(
+        r.log.contains("command sysid=3 REFUSED arm: DENIED"),
+        "{}",
+        r.log
     );
-    let e = errors_after(dir, 20.0);
+    assert_eq!(r.command(2).phase, Phase::Ready);
+    let e = errors_after(&r.dir, 20.0);
     eprintln!("with follower 3 refusing, formation error over t >= 20 s (mean, max) [m]: {e:?}");
     assert!(e[0].0 < 0.05 && e[0].1 < 0.15, "follower 2 went on: {e:?}");
-    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
@@ -137,13 +182,9 @@ fn px4_followers_get_offboard_after_the_pre_stream() {
     // The PX4 rover of `configs/px4-rover.toml` (PX4's SIH Ackermann rover: 20 kg, it cannot
     // start below a 0.78 m/s command, so not the paper's 0.2 m/s robot).
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/px4-rover.toml");
-    let cfg = config("px4", Scenario::load(&path).unwrap());
-    let mut world = NetWorld::new(&cfg).unwrap();
-    world.run().unwrap();
-    let o = world.finish().unwrap();
-    let dir = &cfg.out;
-    let log = events(dir);
-    let c = o.net.vehicles[&2].command.as_ref().unwrap();
+    let r = run("px4", Scenario::load(&path).unwrap(), |_| {});
+    let log = &r.log;
+    let c = r.command(2);
     assert_eq!(c.phase, Phase::Ready, "{c:?}\n{log}");
     assert_eq!(c.last_result.map(|a| a.result), Some("ACCEPTED"), "{c:?}");
     assert!(log.contains("mode sysid=2 px4 OFFBOARD armed"), "{log}");
@@ -152,93 +193,65 @@ fn px4_followers_get_offboard_after_the_pre_stream() {
         "{log}"
     );
     assert!(!log.contains("REFUSED"), "{log}");
-    let e = errors_after(dir, 20.0);
+    let e = errors_after(&r.dir, 20.0);
     eprintln!("px4 follower, formation error over t >= 20 s (mean, max) [m]: {e:?}");
     // Led by its braking distance, the rover settles on its slot (0.03 m measured; the slot
     // itself sent, it trails it by its braking distance, 0.4 m).
     for (mean, _) in &e {
         assert!(*mean < 0.1, "{e:?}");
     }
-    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
 fn a_pilot_takeover_is_reported_not_commanded_and_resumed_when_handed_back() {
-    let cfg = config("takeover", ardupilot_paper(30.0));
-    let mut world = NetWorld::new(&cfg).unwrap();
-    ready_at_once(&mut world);
-    world.restart_with(2, |n| {
-        n.faults.takeover = Some(vehicle_sim::stock::Takeover {
-            at: 10.0,
-            back: Some(16.0),
-        })
+    let r = run("takeover", ardupilot_paper(30.0), |world| {
+        ready_at_once(world);
+        world.restart_with(2, |n| {
+            n.faults.takeover = Some(vehicle_sim::stock::Takeover {
+                at: 10.0,
+                back: Some(16.0),
+            })
+        });
     });
-    world.run().unwrap();
-    let o = world.finish().unwrap();
-    let dir = &cfg.out;
-    let log = events(dir);
-    let line = |what: &str| first_event(&log, what);
-    let took = line("command sysid=2 changed by an operator to ardupilot-rover MANUAL");
-    let back = line("command sysid=2 handed back");
+    let took = r.first("command sysid=2 changed by an operator to ardupilot-rover MANUAL");
+    let back = r.first("command sysid=2 handed back");
     // The pilot acts at 10 s and 16 s of the vehicle's clock; telemetry has no delay here.
     assert!((10.0..10.5).contains(&took), "{took}");
     assert!((16.0..16.5).contains(&back), "{back}");
-    assert_eq!(
-        o.net.vehicles[&2].command.as_ref().unwrap().phase,
-        Phase::Ready
-    );
+    assert_eq!(r.command(2).phase, Phase::Ready);
     // No setpoint reached it between the takeover and the hand-back (its own clock, from
     // the tlog: SET_POSITION_TARGET_LOCAL_NED to sysid 2).
-    let stamps: Vec<f64> = proto::tlog::TlogReader::open(dir.join("telemetry.tlog"))
-        .unwrap()
-        .map_while(Result::ok)
-        .filter(|r| r.frame.msgid() == 84 && r.frame.target_system() == 2)
-        .map(|r| (r.unix_micros - gcs::netsim::EPOCH_UNIX_MICROS) as f64 * 1e-6)
-        .collect();
+    let stamps = r.setpoint_times(2);
     assert!(stamps.iter().any(|t| *t < took) && stamps.iter().any(|t| *t > back));
     assert!(
         !stamps.iter().any(|t| *t > took + 0.05 && *t < back),
         "setpoints sent while the pilot had it"
     );
-    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
 fn a_lost_leader_puts_stock_followers_in_hold_and_a_fresh_one_resumes_them() {
-    let cfg = config("leader-lost", ardupilot_paper(30.0));
-    let mut world = NetWorld::new(&cfg).unwrap();
-    ready_at_once(&mut world);
-    world.run_until(Duration::from_secs(10)).unwrap();
-    world.kill(1);
-    world.run_until(Duration::from_secs(14)).unwrap();
-    world.restart(1);
-    world.run().unwrap();
-    let o = world.finish().unwrap();
-    let dir = &cfg.out;
-    let log = events(dir);
-    let first = |what: &str| first_event(&log, what);
-    let lost = first("leader stale");
-    let held = first("command sysid=2 leader lost: commanded HOLD");
-    let shown = first("mode sysid=2 ardupilot-rover HOLD armed");
-    let fresh = first("leader fresh again");
-    let resumed = first("command sysid=2 leader fresh: commanded back into its mode");
+    let r = run("leader-lost", ardupilot_paper(30.0), |world| {
+        ready_at_once(world);
+        world.run_until(Duration::from_secs(10)).unwrap();
+        world.kill(1);
+        world.run_until(Duration::from_secs(14)).unwrap();
+        world.restart(1);
+    });
+    let log = &r.log;
+    let lost = r.first("leader stale");
+    let held = r.first("command sysid=2 leader lost: commanded HOLD");
+    let shown = r.first("mode sysid=2 ardupilot-rover HOLD armed");
+    let fresh = r.first("leader fresh again");
+    let resumed = r.first("command sysid=2 leader fresh: commanded back into its mode");
     assert!((10.0..11.0).contains(&lost) && held == lost, "{log}");
     assert!(shown > held && shown < held + 1.0, "{log}");
     assert!(fresh >= 14.0 && resumed == fresh, "{log}");
     for id in [2u8, 3] {
-        assert_eq!(
-            o.net.vehicles[&id].command.as_ref().unwrap().phase,
-            Phase::Ready,
-            "{log}"
-        );
+        assert_eq!(r.command(id).phase, Phase::Ready, "{log}");
     }
     // No setpoint went to follower 2 while it was held.
-    let stamps: Vec<f64> = proto::tlog::TlogReader::open(dir.join("telemetry.tlog"))
-        .unwrap()
-        .map_while(Result::ok)
-        .filter(|r| r.frame.msgid() == 84 && r.frame.target_system() == 2)
-        .map(|r| (r.unix_micros - gcs::netsim::EPOCH_UNIX_MICROS) as f64 * 1e-6)
-        .collect();
+    let stamps = r.setpoint_times(2);
     assert!(
         !stamps.iter().any(|t| *t > held + 0.05 && *t < fresh),
         "setpoints while held"
@@ -247,32 +260,25 @@ fn a_lost_leader_puts_stock_followers_in_hold_and_a_fresh_one_resumes_them() {
         stamps.iter().any(|t| *t > fresh + 1.0),
         "setpoints after the resume"
     );
-    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
 fn a_rebooted_ardupilot_follower_is_seen_at_its_first_heartbeat_and_armed_again() {
-    let cfg = config("reboot", ardupilot_paper(70.0));
-    let mut world = NetWorld::new(&cfg).unwrap();
     // Armed at about 41.2 s, the scenario begins; follower 2 reboots at 60 s and comes back
     // as the firmware does: INITIALISING, no position for 8.9 s, not armable for 41.1 s.
-    world.run_until(Duration::from_secs(60)).unwrap();
-    world.restart(2);
-    world.run().unwrap();
-    let o = world.finish().unwrap();
-    let log = events(&cfg.out);
-    let restarted = first_event(&log, "restarted sysid=2");
+    let r = run("reboot", ardupilot_paper(70.0), |world| {
+        world.run_until(Duration::from_secs(60)).unwrap();
+        world.restart(2);
+    });
+    let log = &r.log;
+    let restarted = r.first("restarted sysid=2");
     assert!((60.0..60.1).contains(&restarted), "{log}");
     assert_eq!(
         log.matches("restarted sysid=2").count(),
         1,
         "once, not again when its positions come back: {log}"
     );
-    let armed: Vec<f64> = log
-        .lines()
-        .filter(|l| l.contains("command sysid=2 armed in its mode"))
-        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
-        .collect();
+    let armed = common::event_times(&r.dir, |l| l.contains("command sysid=2 armed in its mode"));
     let armable = vehicle_sim::stock::StockBoot::ARDUPILOT.armable;
     assert_eq!(armed.len(), 2, "{log}");
     assert!(
@@ -282,26 +288,20 @@ fn a_rebooted_ardupilot_follower_is_seen_at_its_first_heartbeat_and_armed_again(
     // Its failsafe was set again (a reboot of a SITL with --wipe forgets it, a real one
     // keeps it; either way it is read again).
     assert_eq!(log.matches("failsafe sysid=2 read").count(), 2, "{log}");
-    assert_eq!(o.net.vehicles[&2].command.as_ref().unwrap().sessions, 2);
+    assert_eq!(r.command(2).sessions, 2);
     // Follower 3 went on.
-    assert_eq!(
-        o.net.vehicles[&3].command.as_ref().unwrap().phase,
-        Phase::Ready
-    );
-    let _ = std::fs::remove_dir_all(&cfg.out);
+    assert_eq!(r.command(3).phase, Phase::Ready);
 }
 
 #[test]
 fn a_follower_whose_heartbeat_is_another_autopilots_is_reported_and_not_taken() {
     // Follower 3 is an ArduPilot Rover in the scenario, but a PX4 answers in its name: its
     // mode numbers mean other modes, so its heartbeats are not taken, and that is said once.
-    let cfg = config("wrong-autopilot", ardupilot_paper(12.0));
-    let mut world = NetWorld::new(&cfg).unwrap();
-    ready_at_once(&mut world);
-    world.restart_with(3, |n| n.autopilot = Autopilot::Px4);
-    world.run().unwrap();
-    let o = world.finish().unwrap();
-    let log = events(&cfg.out);
+    let r = run("wrong-autopilot", ardupilot_paper(12.0), |world| {
+        ready_at_once(world);
+        world.restart_with(3, |n| n.autopilot = Autopilot::Px4);
+    });
+    let log = &r.log;
     let said: Vec<&str> = log
         .lines()
         .filter(|l| l.contains("heartbeat sysid=3 is px4's"))
@@ -316,9 +316,5 @@ fn a_follower_whose_heartbeat_is_another_autopilots_is_reported_and_not_taken() 
         "a PX4 mode was read:\n{log}"
     );
     // The genuine ArduPilot follower went on.
-    assert_eq!(
-        o.net.vehicles[&2].command.as_ref().unwrap().phase,
-        Phase::Ready
-    );
-    let _ = std::fs::remove_dir_all(&cfg.out);
+    assert_eq!(r.command(2).phase, Phase::Ready);
 }

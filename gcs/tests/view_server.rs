@@ -3,12 +3,13 @@
 //! and its slot freed, a request head that never completes or is too large is refused, and
 //! publishing never waits for any of them. Plain TCP on 127.0.0.1, every wait bounded.
 
-use gcs::view::server::{serve_live, serve_replay, Limits, Server};
+use gcs::view::server::{serve_live, serve_replay, Limits, Server, EVICT_IDLE};
 use gcs::view::{LiveView, RunInfo, Snapshot, VehicleView};
-use std::io::{Read, Write};
-use std::net::TcpStream;
+use std::io::{ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpStream};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
+use tokio::task::block_in_place;
 
 fn info() -> RunInfo {
     RunInfo::live(&station::Scenario::paper(), station::PredictorKind::Robust)
@@ -53,8 +54,25 @@ fn limits() -> Limits {
     }
 }
 
-fn connect(server: &Server) -> TcpStream {
-    let s = TcpStream::connect(server.addr()).expect("connect");
+/// The live view of `live` served on a free port of 127.0.0.1.
+async fn live_server(live: &LiveView, limits: Limits) -> Server {
+    serve_live(local(), live.info(), live.subscribe(), limits)
+        .await
+        .unwrap()
+}
+
+/// The replay `doc` served on a free port of 127.0.0.1.
+async fn replay_server(doc: String, limits: Limits) -> Server {
+    serve_replay(local(), &info(), doc, limits).await.unwrap()
+}
+
+fn local() -> SocketAddr {
+    "127.0.0.1:0".parse().unwrap()
+}
+
+/// A connection to `addr` whose reads give up after 5 s.
+fn connect(addr: SocketAddr) -> TcpStream {
+    let s = TcpStream::connect(addr).expect("connect");
     s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
     s
 }
@@ -63,60 +81,147 @@ fn get(path: &str) -> Vec<u8> {
     format!("GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n").into_bytes()
 }
 
-/// True once `read` on `s` ends (EOF or error) within `timeout`.
+/// `GET /api/info` naming `host` as the server.
+fn get_info_for(host: &str) -> Vec<u8> {
+    format!("GET /api/info HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n").into_bytes()
+}
+
+/// A connection to `addr` that has asked for the event stream.
+fn open_stream(addr: SocketAddr) -> TcpStream {
+    let mut s = connect(addr);
+    s.write_all(&get("/api/stream")).unwrap();
+    s
+}
+
+/// What `s` gives until it has given `what` (panics if it closes first).
+fn read_until(s: &mut TcpStream, what: &str) -> String {
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    while !String::from_utf8_lossy(&got).contains(what) {
+        let n = s.read(&mut buf).unwrap();
+        assert!(n > 0, "stream closed before {what:?}");
+        got.extend_from_slice(&buf[..n]);
+    }
+    String::from_utf8_lossy(&got).into_owned()
+}
+
+/// What `s` gives until it ends (EOF, an error or 5 s without a byte).
+fn read_to_close(s: &mut TcpStream) -> String {
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    loop {
+        match s.read(&mut buf) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => got.extend_from_slice(&buf[..n]),
+        }
+    }
+    String::from_utf8_lossy(&got).into_owned()
+}
+
+/// The status line of the answer waiting on `s`, peeked, not read: `s` still has read
+/// nothing. Waits up to 5 s for it.
+fn peek_status(s: &TcpStream) -> String {
+    let mut buf = [0u8; 64];
+    let mut got = String::new();
+    wait_until(
+        "an answer's status line arrived",
+        Duration::from_secs(5),
+        || {
+            let n = s.peek(&mut buf).unwrap_or(0);
+            got = String::from_utf8_lossy(&buf[..n]).into_owned();
+            got.contains("\r\n")
+        },
+    );
+    got.lines().next().unwrap_or("").to_string()
+}
+
+/// Polls `done` every 10 ms until it holds; panics, saying `what` did not happen, after
+/// `timeout`.
+fn wait_until(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !done() {
+        assert!(
+            Instant::now() < deadline,
+            "gave up after {timeout:?} waiting until {what}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// True once `s` is closed (EOF or a connection error) within `timeout`. A read that merely
+/// times out is not a close: reads wait 100 ms at a time until `timeout`.
 fn closed_within(s: &mut TcpStream, timeout: Duration) -> bool {
+    s.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
     let start = Instant::now();
     let mut buf = vec![0u8; 64 * 1024];
     while start.elapsed() < timeout {
         match s.read(&mut buf) {
-            Ok(0) | Err(_) => return true,
+            Ok(0) => return true,
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
+            Err(_) => return true,
             Ok(_) => {}
         }
     }
     false
 }
 
+/// A client of the server at an address, one request a connection.
+struct ServerAddr(SocketAddr);
+
+impl ServerAddr {
+    /// The status line of the answer to `request` ("" if the connection closed first).
+    fn status(&self, request: &[u8]) -> String {
+        let mut s = connect(self.0);
+        let _ = s.write_all(request);
+        let mut buf = vec![0u8; 512];
+        let n = s.read(&mut buf).unwrap_or(0);
+        String::from_utf8_lossy(&buf[..n])
+            .lines()
+            .next()
+            .unwrap_or("")
+            .to_string()
+    }
+
+    /// Asserts that `request` (described by `what`) is answered with `code`.
+    #[track_caller]
+    fn assert_status(&self, request: &[u8], code: u16, what: &str) {
+        let st = self.status(request);
+        assert!(
+            st.starts_with(&format!("HTTP/1.1 {code}")),
+            "{what}: {st:?}"
+        );
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streams_are_bounded_and_a_client_that_stops_reading_is_cut_off() {
     let live = LiveView::new(info());
-    let server = serve_live(
-        "127.0.0.1:0".parse().unwrap(),
-        live.info(),
-        live.subscribe(),
-        limits(),
-    )
-    .await
-    .unwrap();
+    let server = live_server(&live, limits()).await;
     live.send(big_snapshot(1));
-    let addr_server = &server;
-    // Two clients take both stream slots and never read.
-    let stalled: Vec<TcpStream> = (0..2)
-        .map(|_| {
-            let mut s = connect(addr_server);
-            s.write_all(&get("/api/stream")).unwrap();
-            s
-        })
-        .collect();
-    tokio::time::sleep(Duration::from_millis(100)).await;
-    let third = tokio::task::spawn_blocking({
-        let addr = server.addr();
-        move || {
-            let mut s = TcpStream::connect(addr).unwrap();
-            s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-            s.write_all(&get("/api/stream")).unwrap();
-            let mut buf = [0u8; 256];
-            let n = s.read(&mut buf).unwrap();
-            String::from_utf8_lossy(&buf[..n]).into_owned()
+    // Two clients take both stream slots and never read: each holds its slot once its
+    // answer is waiting for it (peeked, not read).
+    let stalled: Vec<TcpStream> = (0..2).map(|_| open_stream(server.addr())).collect();
+    block_in_place(|| {
+        for s in &stalled {
+            let st = peek_status(s);
+            assert!(st.starts_with("HTTP/1.1 200"), "{st:?}");
         }
-    })
-    .await
-    .unwrap();
+    });
+    let third = block_in_place(|| {
+        let mut s = open_stream(server.addr());
+        let mut buf = [0u8; 256];
+        let n = s.read(&mut buf).unwrap();
+        String::from_utf8_lossy(&buf[..n]).into_owned()
+    });
     assert!(third.starts_with("HTTP/1.1 503"), "{third}");
     assert_eq!(server.stats().streams_refused.load(Ordering::Relaxed), 1);
-    // Publishing 40 kB snapshots at 200 Hz while both stall: never waits for them. A publish
-    // that waited on a stalled client would wait for its cut-off (the 800 ms idle timeout);
-    // the bound is far below that and far above what a loaded machine's scheduler adds to a
-    // swap.
+    // Publishing 40 kB snapshots at 200 Hz (the sleep paces the publisher; it waits for
+    // nothing) while both stall: never waits for them. A publish that waited on a stalled
+    // client would wait for its cut-off, the 800 ms idle timeout. The bound is half of that:
+    // it still tells the two apart, and leaves a loaded machine's scheduler hundreds of
+    // milliseconds to preempt a publish that does not wait.
+    let idle_timeout = limits().idle_timeout;
     let mut worst = Duration::ZERO;
     for seq in 2..400 {
         let start = Instant::now();
@@ -124,39 +229,18 @@ async fn streams_are_bounded_and_a_client_that_stops_reading_is_cut_off() {
         worst = worst.max(start.elapsed());
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    assert!(
-        worst < Duration::from_millis(200),
-        "a publish took {worst:?}"
-    );
-    // By now both stalled clients moved nothing for longer than the idle timeout: cut off, their
+    assert!(worst < idle_timeout / 2, "a publish took {worst:?}");
+    // Both stalled clients moved nothing for longer than the idle timeout: cut off, their
     // slots free again.
-    let deadline = Instant::now() + Duration::from_secs(5);
-    while server.stats().idle_closed.load(Ordering::Relaxed) < 2 {
-        assert!(
-            Instant::now() < deadline,
-            "the stalled streams were not cut off"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    block_in_place(|| {
+        wait_until(
+            "the stalled streams were cut off",
+            Duration::from_secs(5),
+            || server.stats().idle_closed.load(Ordering::Relaxed) >= 2,
+        )
+    });
     drop(stalled);
-    let fresh = tokio::task::spawn_blocking({
-        let addr = server.addr();
-        move || {
-            let mut s = TcpStream::connect(addr).unwrap();
-            s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-            s.write_all(&get("/api/stream")).unwrap();
-            let mut got = Vec::new();
-            let mut buf = [0u8; 4096];
-            while !String::from_utf8_lossy(&got).contains("\ndata: {") {
-                let n = s.read(&mut buf).unwrap();
-                assert!(n > 0, "stream closed");
-                got.extend_from_slice(&buf[..n]);
-            }
-            String::from_utf8_lossy(&got).into_owned()
-        }
-    })
-    .await
-    .unwrap();
+    let fresh = block_in_place(|| read_until(&mut open_stream(server.addr()), "\ndata: {"));
     assert!(fresh.starts_with("HTTP/1.1 200"), "{fresh}");
     assert!(fresh.contains("text/event-stream"), "{fresh}");
     assert!(
@@ -168,47 +252,41 @@ async fn streams_are_bounded_and_a_client_that_stops_reading_is_cut_off() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_requests_get_clear_answers_and_the_server_keeps_serving() {
     let live = LiveView::new(info());
-    let server = serve_live(
-        "127.0.0.1:0".parse().unwrap(),
-        live.info(),
-        live.subscribe(),
-        limits(),
-    )
-    .await
-    .unwrap();
+    let server = live_server(&live, limits()).await;
     let addr = server.addr();
-    tokio::task::spawn_blocking(move || {
+    let stats = server.stats();
+    block_in_place(|| {
         let server = ServerAddr(addr);
         // Garbage is not HTTP.
-        let st = server.status(b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03garbage\r\n\r\n");
-        assert!(st.starts_with("HTTP/1.1 400"), "{st:?}");
+        server.assert_status(
+            b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03garbage\r\n\r\n",
+            400,
+            "garbage",
+        );
         // A head larger than the limit.
         let mut huge = b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: ".to_vec();
         huge.extend(std::iter::repeat_n(b'a', 64 * 1024));
         huge.extend_from_slice(b"\r\n\r\n");
-        let st = server.status(&huge);
-        assert!(st.starts_with("HTTP/1.1 431"), "{st:?}");
+        server.assert_status(&huge, 431, "a 64 kB header");
         // Many small headers within the size limit are served (1.3 KB, 150 headers).
         let mut many = b"GET /api/info HTTP/1.1\r\nHost: 127.0.0.1\r\n".to_vec();
         for i in 0..150 {
             many.extend_from_slice(format!("X-{i}: a\r\n").as_bytes());
         }
         many.extend_from_slice(b"Connection: close\r\n\r\n");
-        let st = server.status(&many);
-        assert!(
-            st.starts_with("HTTP/1.1 200"),
-            "{} bytes: {st:?}",
-            many.len()
-        );
+        server.assert_status(&many, 200, &format!("{} bytes", many.len()));
         // Read-only: anything but GET and HEAD is refused, bodies and all.
-        let st = server.status(
+        server.assert_status(
             b"POST /api/info HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 5\r\n\r\nhello",
+            405,
+            "POST",
         );
-        assert!(st.starts_with("HTTP/1.1 405"), "{st:?}");
-        let st = server.status(b"PUT / HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 0\r\n\r\n");
-        assert!(st.starts_with("HTTP/1.1 405"), "{st:?}");
-        let st = server.status(&get("/no/such/thing"));
-        assert!(st.starts_with("HTTP/1.1 404"), "{st:?}");
+        server.assert_status(
+            b"PUT / HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 0\r\n\r\n",
+            405,
+            "PUT",
+        );
+        server.assert_status(&get("/no/such/thing"), 404, "/no/such/thing");
         // A page whose own name was rebound to 127.0.0.1 sends its name: refused. The
         // loopback names, with this port or none, are served.
         for host in [
@@ -217,27 +295,23 @@ async fn bad_requests_get_clear_answers_and_the_server_keeps_serving() {
             "127.0.0.1.evil.example",
             "127.0.0.1:1",
         ] {
-            let req =
-                format!("GET /api/info HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n");
-            let st = server.status(req.as_bytes());
-            assert!(st.starts_with("HTTP/1.1 403"), "{host}: {st:?}");
+            server.assert_status(&get_info_for(host), 403, host);
         }
-        let st = server.status(b"GET /api/info HTTP/1.1\r\nConnection: close\r\n\r\n");
-        assert!(st.starts_with("HTTP/1.1 403"), "no Host: {st:?}");
+        server.assert_status(
+            b"GET /api/info HTTP/1.1\r\nConnection: close\r\n\r\n",
+            403,
+            "no Host",
+        );
         for host in [
             "localhost".to_string(),
             format!("localhost:{}", addr.port()),
             format!("127.0.0.1:{}", addr.port()),
         ] {
-            let req =
-                format!("GET /api/info HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n");
-            let st = server.status(req.as_bytes());
-            assert!(st.starts_with("HTTP/1.1 200"), "{host}: {st:?}");
+            server.assert_status(&get_info_for(&host), 200, &host);
         }
-        // A head that never completes is closed after the head timeout.
-        let mut slow = TcpStream::connect(addr).unwrap();
-        slow.set_read_timeout(Some(Duration::from_millis(200)))
-            .unwrap();
+        // A head that never completes is closed after the head timeout (0.5 s; the 3 s
+        // bound leaves a loaded machine room, and is still short of the 5 s wait).
+        let mut slow = connect(addr);
         slow.write_all(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n")
             .unwrap();
         let start = Instant::now();
@@ -249,104 +323,62 @@ async fn bad_requests_get_clear_answers_and_the_server_keeps_serving() {
         );
         // More connections than the limit: the extra ones are closed at once, and once they go
         // the server answers again.
-        let held: Vec<TcpStream> = (0..16).map(|_| TcpStream::connect(addr).unwrap()).collect();
-        std::thread::sleep(Duration::from_millis(100));
-        let mut extra = TcpStream::connect(addr).unwrap();
-        extra
-            .set_read_timeout(Some(Duration::from_millis(200)))
-            .unwrap();
+        let accepted = stats.connections.load(Ordering::Relaxed);
+        let held: Vec<TcpStream> = (0..16).map(|_| connect(addr)).collect();
+        wait_until(
+            "the server took all 16 connections",
+            Duration::from_secs(5),
+            || stats.connections.load(Ordering::Relaxed) - accepted >= 16,
+        );
+        let refused = stats.connections_refused.load(Ordering::Relaxed);
+        let mut extra = connect(addr);
         let _ = extra.write_all(&get("/api/info"));
         assert!(closed_within(&mut extra, Duration::from_secs(2)));
+        assert!(
+            stats.connections_refused.load(Ordering::Relaxed) > refused,
+            "the extra connection was not refused"
+        );
         drop(held);
-        std::thread::sleep(Duration::from_millis(100));
-        let st = server.status(&get("/api/info"));
-        assert!(st.starts_with("HTTP/1.1 200"), "{st:?}");
-        let st = server.status(&get("/"));
-        assert!(st.starts_with("HTTP/1.1 200"), "{st:?}");
-    })
-    .await
-    .unwrap();
-    assert!(server.stats().connections_refused.load(Ordering::Relaxed) >= 1);
+        // The server notices the held ones went as it gets to them: asked until it answers.
+        let mut st = String::new();
+        wait_until(
+            "the server answered again once the held connections went",
+            Duration::from_secs(5),
+            || {
+                st = server.status(&get("/api/info"));
+                st.starts_with("HTTP/1.1 200")
+            },
+        );
+        server.assert_status(&get("/"), 200, "/");
+    });
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_stream_ends_after_the_last_snapshot_and_a_replay_has_none() {
     let live = LiveView::new(info());
-    let server = serve_live(
-        "127.0.0.1:0".parse().unwrap(),
-        live.info(),
-        live.subscribe(),
-        Limits::default(),
-    )
-    .await
-    .unwrap();
+    let server = live_server(&live, Limits::default()).await;
     live.send(Snapshot {
         seq: 7,
         t: Some(1.0),
         finished: true,
         ..Snapshot::default()
     });
-    tokio::time::sleep(Duration::from_millis(50)).await;
-    let addr = server.addr();
-    let reader = tokio::task::spawn_blocking(move || {
-        let mut s = TcpStream::connect(addr).unwrap();
-        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-        s.write_all(&get("/api/stream")).unwrap();
-        let mut got = Vec::new();
-        let mut buf = [0u8; 4096];
-        loop {
-            match s.read(&mut buf) {
-                Ok(0) | Err(_) => break,
-                Ok(n) => got.extend_from_slice(&buf[..n]),
-            }
-        }
-        String::from_utf8_lossy(&got).into_owned()
-    });
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    // The run is over: the publisher goes.
+    let mut s = open_stream(server.addr());
+    // A client that has the run's last snapshot while the run is still on...
+    let mut got = block_in_place(|| read_until(&mut s, "\"seq\":7"));
+    // ...and then the run is over: the publisher goes.
     drop(live);
-    let got = reader.await.unwrap();
+    got += &block_in_place(|| read_to_close(&mut s));
     assert!(got.contains("\"seq\":7"), "{got}");
     assert!(got.contains("\"finished\":true"), "{got}");
     assert!(got.contains("event: end"), "{got}");
 
-    let replay = serve_replay(
-        "127.0.0.1:0".parse().unwrap(),
-        &info(),
-        "{\"runs\":[]}".into(),
-        Limits::default(),
-    )
-    .await
-    .unwrap();
-    let addr = replay.addr();
-    tokio::task::spawn_blocking(move || {
-        let server = ServerAddr(addr);
-        assert!(server
-            .status(&get("/api/replay"))
-            .starts_with("HTTP/1.1 200"));
-        assert!(server
-            .status(&get("/api/stream"))
-            .starts_with("HTTP/1.1 404"));
-    })
-    .await
-    .unwrap();
-}
-
-struct ServerAddr(std::net::SocketAddr);
-
-impl ServerAddr {
-    fn status(&self, request: &[u8]) -> String {
-        let mut s = TcpStream::connect(self.0).expect("connect");
-        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-        let _ = s.write_all(request);
-        let mut buf = vec![0u8; 512];
-        let n = s.read(&mut buf).unwrap_or(0);
-        String::from_utf8_lossy(&buf[..n])
-            .lines()
-            .next()
-            .unwrap_or("")
-            .to_string()
-    }
+    let replay = replay_server("{\"runs\":[]}".into(), Limits::default()).await;
+    block_in_place(|| {
+        let server = ServerAddr(replay.addr());
+        server.assert_status(&get("/api/replay"), 200, "a replay's run");
+        server.assert_status(&get("/api/stream"), 404, "a replay's stream");
+    });
 }
 
 /// Headless Chromium's DOM of `url` (None when it is not installed outside CI).
@@ -396,14 +428,7 @@ fn chromium_dom(url: &str, dir: &std::path::Path) -> Option<String> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_live_page_keeps_up_with_a_hundred_followers() {
     let live = LiveView::new(info());
-    let server = serve_live(
-        "127.0.0.1:0".parse().unwrap(),
-        live.info(),
-        live.subscribe(),
-        Limits::default(),
-    )
-    .await
-    .unwrap();
+    let server = live_server(&live, Limits::default()).await;
     let publisher = live.clone();
     let publishing = tokio::spawn(async move {
         for seq in 1.. {
@@ -450,39 +475,42 @@ async fn a_crowd_of_clients_that_never_read_a_large_replay_shares_one_copy() {
     // 2.4 GB; shared, the server holds the one document and what the sockets buffer.
     let doc = format!("[{}0]", "1234567,".repeat(3 << 20));
     let size = doc.len() as u64;
-    let server = serve_replay(
-        "127.0.0.1:0".parse().unwrap(),
-        &info(),
+    let server = replay_server(
         doc,
         Limits {
             max_connections: 128,
             ..Limits::default()
         },
     )
-    .await
-    .unwrap();
-    let addr = server.addr();
+    .await;
     let before = resident();
-    let clients = tokio::task::spawn_blocking(move || {
-        let mut clients = Vec::new();
-        for _ in 0..100 {
-            let mut s = TcpStream::connect(addr).unwrap();
-            s.write_all(&get("/api/replay")).unwrap();
-            clients.push(s);
-        }
+    let (clients, grown) = block_in_place(|| {
+        let mut clients: Vec<TcpStream> = (0..100)
+            .map(|_| {
+                let mut s = connect(server.addr());
+                s.write_all(&get("/api/replay")).unwrap();
+                s
+            })
+            .collect();
         // Every one of them answered (its head and the first of the body), none read further.
         for s in &mut clients {
-            s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
             let mut head = [0u8; 64];
             let n = s.read(&mut head).unwrap();
             assert!(head[..n].starts_with(b"HTTP/1.1 200"));
         }
-        std::thread::sleep(Duration::from_millis(500));
-        clients
-    })
-    .await
-    .unwrap();
-    let grown = resident().saturating_sub(before);
+        // Not a wait for an event: half a second of the server writing to clients that do
+        // not read, over which the process's growth is sampled; a copy made per client as
+        // its body goes out would show in the peak.
+        let window = Instant::now();
+        let mut grown = 0;
+        loop {
+            grown = grown.max(resident().saturating_sub(before));
+            if window.elapsed() >= Duration::from_millis(500) {
+                break (clients, grown);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    });
     println!(
         "100 clients of a {:.1} MB replay: the process grew {:.1} MB",
         size as f64 / 1e6,
@@ -500,25 +528,21 @@ async fn idle_keep_alives_cannot_lock_a_new_client_out() {
     let live = LiveView::new(info());
     // Idle keep-alives closed only after 5 s (the head timeout) or 15 s, as by default: the
     // slots stay taken unless someone makes room.
-    let server = serve_live(
-        "127.0.0.1:0".parse().unwrap(),
-        live.info(),
-        live.subscribe(),
+    let server = live_server(
+        &live,
         Limits {
             head_timeout: Duration::from_secs(5),
             idle_timeout: Duration::from_secs(15),
             ..limits()
         },
     )
-    .await
-    .unwrap();
+    .await;
     let addr = server.addr();
-    tokio::task::spawn_blocking(move || {
+    block_in_place(|| {
         // Every slot held by a keep-alive that asked once and then went quiet.
         let idle: Vec<TcpStream> = (0..16)
             .map(|_| {
-                let mut s = TcpStream::connect(addr).unwrap();
-                s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+                let mut s = connect(addr);
                 s.write_all(b"GET /api/info HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
                     .unwrap();
                 let mut buf = [0u8; 4096];
@@ -527,15 +551,15 @@ async fn idle_keep_alives_cannot_lock_a_new_client_out() {
                 s
             })
             .collect();
-        std::thread::sleep(Duration::from_millis(1300));
+        // The condition is a span of time: every one of them idle for EVICT_IDLE, by the
+        // server's clock from its last write, which came before each answer was read here.
+        // So this sleep cannot end too early however loaded the machine is.
+        std::thread::sleep(EVICT_IDLE + Duration::from_millis(300));
         // A new client is served: the one idle longest made room.
-        for _ in 0..3 {
-            let st = ServerAddr(addr).status(&get("/api/info"));
-            assert!(st.starts_with("HTTP/1.1 200"), "{st:?}");
+        for i in 0..3 {
+            ServerAddr(addr).assert_status(&get("/api/info"), 200, &format!("client {i}"));
         }
         drop(idle);
-    })
-    .await
-    .unwrap();
+    });
     assert!(server.stats().evicted.load(Ordering::Relaxed) >= 1);
 }

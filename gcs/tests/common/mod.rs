@@ -1,10 +1,11 @@
 //! What the network-world tests share: a scratch folder per test, the world's configuration
-//! and the readers of a run's formation CSV and event log.
+//! and the readers of a run's outcome, formation CSV and event log.
 
 #![allow(dead_code)]
 
 use gcs::driver::DriverConfig;
-use gcs::netsim::{LinkFaults, NetWorldConfig};
+use gcs::netsim::{LinkFaults, NetWorldConfig, NetWorldOutcome};
+use station::commander::VehicleCommand;
 use station::ground::StationConfig;
 use station::{PredictorKind, Scenario};
 use std::path::{Path, PathBuf};
@@ -76,4 +77,21 @@ pub fn first_event(log: &str, what: &str) -> f64 {
         .find(|l| l.contains(what))
         .and_then(|l| l.split_whitespace().next()?.parse::<f64>().ok())
         .unwrap_or_else(|| panic!("no `{what}` in\n{log}"))
+}
+
+/// The command handshake of vehicle `id` in the outcome `o`.
+pub fn command(o: &NetWorldOutcome, id: u8) -> &VehicleCommand {
+    o.net.vehicles[&id]
+        .command
+        .as_ref()
+        .unwrap_or_else(|| panic!("vehicle {id} has no command handshake"))
+}
+
+/// The station times of the event-log lines in `dir` that `pick` picks.
+pub fn event_times(dir: &Path, pick: impl Fn(&str) -> bool) -> Vec<f64> {
+    events(dir)
+        .lines()
+        .filter(|l| pick(l))
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect()
 }
