@@ -91,15 +91,12 @@ fn pass(
             let at = Instant::now();
             let mut p = FrameParser::new();
             p.push(&buf[..n]);
-            for f in p.finish() {
-                if let Ok(m) = f.decode() {
-                    if let Ok(sp) = TargetSetpoint::decode(&m) {
-                        let i = sp.time_of_validity_ms as usize;
-                        if i < N && got[i].is_none() {
-                            got[i] = Some(at);
-                            count += 1;
-                        }
-                    }
+            let messages = p.finish().into_iter().filter_map(|f| f.decode().ok());
+            for sp in messages.filter_map(|m| TargetSetpoint::decode(&m).ok()) {
+                let i = sp.time_of_validity_ms as usize;
+                if i < N && got[i].is_none() {
+                    got[i] = Some(at);
+                    count += 1;
                 }
             }
         }
@@ -162,12 +159,7 @@ fn main() {
         pct_i(&err, 99.0) as f64 / 1e3,
         err.iter().max().copied().unwrap_or(0) as f64 / 1e3
     );
-    println!(
-        "  relay release lateness (release - due):     p50 {:.1} us, p99 {:.1} us, max {:.1} us",
-        percentile(&late, 50.0) as f64 / 1e3,
-        percentile(&late, 99.0) as f64 / 1e3,
-        late.iter().max().copied().unwrap_or(0) as f64 / 1e3
-    );
+    print_lateness(&late);
 
     // Jittered releases go through the same deadline thread, so they should
     // be as punctual against their own (jittered) due times.
@@ -177,12 +169,7 @@ fn main() {
     };
     let (_, late, _, got) = pass(&rt, delay, Duration::from_millis(1), jitter);
     println!("link-emu jittered release timing: {N} messages at 1 kHz, delay {delay:?} +- 10 ms, {got} received");
-    println!(
-        "  relay release lateness (release - due):     p50 {:.1} us, p99 {:.1} us, max {:.1} us",
-        percentile(&late, 50.0) as f64 / 1e3,
-        percentile(&late, 99.0) as f64 / 1e3,
-        late.iter().max().copied().unwrap_or(0) as f64 / 1e3
-    );
+    print_lateness(&late);
 
     let (_, _, wall, got) = pass(
         &rt,
@@ -197,6 +184,16 @@ fn main() {
     );
 
     core_cost();
+}
+
+/// The relay's own release lateness samples (ns): p50, p99 and max in us.
+fn print_lateness(late: &[u64]) {
+    println!(
+        "  relay release lateness (release - due):     p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+        percentile(late, 50.0) as f64 / 1e3,
+        percentile(late, 99.0) as f64 / 1e3,
+        late.iter().max().copied().unwrap_or(0) as f64 / 1e3
+    );
 }
 
 /// Push and release 10^6 frames through a line with every fault enabled,

@@ -106,6 +106,17 @@ fn recv_one(s: &UdpSocket) -> Option<MavMessage> {
     p.finish().first()?.decode().ok()
 }
 
+/// The setpoints among the frames of one datagram.
+fn setpoints(datagram: &[u8]) -> Vec<TargetSetpoint> {
+    let mut p = FrameParser::new();
+    p.push(datagram);
+    let frames = p.finish();
+    frames
+        .iter()
+        .filter_map(|f| TargetSetpoint::decode(&f.decode().ok()?).ok())
+        .collect()
+}
+
 fn setpoint(i: u32) -> MavMessage {
     TargetSetpoint {
         time_of_validity_ms: i,
@@ -156,14 +167,8 @@ fn udp_frames_arrive_after_the_delay_in_order() {
         while got.len() < N as usize && Instant::now() < deadline {
             if let Ok(n) = rx_sock.recv(&mut buf) {
                 let at = Instant::now();
-                let mut p = FrameParser::new();
-                p.push(&buf[..n]);
-                for f in p.finish() {
-                    if let Ok(m) = f.decode() {
-                        if let Ok(sp) = TargetSetpoint::decode(&m) {
-                            got.push((sp.time_of_validity_ms, at));
-                        }
-                    }
+                for sp in setpoints(&buf[..n]) {
+                    got.push((sp.time_of_validity_ms, at));
                 }
             }
         }

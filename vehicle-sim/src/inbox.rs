@@ -7,8 +7,10 @@
 //! [`crate::node::VehicleNode`] ([`crate::commands`], [`crate::params`]).
 
 use proto::contract::{StationClock, TargetSetpoint};
-use proto::dialect::{MavCmd, MavParamType, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA};
-use proto::dialect::{COMMAND_INT_DATA, COMMAND_LONG_DATA};
+use proto::dialect::{
+    MavCmd, MavParamType, COMMAND_INT_DATA, COMMAND_LONG_DATA, PARAM_REQUEST_READ_DATA,
+    PARAM_SET_DATA, SET_POSITION_TARGET_GLOBAL_INT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
 use proto::frame::RawFrame;
 use proto::signing::{Rejections, Verifier};
 use proto::MavMessage;
@@ -159,6 +161,20 @@ pub struct CommandRequest {
     pub params: [f32; 7],
 }
 
+/// Where a message is addressed: its target system and, where it names one, component.
+type Target = Option<(u8, Option<u8>)>;
+
+/// A COMMAND_LONG or COMMAND_INT the dialect knows, from `from` to `(system, component)`.
+fn known_command(from: Peer, to: (u8, u8), command: MavCmd, params: [f32; 7]) -> (Target, Command) {
+    let request = CommandRequest {
+        from,
+        id: command as u16,
+        command: Some(command),
+        params,
+    };
+    (Some((to.0, Some(to.1))), Command::Command(request))
+}
+
 /// Reads a COMMAND_LONG (76) or COMMAND_INT (75) payload field by field, so a command id the
 /// dialect does not know (which makes the typed decoder fail) still gets its UNSUPPORTED.
 /// Returns the command id, the target (system, component) and the seven parameters.
@@ -282,16 +298,15 @@ impl VehicleInbox {
                 self.drops.wrong_sender += 1;
                 return None;
             }
-            MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) if self.stock => {
-                if d.target_system != self.own_id {
-                    self.drops.not_for_us += 1;
-                    return None;
-                }
-                self.setpoints += 1;
-                (None, Command::StockTarget(Box::new(msg.clone())))
-            }
-            MavMessage::SET_POSITION_TARGET_GLOBAL_INT(d) if self.stock => {
-                if d.target_system != self.own_id {
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+                target_system,
+                ..
+            })
+            | MavMessage::SET_POSITION_TARGET_GLOBAL_INT(SET_POSITION_TARGET_GLOBAL_INT_DATA {
+                target_system,
+                ..
+            }) if self.stock => {
+                if *target_system != self.own_id {
                     self.drops.not_for_us += 1;
                     return None;
                 }
@@ -334,27 +349,21 @@ impl VehicleInbox {
                 ),
                 Err(_) => (None, Command::Nothing),
             },
-            MavMessage::COMMAND_LONG(d) => (
-                Some((d.target_system, Some(d.target_component))),
-                Command::Command(CommandRequest {
-                    from,
-                    id: d.command as u16,
-                    command: Some(d.command),
-                    params: [
-                        d.param1, d.param2, d.param3, d.param4, d.param5, d.param6, d.param7,
-                    ],
-                }),
+            MavMessage::COMMAND_LONG(d) => known_command(
+                from,
+                (d.target_system, d.target_component),
+                d.command,
+                [
+                    d.param1, d.param2, d.param3, d.param4, d.param5, d.param6, d.param7,
+                ],
             ),
-            MavMessage::COMMAND_INT(d) => (
-                Some((d.target_system, Some(d.target_component))),
-                Command::Command(CommandRequest {
-                    from,
-                    id: d.command as u16,
-                    command: Some(d.command),
-                    params: [
-                        d.param1, d.param2, d.param3, d.param4, d.x as f32, d.y as f32, d.z,
-                    ],
-                }),
+            MavMessage::COMMAND_INT(d) => known_command(
+                from,
+                (d.target_system, d.target_component),
+                d.command,
+                [
+                    d.param1, d.param2, d.param3, d.param4, d.x as f32, d.y as f32, d.z,
+                ],
             ),
             // Deprecated since 2015, but tools still send it.
             #[allow(deprecated)]
@@ -425,21 +434,22 @@ mod tests {
         RawFrame::parse(bytes).expect("valid frame")
     }
 
+    /// An unsigned setpoint for `target` from system `sysid`.
+    fn unsigned(target: u8, sysid: u8, seq: u8) -> RawFrame {
+        frame(&encode_v2(&setpoint(target), sysid, 190, seq))
+    }
+
     const NOW: u64 = 1_800_000_000_000_000;
 
     #[test]
     fn obeys_only_its_ground_station_and_only_setpoints_for_itself() {
         let mut inbox = VehicleInbox::new(2, 255, None);
         assert!(matches!(
-            inbox.accept(&frame(&encode_v2(&setpoint(2), 255, 190, 0)), NOW),
+            inbox.accept(&unsigned(2, 255, 0), NOW),
             Some(Command::Setpoint(_))
         ));
-        assert!(inbox
-            .accept(&frame(&encode_v2(&setpoint(2), 254, 190, 0)), NOW)
-            .is_none());
-        assert!(inbox
-            .accept(&frame(&encode_v2(&setpoint(3), 255, 190, 0)), NOW)
-            .is_none());
+        assert!(inbox.accept(&unsigned(2, 254, 0), NOW).is_none());
+        assert!(inbox.accept(&unsigned(3, 255, 0), NOW).is_none());
         assert_eq!(
             (
                 inbox.drops.wrong_sender,
@@ -496,9 +506,7 @@ mod tests {
         assert!(inbox.accept(&frame(&good), NOW).is_some());
         assert!(inbox.accept(&frame(&good), NOW).is_none(), "replay");
         assert!(
-            inbox
-                .accept(&frame(&encode_v2(&setpoint(2), 255, 190, 1)), NOW)
-                .is_none(),
+            inbox.accept(&unsigned(2, 255, 1), NOW).is_none(),
             "unsigned"
         );
         let forged = wrong.encode_signed(&setpoint(2), 255, 190, 2, NOW + 10);

@@ -66,8 +66,8 @@
 use crate::input::Input;
 use crate::nominal::{NominalParams, Target};
 use crate::plant::State;
-use crate::px4_law::max_speed_from_distance;
-use crate::stock_law::wrap_pi;
+use crate::px4_law::{max_speed_from_distance, pi, slew, slew_yaw};
+use crate::stock_law::{clamp_unit, wrap_pi};
 use nalgebra::Vector2;
 
 /// The firmware's parameters, airframe 10045's values (`10045_sihsim_rover_ackermann`, on top
@@ -413,14 +413,7 @@ impl Px4AckermannLaw {
         let possible = motor_speed.abs() * p.max_steer.tan() / p.wheel_base;
         let slew_rate = possible.min(p.yaw_rate_limit);
         if slew_rate > f64::EPSILON {
-            let step = slew_rate * dt;
-            let next =
-                wrap_pi(self.adjusted_yaw + wrap_pi(yaw_sp - self.adjusted_yaw).clamp(-step, step));
-            self.adjusted_yaw = if wrap_pi(next - yaw).abs() > wrap_pi(yaw_sp - yaw).abs() {
-                yaw_sp
-            } else {
-                next
-            };
+            self.adjusted_yaw = slew_yaw(self.adjusted_yaw, yaw_sp, yaw, slew_rate, dt);
         } else {
             self.adjusted_yaw = yaw_sp;
         }
@@ -460,25 +453,15 @@ impl Px4AckermannLaw {
         } else {
             p.decel_limit
         };
-        let step = rate * dt;
-        let next = self.adjusted_speed + (setpoint - self.adjusted_speed).clamp(-step, step);
-        self.adjusted_speed = if (next - measured).abs() > (setpoint - measured).abs() {
-            setpoint
-        } else {
-            next
-        };
+        self.adjusted_speed = slew(self.adjusted_speed, setpoint, measured, rate, dt);
         let mut out = (self.adjusted_speed / p.max_thr_speed).clamp(-1.0, 1.0);
         if self.adjusted_speed.abs() > f64::EPSILON {
             let err = self.adjusted_speed - measured;
-            out += pi_step(&mut self.speed_integral, p.speed_p, p.speed_i, err, dt);
+            out += pi(&mut self.speed_integral, p.speed_p, p.speed_i, err, dt);
         } else {
             self.speed_integral = 0.0;
         }
-        if out.is_finite() {
-            out.clamp(-1.0, 1.0)
-        } else {
-            0.0
-        }
+        clamp_unit(out)
     }
 
     /// `AckermannRateControl::updateRateControl`: the normalised steering for a yaw rate
@@ -509,14 +492,9 @@ impl Px4AckermannLaw {
         let mut steering = (self.adjusted_rate * p.wheel_base / speed).atan() * p.yaw_rate_corr;
         if speed > f64::EPSILON {
             let err = self.adjusted_rate - measured;
-            steering += pi_step(&mut self.rate_integral, p.yaw_rate_p, p.yaw_rate_i, err, dt);
+            steering += pi(&mut self.rate_integral, p.yaw_rate_p, p.yaw_rate_i, err, dt);
         }
-        let normalised = steering / p.max_steer;
-        if normalised.is_finite() {
-            normalised.clamp(-1.0, 1.0)
-        } else {
-            0.0
-        }
+        clamp_unit(steering / p.max_steer)
     }
 }
 
@@ -528,21 +506,11 @@ fn slew_to(state: f64, target: f64, step: f64) -> f64 {
     state + (target - state).clamp(-step, step)
 }
 
-/// A PI step of PX4's `PID` (no derivative, integral and output limited to 1): the output from
-/// the integral before this step's error is added.
-fn pi_step(integral: &mut f64, p: f64, i: f64, err: f64, dt: f64) -> f64 {
-    let out = p * err + *integral;
-    let next = *integral + i * err * dt;
-    if next.is_finite() {
-        *integral = next.clamp(-1.0, 1.0);
-    }
-    out.clamp(-1.0, 1.0)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::plant::Unicycle;
+    use crate::stock_law::testing::non_finite_target;
     use crate::Disturbance;
     use nalgebra::Vector4;
 
@@ -735,7 +703,7 @@ mod tests {
             assert_eq!(ua, ub);
         }
         let mut c = Px4AckermannLaw::new(nominal);
-        let u = c.step(&x, &Vector4::new(f64::NAN, 0.0, f64::INFINITY, 0.0), 1e-3);
+        let u = c.step(&x, &non_finite_target(), 1e-3);
         assert!(u.force.is_finite() && u.torque.is_finite());
     }
 }

@@ -60,7 +60,7 @@ use crate::input::Input;
 use crate::nominal::{NominalParams, Target};
 use crate::plant::State;
 pub use crate::stock_law::MOTOR_TIME_CONSTANT;
-use crate::stock_law::{motor_input, wrap_pi};
+use crate::stock_law::{clamp_unit, motor_input, wrap_pi};
 use nalgebra::Vector2;
 
 /// The firmware's parameters, at the values of PX4's differential rover airframe (4009, the
@@ -196,7 +196,7 @@ pub fn max_speed_from_distance(jerk: f64, accel: f64, distance: f64, final_speed
 /// A slew limiter's step (`SlewRate::update`): `state` moves towards `target` by at most
 /// `rate dt`, then is set to `target` when it was already closer to the measurement
 /// `current` than the limited value (the firmware's reinitialisation).
-fn slew(state: f64, target: f64, current: f64, rate: f64, dt: f64) -> f64 {
+pub(crate) fn slew(state: f64, target: f64, current: f64, rate: f64, dt: f64) -> f64 {
     let step = rate * dt;
     let next = state + (target - state).clamp(-step, step);
     if (next - current).abs() > (target - current).abs() {
@@ -206,15 +206,26 @@ fn slew(state: f64, target: f64, current: f64, rate: f64, dt: f64) -> f64 {
     }
 }
 
-/// A PI step of PX4's `PID` (no derivative): output from the integral before this step's
-/// error is added, integral and output limited.
-fn pi(integral: &mut f64, p: f64, i: f64, err: f64, dt: f64, limit: f64) -> f64 {
+/// [`slew`] for a yaw setpoint: the sum and the differences wrapped to [-pi, pi].
+pub(crate) fn slew_yaw(state: f64, target: f64, current: f64, rate: f64, dt: f64) -> f64 {
+    let step = rate * dt;
+    let next = wrap_pi(state + wrap_pi(target - state).clamp(-step, step));
+    if wrap_pi(next - current).abs() > wrap_pi(target - current).abs() {
+        target
+    } else {
+        next
+    }
+}
+
+/// A PI step of PX4's `PID` (no derivative, integral and output limited to 1): the output
+/// from the integral before this step's error is added.
+pub(crate) fn pi(integral: &mut f64, p: f64, i: f64, err: f64, dt: f64) -> f64 {
     let out = p * err + *integral;
     let next = *integral + i * err * dt;
     if next.is_finite() {
-        *integral = next.clamp(-limit, limit);
+        *integral = next.clamp(-1.0, 1.0);
     }
-    out.clamp(-limit, limit)
+    out.clamp(-1.0, 1.0)
 }
 
 impl Px4RoverLaw {
@@ -288,14 +299,7 @@ impl Px4RoverLaw {
         let throttle = self.speed_control(speed_sp, measured, dt);
 
         // Attitude control: the yaw setpoint slewed, P to a yaw rate.
-        let step = p.yaw_rate_limit * dt;
-        let next =
-            wrap_pi(self.adjusted_yaw + wrap_pi(bearing - self.adjusted_yaw).clamp(-step, step));
-        self.adjusted_yaw = if wrap_pi(next - yaw).abs() > wrap_pi(bearing - yaw).abs() {
-            bearing
-        } else {
-            next
-        };
+        self.adjusted_yaw = slew_yaw(self.adjusted_yaw, bearing, yaw, p.yaw_rate_limit, dt);
         let yaw_rate =
             (p.yaw_p * wrap_pi(self.adjusted_yaw - yaw)).clamp(-p.yaw_rate_limit, p.yaw_rate_limit);
 
@@ -341,15 +345,11 @@ impl Px4RoverLaw {
         let mut out = self.adjusted_speed / p.max_thr_speed;
         if self.adjusted_speed.abs() > f64::EPSILON {
             let err = self.adjusted_speed - measured;
-            out += pi(&mut self.speed_integral, p.speed_p, p.speed_i, err, dt, 1.0);
+            out += pi(&mut self.speed_integral, p.speed_p, p.speed_i, err, dt);
         } else {
             self.speed_integral = 0.0;
         }
-        if out.is_finite() {
-            out.clamp(-1.0, 1.0)
-        } else {
-            0.0
-        }
+        clamp_unit(out)
     }
 
     /// `RoverControl::rateControl` with the rate controller's thresholds: the normalized
@@ -371,22 +371,11 @@ impl Px4RoverLaw {
         let mut out = self.adjusted_rate * p.wheel_track / 2.0 * p.yaw_rate_corr / p.max_thr_speed;
         if self.adjusted_rate.abs() > f64::EPSILON {
             let err = self.adjusted_rate - measured;
-            out += pi(
-                &mut self.rate_integral,
-                p.yaw_rate_p,
-                p.yaw_rate_i,
-                err,
-                dt,
-                1.0,
-            );
+            out += pi(&mut self.rate_integral, p.yaw_rate_p, p.yaw_rate_i, err, dt);
         } else {
             self.rate_integral = 0.0;
         }
-        if out.is_finite() {
-            out.clamp(-1.0, 1.0)
-        } else {
-            0.0
-        }
+        clamp_unit(out)
     }
 
     /// The motor model: force and torque driving speed and turn rate towards what the wheel
@@ -403,39 +392,19 @@ impl Px4RoverLaw {
 mod tests {
     use super::*;
     use crate::plant::{PlantParams, Unicycle};
+    use crate::stock_law::testing::{self, non_finite_target};
     use crate::Disturbance;
     use nalgebra::Vector4;
 
-    /// Runs the law on `plant` against a target on the paper leader's circle (R 1 m,
-    /// 0.2 rad/s) for `t_end` seconds; returns the mean and the largest position error over
-    /// the last 10 s.
+    /// [`testing::circle_run`] with this law, its wheel commands checked within [-1, 1] at
+    /// every step.
     fn circle_run(plant: PlantParams, dist: &Disturbance, t_end: f64) -> (f64, f64) {
-        let u = Unicycle::new(plant);
         let mut law = Px4RoverLaw::new(NominalParams::default());
-        let mut x = State {
-            x: 1.0,
-            y: -0.2,
-            th: 1.2,
-            ..State::default()
-        };
-        let dt = 1e-3;
-        let (mut worst, mut sum, mut n) = (0.0_f64, 0.0, 0);
-        let steps = (t_end / dt) as usize;
-        for k in 0..steps {
-            let t = k as f64 * dt;
-            let (s, c) = (0.2 * t).sin_cos();
-            let target = Vector4::new(c, s, -0.2 * s, 0.2 * c);
-            let input = law.step(&x, &target, dt);
-            x = u.rk4_step(&x, input, dist, t, dt);
+        testing::circle_run(plant, dist, t_end, |x, target, dt| {
+            let input = law.step(x, target, dt);
             assert!(law.last.motors.iter().all(|m| m.abs() <= 1.0 + 1e-12));
-            if t > t_end - 10.0 {
-                let e = (x.position() - Vector2::new(c, s)).norm();
-                worst = worst.max(e);
-                sum += e;
-                n += 1;
-            }
-        }
-        (sum / n as f64, worst)
+            input
+        })
     }
 
     /// The distance behind a target moving at `v` at which the braking curve asks for `v`.
@@ -551,11 +520,7 @@ mod tests {
     #[test]
     fn non_finite_targets_give_finite_inputs() {
         let mut law = Px4RoverLaw::new(NominalParams::default());
-        let u = law.step(
-            &State::default(),
-            &Vector4::new(f64::NAN, 0.0, f64::INFINITY, 0.0),
-            1e-3,
-        );
+        let u = law.step(&State::default(), &non_finite_target(), 1e-3);
         assert!(u.force.is_finite() && u.torque.is_finite());
     }
 }

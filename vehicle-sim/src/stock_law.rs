@@ -222,6 +222,15 @@ pub struct StockRoverLaw {
 
 pub(crate) use proto::rover::wrap_pi;
 
+/// `x` clamped to [-1, 1], 0 where not finite: what the controllers' outputs are cut to.
+pub(crate) fn clamp_unit(x: f64) -> f64 {
+    if x.is_finite() {
+        x.clamp(-1.0, 1.0)
+    } else {
+        0.0
+    }
+}
+
 impl StockRoverLaw {
     /// The law at the firmware's defaults ([`StockRoverParams::default`]) for a plant of these
     /// nominal parameters.
@@ -272,13 +281,7 @@ impl StockRoverLaw {
         let (heading, speed) = self.heading_and_speed(x, target);
         let throttle = self.throttle(speed, x.v, dt);
         let steering = self.steering(heading, x, dt);
-        self.last = StockOutput {
-            heading,
-            speed,
-            throttle,
-            steering,
-        };
-        self.motors(throttle, steering, x)
+        self.output(heading, speed, throttle, steering, x)
     }
 
     /// One control step of GUIDED's *turn rate and speed* form (`ModeGuided`'s
@@ -307,6 +310,18 @@ impl StockRoverLaw {
                 (h, self.steering(h, x, dt))
             }
         };
+        self.output(heading, speed, throttle, steering, x)
+    }
+
+    /// Records a step's outputs and drives the motors with its throttle and steering.
+    fn output(
+        &mut self,
+        heading: f64,
+        speed: f64,
+        throttle: f64,
+        steering: f64,
+        x: &State,
+    ) -> Input {
         self.last = StockOutput {
             heading,
             speed,
@@ -335,11 +350,7 @@ impl StockRoverLaw {
         }
         let base = self.speed_target / p.cruise_speed * p.cruise_throttle;
         let out = base + p.speed_p * err + self.speed_integral;
-        if out.is_finite() {
-            out.clamp(-1.0, 1.0)
-        } else {
-            0.0
-        }
+        clamp_unit(out)
     }
 
     /// `get_steering_out_heading` then `get_steering_out_rate`: the steering for a heading.
@@ -361,11 +372,7 @@ impl StockRoverLaw {
                 (self.rate_integral + p.rate_i * err * dt).clamp(-p.rate_imax, p.rate_imax);
         }
         let out = p.rate_ff * self.rate_target + p.rate_p * err + self.rate_integral;
-        if out.is_finite() {
-            out.clamp(-1.0, 1.0)
-        } else {
-            0.0
-        }
+        clamp_unit(out)
     }
 
     /// The motor model: force and torque driving speed and turn rate towards what throttle
@@ -393,19 +400,24 @@ pub enum DriveTurn {
     Heading(f64),
 }
 
+/// What the tests of the follower laws share.
 #[cfg(test)]
-mod tests {
+pub(crate) mod testing {
     use super::*;
     use crate::plant::{PlantParams, Unicycle};
     use crate::Disturbance;
     use nalgebra::Vector4;
 
-    /// Runs the law on the plant `plant` against a target on the paper leader's circle (R 1 m,
-    /// 0.2 rad/s) for `t_end` seconds; returns the largest position error over the last 10 s.
-    fn circle_run(plant: PlantParams, dist: &Disturbance, pos_p: f64, t_end: f64) -> f64 {
+    /// Runs a law's `step` on `plant` against a target on the paper leader's circle (R 1 m,
+    /// 0.2 rad/s) for `t_end` seconds; returns the mean and the largest position error over
+    /// the last 10 s.
+    pub(crate) fn circle_run(
+        plant: PlantParams,
+        dist: &Disturbance,
+        t_end: f64,
+        mut step: impl FnMut(&State, &Target, f64) -> Input,
+    ) -> (f64, f64) {
         let u = Unicycle::new(plant);
-        let mut law = StockRoverLaw::new(NominalParams::default());
-        law.params.pos_p = pos_p;
         let mut x = State {
             x: 1.0,
             y: -0.2,
@@ -413,19 +425,43 @@ mod tests {
             ..State::default()
         };
         let dt = 1e-3;
-        let mut worst = 0.0_f64;
+        let (mut worst, mut sum, mut n) = (0.0_f64, 0.0, 0);
         let steps = (t_end / dt) as usize;
         for k in 0..steps {
             let t = k as f64 * dt;
             let (s, c) = (0.2 * t).sin_cos();
             let target = Vector4::new(c, s, -0.2 * s, 0.2 * c);
-            let input = law.step(&x, &target, dt);
+            let input = step(&x, &target, dt);
             x = u.rk4_step(&x, input, dist, t, dt);
             if t > t_end - 10.0 {
-                worst = worst.max((x.position() - Vector2::new(c, s)).norm());
+                let e = (x.position() - Vector2::new(c, s)).norm();
+                worst = worst.max(e);
+                sum += e;
+                n += 1;
             }
         }
-        worst
+        (sum / n as f64, worst)
+    }
+
+    /// A target of NaN position and infinite velocity.
+    pub(crate) fn non_finite_target() -> Target {
+        Vector4::new(f64::NAN, 0.0, f64::INFINITY, 0.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::testing::non_finite_target;
+    use super::*;
+    use crate::plant::{PlantParams, Unicycle};
+    use crate::Disturbance;
+    use nalgebra::Vector4;
+
+    /// [`testing::circle_run`] with this law at follow gain `pos_p`: the largest error.
+    fn circle_run(plant: PlantParams, dist: &Disturbance, pos_p: f64, t_end: f64) -> f64 {
+        let mut law = StockRoverLaw::new(NominalParams::default());
+        law.params.pos_p = pos_p;
+        testing::circle_run(plant, dist, t_end, |x, target, dt| law.step(x, target, dt)).1
     }
 
     #[test]
@@ -510,11 +546,7 @@ mod tests {
     #[test]
     fn non_finite_targets_give_finite_inputs() {
         let mut law = StockRoverLaw::new(NominalParams::default());
-        let u = law.step(
-            &State::default(),
-            &Vector4::new(f64::NAN, 0.0, f64::INFINITY, 0.0),
-            1e-3,
-        );
+        let u = law.step(&State::default(), &non_finite_target(), 1e-3);
         assert!(u.force.is_finite() && u.torque.is_finite());
     }
 }

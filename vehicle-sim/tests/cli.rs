@@ -14,18 +14,39 @@ fn run(args: &[&str]) -> (bool, String) {
     )
 }
 
+/// Runs `vehicle-sim` with `args` and a `--connect` address, expecting it to refuse them
+/// with a message saying each of `saying`; returns its stderr.
+fn refused(args: &[&str], saying: &[&str]) -> String {
+    let all: Vec<&str> = args
+        .iter()
+        .copied()
+        .chain(["--connect", "udpout:127.0.0.1:9"])
+        .collect();
+    let (ok, err) = run(&all);
+    assert!(!ok, "{args:?} accepted: {err}");
+    for s in saying {
+        assert!(err.contains(s), "{args:?}: no {s:?} in {err}");
+    }
+    err
+}
+
+/// A fresh scratch directory named `name` and this process's id.
+fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Paper robot 1's vehicle file.
+fn paper_file() -> vehicle_sim::VehicleFile {
+    vehicle_sim::VehicleFile::from(&vehicle_sim::paper_robot(1).unwrap())
+}
+
 #[test]
 fn an_unknown_controller_is_refused_with_the_allowed_ones() {
-    let (ok, err) = run(&[
-        "--controller",
-        "twisting",
-        "--connect",
-        "udpout:127.0.0.1:9",
-    ]);
-    assert!(!ok);
-    assert!(
-        err.contains("--controller") && err.contains("sta, implicit-sta"),
-        "{err}"
+    refused(
+        &["--controller", "twisting"],
+        &["--controller", "sta, implicit-sta"],
     );
 }
 
@@ -41,19 +62,13 @@ fn a_bad_address_names_the_grammar() {
 
 #[test]
 fn without_a_file_only_the_paper_robots_exist() {
-    let (ok, err) = run(&["--system-id", "9", "--connect", "udpout:127.0.0.1:9"]);
-    assert!(!ok);
-    assert!(
-        err.contains("system id 9") && err.contains("--vehicle"),
-        "{err}"
-    );
+    refused(&["--system-id", "9"], &["system id 9", "--vehicle"]);
 }
 
 #[test]
 fn a_bad_vehicle_file_names_file_and_field() {
-    let dir = std::env::temp_dir().join(format!("vehicle-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let good = vehicle_sim::VehicleFile::from(&vehicle_sim::paper_robot(1).unwrap()).to_toml();
+    let dir = scratch("vehicle-cli");
+    let good = paper_file().to_toml();
     for (name, text, needle) in [
         (
             "neg.toml",
@@ -73,26 +88,14 @@ fn a_bad_vehicle_file_names_file_and_field() {
     ] {
         let path = dir.join(name);
         std::fs::write(&path, text).unwrap();
-        let (ok, err) = run(&[
-            "--vehicle",
-            path.to_str().unwrap(),
-            "--connect",
-            "udpout:127.0.0.1:9",
-        ]);
-        assert!(!ok);
-        assert!(
-            err.contains(path.to_str().unwrap()) && err.contains(needle),
-            "{name}: {err}"
-        );
+        let path = path.to_str().unwrap();
+        refused(&["--vehicle", path], &[path, needle]);
     }
     let missing = dir.join("missing.key");
-    let (ok, err) = run(&[
-        "--signing-key",
-        missing.to_str().unwrap(),
-        "--connect",
-        "udpout:127.0.0.1:9",
-    ]);
-    assert!(!ok && err.contains("missing.key"), "{err}");
+    refused(
+        &["--signing-key", missing.to_str().unwrap()],
+        &["missing.key"],
+    );
     let _ = std::fs::remove_dir_all(dir);
 }
 
@@ -106,44 +109,31 @@ fn the_broadcast_and_ground_station_ids_are_refused() {
             "ground station",
         ),
     ] {
-        let mut all = args.clone();
-        all.extend(["--connect", "udpout:127.0.0.1:9"]);
-        let (ok, err) = run(&all);
-        assert!(!ok && err.contains(needle), "{args:?}: {err}");
+        let err = refused(&args, &[needle]);
         assert!(!err.contains("READY"), "{err}");
     }
 }
 
 #[test]
 fn hold_after_below_coast_after_is_refused() {
-    let (ok, err) = run(&[
-        "--coast-after",
-        "0.5",
-        "--hold-after",
-        "0.2",
-        "--connect",
-        "udpout:127.0.0.1:9",
-    ]);
-    assert!(
-        !ok && err.contains("--hold-after") && err.contains("--coast-after"),
-        "{err}"
+    refused(
+        &["--coast-after", "0.5", "--hold-after", "0.2"],
+        &["--hold-after", "--coast-after"],
     );
 }
 
 #[test]
 fn os_errors_are_printed_once() {
     for flag in ["--signing-key", "--vehicle"] {
-        let (ok, err) = run(&[flag, "/nonexistent/x", "--connect", "udpout:127.0.0.1:9"]);
-        assert!(!ok && err.contains("/nonexistent/x"), "{flag}: {err}");
+        let err = refused(&[flag, "/nonexistent/x"], &["/nonexistent/x"]);
         assert_eq!(err.matches("os error 2").count(), 1, "{flag}: {err}");
     }
 }
 
 #[test]
 fn a_vehicle_file_with_huge_values_or_wrong_lengths_is_refused() {
-    let dir = std::env::temp_dir().join(format!("vehicle-cli-huge-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let good = vehicle_sim::VehicleFile::from(&vehicle_sim::paper_robot(1).unwrap()).to_toml();
+    let dir = scratch("vehicle-cli-huge");
+    let good = paper_file().to_toml();
     for (name, from, to, needle) in [
         (
             "k1.toml",
@@ -161,13 +151,7 @@ fn a_vehicle_file_with_huge_values_or_wrong_lengths_is_refused() {
         assert!(good.contains(from), "fixture: {from} in {good}");
         let path = dir.join(name);
         std::fs::write(&path, good.replacen(from, to, 1)).unwrap();
-        let (ok, err) = run(&[
-            "--vehicle",
-            path.to_str().unwrap(),
-            "--connect",
-            "udpout:127.0.0.1:9",
-        ]);
-        assert!(!ok && err.contains(needle), "{name}: {err}");
+        refused(&["--vehicle", path.to_str().unwrap()], &[needle]);
     }
     let _ = std::fs::remove_dir_all(dir);
 }
@@ -220,22 +204,15 @@ fn a_closed_stdout_stops_nothing() {
 #[test]
 fn an_operator_needs_an_id_of_its_own() {
     for id in ["0", "2"] {
-        let (ok, err) = run(&[
-            "--system-id",
-            "2",
-            "--operator",
-            id,
-            "--connect",
-            "udpout:127.0.0.1:9",
-        ]);
-        assert!(!ok);
-        assert!(err.contains(&format!("--operator {id}")), "{err}");
+        refused(
+            &["--system-id", "2", "--operator", id],
+            &[&format!("--operator {id}")],
+        );
     }
 }
 
 #[test]
 fn unknown_autopilots_and_bad_fault_flags_are_refused_with_what_is_allowed() {
-    let connect = ["--connect", "udpout:127.0.0.1:9"];
     let cases: [(&[&str], &[&str]); 4] = [
         (
             &["--autopilot", "ardupilot"],
@@ -249,38 +226,21 @@ fn unknown_autopilots_and_bad_fault_flags_are_refused_with_what_is_allowed() {
         ),
     ];
     for (args, wanted) in cases {
-        let all: Vec<&str> = args.iter().chain(connect.iter()).copied().collect();
-        let (ok, err) = run(&all);
-        assert!(!ok, "{args:?} accepted");
-        for w in wanted {
-            assert!(err.contains(w), "{args:?}: {err}");
-        }
+        refused(args, wanted);
     }
 }
 
 #[test]
 fn a_vehicle_file_names_its_autopilot() {
-    let dir = std::env::temp_dir().join(format!("vehicle-sim-autopilot-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let file = vehicle_sim::VehicleFile::from(&vehicle_sim::paper_robot(1).unwrap());
+    let dir = scratch("vehicle-sim-autopilot");
+    let file = paper_file();
     let good = dir.join("px4.toml");
     std::fs::write(&good, format!("autopilot = \"px4\"\n{}", file.to_toml())).unwrap();
     let read = vehicle_sim::VehicleFile::read(&good).unwrap();
     assert_eq!(read.autopilot, proto::autopilot::Autopilot::Px4);
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, format!("autopilot = \"apm\"\n{}", file.to_toml())).unwrap();
-    let (ok, err) = run(&[
-        "--vehicle",
-        bad.to_str().unwrap(),
-        "--system-id",
-        "2",
-        "--connect",
-        "udpout:127.0.0.1:9",
-    ]);
+    let args = ["--vehicle", bad.to_str().unwrap(), "--system-id", "2"];
+    refused(&args, &["bad.toml", "autopilot"]);
     let _ = std::fs::remove_dir_all(&dir);
-    assert!(!ok);
-    assert!(
-        err.contains("bad.toml") && err.contains("autopilot"),
-        "{err}"
-    );
 }

@@ -2,9 +2,10 @@
 //! flags, through the node's wire interface: what a ground station sees and what it can do.
 
 use proto::autopilot::{ardupilot_rover as apr, px4, Autopilot};
+use proto::contract::TargetSetpoint;
 use proto::dialect::{
-    MavAutopilot, MavCmd, MavFrame, MavModeFlag, MavResult, MavType, PositionTargetTypemask,
-    COMMAND_LONG_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    MavAutopilot, MavCmd, MavModeFlag, MavResult, MavType, PositionTargetTypemask,
+    COMMAND_LONG_DATA, HEARTBEAT_DATA,
 };
 use proto::frame::{encode_v2, RawFrame};
 use proto::MavMessage;
@@ -43,6 +44,33 @@ fn send(n: &mut VehicleNode, m: &MavMessage) -> Vec<MavMessage> {
     let t = n.time();
     let f = RawFrame::parse(&encode_v2(m, GCS, 190, 0)).unwrap();
     decode(&n.on_frame(t, &f, 0).replies)
+}
+
+/// Sends command `m` from the ground station now; its acknowledgement's result.
+fn ask(n: &mut VehicleNode, m: &MavMessage) -> MavResult {
+    ack(&send(n, m))
+}
+
+/// A ground station's setpoint stream: `msg` every `period` from `next` on.
+struct Stream {
+    msg: MavMessage,
+    period: f64,
+    next: f64,
+}
+
+impl Stream {
+    /// Sends `msg` when it is due at `t` (a step function for [`run`]).
+    fn tick(&mut self, n: &mut VehicleNode, t: f64) {
+        if t >= self.next {
+            send(n, &self.msg);
+            self.next += self.period;
+        }
+    }
+
+    /// When the last one was sent.
+    fn last_sent(&self) -> f64 {
+        self.next - self.period
+    }
 }
 
 /// Steps for `secs`, calling `each` before every step; everything sent, with its time.
@@ -93,6 +121,26 @@ fn set_mode(main: f32, sub: f32) -> MavMessage {
     )
 }
 
+/// SET_MESSAGE_INTERVAL of message `id` to `interval_us`.
+fn interval(id: f32, interval_us: f32) -> MavMessage {
+    command(
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [id, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
+    )
+}
+
+/// REQUEST_DATA_STREAM stopping `stream`.
+#[allow(deprecated)]
+fn stop_stream(stream: proto::dialect::MavDataStream) -> MavMessage {
+    MavMessage::REQUEST_DATA_STREAM(proto::dialect::REQUEST_DATA_STREAM_DATA {
+        req_message_rate: 0,
+        target_system: 2,
+        target_component: 1,
+        req_stream_id: stream,
+        start_stop: 0,
+    })
+}
+
 fn arm() -> MavMessage {
     command(
         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
@@ -100,25 +148,42 @@ fn arm() -> MavMessage {
     )
 }
 
+/// A SET_POSITION_TARGET_LOCAL_NED for vehicle 2 (component 1) with type mask `mask`.
 fn target(mask: u16, pos: [f32; 2], vel: [f32; 2]) -> MavMessage {
-    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
-        time_boot_ms: 0,
-        x: pos[0],
-        y: pos[1],
-        z: 0.0,
-        vx: vel[0],
-        vy: vel[1],
-        vz: 0.0,
-        afx: 0.0,
-        afy: 0.0,
-        afz: 0.0,
-        yaw: 0.0,
-        yaw_rate: 0.0,
-        type_mask: PositionTargetTypemask::from_bits_truncate(mask),
+    let mut m = TargetSetpoint {
+        time_of_validity_ms: 0,
         target_system: 2,
-        target_component: 1,
-        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-    })
+        position: pos.map(f64::from),
+        velocity: vel.map(f64::from),
+    }
+    .encode();
+    if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut m {
+        d.type_mask = PositionTargetTypemask::from_bits_truncate(mask);
+    }
+    m
+}
+
+fn armed(h: &HEARTBEAT_DATA) -> bool {
+    h.base_mode
+        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+}
+
+/// Every heartbeat's (time, custom_mode, armed).
+fn heartbeats(msgs: &[(f64, MavMessage)]) -> Vec<(f64, u32, bool)> {
+    msgs.iter()
+        .filter_map(|(t, m)| match m {
+            MavMessage::HEARTBEAT(h) => Some((*t, h.custom_mode, armed(h))),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Every heartbeat's (time, custom_mode).
+fn modes(msgs: &[(f64, MavMessage)]) -> Vec<(f64, u32)> {
+    heartbeats(msgs)
+        .into_iter()
+        .map(|(t, m, _)| (t, m))
+        .collect()
 }
 
 /// The last heartbeat's (autopilot, type, custom_mode, armed).
@@ -126,16 +191,15 @@ fn last_heartbeat(msgs: &[(f64, MavMessage)]) -> (MavAutopilot, MavType, u32, bo
     msgs.iter()
         .rev()
         .find_map(|(_, m)| match m {
-            MavMessage::HEARTBEAT(h) => Some((
-                h.autopilot,
-                h.mavtype,
-                h.custom_mode,
-                h.base_mode
-                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
-            )),
+            MavMessage::HEARTBEAT(h) => Some((h.autopilot, h.mavtype, h.custom_mode, armed(h))),
             _ => None,
         })
         .expect("a heartbeat")
+}
+
+/// When the first message that `is` holds of was sent.
+fn first_at(msgs: &[(f64, MavMessage)], is: impl Fn(&MavMessage) -> bool) -> Option<f64> {
+    msgs.iter().find(|(_, m)| is(m)).map(|(t, _)| *t)
 }
 
 /// Every STATUSTEXT's text, chunks (a shared non-zero id) joined.
@@ -159,6 +223,12 @@ fn texts(msgs: &[(f64, MavMessage)]) -> Vec<(f64, String)> {
         }
     }
     out
+}
+
+/// Asserts that one of the STATUSTEXTs among `msgs` is `text`.
+fn assert_said(msgs: &[(f64, MavMessage)], text: &str) {
+    let said = texts(msgs);
+    assert!(said.iter().any(|(_, s)| s == text), "{text:?} in {said:?}");
 }
 
 fn count(msgs: &[(f64, MavMessage)], id: u32) -> usize {
@@ -185,27 +255,19 @@ fn ardupilot_rover_boots_as_its_sitl_was_measured_to() {
     let msgs = run(&mut n, 43.0, |n, t| {
         // An arming request every second, as a ground station retries.
         if (t * 1000.0).round() as u64 % 1000 == 500 {
-            arms.push((t, ack(&send(n, &arm()))));
+            arms.push((t, ask(n, &arm())));
         }
     });
-    let modes: Vec<(f64, u32)> = msgs
-        .iter()
-        .filter_map(|(t, m)| match m {
-            MavMessage::HEARTBEAT(h) => Some((*t, h.custom_mode)),
-            _ => None,
-        })
-        .collect();
+    let modes = modes(&msgs);
     assert_eq!(modes[0], (0.0, apr::INITIALISING));
     let manual = modes.iter().find(|(_, m)| *m == apr::MANUAL).unwrap().0;
     assert!((manual - boot.initialised).abs() < 0.01, "{modes:?}");
     // No position before the GPS fix: latitude and longitude 0.
-    let fix = msgs
-        .iter()
-        .find_map(|(t, m)| match m {
-            MavMessage::GLOBAL_POSITION_INT(g) if g.lat != 0 => Some(*t),
-            _ => None,
-        })
-        .unwrap();
+    let fix = first_at(
+        &msgs,
+        |m| matches!(m, MavMessage::GLOBAL_POSITION_INT(g) if g.lat != 0),
+    )
+    .unwrap();
     assert!(fix >= boot.fix && fix < boot.fix + 1.01, "{fix}");
     // Arming refused with the firmware's words until its EKF is active, then taken.
     for (t, result) in &arms {
@@ -222,18 +284,11 @@ fn ardupilot_rover_boots_as_its_sitl_was_measured_to() {
     assert!(first("Arm: AHRS: not using configured AHRS type").unwrap() > boot.fix);
     assert!((first("AHRS: EKF3 active").unwrap() - boot.armable).abs() < 0.01);
     // SYS_STATUS's pre-arm bit passes earlier than arming does, as on the firmware.
-    let prearm = msgs
-        .iter()
-        .find_map(|(t, m)| match m {
-            MavMessage::SYS_STATUS(d)
-                if d.onboard_control_sensors_health
-                    .contains(proto::dialect::MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK) =>
-            {
-                Some(*t)
-            }
-            _ => None,
-        })
-        .unwrap();
+    let prearm = first_at(&msgs, |m| {
+        matches!(m, MavMessage::SYS_STATUS(d) if d.onboard_control_sensors_health
+                    .contains(proto::dialect::MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK))
+    })
+    .unwrap();
     assert!(
         prearm >= boot.prearm_healthy && prearm < boot.armable,
         "{prearm}"
@@ -241,7 +296,7 @@ fn ardupilot_rover_boots_as_its_sitl_was_measured_to() {
     // A mode set while INITIALISING is replaced by MANUAL when the boot ends.
     let mut n = node_booting(Autopilot::ArdupilotRover, Faults::default(), None);
     assert_eq!(
-        ack(&send(&mut n, &set_mode(apr::GUIDED as f32, 0.0))),
+        ask(&mut n, &set_mode(apr::GUIDED as f32, 0.0)),
         MavResult::MAV_RESULT_ACCEPTED
     );
     assert_eq!(last_heartbeat(&run(&mut n, 2.0, |_, _| {})).2, apr::MANUAL);
@@ -270,14 +325,14 @@ fn ardupilot_rover_once_up_takes_guided_then_arming() {
     );
     // Unknown mode numbers are refused; GUIDED and arming acknowledged.
     assert_eq!(
-        ack(&send(&mut n, &set_mode(99.0, 0.0))),
+        ask(&mut n, &set_mode(99.0, 0.0)),
         MavResult::MAV_RESULT_DENIED
     );
     assert_eq!(
-        ack(&send(&mut n, &set_mode(apr::GUIDED as f32, 0.0))),
+        ask(&mut n, &set_mode(apr::GUIDED as f32, 0.0)),
         MavResult::MAV_RESULT_ACCEPTED
     );
-    assert_eq!(ack(&send(&mut n, &arm())), MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(ask(&mut n, &arm()), MavResult::MAV_RESULT_ACCEPTED);
     let after = run(&mut n, 0.1, |_, _| {});
     let hb = last_heartbeat(&after);
     assert_eq!((hb.2, hb.3), (apr::GUIDED, true));
@@ -296,24 +351,18 @@ fn ardupilot_velocity_target_drives_then_stops_after_three_seconds() {
     send(&mut n, &arm());
     let x0 = n.vehicle().state().x;
     // 10 Hz velocity targets north for 3 s: heading and speed.
-    let mut next = 0.0;
-    run(&mut n, 3.0, |n, t| {
-        if t >= next {
-            send(n, &target(apr::VELOCITY_TYPE_MASK, [0.0; 2], [0.2, 0.0]));
-            next += 0.1;
-        }
-    });
+    let mut stream = Stream {
+        msg: target(apr::VELOCITY_TYPE_MASK, [0.0; 2], [0.2, 0.0]),
+        period: 0.1,
+        next: 0.0,
+    };
+    run(&mut n, 3.0, |n, t| stream.tick(n, t));
     let moved = n.vehicle().state().x - x0;
     assert!(moved > 0.2, "moved {moved} m north");
     assert!(n.vehicle().state().v > 0.1);
     // Then nothing: after 3 s the rover says so and stops, still in GUIDED.
     let quiet = run(&mut n, 5.0, |_, _| {});
-    let said = texts(&quiet);
-    assert!(
-        said.iter()
-            .any(|(_, s)| s == "target not received last 3secs, stopping"),
-        "{said:?}"
-    );
+    assert_said(&quiet, "target not received last 3secs, stopping");
     assert_eq!(n.stock().unwrap().counters.velocity_timeouts, 1);
     assert!(
         n.vehicle().state().v.abs() < 0.02,
@@ -334,9 +383,7 @@ fn ardupilot_refuses_a_target_whose_acceleration_is_not_ignored() {
     let out = run(&mut n, 0.01, |_, _| {});
     assert_eq!(n.stock().unwrap().counters.refused_targets, 1);
     assert_eq!(n.stock().unwrap().counters.targets, 0);
-    assert!(texts(&out)
-        .iter()
-        .any(|(_, s)| s == "acc ignore must be set"));
+    assert_said(&out, "acc ignore must be set");
     // A position target is taken alone and driven to.
     send(&mut n, &arm());
     send(&mut n, &target(0x0DF8, [-0.5, 1.0], [0.0, 0.0]));
@@ -365,51 +412,43 @@ fn px4_refuses_offboard_before_the_stream_and_leaves_it_when_setpoints_stop() {
     );
     let offboard = set_mode(px4::MAIN_OFFBOARD as f32, 0.0);
     assert_eq!(
-        ack(&send(&mut n, &offboard)),
+        ask(&mut n, &offboard),
         MavResult::MAV_RESULT_TEMPORARILY_REJECTED
     );
     assert_eq!(n.stock().unwrap().counters.offboard_refused, 1);
     // Half a second of 10 Hz setpoints is not enough; a second and a bit is.
-    let sp = target(px4::POS_VEL_ACC_TYPE_MASK, [-1.0, 1.0], [0.0, 0.0]);
-    let mut next = n.time();
-    let mut stream = |n: &mut VehicleNode, t: f64| {
-        if t >= next {
-            send(n, &sp);
-            next += 0.1;
-        }
+    let mut stream = Stream {
+        msg: target(px4::POS_VEL_ACC_TYPE_MASK, [-1.0, 1.0], [0.0, 0.0]),
+        period: 0.1,
+        next: n.time(),
     };
-    run(&mut n, 0.5, &mut stream);
+    run(&mut n, 0.5, |n, t| stream.tick(n, t));
     assert_eq!(
-        ack(&send(&mut n, &offboard)),
+        ask(&mut n, &offboard),
         MavResult::MAV_RESULT_TEMPORARILY_REJECTED
     );
-    run(&mut n, 0.65, &mut stream);
-    assert_eq!(
-        ack(&send(&mut n, &offboard)),
-        MavResult::MAV_RESULT_ACCEPTED
-    );
+    run(&mut n, 0.65, |n, t| stream.tick(n, t));
+    assert_eq!(ask(&mut n, &offboard), MavResult::MAV_RESULT_ACCEPTED);
     // Its Offboard-loss action set to Hold, as the ground station does (an INT32, bytewise).
     let set = send(&mut n, &param_set("COM_OBL_RC_ACT", 5));
     assert_eq!(
         param_values(&set),
         vec![("COM_OBL_RC_ACT".to_string(), 5.0)]
     );
-    assert_eq!(ack(&send(&mut n, &arm())), MavResult::MAV_RESULT_ACCEPTED);
-    let on = run(&mut n, 0.5, &mut stream);
+    assert_eq!(ask(&mut n, &arm()), MavResult::MAV_RESULT_ACCEPTED);
+    let on = run(&mut n, 0.5, |n, t| stream.tick(n, t));
     assert_eq!(
         last_heartbeat(&on).2,
         px4::custom_mode(px4::MAIN_OFFBOARD, 0)
     );
     // Setpoints stop: HOLD after COM_OF_LOSS_T = 1 s, not before.
     let off = run(&mut n, 2.0, |_, _| {});
-    let left = off
-        .iter()
-        .find_map(|(t, m)| match m {
-            MavMessage::HEARTBEAT(h) if h.custom_mode == hold => Some(*t),
-            _ => None,
-        })
-        .expect("back in HOLD");
-    let last_sp = next - 0.1;
+    let left = first_at(
+        &off,
+        |m| matches!(m, MavMessage::HEARTBEAT(h) if h.custom_mode == hold),
+    )
+    .expect("back in HOLD");
+    let last_sp = stream.last_sent();
     assert!(
         left - last_sp > 1.0 && left - last_sp < 1.1,
         "left Offboard {} s after the last setpoint",
@@ -419,26 +458,29 @@ fn px4_refuses_offboard_before_the_stream_and_leaves_it_when_setpoints_stop() {
     assert!(n.runtime().armed(), "Hold stays armed");
 }
 
-fn param_read(name: &str) -> MavMessage {
+/// A param_id: `name`, NUL-padded.
+fn param_id(name: &str) -> [u8; 16] {
     let mut id = [0u8; 16];
     id[..name.len()].copy_from_slice(name.as_bytes());
+    id
+}
+
+fn param_read(name: &str) -> MavMessage {
     MavMessage::PARAM_REQUEST_READ(proto::dialect::PARAM_REQUEST_READ_DATA {
         param_index: -1,
         target_system: 2,
         target_component: 1,
-        param_id: id.into(),
+        param_id: param_id(name).into(),
     })
 }
 
 /// PARAM_SET of a PX4 INT32, its bits in the float.
 fn param_set(name: &str, value: i32) -> MavMessage {
-    let mut id = [0u8; 16];
-    id[..name.len()].copy_from_slice(name.as_bytes());
     MavMessage::PARAM_SET(proto::dialect::PARAM_SET_DATA {
         param_value: f32::from_bits(value as u32),
         target_system: 2,
         target_component: 1,
-        param_id: id.into(),
+        param_id: param_id(name).into(),
         param_type: proto::dialect::MavParamType::MAV_PARAM_TYPE_INT32,
     })
 }
@@ -498,32 +540,22 @@ fn px4_answers_its_failsafe_parameters_and_streams_as_its_sitl() {
         assert_eq!(count(&boot, id), 50, "message {id}");
     }
     // An interval of 0 is the mode's default (ATTITUDE 15 Hz); what it cannot do is FAILED.
-    let r = send(
-        &mut n,
-        &command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [30.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        ),
+    assert_eq!(
+        ask(&mut n, &interval(30.0, 0.0)),
+        MavResult::MAV_RESULT_ACCEPTED
     );
-    assert_eq!(ack(&r), MavResult::MAV_RESULT_ACCEPTED);
     assert_eq!(count(&run(&mut n, 1.0, |_, _| {}), 30), 15);
     for p in [
         [250.0, 50_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         [0.0, 1e6, 0.0, 0.0, 0.0, 0.0, 0.0],
         [33.0, 50_000.0, 0.0, 0.0, 0.0, 0.0, 1.0],
     ] {
-        let r = send(&mut n, &command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p));
-        assert_eq!(ack(&r), MavResult::MAV_RESULT_FAILED, "{p:?}");
+        let r = ask(&mut n, &command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p));
+        assert_eq!(r, MavResult::MAV_RESULT_FAILED, "{p:?}");
     }
     // REQUEST_DATA_STREAM changes nothing.
     #[allow(deprecated)]
-    let stop = MavMessage::REQUEST_DATA_STREAM(proto::dialect::REQUEST_DATA_STREAM_DATA {
-        req_message_rate: 0,
-        target_system: 2,
-        target_component: 1,
-        req_stream_id: proto::dialect::MavDataStream::MAV_DATA_STREAM_ALL,
-        start_stop: 0,
-    });
+    let stop = stop_stream(proto::dialect::MavDataStream::MAV_DATA_STREAM_ALL);
     send(&mut n, &stop);
     assert_eq!(count(&run(&mut n, 1.0, |_, _| {}), 33), 50);
 }
@@ -533,25 +565,22 @@ fn px4_with_its_default_failsafe_returns_home_and_disarms_when_offboard_is_lost(
     let mut n = node(Autopilot::Px4, Faults::default());
     let home = n.runtime().vehicle().zeta();
     // A target 3 m ahead: Offboard drives there.
-    let sp = target(
-        px4::POS_VEL_ACC_TYPE_MASK,
-        [home[0] as f32 + 3.0, home[1] as f32],
-        [0.0, 0.0],
-    );
-    let mut next = n.time();
-    let mut stream = |n: &mut VehicleNode, t: f64| {
-        if t >= next {
-            send(n, &sp);
-            next += 0.02;
-        }
+    let mut stream = Stream {
+        msg: target(
+            px4::POS_VEL_ACC_TYPE_MASK,
+            [home[0] as f32 + 3.0, home[1] as f32],
+            [0.0, 0.0],
+        ),
+        period: 0.02,
+        next: n.time(),
     };
-    run(&mut n, 1.2, &mut stream);
+    run(&mut n, 1.2, |n, t| stream.tick(n, t));
     assert_eq!(
-        ack(&send(&mut n, &set_mode(px4::MAIN_OFFBOARD as f32, 0.0))),
+        ask(&mut n, &set_mode(px4::MAIN_OFFBOARD as f32, 0.0)),
         MavResult::MAV_RESULT_ACCEPTED
     );
-    assert_eq!(ack(&send(&mut n, &arm())), MavResult::MAV_RESULT_ACCEPTED);
-    run(&mut n, 4.0, &mut stream);
+    assert_eq!(ask(&mut n, &arm()), MavResult::MAV_RESULT_ACCEPTED);
+    run(&mut n, 4.0, |n, t| stream.tick(n, t));
     let away = n.runtime().vehicle().zeta();
     assert!(
         away[0] - home[0] > 1.5,
@@ -562,20 +591,9 @@ fn px4_with_its_default_failsafe_returns_home_and_disarms_when_offboard_is_lost(
     // heartbeat in the mode it was in before (OFFBOARD, as the SIH rover showed).
     let rtl = px4::custom_mode(px4::MAIN_AUTO, px4::SUB_AUTO_RTL);
     let after = run(&mut n, 20.0, |_, _| {});
-    let modes: Vec<(f64, u32, bool)> = after
-        .iter()
-        .filter_map(|(t, m)| match m {
-            MavMessage::HEARTBEAT(h) => Some((
-                *t,
-                h.custom_mode,
-                h.base_mode
-                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
-            )),
-            _ => None,
-        })
-        .collect();
+    let modes = heartbeats(&after);
     let returned = modes.iter().find(|(_, m, _)| *m == rtl).expect("AUTO.RTL");
-    let last_sp = next - 0.02;
+    let last_sp = stream.last_sent();
     assert!(
         (1.0..1.1).contains(&(returned.0 - last_sp)),
         "{modes:?} after {last_sp}"
@@ -590,12 +608,7 @@ fn px4_with_its_default_failsafe_returns_home_and_disarms_when_offboard_is_lost(
     let z = n.runtime().vehicle().zeta();
     let from_home = (z[0] - home[0]).hypot(z[1] - home[1]);
     assert!(from_home < 0.6, "{from_home} m from home");
-    let said = texts(&after);
-    assert!(
-        said.iter()
-            .any(|(_, s)| s == "Failsafe: Offboard lost, Return"),
-        "{said:?}"
-    );
+    assert_said(&after, "Failsafe: Offboard lost, Return");
     assert!(!n.runtime().armed());
 }
 
@@ -606,7 +619,7 @@ fn fault_flags_refuse_ack_only_and_take_over() {
         ..Faults::default()
     };
     let mut n = node(Autopilot::ArdupilotRover, refuse);
-    assert_eq!(ack(&send(&mut n, &arm())), MavResult::MAV_RESULT_DENIED);
+    assert_eq!(ask(&mut n, &arm()), MavResult::MAV_RESULT_DENIED);
     assert!(!n.runtime().armed());
     let ack_only = Faults {
         ack_only: vec![FaultOn::Mode],
@@ -614,7 +627,7 @@ fn fault_flags_refuse_ack_only_and_take_over() {
     };
     let mut n = node(Autopilot::ArdupilotRover, ack_only);
     assert_eq!(
-        ack(&send(&mut n, &set_mode(apr::GUIDED as f32, 0.0))),
+        ask(&mut n, &set_mode(apr::GUIDED as f32, 0.0)),
         MavResult::MAV_RESULT_ACCEPTED
     );
     assert_eq!(last_heartbeat(&run(&mut n, 1.1, |_, _| {})).2, apr::MANUAL);
@@ -627,14 +640,7 @@ fn fault_flags_refuse_ack_only_and_take_over() {
     };
     let mut n = node(Autopilot::ArdupilotRover, takeover);
     send(&mut n, &set_mode(apr::GUIDED as f32, 0.0));
-    let msgs = run(&mut n, 3.0, |_, _| {});
-    let modes: Vec<(f64, u32)> = msgs
-        .iter()
-        .filter_map(|(t, m)| match m {
-            MavMessage::HEARTBEAT(h) => Some((*t, h.custom_mode)),
-            _ => None,
-        })
-        .collect();
+    let modes = modes(&run(&mut n, 3.0, |_, _| {}));
     let first = |mode: u32| modes.iter().find(|(_, m)| *m == mode).map(|(t, _)| *t);
     assert_eq!(first(apr::MANUAL), Some(1.0), "{modes:?}");
     let back = modes
@@ -647,23 +653,12 @@ fn fault_flags_refuse_ack_only_and_take_over() {
 #[test]
 fn stream_rates_follow_set_message_interval_and_request_data_stream() {
     let mut n = node(Autopilot::ArdupilotRover, Faults::default());
-    let r = send(
-        &mut n,
-        &command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [33.0, 50_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        ),
-    );
-    assert_eq!(ack(&r), MavResult::MAV_RESULT_ACCEPTED);
-    let r = send(
-        &mut n,
-        &command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [250.0, 50_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        ),
+    assert_eq!(
+        ask(&mut n, &interval(33.0, 50_000.0)),
+        MavResult::MAV_RESULT_ACCEPTED
     );
     assert_eq!(
-        ack(&r),
+        ask(&mut n, &interval(250.0, 50_000.0)),
         MavResult::MAV_RESULT_DENIED,
         "no DEBUG_VECT to set"
     );
@@ -671,38 +666,21 @@ fn stream_rates_follow_set_message_interval_and_request_data_stream() {
     assert_eq!(count(&fast, 33), 20);
     // Faster than 0.8 of ArduPilot Rover's 50 Hz loop period is refused, as the firmware
     // does, with its words; 25 ms is the fastest taken.
-    let r = send(
-        &mut n,
-        &command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [33.0, 24_999.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        ),
+    assert_eq!(
+        ask(&mut n, &interval(33.0, 24_999.0)),
+        MavResult::MAV_RESULT_DENIED
     );
-    assert_eq!(ack(&r), MavResult::MAV_RESULT_DENIED);
-    let said = texts(&run(&mut n, 0.01, |_, _| {}));
-    assert!(
-        said.iter().any(
-            |(_, s)| s == "Requested rate for message ID 33 too fast. Increase SCHED_LOOP_RATE"
-        ),
-        "{said:?}"
+    assert_said(
+        &run(&mut n, 0.01, |_, _| {}),
+        "Requested rate for message ID 33 too fast. Increase SCHED_LOOP_RATE",
     );
-    let r = send(
-        &mut n,
-        &command(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [33.0, 25_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        ),
+    assert_eq!(
+        ask(&mut n, &interval(33.0, 25_000.0)),
+        MavResult::MAV_RESULT_ACCEPTED
     );
-    assert_eq!(ack(&r), MavResult::MAV_RESULT_ACCEPTED);
     assert_eq!(count(&run(&mut n, 1.0, |_, _| {}), 33), 40);
     #[allow(deprecated)]
-    let stop = MavMessage::REQUEST_DATA_STREAM(proto::dialect::REQUEST_DATA_STREAM_DATA {
-        req_message_rate: 0,
-        target_system: 2,
-        target_component: 1,
-        req_stream_id: proto::dialect::MavDataStream::MAV_DATA_STREAM_POSITION,
-        start_stop: 0,
-    });
+    let stop = stop_stream(proto::dialect::MavDataStream::MAV_DATA_STREAM_POSITION);
     send(&mut n, &stop);
     let quiet = run(&mut n, 3.0, |_, _| {});
     assert_eq!(count(&quiet, 33) + count(&quiet, 32), 0);
@@ -722,24 +700,21 @@ fn ardupilot_turn_rate_and_speed_drive_forward_backward_and_turn() {
     let mut n = node(Autopilot::ArdupilotRover, Faults::default());
     send(&mut n, &set_mode(apr::GUIDED as f32, 0.0));
     send(&mut n, &arm());
-    let every = |n: &mut VehicleNode, t: f64, next: &mut f64, m: &MavMessage| {
-        if t >= *next {
-            send(n, m);
-            *next += 0.02;
-        }
-    };
     // 0.2 m/s and 0.2 rad/s for 4 s: the firmware's speed and turn-rate loops track both.
-    let mut next = 0.0;
-    let forward = drive(0.2, 0.2);
-    run(&mut n, 4.0, |n, t| every(n, t, &mut next, &forward));
+    let mut stream = Stream {
+        msg: drive(0.2, 0.2),
+        period: 0.02,
+        next: 0.0,
+    };
+    run(&mut n, 4.0, |n, t| stream.tick(n, t));
     let s = *n.vehicle().state();
     assert!(
         (s.v - 0.2).abs() < 0.02 && (s.w - 0.2).abs() < 0.02,
         "{s:?}"
     );
     // Backwards: vx's sign.
-    let back = drive(-0.3, 0.0);
-    run(&mut n, 3.0, |n, t| every(n, t, &mut next, &back));
+    stream.msg = drive(-0.3, 0.0);
+    run(&mut n, 3.0, |n, t| stream.tick(n, t));
     // (The firmware's own step to -0.3 m/s overshot to -0.33 m/s.)
     let s = *n.vehicle().state();
     assert!((s.v + 0.3).abs() < 0.06 && s.w.abs() < 0.02, "{s:?}");
