@@ -74,7 +74,7 @@ pub struct ScenarioFile {
     #[serde(default)]
     pub followers: Vec<FollowerConfig>,
     /// A generated fleet instead of `[[followers]]`: count, spacing and shapes over time
-    /// (gcs/src/shapes.rs).
+    /// (station/src/shapes.rs).
     #[serde(default)]
     pub fleet: Option<crate::shapes::FleetConfig>,
     /// The predictors `gcs simulate` compares when `--predictor` is not given (default all

@@ -1,5 +1,5 @@
 """The formation error of a run, computed from its telemetry.tlog alone with pymavlink, apart
-from the ground station's own metrics (gcs::metrics): every follower's position from its
+from the ground station's own metrics (station::metrics): every follower's position from its
 LOCAL_POSITION_NED (the hand point, x north, y east, as the vehicle sends it), the leader's
 from its GLOBAL_POSITION_INT mapped about the scenario's home, the offsets from the scenario
 file.

@@ -753,7 +753,7 @@ impl VehicleNode {
             );
             // With the 1 Hz heartbeat, its own clock against the wall clock (SYSTEM_TIME, as
             // ArduPilot sends it): with synchronised wall clocks the ground station measures
-            // the one-way delay from it (gcs/src/delay.rs).
+            // the one-way delay from it (station/src/delay.rs).
             if periodic {
                 out.push(
                     self.framer
