@@ -48,10 +48,23 @@ pub struct Outbound {
     pub bytes: Vec<u8>,
 }
 
+/// Where a run is: the one state machine both shells drive through [`StationDriver::poll`]
+/// and [`StationDriver::next_deadline`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunPhase {
+    /// Waiting for the vehicles, then running the formation, until [`StationDriver::phase_over`]
+    /// says the scenario has run to its end.
+    Running,
+    /// Every vehicle is being put in HOLD ([`StationDriver::begin_exit`]), until each answered
+    /// or the commander's bounded wait is over.
+    Exiting,
+}
+
 /// The ground station between a shell's clock and links.
 #[derive(Debug)]
 pub struct StationDriver {
     station: GroundStation,
+    phase: RunPhase,
     framer: Framer,
     router: Router,
     outputs: RunOutputs,
@@ -79,6 +92,7 @@ impl StationDriver {
         }
         Self {
             station,
+            phase: RunPhase::Running,
             framer: Framer::new(cfg.station.system_id, GCS_COMPONENT_ID, signer),
             router: Router::new(links),
             outputs,
@@ -184,9 +198,27 @@ impl StationDriver {
         self.station.finished(now)
     }
 
-    /// Station time by which [`StationDriver::poll`] must be called again: the core's next
-    /// heartbeat or tick, the next once-a-second flush, the end of the wait for vehicles.
+    /// The run's phase.
+    pub fn phase(&self) -> RunPhase {
+        self.phase
+    }
+
+    /// True once the phase is over at `now`: running, the scenario has run to its end; exiting,
+    /// every vehicle answered its HOLD or the wait is over.
+    pub fn phase_over(&self, now: f64) -> bool {
+        match self.phase {
+            RunPhase::Running => self.station.finished(now),
+            RunPhase::Exiting => self.station.exit_done(now),
+        }
+    }
+
+    /// Station time by which [`StationDriver::poll`] must be called again: running, the core's
+    /// next heartbeat or tick, the next once-a-second flush, the end of the wait for vehicles;
+    /// exiting, the commander's next retry.
     pub fn next_deadline(&self) -> f64 {
+        if self.phase == RunPhase::Exiting {
+            return self.station.commander().next_deadline();
+        }
         let mut t = self.station.next_deadline().min(self.next_second);
         if !self.station.begun() {
             // The last vehicle just came up, or the last stock follower was armed (a frame
@@ -204,16 +236,23 @@ impl StationDriver {
         t
     }
 
-    /// Everything due at `now`: starts the scenario once every vehicle is up (or the wait is
-    /// over), runs the core, frames and logs what it sends, writes events and trace rows, and
-    /// once a second flushes the files, logs changed drop counters and prints the status
-    /// table (`links` gives the links' counters for those). Returns the frames to send.
+    /// Everything due at `now`. Running: starts the scenario once every vehicle is up (or the
+    /// wait is over), runs the core, frames and logs what it sends, writes events and trace
+    /// rows, and once a second flushes the files, logs changed drop counters and prints the
+    /// status table (`links` gives the links' counters for those). Exiting: the HOLDs and their
+    /// retries. Returns the frames to send.
     pub fn poll(
         &mut self,
         now: f64,
         unix_micros: u64,
         links: impl FnOnce() -> Vec<LinkStats>,
     ) -> anyhow::Result<Vec<Outbound>> {
+        if self.phase == RunPhase::Exiting {
+            let outgoing = self.station.poll_exit(now);
+            let out = self.send(outgoing, unix_micros)?;
+            self.outputs.record(&mut self.station)?;
+            return Ok(out);
+        }
         // What the frames taken in since the last poll did, logged before the begin they
         // may have brought about.
         self.outputs.record(&mut self.station)?;
@@ -307,33 +346,16 @@ impl StationDriver {
         Ok(())
     }
 
-    /// Ends the formation at `now`: from now on [`StationDriver::poll_exit`] puts every
-    /// vehicle in HOLD, until [`StationDriver::exit_done`] (every vehicle answered, or the
-    /// commander's bounded wait is over).
+    /// Ends the formation at `now`: from now on [`StationDriver::poll`] puts every vehicle in
+    /// HOLD, until [`StationDriver::phase_over`] (every vehicle answered, or the commander's
+    /// bounded wait is over).
     pub fn begin_exit(&mut self, now: f64) -> anyhow::Result<()> {
+        self.phase = RunPhase::Exiting;
         self.station.begin_exit(now);
         self.outputs.event(&format!(
             "{now:.3} exit: HOLD to every vehicle, waiting up to {:.1} s for the answers",
             self.station.commander().exit_wait()
         ))
-    }
-
-    /// The exit's frames due at `now` (see [`StationDriver::begin_exit`]).
-    pub fn poll_exit(&mut self, now: f64, unix_micros: u64) -> anyhow::Result<Vec<Outbound>> {
-        let outgoing = self.station.poll_exit(now);
-        let out = self.send(outgoing, unix_micros)?;
-        self.outputs.record(&mut self.station)?;
-        Ok(out)
-    }
-
-    /// True once the exit is over (see [`StationDriver::begin_exit`]).
-    pub fn exit_done(&self, now: f64) -> bool {
-        self.station.exit_done(now)
-    }
-
-    /// Station time by which [`StationDriver::poll_exit`] must be called again.
-    pub fn exit_deadline(&self) -> f64 {
-        self.station.commander().next_deadline()
     }
 
     /// Logs `bytes` as sent and queues them for every route to `target_system`.

@@ -225,7 +225,7 @@ pub async fn run(
     let looped = std::panic::AssertUnwindSafe(async {
         loop {
             let now = secs(Instant::now());
-            if driver.finished(now) {
+            if driver.phase_over(now) {
                 return Ok(());
             }
             for o in driver.poll(now, unix_micros_now(), || receivers.link_stats())? {
@@ -306,13 +306,13 @@ async fn hold_on_exit(
     driver.begin_exit(secs(Instant::now()))?;
     loop {
         let now = secs(Instant::now());
-        for o in driver.poll_exit(now, unix_micros_now())? {
+        for o in driver.poll(now, unix_micros_now(), Vec::new)? {
             send(senders, &o);
         }
-        if driver.exit_done(now) {
+        if driver.phase_over(now) {
             return Ok(());
         }
-        let wake = clock + Duration::from_secs_f64(driver.exit_deadline().clamp(0.0, 1e6));
+        let wake = clock + Duration::from_secs_f64(driver.next_deadline().clamp(0.0, 1e6));
         tokio::select! {
             _ = tokio::time::sleep_until(wake.into()) => {}
             got = receivers.rx.recv() => {

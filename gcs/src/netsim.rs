@@ -15,7 +15,7 @@
 //! Tests drive it like quinn-proto's `Pair`: run to an instant, act (kill or restart a
 //! vehicle, hand it a forged frame), run on.
 
-use crate::driver::{DriverConfig, StationDriver};
+use crate::driver::{DriverConfig, RunPhase, StationDriver};
 pub use crate::foreign::{
     ForeignCounters, ForeignLeader, ForeignLeaderConfig, SampleFault, StreamAnswer,
 };
@@ -178,8 +178,6 @@ pub struct NetWorld {
     links: Vec<Vec<u8>>,
     vehicles: Vec<SimVehicle>,
     scratch: Vec<Vec<u8>>,
-    /// True once the run ended and the ground station puts the vehicles in HOLD.
-    exiting: bool,
     /// With an external leader: the foreign node on the leader's link (link 0), in place of
     /// a vehicle of ours.
     foreign: Option<ForeignLeader>,
@@ -278,7 +276,6 @@ impl NetWorld {
             links,
             vehicles,
             scratch: Vec::new(),
-            exiting: false,
             foreign: scenario
                 .external
                 .map(|_| ForeignLeader::new(foreign, scenario.leader.system_id, scenario.home)),
@@ -351,11 +348,7 @@ impl NetWorld {
 
     /// The driver's next deadline [s, station clock]: its formation's, or the exit's.
     fn driver_deadline(&self) -> f64 {
-        if self.exiting {
-            self.driver.exit_deadline()
-        } else {
-            self.driver.next_deadline()
-        }
+        self.driver.next_deadline()
     }
 
     /// Stops vehicle `sysid` at once, as `kill -9` would: it sends nothing more and what is
@@ -515,11 +508,7 @@ impl NetWorld {
     fn poll_station(&mut self, now: f64) -> anyhow::Result<()> {
         let unix = self.unix();
         let vehicles = &self.vehicles;
-        let outs = if self.exiting {
-            self.driver.poll_exit(now, unix)?
-        } else {
-            self.driver.poll(now, unix, || Self::link_stats(vehicles))?
-        };
+        let outs = self.driver.poll(now, unix, || Self::link_stats(vehicles))?;
         let at = Duration::from_micros(self.now_us);
         for o in outs {
             debug_assert_eq!(o.dest, Dest::Remote, "simulated links are point to point");
@@ -565,14 +554,15 @@ impl NetWorld {
             } else {
                 self.station_now()
             };
-            if !self.exiting && self.driver.finished(now) {
+            let running = self.driver.phase() == RunPhase::Running;
+            if running && self.driver.phase_over(now) {
                 return Ok(());
             }
             if due {
                 self.poll_station(now)?;
                 self.deliver_due()?;
             }
-            if self.exiting && self.driver.exit_done(now) {
+            if !running && self.driver.phase_over(now) {
                 return Ok(());
             }
             let next = self.next_event();
@@ -603,7 +593,6 @@ impl NetWorld {
     pub fn finish(mut self) -> anyhow::Result<NetWorldOutcome> {
         let end = self.station_now();
         let finished = self.driver.finished(end);
-        self.exiting = true;
         self.driver.begin_exit(end)?;
         self.run_until(Duration::MAX)?;
         let now = self.station_now();
