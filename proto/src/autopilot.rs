@@ -14,8 +14,6 @@
 //!   16-23, sub mode in bits 24-31; MANUAL 1, AUTO 4 with LOITER 3, OFFBOARD 6).
 
 use serde::{Deserialize, Serialize};
-use std::fmt;
-use std::str::FromStr;
 
 /// The autopilot a vehicle runs.
 #[derive(
@@ -32,44 +30,11 @@ pub enum Autopilot {
     Px4,
 }
 
-impl Autopilot {
-    /// Every autopilot, in the order tables list them.
-    pub const ALL: [Autopilot; 3] = [
-        Autopilot::Formation,
-        Autopilot::ArdupilotRover,
-        Autopilot::Px4,
-    ];
-
-    /// The name used on command lines, in files and in JSON.
-    pub fn name(self) -> &'static str {
-        match self {
-            Autopilot::Formation => "formation",
-            Autopilot::ArdupilotRover => "ardupilot-rover",
-            Autopilot::Px4 => "px4",
-        }
-    }
-}
-
-impl fmt::Display for Autopilot {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// An autopilot name that is not one of [`Autopilot::ALL`].
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown autopilot `{0}` (allowed: formation, ardupilot-rover, px4)")]
-pub struct UnknownAutopilot(pub String);
-
-impl FromStr for Autopilot {
-    type Err = UnknownAutopilot;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Autopilot::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| UnknownAutopilot(s.to_string()))
-    }
-}
+crate::named!(Autopilot, UnknownAutopilot, "autopilot", [
+    Formation => "formation",
+    ArdupilotRover => "ardupilot-rover",
+    Px4 => "px4",
+]);
 
 /// ArduPilot Rover's numbers (`Rover/mode.h`).
 pub mod ardupilot_rover {

@@ -13,6 +13,7 @@ pub mod autopilot;
 pub mod clock;
 pub mod contract;
 pub mod frame;
+pub mod names;
 pub mod route;
 pub mod rover;
 pub mod signing;

@@ -10,8 +10,6 @@
 use crate::ring::Ring;
 use nalgebra::{Vector2, Vector4};
 use serde::{Deserialize, Serialize};
-use std::fmt;
-use std::str::FromStr;
 
 /// Which prediction the ground station sends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -29,48 +27,13 @@ pub enum PredictorKind {
     RobustKinematic,
 }
 
-impl PredictorKind {
-    /// Every predictor, in the order tables and plots list them.
-    pub const ALL: [PredictorKind; 5] = [
-        PredictorKind::None,
-        PredictorKind::Kinematic,
-        PredictorKind::Standard,
-        PredictorKind::Robust,
-        PredictorKind::RobustKinematic,
-    ];
-
-    /// The name used on the command line, in configs and in JSON.
-    pub fn name(self) -> &'static str {
-        match self {
-            PredictorKind::None => "none",
-            PredictorKind::Kinematic => "kinematic",
-            PredictorKind::Standard => "standard",
-            PredictorKind::Robust => "robust",
-            PredictorKind::RobustKinematic => "robust-kinematic",
-        }
-    }
-}
-
-impl fmt::Display for PredictorKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// A predictor name that is not one of [`PredictorKind::ALL`].
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown predictor `{0}` (allowed: none, kinematic, standard, robust, robust-kinematic)")]
-pub struct UnknownPredictor(pub String);
-
-impl FromStr for PredictorKind {
-    type Err = UnknownPredictor;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        PredictorKind::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| UnknownPredictor(s.to_string()))
-    }
-}
+proto::named!(PredictorKind, UnknownPredictor, "predictor", [
+    None => "none",
+    Kinematic => "kinematic",
+    Standard => "standard",
+    Robust => "robust",
+    RobustKinematic => "robust-kinematic",
+]);
 
 /// `e^{As} zeta`: move the position along the velocity for `s` seconds.
 pub(crate) fn extrapolate(zeta: &Vector4<f64>, s: f64) -> Vector4<f64> {

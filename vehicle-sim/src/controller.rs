@@ -93,50 +93,18 @@ pub enum ControllerKind {
     Px4Rover,
 }
 
-impl ControllerKind {
-    /// Every controller, in the order tables list them.
-    pub const ALL: [ControllerKind; 4] = [
-        ControllerKind::Sta,
-        ControllerKind::ImplicitSta,
-        ControllerKind::StockRover,
-        ControllerKind::Px4Rover,
-    ];
+proto::named!(ControllerKind, UnknownController, "controller", [
+    Sta => "sta",
+    ImplicitSta => "implicit-sta",
+    StockRover => "stock-rover",
+    Px4Rover => "px4-rover",
+]);
 
+impl ControllerKind {
     /// True for the stock autopilots' laws (`stock-rover`, `px4-rover`): a follower's law,
     /// not a super-twisting one.
     pub fn is_stock(self) -> bool {
         matches!(self, ControllerKind::StockRover | ControllerKind::Px4Rover)
-    }
-
-    /// The name used on command lines, in files and in JSON.
-    pub fn name(self) -> &'static str {
-        match self {
-            ControllerKind::Sta => "sta",
-            ControllerKind::ImplicitSta => "implicit-sta",
-            ControllerKind::StockRover => "stock-rover",
-            ControllerKind::Px4Rover => "px4-rover",
-        }
-    }
-}
-
-impl std::fmt::Display for ControllerKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// A controller name that is not one of [`ControllerKind::ALL`].
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown controller `{0}` (allowed: sta, implicit-sta, stock-rover, px4-rover)")]
-pub struct UnknownController(pub String);
-
-impl std::str::FromStr for ControllerKind {
-    type Err = UnknownController;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        ControllerKind::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| UnknownController(s.to_string()))
     }
 }
 
