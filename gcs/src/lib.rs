@@ -6,15 +6,15 @@
 //!   `gcs simulate` runs; [`sweep`] the parameter grids.
 //! - [`driver`]: the ground station's run over links, shared by [`net`] (real time, tokio) and
 //!   [`netsim`] (the network world on virtual time).
-//! - [`fleet`], [`hosting`]: the child processes `gcs up` starts.
+//! - [`launch`], [`hosting`]: the child processes `gcs up` starts.
 //! - [`outputs`], [`report`], [`plot`]: the run's files, the summary's CSV/JSON/table forms
 //!   and the figures; [`view`] the terminal status and the web view.
 
 pub mod driver;
-pub mod fleet;
 pub mod fleetsim;
 pub mod foreign;
 pub mod hosting;
+pub mod launch;
 pub mod net;
 pub mod netsim;
 pub mod outputs;

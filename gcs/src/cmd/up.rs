@@ -3,7 +3,7 @@
 
 use crate::cmd::shared::*;
 use anyhow::{bail, Context};
-use gcs::fleet::{ready_field, sibling_binary, spawn_ready, Fleet};
+use gcs::launch::{ready_field, sibling_binary, spawn_ready, Fleet};
 use gcs::net::{self, Attachment};
 use proto::address::Endpoint;
 use std::collections::BTreeMap;
