@@ -57,6 +57,35 @@ pub const RETRY_BASE: f64 = 0.5;
 /// (the station keeps trying: a link that comes back still gets its vehicle armed).
 pub const NO_ANSWER_AFTER: u32 = 5;
 
+/// Retry period of a vehicle whose link delays commands by `delay` [s]: [`RETRY_BASE`] plus
+/// twice the delay.
+pub(crate) fn retry_period(delay: f64) -> f64 {
+    RETRY_BASE + 2.0 * delay.max(0.0)
+}
+
+/// Whether the try scheduled in `next_try` is due at `now`; if so, the one after it is
+/// scheduled `retry` seconds on (from `now`, when the poll came late).
+pub(crate) fn due(next_try: &mut Option<f64>, now: f64, retry: f64) -> bool {
+    let Some(at) = next_try.filter(|t| *t <= now) else {
+        return false;
+    };
+    *next_try = Some(at.max(now - retry) + retry);
+    true
+}
+
+/// The earliest of `times` (infinity if none).
+pub(crate) fn earliest(times: impl IntoIterator<Item = f64>) -> f64 {
+    times.into_iter().fold(f64::INFINITY, f64::min)
+}
+
+/// Counts a try in `attempts`, returning the COMMAND_LONG confirmation it is sent with (the
+/// tries before it).
+pub(crate) fn count_try(attempts: &mut u32) -> u8 {
+    let confirmation = u8::try_from(*attempts).unwrap_or(u8::MAX);
+    *attempts += 1;
+    confirmation
+}
+
 /// How long a PX4 vehicle must have received setpoints before OFFBOARD is asked for [s]: PX4
 /// refuses Offboard unless setpoints streamed for a second; 0.2 s more so that a setpoint
 /// delayed by jitter does not make the request early.
@@ -358,8 +387,7 @@ impl Commander {
             vehicles: vehicles
                 .into_iter()
                 .map(|(id, delay, autopilot)| {
-                    let retry = RETRY_BASE + 2.0 * delay.max(0.0);
-                    (id, VehicleCommand::new(retry, autopilot))
+                    (id, VehicleCommand::new(retry_period(delay), autopilot))
                 })
                 .collect(),
             arm_timeout: ARM_TIMEOUT,
@@ -733,11 +761,12 @@ impl Commander {
 
     /// Station time of the next retry (or of the end of the exit's wait).
     pub fn next_deadline(&self) -> f64 {
-        self.vehicles
-            .values()
-            .filter_map(|v| v.next_try)
-            .chain(self.exit_deadline)
-            .fold(f64::INFINITY, f64::min)
+        earliest(
+            self.vehicles
+                .values()
+                .filter_map(|v| v.next_try)
+                .chain(self.exit_deadline),
+        )
     }
 
     /// The commands due at `now`, as (target system id, COMMAND_LONG).
@@ -745,14 +774,12 @@ impl Commander {
         let mut out = Vec::new();
         let exiting = self.exit_deadline.is_some();
         for (&id, v) in &mut self.vehicles {
-            let Some(at) = v.next_try.filter(|t| *t <= now) else {
+            if !due(&mut v.next_try, now, v.retry) {
                 continue;
-            };
-            v.next_try = Some(at.max(now - v.retry) + v.retry);
+            }
             if exiting {
                 if v.exit == Some(ExitResult::Pending) {
-                    let confirmation = u8::try_from(v.exit_attempts).unwrap_or(u8::MAX);
-                    v.exit_attempts += 1;
+                    let confirmation = count_try(&mut v.exit_attempts);
                     out.push((id, Order::Hold.command(v.autopilot, id, confirmation)));
                     v.sent += 1;
                 } else {
@@ -765,8 +792,7 @@ impl Commander {
                 if v.hold_accepted || v.status.is_some_and(Status::holding) {
                     v.next_try = None;
                 } else {
-                    let confirmation = u8::try_from(v.attempts).unwrap_or(u8::MAX);
-                    v.attempts += 1;
+                    let confirmation = count_try(&mut v.attempts);
                     out.push((id, Order::Hold.command(v.autopilot, id, confirmation)));
                     v.sent += 1;
                 }
@@ -822,8 +848,7 @@ impl Commander {
             if orders.is_empty() {
                 continue;
             }
-            let confirmation = u8::try_from(v.attempts).unwrap_or(u8::MAX);
-            v.attempts += 1;
+            let confirmation = count_try(&mut v.attempts);
             for order in orders {
                 out.push((id, order.command(v.autopilot, id, confirmation)));
                 v.sent += 1;

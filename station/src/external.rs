@@ -60,7 +60,7 @@
 //!
 //! Time: `now`/`arrival` are seconds on the ground station's clock. Nothing here reads a clock.
 
-use crate::commander::{result_name, NO_ANSWER_AFTER, RETRY_BASE};
+use crate::commander::{count_try, due, earliest, result_name, retry_period, NO_ANSWER_AFTER};
 use crate::schema::{PositionSource, ATTITUDE_ID, GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID};
 use proto::contract::{VehicleTelemetry, VEHICLE_COMPONENT_ID};
 #[allow(deprecated)] // REQUEST_DATA_STREAM: what older ArduPilot understands
@@ -829,6 +829,17 @@ impl VehicleStreams {
             .collect()
     }
 
+    /// Asks for every wanted message again from the first, at once.
+    fn request_again(&mut self, now: f64) {
+        self.phase = StreamPhase::Requesting;
+        self.next = 0;
+        self.attempts = 0;
+        self.accepted = 0;
+        self.answered = false;
+        self.next_try = Some(now);
+        self.asking = self.wanted.first().map_or(1.0, |w| w.rate);
+    }
+
     fn fall_back(&mut self, now: f64) {
         self.phase = StreamPhase::Fallback;
         self.attempts = 0;
@@ -868,7 +879,7 @@ impl StreamRequests {
                 accepted: 0,
                 sent: 0,
                 last_result: None,
-                retry: RETRY_BASE + 2.0 * delay.max(0.0),
+                retry: retry_period(delay),
                 next: 0,
                 attempts: 0,
                 answered: false,
@@ -887,13 +898,7 @@ impl StreamRequests {
     pub fn start(&mut self, now: f64, id: u8, again: bool) {
         if let Some(v) = self.vehicles.get_mut(&id) {
             if v.phase == StreamPhase::Waiting || again {
-                v.phase = StreamPhase::Requesting;
-                v.next = 0;
-                v.attempts = 0;
-                v.accepted = 0;
-                v.answered = false;
-                v.next_try = Some(now);
-                v.asking = v.wanted.first().map_or(1.0, |w| w.rate);
+                v.request_again(now);
                 v.granted = vec![None; v.wanted.len()];
                 v.done_at = None;
                 if again {
@@ -943,13 +948,7 @@ impl StreamRequests {
                     StreamEvent::Short(r.message_id, r.recent_hz, g.unwrap_or(0.0)),
                 ));
                 v.rerequests += 1;
-                v.phase = StreamPhase::Requesting;
-                v.next = 0;
-                v.attempts = 0;
-                v.accepted = 0;
-                v.answered = false;
-                v.asking = v.wanted.first().map_or(1.0, |w| w.rate);
-                v.next_try = Some(now);
+                v.request_again(now);
                 for r in &mut v.delivered {
                     r.windows.clear();
                 }
@@ -1025,20 +1024,16 @@ impl StreamRequests {
 
     /// Station time of the next request due.
     pub fn next_deadline(&self) -> f64 {
-        self.vehicles
-            .values()
-            .filter_map(|v| v.next_try)
-            .fold(f64::INFINITY, f64::min)
+        earliest(self.vehicles.values().filter_map(|v| v.next_try))
     }
 
     /// The requests due at `now`, as (target system id, message).
     pub fn poll(&mut self, now: f64) -> Vec<(u8, MavMessage)> {
         let mut out = Vec::new();
         for (&id, v) in &mut self.vehicles {
-            let Some(at) = v.next_try.filter(|t| *t <= now) else {
+            if !due(&mut v.next_try, now, v.retry) {
                 continue;
-            };
-            v.next_try = Some(at.max(now - v.retry) + v.retry);
+            }
             match v.phase {
                 StreamPhase::Requesting => {
                     if v.attempts == NO_ANSWER_AFTER && !v.answered {
@@ -1046,8 +1041,7 @@ impl StreamRequests {
                         self.events
                             .push((now, id, StreamEvent::Fallback("no answer")));
                     } else {
-                        let confirmation = u8::try_from(v.attempts).unwrap_or(u8::MAX);
-                        v.attempts += 1;
+                        let confirmation = count_try(&mut v.attempts);
                         let m = v.set_interval(id, v.wanted[v.next], v.asking, confirmation);
                         out.push((id, m));
                         v.sent += 1;
@@ -1098,6 +1092,15 @@ mod tests {
                 heading: 0.3,
             },
         )
+    }
+
+    fn want(message_id: u32, rate: f64) -> Wanted {
+        Wanted { message_id, rate }
+    }
+
+    /// An answer of `id` at `t` to its SET_MESSAGE_INTERVAL.
+    fn interval_ack(r: &mut StreamRequests, t: f64, id: u8, result: MavResult) {
+        r.on_ack(t, id, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, result)
     }
 
     fn local(ms: u32, p: [f64; 2], v: [f64; 2]) -> MavMessage {
@@ -1412,16 +1415,7 @@ mod tests {
 
     #[test]
     fn streams_are_requested_one_at_a_time_and_fall_back_without_an_answer() {
-        let wanted = vec![
-            Wanted {
-                message_id: GLOBAL_POSITION_INT_ID,
-                rate: 50.0,
-            },
-            Wanted {
-                message_id: ATTITUDE_ID,
-                rate: 10.0,
-            },
-        ];
+        let wanted = vec![want(GLOBAL_POSITION_INT_ID, 50.0), want(ATTITUDE_ID, 10.0)];
         let mut r = StreamRequests::new();
         r.add(1, 0.0, wanted.clone());
         r.add(2, 0.4, wanted);
@@ -1439,21 +1433,11 @@ mod tests {
         assert_eq!(out.len(), 2);
         assert_eq!(params(&out[0].1), (33.0, 20_000.0, 0));
         // Vehicle 1 accepts: the next message is asked at once.
-        r.on_ack(
-            0.01,
-            1,
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            MavResult::MAV_RESULT_ACCEPTED,
-        );
+        interval_ack(&mut r, 0.01, 1, MavResult::MAV_RESULT_ACCEPTED);
         let out = r.poll(0.01);
         assert_eq!(out.len(), 1);
         assert_eq!(params(&out[0].1), (30.0, 100_000.0, 0));
-        r.on_ack(
-            0.02,
-            1,
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            MavResult::MAV_RESULT_ACCEPTED,
-        );
+        interval_ack(&mut r, 0.02, 1, MavResult::MAV_RESULT_ACCEPTED);
         assert_eq!(r.vehicles()[&1].phase, StreamPhase::Done);
         // Vehicle 2 never answers: five tries at 0.5 + 2 x 0.4 s, then REQUEST_DATA_STREAM
         // for POSITION and EXTRA1, three times.
@@ -1494,22 +1478,10 @@ mod tests {
             .any(|e| e.1 == 2 && e.2 == StreamEvent::Fallback("no answer")));
         // UNSUPPORTED falls back at once.
         let mut r = StreamRequests::new();
-        r.add(
-            3,
-            0.0,
-            vec![Wanted {
-                message_id: LOCAL_POSITION_NED_ID,
-                rate: 20.0,
-            }],
-        );
+        r.add(3, 0.0, vec![want(LOCAL_POSITION_NED_ID, 20.0)]);
         r.start(0.0, 3, false);
         r.poll(0.0);
-        r.on_ack(
-            0.01,
-            3,
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            MavResult::MAV_RESULT_UNSUPPORTED,
-        );
+        interval_ack(&mut r, 0.01, 3, MavResult::MAV_RESULT_UNSUPPORTED);
         let out = r.poll(0.01);
         assert!(
             matches!(&out[..], [(3, MavMessage::REQUEST_DATA_STREAM(d))] if d.req_stream_id == MavDataStream::MAV_DATA_STREAM_POSITION && d.req_message_rate == 20),
@@ -1523,33 +1495,21 @@ mod tests {
         r.add(
             2,
             0.0,
-            vec![
-                Wanted {
-                    message_id: GLOBAL_POSITION_INT_ID,
-                    rate: 50.0,
-                },
-                Wanted {
-                    message_id: ATTITUDE_ID,
-                    rate: 10.0,
-                },
-            ],
+            vec![want(GLOBAL_POSITION_INT_ID, 50.0), want(ATTITUDE_ID, 10.0)],
         );
         r.start(0.0, 2, false);
         let interval = |out: &[(u8, MavMessage)]| match out {
             [(2, MavMessage::COMMAND_LONG(c))] => (c.param1, c.param2),
             other => panic!("{other:?}"),
         };
-        let ack = |r: &mut StreamRequests, t: f64, result: MavResult| {
-            r.on_ack(t, 2, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, result)
-        };
         use MavResult::{MAV_RESULT_ACCEPTED as OK, MAV_RESULT_DENIED as DENIED};
         // ArduPilot Rover at its 50 Hz loop: 20 ms is too fast, 40 ms is taken.
         assert_eq!(interval(&r.poll(0.0)), (33.0, 20_000.0));
-        ack(&mut r, 0.1, DENIED);
+        interval_ack(&mut r, 0.1, 2, DENIED);
         assert_eq!(interval(&r.poll(0.1)), (33.0, 40_000.0));
-        ack(&mut r, 0.2, OK);
+        interval_ack(&mut r, 0.2, 2, OK);
         assert_eq!(interval(&r.poll(0.2)), (30.0, 100_000.0));
-        ack(&mut r, 0.3, OK);
+        interval_ack(&mut r, 0.3, 2, OK);
         let v = &r.vehicles()[&2];
         assert_eq!(v.phase, StreamPhase::Done);
         assert_eq!(v.granted, vec![Some(25.0), Some(10.0)]);
@@ -1567,14 +1527,7 @@ mod tests {
         // A vehicle that refuses every rate: 50, 25, 12.5, 6.25, 3.125, 1.5625 Hz, then the
         // message is left at its own rate.
         let mut r = StreamRequests::new();
-        r.add(
-            3,
-            0.0,
-            vec![Wanted {
-                message_id: GLOBAL_POSITION_INT_ID,
-                rate: 50.0,
-            }],
-        );
+        r.add(3, 0.0, vec![want(GLOBAL_POSITION_INT_ID, 50.0)]);
         r.start(0.0, 3, false);
         let mut asked = Vec::new();
         let mut t = 0.0;
@@ -1584,7 +1537,7 @@ mod tests {
                     asked.push(1e6 / f64::from(c.param2));
                 }
             }
-            r.on_ack(t, 3, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, DENIED);
+            interval_ack(&mut r, t, 3, DENIED);
             t += 0.1;
         }
         assert_eq!(asked, vec![50.0, 25.0, 12.5, 6.25, 3.125, 1.5625]);
@@ -1597,22 +1550,10 @@ mod tests {
     #[test]
     fn the_delivered_rate_is_measured_and_a_short_stream_asked_again() {
         let mut r = StreamRequests::new();
-        r.add(
-            2,
-            0.0,
-            vec![Wanted {
-                message_id: GLOBAL_POSITION_INT_ID,
-                rate: 25.0,
-            }],
-        );
+        r.add(2, 0.0, vec![want(GLOBAL_POSITION_INT_ID, 25.0)]);
         r.start(0.0, 2, false);
         r.poll(0.0);
-        r.on_ack(
-            0.0,
-            2,
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            MavResult::MAV_RESULT_ACCEPTED,
-        );
+        interval_ack(&mut r, 0.0, 2, MavResult::MAV_RESULT_ACCEPTED);
         r.take_events();
         // 25 Hz for 6 s: measured as such, nothing asked again.
         let mut t = 0.0;

@@ -30,6 +30,7 @@
 //!
 //! Time: `now` is seconds on the ground station's clock. Nothing here reads a clock.
 
+use crate::commander::{due, earliest, retry_period};
 use proto::autopilot::Autopilot;
 use proto::contract::VEHICLE_COMPONENT_ID;
 use proto::dialect::{MavParamType, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA, PARAM_VALUE_DATA};
@@ -210,7 +211,7 @@ impl FailsafeChecks {
                 missing: Vec::new(),
                 tries: 0,
                 next_try: None,
-                retry: crate::commander::RETRY_BASE + 2.0 * delay.max(0.0),
+                retry: retry_period(delay),
                 setting: None,
                 set_type: MavParamType::MAV_PARAM_TYPE_INT8,
                 reported: false,
@@ -291,19 +292,16 @@ impl FailsafeChecks {
 
     /// Station time of the next request due.
     pub fn next_deadline(&self) -> f64 {
-        self.vehicles
-            .values()
-            .filter_map(|v| v.next_try)
-            .fold(f64::INFINITY, f64::min)
+        earliest(self.vehicles.values().filter_map(|v| v.next_try))
     }
 
     /// The requests due at `now`, as (target system id, message).
     pub fn poll(&mut self, now: f64) -> Vec<(u8, MavMessage)> {
         let mut out = Vec::new();
         for (&id, v) in &mut self.vehicles {
-            let Some(at) = v.next_try.filter(|t| *t <= now) else {
+            if !due(&mut v.next_try, now, v.retry) {
                 continue;
-            };
+            }
             if v.tries >= READ_TRIES {
                 v.next_try = None;
                 let missing: Vec<String> = match &v.setting {
@@ -321,7 +319,6 @@ impl FailsafeChecks {
                 continue;
             }
             v.tries += 1;
-            v.next_try = Some(at.max(now - v.retry) + v.retry);
             match &v.setting {
                 Some((name, _, after)) => {
                     out.push((id, param_set(v.autopilot, id, name, *after, v.set_type)))

@@ -130,6 +130,14 @@ pub struct Outgoing {
     pub message: MavMessage,
 }
 
+/// Messages as (target system id, message), to send.
+fn addressed(out: Vec<(u8, MavMessage)>) -> impl Iterator<Item = Outgoing> {
+    out.into_iter().map(|(target_system, message)| Outgoing {
+        target_system,
+        message,
+    })
+}
+
 /// The ground station core.
 #[derive(Debug)]
 pub struct GroundStation {
@@ -441,14 +449,7 @@ impl GroundStation {
 
     /// The commander's commands due at `now`.
     fn commands(&mut self, now: f64) -> Vec<Outgoing> {
-        self.commander
-            .poll(now)
-            .into_iter()
-            .map(|(target_system, message)| Outgoing {
-                target_system,
-                message,
-            })
-            .collect()
+        addressed(self.commander.poll(now)).collect()
     }
 
     pub(crate) fn take_command_events(&mut self) {
@@ -825,27 +826,11 @@ impl GroundStation {
         }
         out.extend(self.commands(now));
         self.take_command_events();
-        out.extend(
-            self.streams
-                .poll(now)
-                .into_iter()
-                .map(|(target_system, message)| Outgoing {
-                    target_system,
-                    message,
-                }),
-        );
+        out.extend(addressed(self.streams.poll(now)));
         for (at, id, e) in self.streams.take_events() {
             self.events.push((at, StationEvent::Streams(id, e)));
         }
-        out.extend(
-            self.failsafe
-                .poll(now)
-                .into_iter()
-                .map(|(target_system, message)| Outgoing {
-                    target_system,
-                    message,
-                }),
-        );
+        out.extend(addressed(self.failsafe.poll(now)));
         for (at, id, e) in self.failsafe.take_events() {
             self.events.push((at, StationEvent::Failsafe(id, e)));
         }
