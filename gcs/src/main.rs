@@ -172,39 +172,27 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             predictor,
             out,
             json,
-            network: true,
+            network,
             signing_key,
             faults,
             controller,
-        } if !controller.is_empty() => simulate_network_controllers(
-            config,
-            predictor,
-            &controller,
-            out,
-            json,
-            signing_key,
-            &faults,
-        ),
-        Command::Simulate {
-            config,
-            predictor,
-            out,
-            json,
-            network: true,
-            signing_key,
-            faults,
-            ..
-        } => simulate_network(config, predictor, out, json, signing_key, &faults),
-        Command::Simulate {
-            config,
-            predictor,
-            out,
-            json,
-            network: false,
-            faults,
-            controller,
-            ..
-        } => simulate(config, predictor, out, json, &faults, &controller),
+        } => {
+            if !network {
+                simulate(config, predictor, out, json, &faults, &controller)
+            } else if controller.is_empty() {
+                simulate_network(config, predictor, out, json, signing_key, &faults)
+            } else {
+                simulate_network_controllers(
+                    config,
+                    predictor,
+                    &controller,
+                    out,
+                    json,
+                    signing_key,
+                    &faults,
+                )
+            }
+        }
         Command::Up {
             config,
             out,

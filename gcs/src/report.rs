@@ -82,6 +82,19 @@ impl SummaryDoc {
     }
 }
 
+/// The prediction and formation error columns of one row of the summary tables.
+fn error_columns(m: &Summary) -> String {
+    format!(
+        "{:>10.6} {:>10.6} {:>10.6} {:>10.6} {:>12.6} {:>12.6}",
+        m.prediction_rms,
+        m.prediction_max,
+        m.formation_rms,
+        m.formation_max,
+        m.formation_rms_before_switch,
+        m.formation_rms_after_switch
+    )
+}
+
 /// A readable table of the summary, one row per predictor.
 pub fn summary_table(scenario: &str, results: &[(PredictorKind, Summary)]) -> String {
     let mut s = format!(
@@ -92,16 +105,7 @@ pub fn summary_table(scenario: &str, results: &[(PredictorKind, Summary)]) -> St
         "predictor", "pred rms", "pred max", "form rms", "form max", "form before", "form after"
     ));
     for (k, m) in results {
-        s.push_str(&format!(
-            "{:<17} {:>10.6} {:>10.6} {:>10.6} {:>10.6} {:>12.6} {:>12.6}\n",
-            k.name(),
-            m.prediction_rms,
-            m.prediction_max,
-            m.formation_rms,
-            m.formation_max,
-            m.formation_rms_before_switch,
-            m.formation_rms_after_switch
-        ));
+        s.push_str(&format!("{:<17} {}\n", k.name(), error_columns(m)));
     }
     s
 }
@@ -129,15 +133,10 @@ pub fn controller_table(scenario: &str, results: &[(String, PredictorKind, Summa
     ));
     for (c, k, m) in results {
         s.push_str(&format!(
-            "{:<13} {:<17} {:>10.6} {:>10.6} {:>10.6} {:>10.6} {:>12.6} {:>12.6} {:>11.4} {:>11.6}\n",
+            "{:<13} {:<17} {} {:>11.4} {:>11.6}\n",
             c,
             k.name(),
-            m.prediction_rms,
-            m.prediction_max,
-            m.formation_rms,
-            m.formation_max,
-            m.formation_rms_before_switch,
-            m.formation_rms_after_switch,
+            error_columns(m),
             m.input.force_tv_per_s,
             m.input.torque_tv_per_s,
         ));

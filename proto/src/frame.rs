@@ -509,21 +509,9 @@ impl FrameEncoder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::dialects::common::{
-        MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA, TIMESYNC_DATA,
-    };
+    use crate::test_util::heartbeat;
+    use mavlink::dialects::common::{MavType, TIMESYNC_DATA};
     use proptest::prelude::*;
-
-    fn heartbeat() -> MavMessage {
-        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: MavType::MAV_TYPE_GCS,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        })
-    }
 
     /// X.25 CRC written out from the MAVLink spec, independent of rust-mavlink.
     fn x25(data: &[u8], extra: u8) -> u16 {

@@ -17,6 +17,8 @@ pub mod names;
 pub mod route;
 pub mod rover;
 pub mod signing;
+#[cfg(test)]
+mod test_util;
 pub mod tlog;
 #[cfg(feature = "transport")]
 pub mod transport;

@@ -696,9 +696,9 @@ fn ct_eq(a: &[u8], b: &[u8]) -> bool {
 mod tests {
     use super::*;
     use crate::frame::FrameParser;
+    use crate::test_util::heartbeat;
     use mavlink::dialects::common::{
-        MavAutopilot, MavFrame, MavModeFlag, MavState, MavType, PositionTargetTypemask,
-        HEARTBEAT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+        MavFrame, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
     };
     use mavlink::{MAVLinkV2MessageRaw, MavHeader, SigningConfig, SigningData};
     use proptest::prelude::*;
@@ -717,17 +717,6 @@ mod tests {
             .step_by(2)
             .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
             .collect()
-    }
-
-    fn heartbeat() -> MavMessage {
-        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: MavType::MAV_TYPE_GCS,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        })
     }
 
     fn setpoint() -> MavMessage {

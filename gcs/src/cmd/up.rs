@@ -109,6 +109,31 @@ pub(crate) async fn up(
         .map(|(_, p)| p)
         .context("link-emu b side has no port")?;
     fleet.children.push(link);
+    // A vehicle-sim's way to the station: where it sends, the station's id, the home point and
+    // the key, which travels as the path of its file, never as text on a command line.
+    let connect_args = |port: u16| -> Vec<String> {
+        let mut args: Vec<String> = vec![
+            "--connect".into(),
+            format!("udpout:127.0.0.1:{port}"),
+            "--gcs-system-id".into(),
+            net_args.system_id.to_string(),
+            format!("--home={}", scenario.home),
+        ];
+        if let Some(key) = &net_args.signing_key {
+            args.extend(["--signing-key".into(), key.display().to_string()]);
+        }
+        args
+    };
+    // A vehicle-sim named `name`, its log in logs/<name>.log.
+    let spawn_vehicle = |name: String, args: &[String]| {
+        spawn_ready(
+            &name,
+            &vehicle_bin,
+            args,
+            &out.join(format!("logs/{name}.log")),
+            timeout,
+        )
+    };
     // Large fleets: the followers in `vehicle-sim --host` processes (gcs/src/hosting.rs).
     let hosted = scenario.followers.len() > gcs::hosting::HOSTED_ABOVE;
     let leader_id = scenario.leader.system_id;
@@ -122,25 +147,11 @@ pub(crate) async fn up(
             .into_iter()
             .enumerate()
         {
-            let mut args: Vec<String> = vec![
-                "--connect".into(),
-                format!("udpout:127.0.0.1:{link_port}"),
-                "--gcs-system-id".into(),
-                net_args.system_id.to_string(),
-                format!("--home={}", scenario.home),
-            ];
-            if let Some(key) = &net_args.signing_key {
-                args.extend(["--signing-key".into(), key.display().to_string()]);
-            }
+            let mut args = connect_args(link_port);
             args.extend(hosts);
-            let child = spawn_ready(
-                &format!("vehicle-host-{h}"),
-                &vehicle_bin,
-                &args,
-                &out.join(format!("logs/vehicle-host-{h}.log")),
-                timeout,
-            )?;
-            fleet.children.push(child);
+            fleet
+                .children
+                .push(spawn_vehicle(format!("vehicle-host-{h}"), &args)?);
         }
     }
     for (sysid, file) in &files {
@@ -159,24 +170,11 @@ pub(crate) async fn up(
             sysid.to_string(),
             "--vehicle".into(),
             file.display().to_string(),
-            "--connect".into(),
-            format!("udpout:127.0.0.1:{port}"),
-            "--gcs-system-id".into(),
-            net_args.system_id.to_string(),
         ];
-        args.push(format!("--home={}", scenario.home));
-        // The key travels as the path of its file, never as text on a command line.
-        if let Some(key) = &net_args.signing_key {
-            args.extend(["--signing-key".into(), key.display().to_string()]);
-        }
-        let child = spawn_ready(
-            &format!("vehicle-{sysid}"),
-            &vehicle_bin,
-            &args,
-            &out.join(format!("logs/vehicle-{sysid}.log")),
-            timeout,
-        )?;
-        fleet.children.push(child);
+        args.extend(connect_args(port));
+        fleet
+            .children
+            .push(spawn_vehicle(format!("vehicle-{sysid}"), &args)?);
     }
     tracing::info!(gcs = %gcs_transport.endpoint(), link = %link_b, "fleet started");
     let mut ids: Vec<u8> = files.iter().map(|(id, _)| *id).collect();
