@@ -14,6 +14,31 @@ fn simulate(args: &[&str]) -> std::process::Output {
     run_with_timeout(cmd, LIMIT)
 }
 
+/// `gcs simulate` on `paper` with its first `from` made `to` (written to `dir/bad{i}.toml`),
+/// `flags` and `--out dir/<out>`. The error must name the file and `needle`.
+fn simulate_edited(
+    dir: &std::path::Path,
+    paper: &str,
+    i: usize,
+    (from, to, needle): (&str, &str, &str),
+    flags: &[&str],
+    out: &str,
+) -> std::process::Output {
+    let path = dir.join(format!("bad{i}.toml"));
+    std::fs::write(&path, paper.replacen(from, to, 1)).unwrap();
+    let out_dir = dir.join(out);
+    let mut args = vec![path.to_str().unwrap()];
+    args.extend(flags);
+    args.extend(["--out", out_dir.to_str().unwrap()]);
+    let out = simulate(&args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(path.to_str().unwrap()) && err.contains(needle),
+        "{to}: {err}"
+    );
+    out
+}
+
 #[test]
 fn json_summary_has_every_predictor_and_metric() {
     let out_dir = scratch("json");
@@ -221,19 +246,8 @@ fn invalid_config_is_refused_naming_file_and_field() {
         ("[link]", "[link]\nlatency = 3", "latency"),
     ];
     for (i, (from, to, field)) in cases.iter().enumerate() {
-        let path = dir.join(format!("bad{i}.toml"));
-        std::fs::write(&path, paper.replacen(from, to, 1)).unwrap();
-        let out = simulate(&[
-            path.to_str().unwrap(),
-            "--out",
-            dir.join("o").to_str().unwrap(),
-        ]);
+        let out = simulate_edited(&dir, &paper, i, (from, to, field), &[], "o");
         assert!(!out.status.success(), "{to} was accepted");
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(
-            err.contains(path.to_str().unwrap()) && err.contains(field),
-            "{to}: {err}"
-        );
     }
     let out = simulate(&["--predictor", "smith"]);
     assert!(!out.status.success());
@@ -277,20 +291,15 @@ fn huge_and_odd_config_values_are_refused_by_name() {
     ];
     for (i, (from, to, needle)) in cases.iter().enumerate() {
         assert!(paper.contains(from), "fixture: {from}");
-        let path = dir.join(format!("bad{i}.toml"));
-        std::fs::write(&path, paper.replacen(from, to, 1)).unwrap();
-        let out = simulate(&[
-            path.to_str().unwrap(),
-            "--predictor",
-            "none",
-            "--out",
-            dir.join("out").to_str().unwrap(),
-        ]);
+        let out = simulate_edited(
+            &dir,
+            &paper,
+            i,
+            (from, to, needle),
+            &["--predictor", "none"],
+            "out",
+        );
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(1), "{to}: {err}");
-        assert!(
-            err.contains(path.to_str().unwrap()) && err.contains(needle),
-            "{to}: {err}"
-        );
     }
 }
