@@ -94,16 +94,25 @@ fn sigkill_of_the_ground_station_loses_at_most_the_last_second() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
+/// `gcs run` on `config` (a 10 s wait) with vehicles 1, 2 and 3 sending to its port.
+fn gcs_run_with_three_vehicles(
+    dir: &std::path::Path,
+    config: &std::path::Path,
+) -> (Proc, u16, Vec<Proc>) {
+    let (gcs, port) = gcs_run(dir, config, 10.0, &[]);
+    let addr = format!("udpout:127.0.0.1:{port}");
+    let vehicles = [1, 2, 3]
+        .iter()
+        .map(|id| vehicle(*id, &addr, dir, &[]))
+        .collect();
+    (gcs, port, vehicles)
+}
+
 #[test]
 fn a_ground_station_that_cannot_keep_up_says_so_and_exits_3() {
     let dir = scratch("overload");
     let config = paper_with_duration(&dir, 8.0);
-    let (mut gcs, port) = gcs_run(&dir, &config, 10.0, &[]);
-    let addr = format!("udpout:127.0.0.1:{port}");
-    let _vehicles: Vec<Proc> = [1, 2, 3]
-        .iter()
-        .map(|id| vehicle(*id, &addr, &dir, &[]))
-        .collect();
+    let (mut gcs, _port, _vehicles) = gcs_run_with_three_vehicles(&dir, &config);
     let csv = dir.join("out/formation.csv");
     wait_for_scenario_time(&csv, 2.0, Duration::from_secs(30));
     // Stopped for 1.5 s, as an overloaded machine would starve it: some 75 ticks of about
@@ -143,12 +152,7 @@ fn undelayed_paper(dir: &std::path::Path, duration: f64) -> std::path::PathBuf {
 fn a_ground_station_killed_and_restarted_has_its_vehicles_back_within_a_second() {
     let dir = scratch("restart");
     let config = undelayed_paper(&dir, 30.0);
-    let (mut first, port) = gcs_run(&dir, &config, 10.0, &[]);
-    let addr = format!("udpout:127.0.0.1:{port}");
-    let mut vehicles: Vec<Proc> = [1, 2, 3]
-        .iter()
-        .map(|id| vehicle(*id, &addr, &dir, &[]))
-        .collect();
+    let (mut first, port, mut vehicles) = gcs_run_with_three_vehicles(&dir, &config);
     wait_for_scenario_time(&dir.join("out/formation.csv"), 4.0, Duration::from_secs(30));
     first.signal(libc::SIGKILL);
     first

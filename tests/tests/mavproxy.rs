@@ -169,12 +169,7 @@ fn mavproxy_through_forward_sees_every_vehicle_fetches_parameters_and_commands_o
     mav.wait_for("Got COMMAND_ACK: DO_SET_MODE: ACCEPTED", t);
 
     gcs.signal(libc::SIGTERM);
-    let status = gcs.wait(t).expect("gcs up did not stop");
-    assert!(
-        status.success(),
-        "{}",
-        std::fs::read_to_string(dir.join("gcs.log")).unwrap()
-    );
+    gcs.wait_ok(t, &dir.join("gcs.log"));
     let vehicles = read_json(&out.join("vehicles.json"));
     let tools = &vehicles["tools"];
     assert!(

@@ -272,12 +272,7 @@ fn one_follower_on_a_serial_link_holds_the_formation() {
     let (_emu_serial, _) = link_emu(&gcs_addr, &serial_a, &dir, "link-serial", DELAY);
     let _f3 = vehicle(3, &serial_b, &dir, &["--telemetry-rate", "25"]);
 
-    let status = gcs.wait(RUN_LIMIT).expect("gcs run did not finish");
-    assert!(
-        status.success(),
-        "gcs run failed: {}",
-        std::fs::read_to_string(dir.join("gcs.log")).unwrap()
-    );
+    gcs.wait_ok(RUN_LIMIT, &dir.join("gcs.log"));
     let rows = formation_rows(&dir.join("out/formation.csv"));
     let held: Vec<&(f64, Vec<f64>)> = rows.iter().filter(|(t, _)| *t >= 17.0).collect();
     assert!(
@@ -362,14 +357,7 @@ fn sigterm_stops_every_child_and_leaves_complete_logs() {
         "expected link-emu and 3 vehicles, found {children:?}"
     );
     gcs.signal(libc::SIGTERM);
-    let status = gcs
-        .wait(Duration::from_secs(15))
-        .expect("gcs up did not stop on SIGTERM");
-    assert!(
-        status.success(),
-        "{}",
-        std::fs::read_to_string(dir.join("gcs.log")).unwrap()
-    );
+    gcs.wait_ok(Duration::from_secs(15), &dir.join("gcs.log"));
     let left: Vec<String> = processes_mentioning(out.to_str().unwrap())
         .into_iter()
         .filter(|p| !p.contains("gcs up"))

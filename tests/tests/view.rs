@@ -94,6 +94,17 @@ fn browse(
     std::fs::read_to_string(&stdout).unwrap_or_default()
 }
 
+/// The page's DOM once its script has run (`--dump-dom`), within a minute.
+fn dump_dom(browser: &Path, scratch_dir: &Path, url: &str) -> String {
+    browse(
+        browser,
+        scratch_dir,
+        url,
+        &["--dump-dom"],
+        Duration::from_secs(60),
+    )
+}
+
 /// Where the screenshots are kept (a CI artifact): `target/view-artifacts/`.
 fn artifacts() -> PathBuf {
     let target = bin("gcs")
@@ -169,6 +180,16 @@ fn num(m: &std::collections::BTreeMap<String, String>, key: &str) -> f64 {
     m.get(key)
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("no number {key} in {m:?}"))
+}
+
+/// The two followers' formation rms pooled: the rows after the leader's.
+fn pooled_followers_rms(rows: &[std::collections::BTreeMap<String, String>]) -> f64 {
+    (rows[1..]
+        .iter()
+        .map(|r| num(r, "formation-rms").powi(2))
+        .sum::<f64>()
+        / 2.0)
+        .sqrt()
 }
 
 fn within_10_percent(what: &str, page: f64, station: f64) {
@@ -259,13 +280,7 @@ fn live_page_shows_every_vehicle_with_the_stations_formation_error() {
     wait_for_scenario_time(&csv_path, 3.0, Duration::from_secs(60));
 
     // During the run: ten updates, then the page stops its stream and is read.
-    let dom = browse(
-        &browser,
-        &dir,
-        &format!("{url}?frames=10"),
-        &["--dump-dom"],
-        Duration::from_secs(60),
-    );
+    let dom = dump_dom(&browser, &dir, &format!("{url}?frames=10"));
     let live_rows = rows(&dom);
     assert_paper_vehicles(&live_rows, true);
     for r in &live_rows {
@@ -283,14 +298,7 @@ fn live_page_shows_every_vehicle_with_the_stations_formation_error() {
         &["--dump-dom"],
         Duration::from_secs(90),
     );
-    let status = gcs
-        .wait(Duration::from_secs(60))
-        .expect("gcs up did not finish");
-    assert!(
-        status.success(),
-        "gcs up: {status}\n{}",
-        std::fs::read_to_string(dir.join("gcs.log")).unwrap_or_default()
-    );
+    gcs.wait_ok(Duration::from_secs(60), &dir.join("gcs.log"));
 
     // The page during the run against the CSV the ground station wrote: the same sample.
     let csv = formation_rows(&csv_path);
@@ -329,23 +337,12 @@ fn live_page_shows_every_vehicle_with_the_stations_formation_error() {
     );
     let final_rows = rows(&final_dom);
     assert_paper_vehicles(&final_rows, true);
-    let pooled_rows = (final_rows[1..]
-        .iter()
-        .map(|r| num(r, "formation-rms").powi(2))
-        .sum::<f64>()
-        / 2.0)
-        .sqrt();
+    let pooled_rows = pooled_followers_rms(&final_rows);
     within_10_percent("the rows' formation rms at the end", pooled_rows, station);
 
     // And the finished run's folder, replayed.
     let (_viewer, replay_url) = serve_replay(&dir, &out, "gcs view up");
-    let dom = browse(
-        &browser,
-        &dir,
-        &replay_url,
-        &["--dump-dom"],
-        Duration::from_secs(60),
-    );
+    let dom = dump_dom(&browser, &dir, &replay_url);
     check_replay(&dom, &out, "robust", true);
     screenshot(&browser, &dir, &replay_url, "replay-up.png");
 }
@@ -358,12 +355,7 @@ fn check_replay(dom: &str, out: &Path, predictor: &str, sysids: bool) {
     assert_eq!(s["predictor"], predictor, "{s:?}");
     let station = summary_rms(out, predictor);
     within_10_percent("replayed formation rms", num(&s, "formation-rms"), station);
-    let pooled_rows = (r[1..]
-        .iter()
-        .map(|r| num(r, "formation-rms").powi(2))
-        .sum::<f64>()
-        / 2.0)
-        .sqrt();
+    let pooled_rows = pooled_followers_rms(&r);
     within_10_percent("the replayed rows' formation rms", pooled_rows, station);
     for f in &r[1..] {
         assert!(num(f, "formation-error").is_finite(), "{f:?}");
@@ -386,23 +378,11 @@ fn replay_page_of_simulate_and_simulate_network_runs() {
         let o = run_with_timeout(cmd, Duration::from_secs(120));
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let (_viewer, url) = serve_replay(&dir, &out, &format!("gcs view {name}"));
-        let dom = browse(
-            &browser,
-            &dir,
-            &url,
-            &["--dump-dom"],
-            Duration::from_secs(60),
-        );
+        let dom = dump_dom(&browser, &dir, &url);
         // Plain simulate has no vehicles.json, so no system ids; every predictor is a run.
         check_replay(&dom, &out, "robust", network);
         if !network {
-            let dom = browse(
-                &browser,
-                &dir,
-                &format!("{url}?predictor=standard&t=5"),
-                &["--dump-dom"],
-                Duration::from_secs(60),
-            );
+            let dom = dump_dom(&browser, &dir, &format!("{url}?predictor=standard&t=5"));
             check_replay(&dom, &out, "standard", false);
             let t = num(&rows(&dom)[1], "t");
             assert!((t - 5.0).abs() < 0.11, "the slider is at {t}");
@@ -514,14 +494,7 @@ fn bad_clients_during_a_run_leave_its_loop_on_time() {
         start.elapsed()
     );
     drop(stalled);
-    let status = gcs
-        .wait(Duration::from_secs(60))
-        .expect("gcs up did not finish");
-    assert!(
-        status.success(),
-        "gcs up: {status}\n{}",
-        std::fs::read_to_string(dir.join("gcs.log")).unwrap_or_default()
-    );
+    gcs.wait_ok(Duration::from_secs(60), &dir.join("gcs.log"));
     let v = read_json(&out.join("vehicles.json"));
     let (late, ticks) = (
         v["loop"]["late_ticks"].as_u64().unwrap(),
@@ -606,13 +579,7 @@ fn replay_page_of_a_hundred_followers() {
         &wait_for_line_in_file(&log, "VIEW", Duration::from_secs(30)),
         "url",
     );
-    let dom = browse(
-        &browser,
-        &dir,
-        &format!("{url}?t=3"),
-        &["--dump-dom"],
-        Duration::from_secs(60),
-    );
+    let dom = dump_dom(&browser, &dir, &format!("{url}?t=3"));
     let r = rows(&dom);
     assert_eq!(r.len(), 101, "every vehicle is a row");
     for (k, row) in r.iter().enumerate() {

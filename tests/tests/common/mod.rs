@@ -248,6 +248,21 @@ impl Proc {
         }
     }
 
+    /// Waits for exit (at most `timeout`) and checks it succeeded; the failure message has
+    /// the process's `log`.
+    pub fn wait_ok(&mut self, timeout: Duration, log: &Path) -> std::process::ExitStatus {
+        let status = self
+            .wait(timeout)
+            .unwrap_or_else(|| panic!("{} did not finish within {timeout:?}", self.name));
+        assert!(
+            status.success(),
+            "{} exited with {status}:\n{}",
+            self.name,
+            std::fs::read_to_string(log).unwrap_or_default()
+        );
+        status
+    }
+
     /// Waits for exit, at most `timeout`.
     pub fn wait(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
         let start = Instant::now();
