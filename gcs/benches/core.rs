@@ -8,7 +8,6 @@ use gcs::driver::DriverConfig;
 use gcs::netsim::{NetWorld, NetWorldConfig};
 use gcs::World;
 use nalgebra::{Vector2, Vector4};
-use station::ground::StationConfig;
 use station::{Predictor, PredictorKind, Scenario};
 use std::hint::black_box;
 
@@ -49,14 +48,7 @@ fn whole_scenario(c: &mut Criterion) {
 fn network_world(c: &mut Criterion) {
     let out = std::env::temp_dir().join(format!("formation-bench-world-{}", std::process::id()));
     let cfg = NetWorldConfig::for_scenario(
-        DriverConfig {
-            scenario: Scenario::paper(),
-            predictor: PredictorKind::Robust,
-            station: StationConfig::default(),
-            signing_key: None,
-            wait: 10.0,
-            status: false,
-        },
+        DriverConfig::simulated(Scenario::paper(), PredictorKind::Robust),
         out.clone(),
     )
     .unwrap();

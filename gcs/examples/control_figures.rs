@@ -17,7 +17,6 @@ use gcs::plot::{render_png, Figure, Series};
 use gcs::simulate::ControllerChoice;
 use gcs::world::World;
 use link_emu::profile::DelayProfile;
-use station::ground::StationConfig;
 use station::{PredictorKind, Scenario};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -120,14 +119,7 @@ fn network(file: &str, predictor: PredictorKind, out: &Path) -> anyhow::Result<R
         .map(DelayProfile::parse)
         .transpose()?;
     let dir = out.join(format!("run-{file}"));
-    let driver = DriverConfig {
-        predictor,
-        scenario,
-        station: StationConfig::default(),
-        signing_key: None,
-        wait: 10.0,
-        status: false,
-    };
+    let driver = DriverConfig::simulated(scenario, predictor);
     let cfg = NetWorldConfig::for_scenario(driver, dir.clone())?;
     let mut world = NetWorld::new(&cfg)?;
     let mut horizons = Vec::new();

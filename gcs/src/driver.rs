@@ -37,6 +37,21 @@ pub struct DriverConfig {
     pub status: bool,
 }
 
+impl DriverConfig {
+    /// The network world's ground station for `scenario` running `predictor`: the default
+    /// identity and timing, unsigned, a 10 s wait for the vehicles, no status table.
+    pub fn simulated(scenario: Scenario, predictor: PredictorKind) -> Self {
+        Self {
+            scenario,
+            predictor,
+            station: StationConfig::default(),
+            signing_key: None,
+            wait: 10.0,
+            status: false,
+        }
+    }
+}
+
 /// A frame to send.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Outbound {

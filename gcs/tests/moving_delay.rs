@@ -5,7 +5,6 @@
 
 use gcs::driver::DriverConfig;
 use gcs::netsim::{NetWorld, NetWorldConfig};
-use station::ground::StationConfig;
 use station::{PredictorKind, Scenario};
 use std::path::{Path, PathBuf};
 
@@ -25,14 +24,7 @@ fn scenario(file: &str) -> Scenario {
 /// The formation error after the switch of a network-world run of `file`.
 fn after_switch(file: &str, predictor: PredictorKind) -> f64 {
     let name = format!("{file}-{}", predictor.name());
-    let driver = DriverConfig {
-        predictor,
-        scenario: scenario(file),
-        station: StationConfig::default(),
-        signing_key: None,
-        wait: 10.0,
-        status: false,
-    };
+    let driver = DriverConfig::simulated(scenario(file), predictor);
     let cfg = NetWorldConfig::for_scenario(driver, scratch(&name)).unwrap();
     let outcome = NetWorld::simulate(&cfg).unwrap();
     if file.contains("measured") {

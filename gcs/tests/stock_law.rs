@@ -67,17 +67,10 @@ fn followers_on_the_stock_law_follow_but_far_less_closely_than_on_sta() {
 fn the_stock_law_runs_in_the_network_world() {
     use gcs::driver::DriverConfig;
     use gcs::netsim::{NetWorld, NetWorldConfig};
-    use station::ground::StationConfig;
+
     let scenario = ControllerChoice::All(ControllerKind::StockRover).apply(&Scenario::paper());
     let dir = std::env::temp_dir().join(format!("formation-stock-law-{}", std::process::id()));
-    let driver = DriverConfig {
-        predictor: PredictorKind::Robust,
-        station: StationConfig::default(),
-        signing_key: None,
-        wait: 10.0,
-        status: false,
-        scenario,
-    };
+    let driver = DriverConfig::simulated(scenario, PredictorKind::Robust);
     let cfg = NetWorldConfig::for_scenario(driver, dir.clone()).unwrap();
     let outcome = NetWorld::simulate(&cfg).unwrap();
     let _ = std::fs::remove_dir_all(&dir);

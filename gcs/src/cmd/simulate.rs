@@ -7,7 +7,6 @@ use gcs::netsim::{NetWorld, NetWorldConfig};
 use gcs::report::SummaryDoc;
 use link_emu::cli::FaultFlags;
 use proto::signing::SigningKey;
-use station::ground::StationConfig;
 use station::{PredictorKind, Scenario};
 use std::path::{Path, PathBuf};
 
@@ -50,12 +49,8 @@ fn network_driver(
     scenario: Scenario,
 ) -> DriverConfig {
     DriverConfig {
-        predictor,
-        station: StationConfig::default(),
         signing_key,
-        wait: 10.0,
-        status: false,
-        scenario,
+        ..DriverConfig::simulated(scenario, predictor)
     }
 }
 

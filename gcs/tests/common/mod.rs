@@ -6,7 +6,6 @@
 use gcs::driver::DriverConfig;
 use gcs::netsim::{LinkFaults, NetWorldConfig, NetWorldOutcome};
 use station::commander::VehicleCommand;
-use station::ground::StationConfig;
 use station::{PredictorKind, Scenario};
 use std::path::{Path, PathBuf};
 use vehicle_sim::RuntimeConfig;
@@ -33,14 +32,7 @@ pub fn net_config(
     follower_links: Vec<LinkFaults>,
 ) -> NetWorldConfig {
     NetWorldConfig {
-        driver: DriverConfig {
-            predictor,
-            scenario,
-            station: StationConfig::default(),
-            signing_key: None,
-            wait: 10.0,
-            status: false,
-        },
+        driver: DriverConfig::simulated(scenario, predictor),
         runtime: RuntimeConfig::default(),
         follower_links,
         out,
