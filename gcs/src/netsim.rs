@@ -342,13 +342,8 @@ impl NetWorld {
 
     /// Virtual time of the ground station's next deadline [µs], rounded up.
     fn station_deadline(&self) -> u64 {
-        let at = self.driver_deadline();
+        let at = self.driver.next_deadline();
         self.station_origin + (at * 1e6).ceil().clamp(0.0, 1e15) as u64
-    }
-
-    /// The driver's next deadline [s, station clock]: its formation's, or the exit's.
-    fn driver_deadline(&self) -> f64 {
-        self.driver.next_deadline()
     }
 
     /// Stops vehicle `sysid` at once, as `kill -9` would: it sends nothing more and what is
@@ -550,7 +545,7 @@ impl NetWorld {
             // the clock reaches that microsecond, whatever the rounding.
             let due = self.station_deadline() <= self.now_us;
             let now = if due {
-                self.station_now().max(self.driver_deadline())
+                self.station_now().max(self.driver.next_deadline())
             } else {
                 self.station_now()
             };
