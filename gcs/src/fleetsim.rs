@@ -5,7 +5,7 @@
 //! Followers do not act on the leader nor on each other: given the leader's states and the
 //! predictions sent, each follower's run is independent. So each block of [`BLOCK`] steps
 //! first runs the leader and the ground station's predictor (one thread), then the followers
-//! in chunks on scoped threads, then feeds the errors into the metrics in the order of the
+//! in chunks on a pool of threads, then feeds the errors into the metrics in the order of the
 //! serial world (step by step, followers in order). Every follower computes exactly what the
 //! serial world computes, so the summary is the same to the last bit for any thread count
 //! (tested against [`crate::world::World`]).
@@ -27,6 +27,7 @@ use crate::plot::{render_png, Figure, Marker, Series};
 use crate::report::{SimulateOutput, SummaryDoc};
 use anyhow::Context;
 use nalgebra::Vector2;
+use rayon::prelude::*;
 use station::chatter::{worst, InputSummary, InputVariation};
 use station::config::Scenario;
 use station::kernel::{FollowerLane, LeaderLane, LeaderStep};
@@ -185,6 +186,10 @@ pub fn run(
     let tracked = tracked(count);
     let threads = opts.threads.clamp(1, count.max(1));
     let chunk = count.div_ceil(threads).max(1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(std::io::Error::other)?;
     let mut samples = Vec::new();
     let mut diverged_at = None;
     if let Some(w) = csv.as_mut() {
@@ -216,13 +221,13 @@ pub fn run(
             (want_trace && k.is_multiple_of(trace_every))
                 || (plot_every > 0 && k.is_multiple_of(plot_every))
         };
-        std::thread::scope(|scope| {
-            let work = members
-                .chunks_mut(chunk)
-                .zip(errors.chunks_mut(chunk * BLOCK))
-                .zip(rows.chunks_mut(chunk * BLOCK));
-            for (c, ((group, errs), rws)) in work.enumerate() {
-                let mut job = move || {
+        pool.install(|| {
+            members
+                .par_chunks_mut(chunk)
+                .zip(errors.par_chunks_mut(chunk * BLOCK))
+                .zip(rows.par_chunks_mut(chunk * BLOCK))
+                .enumerate()
+                .for_each(|(c, ((group, errs), rws))| {
                     for (m, member) in group.iter_mut().enumerate() {
                         let i = c * chunk + m;
                         for (j, (s, _)) in steps.iter().enumerate() {
@@ -248,13 +253,7 @@ pub fn run(
                             }
                         }
                     }
-                };
-                if threads == 1 {
-                    job();
-                } else {
-                    scope.spawn(job);
-                }
-            }
+                })
         });
         let mut sorted = Vec::new();
         for (j, (s, prediction_error)) in leader_steps.iter().enumerate() {
@@ -323,25 +322,7 @@ pub fn run(
 const LOG_FLOOR: f64 = 1e-5;
 
 fn series(label: &str, points: impl Iterator<Item = (f64, f64)>, log: bool) -> Series {
-    Series {
-        label: label.to_string(),
-        points: points
-            .map(|(x, y)| (x, if log { y.max(LOG_FLOOR) } else { y }))
-            .collect(),
-    }
-}
-
-fn time_figure(title: &str, y: &str, series: Vec<Series>, switch: f64) -> Figure {
-    Figure {
-        title: title.to_string(),
-        x_label: "time [s]".to_string(),
-        y_label: y.to_string(),
-        series,
-        vertical_lines: vec![(switch, "formation switch".to_string())],
-        markers: vec![],
-        log_y: true,
-        equal_aspect: false,
-    }
+    Series::new(label, points, log.then_some(LOG_FLOOR))
 }
 
 /// The figures of a large fleet's runs (see the module docs); returns the files written.
@@ -358,7 +339,7 @@ pub fn render_fleet_figures(
         written.push(path);
         Ok(())
     };
-    let fig = time_figure(
+    let fig = Figure::errors_over_time(
         "Leader prediction error (Fig. 5 top)",
         "|zeta_o(t) - zeta_bar_o(t-r)|",
         runs.iter()
@@ -373,8 +354,8 @@ pub fn render_fleet_figures(
         switch,
     );
     save("prediction_error.png".into(), &fig, 1200, 700)?;
-    let fig = time_figure(
-        &format!("Formation error, {followers} followers stacked (Fig. 5 bottom)"),
+    let fig = Figure::errors_over_time(
+        format!("Formation error, {followers} followers stacked (Fig. 5 bottom)"),
         "|eps(t)| [m], followers stacked",
         runs.iter()
             .map(|(k, r)| series(k.name(), r.samples.iter().map(|s| (s.t, s.stacked)), true))
@@ -383,8 +364,8 @@ pub fn render_fleet_figures(
     );
     save("formation_error.png".into(), &fig, 1200, 700)?;
     for (kind, r) in runs {
-        let fig = time_figure(
-            &format!(
+        let fig = Figure::errors_over_time(
+            format!(
                 "Formation error of {followers} followers, {}: percentiles",
                 kind.name()
             ),
@@ -426,20 +407,15 @@ pub fn render_fleet_figures(
                 y: s.leader.y,
             });
         }
-        let fig = Figure {
-            title: format!(
+        let fig = Figure::paths(
+            format!(
                 "Trajectories, {}: {} of {followers} followers",
                 kind.name(),
                 r.tracked.len()
             ),
-            x_label: "x [m]".to_string(),
-            y_label: "y [m]".to_string(),
-            series: paths,
-            vertical_lines: vec![],
+            paths,
             markers,
-            log_y: false,
-            equal_aspect: true,
-        };
+        );
         save(format!("trajectories_{}.png", kind.name()), &fig, 1000, 900)?;
     }
     Ok(written)

@@ -109,6 +109,57 @@ pub struct Figure {
     pub equal_aspect: bool,
 }
 
+impl Series {
+    /// The curve `label` through `points`; with `floor`, drawn no lower than it (errors touch
+    /// zero where curves cross, and on a log axis those dips would dwarf the rest).
+    pub fn new(
+        label: impl Into<String>,
+        points: impl IntoIterator<Item = (f64, f64)>,
+        floor: Option<f64>,
+    ) -> Self {
+        Series {
+            label: label.into(),
+            points: points
+                .into_iter()
+                .map(|(x, y)| (x, floor.map_or(y, |f| y.max(f))))
+                .collect(),
+        }
+    }
+}
+
+impl Figure {
+    /// Errors over time on a log axis, the formation switch at `switch` marked.
+    pub fn errors_over_time(
+        title: impl Into<String>,
+        y: &str,
+        series: Vec<Series>,
+        switch: f64,
+    ) -> Self {
+        Figure {
+            title: title.into(),
+            x_label: "time [s]".to_string(),
+            y_label: y.to_string(),
+            series,
+            vertical_lines: vec![(switch, "formation switch".to_string())],
+            log_y: true,
+            ..Figure::default()
+        }
+    }
+
+    /// Paths on the plane in metres, one metre as long on both axes.
+    pub fn paths(title: impl Into<String>, series: Vec<Series>, markers: Vec<Marker>) -> Self {
+        Figure {
+            title: title.into(),
+            x_label: "x [m]".to_string(),
+            y_label: "y [m]".to_string(),
+            series,
+            markers,
+            equal_aspect: true,
+            ..Figure::default()
+        }
+    }
+}
+
 /// Why a figure could not be rendered.
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {

@@ -156,27 +156,13 @@ pub fn render_figures(
     switch: f64,
 ) -> Result<Vec<PathBuf>, PlotError> {
     let mut written = Vec::new();
-    let switch_line = vec![(switch, "formation switch".to_string())];
-    let comparison = |title: &str, y: &str, f: &dyn Fn(&Trace) -> Vec<(f64, f64)>| Figure {
-        title: title.to_string(),
-        x_label: "time [s]".to_string(),
-        y_label: y.to_string(),
-        // Errors touch zero where curves cross; on a log axis those dips would dwarf the rest,
-        // so values are drawn no lower than LOG_FLOOR (the CSV keeps the exact numbers).
-        series: traces
+    let comparison = |title: &str, y: &str, f: &dyn Fn(&Trace) -> Vec<(f64, f64)>| {
+        // The CSV keeps the exact numbers; the figure floors them (`Series::new`).
+        let series = traces
             .iter()
-            .map(|(k, t)| Series {
-                label: k.name().to_string(),
-                points: f(t)
-                    .into_iter()
-                    .map(|(x, y)| (x, y.max(LOG_FLOOR)))
-                    .collect(),
-            })
-            .collect(),
-        vertical_lines: switch_line.clone(),
-        markers: vec![],
-        log_y: true,
-        equal_aspect: false,
+            .map(|(k, t)| Series::new(k.name(), f(t), Some(LOG_FLOOR)))
+            .collect();
+        Figure::errors_over_time(title, y, series, switch)
     };
     let fig = comparison(
         "Leader prediction error (Fig. 5 top)",
@@ -197,23 +183,20 @@ pub fn render_figures(
 
     for (kind, trace) in traces {
         let n = trace.rows.first().map_or(0, |r| r.followers.len());
-        let mut series = vec![Series {
-            label: "leader".to_string(),
-            points: trace
-                .rows
-                .iter()
-                .map(|r| (r.leader[0], r.leader[1]))
-                .collect(),
-        }];
+        let mut series = vec![Series::new(
+            "leader",
+            trace.rows.iter().map(|r| (r.leader[0], r.leader[1])),
+            None,
+        )];
         for i in 0..n {
-            series.push(Series {
-                label: format!("follower {}", i + 1),
-                points: trace
+            series.push(Series::new(
+                format!("follower {}", i + 1),
+                trace
                     .rows
                     .iter()
-                    .map(|r| (r.followers[i].zeta[0], r.followers[i].zeta[1]))
-                    .collect(),
-            });
+                    .map(|r| (r.followers[i].zeta[0], r.followers[i].zeta[1])),
+                None,
+            ));
         }
         let mut markers = Vec::new();
         if let Some(r) = trace.rows.iter().find(|r| r.t >= switch) {
@@ -230,16 +213,11 @@ pub fn render_figures(
                 });
             }
         }
-        let fig = Figure {
-            title: format!("Trajectories, {} predictor (Figs. 6-7)", kind.name()),
-            x_label: "x [m]".to_string(),
-            y_label: "y [m]".to_string(),
+        let fig = Figure::paths(
+            format!("Trajectories, {} predictor (Figs. 6-7)", kind.name()),
             series,
-            vertical_lines: vec![],
             markers,
-            log_y: false,
-            equal_aspect: true,
-        };
+        );
         let path = dir.join(format!("trajectories_{}.png", kind.name()));
         render_png(&path, &fig, 1000, 900)?;
         written.push(path);

@@ -1,9 +1,11 @@
 //! `gcs simulate`: runs a scenario on virtual time for one or every predictor and writes the
 //! trace CSVs, the summary and the figures into an output folder.
 
+use crate::plot::{Figure, Series};
 use crate::report::{render_figures, SimulateOutput, SummaryDoc};
 use crate::world::World;
 use anyhow::Context;
+use rayon::prelude::*;
 use station::chatter::InputSummary;
 use station::config::Scenario;
 use station::metrics::{FollowerRow, Summary, Trace, TraceRow};
@@ -189,29 +191,21 @@ pub fn run_simulate_controllers(
     let mut files = Vec::new();
     let mut inputs = FollowersInput::new();
     let mut formation = Vec::new();
-    // The controllers' runs are independent: one thread each (both cores for the default
-    // pair), joined in order, so the outputs are those of running them one after the other.
-    let runs: Vec<anyhow::Result<SimulateOutput>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = controllers
-            .iter()
-            .enumerate()
-            .map(|(i, c)| {
-                let dir = if i == 0 {
-                    out.to_path_buf()
-                } else {
-                    out.join(c.name())
-                };
-                scope.spawn(move || {
-                    run_simulate(&c.apply(scenario), kinds, &dir)
-                        .with_context(|| format!("controller {}", c.name()))
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("a simulation thread panicked"))
-            .collect()
-    });
+    // The controllers' runs are independent: run side by side, collected in order, so the
+    // outputs are those of running them one after the other.
+    let runs: Vec<anyhow::Result<SimulateOutput>> = controllers
+        .par_iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let dir = if i == 0 {
+                out.to_path_buf()
+            } else {
+                out.join(c.name())
+            };
+            run_simulate(&c.apply(scenario), kinds, &dir)
+                .with_context(|| format!("controller {}", c.name()))
+        })
+        .collect();
     for (c, o) in controllers.iter().zip(runs) {
         let o = o?;
         results.extend(
@@ -256,22 +250,16 @@ pub fn render_controllers_figure(
     formation: &[(String, Vec<(f64, f64)>)],
     switch: f64,
 ) -> Result<(), crate::plot::PlotError> {
-    let fig = crate::plot::Figure {
-        title: "Formation error by followers' controller and predictor".to_string(),
-        x_label: "time [s]".to_string(),
-        y_label: "|eps(t)| [m], followers stacked".to_string(),
-        series: formation
-            .iter()
-            .map(|(label, points)| crate::plot::Series {
-                label: label.clone(),
-                points: points.iter().map(|&(x, y)| (x, y.max(1e-6))).collect(),
-            })
-            .collect(),
-        vertical_lines: vec![(switch, "formation switch".to_string())],
-        markers: vec![],
-        log_y: true,
-        equal_aspect: false,
-    };
+    let series = formation
+        .iter()
+        .map(|(label, points)| Series::new(label.clone(), points.iter().copied(), Some(1e-6)))
+        .collect();
+    let fig = Figure::errors_over_time(
+        "Formation error by followers' controller and predictor",
+        "|eps(t)| [m], followers stacked",
+        series,
+        switch,
+    );
     crate::plot::render_png(path, &fig, 1400, 800)
 }
 

@@ -30,13 +30,13 @@ use crate::plot::{render_png, Figure, Series};
 use anyhow::{bail, Context};
 use rand_xoshiro::rand_core::{Rng, SeedableRng};
 use rand_xoshiro::SplitMix64;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use station::config::Scenario;
 use station::metrics::Summary;
 use station::predictor::PredictorKind;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use vehicle_sim::Disturbance;
 
 /// Most points of one sweep.
@@ -405,42 +405,21 @@ pub struct SweepRequest {
 
 /// Runs the points of `points` on `threads` threads; rows in the order of `points`.
 pub fn run_points(scenario: &Scenario, points: &[Point], jitter: f64, threads: usize) -> Vec<Row> {
-    let next = AtomicUsize::new(0);
-    let threads = threads.clamp(1, points.len().max(1));
-    let mut rows: Vec<Option<Row>> = vec![None; points.len()];
-    let results = std::thread::scope(|scope| {
-        let workers: Vec<_> = (0..threads)
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut mine = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(p) = points.get(i) else { break };
-                        let s = scenario_at(scenario, p, jitter);
-                        let opts = RunOptions {
-                            threads: 1,
-                            trace_every: 1,
-                            plot_every: 0,
-                        };
-                        let r = fleetsim::run(&s, p.predictor, &opts, None)
-                            .expect("no trace is written");
-                        mine.push((i, Row::new(p, &r.summary, r.diverged_at.is_some())));
-                    }
-                    mine
-                })
-            })
-            .collect();
-        workers
-            .into_iter()
-            .flat_map(|w| w.join().expect("sweep worker panicked"))
-            .collect::<Vec<_>>()
-    });
-    for (i, row) in results {
-        rows[i] = Some(row);
-    }
-    rows.into_iter()
-        .map(|r| r.expect("every point ran"))
-        .collect()
+    let run = |p: &Point| {
+        let s = scenario_at(scenario, p, jitter);
+        let opts = RunOptions {
+            threads: 1,
+            trace_every: 1,
+            plot_every: 0,
+        };
+        let r = fleetsim::run(&s, p.predictor, &opts, None).expect("no trace is written");
+        Row::new(p, &r.summary, r.diverged_at.is_some())
+    };
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.clamp(1, points.len().max(1)))
+        .build()
+        .expect("the sweep's worker threads start")
+        .install(|| points.par_iter().map(run).collect())
 }
 
 /// The margins of `rows` (a whole sweep) at `threshold`.
