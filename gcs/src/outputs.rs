@@ -55,7 +55,7 @@ pub struct VehicleReport {
     pub gates: Option<station::external::GateCounters>,
     /// Its stream requests: what it is asked for and how it answered.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub streams: Option<station::external::VehicleStreams>,
+    pub streams: Option<station::streams::VehicleStreams>,
     /// A stock follower's failsafe parameters, as read and set ([`station::failsafe`]).
     pub failsafe: Option<station::failsafe::VehicleFailsafe>,
 }
@@ -401,8 +401,8 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
             if *ok { "pass" } else { "fail" }
         ),
         StationEvent::Streams(id, e) => {
-            use station::external::message_name;
-            use station::external::StreamEvent;
+            use station::streams::message_name;
+            use station::streams::StreamEvent;
             let what = match e {
                 StreamEvent::Done(n, granted) => {
                     let rates: Vec<String> = granted
@@ -421,7 +421,7 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
                 StreamEvent::Refused(msg, result) => format!(
                     "SET_MESSAGE_INTERVAL for {} refused: {result} down to {} Hz; left at its own rate",
                     message_name(*msg),
-                    station::external::MIN_STREAM_RATE
+                    station::streams::MIN_STREAM_RATE
                 ),
                 StreamEvent::Short(msg, got, granted) => format!(
                     "{} arrives at {got:.1} Hz, granted {granted} Hz: asking again",

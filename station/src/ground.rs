@@ -12,13 +12,14 @@
 
 use crate::commander::{CommandEvent, Commander};
 use crate::config::Scenario;
-use crate::external::{Gate, Intake, StandardTelemetry, StreamEvent, StreamRequests, Wanted};
+use crate::external::{Gate, Intake, StandardTelemetry};
 use crate::load::LoopLoad;
 use crate::manager::FormationManager;
 use crate::metrics::{Measure, Summary, Trace};
 use crate::predictor::PredictorKind;
 use crate::ring::Ring;
 use crate::setpoint::StockEncoder;
+use crate::streams::{StreamEvent, StreamRequests, Wanted};
 use crate::vehicles::{
     Drops, GateLog, LinkState, Role, TelemetryLag, VehicleEntry, FUTURE_TELEMETRY, GATE_LOG_EVERY,
     REBOOT_SEEN_FOR, VEHICLE_LAG_LIMIT,
@@ -99,7 +100,7 @@ pub enum StationEvent {
     /// A vehicle's standard telemetry (re)started a track: its first sample, or gated samples
     /// that agreed with each other for long enough (a restart, a reset of its position).
     Anchored(u8, Option<Gate>),
-    /// A vehicle's stream requests moved on ([`crate::external::StreamRequests`]).
+    /// A vehicle's stream requests moved on ([`crate::streams::StreamRequests`]).
     Streams(u8, StreamEvent),
     /// A stock follower's failsafe parameters were read, set, left off or not answered
     /// ([`crate::failsafe`]).
@@ -578,7 +579,7 @@ impl GroundStation {
         };
         entry.received += 1;
         entry.window_count += 1;
-        if let Some(id) = crate::external::stream_message_id(msg) {
+        if let Some(id) = crate::streams::stream_message_id(msg) {
             self.streams.on_message(now, sysid, id);
         }
         if let Some(m) = &mut self.measured {

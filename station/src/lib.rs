@@ -10,8 +10,8 @@
 //! - [`ground`]: the ground station itself ([`ground::GroundStation`]): links, the formation
 //!   tick, measurement and trace, standard telemetry.
 //! - [`commander`]: arms the vehicles and puts them in their mode by command, HOLD on exit;
-//!   [`failsafe`] a stock follower's own failsafe; [`external`] a vehicle that is not ours
-//!   (state estimation, stream requests); [`setpoint`] what a stock follower is sent.
+//!   [`failsafe`] a stock follower's own failsafe; [`external`] the state of a vehicle that is
+//!   not ours, [`streams`] the stream rates it is asked for; [`setpoint`] what a stock follower is sent.
 //! - [`router`]: where frames go, by system id.
 //! - [`metrics`], [`chatter`]: the summary and the input-variation measures.
 
@@ -35,6 +35,7 @@ pub mod router;
 pub mod schema;
 pub mod setpoint;
 pub mod shapes;
+pub mod streams;
 mod tick;
 pub mod vehicles;
 
