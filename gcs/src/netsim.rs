@@ -96,7 +96,7 @@ impl NetWorldConfig {
 }
 
 /// What one vehicle saw, from its own side of the link.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct VehicleSide {
     /// Its frame parser's counters (`frames_ok`: frames that arrived valid).
     pub parser: ParserStats,
@@ -595,36 +595,19 @@ impl NetWorld {
         let mut links = BTreeMap::new();
         for v in &self.vehicles {
             let id = v.node_cfg.system_id;
+            let side = v
+                .node
+                .as_ref()
+                .map_or(VehicleSide::default(), |n| VehicleSide {
+                    setpoints: n.setpoints(),
+                    early: n.early(),
+                    drops: n.drops(),
+                    commands: n.commands(),
+                    params: n.params(),
+                    ..VehicleSide::default()
+                });
             let parser = v.rx_parser.stats();
-            let (setpoints, early, drops, commands, params) = v.node.as_ref().map_or(
-                (
-                    0,
-                    0,
-                    DropCounters::default(),
-                    CommandCounters::default(),
-                    ParamCounters::default(),
-                ),
-                |n| {
-                    (
-                        n.setpoints(),
-                        n.early(),
-                        n.drops(),
-                        n.commands(),
-                        n.params(),
-                    )
-                },
-            );
-            sides.insert(
-                id,
-                VehicleSide {
-                    parser,
-                    setpoints,
-                    early,
-                    drops,
-                    commands,
-                    params,
-                },
-            );
+            sides.insert(id, VehicleSide { parser, ..side });
             links.insert(
                 id,
                 LinkReport {

@@ -41,19 +41,6 @@ pub(crate) fn network_setup(
     Ok((scenario, signing_key, out))
 }
 
-/// The driver of one `gcs simulate --network` run: the default station, a 10 s wait, no
-/// status line.
-fn network_driver(
-    predictor: PredictorKind,
-    signing_key: Option<SigningKey>,
-    scenario: Scenario,
-) -> DriverConfig {
-    DriverConfig {
-        signing_key,
-        ..DriverConfig::simulated(scenario, predictor)
-    }
-}
-
 pub(crate) fn simulate_network(
     config: Option<PathBuf>,
     predictor: Option<PredictorKind>,
@@ -64,7 +51,10 @@ pub(crate) fn simulate_network(
 ) -> anyhow::Result<()> {
     let (scenario, signing_key, out) = network_setup(config, signing_key, faults, out)?;
     let predictor = predictor.unwrap_or(scenario.predictor);
-    let driver = network_driver(predictor, signing_key, scenario.clone());
+    let driver = DriverConfig {
+        signing_key,
+        ..DriverConfig::simulated(scenario.clone(), predictor)
+    };
     let cfg = NetWorldConfig::for_scenario(driver, out)?;
     let outcome = NetWorld::simulate(&cfg)
         .with_context(|| format!("simulating scenario {} on the network world", scenario.name))?;
@@ -96,7 +86,10 @@ pub(crate) fn simulate_network_controllers(
     for c in controllers {
         let s = c.apply(&scenario);
         for &p in &predictors {
-            let driver = network_driver(p, signing_key.clone(), s.clone());
+            let driver = DriverConfig {
+                signing_key: signing_key.clone(),
+                ..DriverConfig::simulated(s.clone(), p)
+            };
             let cfg = NetWorldConfig::for_scenario(driver, out.join(c.name()).join(p.name()))?;
             let outcome = NetWorld::simulate(&cfg).with_context(|| {
                 format!(
