@@ -38,6 +38,28 @@ pub struct DriverConfig {
 }
 
 impl DriverConfig {
+    /// What a ground station's setup must pass, whichever shell runs it: its system id is not
+    /// a robot's, the delay is a whole number of setpoint periods (the predictions go out at
+    /// that rate), and the predictor runs on what the leader sends.
+    pub fn check(&self) -> anyhow::Result<()> {
+        let id = self.station.system_id;
+        let robots: Vec<u8> = self.scenario.robots().map(|r| r.system_id).collect();
+        if id == 0 || robots.contains(&id) {
+            anyhow::bail!(
+                "--system-id {id} must be 1..=255 and not a robot's (the scenario's are {robots:?})"
+            );
+        }
+        let period = self.station.setpoint_period;
+        let steps = self.scenario.delay / period;
+        if (steps - steps.round()).abs() > 1e-6 {
+            anyhow::bail!(
+                "the delay {} s must be a whole number of setpoint periods (1 / --rate = {period} s)",
+                self.scenario.delay
+            );
+        }
+        self.scenario.check_predictor(self.predictor)
+    }
+
     /// The network world's ground station for `scenario` running `predictor`: the default
     /// identity and timing, unsigned, a 10 s wait for the vehicles, no status table.
     pub fn simulated(scenario: Scenario, predictor: PredictorKind) -> Self {

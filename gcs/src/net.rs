@@ -13,11 +13,8 @@ use futures_util::FutureExt;
 use proto::address::Endpoint;
 use proto::clock::unix_micros_now;
 use proto::frame::RawFrame;
-use proto::signing::SigningKey;
 use proto::transport::{Dest, Transport, TransportSender, TransportStats};
 use station::config::Scenario;
-use station::ground::StationConfig;
-use station::predictor::PredictorKind;
 use station::router::Dest as RouteDest;
 use std::future::Future;
 use std::net::SocketAddr;
@@ -29,38 +26,15 @@ use tokio::sync::mpsc;
 /// How a networked run is set up.
 #[derive(Debug, Clone)]
 pub struct NetConfig {
-    /// The scenario.
-    pub scenario: Scenario,
-    /// Predictor to run.
-    pub predictor: PredictorKind,
-    /// Identity and timing.
-    pub station: StationConfig,
+    /// The ground station: scenario, predictor, identity, timing, key.
+    pub driver: DriverConfig,
     /// Output folder for the tlog, CSVs, summary and figures.
     pub out: PathBuf,
     /// Copy every frame, both directions, to these endpoints, and relay the commands and
     /// parameter requests that tools there send to the vehicles they address.
     pub forward: Vec<Endpoint>,
-    /// Start the scenario after this long even if not every vehicle is up.
-    pub wait: Duration,
-    /// Print the status table to stderr once a second.
-    pub status: bool,
-    /// MAVLink 2 signing key: sign everything sent, accept only correctly signed frames.
-    pub signing_key: Option<SigningKey>,
     /// The live web view to publish snapshots to (`--http`), if any.
     pub view: Option<crate::view::LiveView>,
-}
-
-impl NetConfig {
-    fn driver(&self) -> DriverConfig {
-        DriverConfig {
-            scenario: self.scenario.clone(),
-            predictor: self.predictor,
-            station: self.station,
-            signing_key: self.signing_key.clone(),
-            wait: self.wait.as_secs_f64(),
-            status: self.status,
-        }
-    }
 }
 
 /// A transport with the vehicles it is known to serve.
@@ -199,11 +173,11 @@ pub async fn run(
     attachments: Vec<Attachment>,
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<NetOutcome> {
-    let mut outputs = RunOutputs::create(&cfg.out, cfg.scenario.followers.len())?;
+    let mut outputs = RunOutputs::create(&cfg.out, cfg.driver.scenario.followers.len())?;
     let (forwards, tap) = open_forwards(&cfg.forward).await?;
     outputs.set_tap(tap);
     let links: Vec<Vec<u8>> = attachments.iter().map(|a| a.vehicles.clone()).collect();
-    let mut driver = StationDriver::new(&cfg.driver(), &links, outputs);
+    let mut driver = StationDriver::new(&cfg.driver, &links, outputs);
     let senders: Vec<TransportSender> = attachments.iter().map(|a| a.transport.sender()).collect();
     // The forward endpoints are received from too, after the vehicles' links: link indices
     // from `vehicle_links` on are tools.
@@ -216,7 +190,7 @@ pub async fn run(
             .collect(),
     );
 
-    let mut view = cfg.view.as_ref().map(|v| v.publisher(&cfg.scenario));
+    let mut view = cfg.view.as_ref().map(|v| v.publisher(&cfg.driver.scenario));
     let clock = Instant::now();
     let secs = |at: Instant| at.saturating_duration_since(clock).as_secs_f64();
     tokio::pin!(shutdown);

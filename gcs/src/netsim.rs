@@ -211,7 +211,7 @@ impl NetWorld {
         foreign: ForeignLeaderConfig,
     ) -> anyhow::Result<Self> {
         let scenario = &cfg.driver.scenario;
-        scenario.check_predictor(cfg.driver.predictor)?;
+        cfg.driver.check()?;
         let outputs = RunOutputs::create(&cfg.out, scenario.followers.len())?;
         let robots: Vec<_> = scenario.robots().collect();
         let links: Vec<Vec<u8>> = robots.iter().map(|r| vec![r.system_id]).collect();

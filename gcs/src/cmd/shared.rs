@@ -3,6 +3,7 @@
 
 use anyhow::{bail, Context};
 use clap::Args;
+use gcs::driver::DriverConfig;
 use gcs::net::{NetConfig, NetOutcome};
 use gcs::report::{summary_table, SummaryDoc};
 use proto::address::Endpoint;
@@ -105,41 +106,28 @@ pub(crate) fn net_config(
             net.arm_timeout
         );
     }
-    let robots: Vec<u8> = scenario.robots().map(|r| r.system_id).collect();
-    if net.system_id == 0 || robots.contains(&net.system_id) {
-        bail!(
-            "--system-id {} must be 1..=255 and not a robot's (the scenario's are {robots:?})",
-            net.system_id
-        );
-    }
-    let period = 1.0 / net.rate;
-    let steps = scenario.delay / period;
-    if (steps - steps.round()).abs() > 1e-6 {
-        bail!(
-            "the delay {} s must be a whole number of setpoint periods (1 / --rate = {period} s)",
-            scenario.delay
-        );
-    }
-    let predictor = net.predictor.unwrap_or(scenario.predictor);
-    scenario.check_predictor(predictor)?;
-    Ok(NetConfig {
-        predictor,
+    let mut driver = DriverConfig {
+        predictor: net.predictor.unwrap_or(scenario.predictor),
         scenario,
         station: StationConfig {
             system_id: net.system_id,
-            setpoint_period: period,
+            setpoint_period: 1.0 / net.rate,
             arm_timeout: net.arm_timeout,
             failsafe: net.gcs_failsafe,
             ..StationConfig::default()
         },
+        signing_key: None,
+        wait: wait.as_secs_f64(),
+        status: !net.quiet,
+    };
+    driver.check()?;
+    if let Some(p) = &net.signing_key {
+        driver.signing_key = Some(SigningKey::load(p).context("loading the signing key")?);
+    }
+    Ok(NetConfig {
+        driver,
         out,
         forward: net.forward.clone(),
-        wait,
-        status: !net.quiet,
-        signing_key: match &net.signing_key {
-            Some(p) => Some(SigningKey::load(p).context("loading the signing key")?),
-            None => None,
-        },
         view: None,
     })
 }
@@ -153,7 +141,10 @@ pub(crate) async fn start_view(
     let Some(addr) = net.http.addr()? else {
         return Ok(None);
     };
-    let live = gcs::view::LiveView::new(gcs::view::RunInfo::live(&cfg.scenario, cfg.predictor));
+    let live = gcs::view::LiveView::new(gcs::view::RunInfo::live(
+        &cfg.driver.scenario,
+        cfg.driver.predictor,
+    ));
     let server = gcs::view::server::serve_live(
         addr,
         live.info(),

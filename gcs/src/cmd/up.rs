@@ -193,7 +193,7 @@ pub(crate) async fn up(
             vehicles: ids,
         },
     );
-    let predictor = cfg.predictor;
+    let predictor = cfg.driver.predictor;
     let outcome = net::run(cfg, attachments, shutdown_signal()).await;
     let (wall, cpu) = (wall0.elapsed().as_secs_f64(), gcs::hosting::cpu_seconds());
     drop(fleet);
@@ -278,7 +278,7 @@ pub(crate) async fn attach(
         .map(|a| a.transport.endpoint().to_string())
         .collect();
     tell!("READY endpoints={}", ready.join(","));
-    let predictor = cfg.predictor;
+    let predictor = cfg.driver.predictor;
     let outcome = net::run(cfg, attachments, shutdown_signal()).await?;
     report(&outcome, &scenario.name, predictor, net_args.json);
     overload_verdict(&outcome)
