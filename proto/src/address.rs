@@ -90,11 +90,6 @@ impl Endpoint {
         e
     }
 
-    /// True for `serial:` endpoints.
-    pub fn is_serial(&self) -> bool {
-        matches!(self, Endpoint::Serial { .. })
-    }
-
     /// The baud rate of a serial endpoint.
     pub fn baud(&self) -> Option<u32> {
         match self {

@@ -130,11 +130,6 @@ impl PeerTable {
         self.peers.get(&sysid).map(|p| p.addr)
     }
 
-    /// Forget every system that speaks from `addr` (e.g. a closed TCP client).
-    pub fn forget_addr(&mut self, addr: SocketAddr) {
-        self.peers.retain(|_, p| p.addr != addr);
-    }
-
     /// Known `(sysid, addr)` pairs in system id order.
     pub fn iter(&self) -> impl Iterator<Item = (u8, SocketAddr)> + '_ {
         self.peers.iter().map(|(s, p)| (*s, p.addr))
@@ -196,7 +191,5 @@ mod tests {
         assert_eq!((t.moves(), t.conflicts()), (1, 2));
         assert_eq!(t.route(1), vec![addr(2001)]);
         assert_eq!(t.route(0), vec![addr(2001)]);
-        t.forget_addr(addr(2001));
-        assert!(t.is_empty());
     }
 }
