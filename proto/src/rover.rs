@@ -281,11 +281,10 @@ pub fn global_position_int(home: &Home, k: &Kinematics) -> MavMessage {
         lat: deg_e7(lat),
         lon: deg_e7(lon),
         alt: (home.alt * 1000.0).round() as i32,
-        relative_alt: 0,
         vx: cm_s(k.velocity[0]),
         vy: cm_s(k.velocity[1]),
-        vz: 0,
         hdg: centidegrees(k.heading),
+        ..Default::default()
     })
 }
 
@@ -322,11 +321,7 @@ pub fn gps_raw_int(home: &Home, k: &Kinematics) -> MavMessage {
         fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
         satellites_visible: GPS_SATELLITES,
         alt_ellipsoid: (home.alt * 1000.0).round() as i32,
-        h_acc: 0,
-        v_acc: 0,
-        vel_acc: 0,
-        hdg_acc: 0,
-        yaw: 0,
+        ..Default::default()
     })
 }
 
@@ -339,9 +334,8 @@ pub fn vfr_hud(home: &Home, k: &Kinematics) -> MavMessage {
         airspeed: speed,
         groundspeed: speed,
         alt: home.alt as f32,
-        climb: 0.0,
         heading: (centidegrees(k.heading) / 100) as i16,
-        throttle: 0,
+        ..Default::default()
     })
 }
 
@@ -366,19 +360,14 @@ pub fn sys_status() -> MavMessage {
         onboard_control_sensors_present: rover_sensors(),
         onboard_control_sensors_enabled: rover_sensors(),
         onboard_control_sensors_health: rover_sensors(),
-        load: 0,
         voltage_battery: u16::MAX,
         current_battery: -1,
-        drop_rate_comm: 0,
-        errors_comm: 0,
-        errors_count1: 0,
-        errors_count2: 0,
-        errors_count3: 0,
-        errors_count4: 0,
         battery_remaining: -1,
+        // Spelt out: a flags field defaults to its first flag, not to none.
         onboard_control_sensors_present_extended: MavSysStatusSensorExtended::empty(),
         onboard_control_sensors_enabled_extended: MavSysStatusSensorExtended::empty(),
         onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
+        ..Default::default()
     })
 }
 
@@ -389,14 +378,9 @@ pub fn home_position(home: &Home, time_usec: u64) -> MavMessage {
         latitude: deg_e7(home.lat),
         longitude: deg_e7(home.lon),
         altitude: (home.alt * 1000.0).round() as i32,
-        x: 0.0,
-        y: 0.0,
-        z: 0.0,
         q: [1.0, 0.0, 0.0, 0.0],
-        approach_x: 0.0,
-        approach_y: 0.0,
-        approach_z: 0.0,
         time_usec,
+        ..Default::default()
     })
 }
 
@@ -448,15 +432,7 @@ pub fn autopilot_version(system_id: u8) -> MavMessage {
         capabilities: capabilities(),
         uid: UID_PREFIX | system_id as u64,
         flight_sw_version: software_version(env!("CARGO_PKG_VERSION")),
-        middleware_sw_version: 0,
-        os_sw_version: 0,
-        board_version: 0,
-        vendor_id: 0,
-        product_id: 0,
-        flight_custom_version: [0; 8],
-        middleware_custom_version: [0; 8],
-        os_custom_version: [0; 8],
-        uid2: [0; 18],
+        ..Default::default()
     })
 }
 
