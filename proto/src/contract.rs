@@ -124,19 +124,13 @@ impl TargetSetpoint {
             time_boot_ms: self.time_of_validity_ms,
             x: self.position[0] as f32,
             y: self.position[1] as f32,
-            z: 0.0,
             vx: self.velocity[0] as f32,
             vy: self.velocity[1] as f32,
-            vz: 0.0,
-            afx: 0.0,
-            afy: 0.0,
-            afz: 0.0,
-            yaw: 0.0,
-            yaw_rate: 0.0,
             type_mask: setpoint_type_mask(),
             target_system: self.target_system,
             target_component: VEHICLE_COMPONENT_ID,
             coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            ..Default::default()
         })
     }
 
@@ -395,6 +389,18 @@ pub enum Heartbeat {
 impl Heartbeat {
     /// As HEARTBEAT (a ground station's with system_status MAV_STATE_ACTIVE).
     pub fn encode(&self) -> MavMessage {
+        // A rover's: custom mode enabled, and armed when it is.
+        let rover = |autopilot, armed, custom_mode, system_status| {
+            let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+            base_mode.set(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED, armed);
+            (
+                MavType::MAV_TYPE_GROUND_ROVER,
+                autopilot,
+                base_mode,
+                custom_mode,
+                system_status,
+            )
+        };
         let (mavtype, autopilot, base_mode, custom_mode, system_status) = match self {
             Heartbeat::Gcs => (
                 MavType::MAV_TYPE_GCS,
@@ -405,36 +411,20 @@ impl Heartbeat {
             ),
             Heartbeat::Vehicle(status) => {
                 let (custom_mode, system_status) = status.wire();
-                let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-                if status.armed {
-                    base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-                }
-                (
-                    MavType::MAV_TYPE_GROUND_ROVER,
-                    MavAutopilot::MAV_AUTOPILOT_GENERIC,
-                    base_mode,
-                    custom_mode,
-                    system_status,
-                )
+                let autopilot = MavAutopilot::MAV_AUTOPILOT_GENERIC;
+                rover(autopilot, status.armed, custom_mode, system_status)
             }
             Heartbeat::Stock(s) => {
-                let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-                let mut system_status = MavState::MAV_STATE_STANDBY;
-                if s.armed {
-                    base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-                    system_status = MavState::MAV_STATE_ACTIVE;
-                }
                 let autopilot = match s.autopilot {
                     Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
                     _ => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
                 };
-                (
-                    MavType::MAV_TYPE_GROUND_ROVER,
-                    autopilot,
-                    base_mode,
-                    s.custom_mode,
-                    system_status,
-                )
+                let system_status = if s.armed {
+                    MavState::MAV_STATE_ACTIVE
+                } else {
+                    MavState::MAV_STATE_STANDBY
+                };
+                rover(autopilot, s.armed, s.custom_mode, system_status)
             }
         };
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -463,20 +453,20 @@ impl Heartbeat {
             MavAutopilot::MAV_AUTOPILOT_PX4 => Some(Autopilot::Px4),
             _ => None,
         };
+        let armed = d
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
         if let (true, Some(autopilot)) = (rover, stock) {
             return Ok(Heartbeat::Stock(StockStatus {
                 autopilot,
                 custom_mode: d.custom_mode,
-                armed: d
-                    .base_mode
-                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+                armed,
             }));
         }
         match d.mavtype {
             MavType::MAV_TYPE_GCS => Ok(Heartbeat::Gcs),
             MavType::MAV_TYPE_GROUND_ROVER => Ok(Heartbeat::Vehicle(VehicleStatus::from_wire(
-                d.base_mode
-                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+                armed,
                 d.custom_mode,
                 d.system_status,
             )?)),
@@ -578,35 +568,27 @@ impl VehicleTelemetry {
                 time_boot_ms: t,
                 x: self.position[0] as f32,
                 y: self.position[1] as f32,
-                z: 0.0,
                 vx: self.velocity[0] as f32,
                 vy: self.velocity[1] as f32,
-                vz: 0.0,
+                ..Default::default()
             }),
             MavMessage::ATTITUDE(ATTITUDE_DATA {
                 time_boot_ms: t,
-                roll: 0.0,
-                pitch: 0.0,
                 yaw: self.heading as f32,
-                rollspeed: 0.0,
-                pitchspeed: 0.0,
                 yawspeed: self.turn_rate as f32,
+                ..Default::default()
             }),
             MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
                 time_boot_ms: t,
                 x: self.target_position[0] as f32,
                 y: self.target_position[1] as f32,
-                z: 0.0,
                 vx: self.target_velocity[0] as f32,
                 vy: self.target_velocity[1] as f32,
-                vz: 0.0,
                 afx: self.omega[0] as f32,
                 afy: self.omega[1] as f32,
-                afz: 0.0,
-                yaw: 0.0,
-                yaw_rate: 0.0,
                 type_mask: reported_target_type_mask(),
                 coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                ..Default::default()
             }),
             MavMessage::DEBUG_VECT(DEBUG_VECT_DATA {
                 // DEBUG_VECT has only a microsecond stamp; it is the same instant.
@@ -715,29 +697,22 @@ impl TelemetryAssembler {
     pub fn push(&mut self, sysid: u8, msg: &MavMessage) -> Option<VehicleTelemetry> {
         let part = part_of(msg)?;
         let t = part.time_ms();
-        if let Some(done) = self.latest.get(&sysid) {
-            if t <= done.time_boot_ms {
-                return None;
-            }
+        if self.latest.get(&sysid).is_some_and(|d| t <= d.time_boot_ms) {
+            return None;
         }
-        let entry = self.partial.entry(sysid).or_insert(Partial {
+        let fresh = Partial {
             telemetry: VehicleTelemetry {
                 time_boot_ms: t,
                 ..Default::default()
             },
             have: 0,
-        });
+        };
+        let entry = self.partial.entry(sysid).or_insert(fresh);
         if t < entry.telemetry.time_boot_ms {
             return None;
         }
         if t > entry.telemetry.time_boot_ms {
-            *entry = Partial {
-                telemetry: VehicleTelemetry {
-                    time_boot_ms: t,
-                    ..Default::default()
-                },
-                have: 0,
-            };
+            *entry = fresh;
         }
         let tel = &mut entry.telemetry;
         let bit = match part {
@@ -763,14 +738,13 @@ impl TelemetryAssembler {
             }
         };
         entry.have |= bit;
-        if entry.have == ALL_PARTS {
-            let done = entry.telemetry;
-            self.partial.remove(&sysid);
-            self.latest.insert(sysid, done);
-            Some(done)
-        } else {
-            None
+        if entry.have != ALL_PARTS {
+            return None;
         }
+        let done = entry.telemetry;
+        self.partial.remove(&sysid);
+        self.latest.insert(sysid, done);
+        Some(done)
     }
 
     /// Drops everything known of `sysid`, for a vehicle that restarted (its clock starts
