@@ -201,28 +201,28 @@ impl RawFrame {
         }
     }
 
+    /// The header byte at `v1_index` of a MAVLink 1 frame, which MAVLink 2 has two bytes
+    /// later (after its flags).
+    fn header_byte(&self, v1_index: usize) -> u8 {
+        match self.version() {
+            MavlinkVersion::V1 => self.bytes[v1_index],
+            MavlinkVersion::V2 => self.bytes[v1_index + 2],
+        }
+    }
+
     /// Packet sequence number.
     pub fn seq(&self) -> u8 {
-        match self.version() {
-            MavlinkVersion::V1 => self.bytes[2],
-            MavlinkVersion::V2 => self.bytes[4],
-        }
+        self.header_byte(2)
     }
 
     /// Sender system id.
     pub fn sysid(&self) -> u8 {
-        match self.version() {
-            MavlinkVersion::V1 => self.bytes[3],
-            MavlinkVersion::V2 => self.bytes[5],
-        }
+        self.header_byte(3)
     }
 
     /// Sender component id.
     pub fn compid(&self) -> u8 {
-        match self.version() {
-            MavlinkVersion::V1 => self.bytes[4],
-            MavlinkVersion::V2 => self.bytes[6],
-        }
+        self.header_byte(4)
     }
 
     /// Message id (8 bits in MAVLink 1, 24 bits in MAVLink 2).
@@ -263,12 +263,10 @@ impl RawFrame {
         let s = &self.bytes[self.bytes.len() - SIGNATURE_LEN..];
         let mut ts = [0u8; 8];
         ts[..6].copy_from_slice(&s[1..7]);
-        let mut value = [0u8; 6];
-        value.copy_from_slice(&s[7..13]);
         Some(Signature {
             link_id: s[0],
             timestamp: u64::from_le_bytes(ts),
-            value,
+            value: s[7..13].try_into().expect("6 bytes"),
         })
     }
 
@@ -465,10 +463,17 @@ pub fn encode_v2_patched(
     let mut bytes = encode_v2(msg, sysid, compid, seq);
     let end = bytes.len() - 2;
     patch(&mut bytes[1 + V2_HEADER..end]);
-    let msgid = u32::from_le_bytes([bytes[7], bytes[8], bytes[9], 0]);
-    let crc = mavlink::calculate_crc(&bytes[1..end], MavMessage::extra_crc(msgid));
-    bytes[end..].copy_from_slice(&crc.to_le_bytes());
+    recompute_crc_v2(&mut bytes);
     bytes
+}
+
+/// Writes the checksum of `frame`, an unsigned MAVLink 2 frame of a common-dialect message,
+/// over its header and payload as they are now.
+pub(crate) fn recompute_crc_v2(frame: &mut [u8]) {
+    let end = frame.len() - 2;
+    let msgid = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
+    let crc = mavlink::calculate_crc(&frame[1..end], MavMessage::extra_crc(msgid));
+    frame[end..].copy_from_slice(&crc.to_le_bytes());
 }
 
 /// Encodes messages from one (system, component), numbering them in sequence.

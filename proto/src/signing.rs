@@ -22,10 +22,12 @@ use std::io;
 use std::path::{Path, PathBuf};
 
 use mavlink::dialects::common::MavMessage;
-use mavlink::{MavlinkVersion, Message};
+use mavlink::MavlinkVersion;
 use sha2::{Digest, Sha256};
 
-use crate::frame::{encode_v2, FrameError, RawFrame, IFLAG_SIGNED, SIGNATURE_LEN, STX_V2};
+use crate::frame::{
+    encode_v2, recompute_crc_v2, FrameError, RawFrame, IFLAG_SIGNED, SIGNATURE_LEN, STX_V2,
+};
 
 /// 2015-01-01 00:00:00 UTC as UNIX seconds: the origin of signing timestamps.
 pub const SIGNING_EPOCH_UNIX_SECS: u64 = 1_420_070_400;
@@ -101,10 +103,12 @@ impl SigningKey {
             return Err(KeyError::HexLength(hex.chars().count()));
         }
         let mut key = [0u8; 32];
-        for (i, pair) in b.chunks_exact(2).enumerate() {
-            let hi = hex_val(pair[0]).ok_or(KeyError::HexDigit(2 * i))?;
-            let lo = hex_val(pair[1]).ok_or(KeyError::HexDigit(2 * i + 1))?;
-            key[i] = hi << 4 | lo;
+        let digit = |i: usize| {
+            let d = char::from(b[i]).to_digit(16).ok_or(KeyError::HexDigit(i))?;
+            Ok(d as u8)
+        };
+        for (i, k) in key.iter_mut().enumerate() {
+            *k = digit(2 * i)? << 4 | digit(2 * i + 1)?;
         }
         Ok(SigningKey(key))
     }
@@ -166,32 +170,19 @@ impl fmt::Display for SigningKey {
     }
 }
 
-fn hex_val(c: u8) -> Option<u8> {
-    match c {
-        b'0'..=b'9' => Some(c - b'0'),
-        b'a'..=b'f' => Some(c - b'a' + 10),
-        b'A'..=b'F' => Some(c - b'A' + 10),
-        _ => None,
-    }
-}
-
 fn sha256(parts: &[&[u8]]) -> [u8; 32] {
-    let mut h = Sha256::new();
-    for p in parts {
-        h.update(p);
-    }
-    let mut out = [0u8; 32];
-    out.copy_from_slice(&h.finalize());
-    out
+    let h = parts.iter().fold(Sha256::new(), |h, p| h.chain_update(p));
+    h.finalize().into()
 }
 
 /// The signature value of a signed frame: the first 6 bytes of
 /// SHA-256(key ‖ `signed_part`), where `signed_part` is the frame from the
 /// start marker up to and including the timestamp (all but the last 6 bytes).
 pub fn signature_of(key: &SigningKey, signed_part: &[u8]) -> [u8; SIGNATURE_VALUE_LEN] {
-    let mut v = [0u8; SIGNATURE_VALUE_LEN];
-    v.copy_from_slice(&sha256(&[&key.0, signed_part])[..SIGNATURE_VALUE_LEN]);
-    v
+    let digest = sha256(&[&key.0, signed_part]);
+    digest[..SIGNATURE_VALUE_LEN]
+        .try_into()
+        .expect("a digest is longer")
 }
 
 /// Why [`Signer::sign`] refused its input.
@@ -283,10 +274,7 @@ impl Signer {
     fn sign_valid(&mut self, mut bytes: Vec<u8>, now_unix_micros: u64) -> Vec<u8> {
         debug_assert!(bytes[0] == STX_V2 && bytes[2] & IFLAG_SIGNED == 0);
         bytes[2] |= IFLAG_SIGNED;
-        let msgid = u32::from_le_bytes([bytes[7], bytes[8], bytes[9], 0]);
-        let crc_at = bytes.len() - 2;
-        let crc = mavlink::calculate_crc(&bytes[1..crc_at], MavMessage::extra_crc(msgid));
-        bytes[crc_at..].copy_from_slice(&crc.to_le_bytes());
+        recompute_crc_v2(&mut bytes);
         let ts = self.next_timestamp(now_unix_micros);
         bytes.reserve(SIGNATURE_LEN);
         bytes.push(self.link_id);
@@ -339,14 +327,8 @@ impl Framer {
 
     /// The next frame carrying `msg`, stamped (when signing) with `now_unix_micros`.
     pub fn frame(&mut self, msg: &MavMessage, now_unix_micros: u64) -> Vec<u8> {
-        match &mut self.signer {
-            Some(s) => {
-                let (sysid, compid) = (self.encoder.sysid, self.encoder.compid);
-                let seq = self.encoder.next_seq();
-                s.encode_signed(msg, sysid, compid, seq, now_unix_micros)
-            }
-            None => self.encoder.encode(msg),
-        }
+        let link_id = self.signer.as_ref().map_or(0, Signer::link_id);
+        self.frame_on(msg, link_id, now_unix_micros)
     }
 
     /// Like [`Framer::frame`], with `patch` rewriting the payload bytes before the CRC and the
@@ -463,10 +445,6 @@ impl VerifierStats {
     /// Frames rejected for any reason.
     pub fn rejected(&self) -> u64 {
         self.rejected.total()
-    }
-
-    fn record(&mut self, reason: Reject) {
-        self.rejected.record(reason);
     }
 }
 
@@ -611,7 +589,7 @@ impl Verifier {
     pub fn verify(&mut self, frame: &RawFrame, now_unix_micros: u64) -> Result<Authentic, Reject> {
         let r = self.verify_inner(frame, now_unix_micros);
         if let Err(reason) = r {
-            self.stats.record(reason);
+            self.stats.rejected.record(reason);
         }
         r
     }
@@ -700,7 +678,7 @@ mod tests {
     use mavlink::dialects::common::{
         MavFrame, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
     };
-    use mavlink::{MAVLinkV2MessageRaw, MavHeader, SigningConfig, SigningData};
+    use mavlink::{MAVLinkV2MessageRaw, MavHeader, Message, SigningConfig, SigningData};
     use proptest::prelude::*;
 
     /// 2025-01-01 00:00:00 UTC in UNIX microseconds.
