@@ -246,15 +246,8 @@ impl TransportSender {
             Dest::Peers(p) => p,
         };
         match &*self.tx {
-            Tx::Udp {
-                sock,
-                fixed: Some(to),
-            } => {
-                udp_send(sock, frame, *to)?;
-                out.sent += 1;
-            }
-            Tx::Udp { sock, fixed: None } => {
-                for to in peers {
+            Tx::Udp { sock, fixed } => {
+                for to in fixed.as_ref().map_or(peers, std::slice::from_ref) {
                     udp_send(sock, frame, *to)?;
                     out.sent += 1;
                 }
@@ -339,13 +332,9 @@ mod kernel_drops {
         }
         let from = msg
             .address
-            .and_then(|a| {
-                if let Some(v4) = a.as_sockaddr_in() {
-                    Some(SocketAddr::V4(SocketAddrV4::from(*v4)))
-                } else {
-                    a.as_sockaddr_in6()
-                        .map(|v6| SocketAddr::V6(SocketAddrV6::from(*v6)))
-                }
+            .and_then(|a| match a.as_sockaddr_in() {
+                Some(v4) => Some(SocketAddrV4::from(*v4).into()),
+                None => a.as_sockaddr_in6().map(|v6| SocketAddrV6::from(*v6).into()),
             })
             .ok_or_else(|| io::Error::other("datagram without an IP source address"))?;
         Ok((msg.bytes, from, drops))
@@ -431,11 +420,10 @@ async fn resolve(host: &str, port: u16) -> Result<SocketAddr> {
     // Brackets are how IPv6 literals are written in addresses; the resolver
     // wants them for "host:port" too.
     let name = format!("{host}:{port}");
-    let first = match tokio::net::lookup_host(name.as_str()).await {
-        Ok(mut addrs) => addrs.next(),
-        Err(_) => None,
-    };
-    first.ok_or(TransportError::Resolve(name))
+    let first = tokio::net::lookup_host(name.as_str()).await.ok();
+    first
+        .and_then(|mut addrs| addrs.next())
+        .ok_or(TransportError::Resolve(name))
 }
 
 impl Transport {
@@ -665,10 +653,7 @@ fn spawn_tcp(
     });
     tokio::spawn(async move {
         let mut buf = vec![0u8; 4096];
-        let (limit, mut on_idle) = match idle {
-            Some((d, f)) => (Some(d), Some(f)),
-            None => (None, None),
-        };
+        let (limit, mut on_idle) = idle.unzip();
         loop {
             let read = match limit {
                 Some(d) => match tokio::time::timeout(d, rd.read(&mut buf)).await {
@@ -753,6 +738,7 @@ type SerialChannels = (
 /// the serial library is blocking. The reader wakes every 50 ms to notice
 /// `stop`; the writer ends when its channel closes.
 fn open_serial(path: &str, baud: u32, stop: Arc<AtomicBool>) -> serialport::Result<SerialChannels> {
+    use io::ErrorKind::{Interrupted, TimedOut};
     // open_native puts the line in raw mode (cfmakeraw), so 0x0A, 0x0D,
     // 0x11 and 0x13 pass unchanged, which a pseudo-terminal needs too.
     let mut reader = serialport::new(path, baud)
@@ -761,6 +747,8 @@ fn open_serial(path: &str, baud: u32, stop: Arc<AtomicBool>) -> serialport::Resu
     let mut writer = reader.try_clone_native()?;
     let (chunk_tx, chunk_rx) = mpsc::unbounded_channel();
     let (w_tx, mut w_rx) = mpsc::channel::<Vec<u8>>(WRITER_QUEUE_FRAMES);
+    let spawn_err =
+        |e: io::Error| serialport::Error::new(serialport::ErrorKind::Io(e.kind()), e.to_string());
     std::thread::Builder::new()
         .name(format!("serial-rd {path}"))
         .spawn(move || {
@@ -773,8 +761,7 @@ fn open_serial(path: &str, baud: u32, stop: Arc<AtomicBool>) -> serialport::Resu
                             break;
                         }
                     }
-                    Err(e) if e.kind() == io::ErrorKind::TimedOut => continue,
-                    Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                    Err(e) if matches!(e.kind(), TimedOut | Interrupted) => continue,
                     Err(e) => {
                         tracing::warn!("serial read failed: {e}");
                         break;
@@ -782,7 +769,7 @@ fn open_serial(path: &str, baud: u32, stop: Arc<AtomicBool>) -> serialport::Resu
                 }
             }
         })
-        .map_err(|e| serialport::Error::new(serialport::ErrorKind::Io(e.kind()), e.to_string()))?;
+        .map_err(spawn_err)?;
     std::thread::Builder::new()
         .name(format!("serial-wr {path}"))
         .spawn(move || {
@@ -793,7 +780,7 @@ fn open_serial(path: &str, baud: u32, stop: Arc<AtomicBool>) -> serialport::Resu
                 }
             }
         })
-        .map_err(|e| serialport::Error::new(serialport::ErrorKind::Io(e.kind()), e.to_string()))?;
+        .map_err(spawn_err)?;
     Ok((w_tx, chunk_rx))
 }
 
