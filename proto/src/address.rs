@@ -104,16 +104,8 @@ impl FromStr for Endpoint {
 
     fn from_str(input: &str) -> Result<Self, Self::Err> {
         let owned = || input.to_string();
-        let (scheme, rest) = input.split_once(':').ok_or_else(|| {
-            if ["udpin", "udpout", "tcpin", "tcpout", "serial"].contains(&input) {
-                EndpointError::MissingSuffix { input: owned() }
-            } else {
-                EndpointError::UnknownScheme {
-                    found: input.to_string(),
-                    input: owned(),
-                }
-            }
-        })?;
+        // Without a ':' it is all scheme, and a known one lacks its suffix (below).
+        let (scheme, rest) = input.split_once(':').unwrap_or((input, ""));
         if !["udpin", "udpout", "tcpin", "tcpout", "serial"].contains(&scheme) {
             return Err(EndpointError::UnknownScheme {
                 found: scheme.to_string(),
