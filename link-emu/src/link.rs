@@ -3,7 +3,7 @@
 //! every random decision comes from a seeded generator held here.
 //!
 //! [`DelayLine`] gives each pushed packet a release time and keeps it in a
-//! heap ordered by (release time, arrival number): arrival plus a constant
+//! map ordered by (release time, arrival number): arrival plus a constant
 //! delay, then, on a serial link, no earlier than the baud rate allows.
 //!
 //! [`FaultyLine`] wraps a `DelayLine` with the faults of [`FaultConfig`]:
@@ -17,8 +17,7 @@
 //! `docs/faults.md` is the user-facing description.
 
 use rand_xoshiro::rand_core::{Rng, SeedableRng};
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
+use std::collections::BTreeMap;
 use std::time::Duration;
 
 /// Bits on the wire per byte on an 8N1 serial line (start, 8 data, stop).
@@ -98,29 +97,10 @@ pub struct Released {
 pub struct DelayLine {
     config: DirectionConfig,
     pacer: Option<BytePacer>,
-    heap: BinaryHeap<Reverse<(Duration, u64, PacketOrd)>>,
+    /// Waiting packets by (release time, arrival number): the arrival number
+    /// makes every key unique and keeps arrival order among equal times.
+    queue: BTreeMap<(Duration, u64), Packet>,
     next_seq: u64,
-}
-
-/// Heap entries compare by (due, seq) only; the wrapper keeps packet bytes
-/// out of the ordering.
-#[derive(Debug)]
-struct PacketOrd(Packet);
-impl PartialEq for PacketOrd {
-    fn eq(&self, _: &Self) -> bool {
-        true
-    }
-}
-impl Eq for PacketOrd {}
-impl PartialOrd for PacketOrd {
-    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(other))
-    }
-}
-impl Ord for PacketOrd {
-    fn cmp(&self, _: &Self) -> std::cmp::Ordering {
-        std::cmp::Ordering::Equal
-    }
 }
 
 impl DelayLine {
@@ -129,7 +109,7 @@ impl DelayLine {
         DelayLine {
             config,
             pacer: config.baud.map(BytePacer::new),
-            heap: BinaryHeap::new(),
+            queue: BTreeMap::new(),
             next_seq: 0,
         }
     }
@@ -153,15 +133,14 @@ impl DelayLine {
         if let Some(p) = &mut self.pacer {
             due = p.schedule(due, packet.bytes.len());
         }
-        self.heap
-            .push(Reverse((due, self.next_seq, PacketOrd(packet))));
+        self.queue.insert((due, self.next_seq), packet);
         self.next_seq += 1;
         due
     }
 
     /// When the next packet is due, if any is waiting.
     pub fn next_due(&self) -> Option<Duration> {
-        self.heap.peek().map(|Reverse((due, _, _))| *due)
+        self.queue.first_key_value().map(|((due, _), _)| *due)
     }
 
     /// The next packet whose release time is at or before `now`.
@@ -169,19 +148,18 @@ impl DelayLine {
         if self.next_due()? > now {
             return None;
         }
-        self.heap
-            .pop()
-            .map(|Reverse((due, _, p))| Released { packet: p.0, due })
+        let ((due, _), packet) = self.queue.pop_first()?;
+        Some(Released { packet, due })
     }
 
     /// Packets waiting.
     pub fn len(&self) -> usize {
-        self.heap.len()
+        self.queue.len()
     }
 
     /// True when nothing is waiting.
     pub fn is_empty(&self) -> bool {
-        self.heap.is_empty()
+        self.queue.is_empty()
     }
 }
 
@@ -564,11 +542,7 @@ impl FaultyLine {
         let mut decision = Decision {
             duplicated: active && hit(d.duplicate, f.duplicate),
             reordered: active && hit(d.reorder, f.reorder),
-            corrupted: if active {
-                self.corrupt(&d, &mut packet)
-            } else {
-                None
-            },
+            corrupted: self.corrupt(&d, active, &mut packet),
             ..Decision::default()
         };
         let (ready, jitter_ns) = self.ready_time(now, &d, active, decision.reordered);
@@ -622,9 +596,9 @@ impl FaultyLine {
         }
     }
 
-    /// Flips one bit of `packet` if corruption hits it.
-    fn corrupt(&self, d: &Draws, packet: &mut Packet) -> Option<BitFlip> {
-        if !hit(d.corrupt, self.faults.corrupt) || packet.bytes.is_empty() {
+    /// Flips one bit of `packet` if corruption is `active` and hits it.
+    fn corrupt(&self, d: &Draws, active: bool, packet: &mut Packet) -> Option<BitFlip> {
+        if !active || !hit(d.corrupt, self.faults.corrupt) || packet.bytes.is_empty() {
             return None;
         }
         // The byte comes from the high bits (multiply-shift), the bit from
@@ -674,21 +648,19 @@ impl FaultyLine {
     /// Count what was decided for a surviving frame and queue it, twice if
     /// duplicated; returns the release time of the first copy.
     fn queue(&mut self, ready: Duration, packet: Packet, decision: &Decision) -> Duration {
-        let copies = if decision.duplicated { 2 } else { 1 };
+        let copy = decision.duplicated.then(|| packet.clone());
         let s = &mut self.stats;
         s.jittered += (decision.jitter_ns != 0) as u64;
         s.reordered += decision.reordered as u64;
         s.duplicated += decision.duplicated as u64;
         if decision.corrupted.is_some() {
-            s.corrupted += copies;
+            s.corrupted += 1 + copy.is_some() as u64;
         }
-        if decision.duplicated {
-            let first = self.line.push_ready(ready, packet.clone());
-            self.line.push_ready(ready, packet);
-            first
-        } else {
-            self.line.push_ready(ready, packet)
+        let first = self.line.push_ready(ready, packet);
+        if let Some(copy) = copy {
+            self.line.push_ready(ready, copy);
         }
+        first
     }
 
     /// When the next frame is due, if any is waiting.
