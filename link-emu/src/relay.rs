@@ -18,7 +18,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc as std_mpsc;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -160,6 +160,14 @@ impl RelayStats {
     }
 }
 
+/// State shared between the runtime, the release threads and the [`Relay`].
+type Shared<T> = Arc<Mutex<T>>;
+
+/// `m` locked, also after a thread panicked holding it: what it guards stays usable.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A running relay.
 #[derive(Debug)]
 pub struct Relay {
@@ -168,10 +176,10 @@ pub struct Relay {
     stop: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
-    down: Arc<Mutex<DirectionStats>>,
-    up: Arc<Mutex<DirectionStats>>,
-    peers_a: Arc<Mutex<PeerTable>>,
-    peers_b: Arc<Mutex<PeerTable>>,
+    down: Shared<DirectionStats>,
+    up: Shared<DirectionStats>,
+    peers_a: Shared<PeerTable>,
+    peers_b: Shared<PeerTable>,
 }
 
 impl Relay {
@@ -206,31 +214,21 @@ impl Relay {
         let (up_tx, up_rx) = std_mpsc::channel();
         let peers_a = Arc::new(Mutex::new(PeerTable::new()));
         let peers_b = Arc::new(Mutex::new(PeerTable::new()));
+        // A release thread: what `line` releases goes out on `to`, routed by `peers`.
+        let release = |name: &str, rx, line, to: &Transport, peers: &Shared<PeerTable>, stats| {
+            let out = Side {
+                out: to.sender(),
+                peers: peers.clone(),
+            };
+            let stop = stop.clone();
+            std::thread::Builder::new()
+                .name(name.to_string())
+                .spawn(move || release_loop(rx, line, out, origin, stop, stats))
+                .expect("spawning a release thread")
+        };
         let threads = vec![
-            spawn_release(
-                "emu-down",
-                down_rx,
-                down_line,
-                Side {
-                    out: tb.sender(),
-                    peers: peers_b.clone(),
-                },
-                origin,
-                stop.clone(),
-                down.clone(),
-            ),
-            spawn_release(
-                "emu-up",
-                up_rx,
-                up_line,
-                Side {
-                    out: ta.sender(),
-                    peers: peers_a.clone(),
-                },
-                origin,
-                stop.clone(),
-                up.clone(),
-            ),
+            release("emu-down", down_rx, down_line, &tb, &peers_b, down.clone()),
+            release("emu-up", up_rx, up_line, &ta, &peers_a, up.clone()),
         ];
         let tasks = vec![
             tokio::spawn(receive(
@@ -260,8 +258,7 @@ impl Relay {
     /// per system id, so neither exceeds 256 however many addresses speak;
     /// the transports keep nothing per UDP source either.
     pub fn known_peers(&self) -> (usize, usize) {
-        let n = |t: &Mutex<PeerTable>| t.lock().unwrap_or_else(|e| e.into_inner()).len();
-        (n(&self.peers_a), n(&self.peers_b))
+        (lock(&self.peers_a).len(), lock(&self.peers_b).len())
     }
 
     /// Side a as opened (real port where 0 was asked for).
@@ -281,12 +278,12 @@ impl Relay {
 
     /// Counters of a → b.
     pub fn down_stats(&self) -> DirectionStats {
-        self.down.lock().unwrap_or_else(|e| e.into_inner()).clone()
+        lock(&self.down).clone()
     }
 
     /// Counters of b → a.
     pub fn up_stats(&self) -> DirectionStats {
-        self.up.lock().unwrap_or_else(|e| e.into_inner()).clone()
+        lock(&self.up).clone()
     }
 
     /// Counters of both directions.
@@ -326,18 +323,14 @@ impl Drop for Relay {
 /// peers learnt on that side.
 struct Side {
     out: TransportSender,
-    peers: Arc<Mutex<PeerTable>>,
+    peers: Shared<PeerTable>,
 }
 
 impl Side {
     /// Send `packet` to where its target was last heard from (every known
     /// peer for a broadcast); true when at least one peer got it.
     fn deliver(&self, packet: &Packet) -> bool {
-        let to = self
-            .peers
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .route(packet.target_system);
+        let to = lock(&self.peers).route(packet.target_system);
         matches!(self.out.send_to(&packet.bytes, Dest::Peers(&to)), Ok(n) if n > 0)
     }
 }
@@ -347,10 +340,10 @@ impl Side {
 async fn receive(
     side: &'static str,
     mut t: Transport,
-    peers: Arc<Mutex<PeerTable>>,
+    peers: Shared<PeerTable>,
     out: std_mpsc::Sender<(Duration, Packet)>,
     origin: Instant,
-    stats: Arc<Mutex<DirectionStats>>,
+    stats: Shared<DirectionStats>,
 ) {
     let (mut kernel_drops, mut foreign) = (0, 0);
     // Each stranger is named once per system it claims, not once per frame.
@@ -363,19 +356,15 @@ async fn receive(
                 let ts = t.stats();
                 if (ts.kernel_drops, ts.foreign) != (kernel_drops, foreign) {
                     (kernel_drops, foreign) = (ts.kernel_drops, ts.foreign);
-                    let mut s = stats.lock().unwrap_or_else(|e| e.into_inner());
+                    let mut s = lock(&stats);
                     (s.kernel_drops, s.foreign) = (kernel_drops, foreign);
                 }
                 if let Some(addr) = from {
                     let sysid = frame.sysid();
-                    let learnt = peers.lock().unwrap_or_else(|e| e.into_inner()).learn(
-                        sysid,
-                        addr,
-                        now.as_secs_f64(),
-                    );
+                    let learnt = lock(&peers).learn(sysid, addr, now.as_secs_f64());
                     match learnt {
                         Learnt::Conflict { live } => {
-                            stats.lock().unwrap_or_else(|e| e.into_inner()).conflicts += 1;
+                            lock(&stats).conflicts += 1;
                             if named.len() < 1024 && named.insert((sysid, addr)) {
                                 tracing::warn!(
                                     side,
@@ -389,7 +378,7 @@ async fn receive(
                             continue;
                         }
                         Learnt::Moved { from } => {
-                            stats.lock().unwrap_or_else(|e| e.into_inner()).moves += 1;
+                            lock(&stats).moves += 1;
                             tracing::info!(side, sysid, %from, to = %addr, "system moved");
                         }
                         Learnt::New | Learnt::Same => {}
@@ -423,34 +412,18 @@ async fn receive(
     }
 }
 
-fn spawn_release(
-    name: &str,
-    rx: std_mpsc::Receiver<(Duration, Packet)>,
-    line: FaultyLine,
-    out: Side,
-    origin: Instant,
-    stop: Arc<AtomicBool>,
-    stats: Arc<Mutex<DirectionStats>>,
-) -> JoinHandle<()> {
-    std::thread::Builder::new()
-        .name(name.to_string())
-        .spawn(move || release_loop(rx, line, out, origin, stop, stats))
-        .expect("spawning a release thread")
-}
-
 fn release_loop(
     rx: std_mpsc::Receiver<(Duration, Packet)>,
     mut line: FaultyLine,
     out: Side,
     origin: Instant,
     stop: Arc<AtomicBool>,
-    stats: Arc<Mutex<DirectionStats>>,
+    stats: Shared<DirectionStats>,
 ) {
     let mut inputs_open = true;
     // Publishing the fault counters after every change keeps them exact for
     // a reader at any moment, at the cost of an uncontended lock.
-    let publish = |line: &FaultyLine| {
-        let mut s = stats.lock().unwrap_or_else(|e| e.into_inner());
+    let publish = |s: &mut DirectionStats, line: &FaultyLine| {
         s.faults = line.stats();
         s.pending = line.len() as u64;
     };
@@ -459,7 +432,7 @@ fn release_loop(
         while let Some(r) = line.pop_due(origin.elapsed()) {
             let delivered = out.deliver(&r.packet);
             let late = origin.elapsed().saturating_sub(r.due).as_nanos() as u64;
-            let mut s = stats.lock().unwrap_or_else(|e| e.into_inner());
+            let mut s = lock(&stats);
             s.released += 1;
             if !delivered {
                 s.undelivered += 1;
@@ -467,8 +440,7 @@ fn release_loop(
             if s.lateness_ns.len() < MAX_LATENESS_SAMPLES {
                 s.lateness_ns.push(late);
             }
-            s.faults = line.stats();
-            s.pending = line.len() as u64;
+            publish(&mut s, &line);
         }
         // Take in arrivals until the next deadline is close.
         let wait = match line.next_due() {
@@ -482,7 +454,7 @@ fn release_loop(
                 match rx.recv_timeout(sleep) {
                     Ok((t, p)) => {
                         line.push(t, p);
-                        publish(&line);
+                        publish(&mut lock(&stats), &line);
                     }
                     Err(std_mpsc::RecvTimeoutError::Timeout) => {}
                     Err(std_mpsc::RecvTimeoutError::Disconnected) => inputs_open = false,
@@ -493,7 +465,7 @@ fn release_loop(
         } else {
             while let Ok((t, p)) = rx.try_recv() {
                 line.push(t, p);
-                publish(&line);
+                publish(&mut lock(&stats), &line);
             }
             // Close to the deadline: yield until it rather than sleep, since
             // a sleep may overshoot by the timer slack.
@@ -509,7 +481,7 @@ fn release_loop(
     while let Ok((t, p)) = rx.try_recv() {
         line.push(t, p);
     }
-    publish(&line);
+    publish(&mut lock(&stats), &line);
 }
 
 /// Percentile (0..=100) of `samples` by nearest rank; 0 for no samples.
