@@ -322,36 +322,28 @@ impl DirectionSpec<'_> {
 
     /// The flags of this direction, in `link-emu --help` order.
     fn args(&self, out: &mut Vec<String>) {
-        let num = |v: Option<f64>| v.map(|v| v.to_string());
-        push(out, self.key("loss"), num(self.loss));
-        push(out, self.key("ge"), self.ge.map(str::to_string));
-        push(out, self.key("jitter"), num(self.jitter));
+        push(out, self.key("loss"), self.loss);
+        push(out, self.key("ge"), self.ge);
+        push(out, self.key("jitter"), self.jitter);
         // A switch takes no value; false is its default.
         if self.jitter_reorder == Some(true) {
             out.push(format!("--{}", self.key("jitter-reorder")));
         }
-        push(out, self.key("duplicate"), num(self.duplicate));
-        push(out, self.key("reorder"), num(self.reorder));
-        push(out, self.key("corrupt"), num(self.corrupt));
+        push(out, self.key("duplicate"), self.duplicate);
+        push(out, self.key("reorder"), self.reorder);
+        push(out, self.key("corrupt"), self.corrupt);
         for o in self.outages {
-            push(out, self.key("outage"), Some(o.clone()));
+            push(out, self.key("outage"), Some(o));
         }
-        push(
-            out,
-            self.key("faults-during"),
-            self.during.map(str::to_string),
-        );
-        push(
-            out,
-            self.key("delay-profile"),
-            self.profile.map(str::to_string),
-        );
+        push(out, self.key("faults-during"), self.during);
+        push(out, self.key("delay-profile"), self.profile);
     }
 }
 
 /// `--key=value`, when there is a value. (`=` keeps a value that starts
-/// with a dash from being read as a flag.)
-fn push(out: &mut Vec<String>, key: String, value: Option<String>) {
+/// with a dash from being read as a flag.) Numbers are written as `Display`
+/// writes them, which parses back bit for bit.
+fn push(out: &mut Vec<String>, key: String, value: Option<impl std::fmt::Display>) {
     if let Some(v) = value {
         out.push(format!("--{key}={v}"));
     }
@@ -417,10 +409,9 @@ impl LinkSpec {
     /// naming its flag.
     pub fn to_args(&self) -> Vec<String> {
         let mut out = Vec::new();
-        let num = |v: Option<f64>| v.map(|v| v.to_string());
-        push(&mut out, "delay-down".into(), num(self.delay_down));
-        push(&mut out, "delay-up".into(), num(self.delay_up));
-        push(&mut out, "seed".into(), self.seed.map(|v| v.to_string()));
+        push(&mut out, "delay-down".into(), self.delay_down);
+        push(&mut out, "delay-up".into(), self.delay_up);
+        push(&mut out, "seed".into(), self.seed);
         self.direction(Direction::Down).args(&mut out);
         self.direction(Direction::Up).args(&mut out);
         out
