@@ -684,6 +684,7 @@ pub(crate) mod tests {
     }
 
     #[test]
+    #[cfg(feature = "relay")]
     fn a_resolved_link_makes_the_relay_config() {
         let a: Endpoint = "udpin:127.0.0.1:0".parse().unwrap();
         let b: Endpoint = "udpout:127.0.0.1:9".parse().unwrap();
