@@ -135,38 +135,27 @@ impl GroundStation {
         let delay = self.formation.delay();
         for i in 0..self.follower_ids.len() {
             let id = self.follower_ids[i];
-            let measured = self.measured.as_mut().map(|m| {
-                // The horizon measured for this follower ([`crate::delay`]).
-                let h = m.horizon(id);
-                let prediction = if t < 0.0 { zeta0 } else { m.predict(h) };
-                if i == 0 {
-                    m.sent(now + h, prediction);
+            let (h, target) = match self.measured.as_mut() {
+                Some(m) => {
+                    // The horizon measured for this follower ([`crate::delay`]).
+                    let h = m.horizon(id);
+                    let prediction = if t < 0.0 { zeta0 } else { m.predict(h) };
+                    if i == 0 {
+                        m.sent(now + h, prediction);
+                    }
+                    if t < 0.0 {
+                        (h, self.formation.resting_target(i, zeta0, t + h))
+                    } else {
+                        (h, prediction + self.formation.offset(i, t + h))
+                    }
                 }
-                (h, prediction)
-            });
-            if let Some((h, prediction)) = measured {
-                let target = if t < 0.0 {
-                    self.formation.resting_target(i, zeta0, t + h)
-                } else {
-                    prediction + self.formation.offset(i, t + h)
-                };
-                if let Some(o) = self.stock_setpoint(i, id, now, now + h, target) {
-                    out.extend(o);
-                    continue;
-                }
-                out.push(setpoint(id, now + h, target));
-                continue;
-            }
-            let target = if t < 0.0 {
-                self.formation.resting_target(i, zeta0, t + delay)
-            } else {
-                self.formation.follower_target(i, t)
+                None if t < 0.0 => (delay, self.formation.resting_target(i, zeta0, t + delay)),
+                None => (delay, self.formation.follower_target(i, t)),
             };
-            if let Some(o) = self.stock_setpoint(i, id, now, now + delay, target) {
-                out.extend(o);
-                continue;
+            match self.stock_setpoint(i, id, now, now + h, target) {
+                Some(o) => out.extend(o),
+                None => out.push(setpoint(id, now + h, target)),
             }
-            out.push(setpoint(id, now + delay, target));
         }
     }
 
