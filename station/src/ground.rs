@@ -245,23 +245,15 @@ impl GroundStation {
             load: LoopLoad::default(),
             commander: Commander::with_arm_timeout(
                 cfg.arm_timeout,
-                scenario
-                    .robots()
-                    .filter(|r| {
-                        scenario.external.is_none() || r.system_id != scenario.leader.system_id
-                    })
-                    .map(|r| {
-                        let delay = if r.system_id == scenario.leader.system_id {
-                            0.0
-                        } else {
-                            scenario.delay
-                        };
-                        (
-                            r.system_id,
-                            delay,
-                            follower_autopilot(scenario, r.system_id),
-                        )
-                    }),
+                std::iter::once(&scenario.leader)
+                    .filter(|_| scenario.external.is_none())
+                    .map(|l| (l.system_id, 0.0, Autopilot::Formation))
+                    .chain(
+                        scenario
+                            .followers
+                            .iter()
+                            .map(|f| (f.robot.system_id, scenario.delay, f.autopilot)),
+                    ),
             ),
             stock: scenario
                 .followers
