@@ -315,6 +315,13 @@ impl VehicleCommand {
 }
 
 impl VehicleCommand {
+    /// Its check will not pass: refused, no more tries.
+    fn refuse(&mut self) {
+        self.phase = Phase::Refused;
+        self.refusal = Some(Refusal::WillNotPass);
+        self.next_try = None;
+    }
+
     /// Its handshake needs nothing more for now.
     fn phase_settled(&self) -> bool {
         matches!(
@@ -537,9 +544,7 @@ impl Commander {
             .last_not_now
             .map_or((v.not_now_order(), "FAILED"), |a| (a.order, a.result));
         if will_not_pass(&text) {
-            v.phase = Phase::Refused;
-            v.refusal = Some(Refusal::WillNotPass);
-            v.next_try = None;
+            v.refuse();
             self.events
                 .push((now, id, CommandEvent::WillNotPass(order, result, text)));
         } else {
@@ -718,18 +723,14 @@ impl Commander {
             let since = *v.not_ready_since.get_or_insert(now);
             let reason = v.reason.clone();
             if reason.as_deref().is_some_and(will_not_pass) {
-                v.phase = Phase::Refused;
-                v.refusal = Some(Refusal::WillNotPass);
-                v.next_try = None;
+                v.refuse();
                 Some(CommandEvent::WillNotPass(
                     order,
                     result_name(result),
                     reason.unwrap_or_default(),
                 ))
             } else if now - since >= self.arm_timeout {
-                v.phase = Phase::Refused;
-                v.refusal = Some(Refusal::WillNotPass);
-                v.next_try = None;
+                v.refuse();
                 Some(CommandEvent::TimedOut(order, now - since, reason))
             } else {
                 v.refusal = Some(Refusal::PreArm);
@@ -805,9 +806,7 @@ impl Commander {
             if v.phase == Phase::PreArm {
                 let since = v.not_ready_since.unwrap_or(now);
                 if now - since >= self.arm_timeout {
-                    v.phase = Phase::Refused;
-                    v.refusal = Some(Refusal::WillNotPass);
-                    v.next_try = None;
+                    v.refuse();
                     let order = v.last_result.map_or(v.not_now_order(), |a| a.order);
                     let e = CommandEvent::TimedOut(order, now - since, v.reason.clone());
                     self.events.push((now, id, e));
@@ -859,8 +858,7 @@ impl Commander {
                     .push((now, id, CommandEvent::NoAnswer(NO_ANSWER_AFTER)));
             }
         }
-        if let Some(deadline) = self.exit_deadline.filter(|d| *d <= now) {
-            let _ = deadline;
+        if self.exit_deadline.is_some_and(|d| d <= now) {
             for (&id, v) in &mut self.vehicles {
                 if v.exit == Some(ExitResult::Pending) {
                     v.exit = Some(ExitResult::NoAnswer);
