@@ -342,19 +342,8 @@ impl Checker<'_> {
         let mut busy_until = f64::NEG_INFINITY;
         for (i, e) in entries.iter().enumerate() {
             let f = format!("{field}[{i}]");
-            let at = self.ranged(&format!("{f}.at"), e.at, TIME)?;
-            if i == 0 && at != 0.0 {
-                return Err(self.err(
-                    format!("{f}.at"),
-                    format!("the first offset must start at 0, got {at}"),
-                ));
-            }
-            if i > 0 && at < busy_until {
-                return Err(self.err(
-                    format!("{f}.at"),
-                    format!("must be >= {busy_until} (after the previous offset and its transition), got {at}"),
-                ));
-            }
+            let at = crate::shapes::check_at(&format!("{f}.at"), i, e.at, busy_until, "offset")
+                .map_err(|e| self.err(e.field, e.message))?;
             self.all_ranged(&format!("{f}.offset"), &e.offset, bounds::POSITION)?;
             let transition = self.ranged(&format!("{f}.transition"), e.transition, TIME)?;
             busy_until = at + transition;

@@ -29,7 +29,7 @@
 //! (odd followers that of the paper's follower 1, even ones that of its follower 2).
 
 use crate::formation::{FormationSchedule, OffsetChange};
-use crate::schema::{DisturbanceConfig, MAX_DURATION};
+use crate::schema::{DisturbanceConfig, TIME};
 use nalgebra::Vector2;
 use serde::Deserialize;
 use vehicle_sim::bounds::{self, exact, Range};
@@ -49,11 +49,6 @@ pub const SEPARATION: Range = Range {
     lo: 0.0,
     hi: 1e3,
     unit: "m",
-};
-const TIME: Range = Range {
-    lo: 0.0,
-    hi: MAX_DURATION,
-    unit: "s",
 };
 
 fn default_spacing() -> f64 {
@@ -162,6 +157,34 @@ fn err(field: impl Into<String>, message: impl Into<String>) -> FleetError {
 
 fn ranged(field: &str, v: f64, range: Range) -> Result<f64, FleetError> {
     range.check(v).map_err(|m| err(field, m))
+}
+
+/// Entry `i`'s start `at` of a timed list of `what`s (`shape`, `offset`), `field` its name:
+/// in range, 0 for the first, and not before `busy_until` (the end of the previous one's
+/// transition).
+pub(crate) fn check_at(
+    field: &str,
+    i: usize,
+    at: f64,
+    busy_until: f64,
+    what: &str,
+) -> Result<f64, FleetError> {
+    let at = ranged(field, at, TIME)?;
+    if i == 0 && at != 0.0 {
+        return Err(err(
+            field,
+            format!("the first {what} must start at 0, got {at}"),
+        ));
+    }
+    if i > 0 && at < busy_until {
+        return Err(err(
+            field,
+            format!(
+                "must be >= {busy_until} (after the previous {what} and its transition), got {at}"
+            ),
+        ));
+    }
+    Ok(at)
 }
 
 /// One generated follower, before the scenario's shared plant and controller are added.
@@ -330,21 +353,7 @@ impl FleetConfig {
         let mut busy_until = f64::NEG_INFINITY;
         for (k, shape) in self.shapes.iter().enumerate() {
             let field = format!("fleet.shapes[{k}]");
-            let at = ranged(&format!("{field}.at"), shape.at, TIME)?;
-            if k == 0 && at != 0.0 {
-                return Err(err(
-                    format!("{field}.at"),
-                    format!("the first shape must start at 0, got {at}"),
-                ));
-            }
-            if k > 0 && at < busy_until {
-                return Err(err(
-                    format!("{field}.at"),
-                    format!(
-                        "must be >= {busy_until} (after the previous shape and its transition), got {at}"
-                    ),
-                ));
-            }
+            let at = check_at(&format!("{field}.at"), k, shape.at, busy_until, "shape")?;
             let transition = ranged(&format!("{field}.transition"), shape.transition, TIME)?;
             busy_until = at + transition;
             let points = slots(&field, shape, n, spacing)?;
