@@ -357,19 +357,9 @@ impl VehicleNode {
         }
     }
 
-    /// Its published streams, for the stream commands and the TELEM_RATE parameter.
-    pub fn streams_mut(&mut self) -> &mut Streams {
-        &mut self.streams
-    }
-
     /// Its published streams.
     pub fn streams(&self) -> &Streams {
         &self.streams
-    }
-
-    /// Its system id.
-    pub fn system_id(&self) -> u8 {
-        self.system_id
     }
 
     /// Local time of its next step [s].
@@ -588,12 +578,6 @@ impl VehicleNode {
         self.validity.forget();
         self.station_clock = None;
         self.runtime.forget_validity();
-    }
-
-    /// Setpoints applied by the estimate from arrivals because the ground station's signed
-    /// clock disagreed with it by more than the clock skew allowed.
-    pub fn clock_mismatched(&self) -> u64 {
-        self.validity.mismatched()
     }
 
     /// Carries out one command: the framed COMMAND_ACK to its sender, and the messages to send

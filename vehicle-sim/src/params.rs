@@ -190,11 +190,6 @@ impl Params {
         Self::default()
     }
 
-    /// Lists in flight.
-    pub fn lists_in_flight(&self) -> usize {
-        self.lists.len()
-    }
-
     fn param_value(&mut self, rt: &VehicleRuntime, streams: &Streams, index: usize) -> MavMessage {
         self.counters.values_sent += 1;
         MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {

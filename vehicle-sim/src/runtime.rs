@@ -186,11 +186,6 @@ impl VehicleRuntime {
         self.armed
     }
 
-    /// The commanded mode.
-    pub fn flight_mode(&self) -> FlightMode {
-        self.flight_mode
-    }
-
     /// Arms (the controller takes over from the next step, holding where the vehicle stands
     /// in HOLD, or following the setpoints in FORMATION) or disarms (brakes on at the next
     /// step). Arming an armed vehicle, or disarming a disarmed one, changes nothing.

@@ -407,11 +407,6 @@ impl StockProfile {
         Some(hold)
     }
 
-    /// How it comes up after boot.
-    pub fn boot(&self) -> StockBoot {
-        self.boot
-    }
-
     /// How its estimator gives its heading and velocity at `t` [s]. ArduPilot: both
     /// [`ARDUPILOT_YAW_OFFSET`] clockwise of the truth, wandering about it by
     /// [`ARDUPILOT_YAW_WANDER`], the speed [`ARDUPILOT_SPEED_SCALE`] of the truth. PX4: the
