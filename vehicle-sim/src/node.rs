@@ -21,10 +21,10 @@
 
 use crate::commands::{self, CommandCounters};
 use crate::controller::ControllerKind;
-use crate::inbox::{Command, CommandRequest, DropCounters, VehicleInbox};
+use crate::inbox::{Command, CommandRequest, DropCounters, ParamRequest, VehicleInbox};
 use crate::params::Params;
 use crate::runtime::{RuntimeConfig, SetpointOutcome, VehicleRuntime};
-use crate::stock::{FaultOn, Faults, StockMessage, StockProfile};
+use crate::stock::{FaultOn, Faults, StockMessage, StockProfile, StockTarget};
 use crate::streams::Streams;
 use crate::validity::{Due, ValidityClock};
 use crate::vehicle::{Vehicle, VehicleConfig};
@@ -298,16 +298,8 @@ impl VehicleNode {
         self.runtime.controller_mut().set_px4_auto(!following);
         if returning {
             // RTL: to where it booted, the target held there.
-            let now = self.runtime.time();
-            self.runtime.on_stock_target(
-                now,
-                crate::stock::StockTarget {
-                    position: Some(self.boot_point),
-                    velocity: None,
-                    drive: None,
-                    timeout: None,
-                },
-            );
+            let home = StockTarget::at(self.boot_point);
+            self.runtime.on_stock_target(self.runtime.time(), home);
         }
     }
 
@@ -509,32 +501,22 @@ impl VehicleNode {
                     st.request_data_stream(stream, rate_hz, start);
                 }
             }
-            Command::Param(_, ref request)
-                if self.stock.as_mut().is_some_and(|st| match request {
-                    crate::inbox::ParamRequest::Read { name, .. } => st.param(name, None).is_some(),
-                    crate::inbox::ParamRequest::Set { name, .. } => st.param(name, None).is_some(),
-                    crate::inbox::ParamRequest::List => false,
-                }) =>
-            {
-                let st = self.stock.as_mut().expect("checked");
-                let reply = match request {
-                    crate::inbox::ParamRequest::Read { name, .. } => st.param(name, None),
-                    crate::inbox::ParamRequest::Set { name, value, .. } => {
+            Command::Param(from, request) => {
+                // A stock profile's failsafe parameters first; every other name is ours.
+                let stock = match (&mut self.stock, &request) {
+                    (Some(st), ParamRequest::Read { name, .. }) => st.param(name, None),
+                    (Some(st), ParamRequest::Set { name, value, .. }) => {
                         st.param(name, Some(*value))
                     }
-                    crate::inbox::ParamRequest::List => None,
+                    _ => None,
                 };
-                if let Some(m) = reply {
-                    replies.push(self.framer.frame(&m, unix_micros));
-                }
-            }
-            Command::Param(from, request) => {
-                for m in self
-                    .params
-                    .handle(&mut self.runtime, &mut self.streams, from, request)
-                {
-                    replies.push(self.framer.frame(&m, unix_micros));
-                }
+                let msgs = match stock {
+                    Some(m) => vec![m],
+                    None => self
+                        .params
+                        .handle(&mut self.runtime, &mut self.streams, from, request),
+                };
+                replies.extend(msgs.iter().map(|m| self.framer.frame(m, unix_micros)));
             }
             Command::Nothing => {}
         }

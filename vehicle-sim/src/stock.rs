@@ -53,7 +53,7 @@ use proto::MessageData;
 use serde::Serialize;
 
 /// What a stock target asks of the robot, in the local frame (x north, y east, about home).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct StockTarget {
     /// Position to be at [m], if given.
     pub position: Option<[f64; 2]>,
@@ -67,6 +67,14 @@ pub struct StockTarget {
 }
 
 impl StockTarget {
+    /// A position alone, held there.
+    pub fn at(position: [f64; 2]) -> Self {
+        Self {
+            position: Some(position),
+            ..Self::default()
+        }
+    }
+
     /// The `[p*, v*]` the law tracks, `age` seconds after arrival, for a robot at `here`: a
     /// velocity alone is tracked with no position error (heading and speed), a position
     /// alone with zero velocity, both with the position carried along the velocity.
@@ -105,15 +113,23 @@ pub struct StockCounters {
     pub loss_disarms: u64,
 }
 
-/// The published streams of a stock profile, by message id.
-const STREAMS: [u32; 6] = [
-    LOCAL_POSITION_NED_DATA::ID,
-    ATTITUDE_DATA::ID,
-    GLOBAL_POSITION_INT_DATA::ID,
-    GPS_RAW_INT_DATA::ID,
-    VFR_HUD_DATA::ID,
-    SYS_STATUS_DATA::ID,
+/// The published streams of a stock profile: message id and message.
+const STREAMS: [(u32, StockMessage); 6] = [
+    (LOCAL_POSITION_NED_DATA::ID, StockMessage::LocalPositionNed),
+    (ATTITUDE_DATA::ID, StockMessage::Attitude),
+    (
+        GLOBAL_POSITION_INT_DATA::ID,
+        StockMessage::GlobalPositionInt,
+    ),
+    (GPS_RAW_INT_DATA::ID, StockMessage::GpsRawInt),
+    (VFR_HUD_DATA::ID, StockMessage::VfrHud),
+    (SYS_STATUS_DATA::ID, StockMessage::SysStatus),
 ];
+
+/// The index in [`STREAMS`] of message id `id`.
+fn stream_index(id: u32) -> Option<usize> {
+    STREAMS.iter().position(|(s, _)| *s == id)
+}
 
 /// A stream message of the stock profiles.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -130,19 +146,6 @@ pub enum StockMessage {
     VfrHud,
     /// SYS_STATUS (1).
     SysStatus,
-}
-
-impl StockMessage {
-    fn from_index(i: usize) -> Self {
-        [
-            StockMessage::LocalPositionNed,
-            StockMessage::Attitude,
-            StockMessage::GlobalPositionInt,
-            StockMessage::GpsRawInt,
-            StockMessage::VfrHud,
-            StockMessage::SysStatus,
-        ][i]
-    }
 }
 
 /// A stock autopilot's state: its mode, its streams, the Offboard pre-stream.
@@ -260,35 +263,15 @@ impl StockProfile {
     /// it; None for any other name, which our own parameters then answer. PX4's integers
     /// travel bytewise, both ways.
     pub fn param(&mut self, name: &str, value: Option<f32>) -> Option<MavMessage> {
-        if self.autopilot == Autopilot::Px4 {
-            return self.px4_param(name, value);
-        }
-        if self.autopilot != Autopilot::ArdupilotRover {
-            return None;
-        }
-        let i = ARDUPILOT_FAILSAFE_PARAMS
-            .iter()
-            .position(|(n, _, _)| *n == name)?;
-        if let Some(v) = value.filter(|v| v.is_finite()) {
-            self.fs[i] = f64::from(v);
-        }
-        let (n, _, ty) = ARDUPILOT_FAILSAFE_PARAMS[i];
-        Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
-            param_value: self.fs[i] as f32,
-            param_count: ARDUPILOT_FAILSAFE_PARAMS.len() as u16,
-            param_index: i as u16,
-            param_id: n.into(),
-            param_type: ty,
-        }))
-    }
-
-    /// [`StockProfile::param`] of PX4.
-    fn px4_param(&mut self, name: &str, value: Option<f32>) -> Option<MavMessage> {
-        let i = PX4_FAILSAFE_PARAMS
-            .iter()
-            .position(|(n, _, _)| *n == name)?;
-        let (n, _, ty) = PX4_FAILSAFE_PARAMS[i];
-        let int = ty != MavParamType::MAV_PARAM_TYPE_REAL32;
+        type Table = [(&'static str, f64, MavParamType)];
+        let (table, values, bytewise): (&Table, &mut [f64], bool) = match self.autopilot {
+            Autopilot::Px4 => (&PX4_FAILSAFE_PARAMS, &mut self.px4_fs, true),
+            Autopilot::ArdupilotRover => (&ARDUPILOT_FAILSAFE_PARAMS, &mut self.fs, false),
+            _ => return None,
+        };
+        let i = table.iter().position(|(n, _, _)| *n == name)?;
+        let (n, _, ty) = table[i];
+        let int = bytewise && ty != MavParamType::MAV_PARAM_TYPE_REAL32;
         if let Some(v) = value {
             let v = if int {
                 f64::from(v.to_bits() as i32)
@@ -296,10 +279,10 @@ impl StockProfile {
                 f64::from(v)
             };
             if v.is_finite() {
-                self.px4_fs[i] = v;
+                values[i] = v;
             }
         }
-        let x = self.px4_fs[i];
+        let x = values[i];
         let param_value = if int {
             f32::from_bits(x as i32 as u32)
         } else {
@@ -307,19 +290,11 @@ impl StockProfile {
         };
         Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
             param_value,
-            param_count: PX4_FAILSAFE_PARAMS.len() as u16,
+            param_count: table.len() as u16,
             param_index: i as u16,
             param_id: n.into(),
             param_type: ty,
         }))
-    }
-
-    /// A PX4 failsafe parameter's value, by name.
-    pub fn px4_value(&self, name: &str) -> Option<f64> {
-        let i = PX4_FAILSAFE_PARAMS
-            .iter()
-            .position(|(n, _, _)| *n == name)?;
-        Some(self.px4_fs[i])
     }
 
     /// What PX4 does when Offboard is lost, from its parameters.
@@ -551,8 +526,7 @@ impl StockProfile {
                 let sub = if whole(params[2]) { params[2] as u8 } else { 0 };
                 let main = params[1] as u8;
                 match (main, sub) {
-                    (px4::MAIN_MANUAL, _) => px4::custom_mode(main, 0),
-                    (px4::MAIN_OFFBOARD, _) => px4::custom_mode(main, 0),
+                    (px4::MAIN_MANUAL | px4::MAIN_OFFBOARD, _) => px4::custom_mode(main, 0),
                     (px4::MAIN_AUTO, px4::SUB_AUTO_LOITER | px4::SUB_AUTO_RTL) => {
                         px4::custom_mode(main, sub)
                     }
@@ -618,13 +592,13 @@ impl StockProfile {
         heading: f64,
         home: &Home,
     ) -> Option<StockTarget> {
-        let (mask, frame, pos, vel, acc) = match msg {
+        let (mask, frame, pos, vel, (yaw, rate)) = match msg {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) => (
                 d.type_mask,
                 d.coordinate_frame,
                 [d.x as f64, d.y as f64],
                 [d.vx as f64, d.vy as f64],
-                [d.afx, d.afy],
+                (d.yaw, d.yaw_rate),
             ),
             MavMessage::SET_POSITION_TARGET_GLOBAL_INT(d) => {
                 let (n, e) = local_of(home, d.lat_int as f64 * 1e-7, d.lon_int as f64 * 1e-7);
@@ -633,7 +607,7 @@ impl StockProfile {
                     d.coordinate_frame,
                     [n, e],
                     [d.vx as f64, d.vy as f64],
-                    [d.afx, d.afy],
+                    (d.yaw, d.yaw_rate),
                 )
             }
             _ => return None,
@@ -663,8 +637,9 @@ impl StockProfile {
         let (global, offset, body) = match frame {
             MavFrame::MAV_FRAME_LOCAL_NED => (false, false, false),
             MavFrame::MAV_FRAME_LOCAL_OFFSET_NED => (false, true, false),
-            MavFrame::MAV_FRAME_BODY_NED => (false, true, true),
-            MavFrame::MAV_FRAME_BODY_OFFSET_NED => (false, true, true),
+            MavFrame::MAV_FRAME_BODY_NED | MavFrame::MAV_FRAME_BODY_OFFSET_NED => {
+                (false, true, true)
+            }
             MavFrame::MAV_FRAME_GLOBAL
             | MavFrame::MAV_FRAME_GLOBAL_INT
             | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
@@ -686,7 +661,6 @@ impl StockProfile {
             self.text(MavSeverity::MAV_SEVERITY_WARNING, "acc ignore must be set");
             return None;
         }
-        let _ = acc;
         let rotate = |v: [f64; 2]| {
             if body {
                 let (s, c) = heading.sin_cos();
@@ -724,21 +698,11 @@ impl StockProfile {
             Autopilot::ArdupilotRover => match position {
                 Some(p) => {
                     self.velocity_target = None;
-                    StockTarget {
-                        position: Some(p),
-                        velocity: None,
-                        drive: None,
-                        timeout: None,
-                    }
+                    StockTarget::at(p)
                 }
                 None => {
                     let yaw_ignore = ignored(M::POSITION_TARGET_TYPEMASK_YAW_IGNORE);
                     let rate_ignore = ignored(M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE);
-                    let (yaw, rate) = match msg {
-                        MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) => (d.yaw, d.yaw_rate),
-                        MavMessage::SET_POSITION_TARGET_GLOBAL_INT(d) => (d.yaw, d.yaw_rate),
-                        _ => (0.0, 0.0),
-                    };
                     let turning = !(yaw_ignore && rate_ignore);
                     let v = velocity.unwrap_or([0.0, 0.0]);
                     let sign = if turning && v[0] < 0.0 { -1.0 } else { 1.0 };
@@ -772,8 +736,7 @@ impl StockProfile {
             _ => StockTarget {
                 position,
                 velocity,
-                drive: None,
-                timeout: None,
+                ..StockTarget::default()
             },
         };
         Some(target)
@@ -841,10 +804,10 @@ impl StockProfile {
     pub fn due(&mut self, t: f64) -> (Vec<StockMessage>, bool) {
         let k = (t / self.step).round() as u64;
         let mut out = Vec::new();
-        for i in 0..STREAMS.len() {
+        for (i, (_, message)) in STREAMS.iter().enumerate() {
             let on = matches!(self.intervals[i], Some(n) if k.is_multiple_of(n));
             if on || self.requested[i] {
-                out.push(StockMessage::from_index(i));
+                out.push(*message);
             }
         }
         self.requested = [false; STREAMS.len()];
@@ -853,7 +816,7 @@ impl StockProfile {
 
     /// The interval of stream message `id` [µs], None when off or not published.
     pub fn interval_us(&self, id: u32) -> Option<f64> {
-        let i = STREAMS.iter().position(|s| *s == id)?;
+        let i = stream_index(id)?;
         self.intervals[i].map(|n| n as f64 * self.step * 1e6)
     }
 
@@ -892,7 +855,7 @@ impl StockProfile {
                         MavResult::MAV_RESULT_DENIED
                     });
                 }
-                let Some(i) = STREAMS.iter().position(|s| *s == msg) else {
+                let Some(i) = stream_index(msg) else {
                     return Some(MavResult::MAV_RESULT_DENIED);
                 };
                 if self.autopilot == Autopilot::Px4 && params[6] != 0.0 {
@@ -936,7 +899,7 @@ impl StockProfile {
                     self.heartbeat_requested = true;
                     return Some(MavResult::MAV_RESULT_ACCEPTED);
                 }
-                match STREAMS.iter().position(|s| *s == msg) {
+                match stream_index(msg) {
                     Some(i) => {
                         self.requested[i] = true;
                         Some(MavResult::MAV_RESULT_ACCEPTED)
@@ -957,7 +920,7 @@ impl StockProfile {
             return;
         }
         let ids: &[u32] = match stream {
-            MavDataStream::MAV_DATA_STREAM_ALL => &STREAMS,
+            MavDataStream::MAV_DATA_STREAM_ALL => &[32, 30, 33, 24, 74, 1],
             MavDataStream::MAV_DATA_STREAM_EXTENDED_STATUS => &[1, 24],
             MavDataStream::MAV_DATA_STREAM_POSITION => &[33, 32],
             MavDataStream::MAV_DATA_STREAM_EXTRA1 => &[30],
@@ -965,10 +928,8 @@ impl StockProfile {
             _ => &[],
         };
         let interval = (start && rate_hz > 0).then(|| self.steps(1.0 / f64::from(rate_hz)));
-        for id in ids {
-            if let Some(i) = STREAMS.iter().position(|s| s == id) {
-                self.intervals[i] = interval;
-            }
+        for i in ids.iter().filter_map(|id| stream_index(*id)) {
+            self.intervals[i] = interval;
         }
     }
 }
