@@ -189,11 +189,7 @@ impl VehicleNode {
                 .with_replay_window(std::time::Duration::from_secs_f64(MAX_EARLY))
         });
         // Autostart: a vehicle already up (its boot is not waited for).
-        let armable = if cfg.autostart {
-            Some(0.0)
-        } else {
-            cfg.armable_after
-        };
+        let armable = cfg.autostart.then_some(0.0).or(cfg.armable_after);
         let mut stock = StockProfile::with_boot(
             cfg.autopilot,
             cfg.runtime.step,
@@ -232,10 +228,7 @@ impl VehicleNode {
             let follow = st.follow_mode();
             st.force_mode(follow);
         }
-        let boot_point = {
-            let z = runtime.vehicle().zeta();
-            [z[0], z[1]]
-        };
+        let boot_point = runtime.vehicle().state().position().into();
         let mut inbox = VehicleInbox::new(cfg.system_id, cfg.gcs_system_id, verifier)
             .with_operators(&cfg.operators);
         inbox.stock = stock.is_some();
@@ -449,9 +442,7 @@ impl VehicleNode {
             Command::Command(request) => {
                 let (ack, follow) = self.command(request, unix_micros);
                 replies.push(ack);
-                for m in follow {
-                    replies.push(self.framer.frame(&m, unix_micros));
-                }
+                replies.extend(follow.iter().map(|m| self.framer.frame(m, unix_micros)));
             }
             Command::SetMode { .. }
                 if self.faulted(Some(MavCmd::MAV_CMD_DO_SET_MODE)).is_some() => {}
@@ -727,22 +718,19 @@ impl VehicleNode {
                 );
             }
         }
-        for m in self.params.poll(&self.runtime, &self.streams) {
-            out.push(self.framer.frame(&m, unix_micros));
-        }
+        let polled = self.params.poll(&self.runtime, &self.streams);
+        out.extend(polled.iter().map(|m| self.framer.frame(m, unix_micros)));
         let kinematics = self.kinematics();
-        for msg in due.rover_messages(&self.home, &kinematics, self.system_id) {
-            out.push(self.framer.frame(&msg, unix_micros));
-        }
+        let rover = due.rover_messages(&self.home, &kinematics, self.system_id);
+        out.extend(rover.iter().map(|m| self.framer.frame(m, unix_micros)));
         self.runtime.step();
         // A controller that ran away is braked and held by the runtime; it says so once, as
         // a CRITICAL STATUSTEXT (its heartbeat says CRITICAL from the next step on).
         if let Some(why) = self.runtime.take_divergence() {
             let text = format!("Diverged ({why}): braking and holding");
             tracing::error!(sysid = self.system_id, "{text}");
-            for msg in proto::rover::statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &text, 1) {
-                out.push(self.framer.frame(&msg, unix_micros));
-            }
+            let said = proto::rover::statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &text, 1);
+            out.extend(said.iter().map(|m| self.framer.frame(m, unix_micros)));
         }
     }
 
@@ -784,10 +772,11 @@ impl VehicleNode {
             self.stock_reported = state;
             out.push(self.framer.frame(&st.heartbeat(armed), unix_micros));
         }
-        let texts = st.take_texts();
-        for m in texts {
-            out.push(self.framer.frame(&m, unix_micros));
-        }
+        out.extend(
+            st.take_texts()
+                .iter()
+                .map(|m| self.framer.frame(m, unix_micros)),
+        );
         let wants = |m: StockMessage| due.contains(&m);
         if wants(StockMessage::LocalPositionNed) || wants(StockMessage::Attitude) {
             let mut sample = self.runtime.sample();
@@ -798,14 +787,13 @@ impl VehicleNode {
             }
             .estimated(&estimator);
             (sample.velocity, sample.heading) = (k.velocity, k.heading);
-            let tel = sample.encode();
-            let mut it = tel.into_iter();
-            let (lpn, att) = (it.next(), it.next());
-            if let (true, Some(m)) = (wants(StockMessage::LocalPositionNed), lpn) {
-                out.push(self.framer.frame(&m, unix_micros));
-            }
-            if let (true, Some(m)) = (wants(StockMessage::Attitude), att) {
-                out.push(self.framer.frame(&m, unix_micros));
+            // Its first two messages: LOCAL_POSITION_NED and ATTITUDE.
+            let sent = [
+                wants(StockMessage::LocalPositionNed),
+                wants(StockMessage::Attitude),
+            ];
+            for (m, _) in sample.encode().iter().zip(sent).filter(|(_, send)| *send) {
+                out.push(self.framer.frame(m, unix_micros));
             }
         }
         for m in &due {
@@ -836,9 +824,8 @@ impl VehicleNode {
             };
             out.push(self.framer.frame(&msg, unix_micros));
         }
-        for m in self.params.poll(&self.runtime, &self.streams) {
-            out.push(self.framer.frame(&m, unix_micros));
-        }
+        let polled = self.params.poll(&self.runtime, &self.streams);
+        out.extend(polled.iter().map(|m| self.framer.frame(m, unix_micros)));
         self.runtime.step();
     }
 
