@@ -9,18 +9,16 @@
 //! times everything exactly as a process of its own would. The READY line lists the system
 //! ids; at exit each vehicle prints its own `STATS` line.
 
-use super::{lock, print_stats, runtime_config, Args, SharedNode, Uplink};
+use super::{lock, print_stats, runtime_config, vehicle_config, Args, SharedNode, Uplink};
 use anyhow::{bail, Context};
 use proto::clock::unix_micros_now;
-use proto::signing::SigningKey;
 use proto::transport::Transport;
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use vehicle_sim::node::{NodeConfig, VehicleNode};
-use vehicle_sim::VehicleFile;
+use vehicle_sim::node::VehicleNode;
 
 /// Most vehicles one process hosts.
 pub const MAX_HOSTED: usize = 253;
@@ -98,16 +96,8 @@ pub async fn run_hosted(args: &Args) -> anyhow::Result<()> {
         bail!("--vehicle and --host exclude each other: give each hosted vehicle's file in --host SYSID=FILE");
     }
     let runtime = runtime_config(args)?;
-    let signing_key = match &args.signing_key {
-        Some(path) => Some(SigningKey::load(path).context("loading the signing key")?),
-        None => None,
-    };
-    if !(args.clock_skew.is_finite() && args.clock_skew >= 0.0) {
-        bail!(
-            "--clock-skew must be a finite number >= 0, got {}",
-            args.clock_skew
-        );
-    }
+    let signing_key = args.signing_key()?;
+    args.clock_skew()?;
     let mut seen = Vec::new();
     let mut prepared = Vec::new();
     for (id, path) in &args.hosted {
@@ -120,29 +110,8 @@ pub async fn run_hosted(args: &Args) -> anyhow::Result<()> {
             );
         }
         seen.push(*id);
-        let file = VehicleFile::read(path)?;
-        let home = match args.home {
-            Some(home) => home,
-            None => file.home(path)?.unwrap_or_default(),
-        };
-        let mut vehicle = file.check(path)?;
-        if let Some(kind) = args.controller {
-            vehicle.controller = kind;
-        }
-        let cfg = NodeConfig {
-            system_id: *id,
-            gcs_system_id: args.gcs_system_id,
-            signing_key: signing_key.clone(),
-            link_id: args.link_id,
-            runtime,
-            home,
-            clock_skew: args.clock_skew,
-            autostart: args.autostart,
-            operators: args.operators.clone(),
-            autopilot: args.autopilot_of(Some(&file)),
-            faults: args.faults(),
-            armable_after: args.armable_after()?,
-        };
+        let (vehicle, place) = vehicle_config(args, Some(path))?;
+        let cfg = args.node_config(*id, signing_key.clone(), runtime, place)?;
         let transport = Transport::open(&args.connect)
             .await
             .with_context(|| format!("opening {} for vehicle {id}", args.connect))?;

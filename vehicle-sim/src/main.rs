@@ -21,7 +21,7 @@ use proto::signing::SigningKey;
 use proto::transport::{Dest, Transport, TransportSender};
 use std::io::Write;
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -87,7 +87,7 @@ struct Args {
     /// latitude in [-90, 90], longitude in [-180, 180], altitude in [-1000, 10000] (default
     /// 584). Overrides the vehicle file's `home`; default ArduPilot SITL's
     /// -35.363261,149.165230,584.
-    #[arg(long, value_parser = parse_home, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true)]
     home: Option<Home>,
     /// Host this vehicle in this process (repeatable, at most 253): SYSID=FILE, each with its
     /// own socket to --connect, all stepped by one 1 kHz loop (src/host.rs). Replaces
@@ -97,13 +97,13 @@ struct Args {
     /// Discretization of the super-twisting law: `sta` (explicit Euler, the paper's) or
     /// `implicit-sta` (implicit Euler, chattering-free). Overrides the vehicle file's
     /// `controller`; default the file's, else `sta`.
-    #[arg(long, value_parser = parse_controller)]
+    #[arg(long)]
     controller: Option<ControllerKind>,
     /// Which autopilot to behave as: `formation` (ours), `ardupilot-rover` (a stock
     /// ArduPilot Rover in GUIDED) or `px4` (a PX4 rover in Offboard); the stock ones drive with
     /// their firmware's law, `stock-rover` and `px4-rover` (src/stock.rs). Overrides the
     /// vehicle file's `autopilot`; default the file's, else `formation`.
-    #[arg(long, value_parser = parse_autopilot)]
+    #[arg(long)]
     autopilot: Option<Autopilot>,
     /// For tests: answer DENIED to arming (`arm`) or mode changes (`mode`), changing nothing
     /// (repeatable).
@@ -124,10 +124,6 @@ struct Args {
     armable_after: Option<f64>,
 }
 
-fn parse_autopilot(s: &str) -> Result<Autopilot, String> {
-    s.parse::<Autopilot>().map_err(|e| e.to_string())
-}
-
 impl Args {
     /// `--armable-after`, checked.
     fn armable_after(&self) -> anyhow::Result<Option<f64>> {
@@ -139,57 +135,79 @@ impl Args {
         }
     }
 
-    /// The fault flags.
-    fn faults(&self) -> Faults {
-        Faults {
-            refuse: self.refuse.clone(),
-            ack_only: self.ack_only.clone(),
-            takeover: self.takeover,
+    /// `--signing-key`, loaded.
+    fn signing_key(&self) -> anyhow::Result<Option<SigningKey>> {
+        let load = |path| SigningKey::load(path).context("loading the signing key");
+        self.signing_key.as_ref().map(load).transpose()
+    }
+
+    /// `--clock-skew`, checked.
+    fn clock_skew(&self) -> anyhow::Result<f64> {
+        let skew = self.clock_skew;
+        if !(skew.is_finite() && skew >= 0.0) {
+            bail!("--clock-skew must be a finite number >= 0, got {skew}");
         }
+        Ok(skew)
     }
 
-    /// The autopilot: the flag's, else the file's.
-    fn autopilot_of(&self, file: Option<&VehicleFile>) -> Autopilot {
-        self.autopilot
-            .or(file.map(|f| f.autopilot))
-            .unwrap_or_default()
+    /// Vehicle `system_id`'s node: the options every vehicle shares, checked.
+    fn node_config(
+        &self,
+        system_id: u8,
+        signing_key: Option<SigningKey>,
+        runtime: RuntimeConfig,
+        (home, autopilot): (Home, Autopilot),
+    ) -> anyhow::Result<NodeConfig> {
+        Ok(NodeConfig {
+            system_id,
+            gcs_system_id: self.gcs_system_id,
+            signing_key,
+            link_id: self.link_id,
+            runtime,
+            home,
+            clock_skew: self.clock_skew()?,
+            autostart: self.autostart,
+            operators: self.operators.clone(),
+            autopilot,
+            faults: Faults {
+                refuse: self.refuse.clone(),
+                ack_only: self.ack_only.clone(),
+                takeover: self.takeover,
+            },
+            armable_after: self.armable_after()?,
+        })
     }
 }
 
-fn parse_controller(s: &str) -> Result<ControllerKind, String> {
-    s.parse::<ControllerKind>().map_err(|e| e.to_string())
-}
-
-fn parse_home(s: &str) -> Result<Home, String> {
-    s.parse::<Home>().map_err(|e| e.to_string())
-}
-
-/// The robot and its home: from the vehicle file when given (`--home` wins over its `home`),
-/// else the paper scenario's robot for the system id.
-fn vehicle_config(args: &Args) -> anyhow::Result<(VehicleConfig, Home)> {
-    let (mut vehicle, home) = file_or_paper_robot(args)?;
+/// The robot, its home and its autopilot: from vehicle file `path` when given, else the paper
+/// scenario's robot for the system id; `--controller`, `--home` and `--autopilot` win over the
+/// file's.
+fn vehicle_config(
+    args: &Args,
+    path: Option<&Path>,
+) -> anyhow::Result<(VehicleConfig, (Home, Autopilot))> {
+    let (mut vehicle, home, autopilot) = match path {
+        Some(path) => {
+            let file = VehicleFile::read(path)?;
+            let home = match args.home {
+                Some(home) => home,
+                None => file.home(path)?.unwrap_or_default(),
+            };
+            (file.check(path)?, home, file.autopilot)
+        }
+        None => match args.system_id {
+            1..=3 => (
+                paper_robot(args.system_id as usize - 1).expect("paper robot"),
+                args.home.unwrap_or_default(),
+                Autopilot::default(),
+            ),
+            id => bail!("no --vehicle file given and system id {id} is not one of the paper scenario's (1, 2, 3)"),
+        },
+    };
     if let Some(kind) = args.controller {
         vehicle.controller = kind;
     }
-    Ok((vehicle, home))
-}
-
-fn file_or_paper_robot(args: &Args) -> anyhow::Result<(VehicleConfig, Home)> {
-    if let Some(path) = &args.vehicle {
-        let file = VehicleFile::read(path)?;
-        let home = match args.home {
-            Some(home) => home,
-            None => file.home(path)?.unwrap_or_default(),
-        };
-        return Ok((file.check(path)?, home));
-    }
-    match args.system_id {
-        1..=3 => Ok((
-            paper_robot(args.system_id as usize - 1).expect("paper robot"),
-            args.home.unwrap_or_default(),
-        )),
-        id => bail!("no --vehicle file given and system id {id} is not one of the paper scenario's (1, 2, 3)"),
-    }
+    Ok((vehicle, (home, args.autopilot.unwrap_or(autopilot))))
 }
 
 fn check_positive(name: &str, v: f64) -> anyhow::Result<f64> {
@@ -418,37 +436,8 @@ async fn run(args: Args) -> anyhow::Result<()> {
     }
     check_ids(&args)?;
     let runtime = runtime_config(&args)?;
-    let (vehicle, home) = vehicle_config(&args)?;
-    let file = match &args.vehicle {
-        Some(path) => Some(VehicleFile::read(path)?),
-        None => None,
-    };
-    let autopilot = args.autopilot_of(file.as_ref());
-    let signing_key = match &args.signing_key {
-        Some(path) => Some(SigningKey::load(path).context("loading the signing key")?),
-        None => None,
-    };
-    let cfg = NodeConfig {
-        system_id: args.system_id,
-        gcs_system_id: args.gcs_system_id,
-        signing_key,
-        link_id: args.link_id,
-        runtime,
-        home,
-        clock_skew: if args.clock_skew.is_finite() && args.clock_skew >= 0.0 {
-            args.clock_skew
-        } else {
-            bail!(
-                "--clock-skew must be a finite number >= 0, got {}",
-                args.clock_skew
-            )
-        },
-        autostart: args.autostart,
-        operators: args.operators.clone(),
-        autopilot,
-        faults: args.faults(),
-        armable_after: args.armable_after()?,
-    };
+    let (vehicle, place) = vehicle_config(&args, args.vehicle.as_deref())?;
+    let cfg = args.node_config(args.system_id, args.signing_key()?, runtime, place)?;
     let mut transport = Transport::open(&args.connect)
         .await
         .with_context(|| format!("opening {}", args.connect))?;
