@@ -85,12 +85,8 @@ pub fn execute(
 ) -> MavResult {
     let result = match command {
         Some(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM) => match params[0] {
-            1.0 => {
-                runtime.set_armed(true);
-                MavResult::MAV_RESULT_ACCEPTED
-            }
-            0.0 => {
-                runtime.set_armed(false);
+            p @ (0.0 | 1.0) => {
+                runtime.set_armed(p == 1.0);
                 MavResult::MAV_RESULT_ACCEPTED
             }
             p => {

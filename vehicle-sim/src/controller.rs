@@ -31,6 +31,18 @@ impl NominalFeedback {
             torque: p.inertia / p.hand * (-s * omega.x + c * omega.y),
         }
     }
+
+    /// The Omega eq. (10) would have mapped to `input` at heading `th` (`beta_hat u`), so
+    /// telemetry and the predictors that integrate Omega see the same quantity for every
+    /// controller.
+    pub fn omega(&self, th: f64, input: Input) -> Vector2<f64> {
+        let p = &self.params;
+        let (s, c) = th.sin_cos();
+        Vector2::new(
+            c / p.mass * input.force - p.hand * s / p.inertia * input.torque,
+            s / p.mass * input.force + p.hand * c / p.inertia * input.torque,
+        )
+    }
 }
 
 /// `s = lambda * e_p + e_v`, eq. (21), per axis, for the error `e = zeta - target`.
@@ -257,16 +269,10 @@ impl Controller {
         dt: f64,
     ) -> ControlOutput {
         let input = self.stock.step_drive(x, speed, turn, dt);
-        let p = &self.feedback.params;
-        let (s, c) = x.th.sin_cos();
-        let omega = Vector2::new(
-            c / p.mass * input.force - p.hand * s / p.inertia * input.torque,
-            s / p.mass * input.force + p.hand * c / p.inertia * input.torque,
-        );
         ControlOutput {
             error: Vector4::zeros(),
             sliding: Vector2::zeros(),
-            omega,
+            omega: self.feedback.omega(x.th, input),
             input,
         }
     }
@@ -284,18 +290,10 @@ impl Controller {
             } else {
                 self.stock.step(x, target, dt)
             };
-            // Omega as eq. (10) would have produced this input (beta_hat u), so telemetry and
-            // the predictors that integrate Omega see the same quantity for every controller.
-            let p = &self.feedback.params;
-            let (s, c) = x.th.sin_cos();
-            let omega = Vector2::new(
-                c / p.mass * input.force - p.hand * s / p.inertia * input.torque,
-                s / p.mass * input.force + p.hand * c / p.inertia * input.torque,
-            );
             return ControlOutput {
                 error,
                 sliding: self.sliding.eval(&error),
-                omega,
+                omega: self.feedback.omega(x.th, input),
                 input,
             };
         }

@@ -335,19 +335,6 @@ impl VehicleRuntime {
     /// Runs one internal step from `time()`.
     pub fn step(&mut self) {
         let t = self.t;
-        if !self.armed || self.diverged.is_some() {
-            // Brakes on: the plant stands where it is, whatever the input or the disturbance.
-            let z = self.vehicle.zeta();
-            self.hold_point = Vector2::new(z[0], z[1]);
-            self.mode = VehicleMode::Holding;
-            self.target = Vector4::new(z[0], z[1], 0.0, 0.0);
-            self.vehicle.brake();
-            self.omega_count += 1;
-            self.steps += 1;
-            self.t = self.steps as f64 * self.cfg.step;
-            self.remember();
-            return;
-        }
         // A stock Rover's signed-speed target drives the law directly (no position target).
         let drive = match (self.flight_mode, self.stock_target) {
             (FlightMode::Formation, Some((st, at)))
@@ -357,41 +344,44 @@ impl VehicleRuntime {
             }
             _ => None,
         };
-        if let Some((speed, turn)) = drive {
+        if !self.armed || self.diverged.is_some() {
+            // Brakes on: the plant stands where it is, whatever the input or the disturbance.
+            let z = self.vehicle.zeta();
+            self.hold_point = Vector2::new(z[0], z[1]);
+            self.mode = VehicleMode::Holding;
+            self.target = Vector4::new(z[0], z[1], 0.0, 0.0);
+            self.vehicle.brake();
+        } else if let Some((speed, turn)) = drive {
             self.mode = VehicleMode::Tracking;
             let z = self.vehicle.zeta();
             self.hold_point = Vector2::new(z[0], z[1]);
-            self.target = Vector4::new(z[0], z[1], z[2], z[3]);
+            self.target = z;
             let out = self.vehicle.control_drive(speed, turn, self.cfg.step);
             self.omega_sum += out.omega;
-            self.omega_count += 1;
             self.vehicle.advance(t, self.cfg.step);
-            self.steps += 1;
-            self.t = self.steps as f64 * self.cfg.step;
-            self.remember();
-            return;
+        } else {
+            let (mode, target) = match self.flight_mode {
+                FlightMode::Formation => self.choose_target(t),
+                FlightMode::Hold => (VehicleMode::Holding, self.hold()),
+            };
+            self.mode = mode;
+            self.target = target;
+            let out = self.vehicle.control(&target, self.cfg.step);
+            self.omega_sum += out.omega;
+            let before = *self.vehicle.state();
+            self.vehicle.advance(t, self.cfg.step);
+            self.check_runaway();
+            if self.diverged.is_some() {
+                // The step that ran away does not happen: the motors are cut before it, and
+                // the brakes hold the vehicle where it was.
+                self.vehicle.restore(before);
+                self.vehicle.brake();
+                self.mode = VehicleMode::Holding;
+                let z = self.vehicle.zeta();
+                self.hold_point = Vector2::new(z[0], z[1]);
+            }
         }
-        let (mode, target) = match self.flight_mode {
-            FlightMode::Formation => self.choose_target(t),
-            FlightMode::Hold => (VehicleMode::Holding, self.hold()),
-        };
-        self.mode = mode;
-        self.target = target;
-        let out = self.vehicle.control(&target, self.cfg.step);
-        self.omega_sum += out.omega;
         self.omega_count += 1;
-        let before = *self.vehicle.state();
-        self.vehicle.advance(t, self.cfg.step);
-        self.check_runaway();
-        if self.diverged.is_some() {
-            // The step that ran away does not happen: the motors are cut before it, and the
-            // brakes hold the vehicle where it was.
-            self.vehicle.restore(before);
-            self.vehicle.brake();
-            self.mode = VehicleMode::Holding;
-            let z = self.vehicle.zeta();
-            self.hold_point = Vector2::new(z[0], z[1]);
-        }
         self.steps += 1;
         // Time from the step count, so it never accumulates rounding drift.
         self.t = self.steps as f64 * self.cfg.step;

@@ -222,13 +222,18 @@ pub struct StockRoverLaw {
 
 pub(crate) use proto::rover::wrap_pi;
 
-/// `x` clamped to [-1, 1], 0 where not finite: what the controllers' outputs are cut to.
-pub(crate) fn clamp_unit(x: f64) -> f64 {
+/// `f(x)` for a finite `x`, else 0.
+fn if_finite(x: f64, f: impl FnOnce(f64) -> f64) -> f64 {
     if x.is_finite() {
-        x.clamp(-1.0, 1.0)
+        f(x)
     } else {
         0.0
     }
+}
+
+/// `x` clamped to [-1, 1], 0 where not finite: what the controllers' outputs are cut to.
+pub(crate) fn clamp_unit(x: f64) -> f64 {
+    if_finite(x, |x| x.clamp(-1.0, 1.0))
 }
 
 impl StockRoverLaw {
@@ -268,11 +273,7 @@ impl StockRoverLaw {
             self.heading.unwrap_or(x.th)
         };
         self.heading = Some(heading);
-        let speed = if speed.is_finite() {
-            speed.min(p.speed_max)
-        } else {
-            0.0
-        };
+        let speed = if_finite(speed, |s| s.min(p.speed_max));
         (heading, speed)
     }
 
@@ -290,19 +291,11 @@ impl StockRoverLaw {
     /// speed* form with a signed speed (`heading` Some: the steering to that heading).
     pub fn step_drive(&mut self, x: &State, speed: f64, turn: DriveTurn, dt: f64) -> Input {
         let p = self.params;
-        let speed = if speed.is_finite() {
-            speed.clamp(-p.speed_max, p.speed_max)
-        } else {
-            0.0
-        };
+        let speed = if_finite(speed, |s| s.clamp(-p.speed_max, p.speed_max));
         let throttle = self.throttle(speed, x.v, dt);
         let (heading, steering) = match turn {
             DriveTurn::Rate(rate) => {
-                let rate = if rate.is_finite() {
-                    rate.clamp(-p.rate_max, p.rate_max)
-                } else {
-                    0.0
-                };
+                let rate = if_finite(rate, |r| r.clamp(-p.rate_max, p.rate_max));
                 (x.th, self.steering_rate(rate, x, dt))
             }
             DriveTurn::Heading(h) => {

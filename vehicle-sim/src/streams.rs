@@ -146,12 +146,7 @@ impl Due {
 
     /// Which of the four contract messages go out now, in [`TELEMETRY_MESSAGES`] order.
     pub fn contract(&self) -> [bool; 4] {
-        [
-            self.messages[0],
-            self.messages[1],
-            self.messages[2],
-            self.messages[3],
-        ]
+        std::array::from_fn(|i| self.messages[i])
     }
 
     /// The non-contract messages due now, encoded from the vehicle's state `k` about `home`,
