@@ -9,11 +9,11 @@
 //! times everything exactly as a process of its own would. The READY line lists the system
 //! ids; at exit each vehicle prints its own `STATS` line.
 
-use super::{lock, print_stats, runtime_config, vehicle_config, Args, SharedNode, Uplink};
+use super::{lock, print_ready, print_stats, runtime_config, vehicle_config};
+use super::{Args, SharedNode, Uplink};
 use anyhow::{bail, Context};
 use proto::clock::unix_micros_now;
 use proto::transport::Transport;
-use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -117,21 +117,9 @@ pub async fn run_hosted(args: &Args) -> anyhow::Result<()> {
             .with_context(|| format!("opening {} for vehicle {id}", args.connect))?;
         prepared.push((*id, vehicle, cfg, transport));
     }
-    {
-        let mut out = std::io::stdout().lock();
-        let ids: Vec<String> = seen.iter().map(|id| id.to_string()).collect();
-        let written = writeln!(
-            out,
-            "READY sysids={} count={} endpoint={}",
-            ids.join(","),
-            ids.len(),
-            args.connect
-        )
-        .and_then(|()| out.flush());
-        if let Err(e) = written {
-            tracing::warn!("READY line not written: {e}");
-        }
-    }
+    let ids: Vec<String> = seen.iter().map(|id| id.to_string()).collect();
+    let (n, ids, to) = (ids.len(), ids.join(","), &args.connect);
+    print_ready(format_args!("sysids={ids} count={n} endpoint={to}"));
     let start = Instant::now();
     let stop = Arc::new(AtomicBool::new(false));
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);

@@ -387,19 +387,9 @@ fn check_ids(args: &Args) -> anyhow::Result<()> {
 
 /// The READY line whoever started the vehicle waits for. A closed stdout is no reason to
 /// stop a vehicle (nobody is reading), so a failed write is logged, not fatal.
-fn print_ready(args: &Args, transport: &Transport) {
+fn print_ready(line: std::fmt::Arguments) {
     let mut out = std::io::stdout().lock();
-    let written = writeln!(
-        out,
-        "READY sysid={} endpoint={} local={}",
-        args.system_id,
-        transport.endpoint(),
-        transport
-            .local_addr()
-            .map_or("-".to_string(), |a| a.to_string())
-    )
-    .and_then(|()| out.flush());
-    if let Err(e) = written {
+    if let Err(e) = writeln!(out, "READY {line}").and_then(|()| out.flush()) {
         tracing::warn!("READY line not written: {e}");
     }
 }
@@ -441,7 +431,10 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let mut transport = Transport::open(&args.connect)
         .await
         .with_context(|| format!("opening {}", args.connect))?;
-    print_ready(&args, &transport);
+    let (id, endpoint) = (args.system_id, transport.endpoint());
+    let local = transport.local_addr().map(|a| a.to_string());
+    let local = local.as_deref().unwrap_or("-");
+    print_ready(format_args!("sysid={id} endpoint={endpoint} local={local}"));
     let start = Instant::now();
     let node: SharedNode = Arc::new(Mutex::new(VehicleNode::new(
         &vehicle,
