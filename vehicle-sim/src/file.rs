@@ -60,7 +60,7 @@ pub struct VehicleFile {
     /// Discretization of the super-twisting law: `sta` (explicit Euler, the paper's; default)
     /// or `implicit-sta` (implicit Euler, chattering-free). `vehicle-sim --controller`
     /// overrides it.
-    #[serde(default, skip_serializing_if = "is_sta")]
+    #[serde(default, skip_serializing_if = "is_default")]
     pub controller: ControllerKind,
     /// The `stock-rover` law's follow gain `FOLL_POS_P` [1/s], in [0, 100] (default 0.1,
     /// ArduPilot's).
@@ -84,12 +84,13 @@ pub struct VehicleFile {
     /// Which autopilot the vehicle behaves as: `formation` (ours, the default),
     /// `ardupilot-rover` or `px4` (the stock profiles, `vehicle_sim::stock`).
     /// `vehicle-sim --autopilot` overrides it.
-    #[serde(default, skip_serializing_if = "is_formation")]
+    #[serde(default, skip_serializing_if = "is_default")]
     pub autopilot: proto::autopilot::Autopilot,
 }
 
-fn is_formation(a: &proto::autopilot::Autopilot) -> bool {
-    *a == proto::autopilot::Autopilot::Formation
+/// Left out of the file at its default (`sta`, `formation`).
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 fn default_follow_gain() -> f64 {
@@ -98,10 +99,6 @@ fn default_follow_gain() -> f64 {
 
 fn is_default_follow_gain(v: &f64) -> bool {
     *v == bounds::DEFAULT_FOLLOW_GAIN
-}
-
-fn is_sta(kind: &ControllerKind) -> bool {
-    *kind == ControllerKind::Sta
 }
 
 impl From<&VehicleConfig> for VehicleFile {

@@ -211,6 +211,14 @@ impl Params {
         })
     }
 
+    /// A read or set of a name or index that does not exist: counted, answered by PARAM_ERROR
+    /// alone.
+    fn unknown(&mut self, from: Peer, name: &str, index: i16) -> Vec<MavMessage> {
+        self.counters.unknown += 1;
+        let error = MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST;
+        vec![Self::error(from, name, index, error)]
+    }
+
     /// Takes one request from `from`; returns what to send at once (a list goes out later,
     /// from [`Params::poll`]).
     pub fn handle(
@@ -243,26 +251,12 @@ impl Params {
                         self.counters.reads += 1;
                         vec![self.param_value(rt, streams, i)]
                     }
-                    None => {
-                        self.counters.unknown += 1;
-                        vec![Self::error(
-                            from,
-                            &name,
-                            index,
-                            MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
-                        )]
-                    }
+                    None => self.unknown(from, &name, index),
                 }
             }
             ParamRequest::Set { name, value, kind } => {
                 let Some(i) = index_of(&name) else {
-                    self.counters.unknown += 1;
-                    return vec![Self::error(
-                        from,
-                        &name,
-                        -1,
-                        MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
-                    )];
+                    return self.unknown(from, &name, -1);
                 };
                 let refusal = if kind != MavParamType::MAV_PARAM_TYPE_REAL32 {
                     self.counters.refused_type += 1;

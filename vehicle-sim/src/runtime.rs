@@ -199,8 +199,7 @@ impl VehicleRuntime {
         self.armed = armed;
         if armed {
             // The vehicle stood still since it was disarmed: hold there until told otherwise.
-            let z = self.vehicle.zeta();
-            self.hold_point = Vector2::new(z[0], z[1]);
+            self.hold_point = self.vehicle.state().position();
             self.mode = VehicleMode::Holding;
         }
     }
@@ -326,8 +325,7 @@ impl VehicleRuntime {
     /// Brake and hold: the hold point is where the vehicle was when it started holding.
     fn hold(&mut self) -> Target {
         if self.mode != VehicleMode::Holding {
-            let z = self.vehicle.zeta();
-            self.hold_point = Vector2::new(z[0], z[1]);
+            self.hold_point = self.vehicle.state().position();
         }
         Vector4::new(self.hold_point.x, self.hold_point.y, 0.0, 0.0)
     }
@@ -377,8 +375,7 @@ impl VehicleRuntime {
                 self.vehicle.restore(before);
                 self.vehicle.brake();
                 self.mode = VehicleMode::Holding;
-                let z = self.vehicle.zeta();
-                self.hold_point = Vector2::new(z[0], z[1]);
+                self.hold_point = self.vehicle.state().position();
             }
         }
         self.omega_count += 1;

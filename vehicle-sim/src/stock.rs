@@ -845,11 +845,10 @@ impl StockProfile {
                     return Some(MavResult::MAV_RESULT_DENIED);
                 };
                 let us = params[1];
-                if msg == 0 && self.autopilot == Autopilot::Px4 {
-                    return Some(MavResult::MAV_RESULT_DENIED);
-                }
                 if msg == 0 {
-                    return Some(if us == 0.0 || us == 1e6 {
+                    // HEARTBEAT: ArduPilot takes its default (1 Hz) alone, PX4 nothing.
+                    let default = us == 0.0 || us == 1e6;
+                    return Some(if default && self.autopilot != Autopilot::Px4 {
                         MavResult::MAV_RESULT_ACCEPTED
                     } else {
                         MavResult::MAV_RESULT_DENIED
