@@ -708,8 +708,6 @@ impl GroundStation {
                         entry.drops.future += 1;
                         return;
                     }
-                }
-                if let (Some(t_new), Some((_, old))) = (telemetry_time_ms(msg), entry.telemetry) {
                     if t_new + 1000 < old.time_boot_ms {
                         // A clock that went back by more than a second means the vehicle
                         // restarted; its new samples must not be taken for stragglers.
