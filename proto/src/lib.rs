@@ -17,8 +17,6 @@ pub mod names;
 pub mod route;
 pub mod rover;
 pub mod signing;
-#[cfg(test)]
-mod test_util;
 pub mod tlog;
 #[cfg(feature = "transport")]
 pub mod transport;
@@ -28,3 +26,22 @@ pub use mavlink::dialects::common as dialect;
 pub use mavlink::dialects::common::MavMessage;
 /// Every message's id and name (`ATTITUDE_DATA::ID`), for matching raw frames.
 pub use mavlink::MessageData;
+
+/// Messages the unit tests of several modules build.
+#[cfg(test)]
+mod test_util {
+    use crate::MavMessage;
+    use mavlink::dialects::common::{MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
+
+    /// A ground station's HEARTBEAT.
+    pub(crate) fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+}
