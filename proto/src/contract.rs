@@ -602,57 +602,39 @@ impl VehicleTelemetry {
     }
 }
 
-/// Which telemetry message a MavMessage is, with its time and content.
-enum Part {
-    Position(u32, [f64; 2], [f64; 2]),
-    Attitude(u32, f64, f64),
-    Target(u32, [f64; 2], [f64; 2], [f64; 2]),
-    Sliding(u32, [f64; 2]),
-}
-
 const ALL_PARTS: u8 = 0b1111;
-
-impl Part {
-    fn time_ms(&self) -> u32 {
-        match self {
-            Part::Position(t, ..)
-            | Part::Attitude(t, ..)
-            | Part::Target(t, ..)
-            | Part::Sliding(t, ..) => *t,
-        }
-    }
-}
 
 /// The vehicle time (`time_boot_ms`) of `msg` if it is one of the four telemetry messages of
 /// the contract (as [`TelemetryAssembler`] takes them), else `None`.
 pub fn telemetry_time_ms(msg: &MavMessage) -> Option<u32> {
-    part_of(msg).map(|p| p.time_ms())
+    part_of(msg, &mut VehicleTelemetry::default()).map(|(t, _)| t)
 }
 
-fn part_of(msg: &MavMessage) -> Option<Part> {
+/// If `msg` is one of the four telemetry messages: writes its content into `tel` (leaving
+/// `time_boot_ms` and the other messages' fields alone) and returns its time and its bit
+/// among [`ALL_PARTS`].
+fn part_of(msg: &MavMessage, tel: &mut VehicleTelemetry) -> Option<(u32, u8)> {
     let f = |v: f32| v as f64;
     match msg {
         MavMessage::LOCAL_POSITION_NED(d) => {
             finite("", &[d.x, d.y, d.vx, d.vy]).ok()?;
-            Some(Part::Position(
-                d.time_boot_ms,
-                [f(d.x), f(d.y)],
-                [f(d.vx), f(d.vy)],
-            ))
+            tel.position = [f(d.x), f(d.y)];
+            tel.velocity = [f(d.vx), f(d.vy)];
+            Some((d.time_boot_ms, 1))
         }
         MavMessage::ATTITUDE(d) => {
             finite("", &[d.yaw, d.yawspeed]).ok()?;
-            Some(Part::Attitude(d.time_boot_ms, f(d.yaw), f(d.yawspeed)))
+            tel.heading = f(d.yaw);
+            tel.turn_rate = f(d.yawspeed);
+            Some((d.time_boot_ms, 2))
         }
         MavMessage::POSITION_TARGET_LOCAL_NED(d) => {
             check_frame(d.coordinate_frame).ok()?;
             finite("", &[d.x, d.y, d.vx, d.vy, d.afx, d.afy]).ok()?;
-            Some(Part::Target(
-                d.time_boot_ms,
-                [f(d.x), f(d.y)],
-                [f(d.vx), f(d.vy)],
-                [f(d.afx), f(d.afy)],
-            ))
+            tel.target_position = [f(d.x), f(d.y)];
+            tel.target_velocity = [f(d.vx), f(d.vy)];
+            tel.omega = [f(d.afx), f(d.afy)];
+            Some((d.time_boot_ms, 4))
         }
         MavMessage::DEBUG_VECT(d) => {
             if d.name.to_str().ok()? != SLIDING_DEBUG_NAME {
@@ -661,7 +643,8 @@ fn part_of(msg: &MavMessage) -> Option<Part> {
             finite("", &[d.x, d.y]).ok()?;
             // Back from the microsecond stamp written by `encode`.
             let ms = u32::try_from(d.time_usec / 1000).ok()?;
-            Some(Part::Sliding(ms, [f(d.x), f(d.y)]))
+            tel.sliding = [f(d.x), f(d.y)];
+            Some((ms, 8))
         }
         _ => None,
     }
@@ -695,8 +678,8 @@ impl TelemetryAssembler {
     /// Take in a message from `sysid`; returns the sample it completes, if any.
     /// Messages outside the telemetry contract are ignored.
     pub fn push(&mut self, sysid: u8, msg: &MavMessage) -> Option<VehicleTelemetry> {
-        let part = part_of(msg)?;
-        let t = part.time_ms();
+        // The time first, to find the sample the content goes into.
+        let t = telemetry_time_ms(msg)?;
         if self.latest.get(&sysid).is_some_and(|d| t <= d.time_boot_ms) {
             return None;
         }
@@ -714,29 +697,7 @@ impl TelemetryAssembler {
         if t > entry.telemetry.time_boot_ms {
             *entry = fresh;
         }
-        let tel = &mut entry.telemetry;
-        let bit = match part {
-            Part::Position(_, p, v) => {
-                tel.position = p;
-                tel.velocity = v;
-                1
-            }
-            Part::Attitude(_, h, r) => {
-                tel.heading = h;
-                tel.turn_rate = r;
-                2
-            }
-            Part::Target(_, p, v, o) => {
-                tel.target_position = p;
-                tel.target_velocity = v;
-                tel.omega = o;
-                4
-            }
-            Part::Sliding(_, s) => {
-                tel.sliding = s;
-                8
-            }
-        };
+        let (_, bit) = part_of(msg, &mut entry.telemetry)?;
         entry.have |= bit;
         if entry.have != ALL_PARTS {
             return None;
