@@ -133,26 +133,17 @@ fn probe(buf: &[u8]) -> Result<Probe, FrameError> {
 impl RawFrame {
     /// Validate `bytes` as exactly one frame.
     pub fn parse(bytes: &[u8]) -> Result<RawFrame, FrameError> {
+        let have = bytes.len();
         let need = match probe(bytes)? {
-            Probe::NeedHeader => {
-                return Err(FrameError::Truncated {
-                    need: 1 + V1_HEADER + 2,
-                    have: bytes.len(),
-                })
-            }
+            // Too short to say its length: short of the shortest frame.
+            Probe::NeedHeader => 1 + V1_HEADER + 2,
             Probe::Len(n) => n,
         };
-        if bytes.len() < need {
-            return Err(FrameError::Truncated {
-                need,
-                have: bytes.len(),
-            });
+        if have < need {
+            return Err(FrameError::Truncated { need, have });
         }
-        if bytes.len() > need {
-            return Err(FrameError::Trailing {
-                need,
-                have: bytes.len(),
-            });
+        if have > need {
+            return Err(FrameError::Trailing { need, have });
         }
         let frame = RawFrame {
             bytes: bytes.to_vec(),
