@@ -408,11 +408,8 @@ pub fn software_version(version: &str) -> u32 {
     let mut parts = version
         .split(['.', '-', '+'])
         .map(|p| p.parse::<u32>().unwrap_or(0).min(255));
-    let (major, minor, patch) = (
-        parts.next().unwrap_or(0),
-        parts.next().unwrap_or(0),
-        parts.next().unwrap_or(0),
-    );
+    let mut next = || parts.next().unwrap_or(0);
+    let (major, minor, patch) = (next(), next(), next());
     let kind = if major == 0 {
         FIRMWARE_VERSION_TYPE_DEV
     } else {
