@@ -175,19 +175,15 @@ impl<'a> Dest<'a> {
 /// The sending end of a writer's queue.
 type Writer = mpsc::Sender<Vec<u8>>;
 
-/// What became of one copy handed to a writer.
-enum Queued {
-    Yes,
-    Full,
-    Closed,
-}
-
-fn enqueue(w: &Writer, frame: &[u8]) -> Queued {
+/// Hands one copy to a writer, counted in `out` as sent or as found the queue full; false
+/// when the writer has gone.
+fn enqueue(w: &Writer, frame: &[u8], out: &mut Outcome) -> bool {
     match w.try_send(frame.to_vec()) {
-        Ok(()) => Queued::Yes,
-        Err(mpsc::error::TrySendError::Full(_)) => Queued::Full,
-        Err(mpsc::error::TrySendError::Closed(_)) => Queued::Closed,
+        Ok(()) => out.sent += 1,
+        Err(mpsc::error::TrySendError::Full(_)) => out.full += 1,
+        Err(mpsc::error::TrySendError::Closed(_)) => return false,
     }
+    true
 }
 
 /// Where sent bytes go.
@@ -252,20 +248,16 @@ impl TransportSender {
                     out.sent += 1;
                 }
             }
-            Tx::Single(w) => match enqueue(w, frame) {
-                Queued::Yes => out.sent += 1,
-                Queued::Full => out.full += 1,
-                Queued::Closed => return Err(TransportError::Closed),
-            },
+            Tx::Single(w) => {
+                if !enqueue(w, frame, out) {
+                    return Err(TransportError::Closed);
+                }
+            }
             Tx::Clients(clients) => {
                 let clients = clients.lock().unwrap_or_else(|e| e.into_inner());
                 // A client that has gone is no route to it.
                 for w in peers.iter().filter_map(|to| clients.get(to)) {
-                    match enqueue(w, frame) {
-                        Queued::Yes => out.sent += 1,
-                        Queued::Full => out.full += 1,
-                        Queued::Closed => {}
-                    }
+                    enqueue(w, frame, out);
                 }
             }
         }
