@@ -532,7 +532,6 @@ impl FaultyLine {
         // depends only on the arrival count.
         let burst_lost = self.step_gilbert_elliott(&d) && active;
         if let Some(cause) = self.drop_cause(now, &d, active, burst_lost) {
-            self.count_drop(cause);
             return Decision {
                 dropped: Some(cause),
                 ..Decision::default()
@@ -569,31 +568,26 @@ impl FaultyLine {
         lost
     }
 
-    /// The first cause, in this order, that drops a frame arriving at `now`.
+    /// The first cause, in this order, that drops a frame arriving at `now`, counted.
     fn drop_cause(
-        &self,
+        &mut self,
         now: Duration,
         d: &Draws,
         active: bool,
         burst_lost: bool,
     ) -> Option<DropCause> {
-        if self.faults.outages.iter().any(|o| o.contains(now)) {
-            Some(DropCause::Outage)
+        let s = &mut self.stats;
+        let (cause, count) = if self.faults.outages.iter().any(|o| o.contains(now)) {
+            (DropCause::Outage, &mut s.dropped_outage)
         } else if active && hit(d.loss, self.faults.loss) {
-            Some(DropCause::Random)
+            (DropCause::Random, &mut s.dropped_random)
         } else if burst_lost {
-            Some(DropCause::Burst)
+            (DropCause::Burst, &mut s.dropped_burst)
         } else {
-            None
-        }
-    }
-
-    fn count_drop(&mut self, cause: DropCause) {
-        match cause {
-            DropCause::Outage => self.stats.dropped_outage += 1,
-            DropCause::Random => self.stats.dropped_random += 1,
-            DropCause::Burst => self.stats.dropped_burst += 1,
-        }
+            return None;
+        };
+        *count += 1;
+        Some(cause)
     }
 
     /// Flips one bit of `packet` if corruption is `active` and hits it.
