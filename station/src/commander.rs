@@ -778,24 +778,21 @@ impl Commander {
             if !due(&mut v.next_try, now, v.retry) {
                 continue;
             }
-            if exiting {
-                if v.exit == Some(ExitResult::Pending) {
-                    let confirmation = count_try(&mut v.exit_attempts);
+            if exiting || v.phase == Phase::Held {
+                // The exit's HOLD until answered; a lost leader's until it is acknowledged or
+                // the heartbeat shows it.
+                let (more, tries) = if exiting {
+                    (v.exit == Some(ExitResult::Pending), &mut v.exit_attempts)
+                } else {
+                    let held = v.hold_accepted || v.status.is_some_and(Status::holding);
+                    (!held, &mut v.attempts)
+                };
+                if more {
+                    let confirmation = count_try(tries);
                     out.push((id, Order::Hold.command(v.autopilot, id, confirmation)));
                     v.sent += 1;
                 } else {
                     v.next_try = None;
-                }
-                continue;
-            }
-            if v.phase == Phase::Held {
-                // Until the HOLD is acknowledged or the heartbeat shows it.
-                if v.hold_accepted || v.status.is_some_and(Status::holding) {
-                    v.next_try = None;
-                } else {
-                    let confirmation = count_try(&mut v.attempts);
-                    out.push((id, Order::Hold.command(v.autopilot, id, confirmation)));
-                    v.sent += 1;
                 }
                 continue;
             }

@@ -291,6 +291,15 @@ pub fn write_csv_header(out: &mut impl Write, followers: usize) -> io::Result<()
 }
 
 impl TraceRow {
+    /// `|eps(t)|` of the global formation error vector (eq. 20 stacked over followers).
+    pub fn stacked_error(&self) -> f64 {
+        self.followers
+            .iter()
+            .map(|f| f.formation_error.powi(2))
+            .sum::<f64>()
+            .sqrt()
+    }
+
     /// Writes this sample as one CSV line (see [`Trace::write_csv`]).
     pub fn write_csv(&self, out: &mut impl Write) -> io::Result<()> {
         let (l, p) = (&self.leader, &self.prediction);
@@ -335,19 +344,7 @@ impl Trace {
     /// `|eps(t)|` of the global formation error vector (eq. 20 stacked over followers), per
     /// sample, as Fig. 5 bottom plots it.
     pub fn global_formation_error(&self) -> Vec<(f64, f64)> {
-        self.rows
-            .iter()
-            .map(|r| {
-                (
-                    r.t,
-                    r.followers
-                        .iter()
-                        .map(|f| f.formation_error.powi(2))
-                        .sum::<f64>()
-                        .sqrt(),
-                )
-            })
-            .collect()
+        self.rows.iter().map(|r| (r.t, r.stacked_error())).collect()
     }
 }
 

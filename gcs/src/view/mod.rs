@@ -18,7 +18,7 @@ pub mod tty;
 use crate::outputs::{mode_cell, role_name};
 use serde::Serialize;
 use station::ground::GroundStation;
-use station::metrics::Summary;
+use station::metrics::{Summary, TraceRow};
 use station::predictor::PredictorKind;
 use station::vehicles::Role;
 use station::Scenario;
@@ -82,7 +82,7 @@ pub fn switch_times(scenario: &Scenario) -> Vec<f64> {
 }
 
 /// One vehicle as the page's table and field show it.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
 pub struct VehicleView {
     /// System id.
     pub sysid: u8,
@@ -285,11 +285,7 @@ impl Publisher {
                 drops: v.drops.total(),
                 lag_ms: v.lag.now * 1e3,
                 pos: telemetry_pos,
-                slot: None,
-                target: None,
-                formation_error: None,
-                formation_rms: None,
-                samples: 0,
+                ..VehicleView::default()
             };
             match v.role {
                 Role::Leader => {
@@ -330,13 +326,7 @@ impl Publisher {
             prediction: row.map(|_| [p[0], p[1]]),
             arrived: row.map(|r| [r.prediction[0], r.prediction[1]]),
             prediction_error: row.map(|r| r.prediction_error),
-            formation_error: row.map(|r| {
-                r.followers
-                    .iter()
-                    .map(|f| f.formation_error.powi(2))
-                    .sum::<f64>()
-                    .sqrt()
-            }),
+            formation_error: row.map(TraceRow::stacked_error),
             summary: (self.rms.iter().any(|r| r.1 > 0)).then(|| station.summary()),
             load: LoadView {
                 ticks: load.ticks,
