@@ -24,8 +24,8 @@ use crate::controller::ControllerKind;
 use crate::inbox::{Command, CommandRequest, DropCounters, ParamRequest, VehicleInbox};
 use crate::params::Params;
 use crate::runtime::{RuntimeConfig, SetpointOutcome, VehicleRuntime};
-use crate::stock::{FaultOn, Faults, StockMessage, StockProfile, StockTarget};
-use crate::streams::Streams;
+use crate::stock::{FaultOn, Faults, StockProfile, StockTarget};
+use crate::streams::{Published, Streams};
 use crate::validity::{Due, ValidityClock};
 use crate::vehicle::{Vehicle, VehicleConfig};
 use proto::autopilot::Autopilot;
@@ -777,8 +777,8 @@ impl VehicleNode {
                 .iter()
                 .map(|m| self.framer.frame(m, unix_micros)),
         );
-        let wants = |m: StockMessage| due.contains(&m);
-        if wants(StockMessage::LocalPositionNed) || wants(StockMessage::Attitude) {
+        let wants = |m: Published| due.contains(&m);
+        if wants(Published::LocalPositionNed) || wants(Published::Attitude) {
             let mut sample = self.runtime.sample();
             let k = Kinematics {
                 velocity: sample.velocity,
@@ -789,8 +789,8 @@ impl VehicleNode {
             (sample.velocity, sample.heading) = (k.velocity, k.heading);
             // Its first two messages: LOCAL_POSITION_NED and ATTITUDE.
             let sent = [
-                wants(StockMessage::LocalPositionNed),
-                wants(StockMessage::Attitude),
+                wants(Published::LocalPositionNed),
+                wants(Published::Attitude),
             ];
             for (m, _) in sample.encode().iter().zip(sent).filter(|(_, send)| *send) {
                 out.push(self.framer.frame(m, unix_micros));
@@ -798,7 +798,7 @@ impl VehicleNode {
         }
         for m in &due {
             let msg = match m {
-                StockMessage::GlobalPositionInt => {
+                Published::GlobalPositionInt => {
                     let mut m = rover::global_position_int(&self.home, &kinematics);
                     if let (true, MavMessage::GLOBAL_POSITION_INT(d)) = (no_fix, &mut m) {
                         // No GPS fix yet: ArduPilot sends zeros.
@@ -807,9 +807,9 @@ impl VehicleNode {
                     }
                     m
                 }
-                StockMessage::GpsRawInt => rover::gps_raw_int(&self.home, &kinematics),
-                StockMessage::VfrHud => rover::vfr_hud(&self.home, &kinematics),
-                StockMessage::SysStatus => {
+                Published::GpsRawInt => rover::gps_raw_int(&self.home, &kinematics),
+                Published::VfrHud => rover::vfr_hud(&self.home, &kinematics),
+                Published::SysStatus => {
                     let mut m = rover::sys_status();
                     if let MavMessage::SYS_STATUS(d) = &mut m {
                         use proto::dialect::MavSysStatusSensor as S;

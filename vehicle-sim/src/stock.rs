@@ -36,6 +36,7 @@ pub use crate::firmware::{
 };
 pub use crate::stock_faults::{FaultOn, Faults, StockBoot, Takeover};
 use crate::stock_law::DriveTurn;
+use crate::streams::Published;
 use crate::wander::{yaw_wander, Wander};
 use nalgebra::Vector4;
 use proto::autopilot::{ardupilot_rover as apr, px4, Autopilot};
@@ -43,13 +44,8 @@ use proto::dialect::{
     MavAutopilot, MavCmd, MavDataStream, MavFrame, MavModeFlag, MavParamType, MavResult,
     MavSeverity, MavState, MavType, PositionTargetTypemask, HEARTBEAT_DATA, PARAM_VALUE_DATA,
 };
-use proto::dialect::{
-    ATTITUDE_DATA, GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA, LOCAL_POSITION_NED_DATA,
-    SYS_STATUS_DATA, VFR_HUD_DATA,
-};
 use proto::rover::{Estimator, Home};
 use proto::MavMessage;
-use proto::MessageData;
 use serde::Serialize;
 
 /// What a stock target asks of the robot, in the local frame (x north, y east, about home).
@@ -113,39 +109,19 @@ pub struct StockCounters {
     pub loss_disarms: u64,
 }
 
-/// The published streams of a stock profile: message id and message.
-const STREAMS: [(u32, StockMessage); 6] = [
-    (LOCAL_POSITION_NED_DATA::ID, StockMessage::LocalPositionNed),
-    (ATTITUDE_DATA::ID, StockMessage::Attitude),
-    (
-        GLOBAL_POSITION_INT_DATA::ID,
-        StockMessage::GlobalPositionInt,
-    ),
-    (GPS_RAW_INT_DATA::ID, StockMessage::GpsRawInt),
-    (VFR_HUD_DATA::ID, StockMessage::VfrHud),
-    (SYS_STATUS_DATA::ID, StockMessage::SysStatus),
+/// The published streams of a stock profile.
+const STREAMS: [Published; 6] = [
+    Published::LocalPositionNed,
+    Published::Attitude,
+    Published::GlobalPositionInt,
+    Published::GpsRawInt,
+    Published::VfrHud,
+    Published::SysStatus,
 ];
 
 /// The index in [`STREAMS`] of message id `id`.
 fn stream_index(id: u32) -> Option<usize> {
-    STREAMS.iter().position(|(s, _)| *s == id)
-}
-
-/// A stream message of the stock profiles.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum StockMessage {
-    /// LOCAL_POSITION_NED (32).
-    LocalPositionNed,
-    /// ATTITUDE (30).
-    Attitude,
-    /// GLOBAL_POSITION_INT (33).
-    GlobalPositionInt,
-    /// GPS_RAW_INT (24).
-    GpsRawInt,
-    /// VFR_HUD (74).
-    VfrHud,
-    /// SYS_STATUS (1).
-    SysStatus,
+    STREAMS.iter().position(|s| s.id() == id)
 }
 
 /// A stock autopilot's state: its mode, its streams, the Offboard pre-stream.
@@ -801,10 +777,10 @@ impl StockProfile {
 
     /// Which streams go out at the step starting at `t` (scheduled or requested once), and
     /// whether a HEARTBEAT was requested.
-    pub fn due(&mut self, t: f64) -> (Vec<StockMessage>, bool) {
+    pub fn due(&mut self, t: f64) -> (Vec<Published>, bool) {
         let k = (t / self.step).round() as u64;
         let mut out = Vec::new();
-        for (i, (_, message)) in STREAMS.iter().enumerate() {
+        for (i, message) in STREAMS.iter().enumerate() {
             let on = matches!(self.intervals[i], Some(n) if k.is_multiple_of(n));
             if on || self.requested[i] {
                 out.push(*message);
