@@ -4,21 +4,20 @@
 //! no longer grow with the fleet: a hundred vehicles are one process, one deadline loop and
 //! one receive thread (the tokio runtime's), instead of a hundred of each.
 //!
-//! Each vehicle is the same [`VehicleNode`] a single `vehicle-sim` runs, with the shared
-//! options (`--gcs-system-id`, `--signing-key`, `--home`, rates, ...), so it answers and
-//! times everything exactly as a process of its own would. The READY line lists the system
-//! ids; at exit each vehicle prints its own `STATS` line.
+//! Each vehicle is the same [`VehicleNode`](vehicle_sim::node::VehicleNode) a single
+//! `vehicle-sim` runs, with the shared options (`--gcs-system-id`, `--signing-key`, `--home`,
+//! rates, ...), so it answers and times everything exactly as a process of its own would.
+//! The READY line lists the system ids; at exit each vehicle prints its own `STATS` line.
 
-use super::{lock, print_ready, print_stats, runtime_config, vehicle_config};
+use super::{lock, print_ready, print_stats, runtime_config, shared_node, vehicle_config};
 use super::{Args, SharedNode, Uplink};
 use anyhow::{bail, Context};
 use proto::clock::unix_micros_now;
 use proto::transport::Transport;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
-use vehicle_sim::node::VehicleNode;
 
 /// Most vehicles one process hosts.
 pub const MAX_HOSTED: usize = 253;
@@ -127,11 +126,7 @@ pub async fn run_hosted(args: &Args) -> anyhow::Result<()> {
     let mut receivers = Vec::new();
     for (i, (id, vehicle, cfg, mut transport)) in prepared.into_iter().enumerate() {
         let start = start + Duration::from_millis(stagger_ms(i));
-        let node: SharedNode = Arc::new(Mutex::new(VehicleNode::new(
-            &vehicle,
-            &cfg,
-            unix_micros_now(),
-        )));
+        let node = shared_node(&vehicle, &cfg);
         let uplink = Uplink::new(transport.sender(), cfg.signing_key.is_some());
         let (n, up, mut stop_rx) = (node.clone(), uplink.clone(), stop_rx.clone());
         receivers.push(tokio::spawn(async move {

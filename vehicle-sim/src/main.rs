@@ -221,6 +221,12 @@ fn check_positive(name: &str, v: f64) -> anyhow::Result<f64> {
 /// The node, shared by the control thread (steps) and the receive loop (frames).
 type SharedNode = Arc<Mutex<VehicleNode>>;
 
+/// A node booted now (its wall-clock start the present).
+fn shared_node(vehicle: &VehicleConfig, cfg: &NodeConfig) -> SharedNode {
+    let node = VehicleNode::new(vehicle, cfg, unix_micros_now());
+    Arc::new(Mutex::new(node))
+}
+
 fn lock(node: &SharedNode) -> std::sync::MutexGuard<'_, VehicleNode> {
     node.lock().unwrap_or_else(|e| e.into_inner())
 }
@@ -436,11 +442,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let local = local.as_deref().unwrap_or("-");
     print_ready(format_args!("sysid={id} endpoint={endpoint} local={local}"));
     let start = Instant::now();
-    let node: SharedNode = Arc::new(Mutex::new(VehicleNode::new(
-        &vehicle,
-        &cfg,
-        unix_micros_now(),
-    )));
+    let node = shared_node(&vehicle, &cfg);
     let uplink = Uplink::new(transport.sender(), args.signing_key.is_some());
     let stop = Arc::new(AtomicBool::new(false));
     let control = {
