@@ -18,7 +18,7 @@
 //! (`crate::runtime`). TELEM_RATE is that interval as a rate.
 
 use proto::contract::{HEARTBEAT_RATE_HZ, TELEMETRY_MESSAGES};
-use proto::dialect::{MavCmd, MavResult};
+use proto::dialect::{MavCmd, MavResult, MavSeverity};
 use proto::dialect::{HEARTBEAT_DATA, MESSAGE_INTERVAL_DATA};
 use proto::rover::{self, Home, Kinematics};
 use proto::MavMessage;
@@ -288,13 +288,8 @@ impl Streams {
                     us if us >= MIN_INTERVAL_US => Some(self.steps(us)),
                     us if us > 0.0 => {
                         let text = format!("Requested rate for message ID {id} too fast");
-                        let said = MavMessage::STATUSTEXT(proto::dialect::STATUSTEXT_DATA {
-                            severity: proto::dialect::MavSeverity::MAV_SEVERITY_WARNING,
-                            text: text.as_str().into(),
-                            id: 0,
-                            chunk_seq: 0,
-                        });
-                        return Some((MavResult::MAV_RESULT_DENIED, vec![said]));
+                        let said = rover::statustext(MavSeverity::MAV_SEVERITY_WARNING, &text, 0);
+                        return Some((MavResult::MAV_RESULT_DENIED, said));
                     }
                     _ => return denied,
                 };
