@@ -66,7 +66,7 @@
 use crate::input::Input;
 use crate::nominal::{NominalParams, Target};
 use crate::plant::State;
-use crate::px4_law::{max_speed_from_distance, pi, slew, slew_yaw};
+use crate::px4_law::{limit, max_speed_from_distance, pi, slew, slew_yaw};
 use crate::stock_law::{clamp_unit, wrap_pi};
 use nalgebra::Vector2;
 
@@ -425,11 +425,8 @@ impl Px4AckermannLaw {
 
         // Actuators: the motor and servo commands slewed.
         let current = self.last.motor;
-        let rate = if throttle.abs() > current.abs() {
-            p.accel_limit
-        } else {
-            p.decel_limit
-        } / p.max_thr_speed;
+        let rate =
+            limit(throttle.abs() > current.abs(), p.accel_limit, p.decel_limit) / p.max_thr_speed;
         let motor = slew_to(current, throttle, rate * dt);
         let servo_rate = p.steer_rate_limit / p.max_steer;
         let servo = slew_to(self.last.servo, steering, servo_rate * dt);
@@ -448,11 +445,8 @@ impl Px4AckermannLaw {
     /// `measured`.
     fn speed_control(&mut self, setpoint: f64, measured: f64, dt: f64) -> f64 {
         let p = self.params;
-        let rate = if setpoint.abs() >= measured.abs() {
-            p.accel_limit
-        } else {
-            p.decel_limit
-        };
+        let growing = setpoint.abs() >= measured.abs();
+        let rate = limit(growing, p.accel_limit, p.decel_limit);
         self.adjusted_speed = slew(self.adjusted_speed, setpoint, measured, rate, dt);
         let mut out = (self.adjusted_speed / p.max_thr_speed).clamp(-1.0, 1.0);
         if self.adjusted_speed.abs() > f64::EPSILON {

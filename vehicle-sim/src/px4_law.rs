@@ -217,6 +217,15 @@ pub(crate) fn slew_yaw(state: f64, target: f64, current: f64, rate: f64, dt: f64
     }
 }
 
+/// The firmware's slew limit: `accel` when the magnitude grows, `decel` when it shrinks.
+pub(crate) fn limit(growing: bool, accel: f64, decel: f64) -> f64 {
+    if growing {
+        accel
+    } else {
+        decel
+    }
+}
+
 /// A PI step of PX4's `PID` (no derivative, integral and output limited to 1): the output
 /// from the integral before this step's error is added.
 pub(crate) fn pi(integral: &mut f64, p: f64, i: f64, err: f64, dt: f64) -> f64 {
@@ -308,11 +317,8 @@ impl Px4RoverLaw {
 
         // Actuators: throttle slew from the motors' mean, yaw first, mixing.
         let current = 0.5 * (self.last.motors[0] + self.last.motors[1]);
-        let rate = if throttle.abs() > current.abs() {
-            p.accel_limit
-        } else {
-            p.decel_limit
-        } / p.max_thr_speed;
+        let rate =
+            limit(throttle.abs() > current.abs(), p.accel_limit, p.decel_limit) / p.max_thr_speed;
         self.adjusted_throttle = slew(self.adjusted_throttle, throttle, current, rate, dt);
         let mut thr = self.adjusted_throttle;
         let excess = thr.abs() + speed_diff.abs() - 1.0;
@@ -336,11 +342,8 @@ impl Px4RoverLaw {
     /// `measured`.
     fn speed_control(&mut self, setpoint: f64, measured: f64, dt: f64) -> f64 {
         let p = self.params;
-        let rate = if setpoint.abs() >= measured.abs() {
-            p.accel_limit
-        } else {
-            p.decel_limit
-        };
+        let growing = setpoint.abs() >= measured.abs();
+        let rate = limit(growing, p.accel_limit, p.decel_limit);
         self.adjusted_speed = slew(self.adjusted_speed, setpoint, measured, rate, dt);
         let mut out = self.adjusted_speed / p.max_thr_speed;
         if self.adjusted_speed.abs() > f64::EPSILON {
@@ -362,11 +365,8 @@ impl Px4RoverLaw {
         } else {
             0.0
         };
-        let rate = if setpoint.abs() >= measured.abs() {
-            p.yaw_accel_limit
-        } else {
-            p.yaw_decel_limit
-        };
+        let growing = setpoint.abs() >= measured.abs();
+        let rate = limit(growing, p.yaw_accel_limit, p.yaw_decel_limit);
         self.adjusted_rate = slew(self.adjusted_rate, setpoint, measured, rate, dt);
         let mut out = self.adjusted_rate * p.wheel_track / 2.0 * p.yaw_rate_corr / p.max_thr_speed;
         if self.adjusted_rate.abs() > f64::EPSILON {
