@@ -563,3 +563,36 @@ async fn idle_keep_alives_cannot_lock_a_new_client_out() {
     });
     assert!(server.stats().evicted.load(Ordering::Relaxed) >= 1);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_names_its_icon_and_the_icon_is_served() {
+    let live = LiveView::new(info());
+    let server = live_server(&live, limits()).await;
+    let addr = server.addr();
+    block_in_place(|| {
+        let answer = |path: &str| {
+            let mut s = connect(addr);
+            s.write_all(&get(path)).unwrap();
+            read_to_close(&mut s)
+        };
+        let page = answer("/");
+        assert!(
+            page.contains(r#"<link rel="icon" href="/favicon.svg" type="image/svg+xml">"#),
+            "{page}"
+        );
+        // The page's own icon, and the one a browser asks for by default: neither is a 404.
+        for path in ["/favicon.svg", "/favicon.ico"] {
+            let a = answer(path);
+            assert!(a.starts_with("HTTP/1.1 200"), "{path}: {a}");
+            assert!(
+                a.to_ascii_lowercase()
+                    .contains("content-type: image/svg+xml"),
+                "{path}: {a}"
+            );
+            assert!(
+                a.contains("<svg ") && a.trim_end().ends_with("</svg>"),
+                "{path}: {a}"
+            );
+        }
+    });
+}

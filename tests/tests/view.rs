@@ -254,9 +254,12 @@ fn gcs_up_with_view(dir: &Path, duration: f64) -> (Proc, String, PathBuf) {
     (p, url, out)
 }
 
-fn serve_replay(dir: &Path, out: &Path, name: &str) -> (Proc, String) {
+fn serve_replay(dir: &Path, out: &Path, name: &str, config: Option<&Path>) -> (Proc, String) {
     let mut cmd = Command::new(bin("gcs"));
     cmd.args(["view", "--http", "127.0.0.1:0"]).arg(out);
+    if let Some(c) = config {
+        cmd.arg("--config").arg(c);
+    }
     let log = dir.join(format!("{name}.log"));
     let p = Proc::spawn(name, cmd, &log);
     let line = wait_for_line_in_file(&log, "VIEW", Duration::from_secs(30));
@@ -341,7 +344,7 @@ fn live_page_shows_every_vehicle_with_the_stations_formation_error() {
     within_10_percent("the rows' formation rms at the end", pooled_rows, station);
 
     // And the finished run's folder, replayed.
-    let (_viewer, replay_url) = serve_replay(&dir, &out, "gcs view up");
+    let (_viewer, replay_url) = serve_replay(&dir, &out, "gcs view up", None);
     let dom = dump_dom(&browser, &dir, &replay_url);
     check_replay(&dom, &out, "robust", true);
     screenshot(&browser, &dir, &replay_url, "replay-up.png");
@@ -377,13 +380,44 @@ fn replay_page_of_simulate_and_simulate_network_runs() {
         }
         let o = run_with_timeout(cmd, Duration::from_secs(120));
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let (_viewer, url) = serve_replay(&dir, &out, &format!("gcs view {name}"));
+        let (_viewer, url) = serve_replay(&dir, &out, &format!("gcs view {name}"), None);
         let dom = dump_dom(&browser, &dir, &url);
-        // Plain simulate has no vehicles.json, so no system ids; every predictor is a run.
+        // Plain simulate has no vehicles.json, so no system ids of its own; every predictor
+        // is a run.
         check_replay(&dom, &out, "robust", network);
         if !network {
+            // With its scenario, the ids are the scenario's.
+            let (_with, url) = serve_replay(&dir, &out, "gcs view --config", Some(&config));
+            let dom = dump_dom(&browser, &dir, &url);
+            check_replay(&dom, &out, "robust", true);
+            // Five runs: the legend of their colours stands clear of the chart's title, in a
+            // narrow window and in wide ones.
+            for width in [700, 1000, 1600] {
+                let size = format!("--window-size={width},1000");
+                let args = ["--dump-dom", size.as_str()];
+                let dom = browse(&browser, &dir, &url, &args, Duration::from_secs(60));
+                let canvas = tags(&dom, "<canvas id=\"series\"");
+                let layout = attrs(canvas.first().expect("the errors chart"))["layout"]
+                    .replace("&quot;", "\"");
+                let layout: serde_json::Value = serde_json::from_str(&layout).unwrap();
+                let bx = |k: &str| -> Vec<f64> {
+                    let b = layout[k]
+                        .as_array()
+                        .unwrap_or_else(|| panic!("{k}: {layout}"));
+                    b.iter().map(|v| v.as_f64().unwrap()).collect()
+                };
+                let (title, legend) = (bx("title"), bx("legend"));
+                let apart = title[2] <= legend[0]
+                    || legend[2] <= title[0]
+                    || title[3] <= legend[1]
+                    || legend[3] <= title[1];
+                assert!(
+                    apart,
+                    "{width} px: the legend {legend:?} overlaps the title {title:?}"
+                );
+            }
             let dom = dump_dom(&browser, &dir, &format!("{url}?predictor=standard&t=5"));
-            check_replay(&dom, &out, "standard", false);
+            check_replay(&dom, &out, "standard", true);
             let t = num(&rows(&dom)[1], "t");
             assert!((t - 5.0).abs() < 0.11, "the slider is at {t}");
         }

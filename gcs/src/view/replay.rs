@@ -168,7 +168,7 @@ pub fn load(dir: &Path, scenario: Option<&Scenario>) -> anyhow::Result<(RunInfo,
             );
         }
     }
-    let table = vehicle_rows(vehicles.as_ref(), followers);
+    let table = vehicle_rows(vehicles.as_ref(), followers, scenario);
     let duration = runs
         .iter()
         .filter_map(|r| r.t.last().copied())
@@ -361,11 +361,22 @@ fn replay_note(v: &Value) -> Option<String> {
 }
 
 /// The table: from `vehicles.json` when there, else the roles the trace implies.
-fn vehicle_rows(doc: Option<&Value>, followers: usize) -> Vec<VehicleRow> {
+fn vehicle_rows(
+    doc: Option<&Value>,
+    followers: usize,
+    scenario: Option<&Scenario>,
+) -> Vec<VehicleRow> {
+    // A run without vehicles.json (`gcs simulate`) names no system id; its scenario does.
+    let ids: Vec<Option<u8>> = match scenario {
+        Some(s) => s.robots().map(|r| Some(r.system_id)).collect(),
+        None => vec![None; followers + 1],
+    };
     let mut rows: Vec<VehicleRow> = std::iter::once("leader".to_string())
         .chain((1..=followers).map(|i| format!("follower{i}")))
-        .map(|role| VehicleRow {
+        .zip(ids)
+        .map(|(role, sysid)| VehicleRow {
             role,
+            sysid,
             ..VehicleRow::default()
         })
         .collect();

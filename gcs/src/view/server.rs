@@ -323,6 +323,8 @@ fn router(state: AppState, loopback_port: Option<u16>) -> Router {
     let app = Router::new()
         .route("/", get(page))
         .route("/index.html", get(page))
+        .route("/favicon.svg", get(icon))
+        .route("/favicon.ico", get(icon))
         .route("/api/info", get(info))
         .route("/api/snapshot", get(snapshot))
         .route("/api/history", get(history))
@@ -533,6 +535,14 @@ async fn page() -> Response {
         ),
     );
     r
+}
+
+/// The page's icon (a leader and two followers), so that a browser's request for one is
+/// answered, not a console error on every load.
+const ICON: &str = r##"<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 16 16"><circle cx="8" cy="4" r="2.5" fill="#111"/><circle cx="4" cy="12" r="2.5" fill="#1f5fbf"/><circle cx="12" cy="12" r="2.5" fill="#1f5fbf"/></svg>"##;
+
+async fn icon() -> Response {
+    with_type(ICON, "image/svg+xml")
 }
 
 async fn not_found() -> Response {
