@@ -64,6 +64,12 @@ pub fn threads() -> usize {
 }
 
 /// One follower: its vehicle, the targets in flight to it and its schedule.
+/// A chunk of the followers, numbered, with its share of a block's errors and rows.
+type Chunk<'a> = (
+    usize,
+    ((&'a mut [Member], &'a mut [f64]), &'a mut [FollowerRow]),
+);
+
 struct Member {
     lane: FollowerLane,
     /// Which of the fleet's shared disturbances it has, if it shares one.
@@ -186,10 +192,17 @@ pub fn run(
     let tracked = tracked(count);
     let threads = opts.threads.clamp(1, count.max(1));
     let chunk = count.div_ceil(threads).max(1);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(std::io::Error::other)?;
+    // One thread runs the followers where it stands: no pool, no hand-over per block (a sweep
+    // runs each of its points so, on its own pool).
+    let pool = match threads {
+        1 => None,
+        n => Some(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .map_err(std::io::Error::other)?,
+        ),
+    };
     let mut samples = Vec::new();
     let mut diverged_at = None;
     if let Some(w) = csv.as_mut() {
@@ -221,40 +234,50 @@ pub fn run(
             (want_trace && k.is_multiple_of(trace_every))
                 || (plot_every > 0 && k.is_multiple_of(plot_every))
         };
-        pool.install(|| {
-            members
-                .par_chunks_mut(chunk)
-                .zip(errors.par_chunks_mut(chunk * BLOCK))
-                .zip(rows.par_chunks_mut(chunk * BLOCK))
-                .enumerate()
-                .for_each(|(c, ((group, errs), rws))| {
-                    for (m, member) in group.iter_mut().enumerate() {
-                        let i = c * chunk + m;
-                        for (j, (s, _)) in steps.iter().enumerate() {
-                            let sent = manager.target_from(i, s.sent, s.t);
-                            let (zeta, target, out) = member.lane.control(sent, dt);
-                            if s.t >= from {
-                                member.input.add(s.t, out.input);
-                            }
-                            let offset = manager.offset(i, s.t);
-                            let e = formation_error(&zeta, &s.zeta, &offset);
-                            errs[m * BLOCK + j] = e;
-                            if keep_rows(k0 + j) {
-                                rws[m * BLOCK + j] = FollowerRow {
-                                    zeta,
-                                    target,
-                                    formation_error: e,
-                                };
-                            }
-                            let vehicle = &mut member.lane.vehicle;
-                            match member.shared {
-                                Some(d) => vehicle.advance_with(stages[d * BLOCK + j], dt),
-                                None => vehicle.advance(s.t, dt),
-                            }
-                        }
+        // One chunk of followers through the block (on the pool's threads, or here with one).
+        let job = |(c, ((group, errs), rws)): Chunk<'_>| {
+            for (m, member) in group.iter_mut().enumerate() {
+                let i = c * chunk + m;
+                for (j, (s, _)) in steps.iter().enumerate() {
+                    let sent = manager.target_from(i, s.sent, s.t);
+                    let (zeta, target, out) = member.lane.control(sent, dt);
+                    if s.t >= from {
+                        member.input.add(s.t, out.input);
                     }
-                })
-        });
+                    let offset = manager.offset(i, s.t);
+                    let e = formation_error(&zeta, &s.zeta, &offset);
+                    errs[m * BLOCK + j] = e;
+                    if keep_rows(k0 + j) {
+                        rws[m * BLOCK + j] = FollowerRow {
+                            zeta,
+                            target,
+                            formation_error: e,
+                        };
+                    }
+                    let vehicle = &mut member.lane.vehicle;
+                    match member.shared {
+                        Some(d) => vehicle.advance_with(stages[d * BLOCK + j], dt),
+                        None => vehicle.advance(s.t, dt),
+                    }
+                }
+            }
+        };
+        match &pool {
+            Some(pool) => pool.install(|| {
+                members
+                    .par_chunks_mut(chunk)
+                    .zip(errors.par_chunks_mut(chunk * BLOCK))
+                    .zip(rows.par_chunks_mut(chunk * BLOCK))
+                    .enumerate()
+                    .for_each(job)
+            }),
+            None => members
+                .chunks_mut(chunk)
+                .zip(errors.chunks_mut(chunk * BLOCK))
+                .zip(rows.chunks_mut(chunk * BLOCK))
+                .enumerate()
+                .for_each(job),
+        }
         let mut sorted = Vec::new();
         for (j, (s, prediction_error)) in leader_steps.iter().enumerate() {
             let k = k0 + j;
