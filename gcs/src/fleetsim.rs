@@ -194,15 +194,10 @@ pub fn run(
     let chunk = count.div_ceil(threads).max(1);
     // One thread runs the followers where it stands: no pool, no hand-over per block (a sweep
     // runs each of its points so, on its own pool).
-    let pool = match threads {
-        1 => None,
-        n => Some(
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(n)
-                .build()
-                .map_err(std::io::Error::other)?,
-        ),
-    };
+    let pool = (threads > 1)
+        .then(|| rayon::ThreadPoolBuilder::new().num_threads(threads).build())
+        .transpose()
+        .map_err(std::io::Error::other)?;
     let mut samples = Vec::new();
     let mut diverged_at = None;
     if let Some(w) = csv.as_mut() {
@@ -271,12 +266,8 @@ pub fn run(
                     .enumerate()
                     .for_each(job)
             }),
-            None => members
-                .chunks_mut(chunk)
-                .zip(errors.chunks_mut(chunk * BLOCK))
-                .zip(rows.chunks_mut(chunk * BLOCK))
-                .enumerate()
-                .for_each(job),
+            // One thread: the whole fleet is the one chunk.
+            None => job((0, ((&mut members[..], &mut errors[..]), &mut rows[..]))),
         }
         let mut sorted = Vec::new();
         for (j, (s, prediction_error)) in leader_steps.iter().enumerate() {
