@@ -81,6 +81,9 @@ pub struct ScenarioFile {
     /// five).
     #[serde(default)]
     pub predictors: Option<Vec<PredictorKind>>,
+    /// A geofence about `home` (station/src/fence.rs): a polygon and a margin.
+    #[serde(default)]
+    pub fence: Option<crate::fence::FenceConfig>,
 }
 
 /// A robot, checked.
@@ -153,6 +156,8 @@ pub struct Scenario {
     pub unwired: Option<String>,
     /// The leader is an external vehicle (`[leader] external = true`), if so.
     pub external: Option<ExternalLeader>,
+    /// The geofence (`[fence]`), if any.
+    pub fence: Option<crate::fence::Fence>,
 }
 
 impl Scenario {
@@ -428,6 +433,11 @@ impl ScenarioFile {
                 check_predictor(*p).map_err(|m| c.err(format!("predictors[{i}]"), m))?;
             }
         }
+        let home = self.check_home(&c)?;
+        let fence = match &self.fence {
+            None => None,
+            Some(f) => Some(f.check(&home).map_err(|(field, m)| c.err(field, m))?),
+        };
         Ok(Scenario {
             name: self.name.clone(),
             predictor,
@@ -441,7 +451,7 @@ impl ScenarioFile {
             followers,
             metrics,
             link: self.link.emulator.clone(),
-            home: self.check_home(&c)?,
+            home,
             simulate_predictors: match &self.predictors {
                 None if external.is_some() => vec![
                     PredictorKind::None,
@@ -456,6 +466,7 @@ impl ScenarioFile {
             },
             unwired,
             external,
+            fence,
         })
     }
 

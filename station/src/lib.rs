@@ -14,6 +14,7 @@
 //!   not ours, [`streams`] the stream rates it is asked for; [`setpoint`] what a stock follower is sent.
 //! - [`router`]: where frames go, by system id.
 //! - [`metrics`], [`chatter`]: the summary and the input-variation measures.
+//! - [`fence`]: the scenario's geofence, checked, and its geometry.
 
 pub mod chatter;
 pub mod commander;
@@ -21,6 +22,7 @@ pub mod config;
 pub mod delay;
 pub mod external;
 pub mod failsafe;
+pub mod fence;
 pub mod formation;
 pub mod ground;
 pub mod kernel;
