@@ -1,10 +1,14 @@
 //! Benchmarks of large fleets on virtual time (`gcs::fleetsim`): a generated ring of N
 //! followers, 2 s of the paper scenario's robots and delay, with one thread and with two;
 //! their ratio is what the second core buys. `scripts/scale_bench.py` measures the whole
-//! commands (30 s, outputs, peak memory) and writes docs/scale.md.
+//! commands (30 s, outputs, peak memory) and writes docs/scale.md. Also the separation's
+//! closest pair ([`station::separation`]) for a fleet's positions, as measured once per trace
+//! row in a run and once per tick by the ground station.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use gcs::fleetsim::{run, RunOptions};
+use nalgebra::Vector2;
+use station::separation::closest_pair;
 use station::{PredictorKind, Scenario};
 use std::hint::black_box;
 use std::path::Path;
@@ -31,9 +35,10 @@ fn fleet(c: &mut Criterion) {
     for n in [100usize, 1000] {
         let s = ring(n);
         for threads in [1usize, 2] {
+            // The separation is measured on the trace rows' steps, as in `gcs simulate`.
             let opts = RunOptions {
                 threads,
-                trace_every: 1,
+                trace_every: gcs::fleetsim::trace_every(n),
                 plot_every: 0,
             };
             group.bench_function(
@@ -45,5 +50,42 @@ fn fleet(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, fleet);
+/// Positions of the leader and `n` followers in a ring, a line abreast and a grid, 0.3 m apart.
+fn shapes(n: usize) -> Vec<(&'static str, Vec<Vector2<f64>>)> {
+    let r = 0.3 / (2.0 * (std::f64::consts::PI / n as f64).sin());
+    let ring = (0..n)
+        .map(|k| {
+            let a = std::f64::consts::TAU * k as f64 / n as f64;
+            Vector2::new(r * a.cos(), r * a.sin())
+        })
+        .collect();
+    let line = (0..n)
+        .map(|k| Vector2::new(0.0, 0.3 * (k as f64 + 1.0)))
+        .collect();
+    let cols = (n as f64).sqrt().ceil() as usize;
+    let grid = (0..n)
+        .map(|k| Vector2::new(-0.3 * (k / cols + 1) as f64, 0.3 * (k % cols) as f64))
+        .collect();
+    [("ring", ring), ("line", line), ("grid", grid)]
+        .into_iter()
+        .map(|(name, mut p): (&str, Vec<Vector2<f64>>)| {
+            p.insert(0, Vector2::zeros());
+            (name, p)
+        })
+        .collect()
+}
+
+fn separation(c: &mut Criterion) {
+    let mut group = c.benchmark_group("separation");
+    for n in [253usize, 1000] {
+        for (name, points) in shapes(n) {
+            group.bench_function(BenchmarkId::new(format!("{n}_followers"), name), |b| {
+                b.iter(|| black_box(closest_pair(black_box(&points))))
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, fleet, separation);
 criterion_main!(benches);

@@ -15,6 +15,9 @@
 //! - `trace_<predictor>.csv`: the same columns as a small fleet's, one row every
 //!   [`trace_every`] steps (for `F` followers, every `ceil(F / 10)` steps: 10 followers every
 //!   step, 100 every 10 ms, 1000 every 100 ms at a 1 ms step), streamed as the run goes;
+//! - the separation (the smallest distance between any two vehicles, in the summary and the
+//!   trace's `separation` column), measured on those same steps whether or not the trace is
+//!   written ([`station::separation`], O(F log F) a sample);
 //! - the figures from at most [`PLOT_POINTS`] samples per run: prediction error, the stacked
 //!   formation error per predictor, and per predictor `formation_bands_<predictor>.png`, the
 //!   median, 90th percentile and maximum of the followers' formation errors over time, and the
@@ -200,6 +203,10 @@ pub fn run(
         .map_err(std::io::Error::other)?;
     let mut samples = Vec::new();
     let mut diverged_at = None;
+    let sysids: Vec<u8> = std::iter::once(scenario.leader.system_id)
+        .chain(scenario.followers.iter().map(|f| f.robot.system_id))
+        .collect();
+    let mut points: Vec<Vector2<f64>> = Vec::with_capacity(count + 1);
     if let Some(w) = csv.as_mut() {
         write_csv_header(w, count)?;
     }
@@ -222,12 +229,12 @@ pub fn run(
         let steps = &leader_steps;
         let stages = &stages;
         let manager = leader.manager();
-        let (want_trace, trace_every, plot_every) =
-            (csv.is_some(), opts.trace_every.max(1), opts.plot_every);
+        let (trace_every, plot_every) = (opts.trace_every.max(1), opts.plot_every);
         let from = scenario.metrics.from;
+        // Trace-row steps keep their rows whether or not the trace is written: the separation
+        // is measured on them.
         let keep_rows = move |k: usize| {
-            (want_trace && k.is_multiple_of(trace_every))
-                || (plot_every > 0 && k.is_multiple_of(plot_every))
+            k.is_multiple_of(trace_every) || (plot_every > 0 && k.is_multiple_of(plot_every))
         };
         // One chunk of followers through the block (on the pool's threads, or here with one).
         let job = |(c, ((group, errs), rws)): Chunk<'_>| {
@@ -272,6 +279,16 @@ pub fn run(
         let mut sorted = Vec::new();
         for (j, (s, prediction_error)) in leader_steps.iter().enumerate() {
             let k = k0 + j;
+            let mut separation = f64::NAN;
+            if k.is_multiple_of(opts.trace_every.max(1)) {
+                points.clear();
+                points.push(Vector2::new(s.zeta[0], s.zeta[1]));
+                points.extend((0..count).map(|i| {
+                    let z = rows[i * BLOCK + j].zeta;
+                    Vector2::new(z[0], z[1])
+                }));
+                separation = metrics.separation(s.t, &points, |i| sysids[i]);
+            }
             metrics.add_prediction(s.t, *prediction_error);
             for i in 0..count {
                 metrics.add_formation(s.t, errors[i * BLOCK + j]);
@@ -290,6 +307,7 @@ pub fn run(
                         prediction: s.arrived,
                         prediction_error: *prediction_error,
                         followers: (0..count).map(|i| rows[i * BLOCK + j]).collect(),
+                        separation,
                     }
                     .write_csv(w)?;
                 }
@@ -543,7 +561,22 @@ mod tests {
         let csv = std::fs::read_to_string(dir.join("trace_robust.csv")).unwrap();
         // 1000 steps, a row every ceil(40 / 10) = 4 steps, and the header.
         assert_eq!(csv.lines().count(), 1 + 250);
-        assert!(csv.lines().next().unwrap().ends_with("f40_formation_error"));
+        assert!(csv
+            .lines()
+            .next()
+            .unwrap()
+            .ends_with("f40_formation_error,separation"));
+        // The separation is measured on every row: a ring of 40 slots 0.5 m apart.
+        let last: f64 = csv
+            .lines()
+            .nth(1)
+            .unwrap()
+            .rsplit(',')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!((last - 0.5).abs() < 1e-9, "{last}");
         for f in [
             "formation_bands_robust.png",
             "trajectories_robust.png",

@@ -662,9 +662,29 @@ pub fn vehicle_note(station: &GroundStation, id: u8) -> String {
     parts.join("; ")
 }
 
+/// The status table's separation line: the closest pair now, from the positions the ground
+/// station knows, and the smallest separation of the run so far.
+pub fn separation_line(station: &GroundStation) -> String {
+    let now = match station.separation_now() {
+        Some((a, b, d)) => format!("{d:.3} m (sysid {a}-{b})"),
+        None => "- (fewer than two positions known)".to_string(),
+    };
+    let run = station.summary().separation;
+    let smallest = match run.sysids {
+        Some([a, b]) if run.min.is_finite() => {
+            format!(
+                "smallest {:.3} m at t = {:.2} s (sysid {a}-{b})",
+                run.min, run.t
+            )
+        }
+        _ => "smallest -".to_string(),
+    };
+    format!("separation: now {now}, {smallest}\n")
+}
+
 /// The status table, as printed once a second: per vehicle its link, mode, message rate,
-/// measured round trip, formation error and dropped frames; then the per-link parser
-/// counters and the drops that name no vehicle.
+/// measured round trip, formation error and dropped frames; then the separation between the
+/// vehicles, the per-link parser counters and the drops that name no vehicle.
 pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> String {
     let t = station
         .scenario_time(now)
@@ -706,6 +726,7 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
     for id in station.stream_requests().vehicles().keys() {
         s.push_str(&format!("stock {id}: {}\n", vehicle_note(station, *id)));
     }
+    s.push_str(&separation_line(station));
     for (ep, st) in links {
         let mut extra = String::new();
         if st.streams_refused + st.streams_expired > 0 {

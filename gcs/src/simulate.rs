@@ -42,6 +42,7 @@ pub fn simulate_with_inputs(
                     formation_error: f.formation_error,
                 })
                 .collect(),
+            separation: v.separation,
         });
     });
     (summary, trace, world.inputs())

@@ -1012,6 +1012,7 @@ mod tests {
                         formation_rms_before_switch: 0.0,
                         formation_rms_after_switch: e,
                         input: Default::default(),
+                        separation: Default::default(),
                     },
                     false,
                 );

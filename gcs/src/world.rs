@@ -49,6 +49,8 @@ pub struct StepView<'a> {
     pub prediction_error: f64,
     /// The followers, in config order.
     pub followers: &'a [FollowerSample],
+    /// The smallest distance between any two vehicles at t_k, leader included [m].
+    pub separation: f64,
 }
 
 /// The whole closed loop on virtual time: the kernel's lanes ([`station::kernel`]) stepped
@@ -62,6 +64,10 @@ pub struct World {
     followers: Vec<FollowerLane>,
     samples: Vec<FollowerSample>,
     measure: Measure,
+    /// System ids, the leader's first (0: none), for the separation's record.
+    sysids: Vec<u8>,
+    /// Positions at the step, the leader's first, for the separation.
+    points: Vec<Vector2<f64>>,
 }
 
 impl World {
@@ -79,6 +85,10 @@ impl World {
             followers,
             samples: vec![FollowerSample::default(); scenario.followers.len()],
             measure: Measure::new(scenario.metrics),
+            sysids: std::iter::once(scenario.leader.system_id)
+                .chain(scenario.followers.iter().map(|f| f.robot.system_id))
+                .collect(),
+            points: Vec::with_capacity(scenario.followers.len() + 1),
         }
     }
 
@@ -108,6 +118,15 @@ impl World {
             };
             follower.vehicle.advance(t, dt);
         }
+        self.points.clear();
+        self.points.push(Vector2::new(l.zeta[0], l.zeta[1]));
+        self.points.extend(
+            self.samples
+                .iter()
+                .map(|f| Vector2::new(f.zeta[0], f.zeta[1])),
+        );
+        let sysids = &self.sysids;
+        let separation = self.measure.separation(t, &self.points, |i| sysids[i]);
         self.k += 1;
         StepView {
             k,
@@ -119,6 +138,7 @@ impl World {
             prediction_arrived: l.arrived,
             prediction_error,
             followers: &self.samples,
+            separation,
         }
     }
 

@@ -198,6 +198,17 @@ pub struct GroundStation {
     /// The predictor starts again from the external leader's next state (a new track, or
     /// fresh after stale).
     pub(crate) restart_predictor: bool,
+    /// The separation between the vehicles at the last tick ([`crate::separation`]).
+    pub(crate) separation: LiveSeparation,
+}
+
+/// The separation the ground station measured at its last tick.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct LiveSeparation {
+    /// The positions known, 0 the leader, i follower i (NaN: unknown).
+    pub(crate) points: Vec<Vector2<f64>>,
+    /// The closest pair: (vehicle a, vehicle b, distance [m]).
+    pub(crate) closest: Option<(usize, usize, f64)>,
 }
 
 impl GroundStation {
@@ -267,6 +278,7 @@ impl GroundStation {
             streams_window: 0.0,
             external_leader: scenario.external.is_some(),
             restart_predictor: false,
+            separation: LiveSeparation::default(),
             scenario: scenario.clone(),
         }
         .with_standard_telemetry()
@@ -867,6 +879,14 @@ impl GroundStation {
     /// The metrics so far.
     pub fn summary(&self) -> Summary {
         self.measure.summary()
+    }
+
+    /// The closest pair of vehicles at the last tick, from the positions known: (system id,
+    /// system id, distance [m]).
+    pub fn separation_now(&self) -> Option<(u8, u8, f64)> {
+        self.separation
+            .closest
+            .map(|(a, b, d)| (self.vehicle_id(a), self.vehicle_id(b), d))
     }
 
     /// The trace so far.

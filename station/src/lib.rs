@@ -14,7 +14,8 @@
 //!   not ours, [`streams`] the stream rates it is asked for; [`setpoint`] what a stock follower is sent.
 //! - [`router`]: where frames go, by system id.
 //! - [`metrics`], [`chatter`]: the summary and the input-variation measures.
-//! - [`fence`]: the scenario's geofence, checked, and its geometry.
+//! - [`fence`]: the scenario's geofence, checked, and its geometry; [`separation`] the
+//!   smallest distance between vehicles and the pairs closer than a distance.
 
 pub mod chatter;
 pub mod commander;
@@ -35,6 +36,7 @@ pub mod reference;
 pub mod ring;
 pub mod router;
 pub mod schema;
+pub mod separation;
 pub mod setpoint;
 pub mod shapes;
 pub mod streams;

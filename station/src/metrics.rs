@@ -5,6 +5,7 @@
 
 use crate::chatter::{worst, InputSummary, InputVariation};
 use crate::config::MetricWindows;
+use crate::separation::SeparationSummary;
 use nalgebra::{Vector2, Vector4};
 use serde::Serialize;
 use std::io::{self, Write};
@@ -35,6 +36,9 @@ pub struct TraceRow {
     pub prediction_error: f64,
     /// Followers in config order.
     pub followers: Vec<FollowerRow>,
+    /// The smallest distance between any two vehicles at t, leader included [m] (NaN when
+    /// fewer than two positions are known; [`crate::separation`]).
+    pub separation: f64,
 }
 
 /// The time series of one run with one predictor.
@@ -110,6 +114,21 @@ impl Measure {
         e
     }
 
+    /// A closest pair found at `t` ([`MetricsAccumulator::add_separation`]).
+    pub fn add_separation(&mut self, t: f64, a: usize, b: usize, d: f64, sysids: Option<[u8; 2]>) {
+        self.metrics.add_separation(t, a, b, d, sysids);
+    }
+
+    /// The separation at `t` ([`MetricsAccumulator::separation`]).
+    pub fn separation(
+        &mut self,
+        t: f64,
+        points: &[Vector2<f64>],
+        sysid: impl Fn(usize) -> u8,
+    ) -> f64 {
+        self.metrics.separation(t, points, sysid)
+    }
+
     /// The reduced metrics so far.
     pub fn summary(&self) -> Summary {
         Summary {
@@ -177,6 +196,10 @@ pub struct Summary {
     /// The chattering measure of the followers' input over `t >= from`, the worst follower's
     /// of each number ([`crate::chatter`]).
     pub input: InputSummary,
+    /// The smallest distance between any two vehicles, leader included, over every sample
+    /// measured from t = 0 (not only the windows: a near miss at the start counts), when and
+    /// between which ([`crate::separation`]).
+    pub separation: SeparationSummary,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -219,6 +242,7 @@ pub struct MetricsAccumulator {
     formation: Rms,
     before: Rms,
     after: Rms,
+    separation: SeparationSummary,
 }
 
 impl MetricsAccumulator {
@@ -230,6 +254,7 @@ impl MetricsAccumulator {
             formation: Rms::default(),
             before: Rms::default(),
             after: Rms::default(),
+            separation: SeparationSummary::default(),
         }
     }
 
@@ -265,7 +290,34 @@ impl MetricsAccumulator {
             formation_rms_before_switch: self.before.rms(),
             formation_rms_after_switch: self.after.rms(),
             input: worst(&[]),
+            separation: self.separation,
         }
+    }
+
+    /// The separation at `t` of the vehicles at `points` (0 the leader, i follower i), the
+    /// system ids of which `sysid` gives (0: none): the smallest distance, recorded in the
+    /// summary whatever the windows; NaN when fewer than two are known.
+    pub fn separation(
+        &mut self,
+        t: f64,
+        points: &[Vector2<f64>],
+        sysid: impl Fn(usize) -> u8,
+    ) -> f64 {
+        match crate::separation::closest_pair(points) {
+            Some((a, b, d)) => {
+                let ids = [sysid(a), sysid(b)];
+                let ids = ids.iter().all(|&i| i != 0).then_some(ids);
+                self.separation.add(t, a, b, d, ids);
+                d
+            }
+            None => f64::NAN,
+        }
+    }
+
+    /// A closest pair found at `t`: vehicles `a` and `b` (0 the leader, i follower i), `d`
+    /// apart, with their system ids when known.
+    pub fn add_separation(&mut self, t: f64, a: usize, b: usize, d: f64, sysids: Option<[u8; 2]>) {
+        self.separation.add(t, a, b, d, sysids);
     }
 }
 
@@ -287,6 +339,7 @@ pub fn write_csv_header(out: &mut impl Write, followers: usize) -> io::Result<()
             header.push_str(&format!(",f{i}_{col}"));
         }
     }
+    header.push_str(",separation");
     writeln!(out, "{header}")
 }
 
@@ -316,14 +369,15 @@ impl TraceRow {
                 z[0], z[1], z[2], z[3], g[0], g[1], f.formation_error
             )?;
         }
-        writeln!(out)
+        writeln!(out, ",{}", self.separation)
     }
 }
 
 impl Trace {
     /// Writes the trace as CSV: one row per sample, `t` then the leader, the arrived
     /// prediction, the prediction error, then per follower i (1-based) its position, velocity,
-    /// target position and formation error. Floats use the shortest text that reads back to the
+    /// target position and formation error, then `separation`, the smallest distance between
+    /// any two vehicles (NaN when unknown). Floats use the shortest text that reads back to the
     /// same value, so equal traces give equal bytes.
     pub fn write_csv(&self, out: &mut impl Write) -> io::Result<()> {
         let n = self.rows.first().map_or(0, |r| r.followers.len());

@@ -17,6 +17,7 @@ impl GroundStation {
         let t = self.scenario_time(now).expect("ticks run only once begun");
         let zeta0 = self.start_state(now);
         let leader_zeta = self.vehicles[&self.leader_id].zeta_at(now).unwrap_or(zeta0);
+        self.measure_separation(now);
         let was_fresh = self.leader_fresh;
         let leader_ok = self.check_leader_fresh(now, t);
         let omega_prev = self.take_leader_omega();
@@ -45,6 +46,32 @@ impl GroundStation {
         if t >= 0.0 && t < self.scenario.steps as f64 * self.scenario.dt {
             self.measure(now, t, leader_zeta, arrived);
         }
+    }
+
+    /// System id of vehicle `k` of the separation's numbering (0 the leader, i follower i).
+    pub(crate) fn vehicle_id(&self, k: usize) -> u8 {
+        if k == 0 {
+            self.leader_id
+        } else {
+            self.follower_ids[k - 1]
+        }
+    }
+
+    /// The separation at `now` from the positions known (telemetry extrapolated to `now`;
+    /// a vehicle never heard from is left out): the closest pair ([`crate::separation`]).
+    pub(crate) fn measure_separation(&mut self, now: f64) {
+        let unknown = Vector2::new(f64::NAN, f64::NAN);
+        let position = |id: &u8| {
+            self.vehicles[id]
+                .zeta_at(now)
+                .map_or(unknown, |z| Vector2::new(z[0], z[1]))
+        };
+        let mut points = std::mem::take(&mut self.separation.points);
+        points.clear();
+        points.push(position(&self.leader_id));
+        points.extend(self.follower_ids.iter().map(position));
+        self.separation.closest = crate::separation::closest_pair(&points);
+        self.separation.points = points;
     }
 
     /// The leader's state before t = 0: the scenario's initial one, or for an external leader
@@ -237,6 +264,14 @@ impl GroundStation {
         arrived: Vector4<f64>,
     ) {
         let prediction_error = self.measure.prediction(t, &leader_zeta, &arrived);
+        let separation = match self.separation.closest {
+            Some((a, b, d)) => {
+                let ids = [self.vehicle_id(a), self.vehicle_id(b)];
+                self.measure.add_separation(t, a, b, d, Some(ids));
+                d
+            }
+            None => f64::NAN,
+        };
         let mut followers = Vec::with_capacity(self.follower_ids.len());
         for (i, id) in self.follower_ids.iter().enumerate() {
             let v = &self.vehicles[id];
@@ -289,6 +324,7 @@ impl GroundStation {
             prediction: arrived,
             prediction_error,
             followers,
+            separation,
         });
     }
 }

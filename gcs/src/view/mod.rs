@@ -120,6 +120,15 @@ pub struct VehicleView {
     pub samples: u64,
 }
 
+/// The closest pair of vehicles now.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct SeparationView {
+    /// Their system ids.
+    pub sysids: [u8; 2],
+    /// Their distance [m].
+    pub distance: f64,
+}
+
 /// How well the ground station keeps up, as the status table's `loop` line.
 #[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
 pub struct LoadView {
@@ -159,6 +168,9 @@ pub struct Snapshot {
     pub formation_error: Option<f64>,
     /// The metrics so far, as `summary.json` will have them at the end.
     pub summary: Option<Summary>,
+    /// The closest pair of vehicles at the last tick, from the positions the ground station
+    /// knows: their system ids and distance [m] (the run's smallest is in `summary`).
+    pub separation: Option<SeparationView>,
     /// The loop's lateness.
     pub load: LoadView,
     /// Leader first, then the followers in the scenario's order.
@@ -328,6 +340,12 @@ impl Publisher {
             prediction_error: row.map(|r| r.prediction_error),
             formation_error: row.map(TraceRow::stacked_error),
             summary: (self.rms.iter().any(|r| r.1 > 0)).then(|| station.summary()),
+            separation: station
+                .separation_now()
+                .map(|(a, b, distance)| SeparationView {
+                    sysids: [a, b],
+                    distance,
+                }),
             load: LoadView {
                 ticks: load.ticks,
                 late_ticks: load.late_ticks,
