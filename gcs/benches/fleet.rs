@@ -8,6 +8,7 @@
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use gcs::fleetsim::{run, RunOptions};
 use nalgebra::Vector2;
+use station::assignment::min_total_squared_distance;
 use station::separation::closest_pair;
 use station::{PredictorKind, Scenario};
 use std::hint::black_box;
@@ -87,5 +88,44 @@ fn separation(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, fleet, separation);
+/// The slots of a change of shape ([`station::assignment`]): a ring that widens (the
+/// identity is best) and a wedge that turns into a line abreast, of `n` slots 0.3 m apart.
+fn assignment(c: &mut Criterion) {
+    let mut group = c.benchmark_group("assignment");
+    group.sample_size(10);
+    for n in [100usize, 253, 1000] {
+        let ring = |s: f64| -> Vec<Vector2<f64>> {
+            let r = s / (2.0 * (std::f64::consts::PI / n as f64).sin());
+            (0..n)
+                .map(|k| {
+                    let a = std::f64::consts::TAU * k as f64 / n as f64;
+                    Vector2::new(r * a.cos(), r * a.sin())
+                })
+                .collect()
+        };
+        let side = |j: usize| if j % 2 == 1 { 1.0 } else { -1.0 };
+        let wedge: Vec<_> = (1..=n)
+            .map(|j| {
+                Vector2::new(
+                    -0.3 * j.div_ceil(2) as f64,
+                    side(j) * 0.3 * j.div_ceil(2) as f64,
+                )
+            })
+            .collect();
+        let line: Vec<_> = (1..=n)
+            .map(|j| Vector2::new(0.0, side(j) * 0.4 * j.div_ceil(2) as f64))
+            .collect();
+        for (name, from, to) in [
+            ("ring_widens", ring(0.3), ring(0.302)),
+            ("wedge_to_line", wedge, line),
+        ] {
+            group.bench_function(BenchmarkId::new(format!("{n}_followers"), name), |b| {
+                b.iter(|| black_box(min_total_squared_distance(&from, &to)))
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, fleet, separation, assignment);
 criterion_main!(benches);

@@ -3,7 +3,8 @@
 //! shells (real time and the network world) and its simulators drive it.
 //!
 //! - [`schema`], [`config`]: the scenario files as written and checked once into a
-//!   [`Scenario`]; [`mod@reference`] the leader's paths, [`shapes`] the generated fleets.
+//!   [`Scenario`]; [`mod@reference`] the leader's paths, [`shapes`] the generated fleets,
+//!   [`assignment`] which follower takes which slot at a change of shape.
 //! - [`predictor`]: the leader-state predictors (eq. 17-19) with sliding-sum windows;
 //!   [`delay`] the measured horizons; [`formation`] the followers' offsets over time.
 //! - [`manager`]: the formation logic shared by simulation and network ([`FormationManager`]).
@@ -17,6 +18,7 @@
 //! - [`fence`]: the scenario's geofence, checked, and its geometry; [`separation`] the
 //!   smallest distance between vehicles and the pairs closer than a distance.
 
+pub mod assignment;
 pub mod chatter;
 pub mod commander;
 pub mod config;

@@ -5,8 +5,12 @@
 //!
 //! Offsets are in the scenario's frame, as hand-written ones are (x ahead of the leader's
 //! initial heading, y to its left), relative to the leader's hand point. Follower j
-//! (1-based, in slot order) takes slot j of every shape, so a change of shape is a change of
-//! every follower's offset at the same time (a step, or a blend over `transition`).
+//! (1-based) takes slot j of the first shape; at each change of shape every follower is
+//! given the slot of the new shape that makes the total squared distance from the old slots
+//! least (`assignment = "min-distance"`, the default: [`crate::assignment`], so that paths
+//! do not cross), or slot j again (`assignment = "slot-order"`). A change of shape is a
+//! change of every follower's offset at the same time (a step, or a blend over
+//! `transition`).
 //!
 //! | shape | slot j (s = spacing, k = ceil(j / 2), side = + for odd j, - for even j) |
 //! |---|---|
@@ -36,6 +40,10 @@ use vehicle_sim::bounds::{self, exact, Range};
 
 /// Most followers a generated fleet may have.
 pub const MAX_FLEET: usize = 10_000;
+/// The most work the least-distance assignment may take at load: count^3 summed over the
+/// changes of shape (2e9, about 2 s on one core: a change of 1000 followers from a wedge to
+/// a line takes 1.07 s, `cargo bench -p gcs --bench fleet -- assignment`).
+pub const ASSIGNMENT_BUDGET: f64 = 2e9;
 /// Most shapes in a fleet's schedule.
 pub const MAX_SHAPES: usize = 1_000;
 /// A fleet's spacing, depth and ring radius [m].
@@ -81,8 +89,24 @@ pub struct FleetConfig {
     /// the module docs).
     #[serde(default)]
     pub disturbance: Option<DisturbanceConfig>,
+    /// Which follower takes which slot at a change of shape: `min-distance` or `slot-order`
+    /// (default `min-distance` while its cost, count^3 per change of shape, stays within
+    /// [`ASSIGNMENT_BUDGET`]; `slot-order` beyond).
+    #[serde(default)]
+    pub assignment: Option<Assignment>,
     /// The shapes over time (1 to 1000 entries); the first must be at 0.
     pub shapes: Vec<ShapeConfig>,
+}
+
+/// How followers are given the slots of a new shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Assignment {
+    /// The least total squared distance from the old slots ([`crate::assignment`]).
+    #[default]
+    MinDistance,
+    /// Follower j takes slot j of every shape.
+    SlotOrder,
 }
 
 /// A shape's kind.
@@ -349,7 +373,25 @@ impl FleetConfig {
                 format!("at most {MAX_SHAPES} shapes, got {}", self.shapes.len()),
             ));
         }
-        let mut per_shape = Vec::with_capacity(self.shapes.len());
+        let work = (n as f64).powi(3) * (self.shapes.len() - 1) as f64;
+        let assignment = match self.assignment {
+            Some(Assignment::MinDistance) if work > ASSIGNMENT_BUDGET => {
+                return Err(err(
+                    "fleet.assignment",
+                    format!(
+                        "min-distance for {n} followers and {} changes of shape costs {work:.1e} \
+                         steps, more than the {ASSIGNMENT_BUDGET:.0e} allowed: use \
+                         \"slot-order\", fewer followers or fewer shapes",
+                        self.shapes.len() - 1
+                    ),
+                ))
+            }
+            Some(a) => a,
+            None if work > ASSIGNMENT_BUDGET => Assignment::SlotOrder,
+            None => Assignment::MinDistance,
+        };
+        let mut per_shape: Vec<(f64, f64, Vec<Vector2<f64>>)> =
+            Vec::with_capacity(self.shapes.len());
         let mut busy_until = f64::NEG_INFINITY;
         for (k, shape) in self.shapes.iter().enumerate() {
             let field = format!("fleet.shapes[{k}]");
@@ -390,6 +432,13 @@ impl FleetConfig {
                     ),
                 ));
             }
+            let points = match (per_shape.last(), assignment) {
+                (Some((_, _, before)), Assignment::MinDistance) => {
+                    let take = crate::assignment::min_total_squared_distance(before, &points);
+                    take.iter().map(|&j| points[j]).collect()
+                }
+                _ => points,
+            };
             per_shape.push((at, transition, points));
         }
         let (x0, y0, th0) = (leader_initial[0], leader_initial[1], leader_initial[4]);
@@ -538,6 +587,16 @@ mod tests {
         assert_eq!(e.field, "fleet.shapes[2].at");
         let e = fleet(2, "[]").unwrap_err();
         assert_eq!(e.field, "fleet.shapes");
+        // The least-distance assignment past its budget: refused when asked for, slot order
+        // when not.
+        let two = r#"[{ at = 0.0, shape = "grid" }, { at = 5.0, shape = "line" }]"#;
+        let text = format!("count = 1300\nassignment = \"min-distance\"\nshapes = {two}\n");
+        let f: FleetConfig = toml::from_str(&text).unwrap();
+        let e = f.generate(&[0.0; 5]).unwrap_err();
+        assert_eq!(e.field, "fleet.assignment");
+        assert!(e.message.contains("slot-order"), "{}", e.message);
+        let big = fleet(1300, two).unwrap();
+        assert_eq!(big[7].schedule.changes()[1].offset, Vector2::new(0.0, -2.0));
     }
 
     #[test]
@@ -549,6 +608,62 @@ mod tests {
         let mid = assign_ids(100, 253).unwrap();
         assert!(!mid.contains(&100) && !mid.contains(&0) && !mid.contains(&255));
         assert_eq!(assign_ids(1, 254), None);
+    }
+
+    /// The smallest distance between two followers along the blend from one shape to the
+    /// next (offsets on straight lines, on one schedule), and the smaller of the two shapes'
+    /// own smallest distances.
+    fn blend_separation(f: &[GeneratedFollower]) -> (f64, f64) {
+        let at = |u: f64| -> Vec<Vector2<f64>> {
+            f.iter()
+                .map(|g| {
+                    let c = g.schedule.changes();
+                    c[0].offset + (c[1].offset - c[0].offset) * u
+                })
+                .collect()
+        };
+        let closest = |p: &[Vector2<f64>]| crate::separation::closest_pair(p).unwrap().2;
+        let ends = closest(&at(0.0)).min(closest(&at(1.0)));
+        let along = (0..=400)
+            .map(|k| closest(&at(k as f64 / 400.0)))
+            .fold(f64::INFINITY, f64::min);
+        (along, ends)
+    }
+
+    #[test]
+    fn min_distance_assignment_keeps_followers_apart_along_a_change_of_shape() {
+        let kinds = ["line", "column", "wedge", "ring", "grid"];
+        let mut crossed = 0;
+        for a in kinds {
+            for b in kinds {
+                let shapes = format!(
+                    "[{{ at = 0.0, shape = \"{a}\" }}, {{ at = 5.0, shape = \"{b}\", transition = 2.0 }}]"
+                );
+                let min = fleet(12, &shapes).unwrap();
+                let (along, ends) = blend_separation(&min);
+                // The CAPT bound: at least the ends' smallest distance over sqrt 2.
+                assert!(
+                    along >= ends / 2f64.sqrt() - 1e-9,
+                    "{a} -> {b}: {along} along, {ends} at the ends"
+                );
+                let text = format!("count = 12\nassignment = \"slot-order\"\nshapes = {shapes}\n");
+                let f: FleetConfig = toml::from_str(&text).unwrap();
+                let (along, ends) = blend_separation(&f.generate(&[0.0; 5]).unwrap());
+                if along < ends / 2f64.sqrt() {
+                    crossed += 1;
+                }
+            }
+        }
+        // Slot order brings some pairs of shapes closer than the bound (e.g. line -> column).
+        assert!(crossed > 0);
+        // A single shape has nothing to assign: slot order.
+        let one = fleet(5, r#"[{ at = 0.0, shape = "ring" }]"#).unwrap();
+        let text =
+            "count = 5\nassignment = \"slot-order\"\nshapes = [{ at = 0.0, shape = \"ring\" }]\n";
+        let f: FleetConfig = toml::from_str(text).unwrap();
+        for (x, y) in one.iter().zip(f.generate(&[0.0; 5]).unwrap()) {
+            assert_eq!(x.schedule, y.schedule);
+        }
     }
 
     #[test]
