@@ -8,14 +8,16 @@
 //! Time: `now` is seconds on the ground station's clock (from the run's start), `unix_micros`
 //! the wall clock that stamps the tlog and signatures; in the network world both are virtual.
 
+use crate::controls::Command;
 use crate::outputs::{status_table, LinkStats, NetOutcome, RunOutputs};
 use crate::view::tty::StatusScreen;
 use proto::contract::{StationClock, GCS_COMPONENT_ID};
 use proto::frame::RawFrame;
 use proto::signing::{Framer, Signer, SigningKey, Verifier};
 use proto::MavMessage;
+use station::commander::HoldCause;
 use station::config::Scenario;
-use station::ground::{GroundStation, Outgoing, StationConfig};
+use station::ground::{GroundStation, OperatorAction, Outgoing, StationConfig};
 use station::predictor::PredictorKind;
 use station::router::{tool_relay, Dest, Router, ToolRelayStats};
 use std::net::SocketAddr;
@@ -218,6 +220,29 @@ impl StationDriver {
             }
         }
         Ok(out)
+    }
+
+    /// The operator's `command` at `now` ([`crate::controls`]): a toggle becomes a hold or a
+    /// release of that vehicle; an id the station does not command is logged and ignored.
+    /// The status is redrawn at the next poll, not a second later.
+    pub fn operate(&mut self, now: f64, command: Command) -> anyhow::Result<()> {
+        let action = match command {
+            Command::Act(a) => a,
+            Command::Toggle(id) => match self.station.commander().vehicles().get(&id) {
+                Some(v) if v.holds.contains(&HoldCause::Operator) => OperatorAction::Release(id),
+                Some(_) => OperatorAction::Hold(id),
+                None => {
+                    crate::view::tty::set_prompt(format!("no vehicle sysid={id} to hold"));
+                    return self.outputs.event(&format!(
+                        "{now:.3} operator: sysid={id} is not a vehicle this station commands"
+                    ));
+                }
+            },
+        };
+        self.station.operate(now, action);
+        self.outputs.record(&mut self.station)?;
+        self.next_second = self.next_second.min(now);
+        Ok(())
     }
 
     /// What the tools sent and what became of it.

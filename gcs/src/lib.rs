@@ -6,10 +6,12 @@
 //!   `gcs simulate` runs; [`sweep`] the parameter grids.
 //! - [`driver`]: the ground station's run over links, shared by [`net`] (real time, tokio) and
 //!   [`netsim`] (the network world on virtual time).
-//! - [`launch`], [`hosting`]: the child processes `gcs up` starts.
+//! - [`launch`], [`hosting`]: the child processes `gcs up` starts; [`controls`] the
+//!   operator's keys and signals.
 //! - [`outputs`], [`report`], [`plot`]: the run's files, the summary's CSV/JSON/table forms
 //!   and the figures; [`view`] the terminal status and the web view.
 
+pub mod controls;
 pub mod driver;
 pub mod fleetsim;
 pub mod foreign;

@@ -5,6 +5,7 @@
 //! next frame), and writes the reports. Everything it decides comes from the driver and the
 //! core; it only moves bytes, keeps time and writes files.
 
+use crate::controls::{Command, Controls, OperatorAction};
 use crate::driver::{DriverConfig, Outbound, StationDriver};
 pub use crate::outputs::{status_table, NetOutcome, VehicleReport};
 use crate::outputs::{LinkStats, RunOutputs};
@@ -166,12 +167,14 @@ fn send(senders: &[TransportSender], o: &Outbound) {
     let _ = senders[o.link].send_to(&o.bytes, dest);
 }
 
-/// Runs the formation over `attachments` until the scenario ends or `shutdown` completes.
-/// Logs are flushed at least once a second and on every way out.
+/// Runs the formation over `attachments` until the scenario ends, `shutdown` completes or
+/// the operator quits, taking the operator's commands from `controls` as they come. Logs are
+/// flushed at least once a second and on every way out.
 pub async fn run(
     cfg: NetConfig,
     attachments: Vec<Attachment>,
     shutdown: impl Future<Output = ()>,
+    mut controls: Controls,
 ) -> anyhow::Result<NetOutcome> {
     let mut outputs = RunOutputs::create(&cfg.out, cfg.driver.scenario.followers.len())?;
     let (forwards, tap) = open_forwards(&cfg.forward).await?;
@@ -214,6 +217,13 @@ pub async fn run(
             let wake = clock + Duration::from_secs_f64(driver.next_deadline().max(0.0));
             tokio::select! {
                 _ = &mut shutdown => { interrupted = true; return Ok(()); }
+                command = controls.recv() => {
+                    driver.operate(secs(Instant::now()), command)?;
+                    if command == Command::Act(OperatorAction::Quit) {
+                        interrupted = true;
+                        return Ok(());
+                    }
+                }
                 _ = tokio::time::sleep_until(wake.into()) => {}
                 got = receivers.rx.recv() => {
                     let Some(first) = got else { anyhow::bail!("every transport closed") };
@@ -250,6 +260,8 @@ pub async fn run(
     if let Err(e) = &result {
         tracing::error!("the run failed ({e:#}): holding every vehicle before exiting");
     }
+    // The terminal is given back before the reports are printed.
+    drop(controls);
     let held = hold_on_exit(&mut driver, &senders, &mut receivers, vehicle_links, clock).await;
     let result = result.and(held);
     if let Some(mut v) = view.take() {

@@ -316,6 +316,13 @@ impl NetWorld {
         self.vehicles[self.index(sysid)].node.as_ref()
     }
 
+    /// The operator's `command` now, as `gcs up` takes it from the terminal's keys or a
+    /// signal ([`crate::controls`]).
+    pub fn operate(&mut self, command: crate::controls::Command) -> anyhow::Result<()> {
+        let now = self.station_now();
+        self.driver.operate(now, command)
+    }
+
     /// Pushes the ground station's files written so far to disk (they are flushed once a
     /// second anyway), e.g. to read the frames it has sent from its tlog.
     pub fn flush(&mut self) -> anyhow::Result<()> {

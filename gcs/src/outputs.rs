@@ -9,7 +9,7 @@ use anyhow::Context;
 use proto::tlog::TlogWriter;
 use proto::transport::TransportStats;
 use serde::Serialize;
-use station::commander::{CommandEvent, ExitResult, Phase, VehicleCommand};
+use station::commander::{CommandEvent, ExitResult, HoldCause, Phase, VehicleCommand};
 use station::config::Scenario;
 use station::ground::{GroundStation, StationEvent};
 use station::load::LoopLoad;
@@ -334,6 +334,7 @@ fn diverged_note(station: &GroundStation) -> Option<String> {
 fn event_line(at: f64, ev: &StationEvent) -> String {
     match ev {
         StationEvent::Joined(id) => format!("{at:.3} joined sysid={id}"),
+        StationEvent::Operator(action) => format!("{at:.3} operator {}", action.label()),
         StationEvent::Lost(id) => format!("{at:.3} lost sysid={id}"),
         StationEvent::Returned(id) => format!("{at:.3} returned sysid={id}"),
         StationEvent::Restarted(id) => format!("{at:.3} restarted sysid={id}"),
@@ -478,8 +479,18 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
                     "left its mode before it was armed (now {}): asked again",
                     s.label()
                 ),
-                CommandEvent::Held => "leader lost: commanded HOLD".to_string(),
-                CommandEvent::Resumed => "leader fresh: commanded back into its mode".to_string(),
+                CommandEvent::Held(HoldCause::Leader) => "leader lost: commanded HOLD".to_string(),
+                CommandEvent::Held(cause) => format!("held ({}): commanded HOLD", cause.name()),
+                CommandEvent::Released(cause) => {
+                    format!("released ({}), still held for another cause", cause.name())
+                }
+                CommandEvent::Resumed(HoldCause::Leader) => {
+                    "leader fresh: commanded back into its mode".to_string()
+                }
+                CommandEvent::Resumed(cause) => {
+                    format!("released ({}): commanded back into its mode", cause.name())
+                }
+                CommandEvent::Disarmed(how) => format!("disarmed ({how})"),
                 CommandEvent::Exit(ExitResult::Accepted) => "exit HOLD acknowledged".into(),
                 CommandEvent::Exit(ExitResult::Refused) => "exit HOLD REFUSED".into(),
                 CommandEvent::Exit(ExitResult::NoAnswer)
@@ -624,7 +635,10 @@ pub fn mode_cell(label: &str, command: Option<&VehicleCommand>) -> String {
         (None, Phase::NoAnswer) => format!(" NO-ANSWER#{}", c.attempts),
         (None, Phase::Operator) => " operator".to_string(),
         (None, Phase::Unconfirmed) => " UNCONFIRMED".to_string(),
-        (None, Phase::Held) => " held".to_string(),
+        (None, Phase::Held) => {
+            let why: Vec<&str> = c.holds.iter().map(|h| h.name()).collect();
+            format!(" held({})", why.join(","))
+        }
     };
     format!("{label}{suffix}")
 }

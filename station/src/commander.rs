@@ -40,13 +40,14 @@
 //! network world runs it deterministically on virtual time.
 
 pub use crate::order::{
-    is_reason, will_not_pass, Answer, CommandEvent, ExitResult, Order, Phase, Refusal, Status,
+    is_reason, will_not_pass, Answer, CommandEvent, ExitResult, HoldCause, Order, Phase, Refusal,
+    Status,
 };
 use proto::autopilot::Autopilot;
 use proto::dialect::{MavCmd, MavResult};
 use proto::MavMessage;
 use serde::Serialize;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// Retry period of a command without an answer, before the vehicle's link delay is added
 /// [s]: a vehicle answers within a control step, so an ACK not back within this plus the
@@ -137,6 +138,8 @@ pub struct VehicleCommand {
     pub not_ready_since: Option<f64>,
     /// Station time it was last made ready (armed in its mode, confirmed) [s].
     pub ready_at: Option<f64>,
+    /// What holds it ([`Phase::Held`] while any does, once it was heard).
+    pub holds: BTreeSet<HoldCause>,
     /// The exit's HOLD, once the exit began.
     pub exit: Option<ExitResult>,
     /// Tries of the exit's HOLD.
@@ -171,6 +174,10 @@ pub struct VehicleCommand {
     /// Held: the HOLD was acknowledged ACCEPTED.
     #[serde(skip)]
     hold_accepted: bool,
+    /// Held: the operator asked for it to be disarmed, and whether that was acknowledged
+    /// ACCEPTED.
+    #[serde(skip)]
+    disarm: Option<bool>,
     /// "Not now" answers in this session (stock vehicles).
     #[serde(skip)]
     rejected: u32,
@@ -192,6 +199,7 @@ impl VehicleCommand {
             refusal: None,
             not_ready_since: None,
             ready_at: None,
+            holds: BTreeSet::new(),
             exit: None,
             exit_attempts: 0,
             held_before_exit: false,
@@ -205,6 +213,7 @@ impl VehicleCommand {
             next_try: None,
             stream: None,
             hold_accepted: false,
+            disarm: None,
             rejected: 0,
             reasons_seen: Vec::new(),
         }
@@ -322,6 +331,43 @@ impl VehicleCommand {
         self.next_try = None;
     }
 
+    /// Puts it in [`Phase::Held`] at `now`: HOLD sent until acknowledged or shown.
+    fn enter_held(&mut self, now: f64) {
+        self.phase = Phase::Held;
+        self.attempts = 0;
+        self.hold_accepted = false;
+        self.stream = None;
+        self.next_try = Some(now);
+    }
+
+    /// Out of [`Phase::Held`] at `now`: a new try of its handshake (the same session), the
+    /// arm counted done if it is still armed.
+    fn leave_held(&mut self, now: f64) {
+        let armed = self.confirmed()[1];
+        let sessions = self.sessions;
+        self.start_session(now);
+        self.sessions = sessions;
+        self.disarm = None;
+        if armed {
+            self.accepted[1] = true;
+        }
+    }
+
+    /// Held, it still needs a command: the HOLD until acknowledged or shown, the operator's
+    /// disarm until acknowledged or shown.
+    fn hold_pending(&self) -> Vec<Order> {
+        let held = self.hold_accepted || self.status.is_some_and(Status::holding);
+        let armed = self.status.is_none_or(Status::armed);
+        let mut orders = Vec::new();
+        if !held {
+            orders.push(Order::Hold);
+        }
+        if self.disarm == Some(false) && armed {
+            orders.push(Order::Disarm);
+        }
+        orders
+    }
+
     /// Its handshake needs nothing more for now.
     fn phase_settled(&self) -> bool {
         matches!(
@@ -414,6 +460,9 @@ impl Commander {
         if self.exit_deadline.is_some() {
             return !v.stock();
         }
+        if v.phase == Phase::Held {
+            return false;
+        }
         matches!(
             (v.autopilot, v.phase),
             (Autopilot::Formation, _)
@@ -441,35 +490,89 @@ impl Commander {
     }
 
     /// The leader became fresh (`true`) or lost/stale (`false`) at `now`: stock vehicles are
-    /// put in HOLD while it is lost, and back in their mode when it is fresh again.
+    /// held ([`HoldCause::Leader`]) while it is lost, and released when it is fresh again.
     pub fn leader(&mut self, now: f64, fresh: bool) {
-        if self.exit_deadline.is_some() {
-            return;
-        }
-        for (&id, v) in &mut self.vehicles {
-            if !v.stock() {
-                continue;
+        let stock: Vec<u8> = self
+            .vehicles
+            .iter()
+            .filter(|(_, v)| v.stock())
+            .filter(|(_, v)| {
+                fresh
+                    || matches!(
+                        v.phase,
+                        Phase::Ready
+                            | Phase::Commanding
+                            | Phase::NoAnswer
+                            | Phase::PreArm
+                            | Phase::Held
+                    )
+            })
+            .map(|(id, _)| *id)
+            .collect();
+        for id in stock {
+            if fresh {
+                self.release(now, id, HoldCause::Leader);
+            } else {
+                self.hold(now, id, HoldCause::Leader);
             }
-            match (fresh, v.phase) {
-                (false, Phase::Ready | Phase::Commanding | Phase::NoAnswer | Phase::PreArm) => {
-                    v.phase = Phase::Held;
-                    v.attempts = 0;
-                    v.hold_accepted = false;
-                    v.stream = None;
-                    v.next_try = Some(now);
-                    self.events.push((now, id, CommandEvent::Held));
-                }
-                (true, Phase::Held) => {
-                    let armed = v.confirmed()[1];
-                    let sessions = v.sessions;
-                    v.start_session(now);
-                    v.sessions = sessions;
-                    if armed {
-                        v.accepted[1] = true;
-                    }
-                    self.events.push((now, id, CommandEvent::Resumed));
-                }
-                _ => {}
+        }
+    }
+
+    /// Holds vehicle `id` for `cause` at `now`: HOLD is sent (retried until acknowledged or
+    /// shown by its heartbeat) and it gets no setpoints until every cause is released. A
+    /// vehicle not heard yet is held from its first heartbeat; one refused or in the exit is
+    /// left alone. Returns false if `cause` held it already (or it is not a vehicle here).
+    pub fn hold(&mut self, now: f64, id: u8, cause: HoldCause) -> bool {
+        if self.exit_deadline.is_some() {
+            return false;
+        }
+        let Some(v) = self.vehicles.get_mut(&id) else {
+            return false;
+        };
+        if !v.holds.insert(cause) {
+            return false;
+        }
+        if !matches!(v.phase, Phase::Held | Phase::Waiting | Phase::Refused) {
+            v.enter_held(now);
+        }
+        self.events.push((now, id, CommandEvent::Held(cause)));
+        true
+    }
+
+    /// Releases `cause`'s hold of vehicle `id` at `now`; once no cause holds it, it is
+    /// commanded back into its mode (and armed, if it was disarmed). Returns false if `cause`
+    /// did not hold it.
+    pub fn release(&mut self, now: f64, id: u8, cause: HoldCause) -> bool {
+        if self.exit_deadline.is_some() {
+            return false;
+        }
+        let Some(v) = self.vehicles.get_mut(&id) else {
+            return false;
+        };
+        if !v.holds.remove(&cause) {
+            return false;
+        }
+        let event = if !v.holds.is_empty() {
+            CommandEvent::Released(cause)
+        } else if v.phase == Phase::Held {
+            v.leave_held(now);
+            CommandEvent::Resumed(cause)
+        } else {
+            CommandEvent::Released(cause)
+        };
+        self.events.push((now, id, event));
+        true
+    }
+
+    /// The operator's disarm of vehicle `id` at `now`: held ([`HoldCause::Operator`]) and
+    /// disarmed (`MAV_CMD_COMPONENT_ARM_DISARM` 0, retried until acknowledged or shown). The
+    /// release of the hold arms it again.
+    pub fn disarm(&mut self, now: f64, id: u8) {
+        self.hold(now, id, HoldCause::Operator);
+        if let Some(v) = self.vehicles.get_mut(&id) {
+            if v.phase == Phase::Held && v.disarm.is_none() {
+                v.disarm = Some(false);
+                v.next_try = Some(now);
             }
         }
     }
@@ -575,6 +678,15 @@ impl Commander {
                 // Already armed (a pilot armed it): only the mode to ask for.
                 v.accepted[1] = true;
             }
+            if !v.holds.is_empty() {
+                // Held before it was heard (the operator held every vehicle).
+                v.enter_held(now);
+            }
+        }
+        if v.phase == Phase::Held && v.disarm == Some(false) && !status.armed() {
+            v.disarm = Some(true);
+            self.events
+                .push((now, id, CommandEvent::Disarmed("shown by its heartbeat")));
         }
         let formed = status.armed() && status.following();
         let confirmed = v.confirmed();
@@ -649,6 +761,9 @@ impl Commander {
         if let Some(v) = self.vehicles.get_mut(&id) {
             v.status = None;
             v.start_session(now);
+            if !v.holds.is_empty() {
+                v.enter_held(now);
+            }
         }
     }
 
@@ -662,6 +777,9 @@ impl Commander {
             (MavCmd::MAV_CMD_DO_SET_MODE, true) => Order::Hold,
             (MavCmd::MAV_CMD_DO_SET_MODE, false) => Order::follow(v.autopilot),
             (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, false) => Order::Arm,
+            (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, true) if v.disarm == Some(false) => {
+                Order::Disarm
+            }
             _ => return,
         };
         if result == MavResult::MAV_RESULT_IN_PROGRESS {
@@ -673,12 +791,23 @@ impl Commander {
             result: result_name(result),
         });
         let accepted = result == MavResult::MAV_RESULT_ACCEPTED;
-        let event = if order == Order::Hold && self.exit_deadline.is_none() {
-            // The HOLD of a lost leader: a refusal is reported, the vehicle stays held (it
+        let event = if order == Order::Disarm {
+            // Accepted, it is done; refused, it is reported and not tried again (the vehicle
+            // stays held either way).
+            v.disarm = accepted.then_some(true);
+            Some(if accepted {
+                CommandEvent::Disarmed(result_name(result))
+            } else {
+                CommandEvent::Refused(order, result_name(result))
+            })
+        } else if order == Order::Hold && self.exit_deadline.is_none() {
+            // The HOLD of a held vehicle: a refusal is reported, the vehicle stays held (it
             // gets no setpoints either way).
             v.hold_accepted |= accepted;
             if accepted {
-                v.next_try = None;
+                if v.hold_pending().is_empty() {
+                    v.next_try = None;
+                }
                 None
             } else {
                 Some(CommandEvent::Refused(order, result_name(result)))
@@ -779,20 +908,29 @@ impl Commander {
                 continue;
             }
             if exiting || v.phase == Phase::Held {
-                // The exit's HOLD until answered; a lost leader's until it is acknowledged or
-                // the heartbeat shows it.
-                let (more, tries) = if exiting {
-                    (v.exit == Some(ExitResult::Pending), &mut v.exit_attempts)
+                // The exit's HOLD until answered; a held vehicle's HOLD (and the operator's
+                // disarm) until acknowledged or shown by the heartbeat.
+                let (orders, tries) = if exiting {
+                    let pending = v.exit == Some(ExitResult::Pending);
+                    (
+                        if pending {
+                            vec![Order::Hold]
+                        } else {
+                            Vec::new()
+                        },
+                        &mut v.exit_attempts,
+                    )
                 } else {
-                    let held = v.hold_accepted || v.status.is_some_and(Status::holding);
-                    (!held, &mut v.attempts)
+                    (v.hold_pending(), &mut v.attempts)
                 };
-                if more {
-                    let confirmation = count_try(tries);
-                    out.push((id, Order::Hold.command(v.autopilot, id, confirmation)));
-                    v.sent += 1;
-                } else {
+                if orders.is_empty() {
                     v.next_try = None;
+                    continue;
+                }
+                let confirmation = count_try(tries);
+                for order in orders {
+                    out.push((id, order.command(v.autopilot, id, confirmation)));
+                    v.sent += 1;
                 }
                 continue;
             }
@@ -1388,11 +1526,113 @@ mod tests {
         assert_eq!(
             events,
             vec![
-                CommandEvent::Held,
-                CommandEvent::Resumed,
+                CommandEvent::Held(HoldCause::Leader),
+                CommandEvent::Resumed(HoldCause::Leader),
                 CommandEvent::Following(1)
             ]
         );
+    }
+
+    #[test]
+    fn an_operator_hold_stops_our_setpoints_until_released_and_causes_add_up() {
+        let mut c = commander();
+        c.on_heartbeat(0.0, 2, DISARMED_HOLD);
+        c.poll(0.0);
+        c.on_ack(0.1, 2, MODE, OK);
+        c.on_ack(0.1, 2, ARM, OK);
+        c.on_heartbeat(0.2, 2, VehicleStatus::formation(VehicleMode::Tracking));
+        assert!(c.setpoints(2));
+        c.take_events();
+        // Held by the operator: HOLD sent at once, no setpoints, retried until shown.
+        assert!(c.hold(1.0, 2, HoldCause::Operator));
+        assert!(
+            !c.hold(1.0, 2, HoldCause::Operator),
+            "already held for that"
+        );
+        assert!(!c.setpoints(2));
+        assert_eq!(orders(&c.poll(1.0)), vec![(2, MODE, 1.0, 4.0, 0)]);
+        c.on_heartbeat(
+            1.5,
+            2,
+            VehicleStatus::new(FlightMode::Hold, true, VehicleMode::Holding),
+        );
+        assert!(c.poll(5.0).is_empty(), "shown holding: nothing more");
+        // A second cause: releasing the first does not resume it.
+        assert!(c.hold(6.0, 2, HoldCause::Separation));
+        assert!(c.release(7.0, 2, HoldCause::Operator));
+        assert!(
+            !c.release(7.0, 2, HoldCause::Operator),
+            "no longer held for that"
+        );
+        assert_eq!(c.vehicles()[&2].phase, Phase::Held);
+        assert!(c.release(8.0, 2, HoldCause::Separation));
+        // Still armed: only the mode is asked for, and setpoints flow while it is commanded.
+        assert!(c.setpoints(2));
+        assert_eq!(orders(&c.poll(8.0)), vec![(2, MODE, 1.0, 15.0, 0)]);
+        c.on_ack(8.1, 2, MODE, OK);
+        c.on_heartbeat(8.2, 2, VehicleStatus::formation(VehicleMode::Tracking));
+        assert_eq!(c.vehicles()[&2].phase, Phase::Ready);
+        let events: Vec<_> = c.take_events().into_iter().map(|e| e.2).collect();
+        assert_eq!(
+            events,
+            vec![
+                CommandEvent::Held(HoldCause::Operator),
+                CommandEvent::Held(HoldCause::Separation),
+                CommandEvent::Released(HoldCause::Operator),
+                CommandEvent::Resumed(HoldCause::Separation),
+                CommandEvent::Ready(1)
+            ]
+        );
+    }
+
+    #[test]
+    fn the_operators_disarm_holds_disarms_and_a_release_arms_again() {
+        let mut c = fleet();
+        c.on_heartbeat(0.0, 2, stock(AP, GUIDED, true));
+        c.poll(0.0);
+        c.on_ack(0.1, 2, MODE, OK);
+        assert_eq!(c.vehicles()[&2].phase, Phase::Ready);
+        c.take_events();
+        c.disarm(1.0, 2);
+        assert_eq!(
+            orders(&c.poll(1.0)),
+            vec![(2, MODE, 1.0, 4.0, 0), (2, ARM, 0.0, 0.0, 0)]
+        );
+        // HOLD acknowledged, the disarm not yet: it alone is tried again.
+        c.on_ack(1.1, 2, MODE, OK);
+        let retry = c.next_deadline();
+        assert_eq!(orders(&c.poll(retry)), vec![(2, ARM, 0.0, 0.0, 1)]);
+        c.on_ack(retry + 0.1, 2, ARM, OK);
+        c.on_heartbeat(retry + 0.2, 2, stock(AP, AP_HOLD, false));
+        assert!(c.poll(retry + 10.0).is_empty());
+        // Released: mode and arm again, as a new try of the handshake.
+        c.release(20.0, 2, HoldCause::Operator);
+        assert_eq!(orders(&c.poll(20.0)), vec![(2, MODE, 1.0, 15.0, 0)]);
+        c.on_ack(20.1, 2, MODE, OK);
+        assert_eq!(orders(&c.poll(20.1)), vec![(2, ARM, 1.0, 0.0, 1)]);
+        let events: Vec<_> = c.take_events().into_iter().map(|e| e.2).collect();
+        assert_eq!(
+            events,
+            vec![
+                CommandEvent::Held(HoldCause::Operator),
+                CommandEvent::Disarmed("ACCEPTED"),
+                CommandEvent::Resumed(HoldCause::Operator),
+            ]
+        );
+    }
+
+    #[test]
+    fn a_vehicle_held_before_it_is_heard_is_held_from_its_first_heartbeat() {
+        let mut c = commander();
+        assert!(c.hold(0.0, 2, HoldCause::Operator));
+        assert_eq!(c.vehicles()[&2].phase, Phase::Waiting);
+        c.on_heartbeat(0.5, 2, DISARMED_HOLD);
+        assert_eq!(c.vehicles()[&2].phase, Phase::Held);
+        assert!(
+            c.poll(0.5).is_empty(),
+            "already in HOLD, disarmed: nothing to send"
+        );
+        assert!(!c.setpoints(2));
     }
 
     #[test]

@@ -120,6 +120,43 @@ pub enum StationEvent {
     /// A second source spoke for a vehicle whose route was live (live, other): its frames
     /// are dropped; for the leader, the followers are held while it lasts.
     RouteConflict(u8, String, String),
+    /// The operator did this ([`GroundStation::operate`]).
+    Operator(OperatorAction),
+}
+
+/// What the operator can do to a running formation (the terminal's keys, the signals).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case", tag = "action", content = "sysid")]
+pub enum OperatorAction {
+    /// Hold every vehicle and pause the scenario's clock.
+    HoldAll,
+    /// Release every vehicle the operator holds and run the scenario's clock on from where it
+    /// paused.
+    ResumeAll,
+    /// Hold one vehicle (the formation goes on without it).
+    Hold(u8),
+    /// Release one vehicle the operator held.
+    Release(u8),
+    /// Disarm every vehicle (held, and armed again by a resume).
+    DisarmAll,
+    /// End the run: every vehicle put in HOLD, the files written, as on SIGINT.
+    Quit,
+}
+
+impl OperatorAction {
+    /// Its words in the event log and the status.
+    pub fn label(self) -> String {
+        match self {
+            OperatorAction::HoldAll => "hold all: every vehicle held, scenario clock paused".into(),
+            OperatorAction::ResumeAll => {
+                "resume: every vehicle released, scenario clock runs".into()
+            }
+            OperatorAction::Hold(id) => format!("hold sysid={id}"),
+            OperatorAction::Release(id) => format!("release sysid={id}"),
+            OperatorAction::DisarmAll => "disarm all: every vehicle held and disarmed".into(),
+            OperatorAction::Quit => "quit: holding every vehicle, writing the files".into(),
+        }
+    }
 }
 
 /// A message to send and who it is for (0 = everyone).
@@ -198,6 +235,10 @@ pub struct GroundStation {
     /// The predictor starts again from the external leader's next state (a new track, or
     /// fresh after stale).
     pub(crate) restart_predictor: bool,
+    /// Station time the operator paused the scenario's clock at (hold all), while paused.
+    pub(crate) paused_at: Option<f64>,
+    /// The operator's actions so far, with their station times.
+    pub(crate) operator_log: Vec<(f64, OperatorAction)>,
 }
 
 impl GroundStation {
@@ -267,6 +308,8 @@ impl GroundStation {
             streams_window: 0.0,
             external_leader: scenario.external.is_some(),
             restart_predictor: false,
+            paused_at: None,
+            operator_log: Vec::new(),
             scenario: scenario.clone(),
         }
         .with_standard_telemetry()
@@ -376,11 +419,90 @@ impl GroundStation {
         self.vehicles.values().all(|v| v.state == LinkState::Up)
     }
 
-    /// Starts the scenario clock: `t = -r` now, `t = 0` after the delay.
+    /// Starts the scenario clock: `t = -r` now, `t = 0` after the delay. Held by the operator
+    /// (hold all) before, it starts paused.
     pub fn begin(&mut self, now: f64) {
         let start = now + self.formation.delay();
         self.start = Some(start);
         self.next_tick = Some(now);
+        if self.paused_at.is_some() {
+            self.paused_at = Some(now);
+        }
+    }
+
+    /// The operator's `action` at `now`. Holding every vehicle pauses the scenario's clock
+    /// (no formation tick runs, no setpoint goes out) and resuming runs it on from where it
+    /// stopped, so the leader's path goes on from where the fleet stands; holding one vehicle
+    /// leaves the clock and the others alone. Logged as an event; [`OperatorAction::Quit`] is
+    /// only logged (the shell ends the run).
+    pub fn operate(&mut self, now: f64, action: OperatorAction) {
+        use crate::commander::HoldCause::Operator;
+        self.operator_log.push((now, action));
+        self.events.push((now, StationEvent::Operator(action)));
+        let ids: Vec<u8> = self.commander.vehicles().keys().copied().collect();
+        match action {
+            OperatorAction::HoldAll | OperatorAction::DisarmAll => {
+                for &id in &ids {
+                    if action == OperatorAction::DisarmAll {
+                        self.commander.disarm(now, id);
+                    } else {
+                        self.commander.hold(now, id, Operator);
+                    }
+                }
+                if self.paused_at.is_none() {
+                    self.paused_at = Some(now);
+                }
+            }
+            OperatorAction::ResumeAll => {
+                for &id in &ids {
+                    self.commander.release(now, id, Operator);
+                }
+                if let Some(at) = self.paused_at.take() {
+                    let paused = (now - at).max(0.0);
+                    if let Some(start) = &mut self.start {
+                        *start += paused;
+                        self.next_tick = Some(
+                            *start - self.formation.delay()
+                                + self.tick_index as f64 * self.cfg.setpoint_period,
+                        );
+                    }
+                }
+            }
+            OperatorAction::Hold(id) => {
+                self.commander.hold(now, id, Operator);
+            }
+            OperatorAction::Release(id) => {
+                self.commander.release(now, id, Operator);
+            }
+            OperatorAction::Quit => {}
+        }
+        self.take_command_events();
+    }
+
+    /// Holds vehicle `id` for `cause` at `now` ([`Commander::hold`]); false if that cause held
+    /// it already.
+    pub fn hold(&mut self, now: f64, id: u8, cause: crate::commander::HoldCause) -> bool {
+        let changed = self.commander.hold(now, id, cause);
+        self.take_command_events();
+        changed
+    }
+
+    /// Releases `cause`'s hold of vehicle `id` at `now` ([`Commander::release`]); false if
+    /// that cause did not hold it.
+    pub fn release(&mut self, now: f64, id: u8, cause: crate::commander::HoldCause) -> bool {
+        let changed = self.commander.release(now, id, cause);
+        self.take_command_events();
+        changed
+    }
+
+    /// True while the operator has paused the scenario's clock (hold all).
+    pub fn paused(&self) -> bool {
+        self.paused_at.is_some()
+    }
+
+    /// The operator's actions so far, with their station times.
+    pub fn operator_log(&self) -> &[(f64, OperatorAction)] {
+        &self.operator_log
     }
 
     /// True once [`GroundStation::begin`] was called.
@@ -397,6 +519,7 @@ impl GroundStation {
             f64::INFINITY
         };
         self.next_tick
+            .filter(|_| self.paused_at.is_none())
             .map_or(self.next_heartbeat, |t| t.min(self.next_heartbeat))
             .min(self.commander.next_deadline())
             .min(self.streams.next_deadline())
@@ -453,6 +576,7 @@ impl GroundStation {
 
     /// Scenario time at station time `now`, once begun.
     pub fn scenario_time(&self, now: f64) -> Option<f64> {
+        let now = self.paused_at.map_or(now, |p| p.min(now));
         self.start.map(|s| now - s)
     }
 
@@ -829,7 +953,8 @@ impl GroundStation {
             self.next_stage = now + self.cfg.setpoint_period;
             self.stage(now, &mut out);
         }
-        while let Some(tick) = self.next_tick.filter(|t| *t <= now) {
+        let paused = self.paused_at.is_some();
+        while let Some(tick) = self.next_tick.filter(|t| !paused && *t <= now) {
             self.load.tick(now - tick, self.cfg.setpoint_period);
             self.tick_index += 1;
             self.next_tick = Some(

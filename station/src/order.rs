@@ -63,9 +63,39 @@ pub enum Order {
     Offboard,
     /// `MAV_CMD_COMPONENT_ARM_DISARM` 1.
     Arm,
-    /// `MAV_CMD_DO_SET_MODE` to HOLD (custom mode 4; PX4 AUTO.LOITER), on exit and, for a
-    /// stock vehicle, while the leader is lost.
+    /// `MAV_CMD_DO_SET_MODE` to HOLD (custom mode 4; PX4 AUTO.LOITER), on exit and while a
+    /// vehicle is held ([`HoldCause`]).
     Hold,
+    /// `MAV_CMD_COMPONENT_ARM_DISARM` 0: the operator's disarm.
+    Disarm,
+}
+
+/// Why a vehicle is held: it stays in HOLD, with no setpoints, while any cause holds it, and
+/// is commanded back into its mode when the last one is released.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HoldCause {
+    /// The leader is lost or stale (stock followers only: ours hold by themselves when their
+    /// setpoints stop).
+    Leader,
+    /// The operator held it (one vehicle, or every vehicle at once), or disarmed it.
+    Operator,
+    /// It is outside the scenario's fence.
+    Fence,
+    /// It came closer to another vehicle than the scenario's hard separation limit.
+    Separation,
+}
+
+impl HoldCause {
+    /// Its name in logs and tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            HoldCause::Leader => "leader lost",
+            HoldCause::Operator => "operator",
+            HoldCause::Fence => "fence",
+            HoldCause::Separation => "separation",
+        }
+    }
 }
 
 impl Order {
@@ -106,6 +136,7 @@ impl Order {
             ),
             (Order::Hold, _) => (mode, custom, FlightMode::Hold.custom_mode() as f32, 0.0),
             (Order::Arm, _) => (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, 0.0),
+            (Order::Disarm, _) => (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0, 0.0),
         };
         MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             param1,
@@ -130,6 +161,7 @@ impl Order {
             Order::Offboard => "mode OFFBOARD",
             Order::Arm => "arm",
             Order::Hold => "mode HOLD",
+            Order::Disarm => "disarm",
         }
     }
 }
@@ -159,8 +191,9 @@ pub enum Phase {
     /// within [`UNCONFIRMED_AFTER`]: reported, no longer commanded, until its heartbeat shows
     /// it armed in the mode.
     Unconfirmed,
-    /// A stock vehicle put in HOLD while the leader is lost; commanded back into the mode
-    /// when the leader is fresh again.
+    /// Put in HOLD for one or more [`HoldCause`]s (a stock vehicle while the leader is lost,
+    /// any vehicle by the operator, the fence or the separation limit); no setpoints;
+    /// commanded back into the mode when the last cause is released.
     Held,
 }
 
@@ -311,10 +344,15 @@ pub enum CommandEvent {
     /// A stock vehicle's heartbeat left the mode it was put in before it was armed (its
     /// firmware changed it: an RC switch, `INITIAL_MODE` once booted): asked again.
     ModeLost(Status),
-    /// A stock vehicle is put in HOLD: the leader is lost.
-    Held,
-    /// A stock vehicle is commanded back into its mode: the leader is fresh again.
-    Resumed,
+    /// Held for this cause (put in HOLD, or already held for another).
+    Held(HoldCause),
+    /// This cause no longer holds it (others may still).
+    Released(HoldCause),
+    /// The last cause was released (this one): commanded back into its mode.
+    Resumed(HoldCause),
+    /// The operator's disarm was acknowledged with this result, or the heartbeat showed it
+    /// disarmed (`ACCEPTED`).
+    Disarmed(&'static str),
     /// The exit's HOLD: acknowledged, refused or unanswered.
     Exit(ExitResult),
 }

@@ -121,7 +121,7 @@ impl GroundStation {
             .encode(),
         };
         // An external leader drives itself: no setpoint.
-        if t >= 0.0 && !self.external_leader {
+        if t >= 0.0 && !self.external_leader && self.commander.setpoints(self.leader_id) {
             out.push(setpoint(
                 self.leader_id,
                 now,
@@ -154,7 +154,9 @@ impl GroundStation {
             };
             match self.stock_setpoint(i, id, now, now + h, target) {
                 Some(o) => out.extend(o),
-                None => out.push(setpoint(id, now + h, target)),
+                // Ours, unless held.
+                None if self.commander.setpoints(id) => out.push(setpoint(id, now + h, target)),
+                None => {}
             }
         }
     }

@@ -3,6 +3,7 @@
 
 use crate::cmd::shared::*;
 use anyhow::{bail, Context};
+use gcs::controls::Controls;
 use gcs::launch::{ready_field, sibling_binary, spawn_ready, Fleet};
 use gcs::net::{self, Attachment};
 use proto::address::Endpoint;
@@ -194,7 +195,7 @@ pub(crate) async fn up(
         },
     );
     let predictor = cfg.driver.predictor;
-    let outcome = net::run(cfg, attachments, shutdown_signal()).await;
+    let outcome = net::run(cfg, attachments, shutdown_signal(), Controls::start()).await;
     let (wall, cpu) = (wall0.elapsed().as_secs_f64(), gcs::hosting::cpu_seconds());
     drop(fleet);
     let outcome = outcome?;
@@ -279,7 +280,7 @@ pub(crate) async fn attach(
         .collect();
     tell!("READY endpoints={}", ready.join(","));
     let predictor = cfg.driver.predictor;
-    let outcome = net::run(cfg, attachments, shutdown_signal()).await?;
+    let outcome = net::run(cfg, attachments, shutdown_signal(), Controls::start()).await?;
     report(&outcome, &scenario.name, predictor, net_args.json);
     overload_verdict(&outcome)
 }

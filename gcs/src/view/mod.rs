@@ -163,6 +163,24 @@ pub struct Snapshot {
     pub load: LoadView,
     /// Leader first, then the followers in the scenario's order.
     pub vehicles: Vec<VehicleView>,
+    /// The operator paused the scenario's clock (hold all).
+    pub paused: bool,
+    /// The operator's last actions (at most [`OPERATOR_SHOWN`]), oldest first.
+    pub operator: Vec<OperatorView>,
+}
+
+/// How many of the operator's actions a snapshot carries.
+pub const OPERATOR_SHOWN: usize = 20;
+
+/// One of the operator's actions as the page shows it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct OperatorView {
+    /// Station time [s].
+    pub at: f64,
+    /// The action (`hold_all`, `hold` with its `sysid`, ...).
+    pub action: station::ground::OperatorAction,
+    /// Its words, as in the event log.
+    pub label: String,
 }
 
 /// The live view's channel: the control loop's side.
@@ -337,6 +355,18 @@ impl Publisher {
                 degraded: station.degraded(),
             },
             vehicles,
+            paused: station.paused(),
+            operator: {
+                let log = station.operator_log();
+                log[log.len().saturating_sub(OPERATOR_SHOWN)..]
+                    .iter()
+                    .map(|&(at, action)| OperatorView {
+                        at,
+                        action,
+                        label: action.label(),
+                    })
+                    .collect()
+            },
         }
     }
 }

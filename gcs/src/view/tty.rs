@@ -50,6 +50,45 @@ pub fn set_note(line: String) {
     NOTES.lock().unwrap_or_else(|e| e.into_inner()).push(line);
 }
 
+/// The operator's input in progress (a system id being typed, a disarm to confirm).
+static PROMPT: std::sync::Mutex<String> = std::sync::Mutex::new(String::new());
+
+/// Sets the operator's input in progress the screen shows (empty: none).
+pub fn set_prompt(text: String) {
+    *PROMPT.lock().unwrap_or_else(|e| e.into_inner()) = text;
+}
+
+/// The operator's state: the clock paused, the vehicles held and by what, and the last few
+/// actions; one line each, empty when the operator did nothing.
+fn operator_lines(station: &GroundStation) -> String {
+    let mut out = String::new();
+    if station.paused() {
+        out.push_str("PAUSED: every vehicle held by the operator (r resumes)\n");
+    }
+    let held: Vec<String> = station
+        .commander()
+        .vehicles()
+        .iter()
+        .filter(|(_, v)| !v.holds.is_empty())
+        .map(|(id, v)| {
+            let why: Vec<&str> = v.holds.iter().map(|h| h.name()).collect();
+            format!("{id}({})", why.join(","))
+        })
+        .collect();
+    if !held.is_empty() {
+        out.push_str(&format!("held: {}\n", held.join(" ")));
+    }
+    let log = station.operator_log();
+    for (at, action) in &log[log.len().saturating_sub(3)..] {
+        out.push_str(&format!("operator at {at:.1} s: {}\n", action.label()));
+    }
+    let prompt = PROMPT.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    if !prompt.is_empty() {
+        out.push_str(&format!("> {prompt}\n"));
+    }
+    out
+}
+
 /// The scenario's progress at `now` as `[#####.....]  41 %`, `width` cells wide.
 pub fn progress_bar(fraction: f64, width: usize) -> String {
     let f = if fraction.is_finite() {
@@ -88,9 +127,10 @@ fn screen(station: &GroundStation, now: f64, table: &str) -> String {
         .collect();
     // Clear to the end of the screen after the text, so a shorter table leaves no residue.
     format!(
-        "\x1b[H\x1b[2J{} {}  {bar}  {time}\n{note}{table}\x1b[J",
+        "\x1b[H\x1b[2J{} {}  {bar}  {time}\n{note}{}{table}\x1b[J",
         station.scenario().name,
-        station.predictor()
+        station.predictor(),
+        operator_lines(station)
     )
 }
 
@@ -130,9 +170,15 @@ pub fn compact_line(station: &GroundStation, now: f64) -> String {
     };
     let rtt = rtt_max.map_or("-".into(), |r| format!("{:.1}", r * 1e3));
     let load = station.load();
+    let held = station
+        .commander()
+        .vehicles()
+        .values()
+        .filter(|v| !v.holds.is_empty())
+        .count();
     format!(
         "{t} {} up {up}/{} form err max {form} m rms {rms} m rtt max {rtt} ms drops {drops} \
-         late {}/{} max {:.1} ms{}",
+         late {}/{} max {:.1} ms{}{}{}",
         station.predictor(),
         vehicles.len(),
         load.late_ticks,
@@ -142,6 +188,12 @@ pub fn compact_line(station: &GroundStation, now: f64) -> String {
             " CANNOT KEEP UP"
         } else {
             ""
+        },
+        if station.paused() { " PAUSED" } else { "" },
+        if held > 0 {
+            format!(" held {held}")
+        } else {
+            String::new()
         }
     )
 }
