@@ -334,6 +334,32 @@ fn diverged_note(station: &GroundStation) -> Option<String> {
 fn event_line(at: f64, ev: &StationEvent) -> String {
     match ev {
         StationEvent::Joined(id) => format!("{at:.3} joined sysid={id}"),
+        StationEvent::SeparationWarning(a, b, d) => {
+            format!("{at:.3} separation WARNING sysid={a} and sysid={b} {d:.3} m apart")
+        }
+        StationEvent::SeparationClear(a, b) => {
+            format!("{at:.3} separation sysid={a} and sysid={b} apart again")
+        }
+        StationEvent::SeparationHold(a, b, d) => format!(
+            "{at:.3} separation HOLD sysid={a} and sysid={b} {d:.3} m apart, below the hard limit: both held"
+        ),
+        StationEvent::SeparationRelease(a, b) => format!(
+            "{at:.3} separation release sysid={a} and sysid={b}: apart, or their targets lead them apart"
+        ),
+        StationEvent::FenceClamp(id, from, to) => format!(
+            "{at:.3} fence sysid={id} target ({:.3}, {:.3}) outside the allowed region: clamped to ({:.3}, {:.3})",
+            from[0], from[1], to[0], to[1]
+        ),
+        StationEvent::FenceClear(id) => {
+            format!("{at:.3} fence sysid={id} targets inside the allowed region again")
+        }
+        StationEvent::FenceOutside(id, p) => format!(
+            "{at:.3} fence sysid={id} OUTSIDE the fence at ({:.3}, {:.3}): held",
+            p[0], p[1]
+        ),
+        StationEvent::FenceInside(id) => {
+            format!("{at:.3} fence sysid={id} back in the allowed region: released")
+        }
         StationEvent::Operator(action) => format!("{at:.3} operator {}", action.label()),
         StationEvent::Lost(id) => format!("{at:.3} lost sysid={id}"),
         StationEvent::Returned(id) => format!("{at:.3} returned sysid={id}"),
@@ -693,7 +719,39 @@ pub fn separation_line(station: &GroundStation) -> String {
         }
         _ => "smallest -".to_string(),
     };
-    format!("separation: now {now}, {smallest}\n")
+    let c = station.safety_counts();
+    let (warned, held) = station.separation_pairs();
+    let pairs = |p: &[(u8, u8)]| {
+        p.iter()
+            .map(|(a, b)| format!("{a}-{b}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let mut line = format!("separation: now {now}, {smallest}");
+    if station.scenario().safety.is_some() {
+        line += &format!(
+            "; warnings {} (now {}), holds {} (held {})",
+            c.separation_warnings,
+            if warned.is_empty() {
+                "-".into()
+            } else {
+                pairs(&warned)
+            },
+            c.separation_holds,
+            if held.is_empty() {
+                "-".into()
+            } else {
+                pairs(&held)
+            },
+        );
+    }
+    if station.scenario().fence.is_some() {
+        line += &format!(
+            "; fence clamps {}, withheld {}, outside {}",
+            c.fence_clamps, c.fence_withheld, c.fence_holds
+        );
+    }
+    line + "\n"
 }
 
 /// The status table, as printed once a second: per vehicle its link, mode, message rate,

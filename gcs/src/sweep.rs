@@ -1013,6 +1013,7 @@ mod tests {
                         formation_rms_after_switch: e,
                         input: Default::default(),
                         separation: Default::default(),
+                        safety: Default::default(),
                     },
                     false,
                 );

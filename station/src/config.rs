@@ -84,6 +84,9 @@ pub struct ScenarioFile {
     /// A geofence about `home` (station/src/fence.rs): a polygon and a margin.
     #[serde(default)]
     pub fence: Option<crate::fence::FenceConfig>,
+    /// Live separation thresholds (station/src/safety.rs): warn, and hold a pair.
+    #[serde(default)]
+    pub safety: Option<crate::safety::SafetyConfig>,
 }
 
 /// A robot, checked.
@@ -158,6 +161,8 @@ pub struct Scenario {
     pub external: Option<ExternalLeader>,
     /// The geofence (`[fence]`), if any.
     pub fence: Option<crate::fence::Fence>,
+    /// The separation thresholds (`[safety]`), if any.
+    pub safety: Option<crate::safety::Safety>,
 }
 
 impl Scenario {
@@ -438,6 +443,10 @@ impl ScenarioFile {
             None => None,
             Some(f) => Some(f.check(&home).map_err(|(field, m)| c.err(field, m))?),
         };
+        let safety = match &self.safety {
+            None => None,
+            Some(s) => Some(s.check().map_err(|(field, m)| c.err(field, m))?),
+        };
         Ok(Scenario {
             name: self.name.clone(),
             predictor,
@@ -467,6 +476,7 @@ impl ScenarioFile {
             unwired,
             external,
             fence,
+            safety,
         })
     }
 

@@ -228,6 +228,49 @@ impl Fence {
     pub fn allows(&self, p: [f64; 2]) -> bool {
         self.contains(p) && self.distance_to_edges(p) >= self.margin - 1e-3
     }
+
+    /// `p` itself when allowed, else the nearest allowed point found: each edge's nearest
+    /// point to `p` moved the margin (and 1 mm) inward, square to the edge; at a vertex, also
+    /// along the bisector of its two edges. None when no such point is allowed (a region
+    /// whose nearest part to `p` is a narrow concave corner): the caller then sends nothing.
+    /// What comes back is always [`Fence::allows`]ed.
+    pub fn clamp(&self, p: [f64; 2]) -> Option<[f64; 2]> {
+        if self.allows(p) {
+            return Some(p);
+        }
+        let n = self.vertices.len();
+        let inset = self.margin + 1e-3;
+        let inward = |a: [f64; 2], b: [f64; 2]| {
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let len = dx.hypot(dy);
+            // Counter-clockwise: the inside is on the left of each edge.
+            [-dy / len, dx / len]
+        };
+        let mut best: Option<([f64; 2], f64)> = None;
+        let mut consider = |c: [f64; 2]| {
+            let d = (c[0] - p[0]).hypot(c[1] - p[1]);
+            if best.is_none_or(|b| d < b.1) && self.allows(c) {
+                best = Some((c, d));
+            }
+        };
+        for i in 0..n {
+            let (a, b) = (self.vertices[i], self.vertices[(i + 1) % n]);
+            let q = closest_on_segment(a, b, p);
+            let m = inward(a, b);
+            consider([q[0] + m[0] * inset, q[1] + m[1] * inset]);
+            // The vertex a, between the previous edge and this one.
+            let prev = self.vertices[(i + n - 1) % n];
+            let (m0, m1) = (inward(prev, a), m);
+            let (bx, by) = (m0[0] + m1[0], m0[1] + m1[1]);
+            let cos_half = ((1.0 + m0[0] * m1[0] + m0[1] * m1[1]) / 2.0).sqrt();
+            let len = bx.hypot(by);
+            if len > 1e-9 && cos_half > 1e-6 {
+                let k = inset / cos_half / len;
+                consider([a[0] + bx * k, a[1] + by * k]);
+            }
+        }
+        best.map(|b| b.0)
+    }
 }
 
 /// The polygon's signed area (positive counter-clockwise).
@@ -272,6 +315,51 @@ fn segments_meet(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> bool {
         || on(a, b, d)
         || on(c, d, a)
         || on(c, d, b)
+}
+
+#[cfg(test)]
+mod clamp_tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn a_point_outside_comes_back_to_the_nearest_allowed_point() {
+        let f = Fence::new(
+            vec![[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]],
+            1.0,
+        )
+        .unwrap();
+        assert_eq!(f.clamp([5.0, 5.0]), Some([5.0, 5.0]));
+        let c = f.clamp([5.0, 12.0]).unwrap();
+        assert!(
+            (c[0] - 5.0).abs() < 1e-9 && (c[1] - (9.0 - 1e-3)).abs() < 1e-9,
+            "{c:?}"
+        );
+        // Beyond a corner: the corner of the allowed square.
+        let c = f.clamp([12.0, 12.0]).unwrap();
+        assert!(
+            (c[0] - 9.0).abs() < 2e-3 && (c[1] - 9.0).abs() < 2e-3,
+            "{c:?}"
+        );
+        // Inside the polygon but within the margin.
+        let c = f.clamp([0.5, 5.0]).unwrap();
+        assert!(f.allows(c) && (c[0] - 1.001).abs() < 1e-9, "{c:?}");
+    }
+
+    proptest! {
+        #[test]
+        fn whatever_comes_back_is_allowed(x in -30.0f64..30.0, y in -30.0f64..30.0) {
+            // A concave L.
+            let f = Fence::new(
+                vec![[0.0, 0.0], [20.0, 0.0], [20.0, 8.0], [8.0, 8.0], [8.0, 20.0], [0.0, 20.0]],
+                1.5,
+            )
+            .unwrap();
+            let c = f.clamp([x, y]);
+            prop_assert!(c.is_some());
+            prop_assert!(f.allows(c.unwrap()));
+        }
+    }
 }
 
 #[cfg(test)]

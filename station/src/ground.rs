@@ -120,6 +120,24 @@ pub enum StationEvent {
     /// A second source spoke for a vehicle whose route was live (live, other): its frames
     /// are dropped; for the leader, the followers are held while it lasts.
     RouteConflict(u8, String, String),
+    /// Two vehicles came closer than `safety.min_separation` (their ids, the distance [m]):
+    /// once per episode ([`crate::safety`]).
+    SeparationWarning(u8, u8, f64),
+    /// A warned pair is apart again: its episode is over.
+    SeparationClear(u8, u8),
+    /// Two vehicles came closer than `safety.hard_separation` (ids, distance [m]): both held.
+    SeparationHold(u8, u8, f64),
+    /// A held pair may go on (apart, or their targets lead them apart): released.
+    SeparationRelease(u8, u8),
+    /// A vehicle's target left the fence's allowed region and was clamped (from, to, x north
+    /// and y east [m]); once per episode, every clamp counted.
+    FenceClamp(u8, [f64; 2], [f64; 2]),
+    /// A vehicle's targets are inside the allowed region again.
+    FenceClear(u8),
+    /// A vehicle is outside the fence's polygon (its position [m]): held.
+    FenceOutside(u8, [f64; 2]),
+    /// A vehicle held outside is in the allowed region again: released.
+    FenceInside(u8),
     /// The operator did this ([`GroundStation::operate`]).
     Operator(OperatorAction),
 }
@@ -241,6 +259,8 @@ pub struct GroundStation {
     pub(crate) operator_log: Vec<(f64, OperatorAction)>,
     /// The separation between the vehicles at the last tick ([`crate::separation`]).
     pub(crate) separation: LiveSeparation,
+    /// The separation and fence checks' state ([`crate::safety`]).
+    pub(crate) safety: crate::safety::SafetyWatch,
 }
 
 /// The separation the ground station measured at its last tick.
@@ -322,6 +342,7 @@ impl GroundStation {
             paused_at: None,
             operator_log: Vec::new(),
             separation: LiveSeparation::default(),
+            safety: Default::default(),
             scenario: scenario.clone(),
         }
         .with_standard_telemetry()
@@ -1001,9 +1022,12 @@ impl GroundStation {
         }
     }
 
-    /// The metrics so far.
+    /// The metrics so far, with what the safety checks did.
     pub fn summary(&self) -> Summary {
-        self.measure.summary()
+        Summary {
+            safety: self.safety.counts,
+            ..self.measure.summary()
+        }
     }
 
     /// The closest pair of vehicles at the last tick, from the positions known: (system id,

@@ -15,6 +15,8 @@
 //!   not ours, [`streams`] the stream rates it is asked for; [`setpoint`] what a stock follower is sent.
 //! - [`router`]: where frames go, by system id.
 //! - [`metrics`], [`chatter`]: the summary and the input-variation measures.
+//! - [`safety`]: the ground station's live checks: separation thresholds (`[safety]`) and
+//!   the fence on setpoints and vehicles, holding through the commander.
 //! - [`fence`]: the scenario's geofence, checked, and its geometry; [`separation`] the
 //!   smallest distance between vehicles and the pairs closer than a distance.
 
@@ -37,6 +39,7 @@ pub mod predictor;
 pub mod reference;
 pub mod ring;
 pub mod router;
+pub mod safety;
 pub mod schema;
 pub mod separation;
 pub mod setpoint;

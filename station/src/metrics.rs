@@ -200,6 +200,9 @@ pub struct Summary {
     /// measured from t = 0 (not only the windows: a near miss at the start counts), when and
     /// between which ([`crate::separation`]).
     pub separation: SeparationSummary,
+    /// What the ground station's safety checks did (`[safety]`, `[fence]`; zero on virtual
+    /// time without the message path, where nothing checks them).
+    pub safety: crate::safety::SafetyCounts,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -291,6 +294,7 @@ impl MetricsAccumulator {
             formation_rms_after_switch: self.after.rms(),
             input: worst(&[]),
             separation: self.separation,
+            safety: Default::default(),
         }
     }
 

@@ -18,6 +18,7 @@ impl GroundStation {
         let zeta0 = self.start_state(now);
         let leader_zeta = self.vehicles[&self.leader_id].zeta_at(now).unwrap_or(zeta0);
         self.measure_separation(now);
+        self.check_safety(now, t);
         let was_fresh = self.leader_fresh;
         let leader_ok = self.check_leader_fresh(now, t);
         let omega_prev = self.take_leader_omega();
@@ -149,11 +150,10 @@ impl GroundStation {
         };
         // An external leader drives itself: no setpoint.
         if t >= 0.0 && !self.external_leader && self.commander.setpoints(self.leader_id) {
-            out.push(setpoint(
-                self.leader_id,
-                now,
-                self.formation.leader_target(t),
-            ));
+            let target = self.formation.leader_target(t);
+            if let Some(target) = self.fence_target(now, self.leader_id, target, |g| g) {
+                out.push(setpoint(self.leader_id, now, target));
+            }
         }
         if !leader_ok {
             return;
@@ -179,6 +179,11 @@ impl GroundStation {
                 None if t < 0.0 => (delay, self.formation.resting_target(i, zeta0, t + delay)),
                 None => (delay, self.formation.follower_target(i, t)),
             };
+            // Kept in the fence's allowed region ([`crate::safety`]).
+            let lead = self.px4_lead(i, id);
+            let Some(target) = self.fence_target(now, id, target, lead) else {
+                continue;
+            };
             match self.stock_setpoint(i, id, now, now + h, target) {
                 Some(o) => out.extend(o),
                 // Ours, unless held.
@@ -198,10 +203,24 @@ impl GroundStation {
         for i in 0..self.follower_ids.len() {
             let id = self.follower_ids[i];
             let target = self.formation.resting_target(i, zeta0, 0.0);
+            let lead = self.px4_lead(i, id);
+            let Some(target) = self.fence_target(now, id, target, lead) else {
+                continue;
+            };
             if let Some(Some(o)) = self.stock_setpoint(i, id, now, now + delay, target) {
                 out.push(o);
             }
         }
+    }
+
+    /// Where follower `i` (system id `id`) is sent for a target: a PX4 follower's position
+    /// setpoint runs ahead of it by its lead ([`crate::setpoint::Px4Lead`]); the others'
+    /// is the target itself.
+    pub(crate) fn px4_lead(&self, i: usize, id: u8) -> impl Fn(Vector4<f64>) -> Vector4<f64> {
+        let lead = (self.scenario.followers[i].autopilot == Autopilot::Px4)
+            .then(|| self.stock.get(&id).map(|e| e.px4_lead))
+            .flatten();
+        move |g| lead.map_or(g, |l| l.lead(g))
     }
 
     /// A stock follower's setpoint ([`crate::setpoint`]) for `target` landing at `landing`, if
