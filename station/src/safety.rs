@@ -333,7 +333,10 @@ mod tests {
         let e = file("[safety]\nmin_separation = 0.4\nhard_separation = 0.6\n")
             .unwrap_err()
             .to_string();
-        assert!(e.starts_with("s.toml") && e.contains("`safety.hard_separation`"), "{e}");
+        assert!(
+            e.starts_with("s.toml") && e.contains("`safety.hard_separation`"),
+            "{e}"
+        );
         assert!(file("[safety]\nmin_separation = 0.4\nhard = 0.1\n").is_err());
     }
 }
