@@ -844,3 +844,63 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
     ));
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::contract::{Heartbeat, VehicleMode, VehicleStatus, VehicleTelemetry};
+    use station::ground::StationConfig;
+    use station::predictor::PredictorKind;
+
+    #[test]
+    fn the_status_table_shows_the_separation_its_warnings_and_holds() {
+        let text = station::config::PAPER_TOML.to_string()
+            + "[safety]\nmin_separation = 0.5\nhard_separation = 0.3\n";
+        let scenario = Scenario::from_toml_str(&text, Path::new("s.toml")).unwrap();
+        let mut g = GroundStation::new(&scenario, PredictorKind::Robust, StationConfig::default());
+        let heartbeat =
+            Heartbeat::Vehicle(VehicleStatus::formation(VehicleMode::Tracking)).encode();
+        // Followers 2 and 3 0.2 m apart, each on the other's side of its slot (2's is to the
+        // left, y = 0.5; 3's to the right): going for them closes the gap. The leader is far
+        // from both.
+        for (id, p) in [(1u8, [5.0, 0.0]), (2, [-0.5, -0.1]), (3, [-0.5, 0.1])] {
+            g.handle_message(0.0, id, &heartbeat);
+            for m in (VehicleTelemetry {
+                time_boot_ms: 10,
+                position: p,
+                ..VehicleTelemetry::default()
+            })
+            .encode()
+            {
+                g.handle_message(0.0, id, &m);
+            }
+        }
+        g.begin(0.0);
+        g.poll(0.0);
+        let (a, b, d) = g.separation_now().expect("positions known");
+        assert_eq!((a, b), (2, 3));
+        assert!((d - 0.2).abs() < 1e-6, "{d} (f32 on the wire)");
+        let table = status_table(&g, 0.0, &[]);
+        let line = table
+            .lines()
+            .find(|l| l.starts_with("separation:"))
+            .expect("a separation line");
+        assert!(
+            line.contains("now 0.200 m (sysid 2-3)")
+                && line.contains("warnings 1 (now 2-3)")
+                && line.contains("holds 1 (held 2-3)"),
+            "{line}"
+        );
+        for id in [2, 3] {
+            let c = &g.commander().vehicles()[&id];
+            assert!(
+                c.holds.contains(&HoldCause::Separation),
+                "{id}: {:?}",
+                c.holds
+            );
+        }
+        assert!(!g.commander().vehicles()[&1]
+            .holds
+            .contains(&HoldCause::Separation));
+    }
+}

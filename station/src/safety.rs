@@ -8,7 +8,8 @@
 //! - below `safety.min_separation` a pair is warned about, once per episode; the episode
 //!   ends when the pair is 10 % farther apart than that again (so a pair that hovers at the
 //!   threshold is not warned about every tick);
-//! - below `safety.hard_separation` both vehicles of the pair are held. A held pair is
+//! - below `safety.hard_separation` both vehicles of the pair are held, unless the release
+//!   rule below already lets them go (they are on their way apart). A held pair is
 //!   released once it is farther apart than `min_separation` (an operator moved one), or once
 //!   the targets the two would be sent now are farther apart than `min_separation` and
 //!   going straight for them opens the gap between the two (their closing rate toward their
@@ -158,8 +159,10 @@ impl GroundStation {
                 .is_none_or(|&at| d < at - RECLOSE);
             if s.hard_separation.is_some_and(|h| d < h)
                 && closing_again
-                && self.safety.held.insert((a, b))
+                && !self.safety.held.contains(&(a, b))
+                && !self.pair_may_go(a, b, t, s.min_separation)
             {
+                self.safety.held.insert((a, b));
                 self.safety.released.remove(&(a, b));
                 self.safety.counts.separation_holds += 1;
                 let (ia, ib) = (self.vehicle_id(a), self.vehicle_id(b));
