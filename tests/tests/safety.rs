@@ -3,7 +3,8 @@
 //! MAVLink frames; deterministic): two followers driven at each other are held by the hard
 //! separation limit before they meet, and released when their slots lead them apart; a
 //! fence that cuts the formation's path keeps every setpoint in the telemetry log inside its
-//! allowed region, and a vehicle outside it is held.
+//! allowed region, and a vehicle outside it is held. The hard limit once more in real time
+//! (`gcs up`, about 21 s).
 
 mod common;
 
@@ -274,4 +275,33 @@ fn a_fence_that_cuts_the_path_keeps_every_setpoint_inside_and_holds_a_vehicle_ou
     assert_eq!(summary["safety"]["fence_holds"], 1, "{summary}");
     assert_eq!(sent.iter().filter(|s| s.0 == 3).count(), 0);
     assert!(sent.iter().any(|s| s.0 == 2));
+}
+
+#[test]
+fn in_real_time_the_hard_limit_holds_the_pair_as_on_virtual_time() {
+    // The same swap under `gcs up`: real processes, real UDP, the link emulator's 0.4 s.
+    let dir = scratch("safety-up");
+    let config = scenario(&dir, 20.0, SAFETY, &swapping());
+    let out = dir.join("out");
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.arg("up")
+        .arg(&config)
+        .args(["--quiet", "--json", "--predictor", "robust", "--out"])
+        .arg(&out);
+    let o = run_with_timeout(cmd, Duration::from_secs(90));
+    // Exit 3 (overload on a loaded machine) still writes complete outputs.
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3)),
+        "gcs up failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let doc: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    let summary = &doc["predictors"]["robust"];
+    let events = std::fs::read_to_string(out.join("events.log")).expect("events.log");
+    assert!(
+        events.contains("separation HOLD sysid=2 and sysid=3"),
+        "{events}"
+    );
+    // Measured once: 0.1475 m at t = 10.62 s (0.148 m on virtual time).
+    assert!(smallest(summary) > 0.1, "{summary}");
 }
