@@ -173,3 +173,47 @@ fn one_vehicle_held_alone_stops_while_the_formation_goes_on() {
         rows.last()
     );
 }
+
+#[test]
+fn disarm_all_disarms_every_vehicle_and_resume_arms_them_again() {
+    let dir = scratch("operator", "disarm");
+    let mut s = Scenario::paper();
+    s.steps = (10.0 / s.dt).round() as usize;
+    let delay = s.delay;
+    let mut world =
+        NetWorld::new(&net_config(dir.clone(), s, PredictorKind::Robust, vec![])).unwrap();
+    world
+        .run_until(Duration::from_secs_f64(4.0 + delay))
+        .unwrap();
+    let armed = |w: &NetWorld| [1u8, 2, 3].map(|id| w.vehicle(id).unwrap().status().armed);
+    assert_eq!(armed(&world), [true; 3]);
+    world
+        .operate(Command::Act(OperatorAction::DisarmAll))
+        .unwrap();
+    assert!(
+        world.driver().station().paused(),
+        "a disarm holds every vehicle too"
+    );
+    // Within a round trip of the slowest link (0.4 s each way) plus a retry's margin.
+    world
+        .run_until(Duration::from_secs_f64(4.0 + delay + 1.0))
+        .unwrap();
+    assert_eq!(armed(&world), [false; 3]);
+    world
+        .operate(Command::Act(OperatorAction::ResumeAll))
+        .unwrap();
+    world
+        .run_until(Duration::from_secs_f64(4.0 + delay + 3.0))
+        .unwrap();
+    assert_eq!(armed(&world), [true; 3], "armed again by the resume");
+    world.run().unwrap();
+    world.finish().unwrap();
+    let log = common::events(&dir);
+    assert_eq!(log.matches("disarmed (ACCEPTED)").count(), 3, "{log}");
+    let rows = formation_rows(&dir);
+    let last = &rows.last().unwrap().1;
+    assert!(
+        last.iter().all(|e| *e < FORMED),
+        "formed again by the end: {last:?}"
+    );
+}
