@@ -115,8 +115,7 @@ impl Controls {
     pub fn start() -> Self {
         let (tx, rx) = mpsc::channel(64);
         let stop = Arc::new(AtomicBool::new(false));
-        let reader = std::io::stdin()
-            .is_terminal()
+        let reader = foreground_terminal()
             .then(|| spawn_reader(tx.clone(), stop.clone()))
             .flatten();
         if reader.is_some() {
@@ -190,6 +189,15 @@ impl Drop for Controls {
         }
         crate::view::tty::set_prompt(String::new());
     }
+}
+
+/// True when stdin is a terminal whose foreground is this process's group: a run started in
+/// the background (`gcs up &`) must neither change the terminal's mode nor read from it (the
+/// shell would stop it with SIGTTOU / SIGTTIN).
+fn foreground_terminal() -> bool {
+    let stdin = std::io::stdin();
+    // SAFETY: both only read the process's and the terminal's state.
+    stdin.is_terminal() && unsafe { libc::tcgetpgrp(stdin.as_raw_fd()) == libc::getpgrp() }
 }
 
 /// The terminal's settings, put back when dropped.

@@ -206,17 +206,26 @@ fn on_a_terminal_hold_all_stops_the_fleet_resume_forms_it_again_and_q_quits() {
     let out = dir.join("out");
     let mut pty = Pty::open();
     let before = pty.local_flags();
-    let mut child = Reaped(
-        Command::new(bin("gcs"))
-            .args(["up", "--http", "127.0.0.1:0", "--out"])
-            .arg(&out)
-            .arg(&config)
-            .stdin(pty.stdio())
-            .stdout(pty.stdio())
-            .stderr(pty.stdio())
-            .spawn()
-            .expect("gcs up"),
-    );
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--http", "127.0.0.1:0", "--out"])
+        .arg(&out)
+        .arg(&config)
+        .stdin(pty.stdio())
+        .stdout(pty.stdio())
+        .stderr(pty.stdio());
+    // As a shell starts it: in a session of its own whose controlling terminal is the pty,
+    // in the foreground.
+    // SAFETY: setsid and ioctl are async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        use std::os::unix::process::CommandExt;
+        cmd.pre_exec(|| {
+            if libc::setsid() < 0 || libc::ioctl(0, libc::TIOCSCTTY, 0) < 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let mut child = Reaped(cmd.spawn().expect("gcs up"));
     // The keys are on the screen, and the scenario runs.
     pty.wait_for("keys: h hold all", Duration::from_secs(60));
     pty.wait_for("VIEW url=", Duration::from_secs(5));
