@@ -158,6 +158,17 @@ pub struct Scenario {
     pub external: Option<ExternalLeader>,
     /// The geofence (`[fence]`), if any.
     pub fence: Option<crate::fence::Fence>,
+    /// An external leader's mission (`[leader] mission`), read and checked, if any.
+    pub leader_mission: Option<LeaderMission>,
+}
+
+/// An external leader's mission, checked: uploaded to it, then it is put in AUTO and armed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LeaderMission {
+    /// Its waypoints.
+    pub mission: crate::plan::Mission,
+    /// Its speed [m/s].
+    pub speed: f64,
 }
 
 impl Scenario {
@@ -258,6 +269,42 @@ impl Checker<'_> {
         } else {
             Err(self.err(field, format!("must be a finite number >= 0, got {v}")))
         }
+    }
+
+    /// A mission's speed [m/s], in (0, 100].
+    fn mission_speed(&self, field: &str, v: f64) -> Result<f64, ConfigError> {
+        let hi = crate::reference::LINE_SPEED.hi;
+        if v > 0.0 && v <= hi {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must be in (0, {hi}] m/s, got {v}")))
+        }
+    }
+
+    /// The mission file `file` (relative to the scenario file's folder) named by `field`,
+    /// read and checked: an error in it names that file and where in it.
+    fn mission(
+        &self,
+        field: &str,
+        file: &str,
+        home: &Home,
+    ) -> Result<crate::plan::Mission, ConfigError> {
+        let at = self.path.parent().unwrap_or(Path::new("")).join(file);
+        crate::plan::load(&at, home).map_err(|e| match e {
+            crate::plan::LoadError::Read(io) => self.err(
+                field,
+                format!("cannot read the mission file {}: {io}", at.display()),
+            ),
+            crate::plan::LoadError::Plan(p) => ConfigError::Invalid {
+                path: at.clone(),
+                field: p.at,
+                message: format!(
+                    "{} (the mission of {} `{field}`)",
+                    p.message,
+                    self.path.display()
+                ),
+            },
+        })
     }
 
     fn ranged(&self, field: &str, v: f64, range: Range) -> Result<f64, ConfigError> {
@@ -405,8 +452,9 @@ impl ScenarioFile {
         let (dt, steps) = self.check_time(&c)?;
         let (delay, delay_steps) = self.check_link(&c, dt, steps)?;
         let shared = self.check_shared_robot(&c)?;
-        let reference = self.check_reference(&c)?;
+        let home = self.check_home(&c)?;
         let mut leader = self.check_leader(&c, &shared)?;
+        let reference = self.check_reference(&c, &home)?;
         let (mut followers, unwired) = match &self.fleet {
             None => (self.check_followers(&c, &shared, leader.system_id)?, None),
             Some(fleet) => self.check_fleet(&c, &shared, fleet, leader.system_id)?,
@@ -433,7 +481,7 @@ impl ScenarioFile {
                 check_predictor(*p).map_err(|m| c.err(format!("predictors[{i}]"), m))?;
             }
         }
-        let home = self.check_home(&c)?;
+        let leader_mission = self.check_leader_mission(&c, &home)?;
         let fence = match &self.fence {
             None => None,
             Some(f) => Some(f.check(&home).map_err(|(field, m)| c.err(field, m))?),
@@ -467,7 +515,31 @@ impl ScenarioFile {
             unwired,
             external,
             fence,
+            leader_mission,
         })
+    }
+
+    /// `[leader] mission`: an external leader's mission file, read now (before anything is
+    /// sent anywhere) and its speed.
+    fn check_leader_mission(
+        &self,
+        c: &Checker<'_>,
+        home: &Home,
+    ) -> Result<Option<LeaderMission>, ConfigError> {
+        let Some(m) = &self.leader.mission else {
+            return Ok(None);
+        };
+        if !self.leader.external {
+            return Err(c.err(
+                "leader.mission",
+                "only an external leader (`external = true`) has a mission uploaded to it; our \
+                 own leader follows one as `reference = { kind = \"mission\", file = ..., \
+                 speed = ... }`",
+            ));
+        }
+        let speed = c.mission_speed("leader.mission.speed", m.speed)?;
+        let mission = c.mission("leader.mission.file", &m.file, home)?;
+        Ok(Some(LeaderMission { mission, speed }))
     }
 
     /// `[leader] external` and `position`, and the reference they exclude.
@@ -638,7 +710,7 @@ impl ScenarioFile {
     }
 
     /// `[leader.reference]`.
-    fn check_reference(&self, c: &Checker<'_>) -> Result<Reference, ConfigError> {
+    fn check_reference(&self, c: &Checker<'_>, home: &Home) -> Result<Reference, ConfigError> {
         let Some(reference) = &self.leader.reference else {
             if self.leader.external {
                 // Never followed: an external leader is not commanded.
@@ -722,6 +794,30 @@ impl ScenarioFile {
                 crate::reference::WaypointPath::new(points, *speed, *repeat)
                     .map_err(|(field, m)| c.err(format!("leader.reference.{field}"), m))?,
             ),
+            ReferenceConfig::Mission { file, speed } => {
+                let speed = c.mission_speed("leader.reference.speed", *speed)?;
+                let mission = c.mission("leader.reference.file", file, home)?;
+                // From where the leader starts, as a rover in AUTO drives to its first
+                // waypoint from wherever it stands.
+                let start = [self.leader.initial[0], self.leader.initial[1]];
+                let points: Vec<[f64; 2]> = std::iter::once(start)
+                    .chain(mission.local_points())
+                    .collect();
+                Reference::Waypoints(
+                    crate::reference::WaypointPath::new(&points, speed, false).map_err(
+                        |(_, m)| {
+                            c.err(
+                                "leader.reference.file",
+                                format!(
+                                    "{}: {m} (the leader's initial position and the mission's \
+                                     waypoints)",
+                                    mission.path.display()
+                                ),
+                            )
+                        },
+                    )?,
+                )
+            }
         };
         Ok(reference)
     }
@@ -1144,6 +1240,93 @@ mod tests {
     fn bad_schedule_is_refused() {
         let m = message(with("at = 15.0", "at = -1.0"));
         assert!(m.contains("followers[0].formation[1].at"), "{m}");
+    }
+
+    #[test]
+    fn a_mission_reference_reads_its_file_next_to_the_scenario() {
+        let dir = std::env::temp_dir().join(format!("mission-config-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("m")).unwrap();
+        let (lat, lon) = Home::SITL.to_geodetic(4.0, 0.0);
+        std::fs::write(
+            dir.join("m/a.waypoints"),
+            format!(
+                "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t-35.363261\t149.16523\t584\t1\n\
+                 1\t0\t3\t16\t0\t0\t0\t0\t{lat}\t{lon}\t0\t1\n"
+            ),
+        )
+        .unwrap();
+        let circle = r#"reference = { kind = "circle", radius = 1.0, rate = 0.2 }"#;
+        let load = |reference: &str| {
+            let text = PAPER_TOML.replacen(circle, reference, 1).replacen(
+                "predictor = \"robust\"",
+                "predictor = \"kinematic\"",
+                1,
+            );
+            std::fs::write(dir.join("s.toml"), text).unwrap();
+            Scenario::load(&dir.join("s.toml"))
+        };
+        let s = load(r#"reference = { kind = "mission", file = "m/a.waypoints", speed = 0.5 }"#)
+            .unwrap();
+        // From the leader's initial (0, 0) to the waypoint 4 m north, at 0.5 m/s.
+        let p = s.reference.at(4.0);
+        assert!((p[0] - 2.0).abs() < 1e-3 && p[1].abs() < 1e-3, "{p}");
+        assert!((p[2] - 0.5).abs() < 1e-3, "{p}");
+        for (reference, needle) in [
+            (
+                r#"reference = { kind = "mission", file = "m/a.waypoints", speed = 0.0 }"#,
+                "field `leader.reference.speed`: must be in (0, 100]",
+            ),
+            (
+                r#"reference = { kind = "mission", file = "m/none.plan", speed = 1.0 }"#,
+                "field `leader.reference.file`: cannot read the mission file",
+            ),
+            (
+                r#"reference = { kind = "mission", file = "m/a.waypoints", speed = 1.0, loop = true }"#,
+                "unknown field `loop`",
+            ),
+            (
+                "external = true\nmission = { file = \"m/a.waypoints\", speed = 1.0 }",
+                "",
+            ),
+            (
+                "reference = { kind = \"hold\", position = [0.0, 0.0] }\n\
+                 mission = { file = \"m/a.waypoints\", speed = 1.0 }",
+                "field `leader.mission`: only an external leader",
+            ),
+            (
+                "external = true\nmission = { file = \"m/a.waypoints\", speed = 200.0 }",
+                "field `leader.mission.speed`",
+            ),
+        ] {
+            match load(reference) {
+                Ok(s) if needle.is_empty() => {
+                    let m = s.leader_mission.expect("the external leader's mission");
+                    assert_eq!((m.mission.waypoints.len(), m.speed), (1, 1.0));
+                }
+                r => {
+                    let m = message(r);
+                    assert!(!needle.is_empty() && m.contains(needle), "{reference}: {m}");
+                }
+            }
+        }
+        // An error inside the mission file names that file and the line.
+        std::fs::write(
+            dir.join("m/b.waypoints"),
+            "QGC WPL 110\n0 1 0 16 0 0 0 0 1 2 3\n",
+        )
+        .unwrap();
+        let m = message(load(
+            r#"reference = { kind = "mission", file = "m/b.waypoints", speed = 1.0 }"#,
+        ));
+        assert!(
+            m.starts_with(&format!(
+                "{}: field `line 2`",
+                dir.join("m/b.waypoints").display()
+            )) && m.contains("12 columns")
+                && m.contains("leader.reference.file"),
+            "{m}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -30,6 +30,7 @@ pub mod load;
 pub mod manager;
 pub mod metrics;
 pub mod order;
+pub mod plan;
 pub mod predictor;
 pub mod reference;
 pub mod ring;

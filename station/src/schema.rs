@@ -313,6 +313,28 @@ pub enum ReferenceConfig {
         #[serde(default, rename = "loop")]
         repeat: bool,
     },
+    /// A mission file's waypoints at a constant speed (station/src/plan.rs): from the leader's
+    /// `initial` position through each waypoint in turn, then holding at the last.
+    Mission {
+        /// A QGroundControl `.plan` or a `QGC WPL 110` `.waypoints` file, relative to the
+        /// scenario file's folder; its waypoints are mapped about `home`.
+        file: String,
+        /// Speed along the path [m/s], in (0, 100].
+        speed: f64,
+    },
+}
+
+/// An external leader's mission (`[leader] mission`): uploaded to it, then it is put in AUTO
+/// and armed (station/src/mission.rs).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LeaderMissionConfig {
+    /// A QGroundControl `.plan` or a `QGC WPL 110` `.waypoints` file, relative to the
+    /// scenario file's folder.
+    pub file: String,
+    /// Speed along the mission [m/s], in (0, 100], uploaded as its first item
+    /// (`MAV_CMD_DO_CHANGE_SPEED`).
+    pub speed: f64,
 }
 
 /// The leader robot.
@@ -346,6 +368,10 @@ pub struct LeaderConfig {
     /// `home`, the default) or `local` (LOCAL_POSITION_NED, whose origin must be `home`).
     #[serde(default)]
     pub position: Option<PositionSource>,
+    /// An external leader's mission: `{ file = "x.plan", speed = 1.0 }`, uploaded to it before
+    /// it is put in AUTO and armed (default none: the leader drives itself).
+    #[serde(default)]
+    pub mission: Option<LeaderMissionConfig>,
 }
 
 /// An external leader, checked (`[leader] external = true`).
