@@ -29,6 +29,7 @@ pub mod kernel;
 pub mod load;
 pub mod manager;
 pub mod metrics;
+pub mod mission;
 pub mod order;
 pub mod plan;
 pub mod predictor;
