@@ -433,6 +433,34 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
             };
             format!("{at:.3} streams sysid={id} {what}")
         }
+        StationEvent::Mission(id, e) => {
+            use station::mission::{type_name, LeaderEvent, UploadEvent};
+            let what = match e {
+                LeaderEvent::Upload(UploadEvent::Started(t, n)) => {
+                    format!("{} upload: {n} items", type_name(*t))
+                }
+                LeaderEvent::Upload(UploadEvent::Accepted(t, n, sent)) => {
+                    format!("{} upload ACCEPTED: {n} items ({sent} sent)", type_name(*t))
+                }
+                LeaderEvent::Upload(UploadEvent::Refused(t, r)) => {
+                    format!("{} upload REFUSED: {r}", type_name(*t))
+                }
+                LeaderEvent::Upload(UploadEvent::TimedOut(t, last)) => format!(
+                    "{} upload NO ANSWER after {}",
+                    type_name(*t),
+                    last.map_or("the count".to_string(), |s| format!("item {s}"))
+                ),
+                LeaderEvent::Answer(which, result) => format!("{which}: {result}"),
+                LeaderEvent::ModeLost(mode) => {
+                    format!("left AUTO for custom mode {mode} before it was armed: AUTO again")
+                }
+                LeaderEvent::Driving(secs) => {
+                    format!("armed in AUTO {secs:.1} s after the upload began: driving its mission")
+                }
+                LeaderEvent::Failed(why) => format!("mission GIVEN UP: {why}"),
+            };
+            format!("{at:.3} mission sysid={id} {what}")
+        }
         StationEvent::Command(id, e) => {
             let what = match e {
                 CommandEvent::Ready(n) => {

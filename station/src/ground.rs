@@ -117,6 +117,8 @@ pub enum StationEvent {
     WrongAutopilot(u8, Autopilot, Autopilot),
     /// A vehicle's route moved (from, to) after its old address fell silent.
     RouteMoved(u8, String, String),
+    /// A vehicle's mission moved on ([`crate::mission`]: the upload, AUTO, arming).
+    Mission(u8, crate::mission::LeaderEvent),
     /// A second source spoke for a vehicle whose route was live (live, other): its frames
     /// are dropped; for the leader, the followers are held while it lasts.
     RouteConflict(u8, String, String),
@@ -198,6 +200,8 @@ pub struct GroundStation {
     /// The predictor starts again from the external leader's next state (a new track, or
     /// fresh after stale).
     pub(crate) restart_predictor: bool,
+    /// Missions uploaded to vehicles ([`crate::mission`]): the external leader's.
+    pub(crate) missions: crate::mission::Missions,
 }
 
 impl GroundStation {
@@ -267,6 +271,7 @@ impl GroundStation {
             streams_window: 0.0,
             external_leader: scenario.external.is_some(),
             restart_predictor: false,
+            missions: crate::mission::Missions::new(scenario, cfg.system_id, cfg.arm_timeout),
             scenario: scenario.clone(),
         }
         .with_standard_telemetry()
@@ -401,6 +406,7 @@ impl GroundStation {
             .min(self.commander.next_deadline())
             .min(self.streams.next_deadline())
             .min(self.failsafe.next_deadline())
+            .min(self.missions.next_deadline())
             .min(stage)
     }
 
@@ -408,12 +414,17 @@ impl GroundStation {
     /// being armed (its firmware's checks may take a while after a cold boot; bounded by the
     /// arming timeout).
     pub fn ready_to_begin(&self) -> bool {
-        self.all_up() && self.commander.stock_settled()
+        self.all_up() && self.commander.stock_settled() && self.missions.settled()
     }
 
     /// True while a stock follower that was heard is still being put in its mode and armed.
     pub fn stock_arming(&self) -> bool {
-        !self.commander.stock_settled()
+        !self.commander.stock_settled() || !self.missions.settled()
+    }
+
+    /// Missions uploaded to vehicles ([`crate::mission`]).
+    pub fn missions(&self) -> &crate::mission::Missions {
+        &self.missions
     }
 
     /// The command handshake with every vehicle.
@@ -448,6 +459,9 @@ impl GroundStation {
     pub(crate) fn take_command_events(&mut self) {
         for (at, id, e) in self.commander.take_events() {
             self.events.push((at, StationEvent::Command(id, e)));
+        }
+        for (at, id, e) in self.missions.take_events() {
+            self.events.push((at, StationEvent::Mission(id, e)));
         }
     }
 
@@ -545,6 +559,7 @@ impl GroundStation {
                 if ours && self.vehicles.contains_key(&sysid) {
                     self.commander.on_ack(now, sysid, ack.command, ack.result);
                     self.take_command_events();
+                    self.missions.on_ack(now, sysid, ack.command, ack.result);
                     self.streams.on_ack(now, sysid, ack.command, ack.result);
                 }
                 self.vehicles.contains_key(&sysid)
@@ -626,6 +641,7 @@ impl GroundStation {
                             self.failsafe.start(now, sysid, true);
                         }
                         self.commander.on_heartbeat(now, sysid, status);
+                        self.missions.on_heartbeat(now, sysid, status);
                     }
                     _ => {}
                 }
@@ -697,6 +713,11 @@ impl GroundStation {
                     entry.rtt_count += 1;
                 }
             }
+            MavMessage::MISSION_REQUEST_INT(_) | MavMessage::MISSION_ACK(_) => {
+                self.missions.on_message(now, sysid, msg);
+            }
+            #[allow(deprecated)]
+            MavMessage::MISSION_REQUEST(_) => self.missions.on_message(now, sysid, msg),
             _ if self.standard.contains_key(&sysid) => self.standard_intake(now, sysid, msg),
             _ => {
                 if let (Some(t_new), Some((rx, old))) = (telemetry_time_ms(msg), entry.telemetry) {
@@ -821,6 +842,7 @@ impl GroundStation {
         for (at, id, e) in self.streams.take_events() {
             self.events.push((at, StationEvent::Streams(id, e)));
         }
+        out.extend(addressed(self.missions.poll(now)));
         out.extend(addressed(self.failsafe.poll(now)));
         for (at, id, e) in self.failsafe.take_events() {
             self.events.push((at, StationEvent::Failsafe(id, e)));

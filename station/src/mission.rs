@@ -439,14 +439,15 @@ pub enum LeaderPhase {
     Waiting,
     /// Its mission is being uploaded.
     Uploading,
-    /// AUTO asked for, not yet acknowledged.
+    /// AUTO asked for until its heartbeat shows it (again, if the firmware left it before
+    /// it was armed).
     Auto,
-    /// Arming asked for (tried again while the firmware says "not now").
+    /// In AUTO; arming asked for until its heartbeat shows it armed.
     Arming,
     /// Its heartbeat shows it armed in AUTO: it drives the mission.
     Driving,
-    /// The upload failed, a command was refused or the arming timeout passed: not tried
-    /// again.
+    /// The upload failed, a command was refused, or it was not armed in AUTO within the
+    /// arming timeout: not tried again.
     Failed,
 }
 
@@ -455,8 +456,12 @@ pub enum LeaderPhase {
 pub enum LeaderEvent {
     /// The upload's own events.
     Upload(UploadEvent),
-    /// A command was answered (which: `AUTO` or `arm`; the MAV_RESULT by name).
+    /// A command was answered (which: `AUTO` or `arm`; the MAV_RESULT by name); a repeated
+    /// answer is logged once.
     Answer(&'static str, &'static str),
+    /// Its heartbeat left AUTO before it was armed (the firmware's `INITIAL_MODE` once
+    /// booted, an RC switch): AUTO is asked again.
+    ModeLost(u32),
     /// Armed in AUTO, this long after the upload began [s].
     Driving(f64),
     /// Given up, why.
@@ -475,15 +480,17 @@ pub struct LeaderAuto {
     arm_timeout: f64,
     next_try: Option<f64>,
     attempts: u32,
-    /// When the firmware first said "not now" to arming [s].
-    not_ready_since: Option<f64>,
-    /// Its heartbeat's last (custom mode, armed).
-    status: Option<(u32, bool)>,
+    /// When the upload was accepted: AUTO and arming are tried for the arming timeout from
+    /// then [s].
+    accepted_at: Option<f64>,
+    /// The last answer logged (which command, result): a repeated one is not logged again.
+    last_answer: Option<(&'static str, &'static str)>,
     events: Vec<(f64, LeaderEvent)>,
 }
 
 impl LeaderAuto {
-    /// The mission `items` for the leader `target`, arming tried for up to `arm_timeout` [s].
+    /// The mission `items` for the leader `target`, AUTO and arming tried for up to
+    /// `arm_timeout` [s] once the upload is accepted.
     pub fn new(target: u8, items: Vec<Item>, arm_timeout: f64) -> Self {
         Self {
             target,
@@ -493,36 +500,39 @@ impl LeaderAuto {
             arm_timeout,
             next_try: None,
             attempts: 0,
-            not_ready_since: None,
-            status: None,
+            accepted_at: None,
+            last_answer: None,
             events: Vec::new(),
         }
     }
 
+    fn enter(&mut self, now: f64, phase: LeaderPhase) {
+        self.phase = phase;
+        self.attempts = 0;
+        self.next_try = Some(now);
+    }
+
     /// Its heartbeat: ArduPilot Rover's custom mode, armed, still booting.
     pub fn on_heartbeat(&mut self, now: f64, custom_mode: u32, armed: bool, booting: bool) {
-        self.status = Some((custom_mode, armed));
         let auto = custom_mode == proto::autopilot::ardupilot_rover::AUTO;
         match self.phase {
             LeaderPhase::Waiting if !booting => {
                 self.phase = LeaderPhase::Uploading;
                 self.upload.start(now);
             }
-            LeaderPhase::Auto if auto => {
-                self.phase = LeaderPhase::Arming;
-                self.attempts = 0;
-                self.next_try = Some(now);
+            LeaderPhase::Auto | LeaderPhase::Arming if auto && armed => {
+                self.phase = LeaderPhase::Driving;
+                self.next_try = None;
+                let since = self.upload.started_at.unwrap_or(now);
+                self.events.push((now, LeaderEvent::Driving(now - since)));
             }
-            LeaderPhase::Arming | LeaderPhase::Auto if auto && armed => self.driving(now),
+            LeaderPhase::Auto if auto => self.enter(now, LeaderPhase::Arming),
+            LeaderPhase::Arming if !auto && !booting => {
+                self.events.push((now, LeaderEvent::ModeLost(custom_mode)));
+                self.enter(now, LeaderPhase::Auto);
+            }
             _ => {}
         }
-    }
-
-    fn driving(&mut self, now: f64) {
-        self.phase = LeaderPhase::Driving;
-        self.next_try = None;
-        let since = self.upload.started_at.unwrap_or(now);
-        self.events.push((now, LeaderEvent::Driving(now - since)));
     }
 
     fn fail(&mut self, now: f64, why: String) {
@@ -531,7 +541,9 @@ impl LeaderAuto {
         self.events.push((now, LeaderEvent::Failed(why)));
     }
 
-    /// A COMMAND_ACK from the leader.
+    /// A COMMAND_ACK from the leader. ACCEPTED waits for the heartbeat to show it; FAILED
+    /// and TEMPORARILY_REJECTED ("not now": no position yet, the arming checks) are tried
+    /// again every [`crate::commander::PREARM_RETRY`]; anything else ends it.
     pub fn on_ack(&mut self, now: f64, command: MavCmd, result: MavResult) {
         let (which, phase) = match command {
             MavCmd::MAV_CMD_DO_SET_MODE => ("AUTO", LeaderPhase::Auto),
@@ -542,36 +554,14 @@ impl LeaderAuto {
             return;
         }
         let name = crate::commander::result_name(result);
-        self.events.push((now, LeaderEvent::Answer(which, name)));
+        if self.last_answer != Some((which, name)) {
+            self.last_answer = Some((which, name));
+            self.events.push((now, LeaderEvent::Answer(which, name)));
+        }
         match result {
-            MavResult::MAV_RESULT_ACCEPTED if phase == LeaderPhase::Auto => {
-                // Its heartbeat confirms it; until then AUTO is asked again at the retry.
-                if self
-                    .status
-                    .is_some_and(|(m, _)| m == proto::autopilot::ardupilot_rover::AUTO)
-                {
-                    self.phase = LeaderPhase::Arming;
-                    self.attempts = 0;
-                    self.next_try = Some(now);
-                }
-            }
-            MavResult::MAV_RESULT_ACCEPTED => {
-                if self.status.is_some_and(|(_, armed)| armed) {
-                    self.driving(now);
-                }
-            }
-            MavResult::MAV_RESULT_FAILED | MavResult::MAV_RESULT_TEMPORARILY_REJECTED
-                if phase == LeaderPhase::Arming =>
-            {
-                let since = *self.not_ready_since.get_or_insert(now);
-                if now - since >= self.arm_timeout {
-                    self.fail(
-                        now,
-                        format!("still not armable after {:.0} s ({name})", now - since),
-                    );
-                } else {
-                    self.next_try = Some(now + self.retry.max(crate::commander::PREARM_RETRY));
-                }
+            MavResult::MAV_RESULT_ACCEPTED => {}
+            MavResult::MAV_RESULT_FAILED | MavResult::MAV_RESULT_TEMPORARILY_REJECTED => {
+                self.next_try = Some(now + self.retry.max(crate::commander::PREARM_RETRY));
             }
             _ => self.fail(now, format!("{which} refused: {name}")),
         }
@@ -593,9 +583,8 @@ impl LeaderAuto {
         }
         match &self.upload.state {
             UploadState::Accepted => {
-                self.phase = LeaderPhase::Auto;
-                self.attempts = 0;
-                self.next_try = Some(now);
+                self.accepted_at = Some(now);
+                self.enter(now, LeaderPhase::Auto);
             }
             UploadState::Refused(r) => {
                 self.fail(now, format!("the mission upload was refused: {r}"))
@@ -616,15 +605,25 @@ impl LeaderAuto {
                 out
             }
             LeaderPhase::Auto | LeaderPhase::Arming => {
+                let since = self.accepted_at.unwrap_or(now);
+                if now - since >= self.arm_timeout {
+                    let last = self
+                        .last_answer
+                        .map_or("no answer".to_string(), |(w, r)| format!("{w}: {r}"));
+                    self.fail(
+                        now,
+                        format!(
+                            "not armed in AUTO {:.0} s after the upload (last: {last})",
+                            now - since
+                        ),
+                    );
+                    return Vec::new();
+                }
                 if !crate::commander::due(&mut self.next_try, now, self.retry) {
                     return Vec::new();
                 }
                 let confirmation = crate::commander::count_try(&mut self.attempts);
                 if self.phase == LeaderPhase::Auto {
-                    if self.attempts > MAX_TRIES * 4 {
-                        self.fail(now, "AUTO went unanswered".into());
-                        return Vec::new();
-                    }
                     vec![auto_command(self.target, confirmation)]
                 } else {
                     vec![arm_command(self.target, confirmation)]
@@ -638,12 +637,135 @@ impl LeaderAuto {
     pub fn next_deadline(&self) -> f64 {
         match self.phase {
             LeaderPhase::Uploading => self.upload.next_deadline(),
-            _ => self.next_try.unwrap_or(f64::INFINITY),
+            LeaderPhase::Auto | LeaderPhase::Arming => {
+                let end = self
+                    .accepted_at
+                    .map_or(f64::INFINITY, |a| a + self.arm_timeout);
+                self.next_try.unwrap_or(f64::INFINITY).min(end)
+            }
+            _ => f64::INFINITY,
         }
     }
 
     /// Events since the last call.
     pub fn take_events(&mut self) -> Vec<(f64, LeaderEvent)> {
+        std::mem::take(&mut self.events)
+    }
+}
+
+/// The ground station's mission work, by vehicle: the external leader's mission
+/// ([`LeaderAuto`]), fed by [`crate::ground::GroundStation`] (heartbeats, COMMAND_ACKs and the
+/// mission protocol's messages addressed to it) and polled with it.
+#[derive(Debug, Clone, Default)]
+pub struct Missions {
+    station_id: u8,
+    leader: Option<(u8, LeaderAuto)>,
+    /// Answers to requests, sent at the next poll.
+    replies: Vec<(u8, MavMessage)>,
+    events: Vec<(f64, u8, LeaderEvent)>,
+}
+
+impl Missions {
+    /// The missions of `scenario` for a station of id `station_id`, arming tried for up to
+    /// `arm_timeout` [s].
+    pub fn new(scenario: &crate::Scenario, station_id: u8, arm_timeout: f64) -> Self {
+        let leader = scenario.leader_mission.as_ref().map(|m| {
+            let id = scenario.leader.system_id;
+            let items = mission_items(&m.mission, m.speed, &scenario.home);
+            (id, LeaderAuto::new(id, items, arm_timeout))
+        });
+        Self {
+            station_id,
+            leader,
+            replies: Vec::new(),
+            events: Vec::new(),
+        }
+    }
+
+    /// The external leader's mission, if it has one.
+    pub fn leader(&self) -> Option<&LeaderAuto> {
+        self.leader.as_ref().map(|(_, l)| l)
+    }
+
+    /// Nothing is being set up any more: the leader drives its mission or gave up (or has
+    /// none).
+    pub fn settled(&self) -> bool {
+        self.leader()
+            .is_none_or(|l| matches!(l.phase, LeaderPhase::Driving | LeaderPhase::Failed))
+    }
+
+    /// A stock vehicle's heartbeat.
+    pub fn on_heartbeat(&mut self, now: f64, sysid: u8, status: proto::contract::StockStatus) {
+        if let Some((id, l)) = &mut self.leader {
+            if *id == sysid && status.autopilot == proto::autopilot::Autopilot::ArdupilotRover {
+                l.on_heartbeat(now, status.custom_mode, status.armed, status.initialising());
+            }
+        }
+        self.collect();
+    }
+
+    /// A COMMAND_ACK addressed to the station.
+    pub fn on_ack(&mut self, now: f64, sysid: u8, command: MavCmd, result: MavResult) {
+        if let Some((id, l)) = &mut self.leader {
+            if *id == sysid {
+                l.on_ack(now, command, result);
+            }
+        }
+        self.collect();
+    }
+
+    /// A mission-protocol message from `sysid`: taken if it is addressed to the station
+    /// (or to everyone), its answers queued for the next poll.
+    #[allow(deprecated)]
+    pub fn on_message(&mut self, now: f64, sysid: u8, msg: &MavMessage) {
+        let target = match msg {
+            MavMessage::MISSION_REQUEST_INT(r) => r.target_system,
+            MavMessage::MISSION_REQUEST(r) => r.target_system,
+            MavMessage::MISSION_ACK(a) => a.target_system,
+            _ => return,
+        };
+        if target != self.station_id && target != 0 {
+            return;
+        }
+        if let Some((id, l)) = &mut self.leader {
+            if *id == sysid {
+                let out = l.on_message(now, msg);
+                self.replies.extend(out.into_iter().map(|m| (sysid, m)));
+            }
+        }
+        self.collect();
+    }
+
+    fn collect(&mut self) {
+        if let Some((id, l)) = &mut self.leader {
+            for (at, e) in l.take_events() {
+                self.events.push((at, *id, e));
+            }
+        }
+    }
+
+    /// What is due at `now`: the queued answers, re-sends and the leader's commands.
+    pub fn poll(&mut self, now: f64) -> Vec<(u8, MavMessage)> {
+        let mut out = std::mem::take(&mut self.replies);
+        if let Some((id, l)) = &mut self.leader {
+            out.extend(l.poll(now).into_iter().map(|m| (*id, m)));
+        }
+        self.collect();
+        out
+    }
+
+    /// Station time by which [`Missions::poll`] must be called again (at once when answers
+    /// wait).
+    pub fn next_deadline(&self) -> f64 {
+        if !self.replies.is_empty() {
+            return f64::NEG_INFINITY;
+        }
+        self.leader()
+            .map_or(f64::INFINITY, LeaderAuto::next_deadline)
+    }
+
+    /// Events since the last call, by system id.
+    pub fn take_events(&mut self) -> Vec<(f64, u8, LeaderEvent)> {
         std::mem::take(&mut self.events)
     }
 }
@@ -817,6 +939,12 @@ mod tests {
         );
         l.on_heartbeat(1.5, AUTO, false, false);
         assert_eq!(l.phase, LeaderPhase::Arming);
+        // The firmware goes back to MANUAL once booted: AUTO again.
+        l.on_heartbeat(1.6, proto::autopilot::ardupilot_rover::MANUAL, false, false);
+        assert_eq!(l.phase, LeaderPhase::Auto);
+        assert!(matches!(&l.poll(1.6)[0], MavMessage::COMMAND_LONG(c) if c.param2 == 10.0));
+        l.on_heartbeat(1.7, AUTO, false, false);
+        assert_eq!(l.phase, LeaderPhase::Arming);
         let mut arms = 0;
         let mut t = 1.5;
         // "Not now" for 20 s, then it arms.
@@ -832,8 +960,8 @@ mod tests {
                 } else {
                     MavResult::MAV_RESULT_ACCEPTED
                 };
-                l.on_heartbeat(t, AUTO, r == MavResult::MAV_RESULT_ACCEPTED, false);
                 l.on_ack(t, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, r);
+                l.on_heartbeat(t, AUTO, r == MavResult::MAV_RESULT_ACCEPTED, false);
             }
             t += 0.1;
         }

@@ -710,3 +710,164 @@ formation = [{{ at = 0.0, offset = [-1.0, -1.0] }}]
     assert!(foreign_rms <= 2.0 * own_rms, "{foreign_rms} vs {own_rms}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The `QGC WPL 110` file's waypoints (NAV_WAYPOINT items after the home), read here by
+/// column: (lat, lon).
+fn waypoints_of(file: &Path) -> Vec<(f64, f64)> {
+    std::fs::read_to_string(file)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split_whitespace().collect::<Vec<_>>())
+        .filter(|f| f.len() == 12 && f[0] != "0" && f[3] == "16")
+        .map(|f| (f[8].parse().unwrap(), f[9].parse().unwrap()))
+        .collect()
+}
+
+/// The positions (north, east about `HOME`) that `sysid` sent in GLOBAL_POSITION_INT, from a
+/// tlog.
+fn track_of(tlog: &Path, sysid: u8) -> Vec<(f64, f64)> {
+    let home = proto::rover::Home::new(HOME[0], HOME[1], HOME[2]).unwrap();
+    proto::tlog::TlogReader::open(tlog)
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter(|r| r.frame.sysid() == sysid)
+        .filter_map(|r| match r.frame.decode() {
+            Ok(proto::MavMessage::GLOBAL_POSITION_INT(p)) => {
+                Some(home.to_local(f64::from(p.lat) * 1e-7, f64::from(p.lon) * 1e-7))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn an_ardupilot_leader_gets_its_mission_drives_it_in_auto_and_our_followers_form_up_behind_it() {
+    let Some(firmware) = ardurover_or_skip("the ArduPilot leader-mission test") else {
+        return;
+    };
+    let dir = scratch("fw-mission");
+    let mission = root().join("configs/missions/rectangle.waypoints");
+    // Waypoints are reached within WP_RADIUS (default 2 m): 0.5 m here, so that passing near
+    // them says the rover drove the mission's corners, not just towards them.
+    let wp_radius = 0.5;
+    let leader_port = free_udp_port();
+    let mut leader = Ardurover::start(
+        &firmware,
+        &dir,
+        &RoverSpec {
+            sysid: 1,
+            home: [HOME[0], HOME[1], HOME[2], 0.0],
+            serial0_port: leader_port,
+            serial1_port: None,
+            params: vec![("WP_RADIUS".into(), wp_radius)],
+        },
+    );
+    let config = dir.join("scenario.toml");
+    std::fs::write(
+        &config,
+        format!(
+            r#"name = "fw-mission"
+predictor = "kinematic"
+home = [{}, {}, {}]
+
+[time]
+step = 0.001
+duration = 50.0
+
+[link]
+delay = 0.4
+
+[metrics]
+from = 10.0
+switch = 50.0
+after_switch_from = 50.0
+
+[leader]
+system_id = 1
+external = true
+mission = {{ file = "{}", speed = 1.0 }}
+
+[[followers]]
+system_id = 2
+initial = [-1.5, 1.5, 0.0, 0.0, 0.0]
+formation = [{{ at = 0.0, offset = [-1.5, 1.5] }}]
+
+[[followers]]
+system_id = 3
+initial = [-1.5, -1.5, 0.0, 0.0, 0.0]
+formation = [{{ at = 0.0, offset = [-1.5, -1.5] }}]
+"#,
+            HOME[0],
+            HOME[1],
+            HOME[2],
+            mission.display()
+        ),
+    )
+    .unwrap();
+    let mut gcs = start_gcs(&dir, &config, leader_port, &[1, 2, 3], &[]);
+    let (_link, b) = link_emu(
+        &format!("udpout:127.0.0.1:{leader_port}"),
+        "udpin:127.0.0.1:0",
+        &dir,
+        "link-emu",
+        &["--delay-down", "0.4"],
+    );
+    let _f2 = vehicle(2, &format!("udpout:127.0.0.1:{}", port_of(&b)), &dir, &[]);
+    let _f3 = vehicle(3, &format!("udpout:127.0.0.1:{}", port_of(&b)), &dir, &[]);
+    let status = gcs.wait(RUN_LIMIT).expect("gcs run finished");
+    let events = std::fs::read_to_string(dir.join("out/events.log")).unwrap_or_default();
+    assert!(status.success(), "gcs run exited {status}:\n{events}");
+    assert!(leader.running());
+    let uploaded = event_at(&events, "mission sysid=1 mission upload ACCEPTED")
+        .unwrap_or_else(|| panic!("no accepted upload:\n{events}"));
+    let driving = event_at(&events, "armed in AUTO")
+        .unwrap_or_else(|| panic!("the leader never drove its mission:\n{events}"));
+    let begun = event_at(&events, "begin").unwrap();
+    eprintln!(
+        "mission accepted at {uploaded:.1} s, the leader armed in AUTO at {driving:.1} s, the \
+         formation began at {begun:.1} s (station time)"
+    );
+    assert!(
+        begun >= driving,
+        "the formation began before the leader drove"
+    );
+    let track = track_of(&dir.join("out/telemetry.tlog"), 1);
+    let home = proto::rover::Home::new(HOME[0], HOME[1], HOME[2]).unwrap();
+    let misses: Vec<f64> = waypoints_of(&mission)
+        .into_iter()
+        .map(|(lat, lon)| {
+            let w = home.to_local(lat, lon);
+            track
+                .iter()
+                .map(|p| (p.0 - w.0).hypot(p.1 - w.1))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    eprintln!(
+        "the leader passed its waypoints at {misses:.2?} m ({} positions)",
+        track.len()
+    );
+    assert_eq!(misses.len(), 4);
+    assert!(
+        misses.iter().all(|m| *m < wp_radius + 0.5),
+        "{misses:?} (WP_RADIUS {wp_radius} m)"
+    );
+    let mut cmd = Command::new(python_with_peers());
+    cmd.arg(root().join("tests/peers/formation_from_tlog.py"))
+        .arg(dir.join("out/telemetry.tlog"))
+        .arg(&config)
+        .args(["--from", "10", "--to", "50"]);
+    let o = run_with_timeout(cmd, Duration::from_secs(120));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let doc: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rms = doc["pooled_rms"].as_f64().expect("pooled_rms");
+    let summary = read_json(&dir.join("out/summary.json"));
+    eprintln!(
+        "formation error behind the ArduPilot leader's mission over 10..50 s: {rms:.4} m from \
+         the tlog; the station's summary: {}",
+        summary["predictors"]
+    );
+    assert!(rms.is_finite() && rms < 0.5, "{rms}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
