@@ -434,30 +434,43 @@ fn event_line(at: f64, ev: &StationEvent) -> String {
             format!("{at:.3} streams sysid={id} {what}")
         }
         StationEvent::Mission(id, e) => {
-            use station::mission::{type_name, LeaderEvent, UploadEvent};
-            let what = match e {
-                LeaderEvent::Upload(UploadEvent::Started(t, n)) => {
-                    format!("{} upload: {n} items", type_name(*t))
-                }
-                LeaderEvent::Upload(UploadEvent::Accepted(t, n, sent)) => {
+            use station::mission::{type_name, FenceEvent, LeaderEvent, MissionEvent, UploadEvent};
+            let upload = |u: &UploadEvent| match u {
+                UploadEvent::Started(t, n) => format!("{} upload: {n} items", type_name(*t)),
+                UploadEvent::Accepted(t, n, sent) => {
                     format!("{} upload ACCEPTED: {n} items ({sent} sent)", type_name(*t))
                 }
-                LeaderEvent::Upload(UploadEvent::Refused(t, r)) => {
-                    format!("{} upload REFUSED: {r}", type_name(*t))
-                }
-                LeaderEvent::Upload(UploadEvent::TimedOut(t, last)) => format!(
+                UploadEvent::Refused(t, r) => format!("{} upload REFUSED: {r}", type_name(*t)),
+                UploadEvent::TimedOut(t, last) => format!(
                     "{} upload NO ANSWER after {}",
                     type_name(*t),
                     last.map_or("the count".to_string(), |s| format!("item {s}"))
                 ),
-                LeaderEvent::Answer(which, result) => format!("{which}: {result}"),
-                LeaderEvent::ModeLost(mode) => {
+            };
+            let what = match e {
+                MissionEvent::Leader(LeaderEvent::Upload(u)) => upload(u),
+                MissionEvent::Leader(LeaderEvent::Answer(which, result)) => {
+                    format!("{which}: {result}")
+                }
+                MissionEvent::Leader(LeaderEvent::ModeLost(mode)) => {
                     format!("left AUTO for custom mode {mode} before it was armed: AUTO again")
                 }
-                LeaderEvent::Driving(secs) => {
+                MissionEvent::Leader(LeaderEvent::Driving(secs)) => {
                     format!("armed in AUTO {secs:.1} s after the upload began: driving its mission")
                 }
-                LeaderEvent::Failed(why) => format!("mission GIVEN UP: {why}"),
+                MissionEvent::Leader(LeaderEvent::Failed(why)) => {
+                    format!("mission GIVEN UP: {why}")
+                }
+                MissionEvent::Fence(FenceEvent::Upload(u)) => upload(u),
+                MissionEvent::Fence(FenceEvent::Set(name, value)) => {
+                    format!("fence {name} = {value} confirmed")
+                }
+                MissionEvent::Fence(FenceEvent::Enabled) => {
+                    "fence uploaded and enabled (polygon, action Hold)".to_string()
+                }
+                MissionEvent::Fence(FenceEvent::Failed(why)) => {
+                    format!("fence NOT SET: {why}; armed without it")
+                }
             };
             format!("{at:.3} mission sysid={id} {what}")
         }

@@ -118,7 +118,7 @@ pub enum StationEvent {
     /// A vehicle's route moved (from, to) after its old address fell silent.
     RouteMoved(u8, String, String),
     /// A vehicle's mission moved on ([`crate::mission`]: the upload, AUTO, arming).
-    Mission(u8, crate::mission::LeaderEvent),
+    Mission(u8, crate::mission::MissionEvent),
     /// A second source spoke for a vehicle whose route was live (live, other): its frames
     /// are dropped; for the leader, the followers are held while it lasts.
     RouteConflict(u8, String, String),
@@ -200,7 +200,8 @@ pub struct GroundStation {
     /// The predictor starts again from the external leader's next state (a new track, or
     /// fresh after stale).
     pub(crate) restart_predictor: bool,
-    /// Missions uploaded to vehicles ([`crate::mission`]): the external leader's.
+    /// Missions uploaded to vehicles ([`crate::mission`]): the external leader's, and the
+    /// fence of each ArduPilot follower (which is armed only once its fence is settled).
     pub(crate) missions: crate::mission::Missions,
 }
 
@@ -640,8 +641,10 @@ impl GroundStation {
                             self.streams.start(now, sysid, true);
                             self.failsafe.start(now, sysid, true);
                         }
-                        self.commander.on_heartbeat(now, sysid, status);
                         self.missions.on_heartbeat(now, sysid, status);
+                        if !self.missions.holds_back(sysid) {
+                            self.commander.on_heartbeat(now, sysid, status);
+                        }
                     }
                     _ => {}
                 }
@@ -689,6 +692,7 @@ impl GroundStation {
                 }
             }
             MavMessage::PARAM_VALUE(d) => {
+                self.missions.on_message(now, sysid, msg);
                 self.failsafe.on_value(now, sysid, d);
                 for (at, id, e) in self.failsafe.take_events() {
                     self.events.push((at, StationEvent::Failsafe(id, e)));

@@ -653,16 +653,226 @@ impl LeaderAuto {
     }
 }
 
+/// The parameters that make ArduPilot Rover keep to an uploaded polygon fence, in the order
+/// they are set, for a fence of `margin` [m]: `FENCE_TYPE` 4 (the polygon bit alone),
+/// `FENCE_ACTION` 2 (Hold), `FENCE_MARGIN`, then `FENCE_ENABLE` 1 once the rest holds.
+pub fn fence_params(margin: f64) -> Vec<(&'static str, f64, proto::dialect::MavParamType)> {
+    use proto::dialect::MavParamType as T;
+    vec![
+        ("FENCE_TYPE", 4.0, T::MAV_PARAM_TYPE_INT8),
+        ("FENCE_ACTION", 2.0, T::MAV_PARAM_TYPE_INT8),
+        ("FENCE_MARGIN", margin, T::MAV_PARAM_TYPE_REAL32),
+        ("FENCE_ENABLE", 1.0, T::MAV_PARAM_TYPE_INT8),
+    ]
+}
+
+/// Where a follower's fence stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FencePhase {
+    /// No heartbeat yet (or still booting).
+    Waiting,
+    /// The polygon is being uploaded (mission type FENCE).
+    Uploading,
+    /// The parameters are being set, each confirmed by the PARAM_VALUE echo.
+    Enabling,
+    /// Uploaded and enabled.
+    Enabled,
+    /// The upload or a parameter failed: reported, the follower is armed without it.
+    Failed,
+}
+
+/// Something a follower's fence wants logged.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FenceEvent {
+    /// The upload's own events.
+    Upload(UploadEvent),
+    /// A parameter was set and echoed (name, value).
+    Set(&'static str, f64),
+    /// Uploaded and enabled.
+    Enabled,
+    /// Given up, why.
+    Failed(String),
+}
+
+/// The scenario's fence on one ArduPilot follower: the polygon uploaded, then enabled by
+/// PARAM_SET, before it is armed.
+#[derive(Debug, Clone)]
+pub struct FenceSetup {
+    target: u8,
+    /// Where it stands.
+    pub phase: FencePhase,
+    /// The upload.
+    pub upload: Upload,
+    params: Vec<(&'static str, f64, proto::dialect::MavParamType)>,
+    /// The parameter being set (index into `params`).
+    next_param: usize,
+    retry: f64,
+    next_try: Option<f64>,
+    tries: u32,
+    events: Vec<(f64, FenceEvent)>,
+}
+
+impl FenceSetup {
+    /// The fence of `vertices` (lat, lon) and `margin` [m] for follower `target`, whose link
+    /// delays by `delay` [s].
+    pub fn new(target: u8, vertices: &[(f64, f64)], margin: f64, delay: f64) -> Self {
+        Self {
+            target,
+            phase: FencePhase::Waiting,
+            upload: Upload::new(
+                target,
+                MavMissionType::MAV_MISSION_TYPE_FENCE,
+                fence_items(vertices),
+                delay,
+            ),
+            params: fence_params(margin),
+            next_param: 0,
+            retry: retry(delay),
+            next_try: None,
+            tries: 0,
+            events: Vec::new(),
+        }
+    }
+
+    /// Done, one way or the other.
+    pub fn settled(&self) -> bool {
+        matches!(self.phase, FencePhase::Enabled | FencePhase::Failed)
+    }
+
+    /// Its heartbeat: begins once it is booted.
+    pub fn on_heartbeat(&mut self, now: f64, booting: bool) {
+        if self.phase == FencePhase::Waiting && !booting {
+            self.phase = FencePhase::Uploading;
+            self.upload.start(now);
+        }
+    }
+
+    fn fail(&mut self, now: f64, why: String) {
+        self.phase = FencePhase::Failed;
+        self.next_try = None;
+        self.events.push((now, FenceEvent::Failed(why)));
+    }
+
+    fn after_upload(&mut self, now: f64) {
+        for (at, e) in self.upload.take_events() {
+            self.events.push((at, FenceEvent::Upload(e)));
+        }
+        match &self.upload.state {
+            UploadState::Accepted if self.phase == FencePhase::Uploading => {
+                self.phase = FencePhase::Enabling;
+                self.tries = 0;
+                self.next_try = Some(now);
+            }
+            UploadState::Refused(r) => self.fail(now, format!("the fence upload was refused: {r}")),
+            UploadState::TimedOut => self.fail(now, "the fence upload went unanswered".into()),
+            _ => {}
+        }
+    }
+
+    /// A mission-protocol message or a PARAM_VALUE from it; returns what to send back.
+    pub fn on_message(&mut self, now: f64, msg: &MavMessage) -> Vec<MavMessage> {
+        match (self.phase, msg) {
+            (FencePhase::Uploading, _) => {
+                let out = self.upload.on_message(now, msg);
+                self.after_upload(now);
+                out
+            }
+            (FencePhase::Enabling, MavMessage::PARAM_VALUE(v)) => {
+                let (name, value, _) = self.params[self.next_param];
+                let id: Vec<u8> = v.param_id.iter().copied().take_while(|b| *b != 0).collect();
+                if id != name.as_bytes() {
+                    return Vec::new();
+                }
+                if (f64::from(v.param_value) - value).abs() > 1e-3 * value.abs().max(1.0) {
+                    // The echo of an earlier value: the set is sent again at its retry.
+                    return Vec::new();
+                }
+                self.events.push((now, FenceEvent::Set(name, value)));
+                self.next_param += 1;
+                self.tries = 0;
+                if self.next_param == self.params.len() {
+                    self.phase = FencePhase::Enabled;
+                    self.next_try = None;
+                    self.events.push((now, FenceEvent::Enabled));
+                } else {
+                    self.next_try = Some(now);
+                }
+                Vec::new()
+            }
+            _ => Vec::new(),
+        }
+    }
+
+    /// What is due at `now`.
+    pub fn poll(&mut self, now: f64) -> Vec<MavMessage> {
+        match self.phase {
+            FencePhase::Uploading => {
+                let out = self.upload.poll(now);
+                self.after_upload(now);
+                out
+            }
+            FencePhase::Enabling => {
+                if !self.next_try.is_some_and(|t| t <= now) {
+                    return Vec::new();
+                }
+                let (name, value, ty) = self.params[self.next_param];
+                if self.tries >= MAX_TRIES {
+                    self.fail(now, format!("{name} = {value} was not confirmed"));
+                    return Vec::new();
+                }
+                self.tries += 1;
+                self.next_try = Some(now + self.retry);
+                vec![crate::failsafe::param_set(
+                    proto::autopilot::Autopilot::ArdupilotRover,
+                    self.target,
+                    name,
+                    value,
+                    ty,
+                )]
+            }
+            _ => Vec::new(),
+        }
+    }
+
+    /// Station time by which [`FenceSetup::poll`] must be called again.
+    pub fn next_deadline(&self) -> f64 {
+        match self.phase {
+            FencePhase::Uploading => self.upload.next_deadline(),
+            FencePhase::Enabling => self.next_try.unwrap_or(f64::INFINITY),
+            _ => f64::INFINITY,
+        }
+    }
+
+    /// Events since the last call.
+    pub fn take_events(&mut self) -> Vec<(f64, FenceEvent)> {
+        std::mem::take(&mut self.events)
+    }
+}
+
 /// The ground station's mission work, by vehicle: the external leader's mission
-/// ([`LeaderAuto`]), fed by [`crate::ground::GroundStation`] (heartbeats, COMMAND_ACKs and the
+/// ([`LeaderAuto`]) and the scenario's fence on each ArduPilot follower ([`FenceSetup`]), fed
+/// by [`crate::ground::GroundStation`] (heartbeats, COMMAND_ACKs and the
 /// mission protocol's messages addressed to it) and polled with it.
 #[derive(Debug, Clone, Default)]
 pub struct Missions {
     station_id: u8,
     leader: Option<(u8, LeaderAuto)>,
+    /// Each ArduPilot follower's fence, and whether its heartbeats have been handed to the
+    /// commander since it settled (until then it is not armed).
+    fences: std::collections::BTreeMap<u8, (FenceSetup, bool)>,
     /// Answers to requests, sent at the next poll.
     replies: Vec<(u8, MavMessage)>,
-    events: Vec<(f64, u8, LeaderEvent)>,
+    events: Vec<(f64, u8, MissionEvent)>,
+}
+
+/// Something the missions want logged.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MissionEvent {
+    /// The external leader's mission.
+    Leader(LeaderEvent),
+    /// A follower's fence.
+    Fence(FenceEvent),
 }
 
 impl Missions {
@@ -674,9 +884,27 @@ impl Missions {
             let items = mission_items(&m.mission, m.speed, &scenario.home);
             (id, LeaderAuto::new(id, items, arm_timeout))
         });
+        let fences = scenario
+            .fence
+            .as_ref()
+            .map(|f| {
+                let vertices = f.vertices_geodetic(&scenario.home);
+                scenario
+                    .followers
+                    .iter()
+                    .filter(|v| v.autopilot == proto::autopilot::Autopilot::ArdupilotRover)
+                    .map(|v| {
+                        let id = v.robot.system_id;
+                        let setup = FenceSetup::new(id, &vertices, f.margin(), scenario.delay);
+                        (id, (setup, false))
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
         Self {
             station_id,
             leader,
+            fences,
             replies: Vec::new(),
             events: Vec::new(),
         }
@@ -692,6 +920,25 @@ impl Missions {
     pub fn settled(&self) -> bool {
         self.leader()
             .is_none_or(|l| matches!(l.phase, LeaderPhase::Driving | LeaderPhase::Failed))
+            && self.fences.values().all(|(_, released)| *released)
+    }
+
+    /// A follower's fence, if it has one.
+    pub fn fence(&self, sysid: u8) -> Option<&FenceSetup> {
+        self.fences.get(&sysid).map(|(f, _)| f)
+    }
+
+    /// Whether `sysid`'s heartbeats are kept from the commander: its fence is not settled
+    /// yet, so it is not to be armed. The first heartbeat let through marks it released.
+    pub fn holds_back(&mut self, sysid: u8) -> bool {
+        match self.fences.get_mut(&sysid) {
+            Some((f, released)) if f.settled() => {
+                *released = true;
+                false
+            }
+            Some(_) => true,
+            None => false,
+        }
     }
 
     /// A stock vehicle's heartbeat.
@@ -700,6 +947,9 @@ impl Missions {
             if *id == sysid && status.autopilot == proto::autopilot::Autopilot::ArdupilotRover {
                 l.on_heartbeat(now, status.custom_mode, status.armed, status.initialising());
             }
+        }
+        if let Some((f, _)) = self.fences.get_mut(&sysid) {
+            f.on_heartbeat(now, status.initialising());
         }
         self.collect();
     }
@@ -722,6 +972,7 @@ impl Missions {
             MavMessage::MISSION_REQUEST_INT(r) => r.target_system,
             MavMessage::MISSION_REQUEST(r) => r.target_system,
             MavMessage::MISSION_ACK(a) => a.target_system,
+            MavMessage::PARAM_VALUE(_) => self.station_id,
             _ => return,
         };
         if target != self.station_id && target != 0 {
@@ -733,13 +984,22 @@ impl Missions {
                 self.replies.extend(out.into_iter().map(|m| (sysid, m)));
             }
         }
+        if let Some((f, _)) = self.fences.get_mut(&sysid) {
+            let out = f.on_message(now, msg);
+            self.replies.extend(out.into_iter().map(|m| (sysid, m)));
+        }
         self.collect();
     }
 
     fn collect(&mut self) {
         if let Some((id, l)) = &mut self.leader {
             for (at, e) in l.take_events() {
-                self.events.push((at, *id, e));
+                self.events.push((at, *id, MissionEvent::Leader(e)));
+            }
+        }
+        for (id, (f, _)) in &mut self.fences {
+            for (at, e) in f.take_events() {
+                self.events.push((at, *id, MissionEvent::Fence(e)));
             }
         }
     }
@@ -749,6 +1009,9 @@ impl Missions {
         let mut out = std::mem::take(&mut self.replies);
         if let Some((id, l)) = &mut self.leader {
             out.extend(l.poll(now).into_iter().map(|m| (*id, m)));
+        }
+        for (id, (f, _)) in &mut self.fences {
+            out.extend(f.poll(now).into_iter().map(|m| (*id, m)));
         }
         self.collect();
         out
@@ -760,12 +1023,15 @@ impl Missions {
         if !self.replies.is_empty() {
             return f64::NEG_INFINITY;
         }
-        self.leader()
-            .map_or(f64::INFINITY, LeaderAuto::next_deadline)
+        self.fences.values().map(|(f, _)| f.next_deadline()).fold(
+            self.leader()
+                .map_or(f64::INFINITY, LeaderAuto::next_deadline),
+            f64::min,
+        )
     }
 
     /// Events since the last call, by system id.
-    pub fn take_events(&mut self) -> Vec<(f64, u8, LeaderEvent)> {
+    pub fn take_events(&mut self) -> Vec<(f64, u8, MissionEvent)> {
         std::mem::take(&mut self.events)
     }
 }
@@ -1001,5 +1267,75 @@ mod tests {
             matches!(&ev.last().unwrap().1, LeaderEvent::Failed(w) if w.contains("INVALID_SEQUENCE")),
             "{ev:?}"
         );
+    }
+
+    #[test]
+    fn a_fence_is_uploaded_then_enabled_param_by_param_each_confirmed() {
+        let vertices = [(-35.0, 149.0), (-35.0, 149.001), (-35.001, 149.0)];
+        let mut f = FenceSetup::new(2, &vertices, 1.5, 0.0);
+        f.on_heartbeat(0.0, true);
+        assert_eq!(f.phase, FencePhase::Waiting);
+        f.on_heartbeat(1.0, false);
+        assert!(
+            matches!(&f.poll(1.0)[0], MavMessage::MISSION_COUNT(c) if c.count == 3
+            && c.mission_type == FENCE)
+        );
+        for seq in 0..3 {
+            let out = f.on_message(1.1, &request(seq, FENCE));
+            assert!(matches!(&out[0], MavMessage::MISSION_ITEM_INT(i) if i.param1 == 3.0));
+        }
+        f.on_message(1.2, &ack(MavMissionResult::MAV_MISSION_ACCEPTED, FENCE));
+        assert_eq!(f.phase, FencePhase::Enabling);
+        let echo = |name: &str, v: f32| {
+            let mut id = [0u8; 16];
+            id[..name.len()].copy_from_slice(name.as_bytes());
+            MavMessage::PARAM_VALUE(proto::dialect::PARAM_VALUE_DATA {
+                param_value: v,
+                param_count: 1,
+                param_index: 0,
+                param_id: id.into(),
+                param_type: proto::dialect::MavParamType::MAV_PARAM_TYPE_REAL32,
+            })
+        };
+        let mut t = 1.2;
+        let mut set = Vec::new();
+        while f.phase == FencePhase::Enabling && t < 30.0 {
+            for m in f.poll(t) {
+                let MavMessage::PARAM_SET(p) = m else {
+                    panic!()
+                };
+                let name: String = p
+                    .param_id
+                    .iter()
+                    .map(|&b| b as char)
+                    .filter(|c| *c != '\0')
+                    .collect();
+                // The first answer of each is its old value; the set is sent again.
+                if !set.contains(&name) {
+                    set.push(name.clone());
+                    f.on_message(t, &echo(&name, 0.0));
+                } else {
+                    f.on_message(t, &echo(&name, p.param_value));
+                }
+            }
+            t += 0.1;
+        }
+        assert_eq!(f.phase, FencePhase::Enabled);
+        assert_eq!(
+            set,
+            ["FENCE_TYPE", "FENCE_ACTION", "FENCE_MARGIN", "FENCE_ENABLE"]
+        );
+        let ev: Vec<FenceEvent> = f.take_events().into_iter().map(|e| e.1).collect();
+        assert!(ev.contains(&FenceEvent::Set("FENCE_MARGIN", 1.5)), "{ev:?}");
+        assert_eq!(ev.last(), Some(&FenceEvent::Enabled));
+        // A vehicle that never confirms is given up and armed without it.
+        let mut f = FenceSetup::new(2, &vertices, 1.0, 0.0);
+        f.on_heartbeat(0.0, false);
+        let mut t = 0.0;
+        while !f.settled() && t < 60.0 {
+            f.poll(t);
+            t += 0.1;
+        }
+        assert_eq!(f.phase, FencePhase::Failed);
     }
 }

@@ -871,3 +871,173 @@ formation = [{{ at = 0.0, offset = [-1.5, -1.5] }}]
     assert!(rms.is_finite() && rms < 0.5, "{rms}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_fenced_ardupilot_follower_driven_at_its_fence_after_the_station_dies_stops_at_it() {
+    let Some(firmware) = ardurover_or_skip("the ArduPilot fence test") else {
+        return;
+    };
+    let dir = scratch("fw-fence");
+    // A 16 m square about home, 1 m margin; the follower 2 m behind our leader, which holds
+    // at home. After the station is killed, the test drives the follower north at 1 m/s:
+    // 10 m to the fence's north edge, then 15 s more towards it.
+    let (north_edge, margin) = (8.0, 1.0);
+    let scenario = format!(
+        r#"name = "fw-fence"
+predictor = "robust"
+home = [{}, {}, {}]
+
+[time]
+step = 0.001
+duration = 120.0
+
+[link]
+delay = 0.2
+
+[fence]
+polygon = [[-8.0, -8.0], [-8.0, 8.0], [{north_edge}, 8.0], [{north_edge}, -8.0]]
+margin = {margin}
+
+[leader]
+system_id = 1
+reference = {{ kind = "hold", position = [0.0, 0.0] }}
+
+[[followers]]
+system_id = 2
+autopilot = "ardupilot-rover"
+initial = [-2.0, 0.0, 0.0, 0.0, 0.0]
+formation = [{{ at = 0.0, offset = [-2.0, 0.0] }}]
+"#,
+        HOME[0], HOME[1], HOME[2]
+    );
+    let tool = free_udp_port();
+    let mut fleet = start(&firmware, &dir, &scenario, 0.2, &[], &[], &[(2, tool)]);
+    let events = dir.join("out/events.log");
+    let armed = wait_until(Duration::from_secs(120), || {
+        let log = std::fs::read_to_string(&events).unwrap_or_default();
+        log.contains("mission sysid=2 fence uploaded and enabled")
+            && log.contains("command sysid=2 armed in its mode")
+    });
+    let log = std::fs::read_to_string(&events).unwrap_or_default();
+    assert!(
+        armed,
+        "the fence was not set up and the follower armed:\n{log}"
+    );
+    let enabled = event_at(&log, "fence uploaded and enabled").unwrap();
+    let guided = event_at(&log, "command sysid=2 armed in its mode").unwrap();
+    assert!(
+        enabled <= guided,
+        "armed before its fence was enabled:\n{log}"
+    );
+    for p in [
+        "FENCE_TYPE = 4",
+        "FENCE_ACTION = 2",
+        "FENCE_MARGIN = 1",
+        "FENCE_ENABLE = 1",
+    ] {
+        assert!(log.contains(&format!("fence {p} confirmed")), "{p}:\n{log}");
+    }
+    fleet.gcs.signal(libc::SIGKILL);
+    assert!(fleet.gcs.wait(Duration::from_secs(5)).is_some());
+    // Something else drives it now: a tool on its second serial port, as the ground station
+    // (system id 255, so its GCS failsafe keeps quiet), velocity targets north in GUIDED.
+    let mut hand = MavUdp::bind(tool, 255);
+    let t0 = Instant::now();
+    let mut heard = hand.receive_until(t0, t0 + Duration::from_millis(1500));
+    hand.send(&command_long(
+        2,
+        proto::dialect::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [33.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    ));
+    let north = proto::MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+        proto::dialect::SET_POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: 0,
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            vx: 1.0,
+            vy: 0.0,
+            vz: 0.0,
+            afx: 0.0,
+            afy: 0.0,
+            afz: 0.0,
+            yaw: 0.0,
+            yaw_rate: 0.0,
+            type_mask: proto::dialect::PositionTargetTypemask::from_bits_retain(
+                proto::autopilot::ardupilot_rover::VELOCITY_TYPE_MASK,
+            ),
+            target_system: 2,
+            target_component: 1,
+            coordinate_frame: proto::dialect::MavFrame::MAV_FRAME_LOCAL_NED,
+        },
+    );
+    let mut next_beat = Instant::now();
+    while t0.elapsed() < Duration::from_secs(27) {
+        if Instant::now() >= next_beat {
+            next_beat += Duration::from_secs(1);
+            hand.send(&proto::contract::Heartbeat::Gcs.encode());
+        }
+        hand.send(&north);
+        heard.extend(hand.receive_until(t0, Instant::now() + Duration::from_millis(100)));
+    }
+    assert!(fleet.rovers[0].running());
+    let home = proto::rover::Home::new(HOME[0], HOME[1], HOME[2]).unwrap();
+    let track: Vec<(f64, f64, f64)> = heard
+        .iter()
+        .filter(|(_, id, _)| *id == 2)
+        .filter_map(|(t, _, m)| match m {
+            proto::MavMessage::GLOBAL_POSITION_INT(p) => {
+                let (x, y) = home.to_local(f64::from(p.lat) * 1e-7, f64::from(p.lon) * 1e-7);
+                Some((*t, x, y))
+            }
+            _ => None,
+        })
+        .collect();
+    let texts: Vec<String> = heard
+        .iter()
+        .filter(|(_, id, _)| *id == 2)
+        .filter_map(|(t, _, m)| match m {
+            proto::MavMessage::STATUSTEXT(s) => Some(format!(
+                "{t:.1} {}",
+                String::from_utf8_lossy(&s.text.to_vec()).trim_end_matches('\0')
+            )),
+            _ => None,
+        })
+        .collect();
+    let modes = modes_of(&heard, 2);
+    let mut changes: Vec<(f64, u32, bool)> = Vec::new();
+    for m in modes {
+        if changes.last().is_none_or(|c| (c.1, c.2) != (m.1, m.2)) {
+            changes.push(m);
+        }
+    }
+    assert!(track.len() > 100, "{} positions", track.len());
+    let first = track[0];
+    let last = *track.last().unwrap();
+    let furthest = track.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
+    eprintln!(
+        "driven north from ({:.2}, {:.2}): furthest north {furthest:.2} m, final ({:.2}, {:.2}) \
+         (the fence's north edge at {north_edge} m, margin {margin} m); modes {changes:?}; \
+         texts {texts:?}",
+        first.1, first.2, last.1, last.2
+    );
+    // It moved towards the fence and stopped at it: no further than 0.5 m past its edge
+    // (what braking from 1 m/s after a breach would take), and not more than 0.5 m short of
+    // the margin (so the fence, not something else, stopped it).
+    assert!(
+        furthest >= north_edge - margin - 0.5,
+        "stopped short of the fence: {furthest}"
+    );
+    let moving = track
+        .iter()
+        .rev()
+        .take_while(|p| p.0 > last.0 - 3.0)
+        .map(|p| (p.1 - last.1).hypot(p.2 - last.2))
+        .fold(0.0, f64::max);
+    assert!(moving < 0.1, "still moving: {moving} m in its last 3 s");
+    assert!(
+        last.1 <= north_edge + 0.5 && furthest <= north_edge + 0.5,
+        "past the fence: final {last:?}, furthest {furthest}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
