@@ -15,6 +15,8 @@
 //! - [`router`]: where frames go, by system id.
 //! - [`metrics`], [`chatter`]: the summary and the input-variation measures.
 //! - [`fence`]: the scenario's geofence, checked, and its geometry.
+//! - [`plan`]: mission files (`.plan`, `.waypoints`) as the leader's path; [`mission`] the
+//!   mission protocol's uploads (an external leader's mission and AUTO, a follower's fence).
 
 pub mod chatter;
 pub mod commander;

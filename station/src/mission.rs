@@ -485,6 +485,8 @@ pub struct LeaderAuto {
     accepted_at: Option<f64>,
     /// The last answer logged (which command, result): a repeated one is not logged again.
     last_answer: Option<(&'static str, &'static str)>,
+    /// A heartbeat of it came.
+    heard: bool,
     events: Vec<(f64, LeaderEvent)>,
 }
 
@@ -502,6 +504,7 @@ impl LeaderAuto {
             attempts: 0,
             accepted_at: None,
             last_answer: None,
+            heard: false,
             events: Vec::new(),
         }
     }
@@ -514,6 +517,7 @@ impl LeaderAuto {
 
     /// Its heartbeat: ArduPilot Rover's custom mode, armed, still booting.
     pub fn on_heartbeat(&mut self, now: f64, custom_mode: u32, armed: bool, booting: bool) {
+        self.heard = true;
         let auto = custom_mode == proto::autopilot::ardupilot_rover::AUTO;
         match self.phase {
             LeaderPhase::Waiting if !booting => {
@@ -710,6 +714,8 @@ pub struct FenceSetup {
     retry: f64,
     next_try: Option<f64>,
     tries: u32,
+    /// A heartbeat of it came.
+    heard: bool,
     events: Vec<(f64, FenceEvent)>,
 }
 
@@ -731,6 +737,7 @@ impl FenceSetup {
             retry: retry(delay),
             next_try: None,
             tries: 0,
+            heard: false,
             events: Vec::new(),
         }
     }
@@ -742,6 +749,7 @@ impl FenceSetup {
 
     /// Its heartbeat: begins once it is booted.
     pub fn on_heartbeat(&mut self, now: f64, booting: bool) {
+        self.heard = true;
         if self.phase == FencePhase::Waiting && !booting {
             self.phase = FencePhase::Uploading;
             self.upload.start(now);
@@ -918,9 +926,14 @@ impl Missions {
     /// Nothing is being set up any more: the leader drives its mission or gave up (or has
     /// none).
     pub fn settled(&self) -> bool {
-        self.leader()
-            .is_none_or(|l| matches!(l.phase, LeaderPhase::Driving | LeaderPhase::Failed))
-            && self.fences.values().all(|(_, released)| *released)
+        // A vehicle not heard yet is waited for as every vehicle is (the wait for vehicles),
+        // not for the arming timeout.
+        self.leader().is_none_or(|l| {
+            !l.heard || matches!(l.phase, LeaderPhase::Driving | LeaderPhase::Failed)
+        }) && self
+            .fences
+            .values()
+            .all(|(f, released)| *released || (f.phase == FencePhase::Waiting && !f.heard))
     }
 
     /// A follower's fence, if it has one.
@@ -944,8 +957,20 @@ impl Missions {
     /// A stock vehicle's heartbeat.
     pub fn on_heartbeat(&mut self, now: f64, sysid: u8, status: proto::contract::StockStatus) {
         if let Some((id, l)) = &mut self.leader {
-            if *id == sysid && status.autopilot == proto::autopilot::Autopilot::ArdupilotRover {
-                l.on_heartbeat(now, status.custom_mode, status.armed, status.initialising());
+            if *id == sysid {
+                if status.autopilot == proto::autopilot::Autopilot::ArdupilotRover {
+                    l.on_heartbeat(now, status.custom_mode, status.armed, status.initialising());
+                } else if l.phase == LeaderPhase::Waiting {
+                    l.heard = true;
+                    l.fail(
+                        now,
+                        format!(
+                            "its heartbeat says {}: a mission is uploaded and driven in AUTO on \
+                             ArduPilot Rover only",
+                            status.autopilot
+                        ),
+                    );
+                }
             }
         }
         if let Some((f, _)) = self.fences.get_mut(&sysid) {

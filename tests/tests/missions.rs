@@ -189,3 +189,52 @@ fn a_bad_mission_file_is_refused_naming_it_and_its_line_before_anything_runs() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_leader_that_answers_no_mission_upload_is_given_up_after_the_bounded_retries() {
+    // The network world's foreign leader (an ArduPilot Rover heartbeat on a circle) speaks no
+    // mission protocol: the count goes unanswered, is sent 5 times 1.5 s apart, the upload
+    // is given up and the formation begins without it.
+    let dir = scratch("mission-unanswered");
+    let scenario = std::fs::read_to_string(root().join("configs/mission-zigzag.toml"))
+        .unwrap()
+        .replace(
+            r#"reference = { kind = "mission", file = "missions/zigzag.plan", speed = 1.0 }"#,
+            &format!(
+                "external = true\nmission = {{ file = \"{}\", speed = 1.0 }}",
+                root().join("configs/missions/zigzag.plan").display()
+            ),
+        );
+    assert!(scenario.contains("external = true"));
+    std::fs::write(dir.join("s.toml"), scenario).unwrap();
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["simulate", "--network", "--json", "--out"])
+        .arg(dir.join("out"))
+        .arg(dir.join("s.toml"));
+    let o = run_with_timeout(cmd, LIMIT);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log = std::fs::read_to_string(dir.join("out/events.log")).unwrap();
+    let at = |what: &str| -> f64 {
+        log.lines()
+            .find(|l| l.contains(what))
+            .unwrap_or_else(|| panic!("no `{what}`:\n{log}"))
+            .split_whitespace()
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let started = at("mission sysid=1 mission upload: 6 items");
+    let given_up = at("mission sysid=1 mission upload NO ANSWER after the count");
+    assert!(log.contains("mission GIVEN UP"), "{log}");
+    let begun = at("begin predictor=");
+    eprintln!(
+        "upload begun at {started:.3} s, given up at {given_up:.3} s, formation at {begun:.3} s"
+    );
+    assert!(
+        (given_up - started - 7.5).abs() < 0.1,
+        "{started} {given_up}"
+    );
+    assert!(begun >= given_up && begun < given_up + 1.0, "{begun}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
