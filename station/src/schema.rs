@@ -359,7 +359,7 @@ pub struct LeaderConfig {
     #[serde(default)]
     pub controller: Option<ControllerKind>,
     /// The leader is an external MAVLink vehicle, not ours (default false): no reference, no
-    /// commands, no setpoints; its state comes from its standard telemetry
+    /// commands, no setpoints (but its `mission`, if it has one); its state comes from its standard telemetry
     /// ([`crate::external`]), and the predictor must need only states (`kinematic`,
     /// `robust-kinematic` or `none`; the default is then `kinematic`).
     #[serde(default)]
