@@ -117,6 +117,8 @@ pub enum StationEvent {
     WrongAutopilot(u8, Autopilot, Autopilot),
     /// A vehicle's route moved (from, to) after its old address fell silent.
     RouteMoved(u8, String, String),
+    /// A vehicle's mission moved on ([`crate::mission`]: the upload, AUTO, arming).
+    Mission(u8, crate::mission::MissionEvent),
     /// A second source spoke for a vehicle whose route was live (live, other): its frames
     /// are dropped; for the leader, the followers are held while it lasts.
     RouteConflict(u8, String, String),
@@ -253,6 +255,9 @@ pub struct GroundStation {
     /// The predictor starts again from the external leader's next state (a new track, or
     /// fresh after stale).
     pub(crate) restart_predictor: bool,
+    /// Missions uploaded to vehicles ([`crate::mission`]): the external leader's, and the
+    /// fence of each ArduPilot follower (which is armed only once its fence is settled).
+    pub(crate) missions: crate::mission::Missions,
     /// Station time the operator paused the scenario's clock at (hold all), while paused.
     pub(crate) paused_at: Option<f64>,
     /// The operator's actions so far, with their station times.
@@ -339,6 +344,7 @@ impl GroundStation {
             streams_window: 0.0,
             external_leader: scenario.external.is_some(),
             restart_predictor: false,
+            missions: crate::mission::Missions::new(scenario, cfg.system_id, cfg.arm_timeout),
             paused_at: None,
             operator_log: Vec::new(),
             separation: LiveSeparation::default(),
@@ -557,6 +563,7 @@ impl GroundStation {
             .min(self.commander.next_deadline())
             .min(self.streams.next_deadline())
             .min(self.failsafe.next_deadline())
+            .min(self.missions.next_deadline())
             .min(stage)
     }
 
@@ -564,12 +571,17 @@ impl GroundStation {
     /// being armed (its firmware's checks may take a while after a cold boot; bounded by the
     /// arming timeout).
     pub fn ready_to_begin(&self) -> bool {
-        self.all_up() && self.commander.stock_settled()
+        self.all_up() && self.commander.stock_settled() && self.missions.settled()
     }
 
     /// True while a stock follower that was heard is still being put in its mode and armed.
     pub fn stock_arming(&self) -> bool {
-        !self.commander.stock_settled()
+        !self.commander.stock_settled() || !self.missions.settled()
+    }
+
+    /// Missions uploaded to vehicles ([`crate::mission`]).
+    pub fn missions(&self) -> &crate::mission::Missions {
+        &self.missions
     }
 
     /// The command handshake with every vehicle.
@@ -604,6 +616,9 @@ impl GroundStation {
     pub(crate) fn take_command_events(&mut self) {
         for (at, id, e) in self.commander.take_events() {
             self.events.push((at, StationEvent::Command(id, e)));
+        }
+        for (at, id, e) in self.missions.take_events() {
+            self.events.push((at, StationEvent::Mission(id, e)));
         }
     }
 
@@ -702,6 +717,7 @@ impl GroundStation {
                 if ours && self.vehicles.contains_key(&sysid) {
                     self.commander.on_ack(now, sysid, ack.command, ack.result);
                     self.take_command_events();
+                    self.missions.on_ack(now, sysid, ack.command, ack.result);
                     self.streams.on_ack(now, sysid, ack.command, ack.result);
                 }
                 self.vehicles.contains_key(&sysid)
@@ -782,7 +798,10 @@ impl GroundStation {
                             self.streams.start(now, sysid, true);
                             self.failsafe.start(now, sysid, true);
                         }
-                        self.commander.on_heartbeat(now, sysid, status);
+                        self.missions.on_heartbeat(now, sysid, status);
+                        if !self.missions.holds_back(sysid) {
+                            self.commander.on_heartbeat(now, sysid, status);
+                        }
                     }
                     _ => {}
                 }
@@ -830,6 +849,7 @@ impl GroundStation {
                 }
             }
             MavMessage::PARAM_VALUE(d) => {
+                self.missions.on_message(now, sysid, msg);
                 self.failsafe.on_value(now, sysid, d);
                 for (at, id, e) in self.failsafe.take_events() {
                     self.events.push((at, StationEvent::Failsafe(id, e)));
@@ -854,6 +874,11 @@ impl GroundStation {
                     entry.rtt_count += 1;
                 }
             }
+            MavMessage::MISSION_REQUEST_INT(_) | MavMessage::MISSION_ACK(_) => {
+                self.missions.on_message(now, sysid, msg);
+            }
+            #[allow(deprecated)]
+            MavMessage::MISSION_REQUEST(_) => self.missions.on_message(now, sysid, msg),
             _ if self.standard.contains_key(&sysid) => self.standard_intake(now, sysid, msg),
             _ => {
                 if let (Some(t_new), Some((rx, old))) = (telemetry_time_ms(msg), entry.telemetry) {
@@ -978,6 +1003,7 @@ impl GroundStation {
         for (at, id, e) in self.streams.take_events() {
             self.events.push((at, StationEvent::Streams(id, e)));
         }
+        out.extend(addressed(self.missions.poll(now)));
         out.extend(addressed(self.failsafe.poll(now)));
         for (at, id, e) in self.failsafe.take_events() {
             self.events.push((at, StationEvent::Failsafe(id, e)));

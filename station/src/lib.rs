@@ -19,6 +19,8 @@
 //!   the fence on setpoints and vehicles, holding through the commander.
 //! - [`fence`]: the scenario's geofence, checked, and its geometry; [`separation`] the
 //!   smallest distance between vehicles and the pairs closer than a distance.
+//! - [`plan`]: mission files (`.plan`, `.waypoints`) as the leader's path; [`mission`] the
+//!   mission protocol's uploads (an external leader's mission and AUTO, a follower's fence).
 
 pub mod assignment;
 pub mod chatter;
@@ -34,7 +36,9 @@ pub mod kernel;
 pub mod load;
 pub mod manager;
 pub mod metrics;
+pub mod mission;
 pub mod order;
+pub mod plan;
 pub mod predictor;
 pub mod reference;
 pub mod ring;

@@ -710,3 +710,334 @@ formation = [{{ at = 0.0, offset = [-1.0, -1.0] }}]
     assert!(foreign_rms <= 2.0 * own_rms, "{foreign_rms} vs {own_rms}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The `QGC WPL 110` file's waypoints (NAV_WAYPOINT items after the home), read here by
+/// column: (lat, lon).
+fn waypoints_of(file: &Path) -> Vec<(f64, f64)> {
+    std::fs::read_to_string(file)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split_whitespace().collect::<Vec<_>>())
+        .filter(|f| f.len() == 12 && f[0] != "0" && f[3] == "16")
+        .map(|f| (f[8].parse().unwrap(), f[9].parse().unwrap()))
+        .collect()
+}
+
+/// The positions (north, east about `HOME`) that `sysid` sent in GLOBAL_POSITION_INT, from a
+/// tlog.
+fn track_of(tlog: &Path, sysid: u8) -> Vec<(f64, f64)> {
+    let home = proto::rover::Home::new(HOME[0], HOME[1], HOME[2]).unwrap();
+    proto::tlog::TlogReader::open(tlog)
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter(|r| r.frame.sysid() == sysid)
+        .filter_map(|r| match r.frame.decode() {
+            Ok(proto::MavMessage::GLOBAL_POSITION_INT(p)) => {
+                Some(home.to_local(f64::from(p.lat) * 1e-7, f64::from(p.lon) * 1e-7))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn an_ardupilot_leader_gets_its_mission_drives_it_in_auto_and_our_followers_form_up_behind_it() {
+    let Some(firmware) = ardurover_or_skip("the ArduPilot leader-mission test") else {
+        return;
+    };
+    let dir = scratch("fw-mission");
+    let mission = root().join("configs/missions/rectangle.waypoints");
+    // Waypoints are reached within WP_RADIUS (default 2 m): 0.5 m here, so that passing near
+    // them says the rover drove the mission's corners, not just towards them.
+    let wp_radius = 0.5;
+    let leader_port = free_udp_port();
+    let mut leader = Ardurover::start(
+        &firmware,
+        &dir,
+        &RoverSpec {
+            sysid: 1,
+            home: [HOME[0], HOME[1], HOME[2], 0.0],
+            serial0_port: leader_port,
+            serial1_port: None,
+            params: vec![("WP_RADIUS".into(), wp_radius)],
+        },
+    );
+    let config = dir.join("scenario.toml");
+    std::fs::write(
+        &config,
+        format!(
+            r#"name = "fw-mission"
+predictor = "kinematic"
+home = [{}, {}, {}]
+
+[time]
+step = 0.001
+duration = 50.0
+
+[link]
+delay = 0.4
+
+[metrics]
+from = 10.0
+switch = 50.0
+after_switch_from = 50.0
+
+[leader]
+system_id = 1
+external = true
+mission = {{ file = "{}", speed = 1.0 }}
+
+[[followers]]
+system_id = 2
+initial = [-1.5, 1.5, 0.0, 0.0, 0.0]
+formation = [{{ at = 0.0, offset = [-1.5, 1.5] }}]
+
+[[followers]]
+system_id = 3
+initial = [-1.5, -1.5, 0.0, 0.0, 0.0]
+formation = [{{ at = 0.0, offset = [-1.5, -1.5] }}]
+"#,
+            HOME[0],
+            HOME[1],
+            HOME[2],
+            mission.display()
+        ),
+    )
+    .unwrap();
+    let mut gcs = start_gcs(&dir, &config, leader_port, &[1, 2, 3], &[]);
+    let (_link, b) = link_emu(
+        &format!("udpout:127.0.0.1:{leader_port}"),
+        "udpin:127.0.0.1:0",
+        &dir,
+        "link-emu",
+        &["--delay-down", "0.4"],
+    );
+    let _f2 = vehicle(2, &format!("udpout:127.0.0.1:{}", port_of(&b)), &dir, &[]);
+    let _f3 = vehicle(3, &format!("udpout:127.0.0.1:{}", port_of(&b)), &dir, &[]);
+    let status = gcs.wait(RUN_LIMIT).expect("gcs run finished");
+    let events = std::fs::read_to_string(dir.join("out/events.log")).unwrap_or_default();
+    assert!(status.success(), "gcs run exited {status}:\n{events}");
+    assert!(leader.running());
+    let uploaded = event_at(&events, "mission sysid=1 mission upload ACCEPTED")
+        .unwrap_or_else(|| panic!("no accepted upload:\n{events}"));
+    let driving = event_at(&events, "armed in AUTO")
+        .unwrap_or_else(|| panic!("the leader never drove its mission:\n{events}"));
+    let begun = event_at(&events, "begin").unwrap();
+    eprintln!(
+        "mission accepted at {uploaded:.1} s, the leader armed in AUTO at {driving:.1} s, the \
+         formation began at {begun:.1} s (station time)"
+    );
+    assert!(
+        begun >= driving,
+        "the formation began before the leader drove"
+    );
+    let track = track_of(&dir.join("out/telemetry.tlog"), 1);
+    let home = proto::rover::Home::new(HOME[0], HOME[1], HOME[2]).unwrap();
+    let misses: Vec<f64> = waypoints_of(&mission)
+        .into_iter()
+        .map(|(lat, lon)| {
+            let w = home.to_local(lat, lon);
+            track
+                .iter()
+                .map(|p| (p.0 - w.0).hypot(p.1 - w.1))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    eprintln!(
+        "the leader passed its waypoints at {misses:.2?} m ({} positions)",
+        track.len()
+    );
+    assert_eq!(misses.len(), 4);
+    assert!(
+        misses.iter().all(|m| *m < wp_radius + 0.5),
+        "{misses:?} (WP_RADIUS {wp_radius} m)"
+    );
+    let mut cmd = Command::new(python_with_peers());
+    cmd.arg(root().join("tests/peers/formation_from_tlog.py"))
+        .arg(dir.join("out/telemetry.tlog"))
+        .arg(&config)
+        .args(["--from", "10", "--to", "50"]);
+    let o = run_with_timeout(cmd, Duration::from_secs(120));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let doc: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rms = doc["pooled_rms"].as_f64().expect("pooled_rms");
+    let summary = read_json(&dir.join("out/summary.json"));
+    eprintln!(
+        "formation error behind the ArduPilot leader's mission over 10..50 s: {rms:.4} m from \
+         the tlog; the station's summary: {}",
+        summary["predictors"]
+    );
+    assert!(rms.is_finite() && rms < 0.5, "{rms}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_fenced_ardupilot_follower_driven_at_its_fence_after_the_station_dies_stops_at_it() {
+    let Some(firmware) = ardurover_or_skip("the ArduPilot fence test") else {
+        return;
+    };
+    let dir = scratch("fw-fence");
+    // A 16 m square about home, 1 m margin; the follower 2 m behind our leader, which holds
+    // at home. After the station is killed, the test drives the follower north at 1 m/s:
+    // 10 m to the fence's north edge, then 15 s more towards it.
+    let (north_edge, margin) = (8.0, 1.0);
+    let scenario = format!(
+        r#"name = "fw-fence"
+predictor = "robust"
+home = [{}, {}, {}]
+
+[time]
+step = 0.001
+duration = 120.0
+
+[link]
+delay = 0.2
+
+[fence]
+polygon = [[-8.0, -8.0], [-8.0, 8.0], [{north_edge}, 8.0], [{north_edge}, -8.0]]
+margin = {margin}
+
+[leader]
+system_id = 1
+reference = {{ kind = "hold", position = [0.0, 0.0] }}
+
+[[followers]]
+system_id = 2
+autopilot = "ardupilot-rover"
+initial = [-2.0, 0.0, 0.0, 0.0, 0.0]
+formation = [{{ at = 0.0, offset = [-2.0, 0.0] }}]
+"#,
+        HOME[0], HOME[1], HOME[2]
+    );
+    let tool = free_udp_port();
+    let mut fleet = start(&firmware, &dir, &scenario, 0.2, &[], &[], &[(2, tool)]);
+    let events = dir.join("out/events.log");
+    let armed = wait_until(Duration::from_secs(120), || {
+        let log = std::fs::read_to_string(&events).unwrap_or_default();
+        log.contains("mission sysid=2 fence uploaded and enabled")
+            && log.contains("command sysid=2 armed in its mode")
+    });
+    let log = std::fs::read_to_string(&events).unwrap_or_default();
+    assert!(
+        armed,
+        "the fence was not set up and the follower armed:\n{log}"
+    );
+    let enabled = event_at(&log, "fence uploaded and enabled").unwrap();
+    let guided = event_at(&log, "command sysid=2 armed in its mode").unwrap();
+    assert!(
+        enabled <= guided,
+        "armed before its fence was enabled:\n{log}"
+    );
+    for p in [
+        "FENCE_TYPE = 4",
+        "FENCE_ACTION = 2",
+        "FENCE_MARGIN = 1",
+        "FENCE_ENABLE = 1",
+    ] {
+        assert!(log.contains(&format!("fence {p} confirmed")), "{p}:\n{log}");
+    }
+    fleet.gcs.signal(libc::SIGKILL);
+    assert!(fleet.gcs.wait(Duration::from_secs(5)).is_some());
+    // Something else drives it now: a tool on its second serial port, as the ground station
+    // (system id 255, so its GCS failsafe keeps quiet), velocity targets north in GUIDED.
+    let mut hand = MavUdp::bind(tool, 255);
+    let t0 = Instant::now();
+    let mut heard = hand.receive_until(t0, t0 + Duration::from_millis(1500));
+    hand.send(&command_long(
+        2,
+        proto::dialect::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [33.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    ));
+    let north = proto::MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+        proto::dialect::SET_POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: 0,
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            vx: 1.0,
+            vy: 0.0,
+            vz: 0.0,
+            afx: 0.0,
+            afy: 0.0,
+            afz: 0.0,
+            yaw: 0.0,
+            yaw_rate: 0.0,
+            type_mask: proto::dialect::PositionTargetTypemask::from_bits_retain(
+                proto::autopilot::ardupilot_rover::VELOCITY_TYPE_MASK,
+            ),
+            target_system: 2,
+            target_component: 1,
+            coordinate_frame: proto::dialect::MavFrame::MAV_FRAME_LOCAL_NED,
+        },
+    );
+    let mut next_beat = Instant::now();
+    while t0.elapsed() < Duration::from_secs(27) {
+        if Instant::now() >= next_beat {
+            next_beat += Duration::from_secs(1);
+            hand.send(&proto::contract::Heartbeat::Gcs.encode());
+        }
+        hand.send(&north);
+        heard.extend(hand.receive_until(t0, Instant::now() + Duration::from_millis(100)));
+    }
+    assert!(fleet.rovers[0].running());
+    let home = proto::rover::Home::new(HOME[0], HOME[1], HOME[2]).unwrap();
+    let track: Vec<(f64, f64, f64)> = heard
+        .iter()
+        .filter(|(_, id, _)| *id == 2)
+        .filter_map(|(t, _, m)| match m {
+            proto::MavMessage::GLOBAL_POSITION_INT(p) => {
+                let (x, y) = home.to_local(f64::from(p.lat) * 1e-7, f64::from(p.lon) * 1e-7);
+                Some((*t, x, y))
+            }
+            _ => None,
+        })
+        .collect();
+    let texts: Vec<String> = heard
+        .iter()
+        .filter(|(_, id, _)| *id == 2)
+        .filter_map(|(t, _, m)| match m {
+            proto::MavMessage::STATUSTEXT(s) => Some(format!(
+                "{t:.1} {}",
+                String::from_utf8_lossy(&s.text.to_vec()).trim_end_matches('\0')
+            )),
+            _ => None,
+        })
+        .collect();
+    let modes = modes_of(&heard, 2);
+    let mut changes: Vec<(f64, u32, bool)> = Vec::new();
+    for m in modes {
+        if changes.last().is_none_or(|c| (c.1, c.2) != (m.1, m.2)) {
+            changes.push(m);
+        }
+    }
+    assert!(track.len() > 100, "{} positions", track.len());
+    let first = track[0];
+    let last = *track.last().unwrap();
+    let furthest = track.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
+    eprintln!(
+        "driven north from ({:.2}, {:.2}): furthest north {furthest:.2} m, final ({:.2}, {:.2}) \
+         (the fence's north edge at {north_edge} m, margin {margin} m); modes {changes:?}; \
+         texts {texts:?}",
+        first.1, first.2, last.1, last.2
+    );
+    // It moved towards the fence and stopped at it: no further than 0.5 m past its edge
+    // (what braking from 1 m/s after a breach would take), and not more than 0.5 m short of
+    // the margin (so the fence, not something else, stopped it).
+    assert!(
+        furthest >= north_edge - margin - 0.5,
+        "stopped short of the fence: {furthest}"
+    );
+    let moving = track
+        .iter()
+        .rev()
+        .take_while(|p| p.0 > last.0 - 3.0)
+        .map(|p| (p.1 - last.1).hypot(p.2 - last.2))
+        .fold(0.0, f64::max);
+    assert!(moving < 0.1, "still moving: {moving} m in its last 3 s");
+    assert!(
+        last.1 <= north_edge + 0.5 && furthest <= north_edge + 0.5,
+        "past the fence: final {last:?}, furthest {furthest}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
