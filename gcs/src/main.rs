@@ -144,9 +144,11 @@ enum Command {
         net: NetArgs,
     },
     /// Serve the web view of a finished run's folder (gcs up, gcs run, gcs simulate, gcs
-    /// simulate --network), with a time slider. Read-only; stops on Ctrl-C.
+    /// simulate --network) or of a telemetry log (.tlog) of any tool, with a time slider.
+    /// Read-only; stops on Ctrl-C.
     View {
-        /// The run's output folder.
+        /// The run's output folder, or a .tlog file (MAVProxy's, QGroundControl's, a SITL's,
+        /// ours).
         dir: PathBuf,
         /// The scenario the run used: its followers' slots, switches and metrics window
         /// (without it, the paper's window and each follower's tracked target).
@@ -158,6 +160,11 @@ enum Command {
         /// Allow --http on an address other than loopback.
         #[arg(long)]
         http_public: bool,
+        /// Draw map tiles under the vehicles, from this XYZ (slippy map, Web Mercator) URL
+        /// template, e.g. http://127.0.0.1:8081/{z}/{x}/{y}.png. Without it no tile server is
+        /// contacted.
+        #[arg(long, value_name = "URL_TEMPLATE")]
+        tiles: Option<String>,
     },
 }
 
@@ -213,7 +220,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             config,
             http,
             http_public,
-        } => view(&dir, config.as_deref(), &http, http_public),
+            tiles,
+        } => view(
+            &dir,
+            config.as_deref(),
+            &http,
+            http_public,
+            tiles.as_deref(),
+        ),
     }
 }
 

@@ -141,10 +141,9 @@ pub(crate) async fn start_view(
     let Some(addr) = net.http.addr()? else {
         return Ok(None);
     };
-    let live = gcs::view::LiveView::new(gcs::view::RunInfo::live(
-        &cfg.driver.scenario,
-        cfg.driver.predictor,
-    ));
+    let mut info = gcs::view::RunInfo::live(&cfg.driver.scenario, cfg.driver.predictor);
+    info.tiles = net.http.tiles()?.map(|t| t.template().to_string());
+    let live = gcs::view::LiveView::new(info);
     let server = gcs::view::server::serve_live(
         addr,
         live.info(),

@@ -1,22 +1,45 @@
-//! `gcs view DIR`: a finished run's folder in the web view.
+//! `gcs view DIR` / `gcs view FILE.tlog`: a finished run's folder, or a telemetry log of any
+//! tool, in the web view.
 
 use crate::cmd::shared::*;
 use anyhow::Context;
 use station::Scenario;
 use std::path::Path;
 
-/// `gcs view DIR`: serves a finished run's folder with a time slider until a signal.
+/// `gcs view PATH`: serves a finished run's folder (a folder) or a tlog (a file) with a time
+/// slider until a signal.
 pub(crate) fn view(
-    dir: &Path,
+    path: &Path,
     config: Option<&Path>,
     http: &str,
     http_public: bool,
+    tiles: Option<&str>,
 ) -> anyhow::Result<()> {
     let scenario = config.map(Scenario::load).transpose()?;
     let addr = gcs::view::listen_addr(http, http_public)?;
-    let (info, replay) = gcs::view::replay::load(dir, scenario.as_ref())
-        .with_context(|| format!("reading the run in {}", dir.display()))?;
-    let json = serde_json::to_string(&replay)?;
+    let tiles = tiles.map(gcs::view::map::Tiles::parse).transpose()?;
+    let (mut info, json) = if path.is_dir() {
+        let (info, replay) = gcs::view::replay::load(path, scenario.as_ref())
+            .with_context(|| format!("reading the run in {}", path.display()))?;
+        (info, serde_json::to_string(&replay)?)
+    } else {
+        let (info, replay) = gcs::view::tlog::load(path, scenario.as_ref())
+            .with_context(|| format!("reading the telemetry log {}", path.display()))?;
+        let f = replay.frames;
+        tell!(
+            "TLOG vehicles={} frames={} unknown={} undecoded={} bad={} bad_bytes={} truncated={} home={}",
+            replay.vehicles.len(),
+            f.frames,
+            f.unknown,
+            f.undecoded,
+            f.bad,
+            f.bad_bytes,
+            f.truncated,
+            replay.home_from.as_deref().unwrap_or("none")
+        );
+        (info, serde_json::to_string(&replay)?)
+    };
+    info.tiles = tiles.map(|t| t.template().to_string());
     tokio_runtime()?.block_on(async {
         let server = gcs::view::server::serve_replay(
             addr,

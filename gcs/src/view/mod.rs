@@ -11,8 +11,10 @@
 //! reading is cut off. Nothing the server accepts can reach a vehicle: it answers GET (and HEAD)
 //! only, and it holds no sender of frames.
 
+pub mod map;
 pub mod replay;
 pub mod server;
+pub mod tlog;
 pub mod tty;
 
 use crate::outputs::{mode_cell, role_name};
@@ -32,8 +34,11 @@ pub const PUBLISH_PERIOD: f64 = 0.05;
 /// The run a page shows, fixed for its whole length.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunInfo {
-    /// `live` (a running ground station) or `replay` (a finished run's folder).
+    /// `live` (a running ground station) or `replay` (a finished run's folder, a tlog).
     pub mode: &'static str,
+    /// What is shown: `station` (a ground station's own run, live or its folder) or `tlog`
+    /// (a telemetry log of any tool).
+    pub source: &'static str,
     /// Scenario name.
     pub scenario: String,
     /// The predictors shown (one for a networked run, every one `gcs simulate` ran).
@@ -48,8 +53,15 @@ pub struct RunInfo {
     pub metrics_from: f64,
     /// Number of followers.
     pub followers: usize,
-    /// The folder a replay reads.
+    /// The folder (or file) a replay reads.
     pub dir: Option<String>,
+    /// The first row is the formation's leader (false for a tlog without its scenario).
+    pub leader: bool,
+    /// Latitude and longitude [deg] of the local frame's origin, when known: the scenario's
+    /// `home`, or a tlog's first home.
+    pub home: Option<[f64; 2]>,
+    /// The map tiles' URL template (`--tiles`), if any.
+    pub tiles: Option<String>,
 }
 
 impl RunInfo {
@@ -65,6 +77,10 @@ impl RunInfo {
             metrics_from: scenario.metrics.from,
             followers: scenario.followers.len(),
             dir: None,
+            source: "station",
+            leader: true,
+            home: Some([scenario.home.lat(), scenario.home.lon()]),
+            tiles: None,
         }
     }
 }
@@ -351,6 +367,11 @@ pub struct HttpArgs {
     /// Allow --http on an address other than loopback (anyone who reaches it sees the fleet).
     #[arg(long, requires = "http")]
     pub http_public: bool,
+    /// Draw map tiles under the vehicles, from this XYZ (slippy map, Web Mercator) URL
+    /// template, e.g. http://127.0.0.1:8081/{z}/{x}/{y}.png. Without it no tile server is
+    /// contacted.
+    #[arg(long, requires = "http", value_name = "URL_TEMPLATE")]
+    pub tiles: Option<String>,
 }
 
 impl HttpArgs {
@@ -360,6 +381,11 @@ impl HttpArgs {
             .as_deref()
             .map(|a| listen_addr(a, self.http_public))
             .transpose()
+    }
+
+    /// `--tiles`, checked ([`map::Tiles::parse`]).
+    pub fn tiles(&self) -> anyhow::Result<Option<map::Tiles>> {
+        self.tiles.as_deref().map(map::Tiles::parse).transpose()
     }
 }
 

@@ -188,6 +188,10 @@ pub fn load(dir: &Path, scenario: Option<&Scenario>) -> anyhow::Result<(RunInfo,
         metrics_from: from,
         followers,
         dir: Some(dir.display().to_string()),
+        source: "station",
+        leader: true,
+        home: scenario.map(|s| [s.home.lat(), s.home.lon()]),
+        tiles: None,
     };
     let replay = Replay {
         runs,

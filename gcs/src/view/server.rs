@@ -178,6 +178,8 @@ type Serialized = (Instant, Arc<str>);
 #[derive(Clone)]
 struct AppState {
     info: Arc<str>,
+    /// The page's Content-Security-Policy (images also from the tile server, if any).
+    csp: HeaderValue,
     /// The latest snapshot as JSON; `None` once the run is over and the last was sent.
     latest: watch::Receiver<Option<Arc<str>>>,
     history: Arc<Mutex<History>>,
@@ -260,6 +262,7 @@ pub async fn serve_live(
     });
     let state = AppState {
         info: serde_json::to_string(info)?.into(),
+        csp: csp(info)?,
         latest,
         history,
         history_json: Arc::default(),
@@ -280,6 +283,7 @@ pub async fn serve_replay(
     let (_, latest) = watch::channel::<Option<Arc<str>>>(None);
     let state = AppState {
         info: serde_json::to_string(info)?.into(),
+        csp: csp(info)?,
         latest,
         history: Arc::default(),
         history_json: Arc::default(),
@@ -525,15 +529,17 @@ fn json(text: Arc<str>) -> Response {
     with_type(axum::body::Body::from(body), "application/json")
 }
 
-async fn page() -> Response {
+/// The page's Content-Security-Policy for `info` ([`super::map::content_security_policy`]).
+fn csp(info: &RunInfo) -> anyhow::Result<HeaderValue> {
+    let text = super::map::content_security_policy(info.tiles.as_deref());
+    HeaderValue::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("Content-Security-Policy {text:?}: {e}"))
+}
+
+async fn page(State(s): State<AppState>) -> Response {
     let mut r = with_type(PAGE, "text/html; charset=utf-8");
-    r.headers_mut().insert(
-        header::CONTENT_SECURITY_POLICY,
-        HeaderValue::from_static(
-            "default-src 'self'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; \
-             form-action 'none'; frame-ancestors 'none'",
-        ),
-    );
+    r.headers_mut()
+        .insert(header::CONTENT_SECURITY_POLICY, s.csp.clone());
     r
 }
 
