@@ -743,3 +743,305 @@ fn read_bytes(path: &Path) -> anyhow::Result<Vec<u8>> {
     }
     Ok(bytes)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::dialect::{
+        MavAutopilot, MavModeFlag, MavType, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA,
+        HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA,
+    };
+    use proto::frame::encode_v2;
+    use proto::tlog::TlogWriter;
+
+    const T0: u64 = 1_700_000_000_000_000;
+
+    fn heartbeat(mavtype: MavType, autopilot: MavAutopilot, mode: u32, armed: bool) -> MavMessage {
+        let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        base_mode.set(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED, armed);
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: mode,
+            mavtype,
+            autopilot,
+            base_mode,
+            ..HEARTBEAT_DATA::default()
+        })
+    }
+
+    fn global(home: &Home, north: f64, east: f64) -> MavMessage {
+        let (lat, lon) = home.to_geodetic(north, east);
+        MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            lat: (lat * 1e7).round() as i32,
+            lon: (lon * 1e7).round() as i32,
+            ..GLOBAL_POSITION_INT_DATA::default()
+        })
+    }
+
+    /// A log of a ground station (255), an ArduPilot rover (7) that boots, gets a fix and
+    /// drives north at 1 m/s in GUIDED, and a PX4 rover (9) with local positions only; with a
+    /// record of garbage, a frame outside the common dialect, a lost frame and a cut-off end.
+    fn log(path: &Path) -> Home {
+        let home = Home::new(47.397742, 8.545594, 488.0).unwrap();
+        let mut w = TlogWriter::create(path).unwrap();
+        let mut seq: BTreeMap<u8, u8> = BTreeMap::new();
+        fn put(
+            w: &mut TlogWriter<std::fs::File>,
+            seq: &mut BTreeMap<u8, u8>,
+            t: f64,
+            sysid: u8,
+            m: MavMessage,
+        ) {
+            let s = seq.entry(sysid).or_insert(0u8);
+            w.write(T0 + (t * 1e6) as u64, &encode_v2(&m, sysid, 1, *s))
+                .unwrap();
+            *s = s.wrapping_add(1);
+        }
+        let rover = |mode, armed| {
+            heartbeat(
+                MavType::MAV_TYPE_GROUND_ROVER,
+                MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                mode,
+                armed,
+            )
+        };
+        put(
+            &mut w,
+            &mut seq,
+            0.0,
+            255,
+            heartbeat(
+                MavType::MAV_TYPE_GCS,
+                MavAutopilot::MAV_AUTOPILOT_INVALID,
+                0,
+                false,
+            ),
+        );
+        // A ground station's own position is no vehicle's, nor the home.
+        put(&mut w, &mut seq, 0.0, 255, global(&Home::SITL, 0.0, 0.0));
+        put(
+            &mut w,
+            &mut seq,
+            0.0,
+            7,
+            rover(ardupilot_rover::INITIALISING, false),
+        );
+        // No fix yet: lat/lon 0.
+        put(
+            &mut w,
+            &mut seq,
+            0.5,
+            7,
+            MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA::default()),
+        );
+        put(
+            &mut w,
+            &mut seq,
+            1.0,
+            7,
+            rover(ardupilot_rover::MANUAL, false),
+        );
+        let (lat, lon) = home.to_geodetic(0.0, 0.0);
+        put(
+            &mut w,
+            &mut seq,
+            1.0,
+            7,
+            MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+                latitude: (lat * 1e7).round() as i32,
+                longitude: (lon * 1e7).round() as i32,
+                altitude: 488_000,
+                ..HOME_POSITION_DATA::default()
+            }),
+        );
+        put(
+            &mut w,
+            &mut seq,
+            2.0,
+            9,
+            heartbeat(
+                MavType::MAV_TYPE_GROUND_ROVER,
+                MavAutopilot::MAV_AUTOPILOT_PX4,
+                px4::custom_mode(px4::MAIN_OFFBOARD, 0),
+                true,
+            ),
+        );
+        put(
+            &mut w,
+            &mut seq,
+            2.0,
+            7,
+            rover(ardupilot_rover::GUIDED, true),
+        );
+        for k in 0..=40 {
+            let t = 2.0 + k as f64 * 0.1;
+            put(&mut w, &mut seq, t, 7, global(&home, t - 2.0, 5.0));
+            put(
+                &mut w,
+                &mut seq,
+                t,
+                9,
+                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                    x: -3.0,
+                    y: (t - 2.0) as f32,
+                    ..LOCAL_POSITION_NED_DATA::default()
+                }),
+            );
+            if k == 10 {
+                // A frame this dialect does not know, stepped over by its length.
+                let mut unknown = encode_v2(&rover(0, true), 7, 1, 0);
+                unknown[7] = 0x96; // message id 150 (ArduPilot's SENSOR_OFFSETS)
+                w.write(T0 + 3_050_000, &unknown).unwrap();
+            }
+            if k == 20 {
+                // Garbage where a record should be.
+                w.write(T0, b"\xff\x00garbage-garbage").unwrap();
+                // One frame of 9 is lost on the way.
+                seq.insert(9, seq[&9].wrapping_add(1));
+            }
+        }
+        put(&mut w, &mut seq, 6.0, 7, rover(ardupilot_rover::HOLD, true));
+        let mut bytes = w.into_inner().unwrap();
+        // Cut off inside the last record.
+        use std::io::Write;
+        bytes.write_all(&T0.to_be_bytes()).unwrap();
+        bytes.write_all(&[0xfd, 9, 0]).unwrap();
+        home
+    }
+
+    fn scratch(name: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("gcs-view-tlog-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn vehicles_tracks_modes_and_counts_of_a_foreign_log() {
+        let dir = scratch("foreign");
+        let path = dir.join("t.tlog");
+        let home = log(&path);
+        let (info, r) = load(&path, None).unwrap();
+        assert_eq!(info.source, "tlog");
+        assert!(!info.leader);
+        assert_eq!(info.home, Some([home.lat(), home.lon()]));
+        assert_eq!(r.home_from.as_deref(), Some("HOME_POSITION"));
+        let ids: Vec<Option<u8>> = r.vehicles.iter().map(|v| v.sysid).collect();
+        assert_eq!(ids, [Some(7), Some(9)], "the ground station is no vehicle");
+        assert_eq!(r.vehicles[0].role, "ardupilot-rover");
+        assert_eq!(r.vehicles[1].role, "px4");
+        let modes: Vec<(&str, bool)> = r.modes[0]
+            .iter()
+            .map(|m| (m.mode.as_str(), m.armed))
+            .collect();
+        assert_eq!(
+            modes,
+            [
+                ("INITIALISING", false),
+                ("MANUAL", false),
+                ("GUIDED", true),
+                ("HOLD", true)
+            ]
+        );
+        assert_eq!(r.modes[1][0].mode, "OFFBOARD");
+        assert!((r.modes[0][2].t - 2.0).abs() < 1e-9);
+        // The garbage record, the unknown frame, the cut-off end.
+        assert_eq!(r.frames.bad, 1, "{:?}", r.frames);
+        assert_eq!(r.frames.bad_bytes, 8 + 17);
+        assert_eq!(r.frames.unknown, 1);
+        assert!(r.frames.truncated);
+        // One frame of 9 missing from its sequence numbers.
+        assert_eq!(r.vehicles[1].drops, Some(1));
+        assert_eq!(r.vehicles[0].drops, Some(0));
+        // 7 at 1 m/s north of 5 m east, from t = 2 s; none before its fix.
+        let run = &r.runs[0];
+        for (i, t) in run.t.iter().enumerate() {
+            match run.leader[i] {
+                Some(p) if (2.0..=6.0).contains(t) => {
+                    assert!((p[0] - (t - 2.0).min(4.0)).abs() < 0.01, "{t}: {p:?}");
+                    assert!((p[1] - 5.0).abs() < 0.01, "{t}: {p:?}");
+                }
+                None if *t < 2.0 => {}
+                other => panic!("7 at {t}: {other:?}"),
+            }
+        }
+        // 9 from its LOCAL_POSITION_NED.
+        let k = run.t.iter().position(|t| (t - 3.0).abs() < 1e-6).unwrap();
+        let p = run.followers[0].pos[k].unwrap();
+        assert!(
+            (p[0] + 3.0).abs() < 1e-6 && (p[1] - 1.0).abs() < 1e-6,
+            "{p:?}"
+        );
+        // No scenario: no formation error.
+        assert!(run.formation_error.iter().all(Option::is_none));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_file_that_is_no_tlog_or_has_no_vehicle_is_refused_by_name() {
+        let dir = scratch("refused");
+        let csv = dir.join("formation.csv");
+        std::fs::write(&csv, "t,leader_x\n0,1\n".repeat(100)).unwrap();
+        let e = load(&csv, None).unwrap_err().to_string();
+        assert!(e.contains("formation.csv is not a tlog"), "{e}");
+        let gcs_only = dir.join("gcs.tlog");
+        let mut w = TlogWriter::create(&gcs_only).unwrap();
+        let hb = heartbeat(
+            MavType::MAV_TYPE_GCS,
+            MavAutopilot::MAV_AUTOPILOT_INVALID,
+            0,
+            false,
+        );
+        w.write(T0, &encode_v2(&hb, 255, 190, 0)).unwrap();
+        drop(w);
+        let e = load(&gcs_only, None).unwrap_err().to_string();
+        assert!(
+            e.contains("gcs.tlog: 1 MAVLink frames but no vehicle"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn modes_are_named_as_each_autopilot_names_them() {
+        let rover = |m| mode_name(10, AUTOPILOT_ARDUPILOTMEGA, m);
+        let names: Vec<String> = [0, 1, 3, 4, 5, 6, 7, 10, 11, 12, 15, 16, 99]
+            .map(rover)
+            .into();
+        assert_eq!(
+            names,
+            [
+                "MANUAL",
+                "ACRO",
+                "STEERING",
+                "HOLD",
+                "LOITER",
+                "FOLLOW",
+                "SIMPLE",
+                "AUTO",
+                "RTL",
+                "SMART_RTL",
+                "GUIDED",
+                "INITIALISING",
+                "mode 99"
+            ]
+        );
+        let p = |main, sub| mode_name(10, AUTOPILOT_PX4, px4::custom_mode(main, sub));
+        assert_eq!(p(6, 0), "OFFBOARD");
+        assert_eq!(p(4, 3), "AUTO.LOITER");
+        assert_eq!(p(4, 4), "AUTO.MISSION");
+        assert_eq!(p(1, 0), "MANUAL");
+        assert_eq!(p(3, 0), "POSCTL");
+        assert_eq!(mode_name(10, AUTOPILOT_GENERIC, 15), "FORMATION");
+        assert_eq!(mode_name(10, AUTOPILOT_GENERIC, 4), "HOLD");
+        // Copter's numbers are not Rover's.
+        assert_eq!(mode_name(2, AUTOPILOT_ARDUPILOTMEGA, 4), "mode 4");
+        assert!(!is_vehicle(6, AUTOPILOT_INVALID));
+        assert!(
+            !is_vehicle(18, AUTOPILOT_ARDUPILOTMEGA),
+            "a companion computer"
+        );
+        assert!(!is_vehicle(26, AUTOPILOT_ARDUPILOTMEGA), "a gimbal");
+        assert!(!is_vehicle(10, AUTOPILOT_INVALID));
+        assert!(is_vehicle(10, AUTOPILOT_ARDUPILOTMEGA));
+        assert!(is_vehicle(2, AUTOPILOT_PX4));
+    }
+}
