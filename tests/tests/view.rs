@@ -673,3 +673,155 @@ fn gcs_run_serves_the_view_of_vehicles_it_waits_for() {
         "gcs run did not stop"
     );
 }
+
+// ---------- telemetry logs of other tools, and the map ----------
+
+/// The JSON document at `path` of the view at `url`.
+fn get_json(url: &str, path: &str) -> serde_json::Value {
+    let addr = url.trim_start_matches("http://").trim_end_matches('/');
+    let reply = fetch(addr, path);
+    let body = &reply[reply.find("\r\n\r\n").expect("a body") + 4..];
+    serde_json::from_str(body).unwrap_or_else(|e| panic!("{path}: {e}: {body:.200}"))
+}
+
+/// The `data-*` attributes of the first `<canvas id="NAME"`.
+fn canvas_attrs(dom: &str, id: &str) -> std::collections::BTreeMap<String, String> {
+    let open = format!("<canvas id=\"{id}\"");
+    attrs(
+        tags(dom, &open)
+            .first()
+            .unwrap_or_else(|| panic!("no canvas {id}")),
+    )
+}
+
+/// Per vehicle, how many points of its track the field drew (`data-tracks`: "sysid:points").
+fn tracks_drawn(dom: &str) -> std::collections::BTreeMap<String, usize> {
+    canvas_attrs(dom, "field")
+        .get("tracks")
+        .map(String::as_str)
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|t| {
+            let (id, n) = t.split_once(':')?;
+            Some((id.to_string(), n.parse().ok()?))
+        })
+        .collect()
+}
+
+/// The page of `url` once drawn (a window size, so that its canvases are laid out and drawn).
+fn drawn_dom(browser: &Path, dir: &Path, url: &str) -> String {
+    let args = ["--dump-dom", "--window-size=1400,1000"];
+    browse(browser, dir, url, &args, Duration::from_secs(60))
+}
+
+/// `gcs view PATH` with `extra` arguments: the server and its URL, and its stderr.
+fn serve_view(dir: &Path, path: &Path, name: &str, extra: &[&str]) -> (Proc, String, String) {
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["view", "--http", "127.0.0.1:0"])
+        .arg(path)
+        .args(extra);
+    let log = dir.join(format!("{name}.log"));
+    let p = Proc::spawn(name, cmd, &log);
+    let line = wait_for_line_in_file(&log, "VIEW", Duration::from_secs(30));
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    (p, field(&line, "url"), text)
+}
+
+#[test]
+fn a_tlog_written_by_mavproxy_shows_every_vehicle_its_track_modes_and_formation_error() {
+    let _one = one_at_a_time();
+    let Some(browser) = chromium() else { return };
+    let dir = scratch("view-mavproxy-tlog");
+    let config = paper_with_duration(&dir, 8.0);
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    // MAVProxy listens for the ground station's --forward and logs what it sees (and its own
+    // heartbeats, a ground station's) to a tlog of its own.
+    let tlog = dir.join("mavproxy.tlog");
+    let mut cmd = Command::new(python_with_peers());
+    cmd.args(["-m", "MAVProxy.mavproxy", "--daemon", "--master"])
+        .arg(format!("udpin:127.0.0.1:{port}"))
+        .args(["--default-modules", "link", "--logfile"])
+        .arg(&tlog)
+        .env("PYTHONUNBUFFERED", "1")
+        .current_dir(&dir);
+    let mut mavproxy = Proc::spawn("MAVProxy", cmd, &dir.join("mavproxy.log"));
+    // MAVProxy has opened its log when it says so: the fleet starts after.
+    mavproxy.line_with("Telemetry log", Duration::from_secs(60));
+    let out = dir.join("out");
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet", "--forward"])
+        .arg(format!("udpout:127.0.0.1:{port}"))
+        .arg(&config)
+        .arg("--out")
+        .arg(&out);
+    let mut gcs = Proc::spawn("gcs up", cmd, &dir.join("gcs.log"));
+    gcs.wait_ok(Duration::from_secs(90), &dir.join("gcs.log"));
+    mavproxy.signal(libc::SIGINT);
+    let _ = mavproxy.wait(Duration::from_secs(10));
+    drop(mavproxy);
+    assert!(tlog.is_file(), "MAVProxy wrote no {}", tlog.display());
+
+    let (_viewer, url, log) = serve_view(
+        &dir,
+        &tlog,
+        "gcs view tlog",
+        &["--config", config.to_str().unwrap()],
+    );
+    let tl = log
+        .lines()
+        .find(|l| l.starts_with("TLOG"))
+        .expect("a TLOG line");
+    println!("{tl}");
+    let dom = drawn_dom(&browser, &dir, &url);
+    // The three vehicles, the leader first; MAVProxy's own heartbeats and the ground station's
+    // are no vehicle's.
+    let r = rows(&dom);
+    assert_paper_vehicles(&r, true);
+    for row in &r {
+        let modes = &row["modes"];
+        assert!(modes.contains("FORMATION armed"), "{row:?}");
+        assert!(modes.starts_with("HOLD disarmed"), "{row:?}");
+    }
+    let tracks = tracks_drawn(&dom);
+    for id in ["1", "2", "3"] {
+        // The log runs about 8 s at 10 samples a second.
+        assert!(tracks.get(id).copied().unwrap_or(0) >= 50, "{tracks:?}");
+    }
+    // The map is on (a tlog, and the scenario's home): a grid in degrees about the home.
+    let f = canvas_attrs(&dom, "field");
+    assert_eq!(f["map"], "true", "{f:?}");
+    let lat: Vec<f64> = f["grid-lat"]
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert!(
+        lat.len() >= 2 && lat.iter().all(|l| (l + 35.363261).abs() < 0.01),
+        "{f:?}"
+    );
+    assert!(
+        num(&f, "scale-m") > 0.0 && num(&f, "scale-px") > 20.0,
+        "{f:?}"
+    );
+    // The modes over time drawn: a lane per vehicle.
+    let drawn: serde_json::Value =
+        serde_json::from_str(&canvas_attrs(&dom, "modes")["drawn"].replace("&quot;", "\""))
+            .unwrap();
+    assert_eq!(drawn.as_array().map(Vec::len), Some(3), "{drawn}");
+    // The followers' formation error from the log's positions against the station's own:
+    // the same order (a wrong slot or leader would be metres off, not hundredths); they
+    // differ by sampling (the log's positions as MAVProxy received them, sampled at 10 Hz,
+    // against the station's at 50 Hz).
+    let s = summary_attrs(&dom);
+    let page = num(&s, "formation-rms");
+    let station = summary_rms(&out, "robust");
+    println!("formation rms: from MAVProxy's tlog {page:.5} m, the station's {station:.5} m");
+    assert!(
+        page < 2.0 * station && page > 0.5 * station,
+        "{page} against {station}"
+    );
+    screenshot(&browser, &dir, &url, "replay-mavproxy-tlog.png");
+}
