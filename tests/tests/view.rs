@@ -825,3 +825,332 @@ fn a_tlog_written_by_mavproxy_shows_every_vehicle_its_track_modes_and_formation_
     );
     screenshot(&browser, &dir, &url, "replay-mavproxy-tlog.png");
 }
+
+#[test]
+fn a_tlog_of_the_real_ardurover_firmware_driven_in_guided_shows_its_track_and_modes() {
+    let Some(firmware) = common::sitl::ardurover_or_skip("the ArduPilot Rover tlog view") else {
+        return;
+    };
+    let _one = one_at_a_time();
+    let Some(browser) = chromium() else { return };
+    let dir = scratch("view-ardurover-tlog");
+    let port = common::sitl::free_udp_port();
+    let tlog = dir.join("rover.tlog");
+    // A pymavlink script (a user's own ground control) logs what the firmware sends, arms it
+    // in GUIDED as soon as it may and drives it north at 1 m/s for 8 s.
+    let mut cmd = Command::new(python_with_peers());
+    cmd.arg(root().join("tests/tools/drive_rover.py"))
+        .arg(port.to_string())
+        .arg(&tlog)
+        .args(["100", "8"])
+        .env("PYTHONUNBUFFERED", "1");
+    let mut script = Proc::spawn("drive_rover.py", cmd, &dir.join("drive.log"));
+    let home = [-35.363261, 149.165230, 584.0, 0.0];
+    let spec = common::sitl::RoverSpec {
+        sysid: 7,
+        home,
+        serial0_port: port,
+        serial1_port: None,
+        params: Vec::new(),
+    };
+    let _rover = common::sitl::Ardurover::start(&firmware, &dir, &spec);
+    script.line_with("ARMED", Duration::from_secs(100));
+    script.line_with("DRIVEN", Duration::from_secs(20));
+    script.wait_ok(Duration::from_secs(10), &dir.join("drive.log"));
+    drop(_rover);
+
+    let (_viewer, url, log) = serve_view(&dir, &tlog, "gcs view rover tlog", &[]);
+    let tl = log
+        .lines()
+        .find(|l| l.starts_with("TLOG"))
+        .expect("a TLOG line");
+    println!("{tl}");
+    let dom = drawn_dom(&browser, &dir, &url);
+    let r = rows(&dom);
+    assert_eq!(r.len(), 1, "one vehicle: {r:?}");
+    assert_eq!(r[0]["sysid"], "7", "{r:?}");
+    assert_eq!(r[0]["role"], "ardupilot-rover", "{r:?}");
+    // Its modes over time: booted disarmed, armed in GUIDED, then HOLD.
+    let modes: Vec<&str> = r[0]["modes"].split(',').collect();
+    let at = |m: &str| modes.iter().position(|x| *x == m);
+    let guided = at("GUIDED armed").unwrap_or_else(|| panic!("{modes:?}"));
+    assert!(
+        modes[..guided].iter().all(|m| m.ends_with("disarmed")),
+        "{modes:?}"
+    );
+    assert!(
+        modes[guided..].iter().any(|m| m.starts_with("HOLD")),
+        "{modes:?}"
+    );
+    let tracks = tracks_drawn(&dom);
+    assert!(tracks.get("7").copied().unwrap_or(0) >= 20, "{tracks:?}");
+    // About its own home, which it reported (HOME_POSITION) where it was started.
+    let info = get_json(&url, "/api/info");
+    let h = info["home"].as_array().expect("a home");
+    assert!((h[0].as_f64().unwrap() - home[0]).abs() < 1e-5, "{info}");
+    assert!((h[1].as_f64().unwrap() - home[1]).abs() < 1e-5, "{info}");
+    // It moved north by more than half the 8 m it was sent, and little east.
+    let replay = get_json(&url, "/api/replay");
+    let track: Vec<[f64; 2]> = replay["runs"][0]["leader"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|p| Some([p[0].as_f64()?, p[1].as_f64()?]))
+        .collect();
+    let north = track.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max)
+        - track.first().map_or(0.0, |p| p[0]);
+    let east = track.iter().map(|p| p[1].abs()).fold(0.0, f64::max);
+    println!(
+        "the rover's track: {} samples, {north:.2} m north, at most {east:.2} m east",
+        track.len()
+    );
+    assert!(
+        north > 4.0 && east < north / 2.0,
+        "{north} m north, {east} m east"
+    );
+    screenshot(&browser, &dir, &url, "replay-ardurover-tlog.png");
+}
+
+/// A PNG of one pixel of colour `rgb`: signature, IHDR, IDAT (a stored deflate block) and IEND,
+/// each with its CRC.
+fn png(rgb: [u8; 3]) -> Vec<u8> {
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = 0xFFFF_FFFFu32;
+        for &b in bytes {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+    fn chunk(out: &mut Vec<u8>, kind: &[u8], data: &[u8]) {
+        out.extend((data.len() as u32).to_be_bytes());
+        let body: Vec<u8> = kind.iter().chain(data).copied().collect();
+        out.extend(&body);
+        out.extend(crc32(&body).to_be_bytes());
+    }
+    let raw = [0, rgb[0], rgb[1], rgb[2]]; // filter byte 0, then the pixel
+    let (mut a, mut b) = (1u32, 0u32);
+    for &x in &raw {
+        a = (a + u32::from(x)) % 65521;
+        b = (b + a) % 65521;
+    }
+    let mut zlib = vec![0x78, 0x01, 0x01, 4, 0, !4u8, 0xFF];
+    zlib.extend(raw);
+    zlib.extend(((b << 16) | a).to_be_bytes());
+    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+    let mut ihdr = Vec::new();
+    ihdr.extend(1u32.to_be_bytes());
+    ihdr.extend(1u32.to_be_bytes());
+    ihdr.extend([8, 2, 0, 0, 0]); // 8 bits, RGB
+    chunk(&mut out, b"IHDR", &ihdr);
+    chunk(&mut out, b"IDAT", &zlib);
+    chunk(&mut out, b"IEND", &[]);
+    out
+}
+
+/// A tile server of the test's own on 127.0.0.1: a PNG for every GET, the paths it was asked
+/// for recorded. Its template, and the paths.
+fn tile_server() -> (String, std::sync::Arc<std::sync::Mutex<Vec<String>>>) {
+    use std::io::BufRead;
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let asked = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let seen = asked.clone();
+    std::thread::spawn(move || {
+        let body = png([120, 180, 120]);
+        for conn in listener.incoming() {
+            let Ok(mut conn) = conn else { continue };
+            let _ = conn.set_read_timeout(Some(Duration::from_secs(5)));
+            let mut reader = std::io::BufReader::new(conn.try_clone().unwrap());
+            let mut line = String::new();
+            if reader.read_line(&mut line).is_err() {
+                continue;
+            }
+            // The rest of the head.
+            loop {
+                let mut h = String::new();
+                if reader.read_line(&mut h).map_or(true, |n| n == 0) || h == "\r\n" {
+                    break;
+                }
+            }
+            if let Some(path) = line.split_whitespace().nth(1) {
+                seen.lock().unwrap().push(path.to_string());
+            }
+            let head = format!(
+                "HTTP/1.1 200 OK\r\nContent-Type: image/png\r\nContent-Length: {}\r\n\
+                 Connection: close\r\n\r\n",
+                body.len()
+            );
+            let _ = conn.write_all(head.as_bytes());
+            let _ = conn.write_all(&body);
+        }
+    });
+    (
+        format!("http://127.0.0.1:{port}/{{z}}/{{x}}/{{y}}.png"),
+        asked,
+    )
+}
+
+/// The XYZ tile of `lat`, `lon` at zoom `z` (Web Mercator, as OpenStreetMap numbers them).
+fn tile_of(lat: f64, lon: f64, z: u32) -> (u32, u32) {
+    let n = f64::from(1u32 << z);
+    let r = lat.to_radians();
+    let x = ((lon + 180.0) / 360.0 * n).floor() as u32;
+    let y =
+        ((1.0 - (r.tan() + 1.0 / r.cos()).ln() / std::f64::consts::PI) / 2.0 * n).floor() as u32;
+    (x, y)
+}
+
+/// The page's tiles: the zoom, the keys requested and drawn.
+fn page_tiles(dom: &str) -> (u32, Vec<String>, Vec<String>) {
+    let f = canvas_attrs(dom, "field");
+    let z = f
+        .get("tile-zoom")
+        .and_then(|z| z.parse().ok())
+        .unwrap_or_else(|| panic!("no tiles drawn: {f:?}"));
+    let list = |k: &str| f[k].split_whitespace().map(str::to_string).collect();
+    (z, list("tiles-requested"), list("tiles-drawn"))
+}
+
+/// The `Content-Security-Policy` header of the page at `url`.
+fn csp_of(url: &str) -> String {
+    let reply = fetch(url.trim_start_matches("http://").trim_end_matches('/'), "/");
+    reply
+        .lines()
+        .find_map(|l| {
+            l.to_ascii_lowercase()
+                .starts_with("content-security-policy:")
+                .then(|| l.to_string())
+        })
+        .unwrap_or_else(|| panic!("no CSP: {reply:.300}"))
+}
+
+#[test]
+fn map_tiles_come_from_the_template_for_the_home_and_only_with_tiles() {
+    let _one = one_at_a_time();
+    let Some(browser) = chromium() else { return };
+    let dir = scratch("view-tiles");
+    let config = paper_with_duration(&dir, 4.0);
+    let out = dir.join("out");
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet", "--out"]).arg(&out).arg(&config);
+    let o = run_with_timeout(cmd, Duration::from_secs(60));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let tlog = out.join("telemetry.tlog");
+    let (template, asked) = tile_server();
+    let port = template
+        .split(':')
+        .nth(2)
+        .unwrap()
+        .split('/')
+        .next()
+        .unwrap()
+        .to_string();
+
+    // Our own tlog, with tiles: the home is the vehicles' HOME_POSITION, the scenario's.
+    let (viewer, url, _) = serve_view(&dir, &tlog, "gcs view tiles", &["--tiles", &template]);
+    let csp = csp_of(&url);
+    assert!(
+        csp.contains(&format!("img-src 'self' http://127.0.0.1:{port};")),
+        "{csp}"
+    );
+    let info = get_json(&url, "/api/info");
+    assert_eq!(info["tiles"], template.as_str(), "{info}");
+    let home = [
+        info["home"][0].as_f64().unwrap(),
+        info["home"][1].as_f64().unwrap(),
+    ];
+    assert!(
+        (home[0] + 35.363261).abs() < 1e-6 && (home[1] - 149.165230).abs() < 1e-6,
+        "{info}"
+    );
+    let dom = drawn_dom(&browser, &dir, &url);
+    let (z, requested, drawn) = page_tiles(&dom);
+    let (x, y) = tile_of(home[0], home[1], z);
+    let key = format!("{z}/{x}/{y}");
+    println!("zoom {z}: the page asked for {requested:?}, drew {drawn:?}");
+    assert!(requested.contains(&key), "{key} not in {requested:?}");
+    assert!(drawn.contains(&key), "{key} not drawn: {drawn:?}");
+    let paths = asked.lock().unwrap().clone();
+    assert!(
+        paths.contains(&format!("/{key}.png")),
+        "the server was asked for {paths:?}"
+    );
+    drop(viewer);
+
+    // Without --tiles: no tile asked for, and no image source but the view itself.
+    let before = asked.lock().unwrap().len();
+    let (_plain, url, _) = serve_view(&dir, &tlog, "gcs view no tiles", &[]);
+    assert!(!csp_of(&url).contains("img-src"));
+    let dom = drawn_dom(&browser, &dir, &url);
+    let f = canvas_attrs(&dom, "field");
+    assert_eq!(f["map"], "true", "{f:?}");
+    assert!(
+        !f.contains_key("tile-zoom") && !f.contains_key("tiles-requested"),
+        "{f:?}"
+    );
+    assert_eq!(
+        asked.lock().unwrap().len(),
+        before,
+        "a tile was asked for without --tiles"
+    );
+
+    // A template that is not one is refused, saying what is expected.
+    for bad in [
+        "ftp://127.0.0.1/{z}/{x}/{y}.png",
+        "http://127.0.0.1/{z}/{x}.png",
+    ] {
+        let mut cmd = Command::new(bin("gcs"));
+        cmd.args(["view", "--http", "127.0.0.1:0", "--tiles", bad])
+            .arg(&tlog);
+        let o = run_with_timeout(cmd, Duration::from_secs(30));
+        assert!(!o.status.success(), "{bad} accepted");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("--tiles") && err.contains("{z}, {x} and {y}"),
+            "{err}"
+        );
+    }
+
+    // The live view of `gcs up --tiles`: the same tiles under the running fleet.
+    let before = asked.lock().unwrap().len();
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args([
+        "up",
+        "--quiet",
+        "--http",
+        "127.0.0.1:0",
+        "--tiles",
+        &template,
+        "--out",
+    ])
+    .arg(dir.join("live"))
+    .arg(paper_with_duration(&dir, 10.0));
+    let log = dir.join("gcs-live.log");
+    let mut live = Proc::spawn("gcs up --tiles", cmd, &log);
+    let url = field(
+        &wait_for_line_in_file(&log, "VIEW", Duration::from_secs(60)),
+        "url",
+    );
+    assert!(csp_of(&url).contains(&format!("img-src 'self' http://127.0.0.1:{port};")));
+    wait_for_scenario_time(
+        &dir.join("live/formation.csv"),
+        1.0,
+        Duration::from_secs(60),
+    );
+    let dom = drawn_dom(&browser, &dir, &format!("{url}?frames=5"));
+    let (z, _, drawn) = page_tiles(&dom);
+    let (x, y) = tile_of(home[0], home[1], z);
+    assert!(
+        drawn.contains(&format!("{z}/{x}/{y}")),
+        "live: {z}/{x}/{y} not drawn: {drawn:?}"
+    );
+    assert!(asked.lock().unwrap().len() > before);
+    live.wait_ok(Duration::from_secs(60), &log);
+}

@@ -129,8 +129,9 @@ const MICROS_JUMP: u64 = 86_400_000_000;
 enum At {
     /// A record of a valid frame.
     Frame(usize, u64, RawFrame),
-    /// A record of a frame outside the common dialect, or one that did not decode.
-    Unknown(usize),
+    /// A record of a frame outside the common dialect: its length and (system id, component
+    /// id, sequence number) from its header.
+    Unknown(usize, (u8, u8, u8)),
     /// The file ends inside the record.
     Truncated,
     /// Not a record.
@@ -172,7 +173,10 @@ fn record_at(bytes: &[u8], at: usize, last: Option<u64>, strict: bool) -> At {
     }
     match RawFrame::parse(&f[..len]) {
         Ok(frame) => At::Frame(8 + len, micros, frame),
-        Err(FrameError::UnknownMessage(_)) if !strict => At::Unknown(8 + len),
+        Err(FrameError::UnknownMessage(_)) if !strict => {
+            let (seq, sys, comp) = if f[0] == STX_V1 { (2, 3, 4) } else { (4, 5, 6) };
+            At::Unknown(8 + len, (f[sys], f[comp], f[seq]))
+        }
         Err(_) => At::Bad,
     }
 }
@@ -187,6 +191,21 @@ struct Log {
     /// Per (system id, component id): frames received and frames missing from their
     /// sequence numbers, and the last sequence number.
     per_component: BTreeMap<(u8, u8), (u64, u64, u8)>,
+}
+
+/// Counts a frame of (system id, component id, sequence number) and the frames its sequence
+/// number says were lost since the last one.
+fn count_seq(per: &mut BTreeMap<(u8, u8), (u64, u64, u8)>, (sysid, compid, seq): (u8, u8, u8)) {
+    match per.get_mut(&(sysid, compid)) {
+        Some(c) => {
+            c.0 += 1;
+            c.1 += u64::from(seq.wrapping_sub(c.2).wrapping_sub(1));
+            c.2 = seq;
+        }
+        None => {
+            per.insert((sysid, compid), (1, 0, seq));
+        }
+    }
 }
 
 /// Reads every record of `bytes`, skipping what does not parse.
@@ -204,17 +223,10 @@ fn read_records(bytes: &[u8]) -> Log {
                 last = Some(micros);
                 span = Some(span.map_or((micros, micros), |(a, b)| (a.min(micros), b.max(micros))));
                 at += len;
-                let key = (frame.sysid(), frame.compid());
-                match per_component.get_mut(&key) {
-                    Some(c) => {
-                        c.0 += 1;
-                        c.1 += u64::from(frame.seq().wrapping_sub(c.2).wrapping_sub(1));
-                        c.2 = frame.seq();
-                    }
-                    None => {
-                        per_component.insert(key, (1, 0, frame.seq()));
-                    }
-                }
+                count_seq(
+                    &mut per_component,
+                    (frame.sysid(), frame.compid(), frame.seq()),
+                );
                 if matches!(frame.msgid(), 0 | 32 | 33 | 242) {
                     match frame.decode() {
                         Ok(msg) => msgs.push(Msg {
@@ -227,8 +239,9 @@ fn read_records(bytes: &[u8]) -> Log {
                     }
                 }
             }
-            At::Unknown(len) => {
+            At::Unknown(len, header) => {
                 counts.unknown += 1;
+                count_seq(&mut per_component, header);
                 at += len;
             }
             At::Truncated => {
@@ -888,7 +901,9 @@ mod tests {
             );
             if k == 10 {
                 // A frame this dialect does not know, stepped over by its length.
-                let mut unknown = encode_v2(&rover(0, true), 7, 1, 0);
+                let s7 = seq.get_mut(&7).unwrap();
+                let mut unknown = encode_v2(&rover(0, true), 7, 1, *s7);
+                *s7 = s7.wrapping_add(1);
                 unknown[7] = 0x96; // message id 150 (ArduPilot's SENSOR_OFFSETS)
                 w.write(T0 + 3_050_000, &unknown).unwrap();
             }
