@@ -1118,6 +1118,25 @@ fn map_tiles_come_from_the_template_for_the_home_and_only_with_tiles() {
         );
     }
 
+    // `gcs up` refuses it before it starts anything.
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args([
+        "up",
+        "--http",
+        "127.0.0.1:0",
+        "--tiles",
+        "http://127.0.0.1/{z}/{x}.png",
+    ])
+    .arg("--out")
+    .arg(dir.join("refused"));
+    let o = run_with_timeout(cmd, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("no {y}"), "{err}");
+    assert!(
+        !dir.join("refused/logs").exists(),
+        "gcs up started before refusing"
+    );
+
     // The live view of `gcs up --tiles`: the same tiles under the running fleet.
     let before = asked.lock().unwrap().len();
     let mut cmd = Command::new(bin("gcs"));
