@@ -1041,7 +1041,12 @@ fn map_tiles_come_from_the_template_for_the_home_and_only_with_tiles() {
     let mut cmd = Command::new(bin("gcs"));
     cmd.args(["up", "--quiet", "--out"]).arg(&out).arg(&config);
     let o = run_with_timeout(cmd, Duration::from_secs(60));
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Only its tlog is used here: a run a loaded machine degraded (exit 3) wrote one too.
+    assert!(
+        o.status.success() || o.status.code() == Some(DEGRADED),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let tlog = out.join("telemetry.tlog");
     let (template, asked) = tile_server();
     let port = template
@@ -1171,5 +1176,15 @@ fn map_tiles_come_from_the_template_for_the_home_and_only_with_tiles() {
         "live: {z}/{x}/{y} not drawn: {drawn:?}"
     );
     assert!(asked.lock().unwrap().len() > before);
-    live.wait_ok(Duration::from_secs(60), &log);
+    let status = live
+        .wait(Duration::from_secs(60))
+        .expect("gcs up --tiles ends");
+    assert!(
+        status.success() || status.code() == Some(DEGRADED),
+        "gcs up --tiles: {status}"
+    );
 }
+
+/// `gcs up`'s exit status when a loaded machine degraded its run (it finished, outputs
+/// written).
+const DEGRADED: i32 = 3;

@@ -112,12 +112,57 @@ pub struct TlogReplay {
     pub home_from: Option<String>,
 }
 
-/// One decoded record the view uses.
+/// One record the view uses, kept small (a log of a gigabyte holds millions of them).
 struct Msg {
     micros: u64,
     sysid: u8,
     compid: u8,
-    msg: MavMessage,
+    item: Item,
+}
+
+/// What the view takes from a message.
+#[derive(Debug, Clone, Copy)]
+enum Item {
+    /// HEARTBEAT.
+    Heartbeat {
+        mavtype: u32,
+        autopilot: u32,
+        custom_mode: u32,
+        armed: bool,
+    },
+    /// GLOBAL_POSITION_INT [degE7, degE7, mm].
+    Global { lat: i32, lon: i32, alt: i32 },
+    /// LOCAL_POSITION_NED [m].
+    Local { x: f32, y: f32 },
+    /// HOME_POSITION [degE7, degE7, mm].
+    Home { lat: i32, lon: i32, alt: i32 },
+}
+
+impl Item {
+    fn of(msg: &MavMessage) -> Option<Item> {
+        Some(match msg {
+            MavMessage::HEARTBEAT(h) => Item::Heartbeat {
+                mavtype: h.mavtype as u32,
+                autopilot: h.autopilot as u32,
+                custom_mode: h.custom_mode,
+                armed: h
+                    .base_mode
+                    .contains(proto::dialect::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+            },
+            MavMessage::GLOBAL_POSITION_INT(g) => Item::Global {
+                lat: g.lat,
+                lon: g.lon,
+                alt: g.alt,
+            },
+            MavMessage::LOCAL_POSITION_NED(l) => Item::Local { x: l.x, y: l.y },
+            MavMessage::HOME_POSITION(h) => Item::Home {
+                lat: h.latitude,
+                lon: h.longitude,
+                alt: h.altitude,
+            },
+            _ => return None,
+        })
+    }
 }
 
 /// Plausible record times: 2001-09 to 2128 [µs since the UNIX epoch].
@@ -229,12 +274,12 @@ fn read_records(bytes: &[u8]) -> Log {
                 );
                 if matches!(frame.msgid(), 0 | 32 | 33 | 242) {
                     match frame.decode() {
-                        Ok(msg) => msgs.push(Msg {
+                        Ok(msg) => msgs.extend(Item::of(&msg).map(|item| Msg {
                             micros,
                             sysid: frame.sysid(),
                             compid: frame.compid(),
-                            msg,
-                        }),
+                            item,
+                        })),
                         Err(_) => counts.undecoded += 1,
                     }
                 }
@@ -419,8 +464,12 @@ pub fn load(path: &Path, scenario: Option<&Scenario>) -> anyhow::Result<(RunInfo
     // Vehicles, from their heartbeats.
     let mut vehicles: BTreeMap<u8, Vehicle> = BTreeMap::new();
     for m in msgs {
-        if let MavMessage::HEARTBEAT(h) = &m.msg {
-            let (ty, ap) = (h.mavtype as u32, h.autopilot as u32);
+        if let Item::Heartbeat {
+            mavtype: ty,
+            autopilot: ap,
+            ..
+        } = m.item
+        {
             if is_vehicle(ty, ap) {
                 let v = vehicles.entry(m.sysid).or_default();
                 if !v.components.contains(&m.compid) {
@@ -441,10 +490,6 @@ pub fn load(path: &Path, scenario: Option<&Scenario>) -> anyhow::Result<(RunInfo
         );
     }
     // The home.
-    let fix = |m: &Msg| match &m.msg {
-        MavMessage::GLOBAL_POSITION_INT(g) if g.lat != 0 || g.lon != 0 => Some((g.lat, g.lon)),
-        _ => None,
-    };
     let is_vehicle_msg = |m: &Msg| {
         vehicles
             .get(&m.sysid)
@@ -453,24 +498,21 @@ pub fn load(path: &Path, scenario: Option<&Scenario>) -> anyhow::Result<(RunInfo
     let from_log = msgs
         .iter()
         .filter(|m| is_vehicle_msg(m))
-        .find_map(|m| match &m.msg {
-            MavMessage::HOME_POSITION(h) if h.latitude != 0 || h.longitude != 0 => Some((
-                h.latitude,
-                h.longitude,
-                f64::from(h.altitude) * 1e-3,
-                "HOME_POSITION",
-            )),
+        .find_map(|m| match m.item {
+            Item::Home { lat, lon, alt } if lat != 0 || lon != 0 => {
+                Some((lat, lon, f64::from(alt) * 1e-3, "HOME_POSITION"))
+            }
             _ => None,
         })
         .or_else(|| {
-            msgs.iter().filter(|m| is_vehicle_msg(m)).find_map(|m| {
-                let (lat, lon) = fix(m)?;
-                let alt = match &m.msg {
-                    MavMessage::GLOBAL_POSITION_INT(g) => f64::from(g.alt) * 1e-3,
-                    _ => 0.0,
-                };
-                Some((lat, lon, alt, "GLOBAL_POSITION_INT"))
-            })
+            msgs.iter()
+                .filter(|m| is_vehicle_msg(m))
+                .find_map(|m| match m.item {
+                    Item::Global { lat, lon, alt } if lat != 0 || lon != 0 => {
+                        Some((lat, lon, f64::from(alt) * 1e-3, "GLOBAL_POSITION_INT"))
+                    }
+                    _ => None,
+                })
         });
     let (home, home_from) = match (scenario, from_log) {
         (Some(s), _) => (Some(s.home), Some("scenario".to_string())),
@@ -493,27 +535,29 @@ pub fn load(path: &Path, scenario: Option<&Scenario>) -> anyhow::Result<(RunInfo
         if !v.components.contains(&m.compid) {
             continue;
         }
-        match &m.msg {
-            MavMessage::HEARTBEAT(h) => {
-                if h.mavtype as u32 != v.mavtype || h.autopilot as u32 != v.autopilot {
+        match m.item {
+            Item::Heartbeat {
+                mavtype,
+                autopilot,
+                custom_mode,
+                armed,
+            } => {
+                if mavtype != v.mavtype || autopilot != v.autopilot {
                     continue;
                 }
-                let name = mode_name(v.mavtype, v.autopilot, h.custom_mode);
-                let armed = h
-                    .base_mode
-                    .contains(proto::dialect::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                let name = mode_name(v.mavtype, v.autopilot, custom_mode);
                 if v.modes.last().is_none_or(|l| l.1 != name || l.2 != armed) {
                     v.modes.push((m.micros, name, armed));
                 }
             }
-            MavMessage::GLOBAL_POSITION_INT(g) if g.lat != 0 || g.lon != 0 => {
+            Item::Global { lat, lon, .. } if lat != 0 || lon != 0 => {
                 if let Some(h) = &home {
-                    let (n, e) = h.to_local(f64::from(g.lat) * 1e-7, f64::from(g.lon) * 1e-7);
+                    let (n, e) = h.to_local(f64::from(lat) * 1e-7, f64::from(lon) * 1e-7);
                     v.global.push((m.micros, n, e));
                 }
             }
-            MavMessage::LOCAL_POSITION_NED(l) => {
-                v.local.push((m.micros, f64::from(l.x), f64::from(l.y)));
+            Item::Local { x, y } => {
+                v.local.push((m.micros, f64::from(x), f64::from(y)));
             }
             _ => {}
         }
