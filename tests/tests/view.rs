@@ -1058,7 +1058,8 @@ fn map_tiles_come_from_the_template_for_the_home_and_only_with_tiles() {
         .unwrap()
         .to_string();
 
-    // Our own tlog, with tiles: the home is the vehicles' HOME_POSITION, the scenario's.
+    // Our own tlog, with tiles: its home is its first fix, the leader's start at the scenario's
+    // home.
     let (viewer, url, _) = serve_view(&dir, &tlog, "gcs view tiles", &["--tiles", &template]);
     let csp = csp_of(&url);
     assert!(
