@@ -1124,6 +1124,14 @@ fn map_tiles_come_from_the_template_for_the_home_and_only_with_tiles() {
         );
     }
 
+    // A folder alone has no home to put tiles about: refused, saying what gives one.
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["view", "--http", "127.0.0.1:0", "--tiles", &template])
+        .arg(&out);
+    let o = run_with_timeout(cmd, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("add --config"), "{err}");
+
     // `gcs up` refuses it before it starts anything.
     let mut cmd = Command::new(bin("gcs"));
     cmd.args([

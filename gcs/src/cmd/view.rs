@@ -39,6 +39,13 @@ pub(crate) fn view(
         );
         (info, serde_json::to_string(&replay)?)
     };
+    if tiles.is_some() && info.home.is_none() {
+        anyhow::bail!(
+            "--tiles: {} places no vehicle on the Earth (a folder's home comes from its \
+             scenario: add --config FILE)",
+            path.display()
+        );
+    }
     info.tiles = tiles.map(|t| t.template().to_string());
     tokio_runtime()?.block_on(async {
         let server = gcs::view::server::serve_replay(
