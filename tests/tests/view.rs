@@ -1197,3 +1197,47 @@ fn map_tiles_come_from_the_template_for_the_home_and_only_with_tiles() {
 /// `gcs up`'s exit status when a loaded machine degraded its run (it finished, outputs
 /// written).
 const DEGRADED: i32 = 3;
+
+#[test]
+fn the_live_page_shows_the_operators_hold_and_resume() {
+    let _one = one_at_a_time();
+    let Some(browser) = chromium() else { return };
+    let dir = scratch("view-operator");
+    let (mut gcs, url, out) = gcs_up_with_view(&dir, 12.0);
+    wait_for_scenario_time(&out.join("formation.csv"), 2.0, Duration::from_secs(60));
+    // Without a terminal, SIGUSR1 holds every vehicle (gcs/src/controls.rs).
+    gcs.signal(libc::SIGUSR1);
+    let held = Instant::now();
+    while !std::fs::read_to_string(out.join("events.log"))
+        .unwrap_or_default()
+        .contains("operator hold all")
+    {
+        assert!(held.elapsed() < Duration::from_secs(5), "SIGUSR1 not taken");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let dom = dump_dom(&browser, &dir, &format!("{url}?frames=5"));
+    let op = attrs(tags(&dom, "<span id=\"operator\"")[0]);
+    assert_eq!(op["paused"], "true", "{op:?}");
+    assert_eq!(op["events"], "1", "{op:?}");
+    assert!(
+        dom.contains("PAUSED by the operator") && dom.contains("hold all"),
+        "page text"
+    );
+    // Every vehicle's mode cell says why it is held.
+    let held_rows: Vec<_> = rows(&dom)
+        .into_iter()
+        .filter(|r| r.get("mode").is_some_and(|m| m.contains("held(operator)")))
+        .collect();
+    assert_eq!(held_rows.len(), 3, "{:?}", rows(&dom));
+    gcs.signal(libc::SIGUSR2);
+    let dom = dump_dom(&browser, &dir, &format!("{url}?frames=5"));
+    let op = attrs(tags(&dom, "<span id=\"operator\"")[0]);
+    assert_eq!(
+        (op["paused"].as_str(), op["events"].as_str()),
+        ("false", "2"),
+        "{op:?}"
+    );
+    assert!(dom.contains("resume"), "the resume on the page");
+    gcs.wait(Duration::from_secs(60))
+        .expect("gcs up ends by itself");
+}
