@@ -73,6 +73,9 @@ pub enum Command {
     /// A SET_POSITION_TARGET_LOCAL_NED or _GLOBAL_INT for a stock autopilot profile
     /// ([`crate::stock`]), for this vehicle, from the ground station; it reads it itself.
     StockTarget(Box<MavMessage>),
+    /// A MISSION_COUNT or MISSION_ITEM_INT for a stock autopilot profile, for this vehicle:
+    /// an upload of the mission protocol ([`crate::stock_fence`]).
+    Mission(Peer, Box<MavMessage>),
     /// REQUEST_DATA_STREAM (ArduPilot's older stream protocol).
     #[allow(deprecated)]
     DataStream {
@@ -373,6 +376,14 @@ impl VehicleInbox {
                     base_mode: d.base_mode.bits(),
                     custom_mode: d.custom_mode,
                 },
+            ),
+            MavMessage::MISSION_COUNT(d) if self.stock => (
+                Some((d.target_system, Some(d.target_component))),
+                Command::Mission(from, Box::new(msg.clone())),
+            ),
+            MavMessage::MISSION_ITEM_INT(d) if self.stock => (
+                Some((d.target_system, Some(d.target_component))),
+                Command::Mission(from, Box::new(msg.clone())),
             ),
             MavMessage::PARAM_REQUEST_LIST(d) => (
                 Some((d.target_system, Some(d.target_component))),

@@ -22,6 +22,7 @@ pub mod px4_law;
 pub mod runtime;
 pub mod stock;
 pub mod stock_faults;
+pub mod stock_fence;
 pub mod stock_law;
 pub mod streams;
 pub mod validity;

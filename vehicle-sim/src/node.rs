@@ -483,6 +483,15 @@ impl VehicleNode {
                     }
                 }
             }
+            Command::Mission(from, msg) => {
+                if let Some(st) = &mut self.stock {
+                    if st.autopilot() == Autopilot::ArdupilotRover {
+                        st.fence.on_message(now, from, &msg, &self.home);
+                        let out = st.fence.take_out();
+                        replies.extend(out.iter().map(|m| self.framer.frame(m, unix_micros)));
+                    }
+                }
+            }
             Command::DataStream {
                 stream,
                 rate_hz,
@@ -826,6 +835,17 @@ impl VehicleNode {
         }
         let polled = self.params.poll(&self.runtime, &self.streams);
         out.extend(polled.iter().map(|m| self.framer.frame(m, unix_micros)));
+        let z = self.runtime.vehicle().zeta();
+        let here = [z[0], z[1]];
+        let st = self.stock.as_mut().expect("a stock profile");
+        let (change, msgs) = st.poll_fence(t, here);
+        out.extend(msgs.iter().map(|m| self.framer.frame(m, unix_micros)));
+        if change.is_some() {
+            self.apply_stock_mode();
+        }
+        let st = self.stock.as_ref().expect("a stock profile");
+        let limits = st.avoid_limits(here);
+        self.runtime.vehicle_mut().controller_mut().stock.avoid = limits;
         self.runtime.step();
     }
 

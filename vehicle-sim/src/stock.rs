@@ -35,6 +35,7 @@ pub use crate::firmware::{
     PX4_STREAM_PERIODS, PX4_YAW_BIAS, PX4_YAW_WANDER,
 };
 pub use crate::stock_faults::{FaultOn, Faults, StockBoot, Takeover};
+use crate::stock_fence::{StockFence, ARDUPILOT_FENCE_PARAMS};
 use crate::stock_law::DriveTurn;
 use crate::streams::Published;
 use crate::wander::{yaw_wander, Wander};
@@ -167,6 +168,8 @@ pub struct StockProfile {
     ekf_reported: bool,
     /// Its estimator's heading wander ([`ARDUPILOT_YAW_WANDER`], [`PX4_YAW_WANDER`]).
     wander: Wander,
+    /// ArduPilot: its fence, the mission protocol's uploads and the `FENCE_*` parameters.
+    pub fence: StockFence,
     /// Counters.
     pub counters: StockCounters,
 }
@@ -217,6 +220,7 @@ impl StockProfile {
             initialised: false,
             ekf_reported: false,
             wander: Wander::new(yaw_wander(autopilot), step, 0),
+            fence: StockFence::new(),
             counters: StockCounters::default(),
         };
         p.mode = match autopilot {
@@ -235,22 +239,35 @@ impl StockProfile {
     }
 
     /// PARAM_REQUEST_READ (`value` None) or PARAM_SET of one of its failsafe parameters
-    /// ([`ARDUPILOT_FAILSAFE_PARAMS`], [`PX4_FAILSAFE_PARAMS`]): the PARAM_VALUE that answers
-    /// it; None for any other name, which our own parameters then answer. PX4's integers
-    /// travel bytewise, both ways.
+    /// ([`ARDUPILOT_FAILSAFE_PARAMS`], [`PX4_FAILSAFE_PARAMS`]) or, on ArduPilot, its fence
+    /// parameters ([`ARDUPILOT_FENCE_PARAMS`]): the PARAM_VALUE that answers it; None for any
+    /// other name, which our own parameters then answer. PX4's integers travel bytewise, both
+    /// ways; ArduPilot's go as floats and are stored as `AP_Param::set_float` stores them
+    /// (rounded 0.01 away from zero, then cut to whole).
     pub fn param(&mut self, name: &str, value: Option<f32>) -> Option<MavMessage> {
         type Table = [(&'static str, f64, MavParamType)];
-        let (table, values, bytewise): (&Table, &mut [f64], bool) = match self.autopilot {
-            Autopilot::Px4 => (&PX4_FAILSAFE_PARAMS, &mut self.px4_fs, true),
-            Autopilot::ArdupilotRover => (&ARDUPILOT_FAILSAFE_PARAMS, &mut self.fs, false),
-            _ => return None,
-        };
+        let in_fs = ARDUPILOT_FAILSAFE_PARAMS.iter().any(|(n, _, _)| *n == name);
+        let (table, values, bytewise, offset, count): (&Table, &mut [f64], bool, usize, usize) =
+            match self.autopilot {
+                Autopilot::Px4 => (&PX4_FAILSAFE_PARAMS, &mut self.px4_fs, true, 0, 5),
+                Autopilot::ArdupilotRover if in_fs => {
+                    (&ARDUPILOT_FAILSAFE_PARAMS, &mut self.fs, false, 0, 8)
+                }
+                Autopilot::ArdupilotRover => {
+                    (&ARDUPILOT_FENCE_PARAMS, &mut self.fence.params, false, 4, 8)
+                }
+                _ => return None,
+            };
         let i = table.iter().position(|(n, _, _)| *n == name)?;
         let (n, _, ty) = table[i];
-        let int = bytewise && ty != MavParamType::MAV_PARAM_TYPE_REAL32;
+        let real = ty == MavParamType::MAV_PARAM_TYPE_REAL32;
+        let int = bytewise && !real;
         if let Some(v) = value {
             let v = if int {
                 f64::from(v.to_bits() as i32)
+            } else if !real && v.is_finite() {
+                let v = f64::from(v);
+                (v + 0.01f64.copysign(v)).trunc()
             } else {
                 f64::from(v)
             };
@@ -266,11 +283,46 @@ impl StockProfile {
         };
         Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
             param_value,
-            param_count: table.len() as u16,
-            param_index: i as u16,
+            param_count: count as u16,
+            param_index: (offset + i) as u16,
             param_id: n.into(),
             param_type: ty,
         }))
+    }
+
+    /// ArduPilot's fence at local time `now`, the rover at `here` (local): the uploads'
+    /// resent requests and timeouts, and with the fence on the breach check of an armed rover
+    /// (`Rover::fence_check`): outside the polygon, `FENCE_ACTION` (any but 0) puts it in
+    /// HOLD. Returns that mode change, and the messages to send.
+    pub fn poll_fence(
+        &mut self,
+        now: f64,
+        here: [f64; 2],
+    ) -> (Option<ModeChange>, Vec<MavMessage>) {
+        if self.autopilot != Autopilot::ArdupilotRover {
+            return (None, Vec::new());
+        }
+        self.fence.poll(now);
+        let mut change = None;
+        if self.armed && self.fence.breach(here) {
+            let hold = self.hold_mode();
+            if self.mode != hold {
+                self.force_mode(hold);
+                change = Some(hold);
+            }
+        }
+        for (severity, text) in self.fence.take_texts() {
+            self.text(severity, &text);
+        }
+        (change, self.fence.take_out())
+    }
+
+    /// The fence's speed limits for the law at `here` (local), when it is ArduPilot's, armed
+    /// and the fence is on ([`StockFence::limits`]).
+    pub fn avoid_limits(&self, here: [f64; 2]) -> Option<crate::stock_fence::AvoidLimits> {
+        (self.autopilot == Autopilot::ArdupilotRover && self.armed)
+            .then(|| self.fence.limits(here))
+            .flatten()
     }
 
     /// What PX4 does when Offboard is lost, from its parameters.

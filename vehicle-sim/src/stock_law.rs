@@ -218,6 +218,10 @@ pub struct StockRoverLaw {
     heading: Option<f64>,
     /// The last step's outputs.
     pub last: StockOutput,
+    /// The fence's limits at this step ([`crate::stock_fence`]): the desired speed is cut by
+    /// them along the heading, as `Mode::calc_throttle` does through `AC_Avoid::adjust_speed`
+    /// at half of `ATC_ACCEL_MAX` (`ATC_DECEL_MAX` 0: the same).
+    pub avoid: Option<crate::stock_fence::AvoidLimits>,
 }
 
 pub(crate) use proto::rover::wrap_pi;
@@ -249,6 +253,7 @@ impl StockRoverLaw {
             rate_integral: 0.0,
             heading: None,
             last: StockOutput::default(),
+            avoid: None,
         }
     }
 
@@ -280,7 +285,7 @@ impl StockRoverLaw {
     /// One control step of length `dt`: the force and torque for `target` from state `x`.
     pub fn step(&mut self, x: &State, target: &Target, dt: f64) -> Input {
         let (heading, speed) = self.heading_and_speed(x, target);
-        let throttle = self.throttle(speed, x.v, dt);
+        let throttle = self.throttle(speed, x, dt);
         let steering = self.steering(heading, x, dt);
         self.output(heading, speed, throttle, steering, x)
     }
@@ -292,7 +297,7 @@ impl StockRoverLaw {
     pub fn step_drive(&mut self, x: &State, speed: f64, turn: DriveTurn, dt: f64) -> Input {
         let p = self.params;
         let speed = if_finite(speed, |s| s.clamp(-p.speed_max, p.speed_max));
-        let throttle = self.throttle(speed, x.v, dt);
+        let throttle = self.throttle(speed, x, dt);
         let (heading, steering) = match turn {
             DriveTurn::Rate(rate) => {
                 let rate = if_finite(rate, |r| r.clamp(-p.rate_max, p.rate_max));
@@ -324,14 +329,18 @@ impl StockRoverLaw {
         self.motors(throttle, steering, x)
     }
 
-    /// `get_throttle_out_speed`: the throttle for a desired speed, at forward speed `v` (the
-    /// truth; the loop sees it as its estimator gives it, and holds it where the firmware
-    /// does).
-    fn throttle(&mut self, desired: f64, v: f64, dt: f64) -> f64 {
+    /// `calc_throttle` and `get_throttle_out_speed`: the throttle for a desired speed, for the
+    /// rover in state `x` (its forward speed the truth; the loop sees it as its estimator
+    /// gives it, and holds it where the firmware does). The acceleration-limited speed is cut
+    /// by the fence ([`StockRoverLaw::avoid`]) along the heading the rover faces.
+    fn throttle(&mut self, desired: f64, x: &State, dt: f64) -> f64 {
         let p = self.params;
-        let (desired, v) = (desired * p.speed_held, v * p.speed_estimate);
+        let (desired, v) = (desired * p.speed_held, x.v * p.speed_estimate);
         let step = p.accel_max * dt;
         self.speed_target += (desired - self.speed_target).clamp(-step, step);
+        if let Some(limits) = &self.avoid {
+            self.speed_target = limits.adjust_speed(x.th, self.speed_target, 0.5 * p.accel_max);
+        }
         if self.speed_target == 0.0 && v.abs() < p.stop_speed {
             self.speed_integral = 0.0;
             return 0.0;

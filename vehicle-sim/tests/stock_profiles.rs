@@ -729,3 +729,244 @@ fn ardupilot_turn_rate_and_speed_drive_forward_backward_and_turn() {
         n.vehicle().state()
     );
 }
+
+// ---- ArduPilot's fence ----
+
+/// Vertex `seq` of an inclusion polygon of `n` vertices at `ne` (north, east) [m] about the
+/// SITL's home, as a ground station uploads it.
+fn fence_vertex(seq: u16, n: usize, ne: [f64; 2]) -> MavMessage {
+    let (lat, lon) = proto::rover::Home::SITL.to_geodetic(ne[0], ne[1]);
+    MavMessage::MISSION_ITEM_INT(proto::dialect::MISSION_ITEM_INT_DATA {
+        param1: n as f32,
+        x: (lat * 1e7).round() as i32,
+        y: (lon * 1e7).round() as i32,
+        seq,
+        command: MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+        target_system: 2,
+        target_component: 1,
+        frame: proto::dialect::MavFrame::MAV_FRAME_GLOBAL,
+        autocontinue: 1,
+        mission_type: proto::dialect::MavMissionType::MAV_MISSION_TYPE_FENCE,
+        ..Default::default()
+    })
+}
+
+/// Uploads `polygon` as a FENCE, asserting each answer: MISSION_REQUEST_INT for the next
+/// item, MISSION_ACK ACCEPTED after the last.
+fn upload_fence(n: &mut VehicleNode, polygon: &[[f64; 2]]) {
+    use proto::dialect::{MavMissionResult, MavMissionType};
+    let fence = MavMissionType::MAV_MISSION_TYPE_FENCE;
+    let count = MavMessage::MISSION_COUNT(proto::dialect::MISSION_COUNT_DATA {
+        count: polygon.len() as u16,
+        target_system: 2,
+        target_component: 1,
+        mission_type: fence,
+        opaque_id: 0,
+    });
+    let mut replies = send(n, &count);
+    for (k, ne) in polygon.iter().enumerate() {
+        match &replies[..] {
+            [MavMessage::MISSION_REQUEST_INT(r)] => {
+                assert_eq!(
+                    (r.seq, r.mission_type, r.target_system),
+                    (k as u16, fence, GCS)
+                )
+            }
+            other => panic!("expected a request for item {k}, got {other:?}"),
+        }
+        replies = send(n, &fence_vertex(k as u16, polygon.len(), *ne));
+    }
+    match &replies[..] {
+        [MavMessage::MISSION_ACK(a)] => assert_eq!(
+            (a.mavtype, a.mission_type),
+            (MavMissionResult::MAV_MISSION_ACCEPTED, fence)
+        ),
+        other => panic!("expected the ACK, got {other:?}"),
+    }
+}
+
+/// PARAM_SET `name` to `value` as type `ty` (as ArduPilot takes them: the value as a float);
+/// the PARAM_VALUE echoed (value, type, index, count).
+fn set_param(
+    n: &mut VehicleNode,
+    name: &str,
+    value: f32,
+    ty: proto::dialect::MavParamType,
+) -> (f32, proto::dialect::MavParamType, u16, u16) {
+    let m = MavMessage::PARAM_SET(proto::dialect::PARAM_SET_DATA {
+        param_value: value,
+        target_system: 2,
+        target_component: 1,
+        param_id: name.into(),
+        param_type: ty,
+    });
+    match &send(n, &m)[..] {
+        [MavMessage::PARAM_VALUE(v)] => {
+            assert_eq!(v.param_id.to_str().unwrap(), name);
+            (v.param_value, v.param_type, v.param_index, v.param_count)
+        }
+        other => panic!("expected one PARAM_VALUE, got {other:?}"),
+    }
+}
+
+/// The fence the tests drive at: its north edge 5 m north of home.
+const NORTH_EDGE: f64 = 5.0;
+const FENCED: [[f64; 2]; 4] = [
+    [-20.0, -20.0],
+    [-20.0, 20.0],
+    [NORTH_EDGE, 20.0],
+    [NORTH_EDGE, -20.0],
+];
+
+/// A node with [`FENCED`] uploaded and enabled as the ground station enables it (TYPE 4,
+/// ACTION 2, MARGIN `margin`, ENABLE 1), each echoed.
+fn fenced_node(margin: f32) -> VehicleNode {
+    use proto::dialect::MavParamType as T;
+    let mut n = node(Autopilot::ArdupilotRover, Faults::default());
+    run(&mut n, 0.1, |_, _| {});
+    upload_fence(&mut n, &FENCED);
+    for (name, v, ty) in [
+        ("FENCE_TYPE", 4.0, T::MAV_PARAM_TYPE_INT8),
+        ("FENCE_ACTION", 2.0, T::MAV_PARAM_TYPE_INT8),
+        ("FENCE_MARGIN", margin, T::MAV_PARAM_TYPE_REAL32),
+        ("FENCE_ENABLE", 1.0, T::MAV_PARAM_TYPE_INT8),
+    ] {
+        let (value, echoed, _, count) = set_param(&mut n, name, v, ty);
+        assert_eq!((value, echoed, count), (v, ty, 8), "{name}");
+    }
+    assert!(n.stock().unwrap().fence.active());
+    n
+}
+
+#[test]
+fn ardupilot_takes_a_fence_upload_and_its_parameters() {
+    use proto::dialect::MavParamType as T;
+    let mut n = node(Autopilot::ArdupilotRover, Faults::default());
+    // The firmware's defaults, read by name: off, circle and polygon, RTL, 2 m.
+    let read = |n: &mut VehicleNode, name: &str| {
+        let m = MavMessage::PARAM_REQUEST_READ(proto::dialect::PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: 2,
+            target_component: 1,
+            param_id: name.into(),
+        });
+        match &send(n, &m)[..] {
+            [MavMessage::PARAM_VALUE(v)] => (v.param_value, v.param_type, v.param_index),
+            other => panic!("expected one PARAM_VALUE, got {other:?}"),
+        }
+    };
+    assert_eq!(
+        read(&mut n, "FENCE_ENABLE"),
+        (0.0, T::MAV_PARAM_TYPE_INT8, 4)
+    );
+    assert_eq!(read(&mut n, "FENCE_TYPE"), (6.0, T::MAV_PARAM_TYPE_INT8, 5));
+    assert_eq!(
+        read(&mut n, "FENCE_ACTION"),
+        (1.0, T::MAV_PARAM_TYPE_INT8, 6)
+    );
+    assert_eq!(
+        read(&mut n, "FENCE_MARGIN"),
+        (2.0, T::MAV_PARAM_TYPE_REAL32, 7)
+    );
+    // The failsafe parameters keep their indices.
+    assert_eq!(read(&mut n, "FS_ACTION"), (2.0, T::MAV_PARAM_TYPE_INT8, 3));
+    // An integer is stored whole, as AP_Param stores a float set on it.
+    assert_eq!(
+        set_param(&mut n, "FENCE_TYPE", 4.7, T::MAV_PARAM_TYPE_INT8).0,
+        4.0
+    );
+    assert_eq!(
+        set_param(&mut n, "FENCE_MARGIN", 1.5, T::MAV_PARAM_TYPE_REAL32).0,
+        1.5
+    );
+    assert_eq!(read(&mut n, "FENCE_MARGIN").0, 1.5);
+    // Enabled with nothing uploaded, it keeps nothing; uploaded, it does.
+    set_param(&mut n, "FENCE_ENABLE", 1.0, T::MAV_PARAM_TYPE_INT8);
+    assert!(!n.stock().unwrap().fence.active());
+    upload_fence(&mut n, &FENCED);
+    assert!(n.stock().unwrap().fence.active());
+    assert_eq!(n.stock().unwrap().fence.polygons()[0].len(), 4);
+    // PX4's profile does not answer the mission protocol here.
+    let mut px4 = node(Autopilot::Px4, Faults::default());
+    let count = MavMessage::MISSION_COUNT(proto::dialect::MISSION_COUNT_DATA {
+        count: 4,
+        target_system: 2,
+        target_component: 1,
+        mission_type: proto::dialect::MavMissionType::MAV_MISSION_TYPE_FENCE,
+        opaque_id: 0,
+    });
+    assert!(send(&mut px4, &count).is_empty());
+}
+
+/// Drives the fenced node north at 1 m/s (10 Hz GUIDED velocity targets, nothing clamping
+/// them) for `secs`; the northmost position reached and the heartbeats.
+fn drive_north(n: &mut VehicleNode, secs: f64) -> (f64, Vec<(f64, MavMessage)>) {
+    send(n, &set_mode(apr::GUIDED as f32, 0.0));
+    assert_eq!(ask(n, &arm()), MavResult::MAV_RESULT_ACCEPTED);
+    let mut stream = Stream {
+        msg: target(apr::VELOCITY_TYPE_MASK, [0.0; 2], [1.0, 0.0]),
+        period: 0.1,
+        next: n.time(),
+    };
+    let mut north = f64::MIN;
+    let out = run(n, secs, |n, t| {
+        stream.tick(n, t);
+        north = north.max(n.vehicle().zeta()[0]);
+    });
+    (north, out)
+}
+
+#[test]
+fn ardupilot_driven_at_its_fence_stops_at_the_margin_as_the_firmware_did() {
+    let margin = 1.0;
+    let mut n = fenced_node(margin as f32);
+    let (north, out) = drive_north(&mut n, 25.0);
+    let x = n.vehicle().zeta()[0];
+    let inside_by = NORTH_EDGE - x;
+    let v = n.vehicle().state().v;
+    eprintln!(
+        "fenced at {NORTH_EDGE} m, margin {margin} m: stopped at x = {x:.3} ({inside_by:.3} m \
+         inside), northmost {north:.3}, v {v:.4} m/s"
+    );
+    // The firmware stopped FENCE_MARGIN inside (docs/rovers.md: 1.0 m of a 1 m margin),
+    // never breached, and stayed armed in GUIDED.
+    assert!(
+        (inside_by - margin).abs() < 0.1,
+        "stopped {inside_by:.3} m inside the edge (northmost {north:.3})"
+    );
+    assert!(NORTH_EDGE - north > margin - 0.1, "northmost {north:.3}");
+    assert!(v.abs() < 0.05, "v {v}");
+    assert_eq!(n.stock().unwrap().fence.counters.breaches, 0);
+    let hb = last_heartbeat(&out);
+    assert_eq!((hb.2, hb.3), (apr::GUIDED, true));
+    // Without the fence the same drive goes past the edge.
+    let mut free = node(Autopilot::ArdupilotRover, Faults::default());
+    let (north, _) = drive_north(&mut free, 25.0);
+    assert!(north > NORTH_EDGE + 5.0, "northmost {north:.3}");
+}
+
+#[test]
+fn ardupilot_armed_outside_its_fence_is_put_in_hold() {
+    // The polygon's north edge south of the rover (it starts 1 m south of home).
+    let mut n = node(Autopilot::ArdupilotRover, Faults::default());
+    run(&mut n, 0.1, |_, _| {});
+    let south = [[-20.0, -20.0], [-20.0, 20.0], [-3.0, 20.0], [-3.0, -20.0]];
+    upload_fence(&mut n, &south);
+    use proto::dialect::MavParamType as T;
+    set_param(&mut n, "FENCE_TYPE", 4.0, T::MAV_PARAM_TYPE_INT8);
+    set_param(&mut n, "FENCE_ACTION", 2.0, T::MAV_PARAM_TYPE_INT8);
+    set_param(&mut n, "FENCE_ENABLE", 1.0, T::MAV_PARAM_TYPE_INT8);
+    // Disarmed, nothing acts.
+    let before = run(&mut n, 1.5, |_, _| {});
+    assert_eq!(last_heartbeat(&before).2, apr::MANUAL);
+    let (_, out) = drive_north(&mut n, 2.0);
+    let hb = last_heartbeat(&out);
+    assert_eq!((hb.2, hb.3), (apr::HOLD, true), "HOLD, still armed");
+    assert_eq!(n.stock().unwrap().fence.counters.breaches, 1);
+    // It does not move in HOLD.
+    assert!(
+        n.vehicle().state().v.abs() < 0.05,
+        "v {}",
+        n.vehicle().state().v
+    );
+}
