@@ -318,3 +318,51 @@ fn a_follower_whose_heartbeat_is_another_autopilots_is_reported_and_not_taken() 
     // The genuine ArduPilot follower went on.
     assert_eq!(r.command(2).phase, Phase::Ready);
 }
+
+#[test]
+fn fenced_ardupilot_followers_take_their_fence_and_begin_without_the_upload_wait() {
+    let mut s = ardupilot_paper(20.0);
+    let square = vec![[-20.0, -20.0], [-20.0, 20.0], [20.0, 20.0], [20.0, -20.0]];
+    s.fence = Some(station::fence::Fence::new(square, 1.0).unwrap());
+    // The world delays the station's frames by r, the way up not at all.
+    let round_trip = s.delay;
+    assert!(round_trip > 0.0, "the paper's links are delayed");
+    let plain = run("unfenced", ardupilot_paper(20.0), ready_at_once);
+    let r = run("fenced", s, ready_at_once);
+    let log = &r.log;
+    assert!(!log.contains("fence NOT SET"), "{log}");
+    for id in [2u8, 3] {
+        for line in [
+            "fence upload: 4 items".to_string(),
+            "fence upload ACCEPTED: 4 items (4 sent)".to_string(),
+            "fence FENCE_TYPE = 4 confirmed".to_string(),
+            "fence FENCE_ACTION = 2 confirmed".to_string(),
+            "fence FENCE_MARGIN = 1 confirmed".to_string(),
+            "fence FENCE_ENABLE = 1 confirmed".to_string(),
+            "fence uploaded and enabled (polygon, action Hold)".to_string(),
+        ] {
+            assert!(
+                log.contains(&format!("mission sysid={id} {line}")),
+                "{line}\n{log}"
+            );
+        }
+        assert_eq!(r.command(id).phase, Phase::Ready, "{log}");
+    }
+    // Every message answered at once: the count and the 4 items, then the 4 parameters, one
+    // round trip each, none sent again.
+    let started = r.first("fence upload: 4 items");
+    let enabled = r.first("fence uploaded and enabled");
+    let took = enabled - started;
+    eprintln!("fence upload and enable took {took:.3} s ({round_trip} s round trips)");
+    assert!(took <= 9.0 * round_trip + 0.1, "{took}");
+    // The formation begins once the fenced followers are armed, as soon after the fence as
+    // the unfenced run's after its first heartbeat (GUIDED, then arm: two round trips).
+    let begin = r.first("begin predictor");
+    let plain_begin = plain.first("begin predictor");
+    eprintln!("begin predictor: fenced {begin:.3} s, unfenced {plain_begin:.3} s");
+    assert!(begin > enabled, "{begin} {enabled}");
+    assert!(
+        begin - plain_begin <= took + round_trip + 0.1,
+        "fenced {begin}, unfenced {plain_begin}, fence took {took}"
+    );
+}

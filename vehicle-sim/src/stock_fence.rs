@@ -363,7 +363,7 @@ impl StockFence {
 
     /// Requests sent again, uploads given up, at `now`.
     pub fn poll(&mut self, now: f64) {
-        for i in 0..TYPES.len() {
+        for (i, t) in TYPES.into_iter().enumerate() {
             let Some(r) = &self.receiving[i] else {
                 continue;
             };
@@ -371,17 +371,13 @@ impl StockFence {
                 let from = r.from;
                 self.receiving[i] = None;
                 self.counters.timed_out += 1;
-                if TYPES[i] == MavMissionType::MAV_MISSION_TYPE_FENCE {
+                if t == MavMissionType::MAV_MISSION_TYPE_FENCE {
                     self.texts.push((
                         MavSeverity::MAV_SEVERITY_WARNING,
                         "Fence upload timeout".into(),
                     ));
                 }
-                self.ack(
-                    from,
-                    TYPES[i],
-                    MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
-                );
+                self.ack(from, t, MavMissionResult::MAV_MISSION_OPERATION_CANCELLED);
             } else if now - r.last_request > REQUEST_RESEND {
                 self.request(i, now);
             }
