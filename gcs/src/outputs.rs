@@ -334,6 +334,32 @@ fn diverged_note(station: &GroundStation) -> Option<String> {
 fn event_line(at: f64, ev: &StationEvent) -> String {
     match ev {
         StationEvent::Joined(id) => format!("{at:.3} joined sysid={id}"),
+        StationEvent::SeparationWarning(a, b, d) => {
+            format!("{at:.3} separation WARNING sysid={a} and sysid={b} {d:.3} m apart")
+        }
+        StationEvent::SeparationClear(a, b) => {
+            format!("{at:.3} separation sysid={a} and sysid={b} apart again")
+        }
+        StationEvent::SeparationHold(a, b, d) => format!(
+            "{at:.3} separation HOLD sysid={a} and sysid={b} {d:.3} m apart, below the hard limit: both held"
+        ),
+        StationEvent::SeparationRelease(a, b) => format!(
+            "{at:.3} separation release sysid={a} and sysid={b}: apart, or their targets lead them apart"
+        ),
+        StationEvent::FenceClamp(id, from, to) => format!(
+            "{at:.3} fence sysid={id} target ({:.3}, {:.3}) outside the allowed region: clamped to ({:.3}, {:.3})",
+            from[0], from[1], to[0], to[1]
+        ),
+        StationEvent::FenceClear(id) => {
+            format!("{at:.3} fence sysid={id} targets inside the allowed region again")
+        }
+        StationEvent::FenceOutside(id, p) => format!(
+            "{at:.3} fence sysid={id} OUTSIDE the fence at ({:.3}, {:.3}): held",
+            p[0], p[1]
+        ),
+        StationEvent::FenceInside(id) => {
+            format!("{at:.3} fence sysid={id} back in the allowed region: released")
+        }
         StationEvent::Operator(action) => format!("{at:.3} operator {}", action.label()),
         StationEvent::Lost(id) => format!("{at:.3} lost sysid={id}"),
         StationEvent::Returned(id) => format!("{at:.3} returned sysid={id}"),
@@ -717,9 +743,61 @@ pub fn vehicle_note(station: &GroundStation, id: u8) -> String {
     parts.join("; ")
 }
 
+/// The status table's separation line: the closest pair now, from the positions the ground
+/// station knows, and the smallest separation of the run so far.
+pub fn separation_line(station: &GroundStation) -> String {
+    let now = match station.separation_now() {
+        Some((a, b, d)) => format!("{d:.3} m (sysid {a}-{b})"),
+        None => "- (fewer than two positions known)".to_string(),
+    };
+    let run = station.summary().separation;
+    let smallest = match run.sysids {
+        Some([a, b]) if run.min.is_finite() => {
+            format!(
+                "smallest {:.3} m at t = {:.2} s (sysid {a}-{b})",
+                run.min, run.t
+            )
+        }
+        _ => "smallest -".to_string(),
+    };
+    let c = station.safety_counts();
+    let (warned, held) = station.separation_pairs();
+    let pairs = |p: &[(u8, u8)]| {
+        p.iter()
+            .map(|(a, b)| format!("{a}-{b}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let mut line = format!("separation: now {now}, {smallest}");
+    if station.scenario().safety.is_some() {
+        line += &format!(
+            "; warnings {} (now {}), holds {} (held {})",
+            c.separation_warnings,
+            if warned.is_empty() {
+                "-".into()
+            } else {
+                pairs(&warned)
+            },
+            c.separation_holds,
+            if held.is_empty() {
+                "-".into()
+            } else {
+                pairs(&held)
+            },
+        );
+    }
+    if station.scenario().fence.is_some() {
+        line += &format!(
+            "; fence clamps {}, withheld {}, outside {}",
+            c.fence_clamps, c.fence_withheld, c.fence_holds
+        );
+    }
+    line + "\n"
+}
+
 /// The status table, as printed once a second: per vehicle its link, mode, message rate,
-/// measured round trip, formation error and dropped frames; then the per-link parser
-/// counters and the drops that name no vehicle.
+/// measured round trip, formation error and dropped frames; then the separation between the
+/// vehicles, the per-link parser counters and the drops that name no vehicle.
 pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> String {
     let t = station
         .scenario_time(now)
@@ -761,6 +839,7 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
     for id in station.stream_requests().vehicles().keys() {
         s.push_str(&format!("stock {id}: {}\n", vehicle_note(station, *id)));
     }
+    s.push_str(&separation_line(station));
     for (ep, st) in links {
         let mut extra = String::new();
         if st.streams_refused + st.streams_expired > 0 {
@@ -805,4 +884,64 @@ pub fn status_table(station: &GroundStation, now: f64, links: &[LinkStats]) -> S
         }
     ));
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::contract::{Heartbeat, VehicleMode, VehicleStatus, VehicleTelemetry};
+    use station::ground::StationConfig;
+    use station::predictor::PredictorKind;
+
+    #[test]
+    fn the_status_table_shows_the_separation_its_warnings_and_holds() {
+        let text = station::config::PAPER_TOML.to_string()
+            + "[safety]\nmin_separation = 0.5\nhard_separation = 0.3\n";
+        let scenario = Scenario::from_toml_str(&text, Path::new("s.toml")).unwrap();
+        let mut g = GroundStation::new(&scenario, PredictorKind::Robust, StationConfig::default());
+        let heartbeat =
+            Heartbeat::Vehicle(VehicleStatus::formation(VehicleMode::Tracking)).encode();
+        // Followers 2 and 3 0.2 m apart, each on the other's side of its slot (2's is to the
+        // left, y = 0.5; 3's to the right): going for them closes the gap. The leader is far
+        // from both.
+        for (id, p) in [(1u8, [5.0, 0.0]), (2, [-0.5, -0.1]), (3, [-0.5, 0.1])] {
+            g.handle_message(0.0, id, &heartbeat);
+            for m in (VehicleTelemetry {
+                time_boot_ms: 10,
+                position: p,
+                ..VehicleTelemetry::default()
+            })
+            .encode()
+            {
+                g.handle_message(0.0, id, &m);
+            }
+        }
+        g.begin(0.0);
+        g.poll(0.0);
+        let (a, b, d) = g.separation_now().expect("positions known");
+        assert_eq!((a, b), (2, 3));
+        assert!((d - 0.2).abs() < 1e-6, "{d} (f32 on the wire)");
+        let table = status_table(&g, 0.0, &[]);
+        let line = table
+            .lines()
+            .find(|l| l.starts_with("separation:"))
+            .expect("a separation line");
+        assert!(
+            line.contains("now 0.200 m (sysid 2-3)")
+                && line.contains("warnings 1 (now 2-3)")
+                && line.contains("holds 1 (held 2-3)"),
+            "{line}"
+        );
+        for id in [2, 3] {
+            let c = &g.commander().vehicles()[&id];
+            assert!(
+                c.holds.contains(&HoldCause::Separation),
+                "{id}: {:?}",
+                c.holds
+            );
+        }
+        assert!(!g.commander().vehicles()[&1]
+            .holds
+            .contains(&HoldCause::Separation));
+    }
 }

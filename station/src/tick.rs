@@ -17,6 +17,8 @@ impl GroundStation {
         let t = self.scenario_time(now).expect("ticks run only once begun");
         let zeta0 = self.start_state(now);
         let leader_zeta = self.vehicles[&self.leader_id].zeta_at(now).unwrap_or(zeta0);
+        self.measure_separation(now);
+        self.check_safety(now, t);
         let was_fresh = self.leader_fresh;
         let leader_ok = self.check_leader_fresh(now, t);
         let omega_prev = self.take_leader_omega();
@@ -45,6 +47,32 @@ impl GroundStation {
         if t >= 0.0 && t < self.scenario.steps as f64 * self.scenario.dt {
             self.measure(now, t, leader_zeta, arrived);
         }
+    }
+
+    /// System id of vehicle `k` of the separation's numbering (0 the leader, i follower i).
+    pub(crate) fn vehicle_id(&self, k: usize) -> u8 {
+        if k == 0 {
+            self.leader_id
+        } else {
+            self.follower_ids[k - 1]
+        }
+    }
+
+    /// The separation at `now` from the positions known (telemetry extrapolated to `now`;
+    /// a vehicle never heard from is left out): the closest pair ([`crate::separation`]).
+    pub(crate) fn measure_separation(&mut self, now: f64) {
+        let unknown = Vector2::new(f64::NAN, f64::NAN);
+        let position = |id: &u8| {
+            self.vehicles[id]
+                .zeta_at(now)
+                .map_or(unknown, |z| Vector2::new(z[0], z[1]))
+        };
+        let mut points = std::mem::take(&mut self.separation.points);
+        points.clear();
+        points.push(position(&self.leader_id));
+        points.extend(self.follower_ids.iter().map(position));
+        self.separation.closest = crate::separation::closest_pair(&points);
+        self.separation.points = points;
     }
 
     /// The leader's state before t = 0: the scenario's initial one, or for an external leader
@@ -122,11 +150,10 @@ impl GroundStation {
         };
         // An external leader drives itself: no setpoint.
         if t >= 0.0 && !self.external_leader && self.commander.setpoints(self.leader_id) {
-            out.push(setpoint(
-                self.leader_id,
-                now,
-                self.formation.leader_target(t),
-            ));
+            let target = self.formation.leader_target(t);
+            if let Some(target) = self.fence_target(now, self.leader_id, target, |g| g) {
+                out.push(setpoint(self.leader_id, now, target));
+            }
         }
         if !leader_ok {
             return;
@@ -152,6 +179,11 @@ impl GroundStation {
                 None if t < 0.0 => (delay, self.formation.resting_target(i, zeta0, t + delay)),
                 None => (delay, self.formation.follower_target(i, t)),
             };
+            // Kept in the fence's allowed region ([`crate::safety`]).
+            let lead = self.px4_lead(i, id);
+            let Some(target) = self.fence_target(now, id, target, lead) else {
+                continue;
+            };
             match self.stock_setpoint(i, id, now, now + h, target) {
                 Some(o) => out.extend(o),
                 // Ours, unless held.
@@ -171,10 +203,24 @@ impl GroundStation {
         for i in 0..self.follower_ids.len() {
             let id = self.follower_ids[i];
             let target = self.formation.resting_target(i, zeta0, 0.0);
+            let lead = self.px4_lead(i, id);
+            let Some(target) = self.fence_target(now, id, target, lead) else {
+                continue;
+            };
             if let Some(Some(o)) = self.stock_setpoint(i, id, now, now + delay, target) {
                 out.push(o);
             }
         }
+    }
+
+    /// Where follower `i` (system id `id`) is sent for a target: a PX4 follower's position
+    /// setpoint runs ahead of it by its lead ([`crate::setpoint::Px4Lead`]); the others'
+    /// is the target itself.
+    pub(crate) fn px4_lead(&self, i: usize, id: u8) -> impl Fn(Vector4<f64>) -> Vector4<f64> {
+        let lead = (self.scenario.followers[i].autopilot == Autopilot::Px4)
+            .then(|| self.stock.get(&id).map(|e| e.px4_lead))
+            .flatten();
+        move |g| lead.map_or(g, |l| l.lead(g))
     }
 
     /// A stock follower's setpoint ([`crate::setpoint`]) for `target` landing at `landing`, if
@@ -239,6 +285,14 @@ impl GroundStation {
         arrived: Vector4<f64>,
     ) {
         let prediction_error = self.measure.prediction(t, &leader_zeta, &arrived);
+        let separation = match self.separation.closest {
+            Some((a, b, d)) => {
+                let ids = [self.vehicle_id(a), self.vehicle_id(b)];
+                self.measure.add_separation(t, a, b, d, Some(ids));
+                d
+            }
+            None => f64::NAN,
+        };
         let mut followers = Vec::with_capacity(self.follower_ids.len());
         for (i, id) in self.follower_ids.iter().enumerate() {
             let v = &self.vehicles[id];
@@ -291,6 +345,7 @@ impl GroundStation {
             prediction: arrived,
             prediction_error,
             followers,
+            separation,
         });
     }
 }

@@ -673,3 +673,571 @@ fn gcs_run_serves_the_view_of_vehicles_it_waits_for() {
         "gcs run did not stop"
     );
 }
+
+// ---------- telemetry logs of other tools, and the map ----------
+
+/// The JSON document at `path` of the view at `url`.
+fn get_json(url: &str, path: &str) -> serde_json::Value {
+    let addr = url.trim_start_matches("http://").trim_end_matches('/');
+    let reply = fetch(addr, path);
+    let body = &reply[reply.find("\r\n\r\n").expect("a body") + 4..];
+    serde_json::from_str(body).unwrap_or_else(|e| panic!("{path}: {e}: {body:.200}"))
+}
+
+/// The `data-*` attributes of the first `<canvas id="NAME"`.
+fn canvas_attrs(dom: &str, id: &str) -> std::collections::BTreeMap<String, String> {
+    let open = format!("<canvas id=\"{id}\"");
+    attrs(
+        tags(dom, &open)
+            .first()
+            .unwrap_or_else(|| panic!("no canvas {id}")),
+    )
+}
+
+/// Per vehicle, how many points of its track the field drew (`data-tracks`: "sysid:points").
+fn tracks_drawn(dom: &str) -> std::collections::BTreeMap<String, usize> {
+    canvas_attrs(dom, "field")
+        .get("tracks")
+        .map(String::as_str)
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|t| {
+            let (id, n) = t.split_once(':')?;
+            Some((id.to_string(), n.parse().ok()?))
+        })
+        .collect()
+}
+
+/// The page of `url` once drawn (a window size, so that its canvases are laid out and drawn).
+fn drawn_dom(browser: &Path, dir: &Path, url: &str) -> String {
+    let args = ["--dump-dom", "--window-size=1400,1000"];
+    browse(browser, dir, url, &args, Duration::from_secs(60))
+}
+
+/// `gcs view PATH` with `extra` arguments: the server and its URL, and its stderr.
+fn serve_view(dir: &Path, path: &Path, name: &str, extra: &[&str]) -> (Proc, String, String) {
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["view", "--http", "127.0.0.1:0"])
+        .arg(path)
+        .args(extra);
+    let log = dir.join(format!("{name}.log"));
+    let p = Proc::spawn(name, cmd, &log);
+    let line = wait_for_line_in_file(&log, "VIEW", Duration::from_secs(30));
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    (p, field(&line, "url"), text)
+}
+
+#[test]
+fn a_tlog_written_by_mavproxy_shows_every_vehicle_its_track_modes_and_formation_error() {
+    let _one = one_at_a_time();
+    let Some(browser) = chromium() else { return };
+    let dir = scratch("view-mavproxy-tlog");
+    let config = paper_with_duration(&dir, 8.0);
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    // MAVProxy listens for the ground station's --forward and logs what it sees (and its own
+    // heartbeats, a ground station's) to a tlog of its own.
+    let tlog = dir.join("mavproxy.tlog");
+    let mut cmd = Command::new(python_with_peers());
+    cmd.args(["-m", "MAVProxy.mavproxy", "--daemon", "--master"])
+        .arg(format!("udpin:127.0.0.1:{port}"))
+        .args(["--default-modules", "link", "--logfile"])
+        .arg(&tlog)
+        .env("PYTHONUNBUFFERED", "1")
+        .current_dir(&dir);
+    let mut mavproxy = Proc::spawn("MAVProxy", cmd, &dir.join("mavproxy.log"));
+    // MAVProxy has opened its log when it says so: the fleet starts after.
+    mavproxy.line_with("Telemetry log", Duration::from_secs(60));
+    let out = dir.join("out");
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet", "--forward"])
+        .arg(format!("udpout:127.0.0.1:{port}"))
+        .arg(&config)
+        .arg("--out")
+        .arg(&out);
+    let mut gcs = Proc::spawn("gcs up", cmd, &dir.join("gcs.log"));
+    gcs.wait_ok(Duration::from_secs(90), &dir.join("gcs.log"));
+    mavproxy.signal(libc::SIGINT);
+    let _ = mavproxy.wait(Duration::from_secs(10));
+    drop(mavproxy);
+    assert!(tlog.is_file(), "MAVProxy wrote no {}", tlog.display());
+
+    let (_viewer, url, log) = serve_view(
+        &dir,
+        &tlog,
+        "gcs view tlog",
+        &["--config", config.to_str().unwrap()],
+    );
+    let tl = log
+        .lines()
+        .find(|l| l.starts_with("TLOG"))
+        .expect("a TLOG line");
+    println!("{tl}");
+    let dom = drawn_dom(&browser, &dir, &url);
+    // The three vehicles, the leader first; MAVProxy's own heartbeats and the ground station's
+    // are no vehicle's.
+    let r = rows(&dom);
+    assert_paper_vehicles(&r, true);
+    for row in &r {
+        let modes = &row["modes"];
+        assert!(modes.contains("FORMATION armed"), "{row:?}");
+        assert!(modes.starts_with("HOLD disarmed"), "{row:?}");
+    }
+    let tracks = tracks_drawn(&dom);
+    for id in ["1", "2", "3"] {
+        // The log runs about 8 s at 10 samples a second.
+        assert!(tracks.get(id).copied().unwrap_or(0) >= 50, "{tracks:?}");
+    }
+    // The map is on (a tlog, and the scenario's home): a grid in degrees about the home.
+    let f = canvas_attrs(&dom, "field");
+    assert_eq!(f["map"], "true", "{f:?}");
+    let lat: Vec<f64> = f["grid-lat"]
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert!(
+        lat.len() >= 2 && lat.iter().all(|l| (l + 35.363261).abs() < 0.01),
+        "{f:?}"
+    );
+    assert!(
+        num(&f, "scale-m") > 0.0 && num(&f, "scale-px") > 20.0,
+        "{f:?}"
+    );
+    // The modes over time drawn: a lane per vehicle.
+    let drawn: serde_json::Value =
+        serde_json::from_str(&canvas_attrs(&dom, "modes")["drawn"].replace("&quot;", "\""))
+            .unwrap();
+    assert_eq!(drawn.as_array().map(Vec::len), Some(3), "{drawn}");
+    // The followers' formation error from the log's positions against the station's own:
+    // the same order (a wrong slot or leader would be metres off, not hundredths); they
+    // differ by sampling (the log's positions as MAVProxy received them, sampled at 10 Hz,
+    // against the station's at 50 Hz).
+    let s = summary_attrs(&dom);
+    let page = num(&s, "formation-rms");
+    let station = summary_rms(&out, "robust");
+    println!("formation rms: from MAVProxy's tlog {page:.5} m, the station's {station:.5} m");
+    assert!(
+        page < 2.0 * station && page > 0.5 * station,
+        "{page} against {station}"
+    );
+    screenshot(&browser, &dir, &url, "replay-mavproxy-tlog.png");
+}
+
+#[test]
+fn a_tlog_of_the_real_ardurover_firmware_driven_in_guided_shows_its_track_and_modes() {
+    let Some(firmware) = common::sitl::ardurover_or_skip("the ArduPilot Rover tlog view") else {
+        return;
+    };
+    let _one = one_at_a_time();
+    let Some(browser) = chromium() else { return };
+    let dir = scratch("view-ardurover-tlog");
+    let port = common::sitl::free_udp_port();
+    let tlog = dir.join("rover.tlog");
+    // A pymavlink script (a user's own ground control) logs what the firmware sends, arms it
+    // in GUIDED as soon as it may and drives it north at 1 m/s for 8 s.
+    let mut cmd = Command::new(python_with_peers());
+    cmd.arg(root().join("tests/tools/drive_rover.py"))
+        .arg(port.to_string())
+        .arg(&tlog)
+        .args(["100", "8"])
+        .env("PYTHONUNBUFFERED", "1");
+    let mut script = Proc::spawn("drive_rover.py", cmd, &dir.join("drive.log"));
+    let home = [-35.363261, 149.165230, 584.0, 0.0];
+    let spec = common::sitl::RoverSpec {
+        sysid: 7,
+        home,
+        serial0_port: port,
+        serial1_port: None,
+        params: Vec::new(),
+    };
+    let _rover = common::sitl::Ardurover::start(&firmware, &dir, &spec);
+    script.line_with("ARMED", Duration::from_secs(100));
+    script.line_with("DRIVEN", Duration::from_secs(20));
+    script.wait_ok(Duration::from_secs(10), &dir.join("drive.log"));
+    drop(_rover);
+
+    let (_viewer, url, log) = serve_view(&dir, &tlog, "gcs view rover tlog", &[]);
+    let tl = log
+        .lines()
+        .find(|l| l.starts_with("TLOG"))
+        .expect("a TLOG line");
+    println!("{tl}");
+    let dom = drawn_dom(&browser, &dir, &url);
+    let r = rows(&dom);
+    assert_eq!(r.len(), 1, "one vehicle: {r:?}");
+    assert_eq!(r[0]["sysid"], "7", "{r:?}");
+    assert_eq!(r[0]["role"], "ardupilot-rover", "{r:?}");
+    // Its modes over time: booted disarmed, armed in GUIDED, then HOLD.
+    let modes: Vec<&str> = r[0]["modes"].split(',').collect();
+    let at = |m: &str| modes.iter().position(|x| *x == m);
+    let guided = at("GUIDED armed").unwrap_or_else(|| panic!("{modes:?}"));
+    assert!(
+        modes[..guided].iter().all(|m| m.ends_with("disarmed")),
+        "{modes:?}"
+    );
+    assert!(
+        modes[guided..].iter().any(|m| m.starts_with("HOLD")),
+        "{modes:?}"
+    );
+    let tracks = tracks_drawn(&dom);
+    assert!(tracks.get("7").copied().unwrap_or(0) >= 20, "{tracks:?}");
+    // About its own home, which it reported (HOME_POSITION) where it was started.
+    let info = get_json(&url, "/api/info");
+    let h = info["home"].as_array().expect("a home");
+    assert!((h[0].as_f64().unwrap() - home[0]).abs() < 1e-5, "{info}");
+    assert!((h[1].as_f64().unwrap() - home[1]).abs() < 1e-5, "{info}");
+    // It moved north by more than half the 8 m it was sent, and little east.
+    let replay = get_json(&url, "/api/replay");
+    let track: Vec<[f64; 2]> = replay["runs"][0]["leader"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|p| Some([p[0].as_f64()?, p[1].as_f64()?]))
+        .collect();
+    let north = track.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max)
+        - track.first().map_or(0.0, |p| p[0]);
+    let east = track.iter().map(|p| p[1].abs()).fold(0.0, f64::max);
+    println!(
+        "the rover's track: {} samples, {north:.2} m north, at most {east:.2} m east",
+        track.len()
+    );
+    assert!(
+        north > 4.0 && east < north / 2.0,
+        "{north} m north, {east} m east"
+    );
+    screenshot(&browser, &dir, &url, "replay-ardurover-tlog.png");
+}
+
+/// A PNG of one pixel of colour `rgb`: signature, IHDR, IDAT (a stored deflate block) and IEND,
+/// each with its CRC.
+fn png(rgb: [u8; 3]) -> Vec<u8> {
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = 0xFFFF_FFFFu32;
+        for &b in bytes {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+    fn chunk(out: &mut Vec<u8>, kind: &[u8], data: &[u8]) {
+        out.extend((data.len() as u32).to_be_bytes());
+        let body: Vec<u8> = kind.iter().chain(data).copied().collect();
+        out.extend(&body);
+        out.extend(crc32(&body).to_be_bytes());
+    }
+    let raw = [0, rgb[0], rgb[1], rgb[2]]; // filter byte 0, then the pixel
+    let (mut a, mut b) = (1u32, 0u32);
+    for &x in &raw {
+        a = (a + u32::from(x)) % 65521;
+        b = (b + a) % 65521;
+    }
+    let mut zlib = vec![0x78, 0x01, 0x01, 4, 0, !4u8, 0xFF];
+    zlib.extend(raw);
+    zlib.extend(((b << 16) | a).to_be_bytes());
+    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+    let mut ihdr = Vec::new();
+    ihdr.extend(1u32.to_be_bytes());
+    ihdr.extend(1u32.to_be_bytes());
+    ihdr.extend([8, 2, 0, 0, 0]); // 8 bits, RGB
+    chunk(&mut out, b"IHDR", &ihdr);
+    chunk(&mut out, b"IDAT", &zlib);
+    chunk(&mut out, b"IEND", &[]);
+    out
+}
+
+/// A tile server of the test's own on 127.0.0.1: a PNG for every GET, the paths it was asked
+/// for recorded. Its template, and the paths.
+fn tile_server() -> (String, std::sync::Arc<std::sync::Mutex<Vec<String>>>) {
+    use std::io::BufRead;
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let asked = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let seen = asked.clone();
+    std::thread::spawn(move || {
+        let body = png([120, 180, 120]);
+        for conn in listener.incoming() {
+            let Ok(mut conn) = conn else { continue };
+            let _ = conn.set_read_timeout(Some(Duration::from_secs(5)));
+            let mut reader = std::io::BufReader::new(conn.try_clone().unwrap());
+            let mut line = String::new();
+            if reader.read_line(&mut line).is_err() {
+                continue;
+            }
+            // The rest of the head.
+            loop {
+                let mut h = String::new();
+                if reader.read_line(&mut h).map_or(true, |n| n == 0) || h == "\r\n" {
+                    break;
+                }
+            }
+            if let Some(path) = line.split_whitespace().nth(1) {
+                seen.lock().unwrap().push(path.to_string());
+            }
+            let head = format!(
+                "HTTP/1.1 200 OK\r\nContent-Type: image/png\r\nContent-Length: {}\r\n\
+                 Connection: close\r\n\r\n",
+                body.len()
+            );
+            let _ = conn.write_all(head.as_bytes());
+            let _ = conn.write_all(&body);
+        }
+    });
+    (
+        format!("http://127.0.0.1:{port}/{{z}}/{{x}}/{{y}}.png"),
+        asked,
+    )
+}
+
+/// The XYZ tile of `lat`, `lon` at zoom `z` (Web Mercator, as OpenStreetMap numbers them).
+fn tile_of(lat: f64, lon: f64, z: u32) -> (u32, u32) {
+    let n = f64::from(1u32 << z);
+    let r = lat.to_radians();
+    let x = ((lon + 180.0) / 360.0 * n).floor() as u32;
+    let y =
+        ((1.0 - (r.tan() + 1.0 / r.cos()).ln() / std::f64::consts::PI) / 2.0 * n).floor() as u32;
+    (x, y)
+}
+
+/// The page's tiles: the zoom, the keys requested and drawn.
+fn page_tiles(dom: &str) -> (u32, Vec<String>, Vec<String>) {
+    let f = canvas_attrs(dom, "field");
+    let z = f
+        .get("tile-zoom")
+        .and_then(|z| z.parse().ok())
+        .unwrap_or_else(|| panic!("no tiles drawn: {f:?}"));
+    let list = |k: &str| f[k].split_whitespace().map(str::to_string).collect();
+    (z, list("tiles-requested"), list("tiles-drawn"))
+}
+
+/// The `Content-Security-Policy` header of the page at `url`.
+fn csp_of(url: &str) -> String {
+    let reply = fetch(url.trim_start_matches("http://").trim_end_matches('/'), "/");
+    reply
+        .lines()
+        .find_map(|l| {
+            l.to_ascii_lowercase()
+                .starts_with("content-security-policy:")
+                .then(|| l.to_string())
+        })
+        .unwrap_or_else(|| panic!("no CSP: {reply:.300}"))
+}
+
+#[test]
+fn map_tiles_come_from_the_template_for_the_home_and_only_with_tiles() {
+    let _one = one_at_a_time();
+    let Some(browser) = chromium() else { return };
+    let dir = scratch("view-tiles");
+    let config = paper_with_duration(&dir, 4.0);
+    let out = dir.join("out");
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["up", "--quiet", "--out"]).arg(&out).arg(&config);
+    let o = run_with_timeout(cmd, Duration::from_secs(60));
+    // Only its tlog is used here: a run a loaded machine degraded (exit 3) wrote one too.
+    assert!(
+        o.status.success() || o.status.code() == Some(DEGRADED),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let tlog = out.join("telemetry.tlog");
+    let (template, asked) = tile_server();
+    let port = template
+        .split(':')
+        .nth(2)
+        .unwrap()
+        .split('/')
+        .next()
+        .unwrap()
+        .to_string();
+
+    // Our own tlog, with tiles: its home is its first fix, the leader's start at the scenario's
+    // home.
+    let (viewer, url, _) = serve_view(&dir, &tlog, "gcs view tiles", &["--tiles", &template]);
+    let csp = csp_of(&url);
+    assert!(
+        csp.contains(&format!("img-src 'self' http://127.0.0.1:{port};")),
+        "{csp}"
+    );
+    let info = get_json(&url, "/api/info");
+    assert_eq!(info["tiles"], template.as_str(), "{info}");
+    let home = [
+        info["home"][0].as_f64().unwrap(),
+        info["home"][1].as_f64().unwrap(),
+    ];
+    assert!(
+        (home[0] + 35.363261).abs() < 1e-6 && (home[1] - 149.165230).abs() < 1e-6,
+        "{info}"
+    );
+    let dom = drawn_dom(&browser, &dir, &url);
+    let (z, requested, drawn) = page_tiles(&dom);
+    let (x, y) = tile_of(home[0], home[1], z);
+    let key = format!("{z}/{x}/{y}");
+    println!("zoom {z}: the page asked for {requested:?}, drew {drawn:?}");
+    assert!(requested.contains(&key), "{key} not in {requested:?}");
+    assert!(drawn.contains(&key), "{key} not drawn: {drawn:?}");
+    let paths = asked.lock().unwrap().clone();
+    assert!(
+        paths.contains(&format!("/{key}.png")),
+        "the server was asked for {paths:?}"
+    );
+    drop(viewer);
+
+    // Without --tiles: no tile asked for, and no image source but the view itself.
+    let before = asked.lock().unwrap().len();
+    let (_plain, url, _) = serve_view(&dir, &tlog, "gcs view no tiles", &[]);
+    assert!(!csp_of(&url).contains("img-src"));
+    let dom = drawn_dom(&browser, &dir, &url);
+    let f = canvas_attrs(&dom, "field");
+    assert_eq!(f["map"], "true", "{f:?}");
+    assert!(
+        !f.contains_key("tile-zoom") && !f.contains_key("tiles-requested"),
+        "{f:?}"
+    );
+    assert_eq!(
+        asked.lock().unwrap().len(),
+        before,
+        "a tile was asked for without --tiles"
+    );
+
+    // A template that is not one is refused, saying what is expected.
+    for bad in [
+        "ftp://127.0.0.1/{z}/{x}/{y}.png",
+        "http://127.0.0.1/{z}/{x}.png",
+    ] {
+        let mut cmd = Command::new(bin("gcs"));
+        cmd.args(["view", "--http", "127.0.0.1:0", "--tiles", bad])
+            .arg(&tlog);
+        let o = run_with_timeout(cmd, Duration::from_secs(30));
+        assert!(!o.status.success(), "{bad} accepted");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("--tiles") && err.contains("{z}, {x} and {y}"),
+            "{err}"
+        );
+    }
+
+    // A folder alone has no home to put tiles about: refused, saying what gives one.
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args(["view", "--http", "127.0.0.1:0", "--tiles", &template])
+        .arg(&out);
+    let o = run_with_timeout(cmd, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("add --config"), "{err}");
+
+    // `gcs up` refuses it before it starts anything.
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args([
+        "up",
+        "--http",
+        "127.0.0.1:0",
+        "--tiles",
+        "http://127.0.0.1/{z}/{x}.png",
+    ])
+    .arg("--out")
+    .arg(dir.join("refused"));
+    let o = run_with_timeout(cmd, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("no {y}"), "{err}");
+    assert!(
+        !dir.join("refused/logs").exists(),
+        "gcs up started before refusing"
+    );
+
+    // The live view of `gcs up --tiles`: the same tiles under the running fleet.
+    let before = asked.lock().unwrap().len();
+    let mut cmd = Command::new(bin("gcs"));
+    cmd.args([
+        "up",
+        "--quiet",
+        "--http",
+        "127.0.0.1:0",
+        "--tiles",
+        &template,
+        "--out",
+    ])
+    .arg(dir.join("live"))
+    .arg(paper_with_duration(&dir, 10.0));
+    let log = dir.join("gcs-live.log");
+    let mut live = Proc::spawn("gcs up --tiles", cmd, &log);
+    let url = field(
+        &wait_for_line_in_file(&log, "VIEW", Duration::from_secs(60)),
+        "url",
+    );
+    assert!(csp_of(&url).contains(&format!("img-src 'self' http://127.0.0.1:{port};")));
+    wait_for_scenario_time(
+        &dir.join("live/formation.csv"),
+        1.0,
+        Duration::from_secs(60),
+    );
+    let dom = drawn_dom(&browser, &dir, &format!("{url}?frames=5"));
+    let (z, _, drawn) = page_tiles(&dom);
+    let (x, y) = tile_of(home[0], home[1], z);
+    assert!(
+        drawn.contains(&format!("{z}/{x}/{y}")),
+        "live: {z}/{x}/{y} not drawn: {drawn:?}"
+    );
+    assert!(asked.lock().unwrap().len() > before);
+    let status = live
+        .wait(Duration::from_secs(60))
+        .expect("gcs up --tiles ends");
+    assert!(
+        status.success() || status.code() == Some(DEGRADED),
+        "gcs up --tiles: {status}"
+    );
+}
+
+/// `gcs up`'s exit status when a loaded machine degraded its run (it finished, outputs
+/// written).
+const DEGRADED: i32 = 3;
+
+#[test]
+fn the_live_page_shows_the_operators_hold_and_resume() {
+    let _one = one_at_a_time();
+    let Some(browser) = chromium() else { return };
+    let dir = scratch("view-operator");
+    let (mut gcs, url, out) = gcs_up_with_view(&dir, 12.0);
+    wait_for_scenario_time(&out.join("formation.csv"), 2.0, Duration::from_secs(60));
+    // Without a terminal, SIGUSR1 holds every vehicle (gcs/src/controls.rs).
+    gcs.signal(libc::SIGUSR1);
+    let held = Instant::now();
+    while !std::fs::read_to_string(out.join("events.log"))
+        .unwrap_or_default()
+        .contains("operator hold all")
+    {
+        assert!(held.elapsed() < Duration::from_secs(5), "SIGUSR1 not taken");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let dom = dump_dom(&browser, &dir, &format!("{url}?frames=5"));
+    let op = attrs(tags(&dom, "<span id=\"operator\"")[0]);
+    assert_eq!(op["paused"], "true", "{op:?}");
+    assert_eq!(op["events"], "1", "{op:?}");
+    assert!(
+        dom.contains("PAUSED by the operator") && dom.contains("hold all"),
+        "page text"
+    );
+    // Every vehicle's mode cell says why it is held.
+    let held_rows: Vec<_> = rows(&dom)
+        .into_iter()
+        .filter(|r| r.get("mode").is_some_and(|m| m.contains("held(operator)")))
+        .collect();
+    assert_eq!(held_rows.len(), 3, "{:?}", rows(&dom));
+    gcs.signal(libc::SIGUSR2);
+    let dom = dump_dom(&browser, &dir, &format!("{url}?frames=5"));
+    let op = attrs(tags(&dom, "<span id=\"operator\"")[0]);
+    assert_eq!(
+        (op["paused"].as_str(), op["events"].as_str()),
+        ("false", "2"),
+        "{op:?}"
+    );
+    assert!(dom.contains("resume"), "the resume on the page");
+    gcs.wait(Duration::from_secs(60))
+        .expect("gcs up ends by itself");
+}
