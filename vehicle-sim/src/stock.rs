@@ -14,6 +14,7 @@
 //! | SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT | only in GUIDED; acceleration not ignored: refused, STATUSTEXT; position given: drive to it (velocity ignored); else velocity alone: heading and speed; velocity with yaw rate: turn rate and signed speed (vx's sign); with yaw: heading and signed speed; stopped after 3 s without a new one | kept in any mode (the Offboard pre-stream), used in OFFBOARD: position, velocity, both; acceleration taken but not used by the law |
 //! | setpoints stop | GUIDED velocity target stale 3 s: stops, stays in GUIDED | OFFBOARD without setpoints for COM_OF_LOSS_T = 1 s: HOLD |
 //! | estimator ([`StockProfile::estimator`]) | heading and velocity [`ARDUPILOT_YAW_OFFSET`] clockwise of the truth, wandering about it by [`ARDUPILOT_YAW_WANDER`]; speed [`ARDUPILOT_SPEED_SCALE`] of the truth, and its speed loop runs on that | heading [`PX4_YAW_BIAS`] off the truth, wandering by [`PX4_YAW_WANDER`], and its law steers by it; velocity as it is |
+//! | mission protocol, fence ([`crate::stock_fence`]) | uploads of MISSION, FENCE, RALLY answered as the firmware answers them; `FENCE_*` parameters; with the polygon fence on, the speed cut towards its edges (stops at `FENCE_MARGIN`), a breach armed: HOLD | not answered |
 //! | streams | LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, GPS_RAW_INT, VFR_HUD, SYS_STATUS at 1 Hz; SET_MESSAGE_INTERVAL (an interval under 25 ms DENIED "too fast"), REQUEST_MESSAGE, REQUEST_DATA_STREAM | at 4 Hz; the same requests |
 //!
 //! No DEBUG_VECT, no POSITION_TARGET_LOCAL_NED of ours, no time of validity: a target applies
@@ -35,6 +36,7 @@ pub use crate::firmware::{
     PX4_STREAM_PERIODS, PX4_YAW_BIAS, PX4_YAW_WANDER,
 };
 pub use crate::stock_faults::{FaultOn, Faults, StockBoot, Takeover};
+use crate::stock_fence::{StockFence, ARDUPILOT_FENCE_PARAMS};
 use crate::stock_law::DriveTurn;
 use crate::streams::Published;
 use crate::wander::{yaw_wander, Wander};
@@ -167,6 +169,8 @@ pub struct StockProfile {
     ekf_reported: bool,
     /// Its estimator's heading wander ([`ARDUPILOT_YAW_WANDER`], [`PX4_YAW_WANDER`]).
     wander: Wander,
+    /// ArduPilot: its fence, the mission protocol's uploads and the `FENCE_*` parameters.
+    pub fence: StockFence,
     /// Counters.
     pub counters: StockCounters,
 }
@@ -217,6 +221,7 @@ impl StockProfile {
             initialised: false,
             ekf_reported: false,
             wander: Wander::new(yaw_wander(autopilot), step, 0),
+            fence: StockFence::new(),
             counters: StockCounters::default(),
         };
         p.mode = match autopilot {
@@ -235,22 +240,35 @@ impl StockProfile {
     }
 
     /// PARAM_REQUEST_READ (`value` None) or PARAM_SET of one of its failsafe parameters
-    /// ([`ARDUPILOT_FAILSAFE_PARAMS`], [`PX4_FAILSAFE_PARAMS`]): the PARAM_VALUE that answers
-    /// it; None for any other name, which our own parameters then answer. PX4's integers
-    /// travel bytewise, both ways.
+    /// ([`ARDUPILOT_FAILSAFE_PARAMS`], [`PX4_FAILSAFE_PARAMS`]) or, on ArduPilot, its fence
+    /// parameters ([`ARDUPILOT_FENCE_PARAMS`]): the PARAM_VALUE that answers it; None for any
+    /// other name, which our own parameters then answer. PX4's integers travel bytewise, both
+    /// ways; ArduPilot's go as floats and are stored as `AP_Param::set_float` stores them
+    /// (rounded 0.01 away from zero, then cut to whole).
     pub fn param(&mut self, name: &str, value: Option<f32>) -> Option<MavMessage> {
         type Table = [(&'static str, f64, MavParamType)];
-        let (table, values, bytewise): (&Table, &mut [f64], bool) = match self.autopilot {
-            Autopilot::Px4 => (&PX4_FAILSAFE_PARAMS, &mut self.px4_fs, true),
-            Autopilot::ArdupilotRover => (&ARDUPILOT_FAILSAFE_PARAMS, &mut self.fs, false),
-            _ => return None,
-        };
+        let in_fs = ARDUPILOT_FAILSAFE_PARAMS.iter().any(|(n, _, _)| *n == name);
+        let (table, values, bytewise, offset, count): (&Table, &mut [f64], bool, usize, usize) =
+            match self.autopilot {
+                Autopilot::Px4 => (&PX4_FAILSAFE_PARAMS, &mut self.px4_fs, true, 0, 5),
+                Autopilot::ArdupilotRover if in_fs => {
+                    (&ARDUPILOT_FAILSAFE_PARAMS, &mut self.fs, false, 0, 8)
+                }
+                Autopilot::ArdupilotRover => {
+                    (&ARDUPILOT_FENCE_PARAMS, &mut self.fence.params, false, 4, 8)
+                }
+                _ => return None,
+            };
         let i = table.iter().position(|(n, _, _)| *n == name)?;
         let (n, _, ty) = table[i];
-        let int = bytewise && ty != MavParamType::MAV_PARAM_TYPE_REAL32;
+        let real = ty == MavParamType::MAV_PARAM_TYPE_REAL32;
+        let int = bytewise && !real;
         if let Some(v) = value {
             let v = if int {
                 f64::from(v.to_bits() as i32)
+            } else if !real && v.is_finite() {
+                let v = f64::from(v);
+                (v + 0.01f64.copysign(v)).trunc()
             } else {
                 f64::from(v)
             };
@@ -266,11 +284,46 @@ impl StockProfile {
         };
         Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
             param_value,
-            param_count: table.len() as u16,
-            param_index: i as u16,
+            param_count: count as u16,
+            param_index: (offset + i) as u16,
             param_id: n.into(),
             param_type: ty,
         }))
+    }
+
+    /// ArduPilot's fence at local time `now`, the rover at `here` (local): the uploads'
+    /// resent requests and timeouts, and with the fence on the breach check of an armed rover
+    /// (`Rover::fence_check`): outside the polygon, `FENCE_ACTION` (any but 0) puts it in
+    /// HOLD. Returns that mode change, and the messages to send.
+    pub fn poll_fence(
+        &mut self,
+        now: f64,
+        here: [f64; 2],
+    ) -> (Option<ModeChange>, Vec<MavMessage>) {
+        if self.autopilot != Autopilot::ArdupilotRover {
+            return (None, Vec::new());
+        }
+        self.fence.poll(now);
+        let mut change = None;
+        if self.armed && self.fence.breach(here) {
+            let hold = self.hold_mode();
+            if self.mode != hold {
+                self.force_mode(hold);
+                change = Some(hold);
+            }
+        }
+        for (severity, text) in self.fence.take_texts() {
+            self.text(severity, &text);
+        }
+        (change, self.fence.take_out())
+    }
+
+    /// The fence's speed limits for the law at `here` (local), when it is ArduPilot's, armed
+    /// and the fence is on ([`StockFence::limits`]).
+    pub fn avoid_limits(&self, here: [f64; 2]) -> Option<crate::stock_fence::AvoidLimits> {
+        (self.autopilot == Autopilot::ArdupilotRover && self.armed)
+            .then(|| self.fence.limits(here))
+            .flatten()
     }
 
     /// What PX4 does when Offboard is lost, from its parameters.
