@@ -741,19 +741,58 @@ fn track_of(tlog: &Path, sysid: u8) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// The waypoints of a mission file, read here apart from the station's parser: a `QGC WPL
+/// 110` file by column, a QGroundControl `.plan` by its JSON (NAV_WAYPOINT items): (lat, lon).
+fn mission_waypoints(file: &Path) -> Vec<(f64, f64)> {
+    if file.extension().is_some_and(|e| e == "plan") {
+        let doc: Value = serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+        return doc["mission"]["items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|i| i["command"] == 16)
+            .map(|i| {
+                (
+                    i["params"][4].as_f64().unwrap(),
+                    i["params"][5].as_f64().unwrap(),
+                )
+            })
+            .collect();
+    }
+    waypoints_of(file)
+}
+
 #[test]
 fn an_ardupilot_leader_gets_its_mission_drives_it_in_auto_and_our_followers_form_up_behind_it() {
     let Some(firmware) = ardurover_or_skip("the ArduPilot leader-mission test") else {
         return;
     };
-    let dir = scratch("fw-mission");
-    let mission = root().join("configs/missions/rectangle.waypoints");
+    // Both file formats, each on a firmware of its own, at once.
+    let cases: Vec<_> = ["rectangle.waypoints", "zigzag.plan"]
+        .into_iter()
+        .map(|file| {
+            let firmware = firmware.clone();
+            std::thread::spawn(move || leader_mission(&firmware, file))
+        })
+        .collect();
+    for c in cases {
+        if let Err(e) = c.join() {
+            std::panic::resume_unwind(e);
+        }
+    }
+}
+
+/// An ArduPilot Rover leader given `configs/missions/<file>` drives it in AUTO, our two
+/// followers behind it.
+fn leader_mission(firmware: &(PathBuf, PathBuf), file: &str) {
+    let dir = scratch(&format!("fw-mission-{file}"));
+    let mission = root().join("configs/missions").join(file);
     // Waypoints are reached within WP_RADIUS (default 2 m): 0.5 m here, so that passing near
     // them says the rover drove the mission's corners, not just towards them.
     let wp_radius = 0.5;
     let leader_port = free_udp_port();
     let mut leader = Ardurover::start(
-        &firmware,
+        firmware,
         &dir,
         &RoverSpec {
             sysid: 1,
@@ -825,7 +864,7 @@ formation = [{{ at = 0.0, offset = [-1.5, -1.5] }}]
         .unwrap_or_else(|| panic!("the leader never drove its mission:\n{events}"));
     let begun = event_at(&events, "begin").unwrap();
     eprintln!(
-        "mission accepted at {uploaded:.1} s, the leader armed in AUTO at {driving:.1} s, the \
+        "{file}: mission accepted at {uploaded:.1} s, the leader armed in AUTO at {driving:.1} s, the \
          formation began at {begun:.1} s (station time)"
     );
     assert!(
@@ -834,7 +873,10 @@ formation = [{{ at = 0.0, offset = [-1.5, -1.5] }}]
     );
     let track = track_of(&dir.join("out/telemetry.tlog"), 1);
     let home = proto::rover::Home::new(HOME[0], HOME[1], HOME[2]).unwrap();
-    let misses: Vec<f64> = waypoints_of(&mission)
+    let wanted = mission_waypoints(&mission);
+    let misses: Vec<f64> = wanted
+        .iter()
+        .copied()
         .into_iter()
         .map(|(lat, lon)| {
             let w = home.to_local(lat, lon);
@@ -845,10 +887,10 @@ formation = [{{ at = 0.0, offset = [-1.5, -1.5] }}]
         })
         .collect();
     eprintln!(
-        "the leader passed its waypoints at {misses:.2?} m ({} positions)",
+        "{file}: the leader passed its waypoints at {misses:.2?} m ({} positions)",
         track.len()
     );
-    assert_eq!(misses.len(), 4);
+    assert!(misses.len() >= 4, "{file}: {} waypoints", misses.len());
     assert!(
         misses.iter().all(|m| *m < wp_radius + 0.5),
         "{misses:?} (WP_RADIUS {wp_radius} m)"
@@ -864,7 +906,7 @@ formation = [{{ at = 0.0, offset = [-1.5, -1.5] }}]
     let rms = doc["pooled_rms"].as_f64().expect("pooled_rms");
     let summary = read_json(&dir.join("out/summary.json"));
     eprintln!(
-        "formation error behind the ArduPilot leader's mission over 10..50 s: {rms:.4} m from \
+        "{file}: formation error behind the ArduPilot leader's mission over 10..50 s: {rms:.4} m from \
          the tlog; the station's summary: {}",
         summary["predictors"]
     );
