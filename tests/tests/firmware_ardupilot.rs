@@ -876,9 +876,7 @@ formation = [{{ at = 0.0, offset = [-1.5, -1.5] }}]
     let wanted = mission_waypoints(&mission);
     let misses: Vec<f64> = wanted
         .iter()
-        .copied()
-        .into_iter()
-        .map(|(lat, lon)| {
+        .map(|&(lat, lon)| {
             let w = home.to_local(lat, lon);
             track
                 .iter()
