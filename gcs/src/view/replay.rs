@@ -205,9 +205,16 @@ pub fn load(dir: &Path, scenario: Option<&Scenario>) -> anyhow::Result<(RunInfo,
 pub const MAX_FILE_BYTES: u64 = 1 << 30;
 
 /// Reads `path` as text if it is a regular file (after symlinks) of at most
+/// [`MAX_FILE_BYTES`] ([`read_regular_bytes`]).
+pub fn read_regular(path: &Path) -> anyhow::Result<String> {
+    String::from_utf8(read_regular_bytes(path)?)
+        .with_context(|| format!("reading {}", path.display()))
+}
+
+/// Reads `path`'s bytes if it is a regular file (after symlinks) of at most
 /// [`MAX_FILE_BYTES`]: a FIFO, a device such as `/dev/zero` or a file that grows past the
 /// limit while read is refused with its name, never read until memory runs out.
-pub fn read_regular(path: &Path) -> anyhow::Result<String> {
+pub fn read_regular_bytes(path: &Path) -> anyhow::Result<Vec<u8>> {
     use std::io::Read;
     let meta = std::fs::metadata(path).with_context(|| format!("reading {}", path.display()))?;
     if !meta.is_file() {
@@ -224,17 +231,17 @@ pub fn read_regular(path: &Path) -> anyhow::Result<String> {
         );
     }
     let file = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut text = String::new();
+    let mut bytes = Vec::new();
     file.take(MAX_FILE_BYTES + 1)
-        .read_to_string(&mut text)
+        .read_to_end(&mut bytes)
         .with_context(|| format!("reading {}", path.display()))?;
-    if text.len() as u64 > MAX_FILE_BYTES {
+    if bytes.len() as u64 > MAX_FILE_BYTES {
         bail!(
             "{}: grew past {MAX_FILE_BYTES} bytes while read",
             path.display()
         );
     }
-    Ok(text)
+    Ok(bytes)
 }
 
 fn read_json(path: &Path) -> anyhow::Result<Option<Value>> {

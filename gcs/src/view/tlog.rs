@@ -11,7 +11,7 @@
 //! good checksum) start again. Frames of messages outside the common dialect are counted and
 //! stepped over by their own length.
 
-use super::replay::{VehicleRow, MAX_FILE_BYTES, MAX_SAMPLES, REPLAY_RATE};
+use super::replay::{read_regular_bytes, VehicleRow, MAX_SAMPLES, REPLAY_RATE};
 use super::RunInfo;
 use anyhow::{bail, Context};
 use proto::autopilot::{ardupilot_rover, px4};
@@ -450,7 +450,7 @@ fn position_at(samples: &[(u64, f64, f64)], t: u64) -> Option<[f64; 2]> {
 /// t = -r). Without, the home is the log's first (HOME_POSITION, else the first
 /// GLOBAL_POSITION_INT with a fix) and time is counted from the log's first record.
 pub fn load(path: &Path, scenario: Option<&Scenario>) -> anyhow::Result<(RunInfo, TlogReplay)> {
-    let bytes = read_bytes(path)?;
+    let bytes = read_regular_bytes(path)?;
     let log = read_records(&bytes);
     let (msgs, counts) = (&log.msgs, log.counts);
     let Some((t0, end)) = log.span else {
@@ -768,37 +768,6 @@ fn scenario_origin(s: &Scenario, vehicles: &BTreeMap<u8, Vehicle>) -> Option<u64
         last = Some(last.map_or(armed, |l: u64| l.max(armed)));
     }
     last
-}
-
-/// The file's bytes, if it is a regular file of at most [`MAX_FILE_BYTES`].
-fn read_bytes(path: &Path) -> anyhow::Result<Vec<u8>> {
-    use std::io::Read;
-    let meta = std::fs::metadata(path).with_context(|| format!("reading {}", path.display()))?;
-    if !meta.is_file() {
-        bail!(
-            "{}: not a regular file; gcs view reads only files",
-            path.display()
-        );
-    }
-    if meta.len() > MAX_FILE_BYTES {
-        bail!(
-            "{}: {} bytes, more than the {MAX_FILE_BYTES} gcs view reads",
-            path.display(),
-            meta.len()
-        );
-    }
-    let file = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut bytes = Vec::new();
-    file.take(MAX_FILE_BYTES + 1)
-        .read_to_end(&mut bytes)
-        .with_context(|| format!("reading {}", path.display()))?;
-    if bytes.len() as u64 > MAX_FILE_BYTES {
-        bail!(
-            "{}: grew past {MAX_FILE_BYTES} bytes while read",
-            path.display()
-        );
-    }
-    Ok(bytes)
 }
 
 #[cfg(test)]
