@@ -27,8 +27,8 @@
 use crate::plan::Mission;
 use proto::contract::VEHICLE_COMPONENT_ID;
 use proto::dialect::{
-    MavCmd, MavFrame, MavMissionResult, MavMissionType, MavModeFlag, MavResult, COMMAND_LONG_DATA,
-    MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
+    MavCmd, MavFrame, MavMissionResult, MavMissionType, MavModeFlag, MavResult, MISSION_COUNT_DATA,
+    MISSION_ITEM_INT_DATA,
 };
 use proto::rover::Home;
 use proto::MavMessage;
@@ -394,41 +394,25 @@ impl Upload {
 
 /// ArduPilot Rover's AUTO as `MAV_CMD_DO_SET_MODE` (param1 custom mode enabled, param2 10).
 pub fn auto_command(target: u8, confirmation: u8) -> MavMessage {
-    command(
+    crate::order::command_long(
         target,
         MavCmd::MAV_CMD_DO_SET_MODE,
         [
             MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
             proto::autopilot::ardupilot_rover::AUTO as f32,
+            0.0,
         ],
         confirmation,
     )
 }
 
-/// `MAV_CMD_COMPONENT_ARM_DISARM` 1.
+/// `MAV_CMD_COMPONENT_ARM_DISARM` 1, as the commander arms.
 pub fn arm_command(target: u8, confirmation: u8) -> MavMessage {
-    command(
+    crate::order::Order::Arm.command(
+        proto::autopilot::Autopilot::ArdupilotRover,
         target,
-        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-        [1.0, 0.0],
         confirmation,
     )
-}
-
-fn command(target: u8, command: MavCmd, p: [f32; 2], confirmation: u8) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p[0],
-        param2: p[1],
-        param3: 0.0,
-        param4: 0.0,
-        param5: 0.0,
-        param6: 0.0,
-        param7: 0.0,
-        command,
-        target_system: target,
-        target_component: VEHICLE_COMPONENT_ID,
-        confirmation,
-    })
 }
 
 /// Where an external leader's mission stands.

@@ -138,19 +138,7 @@ impl Order {
             (Order::Arm, _) => (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, 0.0),
             (Order::Disarm, _) => (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0, 0.0),
         };
-        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1,
-            param2,
-            param3,
-            param4: 0.0,
-            param5: 0.0,
-            param6: 0.0,
-            param7: 0.0,
-            command,
-            target_system: target,
-            target_component: VEHICLE_COMPONENT_ID,
-            confirmation,
-        })
+        command_long(target, command, [param1, param2, param3], confirmation)
     }
 
     /// Its name in logs.
@@ -164,6 +152,29 @@ impl Order {
             Order::Disarm => "disarm",
         }
     }
+}
+
+/// A COMMAND_LONG `command` with its first three params `p` (the rest 0) to vehicle
+/// `target`'s autopilot component, the `confirmation` byte counting re-sends.
+pub(crate) fn command_long(
+    target: u8,
+    command: MavCmd,
+    p: [f32; 3],
+    confirmation: u8,
+) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: 0.0,
+        param5: 0.0,
+        param6: 0.0,
+        param7: 0.0,
+        command,
+        target_system: target,
+        target_component: VEHICLE_COMPONENT_ID,
+        confirmation,
+    })
 }
 
 /// Where a vehicle's handshake stands in its current session.
